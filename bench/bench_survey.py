@@ -20,7 +20,7 @@ SURFACES = ("convex_peak", "concave_dip", "waves", "many_bumps", "curved_ramp", 
 
 
 def _one(name: str, grid: int, seed: int = 0) -> dict:
-    from palpate.commands.simulate import survey_metrics
+    from palpate.survey_outputs import survey_metrics
     from palpate.diagrams.scenario import Scenario
     from palpate.diagrams.survey import run_survey
     from palpate.systems.surface_estimator import DEFAULT_METHOD

@@ -17,7 +17,6 @@ S sensor, F face centre, N filter earth frame; SI units).
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from typing import Callable
 
@@ -214,7 +213,9 @@ def _derived_logs(sd: SurveyDiagram, logs: dict) -> dict:
     return out
 
 
-def _logs(sd: SurveyDiagram, context) -> dict:
+def survey_logs(sd: SurveyDiagram, context) -> dict:
+    """Every logged signal of a run as ``{name: (t [s], data rows)}`` (frames as named in
+    ``streams/README.md``), with the derived pose logs added."""
     logs = {}
     for name, logger in sd.loggers.items():
         log = logger.FindLog(context)
@@ -272,5 +273,5 @@ def run_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
     estimate = sd.estimator.GetOutputPort("surface_estimate").Eval(
         sd.estimator.GetMyContextFromRoot(context))
     return SurveyResult(contacts=tuple(status.contacts), misses=tuple(status.misses),
-                        status=status, estimate=estimate, logs=_logs(sd, context),
+                        status=status, estimate=estimate, logs=survey_logs(sd, context),
                         sim_time_s=float(context.get_time()), wall_time_s=wall, plan=sd.plan)

@@ -84,7 +84,7 @@ def test_simulate_2x2_end_to_end(tmp_path):
     import csv
     import json
 
-    from palpate.commands.estimate import read_contacts
+    from palpate.contacts_io import read_contacts
 
     out = tmp_path / "sim"
     assert cli_main(["simulate", "--grid", "2x2", "--out", str(out), "--no-progress"]) == 0

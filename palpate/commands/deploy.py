@@ -453,7 +453,7 @@ def _safe(fn):
 
 
 def _finish(out, sd, context, simulator, stream_system, result, wall0, n_contacts, n_misses):
-    from palpate.diagrams.survey import _logs
+    from palpate.diagrams.survey import survey_logs
     from palpate.hardware.tactile_stream import HEALTH_FIELDS
 
     pacer = result.pop("pacing", None)
@@ -470,25 +470,27 @@ def _finish(out, sd, context, simulator, stream_system, result, wall0, n_contact
         arm = sd.station.GetSubsystemByName("dynamixel_arm")
         if arm.last_status is not None:
             result["present_current_A"] = [float(v) for v in arm.last_status.current_A]
-        from palpate.commands.simulate import write_streams
+        from palpate.survey_outputs import write_streams
 
         with atomic_output_dir(out / "streams") as tmp:
-            write_streams(tmp, _logs(sd, context))
+            write_streams(tmp, survey_logs(sd, context))
     except Exception as error:  # the recorded contacts matter more than the logs
         result["streams_error"] = str(error)
 
 
 def _write_estimate(out: Path, method: str | None) -> None:
     """surface.obj, patches.json, summary.json from all contacts, as `palpate estimate` does."""
-    from palpate.commands import estimate
+    from palpate.estimation import estimate_file
+    from palpate.systems.surface_estimator import DEFAULT_METHOD
 
     rows, _ = read_recorded(out)
     if len(rows) < 4:
         print(f"deploy: {len(rows)} contacts; a surface needs at least 2 lines of 2 contacts")
         return
-    ns = argparse.Namespace(contacts=str(out / "contacts.csv"), out=str(out), mesh_samples=9,
-                            method=method or estimate.DEFAULT_METHOD)
     try:
-        estimate.run(ns)
+        summary = estimate_file(contacts=out / "contacts.csv", out=out,
+                                method=method or DEFAULT_METHOD, tool="palpate deploy")
+        print(f"{summary['method']}: {summary['contacts']} contacts, {summary['patches']} patches "
+              f"-> {out}/surface.obj, patches.json, summary.json")
     except PalpateError as error:
         print(f"deploy: no surface estimate: {error}")

@@ -23,16 +23,13 @@ key and the fix.
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
-import math
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from palpate.errors import UnreachableError, input_error
+from palpate.errors import input_error
 
 DEFAULT_OUT = "out/simulate"
 
@@ -102,47 +99,6 @@ def scenario_from_args(args: argparse.Namespace):
     return scenario
 
 
-CLEARANCE_M = 0.01
-"""Least clearance of the pad face over the surface's highest point at the safe height [m]."""
-
-
-def check_clearance(scenario, *, where: str) -> None:
-    """The safe height must clear the simulated surface's top (the controller cannot know it;
-    in transit a touch is an unexpected contact and stops the survey)."""
-    from palpate.diagrams.station import station_surface
-
-    top = station_surface(scenario).height_range(n=41)[1]
-    safe = scenario.table.top_z + scenario.survey.safe_height_m
-    if safe < top + CLEARANCE_M:
-        need = top + CLEARANCE_M - scenario.table.top_z
-        raise input_error(
-            f"survey.safe_height_m {scenario.survey.safe_height_m:.3f} m puts the pad at z = "
-            f"{safe:.3f} m in transit, but the surface rises to z = {top:.3f} m", where=where,
-            fix=f"set survey.safe_height_m to at least {need:.3f} m (e.g. in a --scenario file)")
-
-
-def check_reach(scenario, plan, *, where: str) -> None:
-    """Every target reachable, pointing down, at the safe height and 1 cm above the table."""
-    from palpate.models.tactile_module import P_EF
-    from palpate.systems.arm_ik import reachable_x_intervals, solve_probe_ik
-
-    top = scenario.table.top_z
-    for z in (top + scenario.survey.safe_height_m, top + 0.01):
-        for tg in plan:
-            try:
-                solve_probe_ik((tg.x, tg.y, z), p_ET=P_EF)
-            except UnreachableError as e:
-                spans = reachable_x_intervals(tg.y, z, step=2e-3, tol=1e-4)
-                span = ", ".join(f"{a:.3f}..{b:.3f}" for a, b in spans)
-                fix = (f"keep x within {span} m at y={tg.y:.3f} m" if span else
-                       f"nothing is reachable pointing down at y={tg.y:.3f} m, z={z:.3f} m: "
-                       "lower survey.safe_height_m or move the region")
-                raise input_error(
-                    f"probe (line {tg.line}, index {tg.index}) at x={tg.x:.3f}, y={tg.y:.3f} m "
-                    f"is out of the arm's reach at z={z:.3f} m ({e})", where=where,
-                    fix=fix) from None
-
-
 # ---- the run -------------------------------------------------------------------------------------
 class ProgressBar:
     """A one-line text progress bar on stderr (probes done of total, simulated time)."""
@@ -171,8 +127,10 @@ class ProgressBar:
 
 
 def run(args: argparse.Namespace) -> int:
-    from palpate.diagrams.survey import make_plan, run_survey
+    from palpate.diagrams.survey import make_plan
+    from palpate.preflight import check_clearance, check_reach
     from palpate.replay import make_meshcat
+    from palpate.survey_outputs import simulate_survey
     from palpate.systems.surface_estimator import DEFAULT_METHOD
 
     scenario = scenario_from_args(args)
@@ -185,10 +143,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"meshcat: {meshcat.web_url()}", file=sys.stderr)
     bar = ProgressBar(enabled=not args.no_progress)
     try:
-        result = run_survey(scenario, meshcat=meshcat, method=method, progress=bar)
+        result, metrics = simulate_survey(scenario=scenario, out=args.out, method=method,
+                                          meshcat=meshcat, progress=bar)
     finally:
         bar.close()
-    metrics = write_outputs(result, scenario, args.out, method=method, meshcat=meshcat)
     ne = metrics["contacts"]["normal_error_deg"]
     print(f"survey {scenario.survey.lines}x{scenario.survey.points} of "
           f"{metrics['surface_name']}: {metrics['probes']['contacts']} contacts, "
@@ -209,302 +167,7 @@ def _f(v) -> str:
     return "n/a" if v is None or not np.isfinite(v) else f"{v:.2f}"
 
 
-# ---- outputs -------------------------------------------------------------------------------------
-STREAMS_README = """# Survey streams
-
-One CSV file per device, a header row naming each column with its unit, one row every
-{period_ms:g} ms of simulated time (the IMU's rate; sample-and-hold sensors repeat their last
-sample between updates). CSV because every tool a robotics user reaches for opens it directly
-(PlotJuggler, pandas, MATLAB/Octave, a spreadsheet) without our code; at {period_ms:g} ms a 5x5
-survey is a few MB. Frames: W base, E end effector, S sensor (docs/ARCHITECTURE.md).
-
-- `arm.csv`: `t_s`, `q1..q4_measured_rad` (present positions), `q1..q4_command_rad` (goal
-  positions sent), `x_E_m,y_E_m,z_E_m` (end effector in W by forward kinematics of the measured
-  positions), `phase` (probe controller phase: {phases}).
-- `imu.csv`: `t_s`, `ax,ay,az_S_mps2` (accelerometer, specific force in S), `gx,gy,gz_S_radps`
-  (gyroscope, w_WS_S), `mx,my,mz_S_uT` (magnetometer).
-- `barometer.csv`: `t_s`, `pressure_kPa`, `excess_kPa` (over the detector's tracked baseline),
-  `in_contact` (contact detector, 0/1).
-- `fusion.csv`: `t_s`, `qw,qx,qy,qz` (Madgwick estimate q_NS, S to the filter's earth frame N,
-  NWU); `R_WN` of the alignment is in `../report/metrics.json`.
-- `truth.csv` (simulation only): `t_s`, `x_F_m,y_F_m,z_F_m` (true pad-face centre in W),
-  `R_WS_00..R_WS_22` (true sensor orientation in W, row-major), `fx,fy,fz_W_N` (contact force on
-  the pad in W), `compression_N` (its compressive part along z_S, the barometer's input),
-  `x_C_m,y_C_m,z_C_m` (force-weighted centroid of the pad's contact patches in W; NaN when free).
-"""
+def _f(v) -> str:
+    return "n/a" if v is None or not np.isfinite(v) else f"{v:.2f}"
 
 
-def _write_csv(path: Path, header: list[str], columns: list[np.ndarray]) -> None:
-    data = np.column_stack([np.asarray(c, float).reshape(len(columns[0]), -1) for c in columns])
-    import io
-
-    buf = io.StringIO()
-    buf.write(",".join(header) + "\n")
-    np.savetxt(buf, data, delimiter=",", fmt="%.9g")
-    path.write_text(buf.getvalue(), encoding="utf-8")
-
-
-def write_streams(folder: Path, logs: dict) -> list[str]:
-    """Write the logged signals as CSV files (see STREAMS_README); returns the file names."""
-    from palpate.diagrams.survey import LOG_PERIOD_S
-    from palpate.systems.probe_controller import PHASES
-
-    folder.mkdir(parents=True, exist_ok=True)
-    written = []
-
-    def get(name):
-        return logs[name] if name in logs else (None, None)
-
-    t, q = get("arm_position_measured")
-    _, qc = get("arm_position_command")
-    _, X = get("X_WE")
-    _, ph = get("phase")
-    n = min(len(t), len(qc), len(X), len(ph))
-    _write_csv(folder / "arm.csv",
-               ["t_s"] + [f"q{i}_measured_rad" for i in range(1, 5)]
-               + [f"q{i}_command_rad" for i in range(1, 5)] + ["x_E_m", "y_E_m", "z_E_m", "phase"],
-               [t[:n], q[:n], qc[:n], X[:n, :3], ph[:n]])
-    written.append("arm.csv")
-    t, a = get("imu_accel_S")
-    _, g = get("imu_gyro_S")
-    _, m = get("imu_mag_S")
-    n = min(len(t), len(g), len(m))
-    _write_csv(folder / "imu.csv",
-               ["t_s", "ax_S_mps2", "ay_S_mps2", "az_S_mps2", "gx_S_radps", "gy_S_radps",
-                "gz_S_radps", "mx_S_uT", "my_S_uT", "mz_S_uT"], [t[:n], a[:n], g[:n], m[:n]])
-    written.append("imu.csv")
-    t, p = get("pressure_kPa")
-    _, e = get("pressure_excess_kPa")
-    _, c = get("in_contact")
-    n = min(len(t), len(e), len(c))
-    _write_csv(folder / "barometer.csv", ["t_s", "pressure_kPa", "excess_kPa", "in_contact"],
-               [t[:n], p[:n], e[:n], c[:n]])
-    written.append("barometer.csv")
-    t, qn = get("q_NS")
-    _write_csv(folder / "fusion.csv", ["t_s", "qw", "qx", "qy", "qz"], [t, qn])
-    written.append("fusion.csv")
-    if "sim_X_WF_true" in logs:
-        t, F = logs["sim_X_WF_true"]
-        _, S = logs["sim_X_WS_true"]
-        _, f = logs.get("sim_pad_force_N", (None, np.full((len(t), 3), np.nan)))
-        _, cn = logs.get("sim_pad_compression_N", (None, np.full((len(t), 1), np.nan)))
-        _, pc = logs.get("sim_contact_point_W", (None, np.full((len(t), 3), np.nan)))
-        n = min(len(t), len(S), len(f), len(cn), len(pc))
-        _write_csv(folder / "truth.csv",
-                   ["t_s", "x_F_m", "y_F_m", "z_F_m"]
-                   + [f"R_WS_{i}{j}" for i in range(3) for j in range(3)]
-                   + ["fx_W_N", "fy_W_N", "fz_W_N", "compression_N", "x_C_m", "y_C_m", "z_C_m"],
-                   [t[:n], F[:n, :3], S[:n, 3:], f[:n], cn[:n], pc[:n]])
-        written.append("truth.csv")
-    (folder / "README.md").write_text(STREAMS_README.format(
-        period_ms=LOG_PERIOD_S * 1e3,
-        phases=", ".join(f"{i} {p}" for i, p in enumerate(PHASES))), encoding="utf-8")
-    return written
-
-
-def _sample_at(t_log: np.ndarray, data: np.ndarray, t: float) -> np.ndarray:
-    k = int(np.clip(np.searchsorted(t_log, t - 1e-9), 0, len(t_log) - 1))
-    return data[k]
-
-
-def truth_of_contacts(result, surface, window_s: float = 0.1
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The simulation truth of each contact (all W): where the pad really touched (the
-    force-weighted centroid of the contact patches over the last ``window_s`` before the
-    record, ``sim_contact_point_W``; the true face centre when not logged), the surface's
-    normal there, and the surface's normal under the true face centre.
-
-    A flat pad on a curved surface touches where the surface is tangent to it, which on a
-    slope the pad has not fully followed is millimetres from the face centre; the normal the
-    module measures is the surface's normal at that touch point.
-    """
-    n = len(result.contacts)
-    p_touch = np.full((n, 3), np.nan)
-    n_touch = np.full((n, 3), np.nan)
-    n_face = np.full((n, 3), np.nan)
-    if "sim_X_WF_true" not in result.logs or n == 0:
-        return p_touch, n_touch, n_face
-    tF, F = result.logs["sim_X_WF_true"]
-    tC, C = result.logs.get("sim_contact_point_W", (None, None))
-    for i, c in enumerate(result.contacts):
-        face = _sample_at(tF, F, c.t)[:3]
-        p_touch[i] = face
-        if tC is not None:
-            m = (tC > c.t - window_s) & (tC <= c.t + 1e-9) & np.all(np.isfinite(C), axis=1)
-            if m.any():
-                p_touch[i] = C[m].mean(axis=0)
-        if surface is not None:
-            n_touch[i] = np.asarray(surface.normal(p_touch[i, 0], p_touch[i, 1]),
-                                    float).reshape(3)
-            n_face[i] = np.asarray(surface.normal(face[0], face[1]), float).reshape(3)
-    return p_touch, n_touch, n_face
-
-
-def _patches_and_mesh(p, n, lines, idx, estimate, method):
-    from palpate.systems.bezier import BezierSurface, fit_bezier_surface
-
-    patches = estimate if isinstance(estimate, BezierSurface) else fit_bezier_surface(
-        p, n, lines, idx, middle="highest", guard=True)
-    samples = 9
-    if isinstance(estimate, BezierSurface):
-        mesh = estimate.mesh(samples)
-    else:
-        side = max(2, (samples - 1) * int(max(np.ptp(idx), np.ptp(lines))) + 1)
-        mesh = estimate.mesh(side)
-    return patches, mesh
-
-
-RMSE_FLOOR_MM = 0.05
-"""Floor of the reference RMSE in the RMSE ratio [mm]: about a third of the recorded points'
-median distance from the true tangent plane (0.16 mm), below which a reference measures nothing."""
-
-
-def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
-    """Metrics of a survey against the simulation truth (report/metrics.json), and the arrays
-    they came from (p, n, lines, idx, p_true, n_true)."""
-    from palpate import report
-    from palpate.diagrams.station import station_surface
-    from palpate.systems.surface_estimator import contacts_to_arrays, estimate_from_arrays
-
-    try:
-        surface = station_surface(scenario)
-    except Exception:      # a surface without analytic truth: metrics without truth columns
-        surface = None
-    contacts = result.contacts
-    p, n, lines, idx = contacts_to_arrays(contacts)
-    p_true, n_true, n_face = truth_of_contacts(result, surface)
-    cm = report.contact_metrics(p, n, p_true, n_true)
-    face = report.angle_between_deg(n, n_face) if len(n) else np.zeros(0)
-    face = face[np.isfinite(face)]
-    cm["normal_error_at_face_centre_deg"] = {
-        "median": float(np.median(face)) if len(face) else float("nan"),
-        "max": float(np.max(face)) if len(face) else float("nan")}
-    region = tuple(scenario.survey.region)
-    estimate = result.estimate
-    metrics = {
-        "surface_name": (Path(scenario.surface.mesh).name if scenario.surface.mesh
-                         else scenario.surface.name),
-        "grid": [scenario.survey.lines, scenario.survey.points],
-        "region_m": list(region), "seed": scenario.seed, "method": method,
-        "probes": {"planned": len(result.plan), "contacts": len(contacts),
-                   "misses": len(result.misses),
-                   "miss_list": [dataclasses.asdict(m) for m in result.misses]},
-        "final_phase": result.status.phase, "stop_reason": result.status.stop_reason,
-        "contacts": cm,
-        "sim_time_s": result.sim_time_s, "wall_time_s": result.wall_time_s,
-        "real_time_factor": result.sim_time_s / max(result.wall_time_s, 1e-9),
-        "max_pressure_excess_kPa": result.status.max_excess_kPa,
-        "R_WN": None if result.status.R_WN is None else np.asarray(result.status.R_WN).tolist(),
-    }
-    if "sim_pad_force_N" in result.logs:
-        f = result.logs["sim_pad_force_N"][1]
-        metrics["max_contact_force_N"] = float(np.max(np.linalg.norm(f, axis=1))) if len(f) else 0.0
-    else:
-        metrics["max_contact_force_N"] = float("nan")
-    nan_err = {"rmse_mm": float("nan"), "max_mm": float("nan"), "below_fraction": float("nan"),
-               "coverage": 0.0}
-    metrics["surface"] = dict(nan_err)
-    metrics["surface_from_true_contacts"] = dict(nan_err)
-    if estimate is not None and surface is not None:
-        metrics["surface"] = report.surface_errors(estimate.height, surface.height, region)
-        if len(p) >= 4:
-            # The same estimator on the true contacts of the same grid: the surface's own point
-            # and normal at each recorded (x, y).
-            x, y = p[:, 0], p[:, 1]
-            p_ref = np.column_stack([x, y, np.asarray(surface.height(x, y), float).reshape(-1)])
-            n_ref = np.asarray(surface.normal(x, y), float).reshape(-1, 3)
-            ref = estimate_from_arrays(p_ref, n_ref, lines, idx, method=method)
-            metrics["surface_from_true_contacts"] = report.surface_errors(
-                ref.height, surface.height, region)
-    r_true = metrics["surface_from_true_contacts"]["rmse_mm"]
-    # The ratio's denominator is floored at RMSE_FLOOR_MM: on a plane the true contacts give
-    # ~0 mm and the ratio would measure nothing but rounding.
-    metrics["surface_rmse_ratio_to_true_contacts"] = (
-        metrics["surface"]["rmse_mm"] / max(r_true, RMSE_FLOOR_MM)
-        if r_true is not None and np.isfinite(r_true) else float("nan"))
-    arrays = {"p": p, "n": n, "lines": lines, "idx": idx, "p_true": p_true, "n_true": n_true}
-    return metrics, arrays
-
-
-def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
-    """Write every output of a survey into ``out`` atomically; returns the metrics."""
-    from palpate import report
-    from palpate.fileio import atomic_output_dir
-    from palpate.replay import add_survey_overlays, control_points_of, frame_region, write_replay
-    from palpate.systems.mesh_export import obj_bytes
-
-    metrics, a = survey_metrics(result, scenario, method=method)
-    p, n, lines, idx, p_true, n_true = (a[k] for k in ("p", "n", "lines", "idx", "p_true",
-                                                       "n_true"))
-    cm = metrics["contacts"]
-    contacts = result.contacts
-    region = tuple(scenario.survey.region)
-    estimate = result.estimate
-
-    with atomic_output_dir(out) as tmp:
-        # contacts.csv
-        rows = ["line,index,x,y,z,nx,ny,nz,t,x_true,y_true,z_true,nx_true,ny_true,nz_true,"
-                "normal_error_deg"]
-        per = cm["normal_error_deg"].get("per_contact", [float("nan")] * len(contacts))
-        for i, c in enumerate(contacts):
-            vals = [*c.p_W, *c.n_W, c.t, *p_true[i], *n_true[i], per[i]]
-            rows.append(f"{c.line},{c.index}," + ",".join(
-                "nan" if not np.isfinite(v) else f"{v:.9g}" for v in vals))
-        (tmp / "contacts.csv").write_text("\n".join(rows) + "\n", encoding="utf-8")
-        write_streams(tmp / "streams", result.logs)
-        rep = tmp / "report"
-        rep.mkdir()
-        nets = np.zeros((0, 3, 3, 3))
-        mesh = None
-        if estimate is not None and len(contacts) >= 4:
-            patches, mesh = _patches_and_mesh(p, n, lines, idx, estimate, method)
-            nets = patches.nets
-            comment = f"palpate simulate, method {method}, frame W, metres"
-            (tmp / "surface.obj").write_bytes(obj_bytes(mesh[0], mesh[1], comment=comment))
-            (tmp / "patches.json").write_text(json.dumps(patches.to_json(), indent=1) + "\n")
-        _write_figures(rep, result, contacts, nets, p, n)
-        report.write_metrics(rep / "metrics.json", metrics)
-        if meshcat is not None:
-            add_survey_overlays(meshcat, p_W=p, n_W=n, control_points=control_points_of(nets),
-                                mesh=mesh)
-            z = float(np.nanmean(p[:, 2])) if len(p) else scenario.table.top_z
-            frame_region(meshcat, region, z)
-            write_replay(meshcat, tmp / "replay.html")
-    return metrics
-
-
-def _write_figures(rep: Path, result, contacts, nets, p, n) -> None:
-    from palpate import report
-    from palpate.systems.probe_controller import quat_to_R
-
-    logs = result.logs
-    report.plot_markers(rep, p, n, nets)
-    report.plot_patches(rep, nets, p)
-    if not contacts:
-        return
-    lines = sorted({c.line for c in contacts})
-    line = lines[len(lines) // 2]
-    times = [c.t for c in contacts if c.line == line]
-    streams = {
-        "barometer": {"t": logs["pressure_kPa"][0], "pressure_kPa": logs["pressure_kPa"][1][:, 0]},
-        "imu": {"t": logs["imu_accel_S"][0], "accel_S": logs["imu_accel_S"][1],
-                "gyro_S": logs["imu_gyro_S"][1]},
-        "arm": {"t": logs["X_WE"][0], "p_WE": logs["X_WE"][1][:, :3]},
-    }
-    title = f" (line {line})"
-    report.plot_line_signals(rep, streams, times, title=title)
-    tq, q = logs["arm_position_measured"]
-    tx = logs["X_WE"][0]
-    m = min(len(tq), len(tx))
-    pitch_E = np.degrees(q[:m, 1] + q[:m, 2] + q[:m, 3])
-    R_WN = result.status.R_WN
-    tn, qn = logs["q_NS"]
-    if R_WN is not None:
-        pitch_S = report.pitch_deg(np.stack([R_WN @ quat_to_R(v) for v in qn[:m]]))
-    else:
-        pitch_S = np.full(m, np.nan)
-    pitch_true = None
-    if "sim_X_WS_true" in logs:
-        pitch_true = report.pitch_deg(logs["sim_X_WS_true"][1][:m, 3:].reshape(-1, 3, 3))
-    streams["arm"] = {"t": tx[:m], "p_WE": logs["X_WE"][1][:m, :3]}
-    report.plot_path_and_pitch(rep, streams, times, pitch_E, pitch_S, pitch_true, title=title)

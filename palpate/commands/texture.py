@@ -94,7 +94,7 @@ def check_args(args: argparse.Namespace) -> list[str]:
 
 def load_survey(args: argparse.Namespace):
     """(scenario, estimate, contacts arrays, region) from the survey directory and options."""
-    from palpate.commands.estimate import read_contacts
+    from palpate.contacts_io import read_contacts
     from palpate.diagrams.scenario import load_scenario, validate
     from palpate.models.surfaces import SURFACES
     from palpate.systems.surface_estimator import estimate_from_arrays

@@ -1,0 +1,68 @@
+"""Estimate a surface from a contacts file and write it (frame W, metres): the library under
+``palpate estimate`` and the surface ``palpate deploy`` writes at the end of a survey."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from palpate.contacts_io import read_contacts
+from palpate.errors import input_error
+from palpate.fileio import atomic_output_dir
+from palpate.systems.bezier import BezierSurface, fit_bezier_surface
+from palpate.systems.mesh_export import obj_bytes
+from palpate.systems.surface_estimator import estimate_from_arrays, parse_method
+
+
+def estimate_file(*, contacts, out, method: str, mesh_samples: int = 9,
+                  tool: str = "palpate estimate") -> dict:
+    """Read ``contacts`` (CSV), estimate with ``method``, write ``surface.obj``, ``patches.json``
+    and ``summary.json`` into ``out`` atomically. Returns the summary."""
+    p, n, lines, idx, _ = read_contacts(contacts)
+    family, guard, rule = parse_method(method)
+    if mesh_samples < 2:
+        raise input_error(f"--mesh-samples is {mesh_samples}", where="--mesh-samples",
+                          fix="give 2 or more samples per patch side")
+    t0 = time.perf_counter()
+    estimate = estimate_from_arrays(p, n, lines, idx, method=method)
+    fit_s = time.perf_counter() - t0
+    patches = estimate if isinstance(estimate, BezierSurface) else fit_bezier_surface(
+        p, n, lines, idx, middle="highest", guard=True)
+    if len(patches) == 0:
+        raise input_error("no patch can be formed: no two neighbouring lines share two "
+                          "neighbouring probe indices", where=f"{Path(contacts).name}",
+                          fix="record lines whose probes have matching indices")
+    if isinstance(estimate, BezierSurface):
+        vertices, triangles = estimate.mesh(mesh_samples)
+    else:
+        side = max(2, (mesh_samples - 1) * int(max(np.ptp(idx), np.ptp(lines))) + 1)
+        vertices, triangles = estimate.mesh(side)
+    summary = {
+        "method": method,
+        "contacts": int(len(p)),
+        "lines": int(len(set(lines.tolist()))),
+        "frame": "W (base_link), metres",
+        "fit_ms": 1e3 * fit_s,
+        "mesh": {"vertices": int(len(vertices)), "triangles": int(len(triangles))},
+        "region_xy_m": [float(v) for v in (*p[:, :2].min(0), *p[:, :2].max(0))],
+        "surface_z_range_m": [float(vertices[:, 2].min()), float(vertices[:, 2].max())],
+        "patches": int(len(patches)),
+        "skipped_patches": [vars(s) for s in patches.skipped],
+        "control_point_rules": patches.rule_counts,
+    }
+    if family == "gp":
+        summary["gp"] = estimate.to_json()
+        summary["conservative"] = (f"height_upper = mean + {estimate.conservative_k:g} std "
+                                   "(docs/surface.md)")
+    else:
+        summary["conservative"] = (f"height_upper = height + {estimate.conservative_offset_m:g} "
+                                   "m (docs/surface.md)")
+    comment = f"{tool}, method {method}, frame W, metres"
+    with atomic_output_dir(out) as tmp:
+        (tmp / "surface.obj").write_bytes(obj_bytes(vertices, triangles, comment=comment))
+        (tmp / "patches.json").write_text(json.dumps(patches.to_json(), indent=1) + "\n")
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
