@@ -85,6 +85,9 @@ REV_PER_MIN2_PER_UNIT = 214.577
 TICKS_PER_REV = 4096
 
 FAULT_KINDS = ("dead", "no_reply", "bad_crc", "corrupt", "noise")
+# Baud Rate register (address 8) values and their bit rates (XM430-W350 e-Manual).
+BAUD_RATES = {0: 9600, 1: 57600, 2: 115200, 3: 1_000_000, 4: 2_000_000, 5: 3_000_000,
+              6: 4_000_000, 7: 4_500_000}
 
 
 class ServoModel:
@@ -254,6 +257,9 @@ class BusModel:
         self.rng = np.random.default_rng(seed)
         self.external = False
         self.requests = 0
+        # The host port's bit rate when the emulator checks it (None: every servo hears every
+        # rate). A servo at another rate hears noise: it neither acts nor answers.
+        self.host_baud: int | None = None
 
     def set_fault(self, dxl_id: int, kind: str | None, count: int | None = None) -> None:
         if kind is None:
@@ -272,7 +278,11 @@ class BusModel:
         fault = self.faults.get(dxl_id)
         if fault is not None and fault.kind == "dead":
             return None
-        return self.servos.get(dxl_id)
+        servo = self.servos.get(dxl_id)
+        if servo is not None and self.host_baud is not None and \
+                BAUD_RATES.get(servo.get(BAUD_RATE)) != self.host_baud:
+            return None
+        return servo
 
     def _reply(self, servo: ServoModel, error: int, params: bytes = b"") -> bytes:
         if servo.alert():
@@ -354,13 +364,29 @@ class BusModel:
 
 # -- the process ---------------------------------------------------------------------------------
 
-def _serve(conn, ids, model_number, ticks, seed, step_s):
+def pty_baud(fd: int) -> int | None:
+    """The bit rate the host set on a pty (Linux TCGETS2: the numeric output speed, standard
+    or custom); None where it cannot be read."""
+    import fcntl
+    import struct
+
+    try:
+        raw = fcntl.ioctl(fd, 0x802C542A, bytes(44))  # TCGETS2, struct termios2
+    except OSError:
+        return None
+    return struct.unpack_from("<I", raw, 40)[0]
+
+
+def _serve(conn, ids, model_number, ticks, seed, step_s, check_baud=False, bauds=None):
     """Process body: a BusModel on a pty, commands from ``conn``; ends on "close" or EOF."""
     master, slave = os.openpty()
     tty.setraw(slave)
     os.set_blocking(master, False)
     def fresh():
-        return BusModel(ids, model_number=model_number, ticks=ticks, seed=seed)
+        bus = BusModel(ids, model_number=model_number, ticks=ticks, seed=seed)
+        for dxl_id, code in (bauds or {}).items():
+            bus.servos[dxl_id]._set(BAUD_RATE, code)
+        return bus
 
     bus = fresh()
     parser = dxp.PacketParser()
@@ -383,6 +409,8 @@ def _serve(conn, ids, model_number, ticks, seed, step_s):
                 except OSError:  # EIO: no process has the slave open (we keep it; defensive)
                     time.sleep(step_s)
                     data = b""
+                if check_baud and data:
+                    bus.host_baud = pty_baud(slave)
                 for packet in parser.feed(data):
                     reply = bus.handle(packet)
                     if reply:
@@ -456,8 +484,13 @@ class EmulatedDynamixelBus(ChildServer):
     """
 
     def __init__(self, ids=(11, 12, 13, 14), *, model_number: int = XM430_W350_MODEL,
-                 ticks: dict[int, int] | None = None, seed: int = 0, step_s: float = 0.001):
-        super().__init__(_serve, (list(ids), model_number, dict(ticks or {}), seed, step_s),
+                 ticks: dict[int, int] | None = None, seed: int = 0, step_s: float = 0.001,
+                 check_baud: bool = False, bauds: dict[int, int] | None = None):
+        """``check_baud``: a servo answers only when the host's port is set to the bit rate of
+        its Baud Rate register (address 8; 3 = 1 Mbit/s by default, ``bauds`` {id: register
+        value} sets others, e.g. 1 = 57600, the factory setting)."""
+        super().__init__(_serve, (list(ids), model_number, dict(ticks or {}), seed, step_s,
+                                  bool(check_baud), dict(bauds or {})),
                          name="Dynamixel emulator")
         self.port: str = self.hello
         self.ids = sorted(ids)

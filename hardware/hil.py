@@ -2,7 +2,8 @@
 
 :class:`HardwareInTheLoop` starts one child process that owns an :class:`EmulatedDynamixelBus`
 (in external mode: the servos do not move by themselves) and an :class:`EmulatedTactileModule`
-(a quarter of its noise: the simulation adds the sensors' own), builds ``make_station(scenario)``
+(a quarter of its noise: the simulation adds the sensors' own; or, with ``sensor="firmware"``,
+the module's firmware over simulated chips), builds ``make_station(scenario)``
 (the simulated physics) and, every ``tick_s`` of wall time:
 
 1. reads the Goal Position and Torque Enable that the host wrote over the bus and applies the
@@ -35,13 +36,15 @@ TICK_S = 0.01
 """Bridge period [s]: the control period and the IMU's output period (100 Hz)."""
 
 
-def _bridge(conn, scenario_yaml: str, tick_s: float, seed: int, time_scale: float):
+def _bridge(conn, scenario_yaml: str, tick_s: float, seed: int, time_scale: float,
+            sensor: str = "emulator"):
     from pydrake.systems.analysis import Simulator
 
     from palpate.diagrams.scenario import scenario_from_yaml
     from palpate.diagrams.station import make_station
     from palpate.hardware.dynamixel_arm import rad_to_ticks, ticks_to_rad
     from palpate.hardware.dynamixel_emulator import EmulatedDynamixelBus
+    from palpate.hardware.module_sim import FirmwareModule
     from palpate.hardware.tactile_emulator import EmulatedTactileModule
 
     # The physics is the real-time part of the loop: raise its priority (and its emulators',
@@ -63,9 +66,12 @@ def _bridge(conn, scenario_yaml: str, tick_s: float, seed: int, time_scale: floa
                                                    "imu_gyro_S", "imu_mag_S", "pressure_kPa")}
     q_meas = ports["arm_position_measured"].Eval(context)
     ticks0 = {i: int(t) for i, t in zip(ids, rad_to_ticks(q_meas))}
+    # The sensor side: the stream emulator, or the module's own firmware (firmware/code.py
+    # under CPython, Adafruit's drivers, register-level chip fakes) fed the same physics.
+    Module = FirmwareModule if sensor == "firmware" else EmulatedTactileModule
     with EmulatedDynamixelBus(ids, ticks=ticks0, seed=seed) as bus, \
-            EmulatedTactileModule(seed=seed + 1, noise=HIL_SENSOR_NOISE,
-                                  rate_hz=scenario.accelerometer.rate_hz) as module:
+            Module(seed=seed + 1, noise=HIL_SENSOR_NOISE,
+                   rate_hz=scenario.accelerometer.rate_hz) as module:
         bus.set_external(True)
         conn.send((bus.port, module.port))
         goal = q0.copy()
@@ -135,7 +141,7 @@ class HardwareInTheLoop(ChildServer):
     """
 
     def __init__(self, scenario, *, tick_s: float = TICK_S, seed: int = 0,
-                 time_scale: float = 1.0):
+                 time_scale: float = 1.0, sensor: str = "emulator"):
         """``time_scale``: simulated seconds per wall-clock second (1: real time). Below 1 the
         physics runs slower than the wall clock, for machines too slow (or too busy) to
         simulate in real time; the host must then pace its own Simulator at the same rate
@@ -143,7 +149,8 @@ class HardwareInTheLoop(ChildServer):
         from palpate.diagrams.scenario import scenario_to_yaml
 
         # Not a daemon: the bridge runs its own emulator children.
-        super().__init__(_bridge, (scenario_to_yaml(scenario), tick_s, seed, float(time_scale)),
+        super().__init__(_bridge, (scenario_to_yaml(scenario), tick_s, seed, float(time_scale),
+                                   sensor),
                          name="hardware-in-the-loop bridge", daemon=False,
                          start_timeout_s=120.0, close_timeout_s=10.0)
         self.arm_port, self.sensor_port = self.hello

@@ -185,6 +185,34 @@ def test_deploy_surveys_the_simulated_arm_end_to_end_and_matches_simulate(tmp_pa
 
 
 @pytest.mark.slow
+def test_deploy_surveys_with_the_module_firmware_as_the_sensor_side(tmp_path, capsys):
+    """The sensor side is firmware/code.py itself (CPython, Adafruit's drivers, the chip fakes
+    of palpate.hardware.module_sim fed the simulated physics), streaming on a pty."""
+    from palpate.diagrams.station import surface_from_config
+    from palpate.hardware.hil import HardwareInTheLoop
+
+    scenario = _hil_scenario(tmp_path / "scenario.yaml")
+    out = tmp_path / "deploy"
+    with HardwareInTheLoop(scenario, time_scale=HIL_RATE, seed=4, sensor="firmware") as hil:
+        rc = main(["deploy", "--arm-port", hil.arm_port, "--sensor-port", hil.sensor_port,
+                   "--scenario", str(tmp_path / "scenario.yaml"), "--out", str(out),
+                   "--real-time-rate", str(HIL_RATE)])
+        truth = hil.truth()
+    assert rc == 0, (f"bridge steps {truth['steps']}, late {truth['late']}",
+                     capsys.readouterr().err)
+    got = _contacts(out)
+    assert len(got) == 4
+    surface = surface_from_config(scenario.surface)
+    for row in got:
+        x, y, z, n = row[2], row[3], row[4], row[5:8]
+        assert abs(z - surface.height(x, y)) < 0.002
+        angle = math.degrees(math.acos(np.clip(n @ surface.normal(x, y), -1, 1)))
+        assert angle < 3.0
+    health = (out / "deploy.json").read_text()
+    assert '"corrupt": 0.0' in health and '"nan_frames": 0.0' in health
+
+
+@pytest.mark.slow
 def test_a_servo_fault_mid_survey_stops_safely_keeps_the_data_and_resumes(tmp_path, capsys):
     from palpate.hardware.hil import HardwareInTheLoop
 
