@@ -88,6 +88,7 @@ class TactileSample:
     gyro_S: np.ndarray  # w_WS_S [rad/s], (3,)
     mag_S: np.ndarray  # magnetic field [uT], (3,)
     pressure_kPa: float
+    ranges: int = 0  # the frame's ranges byte (range codes, see the module docstring)
 
     def finite(self) -> bool:
         return bool(np.all(np.isfinite(self.accel_S)) and np.all(np.isfinite(self.gyro_S))
@@ -138,7 +139,7 @@ def decode_body(body: bytes) -> TactileSample | None:
     raw[raw == NO_READING_I16] = np.nan
     return TactileSample(seq=seq, t_mcu_s=t_us * 1e-6, accel_S=raw[0:3] * ACCEL_LSB[a],
                          gyro_S=raw[3:6] * GYRO_LSB[g], mag_S=raw[6:9] * MAG_LSB[m],
-                         pressure_kPa=p_kPa)
+                         pressure_kPa=p_kPa, ranges=ranges)
 
 
 class FrameParser:
