@@ -201,11 +201,18 @@ class DynamixelArm:
         for dxl_id in self.ids:
             model, result, error = self._retry(lambda: self.packet.ping(self.port, dxl_id))
             if result != dynamixel_sdk.COMM_SUCCESS:
-                raise self._fault(dxl_id, f"missing: {self._comm_text(result)} to PING",
-                                  "preflight")
+                raise self._fault(dxl_id, f"missing: {self._comm_text(result)} to PING on "
+                                  f"{self.port_name} at {self.config.arm_baudrate} bit/s (likely "
+                                  "causes: its 12 V power or cable, another ID or bit rate: "
+                                  f"find it with `palpate arm scan --arm-port {self.port_name}`; "
+                                  "on a loaded host, the reply timeout: raise "
+                                  "hardware.latency_timer_ms)", "preflight")
             if model != self.config.model_number:
                 raise self._fault(dxl_id, f"model number {model}, expected "
-                                  f"{self.config.model_number} (XM430-W350)", "preflight")
+                                  f"{self.config.model_number} (XM430-W350) on "
+                                  f"{self.port_name}: another "
+                                  "servo has this ID (run `palpate arm scan`) or "
+                                  "hardware.model_number is wrong", "preflight")
             bits = self._read(dxl_id, table.HARDWARE_ERROR_STATUS, "preflight")
             if bits:
                 raise self._fault(dxl_id, f"hardware error ({describe_hardware_error(bits)})",
