@@ -109,8 +109,14 @@ class SurveyDiagram:
 
 
 def build_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
-                 method: str = DEFAULT_METHOD, log: bool = True) -> SurveyDiagram:
-    """Build the survey Diagram around ``make_station(scenario, hardware)``."""
+                 method: str = DEFAULT_METHOD, log: bool = True,
+                 calibration=None) -> SurveyDiagram:
+    """Build the survey Diagram around ``make_station(scenario, hardware)``.
+
+    ``calibration``: a :class:`palpate.systems.sensor_calibration.Calibration`; when given, a
+    ``sensor_correction`` system (gyroscope bias, magnetometer hard/soft iron, chip-to-S
+    alignment) sits between the station's IMU ports and everything that reads them.
+    """
     plan = make_plan(scenario)
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", make_station(scenario, hardware=hardware,
@@ -126,6 +132,17 @@ def build_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
     estimator = builder.AddNamedSystem("surface_estimator", SurfaceEstimator(method=method))
 
     out = station.GetOutputPort
+    if calibration is not None:
+        from palpate.systems.sensor_calibration import SensorCorrection
+
+        fix = builder.AddNamedSystem("sensor_correction", SensorCorrection(calibration))
+        for n in ("accel", "gyro", "mag"):
+            builder.Connect(station.GetOutputPort(f"imu_{n}_S"), fix.GetInputPort(f"imu_{n}_C"))
+
+        def out(name):
+            if name in ("imu_accel_S", "imu_gyro_S", "imu_mag_S"):
+                return fix.GetOutputPort(name)
+            return station.GetOutputPort(name)
     builder.Connect(out("arm_position_measured"), kin.GetInputPort("arm_position_measured"))
     for name in ("imu_accel_S", "imu_gyro_S", "imu_mag_S"):
         builder.Connect(out(name), fusion.GetInputPort(name))
@@ -235,14 +252,16 @@ def survey_time_budget(scenario: Scenario, n_probes: int) -> float:
 def run_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
                method: str = DEFAULT_METHOD,
                progress: Callable[[int, int, float], None] | None = None,
-               chunk_s: float = 0.5, real_time_rate: float = 0.0) -> SurveyResult:
+               chunk_s: float = 0.5, real_time_rate: float = 0.0,
+               calibration=None) -> SurveyResult:
     """Build and run a whole survey; returns contacts, misses, the estimate and the logs.
 
     ``progress(done_probes, total_probes, sim_time_s)`` is called after every ``chunk_s`` of
     simulated time.  ``real_time_rate`` paces the simulator to the wall clock (0: as fast as
     possible; with ``hardware=True`` it is at least 1.0).
     """
-    sd = build_survey(scenario, hardware=hardware, meshcat=meshcat, method=method)
+    sd = build_survey(scenario, hardware=hardware, meshcat=meshcat, method=method,
+                      calibration=calibration)
     if hardware and real_time_rate <= 0.0:
         real_time_rate = 1.0          # the real arm runs on the wall clock
     simulator = Simulator(sd.diagram)

@@ -1,0 +1,210 @@
+"""The module's calibration file and how it is measured (``palpate calibrate``).
+
+The :class:`~palpate.systems.sensor_calibration.Calibration` dataclass (sections ``gyro``,
+``magnetometer``, ``barometer``, ``alignment``; see that module for what each holds and the
+correction applied) is saved as YAML and read by ``palpate deploy`` and ``palpate simulate``
+(``--calibration FILE``). :func:`load_calibration` names the file, the key and the fix for every
+mistake; :func:`save_calibration` writes atomically.
+
+:func:`calibrate_sensors` is the procedure, over two small interfaces so it runs the same on the
+real arm and in tests: ``move(q)`` (joint goals [rad], returns when settled) and
+``record(seconds)`` (the stream's samples: t [s], accel, gyro, mag in the chip frame, pressure).
+With the pad in the air:
+
+1. rest at the first pose for ``rest_s``: gyroscope bias (mean), barometer baseline and drift
+   (line fit), accelerometer direction;
+2. a rotation sequence (:func:`rotation_poses`: joint1 yaw and joint4 pitch over a grid,
+   joint2/3 keeping the pad clear of the table): at each pose the mean accelerometer and
+   magnetometer; the magnetometer's hard and soft iron by ellipsoid fit over the poses, the
+   chip-to-S alignment by Wahba's problem between the measured gravity and the up direction
+   forward kinematics predicts (thesis 3.3.4 relates the module and the base link by R_WS).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from palpate.errors import input_error
+from palpate.fileio import atomic_write_text
+from palpate.systems.sensor_calibration import (SECTIONS, Calibration, barometer_drift,
+                                                chip_alignment, fit_ellipsoid, gyro_bias)
+
+__all__ = ["Calibration", "load_calibration", "save_calibration", "calibration_to_yaml",
+           "calibrate_sensors", "rotation_poses"]
+
+
+def calibration_to_yaml(cal: Calibration) -> str:
+    import yaml
+
+    return ("# palpate tactile-module calibration (docs/module.md); frames: C chip, S pad\n"
+            + yaml.safe_dump(dataclasses.asdict(cal), sort_keys=False))
+
+
+def save_calibration(cal: Calibration, path) -> Path:
+    path = Path(path)
+    atomic_write_text(path, calibration_to_yaml(cal))
+    return path
+
+
+def _field(where: str, key: str, value, default):
+    """Check one value against the type of its default; return it converted."""
+    fix_list = "a list of 3 numbers"
+    if isinstance(default, list) and default and isinstance(default[0], list):
+        ok = (isinstance(value, list) and len(value) == 3 and all(
+            isinstance(r, list) and len(r) == 3 and all(_number(x) for x in r) for r in value))
+        if not ok:
+            raise input_error(f"{key} is {value!r}", where=where,
+                              fix="write a 3x3 matrix as 3 lists of 3 numbers")
+        return [[float(x) for x in r] for r in value]
+    if isinstance(default, list):
+        n = len(default)
+        if not (isinstance(value, list) and len(value) == n and all(_number(x) for x in value)):
+            raise input_error(f"{key} is {value!r}", where=where,
+                              fix=f"write {fix_list if n == 3 else f'a list of {n} numbers'}")
+        return [float(x) for x in value]
+    if not _number(value):
+        raise input_error(f"{key} is {value!r}, not a number", where=where, fix="write a number")
+    return float(value)
+
+
+def _number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def load_calibration(path) -> Calibration:
+    """Read a calibration YAML; every error names the file, the key and the fix. Sections left
+    out keep their identity defaults."""
+    import yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise input_error(f"{path} does not exist", where="--calibration",
+                          fix="give a file written by `palpate calibrate --out FILE`")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        at = f" line {mark.line + 1}" if mark is not None else ""
+        raise input_error(f"not valid YAML ({getattr(error, 'problem', error)})",
+                          where=f"{path}{at}", fix="rewrite it, or run palpate calibrate "
+                          "again") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise input_error("the file is not a mapping of sections", where=str(path),
+                          fix=f"write the sections {', '.join(SECTIONS)}")
+    cal = Calibration()
+    for name, section in data.items():
+        if name not in SECTIONS:
+            raise input_error(f"unknown section {name!r}", where=str(path),
+                              fix=f"use the sections {', '.join(SECTIONS)}")
+        if not isinstance(section, dict):
+            raise input_error(f"section {name} is {section!r}", where=f"{path}: {name}",
+                              fix="write it as a mapping of keys")
+        defaults = SECTIONS[name]()
+        values = {}
+        for key, value in section.items():
+            if not hasattr(defaults, key):
+                known = ", ".join(f.name for f in dataclasses.fields(defaults))
+                raise input_error(f"unknown key {key!r}", where=f"{path}: {name}",
+                                  fix=f"use {known}")
+            values[key] = _field(f"{path}: {name}.{key}", f"{name}.{key}", value,
+                                 getattr(defaults, key))
+        setattr(cal, name, dataclasses.replace(defaults, **values))
+    W = np.asarray(cal.magnetometer.soft_iron)
+    if np.any(np.linalg.eigvalsh((W + W.T) / 2) <= 0):
+        raise input_error("magnetometer.soft_iron is not positive definite", where=str(path),
+                          fix="use the matrix palpate calibrate wrote")
+    if np.linalg.norm(cal.alignment.q_SC) < 0.5:
+        raise input_error(f"alignment.q_SC is {cal.alignment.q_SC}", where=str(path),
+                          fix="write a unit quaternion (w, x, y, z)")
+    return cal
+
+
+# -- the procedure -----------------------------------------------------------------------------
+
+def rotation_poses(n_yaw: int = 5, pitches=(1.68, 0.9, 0.2, -0.6, -1.3),
+                   q2: float = -0.6, q3: float = -0.2) -> list[np.ndarray]:
+    """Joint goals [rad] turning the pad in the air: joint1 (yaw) over -120..120 deg at each
+    joint4 (pitch) value; joint2/3 hold the wrist high above the table."""
+    poses = []
+    for k, q4 in enumerate(pitches):
+        yaws = np.linspace(-2.1, 2.1, n_yaw)
+        for q1 in (yaws if k % 2 == 0 else yaws[::-1]):  # serpentine: short moves
+            poses.append(np.array([q1, q2, q3, q4]))
+    return poses
+
+
+@dataclasses.dataclass
+class CalibrationRun:
+    calibration: Calibration
+    poses: int
+    rest_samples: int
+    messages: list
+
+
+def calibrate_sensors(*, move, record, forward_R_WS, poses=None, rest_s: float = 5.0,
+                      dwell_s: float = 0.5) -> CalibrationRun:
+    """Measure a :class:`Calibration` (module docstring).
+
+    Args:
+        move(q): drive the arm to joint goals q [rad] and wait until it is there and still.
+        record(seconds): samples over ``seconds``: dict of arrays ``t`` (N,) [s], ``accel``,
+            ``gyro``, ``mag`` (N, 3) in the chip frame [m/s^2, rad/s, uT], ``pressure`` (N,)
+            [kPa]; frames with a failed read are left out.
+        forward_R_WS(q): the pad frame S in W by forward kinematics (3x3) at q.
+    """
+    poses = list(poses if poses is not None else rotation_poses())
+    messages = []
+    move(poses[0])
+    rest = record(rest_s)
+    if len(rest["t"]) < 10:
+        raise input_error(f"only {len(rest['t'])} valid frames in {rest_s:g} s at rest",
+                          where="the sensor stream",
+                          fix="run palpate module check first")
+    cal = Calibration()
+    cal.gyro = gyro_bias(rest["gyro"])
+    cal.barometer = barometer_drift(rest["t"], rest["pressure"])
+    accel, mag, up = [], [], []
+    for q in poses:
+        move(q)
+        s = record(dwell_s)
+        if len(s["t"]) == 0:
+            messages.append(f"no valid frame at pose {np.round(q, 2).tolist()}; skipped")
+            continue
+        accel.append(np.mean(s["accel"], axis=0))
+        mag.append(np.mean(s["mag"], axis=0))
+        up.append(np.asarray(forward_R_WS(q)).T @ np.array([0.0, 0.0, 1.0]))
+    cal.magnetometer = fit_ellipsoid(mag)
+    cal.alignment = chip_alignment(up, accel)
+    return CalibrationRun(calibration=cal, poses=len(accel), rest_samples=len(rest["t"]),
+                          messages=messages)
+
+
+def stream_recorder(stream, *, clock=time.monotonic, sleep=time.sleep):
+    """``record(seconds)`` over a :class:`~palpate.hardware.tactile_stream.TactileStream`.
+
+    The frames carry S-frame values as the firmware maps them; with no alignment yet they are
+    the chip's axes as mounted (the alignment found here maps them onto S)."""
+
+    def record(seconds: float) -> dict:
+        stream.poll()  # drop what arrived while moving
+        out = {"t": [], "accel": [], "gyro": [], "mag": [], "pressure": []}
+        t0 = clock()
+        while clock() - t0 < seconds:
+            for s in stream.poll():
+                if s.finite():
+                    out["t"].append(s.t_mcu_s)
+                    out["accel"].append(s.accel_S)
+                    out["gyro"].append(s.gyro_S)
+                    out["mag"].append(s.mag_S)
+                    out["pressure"].append(s.pressure_kPa)
+            sleep(0.005)
+        return {k: np.asarray(v, dtype=float) for k, v in out.items()}
+
+    return record
