@@ -208,3 +208,50 @@ def stream_recorder(stream, *, clock=time.monotonic, sleep=time.sleep):
         return {k: np.asarray(v, dtype=float) for k, v in out.items()}
 
     return record
+
+
+SETTLE_RAD = 0.01  # a pose is reached when every joint is within this of its goal [rad]
+SETTLE_S = 0.3  # then held this long before recording (the pad's wobble dies out) [s]
+
+
+def calibrate_on_arm(scenario, *, rest_s: float = 5.0, dwell_s: float = 0.5,
+                     move_timeout_s: float = 20.0, rate: float = 1.0) -> CalibrationRun:
+    """:func:`calibrate_sensors` on the arm and module of ``scenario.hardware`` (ports, IDs):
+    the servos are checked and configured as for a survey (``DynamixelArm.open``), the poses of
+    :func:`rotation_poses` are visited, and the arm holds its last pose at the end (on a fault:
+    ``hardware.on_fault``). ``rate`` < 1 stretches the waits for hardware in the loop."""
+    from palpate.errors import SafetyStop
+    from palpate.hardware.dynamixel_arm import DynamixelArm
+    from palpate.hardware.tactile_stream import TactileStream
+    from palpate.models import tactile_module as tm
+    from palpate.systems.arm_ik import fk_X_WE
+
+    cfg = scenario.hardware
+    stream = TactileStream(cfg.sensor_port, cfg.sensor_baudrate)
+    arm = DynamixelArm(cfg)
+    try:
+        stream.wait_for_sample(max(1.0, 5 * cfg.stream_timeout_s))
+        arm.open()
+
+        def move(q):
+            goal = arm.write_goals(np.asarray(q, dtype=float))
+            deadline = time.monotonic() + move_timeout_s / rate
+            while np.max(np.abs(arm.read_positions() - goal)) > SETTLE_RAD:
+                if time.monotonic() > deadline:
+                    raise SafetyStop(f"the arm did not reach the calibration pose "
+                                     f"{np.round(goal, 3).tolist()} rad within "
+                                     f"{move_timeout_s / rate:g} s; check it is free to move")
+                stream.poll()
+                time.sleep(cfg.control_period_s)
+            time.sleep(SETTLE_S / rate)
+
+        record = stream_recorder(stream)
+        return calibrate_sensors(move=move, record=lambda s: record(s / rate),
+                                 forward_R_WS=lambda q: fk_X_WE(q)[:3, :3] @ tm.R_ES,
+                                 rest_s=rest_s, dwell_s=dwell_s)
+    except BaseException:
+        arm.stop()
+        raise
+    finally:
+        arm.close()
+        stream.close()

@@ -15,12 +15,15 @@ from pathlib import Path
 import numpy as np
 
 
-def simulate_survey(*, scenario, out, method: str, meshcat=None, progress=None):
+def simulate_survey(*, scenario, out, method: str, meshcat=None, progress=None,
+                    calibration=None):
     """Run the survey diagram of ``scenario`` against the simulated station and write every
-    output into ``out`` (atomically). Returns ``(result, metrics)``."""
+    output into ``out`` (atomically). Returns ``(result, metrics)``. ``calibration``: a sensor
+    calibration (:mod:`palpate.calibration`) applied to the IMU ports."""
     from palpate.diagrams.survey import run_survey
 
-    result = run_survey(scenario, meshcat=meshcat, method=method, progress=progress)
+    result = run_survey(scenario, meshcat=meshcat, method=method, progress=progress,
+                        calibration=calibration)
     metrics = write_outputs(result, scenario, out, method=method, meshcat=meshcat)
     return result, metrics
 

@@ -184,3 +184,35 @@ def test_the_survey_diagram_applies_the_correction():
                                atol=1e-12)
     np.testing.assert_allclose(system.GetOutputPort("imu_mag_S").Eval(context), B_W, atol=1e-9)
     del DiagramBuilder
+
+
+def test_the_rotation_sequence_is_safe():
+    from palpate.calibration import rotation_poses
+    from palpate.models import arm
+    from palpate.systems.kinematics import ArmSelfCollision
+
+    poses = rotation_poses()
+    check = ArmSelfCollision()
+    for a, b in zip(poses, poses[1:] + poses[:1]):
+        for s in np.linspace(0.0, 1.0, 6):  # the joint-space path between poses too
+            q = a + (b - a) * s
+            assert np.all(q >= arm.Q_LOWER) and np.all(q <= arm.Q_UPPER)
+            X = fk_X_WE(q)
+            assert (X[:3, 3] + X[:3, :3] @ np.asarray(tm.P_EF))[2] > 0.15  # pad high in the air
+            assert check.pairs(q) == []
+    # The pad's z axis points over most of the sphere (the ellipsoid fit needs it).
+    z = np.array([R_WS(q)[:, 2] for q in poses])
+    assert z[:, 2].min() < -0.9 and z[:, 2].max() > 0.7
+    assert z[:, 0].min() < -0.9 and z[:, 1].min() < -0.8 and z[:, 1].max() > 0.8
+
+
+def test_simulate_and_deploy_refuse_a_bad_calibration_file(tmp_path, capsys):
+    from palpate.cli import main
+
+    bad = _write(tmp_path, "gyro:\n  bias_rad_s: 3\n")
+    assert main(["simulate", "--calibration", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "gyro.bias_rad_s is 3" in capsys.readouterr().err
+    assert main(["deploy", "--arm-port", "/dev/null", "--sensor-port", "/dev/null",
+                 "--calibration", str(bad), "--dry-run"]) == 2
+    assert "gyro.bias_rad_s is 3" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

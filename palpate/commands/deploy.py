@@ -75,6 +75,8 @@ def register(subparsers) -> None:
                         "below 1 only for hardware in the loop on a slow machine)")
     p.add_argument("--method", default=None,
                    help="surface estimator (default: palpate estimate's default)")
+    p.add_argument("--calibration", metavar="FILE", default=None,
+                   help="sensor calibration YAML (palpate calibrate) applied to the IMU stream")
     p.set_defaults(func=run)
 
 
@@ -318,6 +320,11 @@ def run(args: argparse.Namespace) -> int:
             raise input_error(f"--method is {args.method!r}", where="--method",
                               fix=f"use one of {', '.join(METHODS)}")
     scenario, out, resuming = load_configuration(args)
+    calibration = None
+    if getattr(args, "calibration", None):
+        from palpate.calibration import load_calibration
+
+        calibration = load_calibration(args.calibration)
     plan = make_plan(scenario)
     recorded, done = read_recorded(out) if resuming else ([], set())
     remaining = [tg for tg in plan if (tg.line, tg.index) not in done]
@@ -343,7 +350,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         if remaining:
             status["lift_off_steps"] = lift_clear(scenario, rate=args.real_time_rate)
-            _survey(scenario, remaining, out, status, args.real_time_rate)
+            _survey(scenario, remaining, out, status, args.real_time_rate, calibration)
         else:
             status["result"] = "nothing left to probe"
         _write_estimate(out, args.method)
@@ -355,14 +362,15 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _survey(scenario, remaining, out: Path, result: dict, rate: float) -> None:
+def _survey(scenario, remaining, out: Path, result: dict, rate: float,
+            calibration=None) -> None:
     """Run the survey of ``remaining`` targets; record into ``out``; fill ``result``."""
     from pydrake.systems.analysis import Simulator
 
     from palpate.diagrams.hardware_station import close_hardware_station
     from palpate.diagrams.survey import build_survey, survey_time_budget
 
-    sd = build_survey(scenario, hardware=True)
+    sd = build_survey(scenario, hardware=True, calibration=calibration)
     # The probe controller visits only the probes not yet recorded (a resumed survey).
     sd.controller.controller.plan = tuple(remaining)
     station = sd.station

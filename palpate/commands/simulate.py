@@ -54,6 +54,8 @@ def register(subparsers) -> None:
     p.add_argument("--method", default=None,
                    help="surface estimator (palpate estimate --method; default its default)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--calibration", metavar="FILE", default=None,
+                   help="sensor calibration YAML (palpate calibrate) applied to the IMU ports")
     p.set_defaults(func=run)
 
 
@@ -134,6 +136,11 @@ def run(args: argparse.Namespace) -> int:
     from palpate.systems.surface_estimator import DEFAULT_METHOD
 
     scenario = scenario_from_args(args)
+    calibration = None
+    if getattr(args, "calibration", None):
+        from palpate.calibration import load_calibration
+
+        calibration = load_calibration(args.calibration)
     plan = make_plan(scenario)
     check_clearance(scenario, where=args.scenario or "scenario")
     check_reach(scenario, plan, where="--region" if args.region else "scenario survey.region")
@@ -144,7 +151,8 @@ def run(args: argparse.Namespace) -> int:
     bar = ProgressBar(enabled=not args.no_progress)
     try:
         result, metrics = simulate_survey(scenario=scenario, out=args.out, method=method,
-                                          meshcat=meshcat, progress=bar)
+                                          meshcat=meshcat, progress=bar,
+                                          calibration=calibration)
     finally:
         bar.close()
     ne = metrics["contacts"]["normal_error_deg"]

@@ -1,0 +1,83 @@
+"""``palpate calibrate [sensors]``: measure the tactile module's calibration with the arm.
+
+Usage::
+
+    palpate calibrate --arm-port /dev/ttyUSB0 --sensor-port /dev/ttyACM1 [--out calibration.yaml]
+
+With the pad in the air and nothing within 40 cm of the arm: the gyroscope bias and the
+barometer's baseline and drift at rest (``--rest`` seconds), then a sequence of 25 poses that
+turn the pad through space for the magnetometer's hard and soft iron (ellipsoid fit) and the
+chip's alignment in the pad (gravity against forward kinematics, thesis 3.3.4). Writes the
+calibration YAML that ``palpate deploy`` and ``palpate simulate`` read with ``--calibration``.
+The library is :mod:`palpate.calibration`; targets other than ``sensors`` register in
+:data:`TARGETS`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from palpate.errors import input_error
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "calibrate", help="calibrate the tactile module's sensors with the arm",
+        description=__doc__.split("\n\n")[2])
+    p.add_argument("target", nargs="?", default="sensors", choices=sorted(TARGETS),
+                   help="what to calibrate (default: sensors)")
+    p.add_argument("--arm-port", required=True, metavar="PORT",
+                   help="serial device of the Dynamixel bus (U2D2), e.g. /dev/ttyUSB0")
+    p.add_argument("--sensor-port", required=True, metavar="PORT",
+                   help="the module's data port, e.g. /dev/ttyACM1")
+    p.add_argument("--scenario", metavar="FILE", default=None,
+                   help="scenario YAML whose hardware: section applies (IDs, profiles)")
+    p.add_argument("--out", metavar="FILE", default="calibration.yaml",
+                   help="calibration file to write (default %(default)s)")
+    p.add_argument("--rest", type=float, default=5.0, metavar="S",
+                   help="seconds at rest for the gyroscope bias and barometer (default 5)")
+    p.add_argument("--dwell", type=float, default=0.5, metavar="S",
+                   help="seconds recorded at each pose (default 0.5)")
+    p.add_argument("--real-time-rate", type=float, default=1.0, metavar="R",
+                   help="stretch the waits by 1/R (hardware in the loop only; default 1)")
+    p.set_defaults(func=run)
+
+
+def run_sensors(args) -> int:
+    from palpate.calibration import calibrate_on_arm, save_calibration
+    from palpate.diagrams.scenario import load_scenario
+
+    for name, value in (("--rest", args.rest), ("--dwell", args.dwell)):
+        if not (math.isfinite(value) and 0.1 <= value <= 120):
+            raise input_error(f"{name} is {value}", where=name, fix="give 0.1 to 120 seconds")
+    if not (math.isfinite(args.real_time_rate) and 0 < args.real_time_rate <= 1):
+        raise input_error(f"--real-time-rate is {args.real_time_rate}", where="--real-time-rate",
+                          fix="give a rate in (0, 1]; 1 on the real arm")
+    scenario = load_scenario(args.scenario)
+    scenario.hardware = dataclasses.replace(scenario.hardware, arm_port=args.arm_port,
+                                            sensor_port=args.sensor_port)
+    result = calibrate_on_arm(scenario, rest_s=args.rest, dwell_s=args.dwell,
+                              rate=args.real_time_rate)
+    cal = result.calibration
+    path = save_calibration(cal, args.out)
+    for message in result.messages:
+        print(f"note: {message}")
+    print(f"gyroscope bias {[round(v, 5) for v in cal.gyro.bias_rad_s]} rad/s "
+          f"({result.rest_samples} samples at rest)")
+    print(f"barometer baseline {cal.barometer.baseline_kPa:.3f} kPa, drift "
+          f"{cal.barometer.drift_kPa_per_s * 60:+.4f} kPa/min, noise {cal.barometer.noise_kPa:.3f}")
+    print(f"magnetometer hard iron {[round(v, 2) for v in cal.magnetometer.hard_iron_uT]} uT, "
+          f"field {cal.magnetometer.field_uT:.1f} uT, fit residual "
+          f"{cal.magnetometer.residual_uT:.2f} uT over {result.poses} poses")
+    print(f"chip alignment q_SC {[round(v, 4) for v in cal.alignment.q_SC]}, residual "
+          f"{cal.alignment.residual_deg:.2f} deg")
+    print(f"calibration: {path} (use it with --calibration {path})")
+    return 0
+
+
+TARGETS = {"sensors": run_sensors}
+
+
+def run(args) -> int:
+    return TARGETS[args.target](args)
