@@ -672,7 +672,7 @@ class SimulatedModule:
 
 # -- the firmware on a pseudo-terminal ---------------------------------------------------------
 
-def _serve(conn, settings: dict, noise: float, seed: int):
+def _serve(conn, settings: dict, noise: float, seed: int, chip_errors: dict | None = None):
     master, slave = os.openpty()
     tty.setraw(slave)
     os.set_blocking(master, False)
@@ -722,6 +722,8 @@ def _serve(conn, settings: dict, noise: float, seed: int):
 
     module = SimulatedModule(clock=Clock(conn, on_command), usb_sink=sink, noise=noise,
                              seed=seed, settings=settings)
+    for key, value in (chip_errors or {}).items():
+        setattr(module.lsm, key, np.asarray(value, dtype=float))
     conn.send(os.ttyname(slave))
     try:
         module.run_forever()
@@ -739,11 +741,18 @@ class FirmwareModule(ChildServer):
     """
 
     def __init__(self, *, rate_hz: float = 100.0, seed: int = 0, noise: float = 0.0,
-                 settings: dict | None = None):
+                 settings: dict | None = None, chip_errors: dict | None = None):
+        """``chip_errors``: LSM9DS0 errors to inject (``gyro_bias_C`` [rad/s],
+        ``mag_hard_iron_C`` [uT], ``mag_soft_iron`` 3x3; see :class:`LSM9DS0Chip`)."""
         settings = dict(settings or {})
         if rate_hz != 100.0:
             settings.setdefault("RATE_HZ", float(rate_hz))
-        super().__init__(_serve, (settings, float(noise), seed), name="tactile-module firmware")
+        errors = {k: np.asarray(v, dtype=float).tolist() for k, v in (chip_errors or {}).items()}
+        unknown = set(errors) - {"gyro_bias_C", "mag_hard_iron_C", "mag_soft_iron"}
+        if unknown:
+            raise ValueError(f"unknown chip errors {sorted(unknown)}")
+        super().__init__(_serve, (settings, float(noise), seed, errors),
+                         name="tactile-module firmware")
         self.port: str = self.hello
         self.rate_hz = rate_hz
 

@@ -12,6 +12,7 @@ import pytest
 
 from palpate.calibration import (calibrate_sensors, calibration_to_yaml, load_calibration,
                                  save_calibration)
+from palpate.hardware import dynamixel_emulator as emu
 from palpate.hardware import module_sim as ms
 from palpate.hardware import tactile_stream as ts
 from palpate.models import tactile_module as tm
@@ -216,3 +217,57 @@ def test_simulate_and_deploy_refuse_a_bad_calibration_file(tmp_path, capsys):
                  "--calibration", str(bad), "--dry-run"]) == 2
     assert "gyro.bias_rad_s is 3" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def _feed(bus, module, stop):
+    """A bench without physics: the emulated servos' present positions -> forward kinematics ->
+    gravity and the Earth's field in S -> the chip (turned by R_SC) -> the firmware."""
+    import time as _time
+
+    from palpate.hardware.dynamixel_arm import ticks_to_rad
+
+    while not stop.is_set():
+        ticks = [bus.read(i, emu.PRESENT_POSITION) for i in (11, 12, 13, 14)]
+        R = R_WS(ticks_to_rad(ticks))
+        module.set_reading(accel_S=R_SC.T @ (R.T @ [0.0, 0.0, G]), gyro_S=[0.0, 0.0, 0.0],
+                           mag_S=R_SC.T @ (R.T @ B_W))
+        _time.sleep(0.02)
+
+
+@pytest.mark.slow
+@pytest.mark.realtime
+def test_the_calibrate_command_recovers_the_injected_errors_over_the_emulators(tmp_path,
+                                                                                capsys):
+    import threading
+
+    from palpate.cli import main
+    from palpate.diagrams.scenario import Scenario, scenario_to_yaml
+
+    scenario = Scenario()
+    scenario.hardware.profile_velocity = 250  # quick moves between the poses
+    scenario.hardware.profile_acceleration = 200
+    (tmp_path / "s.yaml").write_text(scenario_to_yaml(scenario))
+    errors = {"gyro_bias_C": GYRO_BIAS, "mag_hard_iron_C": HARD_IRON, "mag_soft_iron": SOFT}
+    stop = threading.Event()
+    with emu.EmulatedDynamixelBus([11, 12, 13, 14], ticks={14: 2048 + 1094}) as bus, \
+            ms.FirmwareModule(seed=5, noise=1.0, chip_errors=errors) as module:
+        feeder = threading.Thread(target=_feed, args=(bus, module, stop), daemon=True)
+        feeder.start()
+        try:
+            rc = main(["calibrate", "--arm-port", bus.port, "--sensor-port", module.port,
+                       "--scenario", str(tmp_path / "s.yaml"), "--rest", "2", "--dwell", "0.4",
+                       "--out", str(tmp_path / "cal.yaml")])
+        finally:
+            stop.set()
+            feeder.join(2)
+        held = bus.read(11, emu.TORQUE_ENABLE)
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert "calibration:" in out and held == 1  # the arm holds its last pose
+    cal = load_calibration(tmp_path / "cal.yaml")
+    # Fewer samples on the wall clock (and the feeder's 20 ms lag): wider than the fake clock's.
+    np.testing.assert_allclose(cal.gyro.bias_rad_s, GYRO_BIAS, atol=1e-3)
+    np.testing.assert_allclose(cal.magnetometer.hard_iron_uT, HARD_IRON, atol=1.0)
+    np.testing.assert_allclose(cal.magnetometer.soft_iron, np.linalg.inv(SOFT), atol=0.02)
+    R = quaternion_to_rotation(cal.alignment.q_SC)
+    assert math.degrees(math.acos(np.clip((np.trace(R.T @ R_SC) - 1) / 2, -1, 1))) < 0.5
