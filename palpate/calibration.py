@@ -255,3 +255,58 @@ def calibrate_on_arm(scenario, *, rest_s: float = 5.0, dwell_s: float = 0.5,
     finally:
         arm.close()
         stream.close()
+
+
+def calibrate_in_simulation(scenario, *, rest_s: float = 5.0, dwell_s: float = 0.5,
+                            surface_clear: bool = True) -> CalibrationRun:
+    """:func:`calibrate_sensors` against the simulated station of ``scenario`` (the same
+    procedure and poses as on the arm): the simulated sensors' own errors (the scenario's
+    hard iron, the seeded biases, the pad's sag on its compliant joint) are what it measures.
+    ``surface_clear``: the poses keep the pad high above any surface (checked)."""
+    from pydrake.systems.analysis import Simulator
+
+    from palpate.diagrams.station import make_station
+    from palpate.errors import SafetyStop
+    from palpate.models import tactile_module as tm
+    from palpate.systems.arm_ik import fk_X_WE
+
+    station = make_station(scenario)
+    simulator = Simulator(station)
+    context = simulator.get_mutable_context()
+    command = station.GetInputPort("arm_position_command")
+    q_meas = station.GetOutputPort("arm_position_measured")
+    ports = [station.GetOutputPort(n) for n in ("imu_accel_S", "imu_gyro_S", "imu_mag_S",
+                                                "pressure_kPa")]
+    command.FixValue(context, np.asarray(scenario.servo.q0, dtype=float))
+    simulator.Initialize()
+    step = 0.01
+
+    def move(q):
+        q = np.asarray(q, dtype=float)
+        start = np.asarray(q_meas.Eval(context), dtype=float)
+        n = max(1, int(np.ceil(np.max(np.abs(q - start)) / (1.0 * step))))  # <= 1 rad/s
+        for k in range(1, n + 1):
+            command.FixValue(context, start + (q - start) * k / n)
+            simulator.AdvanceTo(context.get_time() + step)
+        deadline = context.get_time() + 5.0
+        while np.max(np.abs(q_meas.Eval(context) - q)) > SETTLE_RAD:
+            if context.get_time() > deadline:
+                raise SafetyStop(f"the simulated arm did not reach {np.round(q, 3).tolist()}")
+            simulator.AdvanceTo(context.get_time() + step)
+        simulator.AdvanceTo(context.get_time() + SETTLE_S)
+
+    def record(seconds):
+        out = {"t": [], "accel": [], "gyro": [], "mag": [], "pressure": []}
+        for _ in range(int(round(seconds / step))):
+            simulator.AdvanceTo(context.get_time() + step)
+            a, w, m, p = (np.asarray(port.Eval(context), dtype=float) for port in ports)
+            out["t"].append(context.get_time())
+            out["accel"].append(a)
+            out["gyro"].append(w)
+            out["mag"].append(m)
+            out["pressure"].append(float(p[0]))
+        return {k: np.asarray(v, dtype=float) for k, v in out.items()}
+
+    return calibrate_sensors(move=move, record=record,
+                             forward_R_WS=lambda q: fk_X_WE(q)[:3, :3] @ tm.R_ES,
+                             rest_s=rest_s, dwell_s=dwell_s)

@@ -271,3 +271,29 @@ def test_the_calibrate_command_recovers_the_injected_errors_over_the_emulators(t
     np.testing.assert_allclose(cal.magnetometer.soft_iron, np.linalg.inv(SOFT), atol=0.02)
     R = quaternion_to_rotation(cal.alignment.q_SC)
     assert math.degrees(math.acos(np.clip((np.trace(R.T @ R_SC) - 1) / 2, -1, 1))) < 0.5
+
+
+@pytest.mark.slow
+def test_calibrating_the_simulated_station_recovers_its_sensor_errors(tmp_path, capsys):
+    from palpate.cli import main
+    from palpate.diagrams.scenario import Scenario, scenario_to_yaml
+    from palpate.systems.sensors import STREAM_GYRO, ThreeAxisModel
+
+    scenario = Scenario()
+    scenario.seed = 3
+    scenario.magnetometer.hard_iron_uT = [10.0, -6.0, 4.0]
+    (tmp_path / "s.yaml").write_text(scenario_to_yaml(scenario))
+    assert main(["calibrate", "--simulated", "--scenario", str(tmp_path / "s.yaml"),
+                 "--rest", "3", "--dwell", "0.3", "--out", str(tmp_path / "c.yaml")]) == 0
+    cal = load_calibration(tmp_path / "c.yaml")
+    bias = ThreeAxisModel.from_config(scenario.gyroscope, seed=3, stream=STREAM_GYRO).bias
+    # 300 rest samples of 0.004 rad/s noise: 2.3e-4 rad/s standard error.
+    np.testing.assert_allclose(cal.gyro.bias_rad_s, bias, atol=1e-3)
+    np.testing.assert_allclose(cal.magnetometer.hard_iron_uT, [10.0, -6.0, 4.0], atol=0.3)
+    np.testing.assert_allclose(cal.magnetometer.soft_iron, np.eye(3), atol=0.01)
+    # The simulated chip is square in the pad: the alignment is the pad's sag on its compliant
+    # joint, a fraction of a degree.
+    R = quaternion_to_rotation(cal.alignment.q_SC)
+    assert math.degrees(math.acos(np.clip((np.trace(R) - 1) / 2, -1, 1))) < 1.0
+    assert main(["calibrate", "--out", str(tmp_path / "x.yaml")]) == 2
+    assert "--arm-port is missing" in capsys.readouterr().err

@@ -3,6 +3,7 @@
 Usage::
 
     palpate calibrate --arm-port /dev/ttyUSB0 --sensor-port /dev/ttyACM1 [--out calibration.yaml]
+    palpate calibrate --simulated [--scenario FILE] [--out calibration.yaml]
 
 With the pad in the air and nothing within 40 cm of the arm: the gyroscope bias and the
 barometer's baseline and drift at rest (``--rest`` seconds), then a sequence of 25 poses that
@@ -27,10 +28,13 @@ def register(subparsers) -> None:
         description=__doc__.split("\n\n")[2])
     p.add_argument("target", nargs="?", default="sensors", choices=sorted(TARGETS),
                    help="what to calibrate (default: sensors)")
-    p.add_argument("--arm-port", required=True, metavar="PORT",
+    p.add_argument("--arm-port", metavar="PORT", default=None,
                    help="serial device of the Dynamixel bus (U2D2), e.g. /dev/ttyUSB0")
-    p.add_argument("--sensor-port", required=True, metavar="PORT",
+    p.add_argument("--sensor-port", metavar="PORT", default=None,
                    help="the module's data port, e.g. /dev/ttyACM1")
+    p.add_argument("--simulated", action="store_true",
+                   help="calibrate the simulated station of --scenario instead (no ports): "
+                        "the file palpate simulate --calibration reads")
     p.add_argument("--scenario", metavar="FILE", default=None,
                    help="scenario YAML whose hardware: section applies (IDs, profiles)")
     p.add_argument("--out", metavar="FILE", default="calibration.yaml",
@@ -55,10 +59,20 @@ def run_sensors(args) -> int:
         raise input_error(f"--real-time-rate is {args.real_time_rate}", where="--real-time-rate",
                           fix="give a rate in (0, 1]; 1 on the real arm")
     scenario = load_scenario(args.scenario)
-    scenario.hardware = dataclasses.replace(scenario.hardware, arm_port=args.arm_port,
-                                            sensor_port=args.sensor_port)
-    result = calibrate_on_arm(scenario, rest_s=args.rest, dwell_s=args.dwell,
-                              rate=args.real_time_rate)
+    if args.simulated:
+        from palpate.calibration import calibrate_in_simulation
+
+        result = calibrate_in_simulation(scenario, rest_s=args.rest, dwell_s=args.dwell)
+    else:
+        for option in ("arm_port", "sensor_port"):
+            if not getattr(args, option):
+                raise input_error(f"--{option.replace('_', '-')} is missing",
+                                  where=f"--{option.replace('_', '-')}",
+                                  fix="give the device (or --simulated for the simulation)")
+        scenario.hardware = dataclasses.replace(scenario.hardware, arm_port=args.arm_port,
+                                                sensor_port=args.sensor_port)
+        result = calibrate_on_arm(scenario, rest_s=args.rest, dwell_s=args.dwell,
+                                  rate=args.real_time_rate)
     cal = result.calibration
     path = save_calibration(cal, args.out)
     for message in result.messages:
