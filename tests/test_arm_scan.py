@@ -7,8 +7,8 @@ import os
 
 import pytest
 
-from palpate.arm_scan import EXPECTED_BAUD, advise, ArmScan, FoundServo, latency_timer_ms, \
-    scan_arm
+from palpate.arm_scan import (EXPECTED_BAUD, ArmScan, FoundServo, advise, latency_timer_ms,
+                              scan_arm)
 from palpate.cli import main
 from palpate.hardware import dynamixel_emulator as emu
 
@@ -83,10 +83,11 @@ def test_bad_options_and_ports_are_sentences(tmp_path, capsys):
 
 def test_the_preflight_names_servo_port_rate_and_the_likely_cause(tmp_path, capsys):
     # The servos are still at the factory rate: deploy's preflight says where to look.
+    from palpate.hardware.tactile_emulator import EmulatedTactileModule
+
     with emu.EmulatedDynamixelBus([11, 12, 13, 14], check_baud=True,
                                   bauds={i: 1 for i in (11, 12, 13, 14)}) as bus, \
-            __import__("palpate.hardware.tactile_emulator", fromlist=["x"]) \
-            .EmulatedTactileModule(seed=1) as module:
+            EmulatedTactileModule(seed=1) as module:
         rc = main(["deploy", "--arm-port", bus.port, "--sensor-port", module.port,
                    "--dry-run", "--out", str(tmp_path / "r")])
     err = capsys.readouterr().err

@@ -164,14 +164,12 @@ def _write(tmp_path, text):
 
 
 def test_the_survey_diagram_applies_the_correction():
-    from pydrake.systems.framework import DiagramBuilder
-    from palpate.systems.sensor_calibration import SensorCorrection
+    from palpate.systems.sensor_calibration import SensorCorrection, rotation_to_quaternion
 
     cal = Calibration()
     cal.gyro.bias_rad_s = GYRO_BIAS.tolist()
     cal.magnetometer.hard_iron_uT = HARD_IRON.tolist()
     cal.magnetometer.soft_iron = np.linalg.inv(SOFT).tolist()
-    from palpate.systems.sensor_calibration import rotation_to_quaternion
     cal.alignment.q_SC = rotation_to_quaternion(R_SC)
     system = SensorCorrection(cal)
     context = system.CreateDefaultContext()
@@ -184,7 +182,6 @@ def test_the_survey_diagram_applies_the_correction():
     np.testing.assert_allclose(system.GetOutputPort("imu_gyro_S").Eval(context), [0.1, 0, 0],
                                atol=1e-12)
     np.testing.assert_allclose(system.GetOutputPort("imu_mag_S").Eval(context), B_W, atol=1e-9)
-    del DiagramBuilder
 
 
 def test_the_rotation_sequence_is_safe():

@@ -204,21 +204,15 @@ def test_boot_enables_the_usb_data_channel(repo_root):
     assert calls == [{"console": True, "data": True}]
 
 
-def test_the_firmware_is_circuitpython_code():
-    # What CircuitPython lacks must not appear: dataclasses, typing, f-string = specs, etc.
-    source = ms.firmware_source()
-    for word in ("import dataclasses", "import typing", "from __future__", "import numpy",
-                 "palpate"):
-        assert word not in source.split("# ----------------------------------------------------"
-                                        "------------------------------------------")[-1] or \
-            word == "palpate"
+def test_the_firmware_imports_only_what_circuitpython_has():
     import ast
-    tree = ast.parse(source)
+
+    tree = ast.parse(ms.firmware_source())
     imported = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import)
                 for a in n.names}
     imported |= {n.module.split(".")[0] for n in ast.walk(tree)
                  if isinstance(n, ast.ImportFrom)}
-    assert imported <= {"struct", "time", "board", "busio", "digitalio", "usb_cdc",
+    assert imported == {"struct", "time", "board", "busio", "digitalio", "usb_cdc",
                         "adafruit_lsm9ds0", "adafruit_mpl115a2", "adafruit_bus_device"}
 
 
