@@ -346,7 +346,8 @@ def run(args: argparse.Namespace) -> int:
     if not resuming:
         atomic_write_text(out / "scenario.yaml", scenario_to_yaml(scenario))
     status = {"started": time.strftime("%Y-%m-%dT%H:%M:%S"), "resumed": resuming,
-              "preflight": report, "probes_planned": len(plan), "probes_before": len(done)}
+              "preflight": report, "probes_planned": len(plan), "probes_before": len(done),
+              "calibration": str(Path(args.calibration).resolve()) if calibration else None}
     try:
         if remaining:
             status["lift_off_steps"] = lift_clear(scenario, rate=args.real_time_rate)
