@@ -23,7 +23,7 @@ def register(subparsers) -> None:
     sub = parser.add_subparsers(dest="arm_command", metavar="SUBCOMMAND")
     sub.required = True
     scan = sub.add_parser("scan", help="find the servos at every standard rate and ID",
-                          description=__doc__.split("\n\n")[2])
+                          description=__doc__.split("\n\n")[3])
     scan.add_argument("--arm-port", required=True, metavar="PORT",
                       help="serial device of the U2D2, e.g. /dev/ttyUSB0")
     scan.add_argument("--baud", type=int, action="append", default=None, metavar="B",

@@ -25,7 +25,7 @@ from palpate.errors import input_error
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "calibrate", help="calibrate the tactile module's sensors with the arm",
-        description=__doc__.split("\n\n")[2])
+        description=__doc__.split("\n\n")[3])
     p.add_argument("target", nargs="?", default="sensors", choices=sorted(TARGETS),
                    help="what to calibrate (default: sensors)")
     p.add_argument("--arm-port", metavar="PORT", default=None,

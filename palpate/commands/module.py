@@ -26,7 +26,7 @@ def register(subparsers) -> None:
     sub = parser.add_subparsers(dest="module_command", metavar="SUBCOMMAND")
     sub.required = True
     check = sub.add_parser("check", help="listen to the module's stream and diagnose it",
-                           description=__doc__.split("\n\n")[2])
+                           description=__doc__.split("\n\n")[3])
     check.add_argument("--sensor-port", required=True, metavar="PORT",
                        help="the module's data port, e.g. /dev/ttyACM1")
     check.add_argument("--seconds", type=float, default=3.0, metavar="S",
