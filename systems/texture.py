@@ -583,10 +583,12 @@ def R_WS_on_surface(n_W) -> np.ndarray:
 
 def synthetic_slide(texture: Texture, surface, scenario, *, speed_m_s: float, seed: int,
                     x_start: float, x_end: float, y0: float = 0.0,
-                    params: ExcitationParams = ExcitationParams(), lead_s: float = 0.5):
+                    params: ExcitationParams = ExcitationParams(), lead_s: float = 0.5,
+                    force_N: float = 1.0):
     """One slide of the pad's face along the truth ``surface`` at y = y0 (+ a seeded lateral
     offset up to +-2 mm) from x_start to x_end at arc speed ``speed_m_s`` (with a seeded 3 %
-    servo ripple), the pad aligned with the surface, normal force 1 N +- 0.15 N; the excitation
+    servo ripple), the pad aligned with the surface, normal force ``force_N`` +- 15 % (default
+    1 N); the excitation
     model on that trajectory and the station's own sensor models (palpate.systems.sensors, the
     scenario's noise, bias, range, LSB and rates, seeded by ``seed``).
 
@@ -625,7 +627,7 @@ def synthetic_slide(texture: Texture, surface, scenario, *, speed_m_s: float, se
         n_W = n_W.T
     R = R_WS_on_surface(n_W)
     fa, fp = rng.uniform(0.2, 1.0), rng.uniform(0, 2 * np.pi)
-    force = 1.0 + 0.15 * np.sin(2 * np.pi * fa * t + fp)
+    force = float(force_N) * (1.0 + 0.15 * np.sin(2 * np.pi * fa * t + fp))
     ex = model.run(t, p_WF, R, force)
     # Truth of the rigid-body sensors: gravity's specific force and the slow tilt rate.
     g = np.array([0.0, 0.0, 9.80665])
@@ -656,9 +658,15 @@ def synthetic_slide(texture: Texture, surface, scenario, *, speed_m_s: float, se
     for k, i in enumerate(kb):
         pressure.append(baro.sample(force[i] + ex.pressure_kPa[i] / baro.kPa_per_N, base, k))
         base = baro.step(base, k)
+    # The end effector points down (x_E = -z_W) at zero yaw: p_WE = p_WF - R_WE P_EF.
+    from palpate.models.tactile_module import P_EF
+
+    R_WE = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    p_WE = p_WF[ki] - R_WE @ np.asarray(P_EF, float)
     return SlideStreams(t_imu=t[ki], accel_S=np.asarray(accel), gyro_S=np.asarray(gyro),
                         mag_S=np.asarray(mag), t_baro=t[kb], pressure_kPa=np.asarray(pressure),
-                        window=(lead_s + 0.1, lead_s + duration - 0.1), speed_m_s=speed_m_s)
+                        window=(lead_s + 0.1, lead_s + duration - 0.1), speed_m_s=speed_m_s,
+                        p_WE=p_WE)
 
 
 def digitisers_from_scenario(scenario) -> dict[str, Digitiser]:

@@ -46,7 +46,7 @@ class SlideStreams:
 
     t_imu (N,) [s], accel_S / gyro_S / mag_S (N, 3) [m/s^2, rad/s, uT]; t_baro (M,) [s],
     pressure_kPa (M,); window (t0, t1) [s] of the slide at constant speed; speed_m_s along the
-    surface.
+    surface; optional p_WE (N, 3) [m], the end effector's position in W at t_imu.
     """
 
     t_imu: np.ndarray
@@ -57,6 +57,8 @@ class SlideStreams:
     pressure_kPa: np.ndarray
     window: tuple[float, float]
     speed_m_s: float
+    # End-effector positions p_WE (N, 3) [m] in W at t_imu, when known (synthetic slides).
+    p_WE: np.ndarray | None = None
 
     def segment(self, name: str) -> tuple[np.ndarray, float]:
         """(x (n,) or (n, 3), fs [Hz]) of stream ``name`` inside the window."""
