@@ -112,17 +112,27 @@ class TextureRun:
     wall_time_s: float
 
 
-def run_texture_slide(scenario: Scenario, plan: SlidePlan, *, texture: Texture | None,
-                      params: ExcitationParams = ExcitationParams(), force_limit_N: float = 3.0,
-                      hardware: bool = False, meshcat=None, real_time_rate: float = 0.0,
-                      x_range: tuple[float, float] | None = None) -> TextureRun:
-    """Build the slide diagram around the (textured) station and run ``plan`` to its end (or a
-    safety stop). ``texture=None``: the plain station (no texture). The force limit is checked
-    through the barometer's gain (``scenario.barometer.kPa_per_N``).
+@dataclasses.dataclass
+class TextureSlideDiagram:
+    """The built slide: the diagram, its station (simulated, textured or hardware), the
+    supervisor (pure safety core, shared with the controller), the controller and the loggers."""
 
-    ``hardware=True``: the same slide over ``make_station(scenario, hardware=True)`` (the arm and
-    the tactile module at ``scenario.hardware``'s ports; pass ``real_time_rate=1.0``); the
-    station is closed (arm holding) when the run ends or fails."""
+    diagram: Diagram
+    station: Diagram
+    supervisor: SlideSupervisor
+    controller: SlideController
+    loggers: dict
+    plan: SlidePlan
+    hardware: bool
+
+
+def build_texture_slide(scenario: Scenario, plan: SlidePlan, *, texture: Texture | None,
+                        params: ExcitationParams = ExcitationParams(), force_limit_N: float = 3.0,
+                        hardware: bool = False, meshcat=None,
+                        x_range: tuple[float, float] | None = None) -> TextureSlideDiagram:
+    """The slide diagram around the (textured) station (module docstring); ``texture=None``:
+    the plain station. The force limit is checked through the barometer's gain
+    (``scenario.barometer.kPa_per_N``)."""
     builder = DiagramBuilder()
     if texture is None or hardware:
         station = builder.AddNamedSystem("station", make_station(
@@ -158,8 +168,44 @@ def run_texture_slide(scenario: Scenario, plan: SlidePlan, *, texture: Texture |
         loggers["sim_X_WF_true"] = LogVectorOutput(pose.get_output_port(), builder, imu_period)
     diagram = builder.Build()
     diagram.set_name("texture_slide")
+    return TextureSlideDiagram(diagram, station, supervisor, ctrl, loggers, plan, hardware)
 
-    simulator = Simulator(diagram)
+
+def slide_result(sd: TextureSlideDiagram, context, wall_s: float) -> TextureRun:
+    """The TextureRun of a slide diagram at the end of its simulation (logs copied out)."""
+    logs = {}
+    for name, logger in sd.loggers.items():
+        log = logger.FindLog(context)
+        logs[name] = (np.asarray(log.sample_times()).copy(), np.asarray(log.data()).T.copy())
+    plan, supervisor = sd.plan, sd.supervisor
+    streams = SlideStreams(
+        t_imu=logs["imu_accel_S"][0], accel_S=logs["imu_accel_S"][1],
+        gyro_S=logs["imu_gyro_S"][1], mag_S=logs["imu_mag_S"][1],
+        t_baro=logs["pressure_kPa"][0], pressure_kPa=logs["pressure_kPa"][1][:, 0],
+        window=(plan.window[0] + 0.2, plan.window[1] - 0.1), speed_m_s=plan.speed_m_s)
+    phase = "STOPPED" if supervisor._q_stop is not None else "DONE"
+    return TextureRun(streams=streams, logs=logs, phase=phase, stop_reason=supervisor.stop_reason,
+                      max_excess_kPa=supervisor.max_excess, baseline_kPa=supervisor.baseline_kPa,
+                      sim_time_s=float(context.get_time()), wall_time_s=wall_s)
+
+
+def run_texture_slide(scenario: Scenario, plan: SlidePlan, *, texture: Texture | None,
+                      params: ExcitationParams = ExcitationParams(), force_limit_N: float = 3.0,
+                      hardware: bool = False, meshcat=None, real_time_rate: float = 0.0,
+                      x_range: tuple[float, float] | None = None) -> TextureRun:
+    """Build the slide diagram (:func:`build_texture_slide`) and run ``plan`` to its end (or a
+    safety stop).
+
+    ``hardware=True``: the same slide over ``make_station(scenario, hardware=True)`` (the arm and
+    the tactile module at ``scenario.hardware``'s ports; pass ``real_time_rate=1.0``); the
+    station is closed (arm holding) when the run ends or fails. ``palpate texture record`` runs
+    the hardware slide with the safeties of ``palpate deploy`` instead (palpate.texture_record).
+    """
+    sd = build_texture_slide(scenario, plan, texture=texture, params=params,
+                             force_limit_N=force_limit_N, hardware=hardware, meshcat=meshcat,
+                             x_range=x_range)
+    supervisor = sd.supervisor
+    simulator = Simulator(sd.diagram)
     simulator.set_target_realtime_rate(real_time_rate)
     wall0 = time.perf_counter()
     try:
@@ -175,22 +221,9 @@ def run_texture_slide(scenario: Scenario, plan: SlidePlan, *, texture: Texture |
         if hardware:
             from palpate.diagrams.hardware_station import close_hardware_station
 
-            close_hardware_station(station)
-    wall = time.perf_counter() - wall0
-    context = simulator.get_context()
-    logs = {}
-    for name, logger in loggers.items():
-        log = logger.FindLog(context)
-        logs[name] = (np.asarray(log.sample_times()).copy(), np.asarray(log.data()).T.copy())
-    streams = SlideStreams(
-        t_imu=logs["imu_accel_S"][0], accel_S=logs["imu_accel_S"][1],
-        gyro_S=logs["imu_gyro_S"][1], mag_S=logs["imu_mag_S"][1],
-        t_baro=logs["pressure_kPa"][0], pressure_kPa=logs["pressure_kPa"][1][:, 0],
-        window=(plan.window[0] + 0.2, plan.window[1] - 0.1), speed_m_s=plan.speed_m_s)
-    phase = "STOPPED" if supervisor._q_stop is not None else "DONE"
-    return TextureRun(streams=streams, logs=logs, phase=phase, stop_reason=supervisor.stop_reason,
-                      max_excess_kPa=supervisor.max_excess, baseline_kPa=supervisor.baseline_kPa,
-                      sim_time_s=float(context.get_time()), wall_time_s=wall)
+            close_hardware_station(sd.station)
+    return slide_result(sd, simulator.get_context(), time.perf_counter() - wall0)
 
 
-__all__ = ["PoseVector", "TextureRun", "make_texture_station", "run_texture_slide"]
+__all__ = ["PoseVector", "TextureRun", "TextureSlideDiagram", "build_texture_slide",
+           "make_texture_station", "run_texture_slide", "slide_result"]

@@ -146,6 +146,38 @@ def bump_layout(texture: Texture, s_range: tuple[float, float],
     return out
 
 
+def texture_height(texture: Texture, s, y) -> np.ndarray:
+    """Height of the printed texture itself [m] above its base at texture coordinates s (along
+    the slide) and y (along the lines) [m]: what a printer makes (no contact window). Grating:
+    ridges of width ``duty * spacing`` centred at s = n * spacing, edges rounded by a Gaussian of
+    std ``edge_round_m``; bumps: Gaussian bumps of height ``depth_m`` and std ``bump_sigma_m`` at
+    :func:`bump_layout`'s centres (summed where they overlap). The same parameters drive the
+    excitation model (:class:`TextureField`) and the printable plates (palpate.plates)."""
+    s = np.asarray(s, float)
+    y = np.broadcast_to(np.asarray(y, float), s.shape)
+    if texture.kind == "grating":
+        lam = texture.spacing_m
+        u = s - lam * np.round(s / lam)                     # offset from the nearest ridge centre
+        half = 0.5 * texture.duty * lam
+        r = texture.edge_round_m
+        if r <= 0:
+            return np.where(np.abs(u) <= half, texture.depth_m, 0.0)
+        return texture.depth_m * (_ndtr((u + half) / r) - _ndtr((u - half) / r))
+    if texture.kind == "bumps":
+        sig = texture.bump_sigma_m
+        b = bump_layout(texture, (float(s.min()), float(s.max())), (float(y.min()),
+                                                                      float(y.max())))
+        h = np.zeros(s.shape)
+        reach = 5 * sig
+        for bs, by in b:
+            near = (np.abs(s - bs) < reach) & (np.abs(y - by) < reach)
+            if np.any(near):
+                h[near] += texture.depth_m * np.exp(
+                    -0.5 * ((s[near] - bs) ** 2 + (y[near] - by) ** 2) / sig ** 2)
+        return h
+    raise ValueError(f"texture kind {texture.kind!r} is not grating or bumps")
+
+
 def _ndtr(x):
     from scipy.special import ndtr
 
@@ -687,6 +719,6 @@ def digitisers_from_scenario(scenario) -> dict[str, Digitiser]:
 __all__ = [
     "Digitiser", "Excitation", "ExcitationParams", "PadOscillator", "R_WS_on_surface",
     "TEXTURES", "TEXTURE_NAMES", "Texture", "TextureExcitation", "TextureExcitationSystem",
-    "TextureField", "bump_layout", "digitisers_from_scenario", "get_texture",
+    "TextureField", "bump_layout", "texture_height", "digitisers_from_scenario", "get_texture",
     "grating_harmonics", "rock_axes_S", "rock_axis_S", "synthetic_slide", "turn_field",
 ]

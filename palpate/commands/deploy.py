@@ -41,12 +41,12 @@ from pathlib import Path
 import numpy as np
 
 from palpate.errors import PalpateError, SafetyStop, UnreachableError, input_error
+from palpate.arm_session import Pacer, device_preflight, lift_clear, lift_path  # noqa: F401
 from palpate.fileio import AppendLog, atomic_output_dir, atomic_write_text
 
 CONTACT_HEADER = "line,index,x,y,z,nx,ny,nz,t"
 MISS_HEADER = "line,index,reason,t"
 CHUNK_S = 0.1  # simulated time between checks for new contacts [s]
-STREAM_CHECK_S = 0.5  # preflight window of the sensor stream [s]
 
 
 def register(subparsers) -> None:
@@ -125,145 +125,6 @@ def check_plan(scenario, plan) -> None:
                     f"probe line {tg.line}, index {tg.index} at ({tg.x:.4f}, {tg.y:.4f}) m, "
                     f"{what} z = {z:.4f} m: {error}; choose a --region inside the arm's reach "
                     "(with the pad facing down, x from about 0.06 to 0.23 m at y = 0)") from None
-
-
-def device_preflight(scenario) -> dict:
-    """Check the devices without moving: servos (ping, model, hardware error, present position
-    within the joint limits) and the sensor stream (alive, counted drops/corruption)."""
-    from palpate.hardware.dynamixel_arm import JOINT_LOWER, JOINT_NAMES, JOINT_UPPER, DynamixelArm
-    from palpate.hardware.tactile_stream import TactileStream
-
-    cfg = scenario.hardware
-    arm = DynamixelArm(cfg)
-    report = {}
-    try:
-        arm.connect()
-        arm.preflight()
-        q = arm.read_positions()
-        for k, name in enumerate(JOINT_NAMES):
-            if not JOINT_LOWER[k] - 1e-3 <= q[k] <= JOINT_UPPER[k] + 1e-3:
-                raise SafetyStop(f"{arm.name(cfg.joint_ids[k])}: present position "
-                                 f"{q[k]:.3f} rad is outside the limits [{JOINT_LOWER[k]:.3f}, "
-                                 f"{JOINT_UPPER[k]:.3f}] rad; move the arm by hand into range")
-        report["q_rad"] = [float(v) for v in q]
-    finally:
-        arm.stopped = False
-        arm.close()
-    stream = TactileStream(cfg.sensor_port, cfg.sensor_baudrate)
-    try:
-        stream.wait_for_sample(max(1.0, 5 * cfg.stream_timeout_s))
-        t0 = time.monotonic()
-        frames = 0
-        while time.monotonic() - t0 < STREAM_CHECK_S:
-            frames += len(stream.poll())
-            time.sleep(0.005)
-        rate = frames / (time.monotonic() - t0)
-        p = stream.parser
-        report["stream"] = {"rate_hz": rate, "dropped": p.dropped, "corrupt": p.corrupt}
-        if frames == 0:
-            raise SafetyStop(f"tactile module on {cfg.sensor_port}: the stream stopped during "
-                             "the preflight; check the module's cable and power")
-    finally:
-        stream.close()
-    return report
-
-
-LIFT_SPEED_MPS = 0.02  # vertical speed of the lift-off before a survey [m/s]
-LIFT_MARGIN_M = 0.005  # lift only when the pad face is this far below the travel height [m]
-
-
-def lift_path(q, safe_z: float, *, kin, speed_mps: float = LIFT_SPEED_MPS,
-              dt: float = 0.01, max_tilt_deg: float = 10.0) -> list[np.ndarray]:
-    """Joint goals raising the pad face F straight up to ``safe_z`` [m] (frame W), one per ``dt``.
-
-    Empty when the face is already within LIFT_MARGIN_M of ``safe_z`` or when the end effector
-    is not pointing down (within ``max_tilt_deg`` of x_E = -z_W): then the arm is not in a
-    probing posture and the survey's own first move applies.
-    """
-    from palpate.models import tactile_module as tm
-
-    R_WE, p_WE = kin.forward(np.asarray(q, dtype=float))
-    tilt = math.degrees(math.acos(np.clip(-R_WE[2, 0], -1.0, 1.0)))
-    p_WF = p_WE + R_WE @ np.asarray(tm.P_EF, dtype=float)
-    rise = safe_z - p_WF[2]
-    if rise <= LIFT_MARGIN_M or tilt > max_tilt_deg:
-        return []
-    n = max(1, math.ceil(rise / (speed_mps * dt) - 1e-9))
-    path, q_near = [], np.asarray(q, dtype=float)
-    for k in range(1, n + 1):
-        q_near = kin.solve(p_WF + np.array([0.0, 0.0, rise * k / n]), q_near)
-        path.append(q_near)
-    return path
-
-
-def lift_clear(scenario, *, rate: float = 1.0) -> int:
-    """Before the survey: if the pad face is below the travel height with the end effector
-    pointing down (a survey stopped mid-probe), raise it straight up, slowly. Returns the number
-    of goals sent (0: nothing to do)."""
-    from palpate.diagrams.survey import ArmProbeKinematics, controller_config
-    from palpate.hardware.dynamixel_arm import DynamixelArm
-
-    arm = DynamixelArm(scenario.hardware)
-    q = arm.open()
-    try:
-        dt = scenario.hardware.control_period_s
-        path = lift_path(q, controller_config(scenario).safe_z_m, kin=ArmProbeKinematics(),
-                         dt=dt)
-        for goal in path:
-            arm.write_goals(goal)
-            arm.read_positions()
-            time.sleep(dt / rate)
-        if path:
-            deadline = time.monotonic() + 5.0 / rate
-            while np.max(np.abs(arm.read_positions() - path[-1])) > 0.01:
-                if time.monotonic() > deadline:
-                    raise SafetyStop("the lift-off before the survey did not reach the travel "
-                                     f"height within {5.0 / rate:g} s; check the arm")
-                time.sleep(dt)
-            print(f"lift-off: the pad was below the travel height; raised it straight up "
-                  f"({len(path)} steps)")
-        return len(path)
-    except BaseException:
-        arm.stop()
-        raise
-    finally:
-        arm.close()
-
-
-class Pacer:
-    """Real-time pacing that never races to catch up (pure; clock and sleep injectable).
-
-    ``wait(t_sim)`` sleeps until the wall clock reaches ``t_sim / rate`` past the start. When
-    the process fell behind by more than ``max_lag_s`` (it was descheduled), the schedule is
-    shifted instead: simulated time stretches for a moment rather than running fast with stale
-    sensor readings while the real arm follows commands it cannot keep up with. ``slips`` and
-    ``slipped_s`` count those moments.
-    """
-
-    def __init__(self, rate: float, *, max_lag_s: float = 0.05, clock=time.monotonic,
-                 sleep=time.sleep):
-        self.rate, self.max_lag_s = float(rate), float(max_lag_s)
-        self._clock, self._sleep = clock, sleep
-        self._wall0: float | None = None
-        self._sim0 = 0.0
-        self.slips = 0
-        self.slipped_s = 0.0
-
-    def start(self, t_sim: float) -> None:
-        self._wall0, self._sim0 = self._clock(), float(t_sim)
-
-    def wait(self, t_sim: float) -> None:
-        if self._wall0 is None:
-            self.start(t_sim)
-            return
-        target = self._wall0 + (t_sim - self._sim0) / self.rate
-        now = self._clock()
-        if now < target:
-            self._sleep(target - now)
-        elif now - target > self.max_lag_s:
-            self.slips += 1
-            self.slipped_s += now - target
-            self._wall0 += now - target
 
 
 # -- recorded data ---------------------------------------------------------------------------

@@ -2,6 +2,15 @@
 
     palpate texture --survey DIR [--texture A|B|C|D|all] [--speed MM_S] [--seed N] [--out DIR]
                     [--scenario FILE] [--y Y_M] [--depth MM]
+    palpate texture record --arm-port P --sensor-port P --survey DIR --label NAME [--repeats N]
+    palpate texture train SET_DIR --out MODEL.json [--channels A,B,...]
+    palpate texture classify MODEL.json RECORDING.csv...
+    palpate texture evaluate SET_DIR [--out DIR]
+    palpate texture plates --out DIR
+
+The actions are thin: palpate.texture_record (record), palpate.texture_learning (train,
+classify, evaluate), palpate.plates (plates); recordings are palpate.recordings' CSV format.
+Without an action (the simulated slide):
 
 Reads the survey's ``DIR/contacts.csv`` (and ``DIR/report/metrics.json`` for the surface's name
 and region when present), refits the surface with the estimator and plans a slide down the
@@ -13,6 +22,8 @@ core, noise seeds 1000-1002, at the run's speed) before the run. Writes, all at 
 
 - ``streams/<T>/imu.csv``, ``barometer.csv``, ``arm.csv``, ``truth.csv`` (see
   ``streams/README.md``);
+- ``recordings/<T>/sim_s<seed>.csv``: the slide as a recording (palpate.recordings), so a
+  simulated set trains like a recorded one;
 - ``spectra/<T>.csv``: per stream, frequency [Hz], spatial frequency [1/m] and Welch PSD;
 - ``report/texture.json``: the plan, the safety outcome, dominant frequencies, spatial
   frequencies, band energies and the predicted texture with its centroid distances;
@@ -36,15 +47,14 @@ import numpy as np
 from palpate.errors import input_error
 
 DEFAULT_OUT = "out/texture"
-SPEED_RANGE_MM_S = (2.0, 20.0)
-PAD_MARGIN_M = 0.005
+from palpate.texture_record import PAD_MARGIN_M, SPEED_RANGE_MM_S  # noqa: E402,F401
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "texture", help="slide over a surveyed surface (simulated texture) and classify it",
         description=__doc__.splitlines()[0])
-    p.add_argument("--survey", required=True,
+    p.add_argument("--survey", default=None,
                    help="output directory of palpate simulate (contacts.csv, report/metrics.json)")
     p.add_argument("--texture", default="C",
                    help="texture printed on the simulated surface: A, B, C, D or all "
@@ -60,6 +70,156 @@ def register(subparsers) -> None:
     p.add_argument("--depth", type=float, default=0.5,
                    help="face target below the conservative estimate [mm] (default %(default)s)")
     p.set_defaults(func=run)
+    actions = p.add_subparsers(dest="texture_action", metavar="ACTION")
+
+    r = actions.add_parser("record", help="slide over a deploy survey on the real arm and "
+                                          "record the streams (every safety of deploy)",
+                           description="Slide over the estimated surface of a deploy survey on "
+                                       "the real arm; write one recording per slide.")
+    r.add_argument("--arm-port", required=True, metavar="PORT",
+                   help="serial device of the Dynamixel bus (U2D2)")
+    r.add_argument("--sensor-port", required=True, metavar="PORT",
+                   help="serial device of the tactile module's stream")
+    r.add_argument("--survey", required=True, metavar="DIR",
+                   help="output directory of palpate deploy (contacts.csv, scenario.yaml)")
+    r.add_argument("--label", required=True, help="texture label: the recordings' folder name")
+    r.add_argument("--repeats", type=int, default=1, help="slides to record (default 1)")
+    r.add_argument("--session", default=None,
+                   help="session folder under the label (evaluation holds sessions out)")
+    r.add_argument("--out", default="out/recordings", metavar="SET_DIR",
+                   help="labelled set to add to (default %(default)s)")
+    r.add_argument("--speed", type=float, default=10.0, help="speed along the surface [mm/s]")
+    r.add_argument("--depth", type=float, default=0.5,
+                   help="face target below the conservative estimate [mm] (default 0.5)")
+    r.add_argument("--y", type=float, default=None, help="y of the slide line [m]")
+    r.add_argument("--scenario", default=None,
+                   help="scenario YAML (default: the survey's own scenario.yaml)")
+    r.add_argument("--real-time-rate", type=float, default=1.0, metavar="R",
+                   help="pace at R x the wall clock (1 on the real arm; below 1 only for "
+                        "hardware in the loop on a slow machine)")
+    r.add_argument("--dry-run", action="store_true",
+                   help="preflight and plan only; do not move the arm")
+    r.set_defaults(func=run_record)
+
+    t = actions.add_parser("train", help="train a texture classifier on a labelled set",
+                           description="Train on SET_DIR (one sub-folder of recordings per "
+                                       "label); write MODEL.json.")
+    t.add_argument("set_dir", metavar="SET_DIR")
+    t.add_argument("--out", required=True, metavar="MODEL.json")
+    t.add_argument("--channels", default=None,
+                   help="comma-separated channel names (default: every channel of every file)")
+    t.add_argument("--l2", type=float, default=None, help="L2 penalty (default 0.01)")
+    t.add_argument("--threshold", type=float, default=None,
+                   help="confidence below which classify says unknown (default 0.6)")
+    t.set_defaults(func=run_train)
+
+    c = actions.add_parser("classify", help="label recordings with a trained model",
+                           description="A label and a confidence per recording.")
+    c.add_argument("model", metavar="MODEL.json")
+    c.add_argument("files", nargs="+", metavar="RECORDING.csv")
+    c.add_argument("--threshold", type=float, default=None,
+                   help="confidence below which the label is unknown (default: the model's)")
+    c.set_defaults(func=run_classify)
+
+    e = actions.add_parser("evaluate", help="held-out accuracy on a labelled set, vs the "
+                                            "Welch + nearest-centroid baseline",
+                           description="Leave one recording (or session) out; accuracy, "
+                                       "per-class recall, confusion-matrix PNG.")
+    e.add_argument("set_dir", metavar="SET_DIR")
+    e.add_argument("--channels", default=None, help="comma-separated channel names")
+    e.add_argument("--out", default="out/texture_eval", metavar="DIR",
+                   help="where evaluate.json and confusion.png go (default %(default)s)")
+    e.set_defaults(func=run_evaluate)
+
+    pl = actions.add_parser("plates", help="printable STL plates of textures A-D",
+                            description="STL plates of the thesis's textures (figure 5.120).")
+    pl.add_argument("--out", required=True, metavar="DIR")
+    pl.add_argument("--texture", default="all", help="A, B, C, D or all (default all)")
+    pl.set_defaults(func=run_plates)
+
+
+# ---- the actions (thin: parse, call the library, print) ------------------------------------------
+def _channels(text):
+    if text is None:
+        return None
+    out = [c.strip() for c in text.split(",") if c.strip()]
+    if not out:
+        raise input_error(f"{text!r} names no channel", where="--channels",
+                          fix="give comma-separated names, e.g. pressure_kPa,az_S_mps2")
+    return out
+
+
+def run_record(args) -> int:
+    from palpate.texture_record import RecordOptions, record_slides
+
+    files = record_slides(RecordOptions(
+        survey=Path(args.survey), arm_port=args.arm_port, sensor_port=args.sensor_port,
+        label=args.label, out=Path(args.out), repeats=args.repeats, session=args.session,
+        speed_mm_s=args.speed, depth_mm=args.depth, y_m=args.y, scenario=args.scenario,
+        real_time_rate=args.real_time_rate, dry_run=args.dry_run))
+    if files:
+        print(f"-> {len(files)} recording(s) in {files[0].parent}/")
+    return 0
+
+
+def run_train(args) -> int:
+    from palpate.texture_learning import DEFAULT_L2, DEFAULT_THRESHOLD, save_model, train_model
+
+    thr = DEFAULT_THRESHOLD if args.threshold is None else args.threshold
+    if not 0.0 <= thr <= 1.0:
+        raise input_error(f"{thr}", where="--threshold", fix="give a probability in [0, 1]")
+    l2 = DEFAULT_L2 if args.l2 is None else args.l2
+    if not (math.isfinite(l2) and l2 > 0):
+        raise input_error(f"{l2}", where="--l2", fix="give a positive penalty, e.g. 0.01")
+    model = train_model(args.set_dir, channels=_channels(args.channels), l2=l2, threshold=thr)
+    save_model(model, args.out)
+    counts = ", ".join(f"{k} {v}" for k, v in model["counts"].items())
+    print(f"trained on {sum(model['counts'].values())} recordings ({counts}); channels "
+          f"{', '.join(model['channels'])} at {model['rate_hz']:g} Hz; speed "
+          f"{model['speed_m_s']['min'] * 1e3:.1f}-{model['speed_m_s']['max'] * 1e3:.1f} mm/s "
+          f"-> {args.out}")
+    return 0
+
+
+def run_classify(args) -> int:
+    from palpate.texture_learning import classify_files
+
+    if args.threshold is not None and not 0.0 <= args.threshold <= 1.0:
+        raise input_error(f"{args.threshold}", where="--threshold",
+                          fix="give a probability in [0, 1]")
+    for r in classify_files(args.model, args.files, threshold=args.threshold):
+        print(f"{r['file']}: {r['label']} (confidence {r['confidence']:.3f}; best {r['best']})")
+    return 0
+
+
+def run_evaluate(args) -> int:
+    from palpate.fileio import atomic_write_text
+    from palpate.texture_learning import evaluate_set
+
+    out = Path(args.out)
+    res = evaluate_set(args.set_dir, channels=_channels(args.channels),
+                       png=out / "confusion.png")
+    atomic_write_text(out / "evaluate.json", json.dumps(res, indent=1) + "\n")
+    print(f"held out by {res['grouping']}: {res['folds']} folds, {res['recordings']} recordings, "
+          f"labels {', '.join(res['labels'])}")
+    for key, name in (("ours", "spatial features + logistic regression"),
+                      ("baseline", "Welch Hz band powers + nearest centroid")):
+        r = res[key]
+        recall = ", ".join(f"{k} {v:.2f}" for k, v in r["recall"].items())
+        print(f"{name}: accuracy {r['accuracy']:.3f} (recall {recall})")
+    print(f"-> {out}/evaluate.json, {out}/confusion.png")
+    return 0
+
+
+def run_plates(args) -> int:
+    from palpate.plates import write_plates
+    from palpate.systems.texture import TEXTURE_NAMES
+
+    name = str(args.texture).strip().upper()
+    names = list(TEXTURE_NAMES) if name == "ALL" else [n.strip() for n in name.split(",")]
+    files = write_plates(args.out, names=names)
+    print("-> " + ", ".join(str(f) for f in files) + f", {args.out}/plates.json")
+    return 0
 
 
 # ---- inputs --------------------------------------------------------------------------------------
@@ -82,6 +242,10 @@ def check_args(args: argparse.Namespace) -> list[str]:
     if not (math.isfinite(args.depth) and 0.0 <= args.depth < 3.0):
         raise input_error(f"{args.depth} mm", where="--depth",
                           fix="press 0 to 3 mm below the estimate (light contact)")
+    if args.survey is None:
+        raise input_error("no survey given", where="--survey",
+                          fix="give the output directory of palpate simulate (or use an action: "
+                              "record, train, classify, evaluate, plates)")
     survey = Path(args.survey)
     if not survey.is_dir():
         raise input_error(f"{str(survey)!r} is not a directory", where="--survey",
@@ -128,21 +292,11 @@ def load_survey(args: argparse.Namespace):
 
 def plan_from_survey(args, scenario, estimate, region):
     """The slide plan along x over the surveyed region (shrunk by the pad margin), downhill."""
-    from palpate.systems.slide_plan import SlideConfig, downhill, plan_slide
+    from palpate.texture_record import plan_over_survey
 
-    x0, y0, x1, y1 = region
-    if x1 - x0 < 2 * PAD_MARGIN_M + 0.01:
-        raise input_error(f"the survey spans only x {x0:.3f}..{x1:.3f} m",
-                          where=f"{args.survey}/contacts.csv",
-                          fix="survey at least 20 mm along x to slide over")
-    y = 0.5 * (y0 + y1) if args.y is None else float(args.y)
-    if not (y0 - 1e-9 <= y <= y1 + 1e-9):
-        raise input_error(f"y = {y:.4f} m is outside the survey's y {y0:.4f}..{y1:.4f} m",
-                          where="--y", fix="slide inside the surveyed region")
-    xa, xb = downhill(estimate, x0 + PAD_MARGIN_M, x1 - PAD_MARGIN_M, y)
-    cfg = SlideConfig(speed_m_s=args.speed * 1e-3, press_depth_m=args.depth * 1e-3,
-                      force_limit_N=scenario.survey.force_limit_N)
-    return plan_slide(estimate, x_start=xa, x_end=xb, y0=y, config=cfg, q_start=scenario.servo.q0)
+    return plan_over_survey(estimate, region, speed_mm_s=args.speed, depth_mm=args.depth,
+                            y=args.y, force_limit_N=scenario.survey.force_limit_N,
+                            q_start=scenario.servo.q0, survey_where=str(args.survey))
 
 
 # ---- the run -------------------------------------------------------------------------------------
@@ -242,7 +396,9 @@ def write_outputs(out, plan, results: dict, clf, scenario) -> dict:
     """Everything into ``out`` atomically; returns the summary written to texture.json."""
     from palpate.fileio import atomic_output_dir
     from palpate.systems.texture import TEXTURES
+    from palpate.recordings import recording_text
     from palpate.systems.texture_features import band_energies, spatial_edges
+    from palpate.texture_learning import recording_from_logs
 
     edges = spatial_edges()
     summary = {"plan": plan.to_json(), "seed": scenario.seed,
@@ -258,6 +414,11 @@ def write_outputs(out, plan, results: dict, clf, scenario) -> dict:
         for name, e in results.items():
             r = e["run"]
             _write_streams(tmp / "streams" / name, r.logs)
+            # The slide as a recording (palpate.recordings): a labelled set of one.
+            t_rec, cols = recording_from_logs(r.logs, plan.window)
+            (tmp / "recordings" / name).mkdir(parents=True)
+            (tmp / "recordings" / name / f"sim_s{scenario.seed}.csv").write_text(
+                recording_text(t_rec, cols), encoding="utf-8")
             entry = {"phase": r.phase, "stop_reason": r.stop_reason,
                      "max_pressure_excess_kPa": r.max_excess_kPa,
                      "pressure_baseline_kPa": r.baseline_kPa, "sim_time_s": r.sim_time_s,
