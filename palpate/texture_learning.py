@@ -224,7 +224,7 @@ def plot_confusions(path, res: dict) -> None:
     from palpate.fileio import atomic_write_bytes
 
     labels = res["labels"]
-    fig, axes = plt.subplots(1, 2, figsize=(4 + 1.2 * len(labels), 2.2 + 0.6 * len(labels)))
+    fig, axes = plt.subplots(1, 2, figsize=(4 + 1.2 * len(labels), 2.8 + 0.6 * len(labels)))
     for ax, key, title in zip(axes, ("ours", "baseline"),
                               ("spatial features + logistic regression",
                                "Welch Hz band powers + nearest centroid")):
@@ -242,7 +242,7 @@ def plot_confusions(path, res: dict) -> None:
         ax.set_title(f"{title}\naccuracy {res[key]['accuracy']:.3f}", fontsize=9)
     fig.suptitle(f"held out by {res['grouping']} ({res['folds']} folds, "
                  f"{res['recordings']} recordings)", fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90)
     plt.close(fig)
