@@ -29,6 +29,7 @@ import numpy as np
 from palpate.errors import PalpateError, SafetyStop, input_error
 
 PAD_MARGIN_M = 0.005
+RECORD_MARGIN_S = 0.4
 SPEED_RANGE_MM_S = (2.0, 20.0)
 _LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
@@ -129,6 +130,13 @@ def _scenario(opts: RecordOptions):
     return scenario
 
 
+def recording_window(plan) -> tuple[float, float]:
+    """The part of a slide a recording keeps [s]: the slide window of the plan widened by
+    RECORD_MARGIN_S at both ends (the servos lag their goals: the arm still moves after the plan's
+    window ends). The features find the steady slide inside it (palpate.systems.texture_learn)."""
+    return plan.window[0] - RECORD_MARGIN_S, plan.window[1] + RECORD_MARGIN_S
+
+
 def _next_files(folder: Path, n: int) -> list[Path]:
     taken = {p.name for p in folder.glob("slide_*.csv")} if folder.is_dir() else set()
     out, k = [], 0
@@ -221,7 +229,7 @@ def record_slides(opts: RecordOptions, *, log=print) -> list[Path]:
             raise SafetyStop(f"slide {k + 1} of {opts.repeats}: {run.stop_reason}; the pad was "
                              f"lifted straight up; {len(written)} slide(s) recorded so far are "
                              f"safe in {folder}; check the survey (--depth smaller)")
-        t, cols = recording_from_logs(run.logs, plan.window)
+        t, cols = recording_from_logs(run.logs, recording_window(plan))
         written.append(write_recording(path, t, cols))
         log(f"slide {k + 1}/{opts.repeats}: {path} ({len(t)} rows, max pressure excess "
             f"{run.max_excess_kPa:.2f} kPa)")

@@ -211,6 +211,21 @@ def test_cli_writes_streams_spectra_report_and_prediction(tmp_path, capsys):
     assert header.startswith("t_s,ax_S_mps2")
     assert (out / "spectra" / "B.csv").read_text().startswith("stream,f_Hz,k_per_m,psd")
     assert (out / "report" / "B_spectra.png").stat().st_size > 10000
+    # The slide as a recording of the full simulated station: a model trained on the pure
+    # excitation core at another speed (12 mm/s) and force names it.
+    from palpate.recordings import read_recording
+    from palpate.texture_learning import classify_files, save_model, train_model
+    from palpate.texture_learning import write_synthetic_set
+
+    rec_path = out / "recordings" / "B" / "sim_s3.csv"
+    rec = read_recording(rec_path)
+    assert rec.has_positions and "pressure_kPa" in rec.columns
+    write_synthetic_set(tmp_path / "set", speeds_m_s=(0.012,), forces_N=(1.3,), seeds=(0, 1),
+                        x_start=0.17, x_end=0.13)
+    model = train_model(tmp_path / "set")
+    save_model(model, tmp_path / "model.json")
+    (res,) = classify_files(tmp_path / "model.json", [rec_path])
+    assert res["label"] == "B", res
 
 
 @pytest.mark.slow

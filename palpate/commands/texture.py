@@ -399,6 +399,7 @@ def write_outputs(out, plan, results: dict, clf, scenario) -> dict:
     from palpate.recordings import recording_text
     from palpate.systems.texture_features import band_energies, spatial_edges
     from palpate.texture_learning import recording_from_logs
+    from palpate.texture_record import recording_window
 
     edges = spatial_edges()
     summary = {"plan": plan.to_json(), "seed": scenario.seed,
@@ -415,7 +416,7 @@ def write_outputs(out, plan, results: dict, clf, scenario) -> dict:
             r = e["run"]
             _write_streams(tmp / "streams" / name, r.logs)
             # The slide as a recording (palpate.recordings): a labelled set of one.
-            t_rec, cols = recording_from_logs(r.logs, plan.window)
+            t_rec, cols = recording_from_logs(r.logs, recording_window(plan))
             (tmp / "recordings" / name).mkdir(parents=True)
             (tmp / "recordings" / name / f"sim_s{scenario.seed}.csv").write_text(
                 recording_text(t_rec, cols), encoding="utf-8")
