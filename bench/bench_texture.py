@@ -13,6 +13,12 @@ Rows:
 - the full diagram (station + texture model + slide controller) for a few runs: its accuracy
   with the same classifier, the slide's force, and its real-time factor.
 
+- the learnt classifier of issue 18 (spatial features from the measured slide speed, fused
+  channels, L2 logistic regression; palpate.texture_learning) against the issue's baseline
+  (Welch band powers in Hz + nearest centroid) on the same recordings: trained at one speed and
+  force, tested at others; one session (speed and force) held out; one recording held out;
+  and the rough-print stress case.
+
 The estimate the full-diagram slides are planned on is the GP fitted to true contacts of a 3x3
 grid (the survey itself is benchmarked in bench_surface / bench_survey).
 """
@@ -116,6 +122,8 @@ def run(quick: bool) -> list[dict]:
     rows.append({"name": "texture_synthetic_run_time", "value": per_run, "unit": "s/run",
                  "note": f"one synthetic 40 mm slide (model + sensor models + features); {load}"})
 
+    rows += learnt_rows(quick)
+
     # The full diagram, a few runs.
     from palpate.diagrams.texture import run_texture_slide
     from palpate.systems.slide_plan import SlideConfig, plan_slide
@@ -149,4 +157,74 @@ def run(quick: bool) -> list[dict]:
                      "note": "mean per run " + ", ".join(f"{f[0]:.2f}" for f in forces)})
         rows.append({"name": "texture_full_diagram_real_time_factor", "unit": "x",
                      "value": float(np.median(rtf)), "note": f"median over runs; {load}"})
+    return rows
+
+
+def learnt_rows(quick: bool) -> list[dict]:
+    """Ours (palpate.texture_learning) vs the Welch Hz + nearest-centroid baseline."""
+    import tempfile
+    from pathlib import Path
+
+    from palpate.recordings import list_set, read_recording
+    from palpate.systems.texture import ExcitationParams
+    from palpate.systems.texture_features import NearestCentroid, accuracy
+    from palpate.systems.texture_learn import LogisticRegression
+    from palpate.texture_learning import (default_feature_def, evaluate_set, recording_features,
+                                          write_synthetic_set)
+
+    rows = []
+    n_train, n_test = (3, 2) if quick else (6, 6)
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+
+        def feats(folder, fdef=None):
+            items = list_set(folder)
+            recs = [read_recording(i.path) for i in items]
+            fdef = fdef or default_feature_def(recs)
+            f = [recording_features(r, fdef) for r in recs]
+            return (np.stack([x.x for x in f]), np.stack([x.x_base for x in f]),
+                    [i.label for i in items], fdef)
+
+        def cross(name, train, test, note, target=True):
+            X, Xb, y, fdef = feats(train)
+            T, Tb, yt, _ = feats(test, fdef)
+            ours = LogisticRegression().fit(X, y).predict(T)
+            base = NearestCentroid().fit(Xb, y).predict(Tb)
+            bd = ("B", "C", "D")
+            a_o, a_b = accuracy(yt, ours, among=bd), accuracy(yt, base, among=bd)
+            row = {"name": f"texture_learnt_{name}_BCD", "value": a_o, "unit": "fraction"}
+            if target:
+                row.update(target=">= 0.95 and >= baseline", passed=a_o >= 0.95 and a_o >= a_b)
+            rows.append({**row, "note": f"{note}; baseline (Welch Hz + nearest centroid) {a_b:.3f}; "
+                                 f"A-D ours {accuracy(yt, ours):.3f} / baseline "
+                                 f"{accuracy(yt, base):.3f}; {len(yt)} test recordings"})
+
+        write_synthetic_set(root / "train", speeds_m_s=(0.010,), forces_N=(1.0,),
+                            seeds=range(n_train))
+        write_synthetic_set(root / "test", speeds_m_s=(0.016, 0.006), forces_N=(1.6, 0.6),
+                            seeds=range(100, 100 + n_test // 2 + 1))
+        cross("train10mm_1N_test6_16mm_0.6_1.6N", root / "train", root / "test",
+              "trained at 10 mm/s, 1.0 N; tested at 6 and 16 mm/s, 0.6 and 1.6 N")
+        rough = ExcitationParams(roughness_m=0.1e-3)
+        write_synthetic_set(root / "rtrain", speeds_m_s=(0.010,), seeds=range(n_train),
+                            params=rough)
+        write_synthetic_set(root / "rtest", speeds_m_s=(0.016,), forces_N=(1.6,),
+                            seeds=range(100, 100 + n_test), params=rough)
+        cross("rough0.1mm_train10_test16mm", root / "rtrain", root / "rtest",
+              "stress: roughness 0.1 mm RMS; trained at 10 mm/s 1 N, tested at 16 mm/s 1.6 N",
+              target=False)
+        for sess, v, f in (("slow_light", 0.008, 0.8), ("fast_firm", 0.018, 1.5)):
+            write_synthetic_set(root / "sessions", speeds_m_s=(v,), forces_N=(f,),
+                                seeds=range(10, 10 + n_train), session=sess)
+        for name, folder in (("leave_session_out", root / "sessions"),
+                             ("leave_recording_out", root / "train")):
+            t0 = time.process_time()
+            res = evaluate_set(folder)
+            o, b = res["ours"]["accuracy"], res["baseline"]["accuracy"]
+            rows.append({"name": f"texture_evaluate_{name}", "value": o, "unit": "fraction",
+                         "target": ">= baseline", "passed": o >= b,
+                         "note": f"palpate texture evaluate: {res['folds']} folds, "
+                                 f"{res['recordings']} recordings; baseline {b:.3f}; recall "
+                                 f"ours {res['ours']['recall']}; "
+                                 f"{time.process_time() - t0:.1f} s CPU"})
     return rows

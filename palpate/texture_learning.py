@@ -47,11 +47,15 @@ def recording_features(rec: Recording, fdef) -> Features:
     from palpate.systems.texture_learn import (arc_length, slide_features, slide_window,
                                                welch_hz_features)
 
-    if not rec.has_positions:
-        raise input_error(f"has no {', '.join(POSITION_COLUMNS)} columns", where=str(rec.path),
-                          fix="record where the end effector was: the slide speed comes from it")
     t, X, p = rec.resampled(fdef.channels, fdef.rate_hz)
-    s = arc_length(t, p)
+    if p is not None:
+        s = arc_length(t, p)
+    elif fdef.assumed_speed_m_s > 0:
+        s = fdef.assumed_speed_m_s * (t - t[0])
+    else:
+        raise input_error(f"has no {', '.join(POSITION_COLUMNS)} columns", where=str(rec.path),
+                          fix="record where the end effector was (the slide speed comes from "
+                              "it), or give --speed MM_S, the speed all slides were made at")
     try:
         x = slide_features(t, X, s, fdef)
         i0, i1 = slide_window(t, s, trim_s=fdef.trim_s)
@@ -68,9 +72,11 @@ def _load_all(items):
 
 
 def default_feature_def(recordings: Sequence[Recording], channels: Sequence[str] | None = None,
-                        rate_hz: float | None = None, *, where: str = "--channels"):
+                        rate_hz: float | None = None, *, where: str = "--channels",
+                        assumed_speed_m_s: float = 0.0):
     """The FeatureDef for a set: ``channels`` (default: every channel all recordings have) at
-    ``rate_hz`` (default: the slowest recording's rate)."""
+    ``rate_hz`` (default: the slowest recording's rate); ``assumed_speed_m_s`` for recordings
+    without end-effector positions."""
     from palpate.systems.texture_learn import FeatureDef
 
     have = common_channels(recordings)
@@ -86,17 +92,19 @@ def default_feature_def(recordings: Sequence[Recording], channels: Sequence[str]
         raise input_error("the recordings share no channel", where=where,
                           fix="record the same streams in every recording")
     rate = float(rate_hz) if rate_hz else float(min(r.rate_hz for r in recordings))
-    return FeatureDef(channels=tuple(chans), rate_hz=round(rate, 6))
+    return FeatureDef(channels=tuple(chans), rate_hz=round(rate, 6),
+                      assumed_speed_m_s=float(assumed_speed_m_s))
 
 
 def train_model(set_dir, *, channels: Sequence[str] | None = None, l2: float = DEFAULT_L2,
-                threshold: float = DEFAULT_THRESHOLD) -> dict:
-    """Fit the classifier on every recording of ``set_dir``; returns the model (JSON-ready)."""
+                threshold: float = DEFAULT_THRESHOLD, speed_m_s: float = 0.0) -> dict:
+    """Fit the classifier on every recording of ``set_dir``; returns the model (JSON-ready).
+    ``speed_m_s``: the slide speed of recordings without positions (kept in the model)."""
     from palpate.systems.texture_learn import LogisticRegression
 
     items = list_set(set_dir)
     recs = _load_all(items)
-    fdef = default_feature_def(recs, channels)
+    fdef = default_feature_def(recs, channels, assumed_speed_m_s=speed_m_s)
     feats = [recording_features(r, fdef) for r in recs]
     labels = [i.label for i in items]
     clf = LogisticRegression(l2).fit(np.stack([f.x for f in feats]), labels)
@@ -194,12 +202,12 @@ def evaluate_features(X, Xb, labels, groups, *, l2: float = DEFAULT_L2) -> dict:
 
 
 def evaluate_set(set_dir, *, channels: Sequence[str] | None = None, l2: float = DEFAULT_L2,
-                 png=None) -> dict:
+                 png=None, speed_m_s: float = 0.0) -> dict:
     """:func:`evaluate_features` on the recordings of ``set_dir``; the confusion matrices of
     ours and the baseline as one PNG at ``png`` when given."""
     items = list_set(set_dir)
     recs = _load_all(items)
-    fdef = default_feature_def(recs, channels)
+    fdef = default_feature_def(recs, channels, assumed_speed_m_s=speed_m_s)
     feats = [recording_features(r, fdef) for r in recs]
     res = evaluate_features([f.x for f in feats], [f.x_base for f in feats],
                             [i.label for i in items], [i.group for i in items], l2=l2)
@@ -302,13 +310,15 @@ def write_synthetic_set(out, *, textures: Sequence[str] = ("A", "B", "C", "D"),
                         speeds_m_s: Sequence[float] = (0.01,), forces_N: Sequence[float] = (1.0,),
                         seeds: Sequence[int] = (0, 1, 2), session: str | None = None,
                         surface_name: str = "curved_ramp", x_start: float = 0.17,
-                        x_end: float = 0.13, y0: float = 0.0, scenario=None) -> list[Path]:
+                        x_end: float = 0.13, y0: float = 0.0, scenario=None,
+                        params=None) -> list[Path]:
     """Simulated slides (palpate.systems.texture.synthetic_slide over the truth surface, with the
     station's sensor models) as recordings ``out/<texture>/[<session>/]v<mm/s>_f<N>_s<seed>.csv``
-    for every texture, speed, force and seed. Returns the files."""
+    for every texture, speed, force and seed (``params``: the excitation model's
+    ExcitationParams, default its defaults). Returns the files."""
     from palpate.diagrams.scenario import Scenario
     from palpate.models.surfaces import get_surface
-    from palpate.systems.texture import TEXTURES, synthetic_slide
+    from palpate.systems.texture import TEXTURES, ExcitationParams, synthetic_slide
 
     scenario = Scenario() if scenario is None else scenario
     surface = get_surface(surface_name)
@@ -319,7 +329,8 @@ def write_synthetic_set(out, *, textures: Sequence[str] = ("A", "B", "C", "D"),
                 for seed in seeds:
                     st = synthetic_slide(TEXTURES[name], surface, scenario, speed_m_s=float(v),
                                          seed=int(seed), x_start=x_start, x_end=x_end, y0=y0,
-                                         force_N=float(fN))
+                                         force_N=float(fN),
+                                         params=params or ExcitationParams())
                     t, cols = recording_from_streams(st)
                     folder = Path(out) / name / (session or "")
                     files.append(write_recording(

@@ -43,7 +43,11 @@ class FeatureDef:
     channels: names of the channels, in order; rate_hz: the common rate they are resampled to;
     k_min_per_m, k_max_per_m, n_bands: the log-spaced spatial bands; segment_m: Welch segment
     length along the path [m]; trim_s: cut from both ends of the steady slide [s];
-    pressure_channel: the channel the levels are normalised by (ignored when absent).
+    pressure_channel: the channel the levels are normalised by (ignored when absent);
+    absolute_levels: add each group's log10 in-band energy (level information that real
+    textures may carry, at the price of the speed/force invariance; off by default);
+    assumed_speed_m_s: the slide speed of recordings without end-effector positions (0: such
+    recordings are refused).
     """
 
     channels: tuple[str, ...]
@@ -54,6 +58,8 @@ class FeatureDef:
     segment_m: float = 0.025
     trim_s: float = 0.2
     pressure_channel: str = "pressure_kPa"
+    absolute_levels: bool = False
+    assumed_speed_m_s: float = 0.0
 
     def groups(self) -> list[tuple[str, list[int]]]:
         """(group name, channel indices): axes x/y/z of one sensor form a group."""
@@ -67,6 +73,8 @@ class FeatureDef:
             out += [f"{g}:band{j}" for j in range(self.n_bands)]
             if has_p and g != self.pressure_channel:
                 out.append(f"{g}:log10_energy_over_pressure")
+            if self.absolute_levels:
+                out.append(f"{g}:log10_energy")
         return out
 
     def edges(self) -> np.ndarray:
@@ -188,6 +196,8 @@ def slide_features(t, X, s, fdef: FeatureDef) -> np.ndarray:
         feats.extend(np.log10(energy[g] / total[g] + 1e-6))
         if has_p and g != fdef.pressure_channel:
             feats.append(math.log10(total[g] / total[fdef.pressure_channel]))
+        if fdef.absolute_levels:
+            feats.append(math.log10(total[g]))
     return np.asarray(feats)
 
 

@@ -21,7 +21,7 @@ from palpate.texture_learning import (classify_files, evaluate_set, load_model,
 
 
 def _line_recording(path, *, speed, spacing, rate=100.0, n_s=6.0, ripple=0.0, seed=0,
-                    amp=1.0, lead_s=0.5):
+                    amp=1.0, lead_s=0.5, positions=True):
     """A recording of a pad at rest for lead_s, then sliding along x at ``speed`` [m/s] (with a
     relative sinusoidal speed ripple) over a grating of ``spacing`` [m] that shows in the
     pressure as amp * cos(2 pi s / spacing), plus noise."""
@@ -34,6 +34,9 @@ def _line_recording(path, *, speed, spacing, rate=100.0, n_s=6.0, ripple=0.0, se
             "az_S_mps2": 9.8 + 0.5 * amp * np.sin(2 * np.pi * s / spacing)
             + 0.01 * rng.standard_normal(t.size),
             "x_E_m": 0.15 + s, "y_E_m": np.zeros_like(s), "z_E_m": np.full_like(s, 0.05)}
+    if not positions:
+        moving = (t > lead_s) & (t < lead_s + n_s)
+        t, cols = t[moving], {k: v[moving] for k, v in cols.items() if not k.endswith("_E_m")}
     return write_recording(path, t, cols)
 
 
@@ -315,3 +318,22 @@ def test_plate_A_holds_its_bumps(tmp_path):
     n_bumps = (vol - spec.length_m * spec.width_m * spec.base_m) / per_bump
     assert n_bumps == pytest.approx(spec.length_m * spec.width_m / tex.spacing_m ** 2, rel=0.25)
     assert z.max() == pytest.approx(spec.base_m + tex.depth_m, abs=0.2 * tex.depth_m)
+
+
+def test_recordings_without_positions_train_at_a_given_speed(tmp_path, capsys):
+    """Recordings of a sensor that was not on our arm (no x_E, y_E, z_E): the slide speed they
+    were made at is given; the gratings are told apart by their spatial frequency."""
+    for lab, spacing in (("coarse", 2e-3), ("fine", 1.25e-3)):
+        for seed in range(3):
+            _line_recording(tmp_path / "set" / lab / f"{seed}.csv", speed=0.02, spacing=spacing,
+                            n_s=3.0, seed=seed, positions=False)
+    model = tmp_path / "m.json"
+    assert main(["texture", "train", str(tmp_path / "set"), "--out", str(model)]) == 2
+    assert "or give --speed MM_S" in capsys.readouterr().err
+    assert main(["texture", "train", str(tmp_path / "set"), "--out", str(model),
+                 "--speed", "20"]) == 0
+    assert json.loads(model.read_text())["features"]["assumed_speed_m_s"] == pytest.approx(0.02)
+    probe = _line_recording(tmp_path / "probe.csv", speed=0.02, spacing=1.25e-3, n_s=3.0,
+                            seed=9, positions=False)
+    (res,) = classify_files(model, [probe])
+    assert res["label"] == "fine"

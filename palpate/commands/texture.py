@@ -109,6 +109,8 @@ def register(subparsers) -> None:
     t.add_argument("--channels", default=None,
                    help="comma-separated channel names (default: every channel of every file)")
     t.add_argument("--l2", type=float, default=None, help="L2 penalty (default 0.01)")
+    t.add_argument("--speed", type=float, default=None, metavar="MM_S",
+                   help="slide speed of recordings without x_E_m,y_E_m,z_E_m [mm/s]")
     t.add_argument("--threshold", type=float, default=None,
                    help="confidence below which classify says unknown (default 0.6)")
     t.set_defaults(func=run_train)
@@ -127,6 +129,8 @@ def register(subparsers) -> None:
                                        "per-class recall, confusion-matrix PNG.")
     e.add_argument("set_dir", metavar="SET_DIR")
     e.add_argument("--channels", default=None, help="comma-separated channel names")
+    e.add_argument("--speed", type=float, default=None, metavar="MM_S",
+                   help="slide speed of recordings without x_E_m,y_E_m,z_E_m [mm/s]")
     e.add_argument("--out", default="out/texture_eval", metavar="DIR",
                    help="where evaluate.json and confusion.png go (default %(default)s)")
     e.set_defaults(func=run_evaluate)
@@ -147,6 +151,14 @@ def _channels(text):
         raise input_error(f"{text!r} names no channel", where="--channels",
                           fix="give comma-separated names, e.g. pressure_kPa,az_S_mps2")
     return out
+
+
+def _speed_m_s(value) -> float:
+    if value is None:
+        return 0.0
+    if not (math.isfinite(value) and value > 0):
+        raise input_error(f"{value}", where="--speed", fix="give the slides' speed in mm/s, > 0")
+    return value * 1e-3
 
 
 def run_record(args) -> int:
@@ -171,7 +183,8 @@ def run_train(args) -> int:
     l2 = DEFAULT_L2 if args.l2 is None else args.l2
     if not (math.isfinite(l2) and l2 > 0):
         raise input_error(f"{l2}", where="--l2", fix="give a positive penalty, e.g. 0.01")
-    model = train_model(args.set_dir, channels=_channels(args.channels), l2=l2, threshold=thr)
+    model = train_model(args.set_dir, channels=_channels(args.channels), l2=l2, threshold=thr,
+                        speed_m_s=_speed_m_s(args.speed))
     save_model(model, args.out)
     counts = ", ".join(f"{k} {v}" for k, v in model["counts"].items())
     print(f"trained on {sum(model['counts'].values())} recordings ({counts}); channels "
@@ -198,7 +211,7 @@ def run_evaluate(args) -> int:
 
     out = Path(args.out)
     res = evaluate_set(args.set_dir, channels=_channels(args.channels),
-                       png=out / "confusion.png")
+                       png=out / "confusion.png", speed_m_s=_speed_m_s(args.speed))
     atomic_write_text(out / "evaluate.json", json.dumps(res, indent=1) + "\n")
     print(f"held out by {res['grouping']}: {res['folds']} folds, {res['recordings']} recordings, "
           f"labels {', '.join(res['labels'])}")
