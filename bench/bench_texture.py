@@ -195,9 +195,10 @@ def learnt_rows(quick: bool) -> list[dict]:
             row = {"name": f"texture_learnt_{name}_BCD", "value": a_o, "unit": "fraction"}
             if target:
                 row.update(target=">= 0.95 and >= baseline", passed=a_o >= 0.95 and a_o >= a_b)
-            rows.append({**row, "note": f"{note}; baseline (Welch Hz + nearest centroid) {a_b:.3f}; "
-                                 f"A-D ours {accuracy(yt, ours):.3f} / baseline "
-                                 f"{accuracy(yt, base):.3f}; {len(yt)} test recordings"})
+            rows.append({**row, "note": f"{note}; baseline (Welch Hz + nearest centroid) "
+                                        f"{a_b:.3f}; A-D ours {accuracy(yt, ours):.3f} / "
+                                        f"baseline {accuracy(yt, base):.3f}; {len(yt)} test "
+                                        "recordings"})
 
         write_synthetic_set(root / "train", speeds_m_s=(0.010,), forces_N=(1.0,),
                             seeds=range(n_train))

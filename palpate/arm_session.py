@@ -37,7 +37,7 @@ def device_preflight(scenario) -> dict:
         arm.connect()
         arm.preflight()
         q = arm.read_positions()
-        for k, name in enumerate(JOINT_NAMES):
+        for k in range(len(JOINT_NAMES)):
             if not JOINT_LOWER[k] - 1e-3 <= q[k] <= JOINT_UPPER[k] + 1e-3:
                 raise SafetyStop(f"{arm.name(cfg.joint_ids[k])}: present position "
                                  f"{q[k]:.3f} rad is outside the limits [{JOINT_LOWER[k]:.3f}, "

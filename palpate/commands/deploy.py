@@ -145,7 +145,8 @@ def read_recorded(out: Path) -> tuple[list[tuple], set[tuple[int, int]]]:
                 key = (int(cells[0]), int(cells[1]))
             except (ValueError, IndexError):
                 raise input_error(f"{line!r} does not start with line,index", where=f"{path} "
-                                  f"line {number}", fix="remove the damaged row, then resume")
+                                  f"line {number}", fix="remove the damaged row, then resume"
+                                  ) from None
             done.add(key)
             if name == "contacts.csv":
                 rows.append(tuple(cells))
