@@ -100,7 +100,7 @@ def make_texture_station(scenario: Scenario, *, texture: Texture, x_range: tuple
 @dataclasses.dataclass
 class TextureRun:
     """One slide: the streams (SlideStreams), the logs name -> (t (n,), data (n, k)), the
-    supervisor's outcome and timing."""
+    supervisor's outcome, timing and (hardware) pacing."""
 
     streams: SlideStreams
     logs: dict
@@ -110,6 +110,8 @@ class TextureRun:
     baseline_kPa: float
     sim_time_s: float
     wall_time_s: float
+    # Real-time pacing of a hardware slide (rate, slips, slipped_s); None in simulation.
+    pacing: dict | None = None
 
 
 @dataclasses.dataclass

@@ -232,7 +232,7 @@ def record_slides(opts: RecordOptions, *, log=print) -> list[Path]:
         t, cols = recording_from_logs(run.logs, recording_window(plan))
         written.append(write_recording(path, t, cols))
         log(f"slide {k + 1}/{opts.repeats}: {path} ({len(t)} rows, max pressure excess "
-            f"{run.max_excess_kPa:.2f} kPa)")
+            f"{run.max_excess_kPa:.2f} kPa; pacing slips {run.pacing['slips']})")
         q = run.logs["arm_position_measured"][1][-1]
         if k + 1 < len(targets):
             plan = plan_over_survey(estimate, region, speed_mm_s=opts.speed_mm_s,

@@ -117,3 +117,39 @@ def test_record_train_classify_evaluate_hardware_in_the_loop(tmp_path, capsys):
     assert main(["texture", "evaluate", str(sset), "--out", str(tmp_path / "eval")]) == 0
     res = json.loads((tmp_path / "eval" / "evaluate.json").read_text())
     assert res["recordings"] == 4 and res["ours"]["accuracy"] >= res["baseline"]["accuracy"]
+
+
+@pytest.mark.slow
+def test_a_servo_fault_mid_record_stops_the_arm_and_keeps_the_slides_recorded(tmp_path, capsys):
+    import threading
+    import time
+
+    from palpate.hardware.hil import HardwareInTheLoop
+
+    sc = _scenario()
+    survey = _survey(tmp_path, sc)
+    folder = tmp_path / "set" / "B"
+    with HardwareInTheLoop(sc, time_scale=HIL_RATE, seed=11) as hil:
+
+        def inject_after_first_slide():
+            deadline = time.monotonic() + 180
+            while time.monotonic() < deadline:
+                if (folder / "slide_000.csv").exists():
+                    time.sleep(1.0)               # into the second slide's approach
+                    hil.fault("arm", "no_reply", 12)
+                    return
+                time.sleep(0.05)
+
+        injector = threading.Thread(target=inject_after_first_slide, daemon=True)
+        injector.start()
+        rc = main(["texture", "record", "--arm-port", hil.arm_port, "--sensor-port",
+                   hil.sensor_port, "--survey", str(survey), "--label", "B", "--repeats", "3",
+                   "--speed", "20", "--out", str(tmp_path / "set"),
+                   "--real-time-rate", str(HIL_RATE)])
+        injector.join(5)
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert "servo ID 12 (joint2)" in err
+    assert "The arm was stopped; 1 slide(s) recorded so far are safe" in err
+    assert [f.name for f in folder.glob("*.csv")] == ["slide_000.csv"]
+    assert read_recording(folder / "slide_000.csv").has_positions
