@@ -54,6 +54,32 @@ def height_field(texture, spec: PlateSpec = PlateSpec()):
     return x, y, spec.base_m + z
 
 
+def surface_field(texture, surface, spec: PlateSpec = PlateSpec(), *, y_step_m: float = 1e-3):
+    """(x (nx,), y (ny,), z (nx, ny)) [m] of a named truth surface (palpate.models.surfaces,
+    over its region in W, heights above the table z = 0) with ``texture`` printed on it, as the
+    thesis printed its surface 5: the texture coordinate is the arc length of the profile at the
+    region's middle y from the region's x0 (as palpate.systems.texture.TextureField), the texture
+    height added vertically. Gratings use ``y_step_m`` across the lines (the surface's own
+    variation), 3D textures ``spec.resolution_3d_m``; coordinates shifted so the region's corner
+    is the origin."""
+    from palpate.systems.texture import texture_height
+
+    x0, y0, x1, y1 = surface.region
+    grating = texture.kind == "grating"
+    res = spec.resolution_m if grating else spec.resolution_3d_m
+    x = np.linspace(x0, x1, int(round((x1 - x0) / res)) + 1)
+    y = np.linspace(y0, y1, int(round((y1 - y0) / (y_step_m if grating else res))) + 1)
+    zx, _ = surface.gradient(x, np.full_like(x, 0.5 * (y0 + y1)))
+    ds = np.sqrt(1.0 + np.asarray(zx, float) ** 2)
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (ds[1:] + ds[:-1]) * np.diff(x))])
+    S, Y = np.meshgrid(s, y - y0, indexing="ij")
+    X, YW = np.meshgrid(x, y, indexing="ij")
+    z = np.asarray(surface.height(X.ravel(), YW.ravel()), float).reshape(X.shape)
+    z = z + (np.repeat(texture_height(texture, s, 0.0)[:, None], y.size, axis=1) if grating
+             else texture_height(texture, S, Y))
+    return x - x0, y - y0, z
+
+
 def plate_mesh(x, y, z):
     """Closed triangle mesh (vertices (V, 3), triangles (T, 3), counter-clockwise seen from
     outside) of the solid between z = 0 and the height field z (nx, ny) over the grid x, y."""
@@ -104,19 +130,26 @@ def read_stl(data: bytes):
 
 
 def write_plates(out, *, names: Sequence[str] = ("A", "B", "C", "D"),
-                 spec: PlateSpec = PlateSpec()) -> list[Path]:
+                 spec: PlateSpec = PlateSpec(), surface: str | None = None) -> list[Path]:
     """``out/plate_<T>.stl`` for each texture and ``out/plates.json`` (the parameters of every
-    texture and plate, for the print log). Each file is written atomically."""
+    texture and plate, for the print log). ``surface``: print the textures on that named truth
+    surface instead of a flat plate (``<surface>_<T>.stl``; thesis: the curved ramp). Each
+    file is written atomically."""
     from palpate.systems.texture import TEXTURES, get_texture
 
+    from palpate.models.surfaces import get_surface
+
+    surf = None if surface is None else get_surface(surface)
+    textures = [get_texture(name) for name in names]        # every name checked first
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     files, meta = [], {"units": "STL in millimetres; parameters below in metres",
-                       "plate": dataclasses.asdict(spec), "textures": {}}
-    for name in names:
-        tex = get_texture(name)
-        verts, tris = plate_mesh(*height_field(tex, spec))
-        path = out / f"plate_{tex.name}.stl"
+                       "plate": dataclasses.asdict(spec), "textures": {},
+                       "surface": None if surf is None else surf.parameters()}
+    for tex in textures:
+        field = height_field(tex, spec) if surf is None else surface_field(tex, surf, spec)
+        verts, tris = plate_mesh(*field)
+        path = out / f"{'plate' if surf is None else surf.name}_{tex.name}.stl"
         atomic_write_bytes(path, stl_bytes(verts, tris, name=f"palpate texture {tex.name}"))
         files.append(path)
         meta["textures"][tex.name] = {**dataclasses.asdict(TEXTURES[tex.name]),
@@ -125,4 +158,4 @@ def write_plates(out, *, names: Sequence[str] = ("A", "B", "C", "D"),
     return files
 
 
-__all__ = ["PlateSpec", "height_field", "plate_mesh", "read_stl", "stl_bytes", "write_plates"]
+__all__ = ["PlateSpec", "height_field", "surface_field", "plate_mesh", "read_stl", "stl_bytes", "write_plates"]

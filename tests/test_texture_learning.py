@@ -337,3 +337,32 @@ def test_recordings_without_positions_train_at_a_given_speed(tmp_path, capsys):
                             seed=9, positions=False)
     (res,) = classify_files(model, [probe])
     assert res["label"] == "fine"
+
+
+def test_textures_printed_on_the_thesis_ramp(tmp_path, capsys):
+    from palpate.models.surfaces import get_surface
+    from palpate.plates import read_stl
+
+    assert main(["texture", "plates", "--out", str(tmp_path), "--texture", "C",
+                 "--surface", "curved_ramp"]) == 0
+    ramp = get_surface("curved_ramp")
+    tri, _ = read_stl((tmp_path / "curved_ramp_C.stl").read_bytes())
+    closed, vol = _closed_and_volume(tri)
+    assert closed
+    x0, y0, x1, y1 = ramp.region
+    xs, ys = np.meshgrid(np.linspace(x0, x1, 401), np.linspace(y0, y1, 101), indexing="ij")
+    area = (x1 - x0) * (y1 - y0)
+    tex = TEXTURES["C"]
+    expect = (float(np.mean(ramp.height(xs.ravel(), ys.ravel()))) + tex.duty * tex.depth_m) \
+        * area * 1e9
+    assert vol == pytest.approx(expect, rel=5e-3)
+    meta = json.loads((tmp_path / "plates.json").read_text())
+    assert meta["surface"]["name"] == "curved_ramp"
+    assert main(["texture", "plates", "--out", str(tmp_path / "x"), "--surface", "nope"]) == 2
+    assert "unknown surface 'nope'" in capsys.readouterr().err
+
+
+def test_a_bad_plate_texture_writes_nothing(tmp_path, capsys):
+    assert main(["texture", "plates", "--out", str(tmp_path / "p"), "--texture", "B,E"]) == 2
+    assert "no texture named 'E'" in capsys.readouterr().err
+    assert not (tmp_path / "p").exists()

@@ -139,6 +139,9 @@ def register(subparsers) -> None:
                             description="STL plates of the thesis's textures (figure 5.120).")
     pl.add_argument("--out", required=True, metavar="DIR")
     pl.add_argument("--texture", default="all", help="A, B, C, D or all (default all)")
+    pl.add_argument("--surface", default=None,
+                    help="print the textures on this named truth surface (thesis: curved_ramp) "
+                         "instead of flat plates")
     pl.set_defaults(func=run_plates)
 
 
@@ -230,7 +233,7 @@ def run_plates(args) -> int:
 
     name = str(args.texture).strip().upper()
     names = list(TEXTURE_NAMES) if name == "ALL" else [n.strip() for n in name.split(",")]
-    files = write_plates(args.out, names=names)
+    files = write_plates(args.out, names=names, surface=args.surface)
     print("-> " + ", ".join(str(f) for f in files) + f", {args.out}/plates.json")
     return 0
 
