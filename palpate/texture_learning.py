@@ -29,6 +29,7 @@ from palpate.recordings import (POSITION_COLUMNS, Recording, common_channels, li
 MODEL_FORMAT = "palpate-texture-model/1"
 DEFAULT_THRESHOLD = 0.6
 DEFAULT_L2 = 1e-2
+NOVELTY_SHRINKAGE = 0.5
 UNKNOWN = "unknown"
 
 
@@ -107,16 +108,52 @@ def train_model(set_dir, *, channels: Sequence[str] | None = None, l2: float = D
     fdef = default_feature_def(recs, channels, assumed_speed_m_s=speed_m_s)
     feats = [recording_features(r, fdef) for r in recs]
     labels = [i.label for i in items]
-    clf = LogisticRegression(l2).fit(np.stack([f.x for f in feats]), labels)
+    X = np.stack([f.x for f in feats])
+    clf = LogisticRegression(l2).fit(X, labels)
     speeds = np.array([f.speed_m_s for f in feats])
     return {"format": MODEL_FORMAT, "channels": list(fdef.channels), "rate_hz": fdef.rate_hz,
             "speed_m_s": {"median": float(np.median(speeds)), "min": float(speeds.min()),
                           "max": float(speeds.max())},
             "labels": clf.classes_, "counts": {c: labels.count(c) for c in clf.classes_},
             "sessions": sorted({i.group for i in items}) if _has_sessions(items) else [],
-            "threshold": float(threshold), "features": fdef.to_json(),
+            "threshold": float(threshold), "novelty": novelty_model(clf, X, labels),
+            "features": fdef.to_json(),
             "feature_names": fdef.feature_names(), "classifier": clf.to_json(),
             "trained_on": str(set_dir)}
+
+
+def novelty_model(clf, X, labels, *, shrinkage: float = NOVELTY_SHRINKAGE) -> dict:
+    """Per class, the centroid of its training features in the classifier's z-scored space, and
+    the pooled within-class covariance shrunk toward the identity (``shrinkage``), whose
+    Mahalanobis distance measures how unlike the training set a recording is; each class's
+    radius is its farthest member's distance (classes of one recording get the median radius of
+    the others). A linear model labels a texture it never saw with confidence; the distance in
+    radii to the predicted class's centroid shows it (``classify --novelty``)."""
+    Z = (np.asarray(X, float) - clf.mean_) / clf.scale_
+    lab = np.asarray(labels)
+    cent = {c: Z[lab == c].mean(axis=0) for c in clf.classes_}
+    R = np.vstack([Z[lab == c] - cent[c] for c in clf.classes_])
+    S = (1 - shrinkage) * (R.T @ R) / len(R) + shrinkage * np.eye(Z.shape[1])
+    Si = np.linalg.inv(S)
+
+    def dist(v, c):
+        d = v - cent[c]
+        return float(np.sqrt(max(d @ Si @ d, 0.0)))
+
+    rad = {c: max(dist(z, c) for z in Z[lab == c]) for c in clf.classes_}
+    positive = [r for r in rad.values() if r > 0]
+    fallback = float(np.median(positive)) if positive else 1.0
+    return {"shrinkage": float(shrinkage), "inverse_covariance": Si.tolist(),
+            "centroids": {c: cent[c].tolist() for c in clf.classes_},
+            "radius": {c: (r if r > 0 else fallback) for c, r in rad.items()}}
+
+
+def novelty_of(nov: dict, clf, x, label: str) -> float:
+    """Mahalanobis distance of features ``x`` to ``label``'s training centroid, in radii."""
+    z = (np.asarray(x, float) - clf.mean_) / clf.scale_
+    d = z - np.asarray(nov["centroids"][label])
+    Si = np.asarray(nov["inverse_covariance"])
+    return float(np.sqrt(max(d @ Si @ d, 0.0)) / nov["radius"][label])
 
 
 def _has_sessions(items) -> bool:
@@ -145,18 +182,26 @@ def load_model(path):
                           fix="give a file written by palpate texture train") from None
 
 
-def classify_files(model_path, files: Sequence, *, threshold: float | None = None) -> list[dict]:
-    """Per file: label (``unknown`` when the top probability is below the threshold),
-    confidence (that probability), best label and every class's probability."""
+def classify_files(model_path, files: Sequence, *, threshold: float | None = None,
+                   novelty: float | None = None) -> list[dict]:
+    """Per file: label (``unknown`` when the top probability is below the threshold, or, when
+    ``novelty`` is given, when the recording lies more than ``novelty`` class radii from the best
+    class's training centroid: :func:`novelty_model`), confidence (that probability), novelty
+    (that distance in radii), best label and every class's probability."""
     model, fdef, clf = load_model(model_path)
     thr = model["threshold"] if threshold is None else float(threshold)
+    nov = model.get("novelty")
     out = []
     for f in files:
         rec = read_recording(f)
-        p = clf.predict_proba(recording_features(rec, fdef).x[None])[0]
+        x = recording_features(rec, fdef).x
+        p = clf.predict_proba(x[None])[0]
         i = int(np.argmax(p))
-        out.append({"file": str(f), "label": clf.classes_[i] if p[i] >= thr else UNKNOWN,
-                    "best": clf.classes_[i], "confidence": float(p[i]),
+        best = clf.classes_[i]
+        far = None if nov is None else novelty_of(nov, clf, x, best)
+        known = p[i] >= thr and (novelty is None or far is None or far <= novelty)
+        out.append({"file": str(f), "label": best if known else UNKNOWN, "best": best,
+                    "confidence": float(p[i]), "novelty": far,
                     "probabilities": dict(zip(clf.classes_, map(float, p)))})
     return out
 

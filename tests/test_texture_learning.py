@@ -213,6 +213,27 @@ def test_unknown_below_the_threshold(sim_sets, tmp_path):
 
 
 @pytest.mark.slow
+def test_a_texture_never_trained_is_unknown(tmp_path):
+    """A linear model labels a texture it never saw with confidence; the novelty check (the
+    Mahalanobis distance to the predicted class's training centroid, in class radii) says
+    unknown instead, while a trained texture at another speed stays known."""
+    from palpate.texture_learning import save_model
+
+    write_synthetic_set(tmp_path / "train", textures=("B", "C", "D"), seeds=range(4))
+    write_synthetic_set(tmp_path / "probe", textures=("A", "C"), speeds_m_s=(0.015,),
+                        seeds=(50, 51, 52))
+    save_model(train_model(tmp_path / "train"), tmp_path / "m.json")
+    files = sorted((tmp_path / "probe").rglob("*.csv"))
+    res = classify_files(tmp_path / "m.json", files, novelty=7.0)
+    labels = {t: [r["label"] for r in res if Path(r["file"]).parent.name == t] for t in "AC"}
+    assert labels == {"A": ["unknown"] * 3, "C": ["C"] * 3}
+    # Without --novelty the distance is reported and the confident linear model guesses.
+    plain = classify_files(tmp_path / "m.json", files)
+    assert [r["novelty"] for r in plain] == pytest.approx([r["novelty"] for r in res])
+    assert all(r["best"] != "A" for r in plain)
+
+
+@pytest.mark.slow
 def test_evaluate_by_session_beats_the_welch_nearest_centroid_baseline(sim_sets, tmp_path,
                                                                        capsys):
     out = tmp_path / "eval"

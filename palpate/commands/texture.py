@@ -121,6 +121,9 @@ def register(subparsers) -> None:
     c.add_argument("files", nargs="+", metavar="RECORDING.csv")
     c.add_argument("--threshold", type=float, default=None,
                    help="confidence below which the label is unknown (default: the model's)")
+    c.add_argument("--novelty", type=float, default=None, metavar="RADII",
+                   help="also unknown when farther than RADII class radii from the predicted "
+                        "class's training recordings (Mahalanobis; e.g. 7); default: reported only")
     c.set_defaults(func=run_classify)
 
     e = actions.add_parser("evaluate", help="held-out accuracy on a labelled set, vs the "
@@ -203,8 +206,14 @@ def run_classify(args) -> int:
     if args.threshold is not None and not 0.0 <= args.threshold <= 1.0:
         raise input_error(f"{args.threshold}", where="--threshold",
                           fix="give a probability in [0, 1]")
-    for r in classify_files(args.model, args.files, threshold=args.threshold):
-        print(f"{r['file']}: {r['label']} (confidence {r['confidence']:.3f}; best {r['best']})")
+    if args.novelty is not None and not (math.isfinite(args.novelty) and args.novelty > 0):
+        raise input_error(f"{args.novelty}", where="--novelty",
+                          fix="give a distance in class radii, > 0 (e.g. 7)")
+    for r in classify_files(args.model, args.files, threshold=args.threshold,
+                            novelty=args.novelty):
+        novelty = "" if r["novelty"] is None else f"; {r['novelty']:.1f} class radii away"
+        print(f"{r['file']}: {r['label']} (confidence {r['confidence']:.3f}; best "
+              f"{r['best']}{novelty})")
     return 0
 
 
