@@ -158,4 +158,5 @@ def write_plates(out, *, names: Sequence[str] = ("A", "B", "C", "D"),
     return files
 
 
-__all__ = ["PlateSpec", "height_field", "surface_field", "plate_mesh", "read_stl", "stl_bytes", "write_plates"]
+__all__ = ["PlateSpec", "height_field", "plate_mesh", "read_stl", "stl_bytes", "surface_field",
+           "write_plates"]

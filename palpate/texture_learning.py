@@ -385,6 +385,6 @@ def write_synthetic_set(out, *, textures: Sequence[str] = ("A", "B", "C", "D"),
 
 __all__ = ["DEFAULT_THRESHOLD", "Features", "IMU_COLUMNS", "MODEL_FORMAT", "UNKNOWN",
            "classify_files", "default_feature_def", "evaluate_features", "evaluate_set",
-           "load_model", "plot_confusions", "recording_columns", "recording_features",
-           "recording_from_logs", "recording_from_streams", "save_model", "train_model",
-           "write_synthetic_set"]
+           "load_model", "novelty_model", "novelty_of", "plot_confusions", "recording_columns",
+           "recording_features", "recording_from_logs", "recording_from_streams", "save_model",
+           "train_model", "write_synthetic_set"]
