@@ -50,19 +50,46 @@ PRIOR_LOG_SIGMA_N = (float(np.log(1e-2)), 1.0)
 LOW_NOISE_P_M = 2e-4
 
 
+#: Most contacts the hyperparameter search looks at: with more, it runs on a space-filling subset
+#: of this size (farthest-point order from the contact nearest the centroid) and the posterior
+#: is then conditioned on every contact. The search's cost grows as n^3 per likelihood
+#: evaluation; the hyperparameters are a few numbers that 64 well-spread contacts pin down
+#: (bench/bench_surface.py measures the accuracy with and without the subset).
+HYPER_SEARCH_MAX = 64
+#: Rows of query points evaluated at once (bounds the memory of a query to O(rows x n)).
+QUERY_CHUNK = 2048
+
+
 @dataclasses.dataclass
 class GPHyper:
     """Hyperparameters: length scale l [m], signal std s_f [m], position noise sigma_p [m] per
-    axis, normal tilt noise sigma_n [rad]."""
+    axis, normal tilt noise sigma_n [rad], and the footprint r [m]: each contact observes the
+    surface's height and slope averaged with a Gaussian weight of std r per axis about its
+    (x, y) (0: a point contact; docs/surface.md, "The pad measurement model")."""
 
     length_m: float
     signal_m: float
     sigma_p_m: float
     sigma_n_rad: float
+    footprint_m: float = 0.0
+
+    def observed(self) -> tuple[float, float]:
+        """(length, signal) of the kernel between two footprint-averaged observations: the SE
+        kernel convolved twice with the Gaussian footprint, l^2 + 2 r^2 and
+        s_f^2 l^2 / (l^2 + 2 r^2) (two dimensions)."""
+        a = self.length_m ** 2 / (self.length_m ** 2 + 2.0 * self.footprint_m ** 2)
+        return self.length_m / np.sqrt(a), self.signal_m * np.sqrt(a)
+
+    def crossed(self) -> tuple[float, float]:
+        """(length, signal) of the kernel between the point surface and an observation: the SE
+        kernel convolved once, l^2 + r^2 and s_f^2 l^2 / (l^2 + r^2)."""
+        a = self.length_m ** 2 / (self.length_m ** 2 + self.footprint_m ** 2)
+        return self.length_m / np.sqrt(a), self.signal_m * np.sqrt(a)
 
 
 def _blocks(A, B, length, signal, *, want_dlog_l=False):
-    """Joint covariance of [f, f_x, f_y] at points A (n, 2) against B (m, 2): (3n, 3m)."""
+    """Joint covariance of [f, f_x, f_y] at points A (n, 2) against B (m, 2): (3n, 3m), block
+    layout (all f, all f_x, all f_y)."""
     d = A[:, None, :] - B[None, :, :]                     # Delta = a - b
     inv_l2 = 1.0 / (length * length)
     r2 = np.einsum("nmk,nmk->nm", d, d) * inv_l2
@@ -88,10 +115,70 @@ def _blocks(A, B, length, signal, *, want_dlog_l=False):
     return K, dK
 
 
+def _interleave(K, m, k):
+    """Block layout (3m, 3k) -> per-contact layout [f_0, f_x0, f_y0, f_1, ...] on both axes."""
+    return K.reshape(3, m, 3, k).transpose(1, 0, 3, 2).reshape(3 * m, 3 * k)
+
+
+def _obs_cov(A, B, hyper: GPHyper):
+    """Covariance of the observations (height, slope x, slope y) of contacts at A (m, 2) against
+    those at B (k, 2), per-contact layout, (3m, 3k)."""
+    length, signal = hyper.observed()
+    return _interleave(_blocks(A, B, length, signal), len(A), len(B))
+
+
+def _query_f_cov(Q, B, hyper: GPHyper):
+    """cov(f(q), observations of B): (M, 3k), per-contact columns [f, f_x, f_y]."""
+    length, signal = hyper.crossed()
+    d = Q[:, None, :] - B[None, :, :]
+    inv_l2 = 1.0 / (length * length)
+    k = signal * signal * np.exp(-0.5 * np.einsum("nmk,nmk->nm", d, d) * inv_l2)
+    kx = k * d[..., 0] * inv_l2
+    ky = k * d[..., 1] * inv_l2
+    return np.stack([k, kx, ky], axis=-1).reshape(len(Q), 3 * len(B))
+
+
+def _query_all_cov(Q, B, hyper: GPHyper):
+    """cov([f, f_x, f_y](q), observations of B): (3M, 3k), rows in block layout (all f, all
+    f_x, all f_y), columns per contact."""
+    length, signal = hyper.crossed()
+    K = _blocks(Q, B, length, signal)
+    m, k = len(Q), len(B)
+    return K.reshape(3 * m, 3, k).transpose(0, 2, 1).reshape(3 * m, 3 * k)
+
+
+def _contact_obs(p_W, n_W, plane):
+    """Per-contact observations about the plane mean, per-contact layout: y (3m,) and the
+    noise weights (1 + |g|^2 for the height, (1 + |g|^2)^2 for the slopes) and the usable-slope
+    mask (3m,)."""
+    p_W = np.asarray(p_W, float).reshape(-1, 3)
+    G, use_g = slopes_from_normals(n_W)
+    a, bx, by = plane
+    g2 = np.where(use_g, np.einsum("nk,nk->n", G, G), 0.0)
+    wz = 1.0 + g2
+    y = np.stack([p_W[:, 2] - a - bx * p_W[:, 0] - by * p_W[:, 1],
+                  np.where(use_g, G[:, 0] - bx, 0.0), np.where(use_g, G[:, 1] - by, 0.0)], -1)
+    w = np.stack([wz, wz * wz, wz * wz], -1)
+    used = np.stack([np.ones(len(p_W), bool), use_g, use_g], -1)
+    return y.ravel(), w.ravel(), used.ravel()
+
+
+def _noise_diag(w, used, hyper: GPHyper):
+    """Diagonal added to the observations' covariance: sensor noise, a jitter, and a huge
+    variance on unusable slopes (uninformative, keeps the indexing)."""
+    s2 = hyper.signal_m ** 2
+    sig = np.tile([hyper.sigma_p_m ** 2, hyper.sigma_n_rad ** 2, hyper.sigma_n_rad ** 2],
+                  len(w) // 3)
+    return sig * w + 1e-10 * s2 + np.where(used, 0.0, 1e12 * s2 + 1.0)
+
+
 class GPSurface:
     """Posterior height field z = f(x, y) in W [m] from contacts (positions and normals).
 
-    Build with :func:`fit_gp_surface`. Queries take x, y [m] arrays of any (equal) shape.
+    Build with :func:`fit_gp_surface` or :class:`GPTracker`. Queries take x, y [m] arrays of any
+    (equal) shape and are evaluated in chunks of ``QUERY_CHUNK`` points (memory O(chunk x n)).
+    ``chol`` is the lower Cholesky factor of the observations' covariance in per-contact layout;
+    the object only reads it (a tracker's later contacts are appended below it).
     """
 
     method = "gp"
@@ -99,71 +186,90 @@ class GPSurface:
     #: (truth - mean) / std with 0.5 mm / 3 deg contact noise was 2.48 (docs/surface.md).
     CONSERVATIVE_K = 2.5
 
-    def __init__(self, X, obs_resid, plane, hyper: GPHyper, chol, alpha, noise_diag,
+    def __init__(self, X, plane, hyper: GPHyper, chol, alpha,
                  conservative_k: float = CONSERVATIVE_K, nll: float = float("nan")):
         self.X = X
         self.plane = plane                 # (a, b_x, b_y): z = a + b_x x + b_y y
         self.hyper = hyper
         self._chol = chol
         self._alpha = alpha
-        self._obs = obs_resid
-        self._noise = noise_diag
         self.conservative_k = float(conservative_k)
         self.nll = nll
-        self._hull = Delaunay(X) if len(X) >= 3 and np.linalg.matrix_rank(X - X.mean(0)) == 2 \
-            else None
+        self._hull_cache: list = []
 
     def __len__(self) -> int:
         return len(self.X)
 
-    def _cross(self, x, y):
-        q = np.stack([np.ravel(x), np.ravel(y)], axis=-1).astype(float)
-        K = _blocks(q, self.X, self.hyper.length_m, self.hyper.signal_m)   # (3M, 3N)
-        return q, K
+    @property
+    def _hull(self):
+        if not self._hull_cache:
+            X = self.X
+            ok = len(X) >= 3 and np.linalg.matrix_rank(X - X.mean(0)) == 2
+            self._hull_cache.append(Delaunay(X) if ok else None)
+        return self._hull_cache[0]
 
-    def _mean_parts(self, x, y):
+    @staticmethod
+    def _points(x, y):
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
         shape = np.broadcast_shapes(x.shape, y.shape)
         x, y = np.broadcast_to(x, shape), np.broadcast_to(y, shape)
-        q, K = self._cross(x, y)
-        m = len(q)
-        pred = K @ self._alpha
+        return shape, np.stack([x.ravel(), y.ravel()], axis=-1)
+
+    def _plane_at(self, q):
         a, bx, by = self.plane
-        z = a + bx * q[:, 0] + by * q[:, 1] + pred[:m]
-        gx = bx + pred[m:2 * m]
-        gy = by + pred[2 * m:]
-        return shape, z, gx, gy, K[:m]
+        return a + bx * q[:, 0] + by * q[:, 1]
+
+    def _height_std(self, q, want_std: bool):
+        z = np.empty(len(q))
+        s = np.empty(len(q)) if want_std else None
+        for i in range(0, len(q), QUERY_CHUNK):
+            qc = q[i:i + QUERY_CHUNK]
+            Kf = _query_f_cov(qc, self.X, self.hyper)
+            z[i:i + len(qc)] = self._plane_at(qc) + Kf @ self._alpha
+            if want_std:
+                v = linalg.solve_triangular(self._chol, Kf.T, lower=True, check_finite=False)
+                var = self.hyper.signal_m ** 2 - np.einsum("ij,ij->j", v, v)
+                s[i:i + len(qc)] = np.sqrt(np.maximum(var, 0.0))
+        return z, s
 
     def height(self, x, y) -> np.ndarray:
         """Posterior mean of z_W above (x, y) [m]."""
-        shape, z, _, _, _ = self._mean_parts(x, y)
-        return z.reshape(shape)
+        shape, q = self._points(x, y)
+        return self._height_std(q, False)[0].reshape(shape)
 
     def std(self, x, y) -> np.ndarray:
         """Posterior standard deviation of z_W above (x, y) [m] (of f, without sensor noise)."""
-        shape, _, _, _, Kf = self._mean_parts(x, y)
-        v = linalg.solve_triangular(self._chol, Kf.T, lower=True, check_finite=False)
-        var = self.hyper.signal_m ** 2 - np.einsum("ij,ij->j", v, v)
-        return np.sqrt(np.maximum(var, 0.0)).reshape(shape)
+        shape, q = self._points(x, y)
+        return self._height_std(q, True)[1].reshape(shape)
 
     def height_and_std(self, x, y) -> tuple[np.ndarray, np.ndarray]:
-        shape, z, _, _, Kf = self._mean_parts(x, y)
-        v = linalg.solve_triangular(self._chol, Kf.T, lower=True, check_finite=False)
-        var = self.hyper.signal_m ** 2 - np.einsum("ij,ij->j", v, v)
-        return z.reshape(shape), np.sqrt(np.maximum(var, 0.0)).reshape(shape)
+        shape, q = self._points(x, y)
+        z, s = self._height_std(q, True)
+        return z.reshape(shape), s.reshape(shape)
 
     def height_upper(self, x, y) -> np.ndarray:
         """Conservative height mean + k std [m], k = ``conservative_k``."""
         z, s = self.height_and_std(x, y)
         return z + self.conservative_k * s
 
+    def slopes(self, x, y) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean slopes (df/dx, df/dy) of the surface above (x, y) in W."""
+        shape, q = self._points(x, y)
+        gx, gy = np.empty(len(q)), np.empty(len(q))
+        for i in range(0, len(q), QUERY_CHUNK):
+            qc = q[i:i + QUERY_CHUNK]
+            m = len(qc)
+            pred = _query_all_cov(qc, self.X, self.hyper) @ self._alpha
+            gx[i:i + m] = self.plane[1] + pred[m:2 * m]
+            gy[i:i + m] = self.plane[2] + pred[2 * m:]
+        return gx.reshape(shape), gy.reshape(shape)
+
     def normal_at(self, x, y) -> np.ndarray:
         """Outward (upward) unit normal of the mean surface above (x, y), W, shape (..., 3)."""
-        shape, _, gx, gy, _ = self._mean_parts(x, y)
+        gx, gy = self.slopes(x, y)
         n = np.stack([-gx, -gy, np.ones_like(gx)], axis=-1)
-        n /= np.linalg.norm(n, axis=-1, keepdims=True)
-        return n.reshape(shape + (3,))
+        return n / np.linalg.norm(n, axis=-1, keepdims=True)
 
     def inside(self, x, y) -> np.ndarray:
         """True where (x, y) lies in the convex hull of the contacts (the probed region)."""
@@ -183,7 +289,6 @@ class GPSurface:
         gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n),
                              indexing="ij")
         keep = self.inside(gx, gy) | _on_boundary(gx, gy, self.X)
-        z = self.height(gx, gy)
         ids = np.arange(n * n).reshape(n, n)
         a, b, c, d = ids[:-1, :-1], ids[1:, :-1], ids[1:, 1:], ids[:-1, 1:]
         tri = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3),
@@ -191,7 +296,9 @@ class GPSurface:
         kflat = keep.ravel()
         tri = tri[kflat[tri].all(axis=1)]
         used, inverse = np.unique(tri, return_inverse=True)
-        verts = np.stack([gx.ravel(), gy.ravel(), z.ravel()], -1)[used]
+        xy = np.stack([gx.ravel(), gy.ravel()], -1)[used]
+        z = self._height_std(xy, False)[0]          # only the vertices that are kept
+        verts = np.column_stack([xy, z])
         return verts, inverse.reshape(-1, 3)
 
     def to_json(self) -> dict:
@@ -225,10 +332,16 @@ def slopes_from_normals(n_W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([-n_W[:, 0] / nz, -n_W[:, 1] / nz], -1), ok
 
 
-def _neg_log_ml(theta, X, y, g2, use_g, K0cache):
-    """NLL and gradient in log-hyperparameters (log l, log s_f, log sigma_p, log sigma_n)."""
+def _neg_log_ml(theta, X, y, g2, use_g, K0cache, footprint_m=0.0):
+    """NLL and gradient in log-hyperparameters (log l, log s_f, log sigma_p, log sigma_n); block
+    layout; ``footprint_m`` fixed (the kernel between observations is the footprint-convolved
+    one, :meth:`GPHyper.observed`)."""
     length, signal, sp, sn = np.exp(theta)
-    K, dK_l = _blocks(X, X, length, signal, want_dlog_l=True)
+    # Footprint: K = s^2 a B(L), L^2 = l^2 + 2 r^2, a = l^2 / L^2, so
+    # dK/dlog l = 2 (1 - a) K + a dK/dlog L.
+    a = length * length / (length * length + 2.0 * footprint_m * footprint_m)
+    K, dK_L = _blocks(X, X, length / np.sqrt(a), signal * np.sqrt(a), want_dlog_l=True)
+    dK_l = a * dK_L + 2.0 * (1.0 - a) * K if a < 1.0 else dK_L
     Ks = K.copy()
     n = len(X)
     wz = 1.0 + g2
@@ -265,11 +378,12 @@ def _neg_log_ml(theta, X, y, g2, use_g, K0cache):
     return nll, grad
 
 
-def _loo_height_mse(theta, X, y, g2, use_g, keep):
+def _loo_height_mse(theta, X, y, g2, use_g, keep, footprint_m=0.0):
     """Leave-one-out mean squared error of the height observations (closed form:
     r_i = [K^-1 y]_i / [K^-1]_ii, Rasmussen & Williams 2006, eq. 5.12)."""
     length, signal, sp, sn = np.exp(theta)
-    K = _blocks(X, X, length, signal)
+    h = GPHyper(length, signal, sp, sn, footprint_m)
+    K = _blocks(X, X, *h.observed())
     wz = 1.0 + g2
     noise = np.concatenate([sp * sp * wz, sn * sn * wz * wz, sn * sn * wz * wz])
     K[np.diag_indices_from(K)] += noise + 1e-10 * signal * signal
@@ -285,85 +399,268 @@ def _loo_height_mse(theta, X, y, g2, use_g, keep):
     return float(np.mean(r * r))
 
 
+def plane_mean(p_W, n_W) -> tuple[float, float, float]:
+    """The GP's prior mean, a plane z = a + b_x x + b_y y in W: slope = mean usable slope of the
+    contacts, offset through their centroid."""
+    p_W = np.asarray(p_W, float).reshape(-1, 3)
+    G, use_g = slopes_from_normals(n_W)
+    b = G[use_g].mean(axis=0) if use_g.any() else np.zeros(2)
+    a = float(np.mean(p_W[:, 2] - p_W[:, :2] @ b))
+    return a, float(b[0]), float(b[1])
+
+
+def spread_subset(X: np.ndarray, m: int) -> np.ndarray:
+    """Indices of m of the points X (n, 2) in farthest-point order from the one nearest their
+    centroid (a space-filling subset; all of them when n <= m), sorted."""
+    n = len(X)
+    if n <= m:
+        return np.arange(n)
+    first = int(np.argmin(((X - X.mean(0)) ** 2).sum(1)))
+    chosen = [first]
+    d2 = ((X - X[first]) ** 2).sum(1)
+    for _ in range(m - 1):
+        i = int(np.argmax(d2))
+        chosen.append(i)
+        d2 = np.minimum(d2, ((X - X[i]) ** 2).sum(1))
+    return np.sort(np.asarray(chosen))
+
+
+def search_hyperparameters(p_W, n_W, *, sigma_p_bounds_m=(1e-5, 1.0e-3),
+                           sigma_n_bounds_rad=(1e-3, 0.1), warm_start: GPHyper | None = None,
+                           footprint_m: float = 0.0, max_contacts: int = HYPER_SEARCH_MAX
+                           ) -> tuple[GPHyper, float]:
+    """Maximum a posteriori hyperparameters of the GP on contacts p_W, n_W (W, metres) and the
+    negative log marginal likelihood (plus priors) there; on at most ``max_contacts`` of them
+    (:func:`spread_subset`). ``footprint_m`` is kept fixed (a calibrated property of the pad)."""
+    p_W = np.asarray(p_W, dtype=float).reshape(-1, 3)
+    n_W = np.asarray(n_W, dtype=float).reshape(-1, 3)
+    X_all = p_W[:, :2]
+    tree = cKDTree(X_all)
+    dist, _ = tree.query(X_all, k=2)
+    spacing = max(float(np.median(dist[:, 1])), 1e-4)
+    extent = float(np.linalg.norm(X_all.max(0) - X_all.min(0))) or spacing
+    sub = spread_subset(X_all, max_contacts)
+    p_W, n_W = p_W[sub], n_W[sub]
+    X = p_W[:, :2].copy()
+    a, bx, by = plane_mean(p_W, n_W)
+    G, use_g = slopes_from_normals(n_W)
+    y = np.concatenate([p_W[:, 2] - a - X @ np.array([bx, by]),
+                        np.where(use_g, G[:, 0] - bx, 0.0), np.where(use_g, G[:, 1] - by, 0.0)])
+    g2 = np.where(use_g, np.einsum("nk,nk->n", G, G), 0.0)
+    keep = np.concatenate([np.ones(len(X), bool), use_g, use_g])
+    resid_s = float(np.std(y[:len(X)]))
+    slope_s = float(np.std(y[len(X):][keep[len(X):]])) if use_g.any() else 0.0
+    s0 = max(resid_s, slope_s * spacing, 1e-4)
+    bounds = [(np.log(0.5 * spacing), np.log(10 * extent)), (np.log(1e-6), np.log(1.0)),
+              tuple(np.log(sigma_p_bounds_m)), tuple(np.log(sigma_n_bounds_rad))]
+    if warm_start is not None:
+        t0 = np.log([warm_start.length_m, warm_start.signal_m, warm_start.sigma_p_m,
+                     warm_start.sigma_n_rad])
+    else:
+        t0 = np.log([2.0 * spacing, s0, np.exp(PRIOR_LOG_SIGMA_P[0]),
+                     np.exp(PRIOR_LOG_SIGMA_N[0])])
+    args = (X, y, g2, use_g, keep, footprint_m)
+
+    def search(bnds):
+        start = np.clip(t0, [b_[0] for b_ in bnds], [b_[1] for b_ in bnds])
+        return optimize.minimize(_neg_log_ml, start, args=args, jac=True, method="L-BFGS-B",
+                                 bounds=bnds, options={"maxiter": 40, "ftol": 1e-7,
+                                                       "gtol": 1e-4})
+
+    best = search(bounds)
+    if np.exp(best.x[2]) > LOW_NOISE_P_M:
+        # The likelihood may explain structure the slopes cannot see (e.g. probes exactly on
+        # the crests and troughs of waves: every normal vertical) as position noise. Refit
+        # with low position noise and keep whichever predicts held-out heights better.
+        low = list(bounds)
+        low[2] = (bounds[2][0], float(np.log(LOW_NOISE_P_M)))
+        alt = search(low)
+        if _loo_height_mse(alt.x, *args) < _loo_height_mse(best.x, *args):
+            best = alt
+    length, signal, sp, sn = np.exp(best.x)
+    return GPHyper(float(length), float(signal), float(sp), float(sn), float(footprint_m)), \
+        float(best.fun)
+
+
+class GPState:
+    """The GP posterior's sufficient statistics for a growing set of contacts, with fixed
+    hyperparameters and plane mean: contact positions X (n, 2) in W [m], observations y about
+    the plane (3n,) and the lower Cholesky factor L (3n, 3n) of their covariance, per-contact
+    layout. :meth:`add` appends contacts by extending L (O(n^2) per contact); memory O(n^2)
+    (arrays grow by doubling). Rows already written are never changed, so a
+    :class:`GPSurface` made by :meth:`surface` stays valid while the state grows."""
+
+    def __init__(self, hyper: GPHyper, plane, capacity: int = 16):
+        self.hyper = hyper
+        self.plane = tuple(float(v) for v in plane)
+        self.n = 0
+        cap = max(int(capacity), 1)
+        self._X = np.empty((cap, 2))
+        self._y = np.empty(3 * cap)
+        self._L = np.zeros((3 * cap, 3 * cap))
+
+    def _reserve(self, n: int):
+        cap = len(self._X)
+        if n <= cap:
+            return
+        new = max(n, 2 * cap)
+        X, y, L = np.empty((new, 2)), np.empty(3 * new), np.zeros((3 * new, 3 * new))
+        m = 3 * self.n
+        X[:self.n], y[:m], L[:m, :m] = self._X[:self.n], self._y[:m], self._L[:m, :m]
+        self._X, self._y, self._L = X, y, L
+
+    def add(self, p_W, n_W) -> tuple[float, int]:
+        """Append contacts p_W (k, 3) [m], n_W (k, 3) (W). Returns (d2, dof): the squared
+        Mahalanobis distance of their observations from the prediction of the contacts before
+        them, and its degrees of freedom (usable observations; 0 for the first contacts)."""
+        p_W = np.asarray(p_W, float).reshape(-1, 3)
+        k = len(p_W)
+        if k == 0:
+            return 0.0, 0
+        y, w, used = _contact_obs(p_W, n_W, self.plane)
+        Xn = p_W[:, :2]
+        K22 = _obs_cov(Xn, Xn, self.hyper)
+        K22[np.diag_indices_from(K22)] += _noise_diag(w, used, self.hyper)
+        n0, m0 = self.n, 3 * self.n
+        self._reserve(n0 + k)
+        d2, dof = 0.0, 0
+        if n0:
+            L11 = self._L[:m0, :m0]
+            K12 = _obs_cov(self._X[:n0], Xn, self.hyper)
+            B = linalg.solve_triangular(L11, K12, lower=True, check_finite=False)
+            S = K22 - B.T @ B
+            v = linalg.solve_triangular(L11, self._y[:m0], lower=True, check_finite=False)
+            resid = y - B.T @ v                       # new observations minus their prediction
+        else:
+            B, S, resid = None, K22, y
+        try:
+            C = linalg.cholesky(S, lower=True, check_finite=False)
+        except linalg.LinAlgError:                    # rounding: S barely not positive definite
+            S = S + np.eye(len(S)) * 1e-8 * self.hyper.signal_m ** 2
+            C = linalg.cholesky(S, lower=True, check_finite=False)
+        if n0:
+            u = linalg.solve_triangular(C, resid, lower=True, check_finite=False)
+            d2, dof = float(u[used] @ u[used]), int(used.sum())
+            self._L[m0:m0 + 3 * k, :m0] = B.T
+        self._L[m0:m0 + 3 * k, m0:m0 + 3 * k] = C
+        self._X[n0:n0 + k] = Xn
+        self._y[m0:m0 + 3 * k] = y
+        self.n = n0 + k
+        return d2, dof
+
+    def surface(self, *, conservative_k: float = GPSurface.CONSERVATIVE_K,
+                nll: float = float("nan")) -> GPSurface:
+        """The posterior of the contacts so far (shares the factor; O(n^2) for alpha)."""
+        m = 3 * self.n
+        L = self._L[:m, :m]
+        alpha = linalg.cho_solve((L, True), self._y[:m], check_finite=False)
+        return GPSurface(self._X[:self.n], self.plane, self.hyper, L, alpha,
+                         conservative_k=conservative_k, nll=nll)
+
+
 def fit_gp_surface(p_W, n_W, *, hyper: GPHyper | None = None,
                    sigma_p_bounds_m=(1e-5, 1.0e-3), sigma_n_bounds_rad=(1e-3, 0.1),
                    conservative_k: float = GPSurface.CONSERVATIVE_K,
-                   warm_start: GPHyper | None = None) -> GPSurface:
+                   warm_start: GPHyper | None = None, footprint_m: float | None = None,
+                   max_search_contacts: int = HYPER_SEARCH_MAX) -> GPSurface:
     """Fit the GP to contacts: p_W (N, 3) positions [m] and n_W (N, 3) outward unit normals, in W.
 
     Args:
         hyper: fixed hyperparameters (skip the marginal-likelihood fit) or None.
         sigma_p_bounds_m, sigma_n_bounds_rad: search bounds of the two noise levels.
         warm_start: start the search here (e.g. the previous fit when one contact was added).
+        footprint_m: the pad's Gaussian footprint std [m] for the search (default: that of
+            ``hyper`` or ``warm_start``, else 0, point contacts).
+        max_search_contacts: the search runs on at most this many contacts
+            (:func:`spread_subset`); the posterior always uses all of them.
     Raises ValueError with fewer than 2 contacts.
     """
     p_W = np.asarray(p_W, dtype=float).reshape(-1, 3)
     n_W = np.asarray(n_W, dtype=float).reshape(-1, 3)
     if len(p_W) < 2:
         raise ValueError(f"fit_gp_surface: {len(p_W)} contact(s); need at least 2")
-    X = p_W[:, :2].copy()
-    z = p_W[:, 2].copy()
-    G, use_g = slopes_from_normals(n_W)
-    # Plane mean: slope = mean usable slope, offset through the centroid.
-    b = G[use_g].mean(axis=0) if use_g.any() else np.zeros(2)
-    a = float(np.mean(z - X @ b))
-    y = np.concatenate([z - a - X @ b, np.where(use_g, G[:, 0] - b[0], 0.0),
-                        np.where(use_g, G[:, 1] - b[1], 0.0)])
-    g2 = np.where(use_g, np.einsum("nk,nk->n", G, G), 0.0)
-    keep = np.concatenate([np.ones(len(X), bool), use_g, use_g])
-
-    tree = cKDTree(X)
-    dist, _ = tree.query(X, k=2)
-    spacing = float(np.median(dist[:, 1])) if len(X) > 1 else 1e-2
-    spacing = max(spacing, 1e-4)
-    extent = float(np.linalg.norm(X.max(0) - X.min(0))) or spacing
     nll = float("nan")
     if hyper is None:
-        resid_s = float(np.std(y[:len(X)]))
-        slope_s = float(np.std(y[len(X):][keep[len(X):]])) if use_g.any() else 0.0
-        s0 = max(resid_s, slope_s * spacing, 1e-4)
-        bounds = [(np.log(0.5 * spacing), np.log(10 * extent)), (np.log(1e-6), np.log(1.0)),
-                  tuple(np.log(sigma_p_bounds_m)), tuple(np.log(sigma_n_bounds_rad))]
-        starts = []
-        if warm_start is not None:
-            starts.append(np.log([warm_start.length_m, warm_start.signal_m,
-                                  warm_start.sigma_p_m, warm_start.sigma_n_rad]))
-        else:
-            starts.append(np.log([2.0 * spacing, s0, np.exp(PRIOR_LOG_SIGMA_P[0]),
-                                  np.exp(PRIOR_LOG_SIGMA_N[0])]))
-        def search(bnds):
-            best = None
-            for t0 in starts:
-                t0 = np.clip(t0, [b_[0] for b_ in bnds], [b_[1] for b_ in bnds])
-                res = optimize.minimize(_neg_log_ml, t0, args=(X, y, g2, use_g, keep), jac=True,
-                                        method="L-BFGS-B", bounds=bnds,
-                                        options={"maxiter": 40, "ftol": 1e-7, "gtol": 1e-4})
-                if best is None or res.fun < best.fun:
-                    best = res
-            return best
+        if footprint_m is None:
+            footprint_m = warm_start.footprint_m if warm_start is not None else 0.0
+        hyper, nll = search_hyperparameters(
+            p_W, n_W, sigma_p_bounds_m=sigma_p_bounds_m, sigma_n_bounds_rad=sigma_n_bounds_rad,
+            warm_start=warm_start, footprint_m=footprint_m, max_contacts=max_search_contacts)
+    state = GPState(hyper, plane_mean(p_W, n_W), capacity=len(p_W))
+    state.add(p_W, n_W)
+    return state.surface(conservative_k=conservative_k, nll=nll)
 
-        best = search(bounds)
-        if np.exp(best.x[2]) > LOW_NOISE_P_M:
-            # The likelihood may explain structure the slopes cannot see (e.g. probes exactly on
-            # the crests and troughs of waves: every normal vertical) as position noise. Refit
-            # with low position noise and keep whichever predicts held-out heights better.
-            low = list(bounds)
-            low[2] = (bounds[2][0], float(np.log(LOW_NOISE_P_M)))
-            alt = search(low)
-            if _loo_height_mse(alt.x, X, y, g2, use_g, keep) < _loo_height_mse(
-                    best.x, X, y, g2, use_g, keep):
-                best = alt
-        length, signal, sp, sn = np.exp(best.x)
-        hyper = GPHyper(float(length), float(signal), float(sp), float(sn))
-        nll = float(best.fun)
-    K = _blocks(X, X, hyper.length_m, hyper.signal_m)
-    wz = 1.0 + g2
-    noise = np.concatenate([hyper.sigma_p_m ** 2 * wz, hyper.sigma_n_rad ** 2 * wz * wz,
-                            hyper.sigma_n_rad ** 2 * wz * wz])
-    K[np.diag_indices_from(K)] += noise + 1e-10 * hyper.signal_m ** 2
-    # Unused slope observations: make them uninformative by a huge variance (keeps indexing).
-    K[np.diag_indices_from(K)] += np.where(keep, 0.0, 1e12 * hyper.signal_m ** 2 + 1.0)
-    chol = linalg.cholesky(K, lower=True, check_finite=False)
-    alpha = linalg.cho_solve((chol, True), y, check_finite=False)
-    return GPSurface(X, y, (a, float(b[0]), float(b[1])), hyper, chol, alpha, noise,
-                     conservative_k=conservative_k, nll=nll)
+
+@dataclasses.dataclass(frozen=True)
+class RefitPolicy:
+    """When a :class:`GPTracker` searches its hyperparameters again (each search also resets
+    the plane mean and refactors): when the contacts number ``growth`` times those of the last
+    search (and at least ``min_new`` more), or when the contacts since then are unlikely under
+    the current fit: their summed squared Mahalanobis distance beyond the chi-square quantile
+    1 - ``surprise_p`` for their degrees of freedom. Below ``always_below`` contacts every
+    contact refits (the hyperparameters are still poorly known and the search is cheap)."""
+
+    growth: float = 1.5
+    min_new: int = 4
+    surprise_p: float = 1e-3
+    always_below: int = 6
+
+
+class GPTracker:
+    """Incremental GP over a growing contact list (W, metres): each new contact extends the
+    Cholesky factor (:class:`GPState`); the hyperparameters are searched again only when
+    :class:`RefitPolicy` says so, warm-started from the previous search. A pure numpy object
+    (the SurfaceEstimator LeafSystem keeps one in its Context's cache)."""
+
+    def __init__(self, policy: RefitPolicy = RefitPolicy(), *, footprint_m: float = 0.0,
+                 conservative_k: float = GPSurface.CONSERVATIVE_K):
+        self.policy = policy
+        self.footprint_m = float(footprint_m)
+        self.conservative_k = float(conservative_k)
+        self.p_W = np.zeros((0, 3))
+        self.n_W = np.zeros((0, 3))
+        self.state: GPState | None = None
+        self.n_at_search = 0
+        self.nll = float("nan")
+        self.searches = 0
+        self.updates = 0
+        self._surprise = 0.0
+        self._dof = 0
+
+    def __len__(self) -> int:
+        return len(self.p_W)
+
+    def _needs_search(self) -> bool:
+        from scipy.stats import chi2
+        n, pol = len(self.p_W), self.policy
+        if self.state is None or n < pol.always_below:
+            return True
+        if n >= max(pol.growth * self.n_at_search, self.n_at_search + pol.min_new):
+            return True
+        return self._dof > 0 and self._surprise > chi2.isf(pol.surprise_p, self._dof)
+
+    def extend(self, p_W, n_W) -> GPSurface | None:
+        """Add contacts p_W (k, 3), n_W (k, 3) (W); returns the posterior of all contacts so
+        far (None while fewer than 2)."""
+        p_W = np.asarray(p_W, float).reshape(-1, 3)
+        n_W = np.asarray(n_W, float).reshape(-1, 3)
+        self.p_W = np.concatenate([self.p_W, p_W])
+        self.n_W = np.concatenate([self.n_W, n_W])
+        if len(self.p_W) < 2:
+            return None
+        if self.state is not None:
+            d2, dof = self.state.add(p_W, n_W)
+            self._surprise += d2
+            self._dof += dof
+            self.updates += len(p_W)
+        if self._needs_search():
+            warm = self.state.hyper if self.state is not None else None
+            hyper, self.nll = search_hyperparameters(self.p_W, self.n_W, warm_start=warm,
+                                                     footprint_m=self.footprint_m)
+            self.state = GPState(hyper, plane_mean(self.p_W, self.n_W),
+                                 capacity=2 * len(self.p_W))
+            self.state.add(self.p_W, self.n_W)
+            self.n_at_search = len(self.p_W)
+            self.searches += 1
+            self._surprise, self._dof = 0.0, 0
+        return self.state.surface(conservative_k=self.conservative_k, nll=self.nll)

@@ -27,12 +27,13 @@ from typing import Sequence, Union
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from palpate.systems import control_points as cp
 from palpate.systems.bezier import BezierSurface, fit_bezier_surface
 from palpate.systems.contact import Contact
-from palpate.systems.gp_surface import GPHyper, GPSurface, fit_gp_surface
+from palpate.systems.gp_surface import (GPHyper, GPSurface, GPTracker, RefitPolicy,
+                                        fit_gp_surface)
 
 SurfaceEstimate = Union[BezierSurface, GPSurface]
 
@@ -87,50 +88,86 @@ def _contact_key(c: Contact):
     return (c.line, c.index, c.p_W.tobytes(), c.n_W.tobytes())
 
 
+class _Memo:
+    """What the SurfaceEstimator's cache entry holds: the contact keys the estimate is for, the
+    estimate, the GP tracker (GP method) and the number of fits so far."""
+
+    def __init__(self):
+        self.key: tuple = ()
+        self.estimate = None
+        self.tracker: GPTracker | None = None
+        self.fits = 0
+
+
 class SurfaceEstimator(LeafSystem):
-    """Drake shell over :func:`estimate_surface`.
+    """Drake shell over :func:`estimate_surface` and, for the GP, :class:`GPTracker`.
 
     Input ``contacts`` (abstract): tuple of :class:`Contact` recorded so far, in W.
     Output ``surface_estimate`` (abstract): the estimate object for that tuple (see the module
     docstring), or None while there are fewer than :func:`minimum_contacts` contacts or no patch
     can be formed yet.
 
-    The estimate is a pure function of the contact tuple, so the system remembers the last
-    (tuple, estimate) pair and refits only when the tuple changes (in a survey: grows by a
-    contact); the output port depends on the input port alone (not on time or state), so Drake's
-    own cache also skips the call while the input is unchanged. A GP refit starts its
-    hyperparameter search from the previous fit. ``fit_count`` counts the fits.
+    The estimator's memory lives in the Context: a cache entry (``estimate_memo``) that depends
+    on the input port only holds the last contact tuple's keys, its estimate and, for the GP,
+    the incremental tracker. When the tuple grows by contacts (a survey), the GP extends its
+    Cholesky factor per contact and searches its hyperparameters only when
+    :class:`~palpate.systems.gp_surface.RefitPolicy` asks; any other change refits from
+    scratch. The estimate is therefore the GP with the hyperparameters of the last search
+    (which depend on when searches happened), the thesis patches a pure function of the tuple.
+    ``fit_count(context)`` counts estimates computed (``searches(context)`` the GP's
+    hyperparameter searches).
     """
 
-    def __init__(self, *, method: str = DEFAULT_METHOD):
+    def __init__(self, *, method: str = DEFAULT_METHOD, policy: RefitPolicy = RefitPolicy()):
         super().__init__()
         parse_method(method)
         self.method = method
+        self.policy = policy
         self._contacts_port = self.DeclareAbstractInputPort(
             "contacts", AbstractValue.Make(tuple()))
+        self._memo_entry = self.DeclareCacheEntry(
+            "estimate_memo", ValueProducer(allocate=lambda: AbstractValue.Make(_Memo()),
+                                           calc=self._calc_memo),
+            prerequisites_of_calc={self.input_port_ticket(self._contacts_port.get_index())})
         self.DeclareAbstractOutputPort(
             "surface_estimate", lambda: AbstractValue.Make(None), self._calc_estimate,
-            prerequisites_of_calc={self.input_port_ticket(self._contacts_port.get_index())})
-        self._memo_key: tuple | None = None
-        self._memo_value = None
-        self.fit_count = 0
+            prerequisites_of_calc={self._memo_entry.ticket()})
 
-    def _fit(self, contacts: tuple):
-        if len(contacts) < minimum_contacts(self.method):
-            return None
-        warm = None
-        if isinstance(self._memo_value, GPSurface):
-            warm = self._memo_value.hyper
-        estimate = estimate_surface(contacts, method=self.method, warm_start=warm)
-        self.fit_count += 1
-        if isinstance(estimate, BezierSurface) and len(estimate) == 0:
-            return None
-        return estimate
-
-    def _calc_estimate(self, context, output):
+    def _calc_memo(self, context, value):
+        # The cache value is updated in place from its previous content: the previous contacts'
+        # factor is the start of the new one (the value is a function of the contact history).
+        memo = value.get_mutable_value()
         contacts = tuple(self._contacts_port.Eval(context))
         key = tuple(_contact_key(c) for c in contacts)
-        if key != self._memo_key:
-            self._memo_value = self._fit(contacts) if key else None
-            self._memo_key = key
-        output.set_value(self._memo_value)
+        if key == memo.key:
+            return
+        grows = len(key) > len(memo.key) and key[:len(memo.key)] == memo.key
+        family = parse_method(self.method)[0]
+        if len(contacts) < minimum_contacts(self.method):
+            memo.estimate, memo.tracker = None, None
+        elif family == "gp":
+            if not grows or memo.tracker is None:
+                memo.tracker = GPTracker(self.policy)
+                new = contacts
+            else:
+                new = contacts[len(memo.tracker):]
+            p, n, _, _ = contacts_to_arrays(new)
+            memo.estimate = memo.tracker.extend(p, n)
+            memo.fits += 1
+        else:
+            estimate = estimate_surface(contacts, method=self.method)
+            memo.fits += 1
+            memo.estimate = None if len(estimate) == 0 else estimate
+        memo.key = key
+
+    def _calc_estimate(self, context, output):
+        output.set_value(self._memo_entry.Eval(context).estimate)
+
+    def fit_count(self, context) -> int:
+        """Estimates computed in this context so far."""
+        return self._memo_entry.Eval(context).fits
+
+    def searches(self, context) -> int:
+        """GP hyperparameter searches in this context so far (0 for the thesis patches)."""
+        tracker = self._memo_entry.Eval(context).tracker
+        return 0 if tracker is None else tracker.searches

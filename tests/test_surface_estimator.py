@@ -8,7 +8,8 @@ import pytest
 from palpate.systems import gp_surface as gps
 from palpate.systems.bezier import BezierSurface
 from palpate.systems.contact import Contact
-from palpate.systems.gp_surface import GPHyper, fit_gp_surface
+from palpate.systems.gp_surface import (GPHyper, GPState, GPTracker, RefitPolicy,
+                                        fit_gp_surface, plane_mean)
 from palpate.systems.mesh_export import obj_bytes, ply_bytes, read_stl, stl_bytes, write_mesh
 from palpate.systems.surface_estimator import (DEFAULT_METHOD, METHODS, SurfaceEstimator,
                                                estimate_surface, parse_method)
@@ -218,10 +219,10 @@ def test_leaf_system_updates_per_new_contact_and_caches(method):
             assert est is not None and est is not last
             assert np.isfinite(est.height(cs[0].p_W[0] + 0.001, cs[0].p_W[1] + 0.001))
             last = est
-        fits = system.fit_count
+        fits = system.fit_count(context)
     # Same contacts again (a new tuple object with equal contents): no refit, same object.
     port_in.FixValue(context, tuple(cs[:16]))
-    assert port_out.Eval(context) is last and system.fit_count == fits
+    assert port_out.Eval(context) is last and system.fit_count(context) == fits
     if method == "thesis-highest":
         assert isinstance(last, BezierSurface) and len(last) == 9
     else:
@@ -232,3 +233,88 @@ def test_leaf_system_updates_per_new_contact_and_caches(method):
 def test_leaf_system_rejects_an_unknown_method():
     with pytest.raises(ValueError, match="not one of"):
         SurfaceEstimator(method="spline")
+
+
+def test_leaf_system_keeps_its_memory_in_the_context():
+    # Two contexts of one system fed different contacts keep separate estimates; a clone of a
+    # context carries its estimate along (nothing is remembered on the system object).
+    cs = contacts(4, 4)
+    system = SurfaceEstimator(method="gp")
+    c1, c2 = system.CreateDefaultContext(), system.CreateDefaultContext()
+    port_in, port_out = system.GetInputPort("contacts"), system.GetOutputPort("surface_estimate")
+    port_in.FixValue(c1, cs[:16])
+    port_in.FixValue(c2, cs[:5])
+    assert len(port_out.Eval(c1)) == 16 and len(port_out.Eval(c2)) == 5
+    assert system.fit_count(c1) == 1 and system.fit_count(c2) == 1
+    c3 = c1.Clone()
+    assert len(port_out.Eval(c3)) == 16 and system.fit_count(c3) == 1
+
+
+# -- the incremental GP --------------------------------------------------------------------------
+
+def test_extending_the_cholesky_factor_equals_the_batch_posterior():
+    # Same hyperparameters and plane: adding contacts one at a time (and two at once) gives the
+    # batch posterior up to rounding (the factor of a matrix is unique).
+    p, n, _, _ = grid(5, 5)
+    hyper = GPHyper(0.03, 0.005, 1e-4, 0.01)
+    plane = plane_mean(p, n)
+    batch = GPState(hyper, plane, capacity=25)
+    batch.add(p, n)
+    inc = GPState(hyper, plane, capacity=2)          # forces the arrays to grow
+    for k in range(23):
+        inc.add(p[k], n[k])
+    inc.add(p[23:], n[23:])
+    zb, sb = batch.surface().height_and_std(QX, QY)
+    zi, si = inc.surface().height_and_std(QX, QY)
+    np.testing.assert_allclose(zi, zb, atol=1e-12)
+    np.testing.assert_allclose(si, sb, rtol=1e-7, atol=1e-12)
+    np.testing.assert_allclose(inc.surface().normal_at(QX, QY), batch.surface().normal_at(QX, QY),
+                               atol=1e-10)
+
+
+def test_a_surface_handed_out_stays_valid_while_the_state_grows():
+    p, n, _, _ = grid(5, 5)
+    state = GPState(GPHyper(0.03, 0.005, 1e-4, 0.01), plane_mean(p, n), capacity=30)
+    state.add(p[:10], n[:10])
+    early = state.surface()
+    before = early.height(QX, QY)
+    state.add(p[10:], n[10:])
+    np.testing.assert_array_equal(early.height(QX, QY), before)
+    assert len(early) == 10 and len(state.surface()) == 25
+
+
+def test_mahalanobis_of_a_new_contact_is_chi_square_when_the_model_holds():
+    # Contacts drawn from the GP prior itself: the squared Mahalanobis distance of each new
+    # contact's 3 observations is chi-square with 3 dof, mean 3 (tolerance: 5 sigma of the mean
+    # of 60 samples, sd sqrt(6 / 60) = 0.32).
+    rng = np.random.default_rng(3)
+    hyper = GPHyper(0.03, 0.003, 2e-4, 0.02)
+    xy = rng.uniform(0.0, 0.15, (61, 2))
+    K = gps._obs_cov(xy, xy, hyper)
+    K[np.diag_indices_from(K)] += np.tile([2e-4 ** 2, 0.02 ** 2, 0.02 ** 2], 61)
+    obs = np.linalg.cholesky(K) @ rng.normal(size=3 * 61)
+    z, gx, gy = obs[0::3], obs[1::3], obs[2::3]
+    # Slopes near 0: the (1 + |g|^2) noise weights are ~1, as the draw assumed.
+    p = np.column_stack([xy, z])
+    nn = normals(gx, gy)
+    state = GPState(hyper, (0.0, 0.0, 0.0))
+    state.add(p[0], nn[0])
+    d2 = [state.add(p[k], nn[k])[0] for k in range(1, 61)]
+    assert abs(np.mean(d2) - 3.0) < 5 * np.sqrt(6.0 / 60)
+
+
+def test_tracker_searches_rarely_and_when_surprised():
+    p, n, _, _ = grid(9, 14)
+    tracker = GPTracker(RefitPolicy(growth=1.5, min_new=4, always_below=6))
+    for k in range(len(p)):
+        est = tracker.extend(p[k], n[k])
+    # Searches at 2..5 (always), then at 1.5x growth: 8 or 9, 13, 20, 30, 45, 68, 102: about 12,
+    # far fewer than the 125 updates.
+    assert tracker.searches <= 14 and tracker.updates >= len(p) - 2
+    rmse = np.sqrt(np.mean((est.height(QX, QY) - bump(QX, QY)) ** 2))
+    assert rmse < 1e-4
+    # A contact 5 mm off the surface is far outside the posterior: the next extend searches.
+    before = tracker.searches
+    q = p[40] + [0.001, 0.001, 0.005]
+    tracker.extend(q, n[40])
+    assert tracker.searches == before + 1
