@@ -10,7 +10,8 @@ except the literal thesis variants are defined (the literal variants on their pa
 
 Methods: the thesis patches (mid rules m1..m4 and highest; guarded and literal control points),
 the GP with slope observations, and point-only baselines (scipy griddata linear,
-CloughTocher2DInterpolator, RBFInterpolator thin-plate spline).
+CloughTocher2DInterpolator, RBFInterpolator thin-plate spline, and the 3D-printer bed mesh:
+the bicubic cardinal spline with tension 0.2 of :mod:`palpate.systems.bed_mesh`).
 
 Usage: ``python -m bench --only surface [--quick]`` or ``python bench/bench_surface.py [--quick]``
 (prints the full table; ``--markdown`` prints it as markdown for docs/surface.md;
@@ -27,8 +28,9 @@ import numpy as np
 from scipy import interpolate
 
 from palpate.models import surfaces as truth_surfaces
+from palpate.systems.bed_mesh import BedMesh
 from palpate.systems.bezier import fit_bezier_surface
-from palpate.systems.gp_surface import fit_gp_surface
+from palpate.systems.gp_surface import GPState, GPTracker, fit_gp_surface, plane_mean
 
 SURFACE_NAMES = ("convex_peak", "concave_dip", "waves", "many_bumps", "curved_ramp", "cylinder",
                  "sphere_cap", "peanut", "ycb_cracker_box", "ycb_soup_can", "ycb_mustard_bottle")
@@ -38,7 +40,7 @@ NOISE_N_RAD = np.radians(3.0)
 SEEDS = 10
 THESIS = tuple(f"thesis-{r}" for r in ("m1", "m2", "m3", "m4", "highest")) + tuple(
     f"thesis-literal-{r}" for r in ("m1", "m2", "m3", "m4", "highest"))
-BASELINES = ("linear", "clough_tocher", "rbf_tps")
+BASELINES = ("linear", "clough_tocher", "rbf_tps", "bed_mesh")
 METHODS = ("gp",) + THESIS + BASELINES
 UPPER = ("gp-upper", "thesis-highest-upper")
 
@@ -80,6 +82,8 @@ def estimate_all(p, n, lines, idx, qx, qy, methods=METHODS):
     if "rbf_tps" in methods:
         out["rbf_tps"] = interpolate.RBFInterpolator(xy, p[:, 2], kernel="thin_plate_spline")(
             q).reshape(qx.shape)
+    if "bed_mesh" in methods:
+        out["bed_mesh"] = BedMesh(p, lines, idx).height(qx, qy)
     return out
 
 
@@ -206,14 +210,15 @@ def speed(quick: bool):
         fit_bezier_surface(p, n, L, I).mesh(9)
     t_thesis = (time.perf_counter() - t) / reps
     gp_reps = 2 if quick else 5
-    t = time.perf_counter()
+    t = time.process_time()
     for _ in range(gp_reps):
         gp = fit_gp_surface(p, n)
-    t_gp = (time.perf_counter() - t) / gp_reps
+    t_gp = (time.process_time() - t) / gp_reps
     t = time.perf_counter()
     for _ in range(gp_reps):
         fit_gp_surface(p, n, hyper=gp.hyper)
     t_gp_fixed = (time.perf_counter() - t) / gp_reps
+    rows += incremental_speed(p, n, quick)
     rows.append(dict(name="surface.speed.104_patches_50x50_ours", value=1e3 * t_ours, unit="ms",
                      note="build 104 patches from 9x14 contacts and evaluate 50x50 each"))
     rows.append(dict(name="surface.speed.104_patches_50x50_geomdl", value=1e3 * t_geomdl,
@@ -227,10 +232,65 @@ def speed(quick: bool):
                      note="fit_bezier_surface + 9x9-per-patch welded mesh"))
     rows.append(dict(name="surface.speed.9x14_gp_estimate", value=1e3 * t_gp, unit="ms",
                      target="<= 20", passed=bool(t_gp <= 0.020),
-                     note="fit_gp_surface with the marginal-likelihood hyperparameter search"))
+                     note="CPU; fit_gp_surface with the hyperparameter search (64-contact subset)"))
     rows.append(dict(name="surface.speed.9x14_gp_fixed_hyper", value=1e3 * t_gp_fixed, unit="ms",
                      target="<= 20", passed=bool(t_gp_fixed <= 0.020),
                      note="fit_gp_surface with given hyperparameters (a refit per new contact)"))
+    return rows
+
+
+def incremental_speed(p, n, quick: bool) -> list[dict]:
+    """The incremental GP: one contact's update at 126 contacts (extend the factor + the new
+    posterior's weights), a whole 9x14 survey through GPTracker, and ``palpate estimate``'s
+    library call on a 20x20 survey (400 noisy contacts) against ``thesis-highest``. CPU time
+    (``time.process_time``) besides wall time: the machine is shared."""
+    import tempfile
+    from pathlib import Path
+
+    from palpate.estimation import estimate_file
+
+    rows = []
+    reps = 20 if quick else 100
+    gp = fit_gp_surface(p, n)
+    cpu = wall = 0.0
+    for _ in range(reps):
+        state = GPState(gp.hyper, plane_mean(p[:-1], n[:-1]), capacity=len(p))
+        state.add(p[:-1], n[:-1])
+        t, c = time.perf_counter(), time.process_time()
+        state.add(p[-1], n[-1])
+        state.surface()
+        wall += time.perf_counter() - t
+        cpu += time.process_time() - c
+    rows.append(dict(name="surface.speed.gp_update_one_contact_at_126", value=1e3 * cpu / reps,
+                     unit="ms", target="<= 2", passed=bool(cpu / reps <= 0.002),
+                     note=f"CPU; wall {1e3 * wall / reps:.2f} ms; GPState.add + surface()"))
+    t, c = time.perf_counter(), time.process_time()
+    tracker = GPTracker()
+    for k in range(len(p)):
+        tracker.extend(p[k], n[k])
+    rows.append(dict(name="surface.speed.gp_tracker_9x14_survey", value=time.process_time() - c,
+                     unit="s", note=f"CPU for all 126 updates; wall {time.perf_counter() - t:.2f} "
+                     f"s; {tracker.searches} hyperparameter searches"))
+    surf = truth_surfaces.get_surface("convex_peak")
+    P, N = surf.probe_grid(20, 20)
+    p20, n20 = noisy_contacts(P.reshape(-1, 3), N.reshape(-1, 3), np.random.default_rng(7))
+    L, I = np.meshgrid(np.arange(20), np.arange(20), indexing="ij")
+    times = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "contacts.csv"
+        body = "".join(f"{a},{b},{q[0]:.6f},{q[1]:.6f},{q[2]:.6f},{m[0]:.6f},{m[1]:.6f},"
+                       f"{m[2]:.6f}\n" for a, b, q, m in zip(L.ravel(), I.ravel(), p20, n20))
+        path.write_text("line,index,x,y,z,nx,ny,nz\n" + body)
+        for method in ("thesis-highest", "gp"):
+            t, c = time.perf_counter(), time.process_time()
+            estimate_file(contacts=path, out=Path(tmp) / method, method=method)
+            times[method] = (time.process_time() - c, time.perf_counter() - t)
+    ratio = times["gp"][0] / times["thesis-highest"][0]
+    rows.append(dict(name="surface.speed.20x20_estimate_gp_over_thesis", value=ratio, unit="x",
+                     target="<= 2", passed=bool(ratio <= 2.0),
+                     note=f"estimate_file CPU gp {times['gp'][0]:.2f} s / thesis-highest "
+                     f"{times['thesis-highest'][0]:.2f} s (wall {times['gp'][1]:.2f} / "
+                     f"{times['thesis-highest'][1]:.2f} s)"))
     return rows
 
 
@@ -279,7 +339,8 @@ def targets(table, agg, names, grids, calib):
     for g in grids:
         gname = f"{g[0]}x{g[1]}"
         for noise in ("none", "0.5mm/3deg"):
-            for m in ("gp", "thesis-highest", "thesis-literal-highest", "linear", "rbf_tps"):
+            for m in ("gp", "thesis-highest", "thesis-literal-highest", "linear", "rbf_tps",
+                      "bed_mesh"):
                 rows.append(dict(name=f"surface.rmse.{gname}.{noise}.{m}",
                                  value=agg[(gname, noise, m)]["rmse_mm"], unit="mm"))
     # Conservative modes.
@@ -330,14 +391,14 @@ def format_table(agg, grids, markdown=False):
 
 def format_per_surface(table, names, grids, markdown=True):
     out = ["\n| surface | grid | noise | gp | thesis-highest | thesis-literal-highest | linear | "
-           "clough_tocher | rbf_tps |", "|" + "---|" * 9]
+           "clough_tocher | rbf_tps | bed_mesh |", "|" + "---|" * 10]
     for s in names:
         for g in grids:
             gname = f"{g[0]}x{g[1]}"
             for noise in ("none", "0.5mm/3deg"):
                 vals = [table[(s, gname, noise, m)]["rmse_mm"] for m in
                         ("gp", "thesis-highest", "thesis-literal-highest", "linear",
-                         "clough_tocher", "rbf_tps")]
+                         "clough_tocher", "rbf_tps", "bed_mesh")]
                 out.append(f"| {s} | {gname} | {noise} | " + " | ".join(f"{v:.3f}" for v in vals)
                            + " |")
     return "\n".join(out)
