@@ -1,0 +1,115 @@
+"""The pad measurement model: what a contact of the 24 mm pad face says about the surface.
+
+Frames: W (``base_link``, x forward, z up), metres. A contact records the pad face's centre c
+(forward kinematics, the fused tilt, the compression) and the face's outward normal n; the face
+plane is P(x) = c_z + g . (x - c_xy) with slope g = (-n_x/n_z, -n_y/n_z). The face is the
+24 x 24 mm square of :mod:`palpate.models.tactile_module`, its edges along the arm's yaw
+(the approach keeps y_E horizontal, yaw = atan2(y, x) of the target).
+
+Two regimes (derived in docs/surface.md, "The pad measurement model"):
+
+- *conforming*: the soft layer touches over the whole footprint; with pressure proportional to
+  the indentation and no moment about the pivot, P is the least-squares plane of the surface
+  over the footprint (a linear functional of the surface: height and slope are footprint
+  averages; the Gaussian-footprint GP kernel of :class:`~palpate.systems.gp_surface.GPHyper`);
+- *bridging*: the indentation the contact force allows (tens of micrometres for the simulated
+  layer) is smaller than the surface's departure from a plane over the footprint, so the face
+  rests on the surface's highest points: the surface lies below P over the footprint and
+  touches it at a point (convex relief: the touch point, millimetres from c when the tilt
+  springs hold the pad back) or along an edge / at several points (concave relief, a rim).
+
+:func:`touch_points` finds where a face plane rests on a given height field (the argmax of
+f - P over the footprint) and how far the face floats above it at its centre;
+:func:`bridging_flags` marks the contacts whose face does not rest at its centre.
+:func:`tilt_offset_touch_points` moves a contact to the touch point the tilt springs predict
+(the stylus-ball compensation of a CMM, for the pad). What was measured with them on simulated
+surveys, and what is not done yet (the regime detection in the survey, calibration), is in
+docs/surface.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from palpate.models.tactile_module import PAD_SIZE
+
+
+@dataclasses.dataclass(frozen=True)
+class PadModel:
+    """Parameters of the pad measurement model (calibrate with ``palpate calibrate pad``).
+
+    Attributes:
+        half_side_m: half the face's edge [m] (the footprint the touch point can lie in).
+        lattice: samples per footprint side for the touch-point search.
+        gap_threshold_m: a contact bridges when the estimate lies more than this below the face
+            at its centre [m].
+        offset_threshold_m: ... or when its touch point is farther than this from the centre [m].
+        footprint_m: Gaussian footprint std of the conforming regime [m] (the square face's
+            edge / sqrt(12) when it conforms fully; 0 for a point contact).
+    """
+
+    half_side_m: float = 0.5 * PAD_SIZE[0]
+    lattice: int = 13
+    gap_threshold_m: float = 1e-4
+    offset_threshold_m: float = 2e-3
+    footprint_m: float = 0.0
+
+
+def face_plane_slopes(n_W) -> np.ndarray:
+    """Slopes (N, 2) of the face planes with outward normals n_W (N, 3), W."""
+    n_W = np.asarray(n_W, float).reshape(-1, 3)
+    return -n_W[:, :2] / n_W[:, 2:3]
+
+
+def footprint_points(p_W, model: PadModel = PadModel()) -> np.ndarray:
+    """(N, k*k, 2) xy of a k x k lattice over each contact's square footprint (centre p_W's xy,
+    edges along the yaw atan2(y, x)), W [m]. The lattice is in the horizontal projection (the
+    face's tilt shortens it by cos(tilt), under 1.5 % below 10 degrees)."""
+    p_W = np.asarray(p_W, float).reshape(-1, 3)
+    s = np.linspace(-model.half_side_m, model.half_side_m, model.lattice)
+    U, V = np.meshgrid(s, s)
+    yaw = np.arctan2(p_W[:, 1], p_W[:, 0])
+    c, sn = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    u, v = U.ravel()[None, :], V.ravel()[None, :]
+    x = p_W[:, 0:1] + c * u - sn * v
+    y = p_W[:, 1:2] + sn * u + c * v
+    return np.stack([x, y], -1)
+
+
+def touch_points(p_W, n_W, height, model: PadModel = PadModel()):
+    """Where each face plane rests on the surface ``height(x, y)`` (W, metres): the footprint
+    point maximising height - P. Returns (q_W (N, 3) on the face planes, gap_centre (N,) =
+    P(c) - height(c), excess (N,) = max(height - P) over the footprint)."""
+    p_W = np.asarray(p_W, float).reshape(-1, 3)
+    g = face_plane_slopes(n_W)
+    pts = footprint_points(p_W, model)                         # (N, K, 2)
+    z = np.asarray(height(pts[..., 0], pts[..., 1]), float)    # (N, K)
+    plane = p_W[:, 2:3] + np.einsum("nk,nmk->nm", g, pts - p_W[:, None, :2])
+    d = np.where(np.isfinite(z), z - plane, -np.inf)
+    k = np.argmax(d, axis=1)
+    rows = np.arange(len(p_W))
+    q = np.column_stack([pts[rows, k], plane[rows, k]])
+    centre = np.asarray(height(p_W[:, 0], p_W[:, 1]), float)
+    return q, p_W[:, 2] - centre, d[rows, k]
+
+
+def tilt_offset_touch_points(p_W, n_W, arm_m: float) -> np.ndarray:
+    """Touch points of a bridging pad held back by its tilt springs (W, metres): a single touch
+    point in equilibrium sits where the contact force's moment about the pivot balances the
+    springs, F |e| = k_t theta, uphill of the face centre: e = -arm_m (n_x, n_y) with
+    arm_m ~ k_t / F (tilt stiffness over contact force; n_xy ~ sin theta). Returns q_W (N, 3)
+    on each face plane."""
+    p_W = np.asarray(p_W, float).reshape(-1, 3)
+    e = -float(arm_m) * np.asarray(n_W, float).reshape(-1, 3)[:, :2]
+    g = face_plane_slopes(n_W)
+    return np.column_stack([p_W[:, :2] + e, p_W[:, 2] + np.einsum("nk,nk->n", g, e)])
+
+
+def bridging_flags(p_W, q_W, gap_centre, model: PadModel = PadModel()) -> np.ndarray:
+    """True where a contact's face does not rest at its centre: the estimate lies more than
+    ``gap_threshold_m`` below the face at the centre, or the touch point q_W is farther than
+    ``offset_threshold_m`` from the centre p_W (W, metres)."""
+    off = np.linalg.norm(np.asarray(q_W)[:, :2] - np.asarray(p_W)[:, :2], axis=1)
+    return (np.asarray(gap_centre) > model.gap_threshold_m) | (off > model.offset_threshold_m)
