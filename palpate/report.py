@@ -43,8 +43,8 @@ def surface_errors(height_est: Callable, height_true: Callable, region, n: int =
                    margin: float = 0.0) -> dict:
     """Vertical error of an estimate over the probed region, on an n x n grid.
 
-    Returns rmse_mm, max_mm, below_fraction (estimate under the truth) and coverage (fraction of
-    grid points where the estimate is defined, i.e. finite).
+    Returns rmse_mm, max_mm, bias_mm (mean of estimate - truth), below_fraction (estimate under
+    the truth) and coverage (fraction of grid points where the estimate is defined, i.e. finite).
     """
     x0, y0, x1, y1 = region
     xs = np.linspace(x0 + margin, x1 - margin, n)
@@ -54,11 +54,12 @@ def surface_errors(height_est: Callable, height_true: Callable, region, n: int =
     zt = np.asarray(height_true(X.ravel(), Y.ravel()), float).reshape(-1)
     ok = np.isfinite(ze) & np.isfinite(zt)
     if not ok.any():
-        return {"rmse_mm": float("nan"), "max_mm": float("nan"), "below_fraction": float("nan"),
-                "coverage": 0.0}
+        return {"rmse_mm": float("nan"), "max_mm": float("nan"), "bias_mm": float("nan"),
+                "below_fraction": float("nan"), "coverage": 0.0}
     err = ze[ok] - zt[ok]
     return {"rmse_mm": float(np.sqrt(np.mean(err ** 2)) * 1e3),
             "max_mm": float(np.max(np.abs(err)) * 1e3),
+            "bias_mm": float(np.mean(err) * 1e3),
             "below_fraction": float(np.mean(err < 0.0)),
             "coverage": float(ok.mean())}
 

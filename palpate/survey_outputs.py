@@ -169,6 +169,32 @@ def _patches_and_mesh(p, n, lines, idx, estimate, method):
     return patches, mesh
 
 
+def probe_errors(estimate, surface, p_W, n_W) -> dict:
+    """Per probe, at its recorded (x, y) (W): the raw pad-normal error against the surface's
+    normal there, the estimated surface's normal error there, and the estimate's height error
+    there (estimate - truth) [deg, deg, mm], with their medians / maxima / mean."""
+    from palpate import report
+
+    x, y = p_W[:, 0], p_W[:, 1]
+    n_true = np.asarray(surface.normal(x, y), float).reshape(-1, 3)
+    raw = report.angle_between_deg(n_W, n_true)
+    est = report.angle_between_deg(np.asarray(estimate.normal_at(x, y), float).reshape(-1, 3),
+                                   n_true)
+    dz = 1e3 * (np.asarray(estimate.height(x, y), float).reshape(-1)
+                - np.asarray(surface.height(x, y), float).reshape(-1))
+
+    def stats(v):
+        v = np.asarray(v, float)
+        f = v[np.isfinite(v)]
+        return {"median": float(np.median(f)) if len(f) else float("nan"),
+                "max": float(np.max(np.abs(f))) if len(f) else float("nan"),
+                "mean": float(np.mean(f)) if len(f) else float("nan"),
+                "per_probe": [float(a) for a in v]}
+
+    return {"raw_normal_error_deg": stats(raw), "estimate_normal_error_deg": stats(est),
+            "estimate_height_error_mm": stats(dz)}
+
+
 RMSE_FLOOR_MM = 0.05
 """Floor of the reference RMSE in the RMSE ratio [mm]: about a third of the recorded points'
 median distance from the true tangent plane (0.16 mm), below which a reference measures nothing."""
@@ -216,12 +242,13 @@ def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
         metrics["max_contact_force_N"] = float(np.max(np.linalg.norm(f, axis=1))) if len(f) else 0.0
     else:
         metrics["max_contact_force_N"] = float("nan")
-    nan_err = {"rmse_mm": float("nan"), "max_mm": float("nan"), "below_fraction": float("nan"),
-               "coverage": 0.0}
+    nan_err = {"rmse_mm": float("nan"), "max_mm": float("nan"), "bias_mm": float("nan"),
+               "below_fraction": float("nan"), "coverage": 0.0}
     metrics["surface"] = dict(nan_err)
     metrics["surface_from_true_contacts"] = dict(nan_err)
     if estimate is not None and surface is not None:
         metrics["surface"] = report.surface_errors(estimate.height, surface.height, region)
+        metrics["per_probe"] = probe_errors(estimate, surface, p, n)
         if len(p) >= 4:
             # The same estimator on the true contacts of the same grid: the surface's own point
             # and normal at each recorded (x, y).

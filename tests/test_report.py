@@ -103,3 +103,24 @@ def test_plots_written(tmp_path):
 def test_pitch_deg():
     R = np.stack([rot_y(math.radians(a)) for a in (-30, 0, 45)])
     np.testing.assert_allclose(report.pitch_deg(R), [-30, 0, 45], atol=1e-9)
+
+
+def test_probe_errors_separate_the_pad_normal_from_the_estimate():
+    # The truth surface as its own estimate: the estimate's errors are zero while the raw
+    # normals, turned 2 degrees about y (perpendicular to the normal), are 2 degrees off; a 0.3 mm lift shows as the bias.
+    from types import SimpleNamespace
+
+    from palpate.survey_outputs import probe_errors
+
+    f = lambda x, y: 0.01 + 0.1 * x       # noqa: E731
+    nrm = np.array([-0.1, 0.0, 1.0]) / np.linalg.norm([-0.1, 0.0, 1.0])
+    truth = SimpleNamespace(height=f, normal=lambda x, y: np.tile(nrm, (np.size(x), 1)))
+    lifted = SimpleNamespace(height=lambda x, y: f(x, y) + 3e-4, normal_at=truth.normal)
+    p = np.array([[0.1, 0.0, f(0.1, 0.0)], [0.2, 0.05, f(0.2, 0.05)]])
+    a = np.radians(2.0)
+    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    n = np.tile(R @ nrm, (2, 1))
+    e = probe_errors(lifted, truth, p, n)
+    assert e["raw_normal_error_deg"]["median"] == pytest.approx(2.0, abs=1e-6)
+    assert e["estimate_normal_error_deg"]["max"] == pytest.approx(0.0, abs=1e-5)
+    assert e["estimate_height_error_mm"]["mean"] == pytest.approx(0.3, abs=1e-9)
