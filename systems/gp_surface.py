@@ -248,6 +248,26 @@ class GPSurface:
         z, s = self._height_std(q, True)
         return z.reshape(shape), s.reshape(shape)
 
+    def height_grid(self, xs, ys) -> np.ndarray:
+        """Posterior mean on the lattice xs (nx,) x ys (ny,) [m], indexing "ij": (nx, ny).
+
+        The SE kernel separates, k = s^2 e_x(dx) e_y(dy), so the lattice's heights are three
+        matrix products over the contacts, O(nx ny n) multiply-adds and no exponential per
+        lattice point (a 153 x 153 mesh over 400 contacts: about 30 MFLOP)."""
+        xs = np.asarray(xs, float).reshape(-1)
+        ys = np.asarray(ys, float).reshape(-1)
+        length, signal = self.hyper.crossed()
+        inv_l2 = 1.0 / (length * length)
+        dx = xs[:, None] - self.X[None, :, 0]
+        dy = ys[:, None] - self.X[None, :, 1]
+        ex = np.exp(-0.5 * dx * dx * inv_l2)
+        ey = np.exp(-0.5 * dy * dy * inv_l2)
+        w = signal * signal * self._alpha.reshape(-1, 3)
+        H = (ex * w[:, 0]) @ ey.T + (ex * dx * (inv_l2 * w[:, 1])) @ ey.T \
+            + (ex * w[:, 2]) @ (ey * dy * inv_l2).T
+        a, bx, by = self.plane
+        return H + a + bx * xs[:, None] + by * ys[None, :]
+
     def height_upper(self, x, y) -> np.ndarray:
         """Conservative height mean + k std [m], k = ``conservative_k``."""
         z, s = self.height_and_std(x, y)
@@ -286,8 +306,8 @@ class GPSurface:
         if n < 2:
             raise ValueError(f"mesh: n={n} samples per side; use at least 2")
         lo, hi = self.X.min(axis=0), self.X.max(axis=0)
-        gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n),
-                             indexing="ij")
+        xs, ys = np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n)
+        gx, gy = np.meshgrid(xs, ys, indexing="ij")
         keep = self.inside(gx, gy) | _on_boundary(gx, gy, self.X)
         ids = np.arange(n * n).reshape(n, n)
         a, b, c, d = ids[:-1, :-1], ids[1:, :-1], ids[1:, 1:], ids[:-1, 1:]
@@ -296,9 +316,8 @@ class GPSurface:
         kflat = keep.ravel()
         tri = tri[kflat[tri].all(axis=1)]
         used, inverse = np.unique(tri, return_inverse=True)
-        xy = np.stack([gx.ravel(), gy.ravel()], -1)[used]
-        z = self._height_std(xy, False)[0]          # only the vertices that are kept
-        verts = np.column_stack([xy, z])
+        z = self.height_grid(xs, ys)
+        verts = np.stack([gx.ravel(), gy.ravel(), z.ravel()], -1)[used]
         return verts, inverse.reshape(-1, 3)
 
     def to_json(self) -> dict:

@@ -318,3 +318,11 @@ def test_tracker_searches_rarely_and_when_surprised():
     q = p[40] + [0.001, 0.001, 0.005]
     tracker.extend(q, n[40])
     assert tracker.searches == before + 1
+
+
+def test_lattice_heights_by_separable_products_equal_pointwise_heights():
+    p, n, _, _ = grid(5, 5)
+    g = fit_gp_surface(p, n, hyper=GPHyper(0.03, 0.005, 1e-4, 0.01, 0.002))
+    xs, ys = np.linspace(0.07, 0.23, 17), np.linspace(-0.08, 0.08, 11)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    np.testing.assert_allclose(g.height_grid(xs, ys), g.height(X, Y), atol=1e-12)
