@@ -15,7 +15,9 @@ the bicubic cardinal spline with tension 0.2 of :mod:`palpate.systems.bed_mesh`)
 
 Usage: ``python -m bench --only surface [--quick]`` or ``python bench/bench_surface.py [--quick]``
 (prints the full table; ``--markdown`` prints it as markdown for docs/surface.md;
-``--thesis-vs-linear`` checks only that target, without the GP, in a few minutes).
+``--thesis-vs-linear`` checks only that target, without the GP, in a few minutes;
+``--conservative [--fit]`` calibrates / checks the GP's conservative mode on held-out surfaces
+and seeds).
 """
 
 from __future__ import annotations
@@ -64,7 +66,7 @@ def estimate_all(p, n, lines, idx, qx, qy, methods=METHODS):
         z, s = gp.height_and_std(qx, qy)
         out["gp"] = z
         out["gp_std"] = s
-        out["gp-upper"] = z + gp.conservative_k * s
+        out["gp-upper"] = gp.upper_from(z, s)
     for m in methods:
         if m.startswith("thesis"):
             guard = "literal" not in m
@@ -446,6 +448,77 @@ def thesis_vs_linear(quick: bool) -> list[tuple]:
     return [(m, *worst[m]) for m in guarded]
 
 
+CAL_SURFACES = ("convex_peak", "concave_dip", "many_bumps", "cylinder", "ycb_cracker_box")
+HELD_OUT_SURFACES = ("waves", "curved_ramp", "sphere_cap", "peanut", "ycb_soup_can",
+                     "ycb_mustard_bottle")
+CAL_SEEDS = (0, 1, 2)
+HELD_OUT_SEEDS = (5, 6, 7)
+
+
+def _conservative_cases(names, seeds):
+    """(grid, noise, truth - mean, std, sigma_p) of the GP on every case (40 x 40 scoring grid
+    of :func:`accuracy`)."""
+    cases = []
+    for name in names:
+        surf = truth_surfaces.get_surface(name)
+        x0, y0, x1, y1 = surf.region
+        mx, my = 0.02 * (x1 - x0), 0.02 * (y1 - y0)
+        qx, qy = np.meshgrid(np.linspace(x0 + mx, x1 - mx, 40), np.linspace(y0 + my, y1 - my, 40))
+        zt = surf.height(qx, qy)
+        ok = np.isfinite(zt)
+        for lines, points in GRIDS:
+            P, N = surf.probe_grid(lines, points)
+            p0, n0 = P.reshape(-1, 3), N.reshape(-1, 3)
+            for seed in (None,) + tuple(seeds):
+                p, n = (p0, n0) if seed is None else noisy_contacts(
+                    p0, n0, np.random.default_rng(1000 * seed + 7))
+                gp = fit_gp_surface(p, n)
+                z, s = gp.height_and_std(qx, qy)
+                cases.append((f"{lines}x{points}", "none" if seed is None else "noisy",
+                              zt[ok] - z[ok], s[ok], gp.hyper.sigma_p_m))
+        print(f"# conservative: {name} done", file=sys.stderr, flush=True)
+    return cases
+
+
+def _below_and_margin(cases, k, beta):
+    """Per (grid, noise): mean over cases of the fraction below the truth and of the margin
+    (upper - truth) [mm] of mean + k sqrt(std^2 + (beta sigma_p)^2)."""
+    acc = defaultdict(list)
+    for grid, noise, d, s, sp in cases:
+        u = k * np.sqrt(s * s + (beta * sp) ** 2)
+        acc[(grid, noise)].append((np.mean(d > u), 1e3 * np.mean(u - d)))
+    return {key: tuple(np.mean(v, axis=0)) for key, v in acc.items()}
+
+
+def conservative_calibration(fit: bool = False) -> list[str]:
+    """Calibrate (``fit``: search k, beta on the calibration set for the smallest mean margin
+    with every grid and noise level at <= 5 % below) and check the GP's conservative mode on
+    held-out surfaces and seeds. Returns printable lines."""
+    from palpate.systems.gp_surface import GPSurface
+
+    cal = _conservative_cases(CAL_SURFACES, CAL_SEEDS)
+    k, beta = GPSurface.CONSERVATIVE_K, GPSurface.CONSERVATIVE_NOISE_FRACTION
+    if fit:
+        best = None
+        for kk in np.arange(2.0, 6.01, 0.25):
+            for bb in np.arange(0.0, 1.51, 0.1):
+                r = _below_and_margin(cal, kk, bb)
+                if max(v[0] for v in r.values()) <= 0.05:
+                    m = float(np.mean([v[1] for v in r.values()]))
+                    if best is None or m < best[0]:
+                        best = (m, float(kk), float(bb))
+        if best is not None:
+            k, beta = best[1], best[2]
+    held = _conservative_cases(HELD_OUT_SURFACES, HELD_OUT_SEEDS)
+    lines = [f"k = {k:g}, beta = {beta:g}"]
+    for title, cases in (("calibration set", cal), ("held-out surfaces and seeds", held)):
+        r = _below_and_margin(cases, k, beta)
+        lines.append(title + ": " + ", ".join(
+            f"{g} {nz}: {100 * v[0]:.1f} % below, margin {v[1]:.2f} mm"
+            for (g, nz), v in sorted(r.items())))
+    return lines
+
+
 _LAST = {}
 
 
@@ -461,6 +534,10 @@ def run(quick: bool) -> list[dict]:
 
 if __name__ == "__main__":
     quick = "--quick" in sys.argv
+    if "--conservative" in sys.argv:
+        for line in conservative_calibration(fit="--fit" in sys.argv):
+            print(line)
+        sys.exit(0)
     if "--thesis-vs-linear" in sys.argv:
         for m, ratio, where in thesis_vs_linear(quick):
             print(f"{m:<16} worst RMSE / linear {ratio:.3f}  ({where})")

@@ -55,8 +55,9 @@ def estimate_file(*, contacts, out, method: str, mesh_samples: int = 9,
     }
     if family == "gp":
         summary["gp"] = estimate.to_json()
-        summary["conservative"] = (f"height_upper = mean + {estimate.conservative_k:g} std "
-                                   "(docs/surface.md)")
+        summary["conservative"] = (
+            f"height_upper = mean + {estimate.conservative_k:g} sqrt(std^2 + "
+            f"({estimate.conservative_noise_fraction:g} sigma_p)^2) (docs/surface.md)")
     else:
         summary["conservative"] = (f"height_upper = height + {estimate.conservative_offset_m:g} "
                                    "m (docs/surface.md)")

@@ -21,10 +21,12 @@ var(g_x) = var(g_y) = sigma_n^2 (1 + |g|^2)^2, where g is the observed slope.
 The hyperparameters (l, s_f, sigma_p, sigma_n) maximise the log marginal likelihood (analytic
 gradient, L-BFGS-B) unless fixed by the caller. Contacts may be scattered anywhere (no grid
 needed); ``std(x, y)`` is the posterior standard deviation of f, the quantity an adaptive probe
-planner maximises. Conservative mode: ``height_upper = mean + k std`` would lie above the truth
-with probability Phi(k) per point if the model held exactly; the std is optimistic on real
-surfaces, so k is calibrated instead: bench/bench_surface.py measures the 95th percentile of
-(truth - mean) / std over its noisy cases at 2.48, hence the default k = 2.5 (docs/surface.md).
+planner maximises. Conservative mode: ``height_upper = mean + k sqrt(std^2 + (beta sigma_p)^2)``
+would lie above the truth with probability Phi(k) per point if the model held exactly with
+beta = 0; the std is optimistic on real surfaces (heavy tails where the smooth prior is wrong),
+so k and beta are calibrated on surfaces and seeds kept apart from those that check them:
+k = 4.75, beta = 0.1 hold at most 5 % of the region below the truth on every grid (3x3 to 9x14)
+and noise level of the held-out set (docs/surface.md, "Conservative mode").
 """
 
 from __future__ import annotations
@@ -182,18 +184,22 @@ class GPSurface:
     """
 
     method = "gp"
-    #: Default k of the conservative mode (mean + k std): the benchmark's 95th percentile of
-    #: (truth - mean) / std with 0.5 mm / 3 deg contact noise was 2.48 (docs/surface.md).
-    CONSERVATIVE_K = 2.5
+    #: Default k and beta of the conservative mode, mean + k sqrt(std^2 + (beta sigma_p)^2):
+    #: calibrated on 5 surfaces x 4 grids x (exact, 3 noisy seeds), checked on 6 other surfaces
+    #: and 3 other seeds (docs/surface.md, "Conservative mode").
+    CONSERVATIVE_K = 4.75
+    CONSERVATIVE_NOISE_FRACTION = 0.1
 
     def __init__(self, X, plane, hyper: GPHyper, chol, alpha,
-                 conservative_k: float = CONSERVATIVE_K, nll: float = float("nan")):
+                 conservative_k: float = CONSERVATIVE_K, nll: float = float("nan"),
+                 conservative_noise_fraction: float = CONSERVATIVE_NOISE_FRACTION):
         self.X = X
         self.plane = plane                 # (a, b_x, b_y): z = a + b_x x + b_y y
         self.hyper = hyper
         self._chol = chol
         self._alpha = alpha
         self.conservative_k = float(conservative_k)
+        self.conservative_noise_fraction = float(conservative_noise_fraction)
         self.nll = nll
         self._hull_cache: list = []
 
@@ -268,10 +274,17 @@ class GPSurface:
         a, bx, by = self.plane
         return H + a + bx * xs[:, None] + by * ys[None, :]
 
+    def upper_from(self, z, s):
+        """The conservative height from the mean z and std s [m] (see :meth:`height_upper`)."""
+        floor = self.conservative_noise_fraction * self.hyper.sigma_p_m
+        return z + self.conservative_k * np.sqrt(np.square(s) + floor * floor)
+
     def height_upper(self, x, y) -> np.ndarray:
-        """Conservative height mean + k std [m], k = ``conservative_k``."""
+        """Conservative height mean + k sqrt(std^2 + (beta sigma_p)^2) [m], k =
+        ``conservative_k``, beta = ``conservative_noise_fraction``: at most 5 % of a surveyed
+        region below the truth with the defaults (calibrated, docs/surface.md)."""
         z, s = self.height_and_std(x, y)
-        return z + self.conservative_k * s
+        return self.upper_from(z, s)
 
     def slopes(self, x, y) -> tuple[np.ndarray, np.ndarray]:
         """Posterior mean slopes (df/dx, df/dy) of the surface above (x, y) in W."""
@@ -326,6 +339,7 @@ class GPSurface:
                 "plane_mean": {"a_m": self.plane[0], "slope_x": self.plane[1],
                                "slope_y": self.plane[2]},
                 "contacts": len(self.X), "conservative_k": self.conservative_k,
+                "conservative_noise_fraction": self.conservative_noise_fraction,
                 "neg_log_marginal_likelihood": self.nll}
 
 

@@ -139,9 +139,10 @@ def test_scattered_contacts_and_the_conservative_mode():
     assert inside.mean() > 0.5
     upper = g.height_upper(QX, QY)
     z, s = g.height_and_std(QX, QY)
-    np.testing.assert_allclose(upper, z + g.conservative_k * s)
+    floor = g.conservative_noise_fraction * g.hyper.sigma_p_m
+    np.testing.assert_allclose(upper, z + g.conservative_k * np.sqrt(s * s + floor * floor))
     below = np.mean(upper[inside] < bump(QX, QY)[inside])
-    assert below < 0.1                           # k = 2: 2.3 % if the model held exactly
+    assert below <= 0.05                         # the stated probability of the default mode
     V, T = g.mesh(20)
     assert np.isfinite(V).all() and len(T) > 0
 
