@@ -18,10 +18,18 @@ from palpate.systems.surface_estimator import estimate_from_arrays, parse_method
 
 
 def estimate_file(*, contacts, out, method: str, mesh_samples: int = 9,
-                  tool: str = "palpate estimate") -> dict:
+                  tool: str = "palpate estimate", pad_calibration=None) -> dict:
     """Read ``contacts`` (CSV), estimate with ``method``, write ``surface.obj``, ``patches.json``
-    and ``summary.json`` into ``out`` atomically. Returns the summary."""
+    and ``summary.json`` into ``out`` atomically. Returns the summary. ``pad_calibration``: a
+    file of ``palpate calibrate pad`` whose model moves the contacts to their touch points
+    first (palpate.pad_calibration.apply_pad_calibration)."""
     p, n, lines, idx, _ = read_contacts(contacts)
+    cal = None
+    if pad_calibration is not None:
+        from palpate.pad_calibration import apply_pad_calibration, read_pad_calibration
+
+        cal = read_pad_calibration(pad_calibration)
+        p = apply_pad_calibration(p, n, cal)
     family, guard, rule = parse_method(method)
     if mesh_samples < 2:
         raise input_error(f"--mesh-samples is {mesh_samples}", where="--mesh-samples",
@@ -52,6 +60,7 @@ def estimate_file(*, contacts, out, method: str, mesh_samples: int = 9,
         "patches": int(len(patches)),
         "skipped_patches": [vars(s) for s in patches.skipped],
         "control_point_rules": patches.rule_counts,
+        "pad_calibration": None if cal is None else dict(vars(cal), file=str(pad_calibration)),
     }
     if family == "gp":
         summary["gp"] = estimate.to_json()

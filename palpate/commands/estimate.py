@@ -29,12 +29,16 @@ def register(subparsers) -> None:
     p.add_argument("--out", default="out/estimate", help="output directory (default %(default)s)")
     p.add_argument("--mesh-samples", type=int, default=9,
                    help="samples per patch side of the thesis mesh (default %(default)s)")
+    p.add_argument("--pad-calibration", default=None, metavar="FILE",
+                   help="pad model of `palpate calibrate pad`: move each contact to its touch "
+                   "point before estimating")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     summary = estimate_file(contacts=args.contacts, out=args.out, method=args.method,
-                            mesh_samples=args.mesh_samples)
+                            mesh_samples=args.mesh_samples,
+                            pad_calibration=args.pad_calibration)
     print(f"{args.method}: {summary['contacts']} contacts, {summary['patches']} patches, "
           f"{summary['mesh']['triangles']} triangles -> {args.out}/surface.obj, patches.json, "
           "summary.json")
