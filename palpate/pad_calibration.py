@@ -117,7 +117,8 @@ def sphere_of_surface(surface) -> tuple[np.ndarray, float]:
     """(centre_W, radius) of a ``sphere_cap`` truth surface (palpate.models.surfaces)."""
     if getattr(surface, "name", "") != "sphere_cap" or getattr(surface, "scale", 1.0) != 1.0:
         raise input_error(f"surface {getattr(surface, 'name', surface)!r} is not a sphere",
-                          where="pad calibration", fix="calibrate on the sphere_cap surface, scale 1")
+                          where="pad calibration",
+                          fix="calibrate on the sphere_cap surface, scale 1")
     x0, y0, x1, y1 = surface.region
     cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
     top = float(np.asarray(surface.height(cx, cy)))

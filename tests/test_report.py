@@ -107,7 +107,8 @@ def test_pitch_deg():
 
 def test_probe_errors_separate_the_pad_normal_from_the_estimate():
     # The truth surface as its own estimate: the estimate's errors are zero while the raw
-    # normals, turned 2 degrees about y (perpendicular to the normal), are 2 degrees off; a 0.3 mm lift shows as the bias.
+    # normals, turned 2 degrees about y (perpendicular to the normal), are 2 degrees off; a
+    # 0.3 mm lift shows as the bias.
     from types import SimpleNamespace
 
     from palpate.survey_outputs import probe_errors
