@@ -123,3 +123,33 @@ def sphere_of_surface(surface) -> tuple[np.ndarray, float]:
     cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
     top = float(np.asarray(surface.height(cx, cy)))
     return np.array([cx, cy, top - surface.radius]), float(surface.radius)
+
+
+def calibrate_pad_file(contacts, out, *, sphere: str | None = None,
+                       surface: str | None = None) -> PadCalibration:
+    """The library under ``palpate calibrate pad``: read the contacts CSV of a sphere survey,
+    fit on the sphere ``sphere`` ("X,Y,Z,R", metres in W) or of the named truth ``surface``,
+    write the YAML calibration to ``out`` atomically and return it."""
+    from palpate.contacts_io import read_contacts
+
+    if (sphere is None) == (surface is None):
+        raise input_error("give exactly one reference", where="--sphere / --surface",
+                          fix="pass --sphere X,Y,Z,R (a ball on the arm) or --surface sphere_cap")
+    p, n, _, _, _ = read_contacts(contacts)
+    if surface is not None:
+        from palpate.models import surfaces
+
+        centre, radius = sphere_of_surface(surfaces.get_surface(surface))
+    else:
+        try:
+            x, y, z, radius = (float(v) for v in sphere.split(","))
+        except ValueError:
+            raise input_error(f"--sphere is {sphere!r}", where="--sphere",
+                              fix="give X,Y,Z,R in metres, e.g. 0.15,0,-0.09,0.12") from None
+        if not radius > 0:
+            raise input_error(f"the radius is {radius}", where="--sphere",
+                              fix="give a positive radius")
+        centre = (x, y, z)
+    cal = fit_pad_on_sphere(p, n, centre, radius)
+    write_pad_calibration(out, cal)
+    return cal

@@ -12,9 +12,7 @@ from __future__ import annotations
 
 import argparse
 
-from palpate.contacts_io import read_contacts
-from palpate.errors import input_error
-from palpate.pad_calibration import fit_pad_on_sphere, sphere_of_surface, write_pad_calibration
+from palpate.pad_calibration import calibrate_pad_file
 
 
 def register(subparsers) -> None:
@@ -33,26 +31,8 @@ def register(subparsers) -> None:
     pad.set_defaults(func=run_pad)
 
 
-def _sphere(args):
-    if args.surface is not None:
-        from palpate.models import surfaces
-
-        return sphere_of_surface(surfaces.get_surface(args.surface))
-    try:
-        x, y, z, r = (float(v) for v in args.sphere.split(","))
-    except ValueError:
-        raise input_error(f"--sphere is {args.sphere!r}", where="--sphere",
-                          fix="give X,Y,Z,R in metres, e.g. 0.15,0,-0.09,0.12") from None
-    if not r > 0:
-        raise input_error(f"the radius is {r}", where="--sphere", fix="give a positive radius")
-    return (x, y, z), r
-
-
 def run_pad(args: argparse.Namespace) -> int:
-    p, n, _, _, _ = read_contacts(args.contacts)
-    centre, radius = _sphere(args)
-    cal = fit_pad_on_sphere(p, n, centre, radius)
-    write_pad_calibration(args.out, cal)
+    cal = calibrate_pad_file(args.contacts, args.out, sphere=args.sphere, surface=args.surface)
     print(f"pad calibration from {cal.contacts} contacts on {cal.reference}: tilt arm "
           f"{1e3 * cal.tilt_arm_m:.2f} mm (residual {1e3 * cal.offset_residual_m:.2f} mm), face "
           f"offset {1e3 * cal.face_offset_m:+.3f} mm (std {1e3 * cal.face_offset_std_m:.3f} mm) "
