@@ -37,6 +37,7 @@ import numpy as np
 from scipy import linalg, optimize
 from scipy.linalg import lapack
 from scipy.spatial import Delaunay, cKDTree
+from scipy.stats import chi2      # at import: a first import mid-survey would stall a real-time loop
 
 #: Normals closer to horizontal than this (|n_z| below it) give no slope observation: the slope
 #: -n_x/n_z is unbounded there and the surface is not a height field in z_W.
@@ -664,7 +665,6 @@ class GPTracker:
         return len(self.p_W)
 
     def _needs_search(self) -> bool:
-        from scipy.stats import chi2
         n, pol = len(self.p_W), self.policy
         if self.state is None or n < pol.always_below:
             return True
