@@ -37,7 +37,8 @@ import numpy as np
 from scipy import linalg, optimize
 from scipy.linalg import lapack
 from scipy.spatial import Delaunay, cKDTree
-from scipy.stats import chi2      # at import: a first import mid-survey would stall a real-time loop
+# chi2 imported with the module: a first import mid-survey would stall a real-time loop.
+from scipy.stats import chi2
 
 #: Normals closer to horizontal than this (|n_z| below it) give no slope observation: the slope
 #: -n_x/n_z is unbounded there and the surface is not a height field in z_W.
