@@ -10,11 +10,14 @@ except the literal thesis variants are defined (the literal variants on their pa
 
 Methods: the thesis patches (mid rules m1..m4 and highest; guarded and literal control points),
 the GP with slope observations, and point-only baselines (scipy griddata linear,
-CloughTocher2DInterpolator, RBFInterpolator thin-plate spline).
+CloughTocher2DInterpolator, RBFInterpolator thin-plate spline, and the 3D-printer bed mesh:
+the bicubic cardinal spline with tension 0.2 of :mod:`palpate.systems.bed_mesh`).
 
 Usage: ``python -m bench --only surface [--quick]`` or ``python bench/bench_surface.py [--quick]``
 (prints the full table; ``--markdown`` prints it as markdown for docs/surface.md;
-``--thesis-vs-linear`` checks only that target, without the GP, in a few minutes).
+``--thesis-vs-linear`` checks only that target, without the GP, in a few minutes;
+``--conservative [--fit]`` calibrates / checks the GP's conservative mode on held-out surfaces
+and seeds).
 """
 
 from __future__ import annotations
@@ -27,8 +30,9 @@ import numpy as np
 from scipy import interpolate
 
 from palpate.models import surfaces as truth_surfaces
+from palpate.systems.bed_mesh import BedMesh
 from palpate.systems.bezier import fit_bezier_surface
-from palpate.systems.gp_surface import fit_gp_surface
+from palpate.systems.gp_surface import GPState, GPTracker, fit_gp_surface, plane_mean
 
 SURFACE_NAMES = ("convex_peak", "concave_dip", "waves", "many_bumps", "curved_ramp", "cylinder",
                  "sphere_cap", "peanut", "ycb_cracker_box", "ycb_soup_can", "ycb_mustard_bottle")
@@ -38,7 +42,7 @@ NOISE_N_RAD = np.radians(3.0)
 SEEDS = 10
 THESIS = tuple(f"thesis-{r}" for r in ("m1", "m2", "m3", "m4", "highest")) + tuple(
     f"thesis-literal-{r}" for r in ("m1", "m2", "m3", "m4", "highest"))
-BASELINES = ("linear", "clough_tocher", "rbf_tps")
+BASELINES = ("linear", "clough_tocher", "rbf_tps", "bed_mesh")
 METHODS = ("gp",) + THESIS + BASELINES
 UPPER = ("gp-upper", "thesis-highest-upper")
 
@@ -62,7 +66,7 @@ def estimate_all(p, n, lines, idx, qx, qy, methods=METHODS):
         z, s = gp.height_and_std(qx, qy)
         out["gp"] = z
         out["gp_std"] = s
-        out["gp-upper"] = z + gp.conservative_k * s
+        out["gp-upper"] = gp.upper_from(z, s)
     for m in methods:
         if m.startswith("thesis"):
             guard = "literal" not in m
@@ -80,6 +84,8 @@ def estimate_all(p, n, lines, idx, qx, qy, methods=METHODS):
     if "rbf_tps" in methods:
         out["rbf_tps"] = interpolate.RBFInterpolator(xy, p[:, 2], kernel="thin_plate_spline")(
             q).reshape(qx.shape)
+    if "bed_mesh" in methods:
+        out["bed_mesh"] = BedMesh(p, lines, idx).height(qx, qy)
     return out
 
 
@@ -206,14 +212,15 @@ def speed(quick: bool):
         fit_bezier_surface(p, n, L, I).mesh(9)
     t_thesis = (time.perf_counter() - t) / reps
     gp_reps = 2 if quick else 5
-    t = time.perf_counter()
+    t = time.process_time()
     for _ in range(gp_reps):
         gp = fit_gp_surface(p, n)
-    t_gp = (time.perf_counter() - t) / gp_reps
+    t_gp = (time.process_time() - t) / gp_reps
     t = time.perf_counter()
     for _ in range(gp_reps):
         fit_gp_surface(p, n, hyper=gp.hyper)
     t_gp_fixed = (time.perf_counter() - t) / gp_reps
+    rows += incremental_speed(p, n, quick)
     rows.append(dict(name="surface.speed.104_patches_50x50_ours", value=1e3 * t_ours, unit="ms",
                      note="build 104 patches from 9x14 contacts and evaluate 50x50 each"))
     rows.append(dict(name="surface.speed.104_patches_50x50_geomdl", value=1e3 * t_geomdl,
@@ -227,10 +234,65 @@ def speed(quick: bool):
                      note="fit_bezier_surface + 9x9-per-patch welded mesh"))
     rows.append(dict(name="surface.speed.9x14_gp_estimate", value=1e3 * t_gp, unit="ms",
                      target="<= 20", passed=bool(t_gp <= 0.020),
-                     note="fit_gp_surface with the marginal-likelihood hyperparameter search"))
+                     note="CPU; fit_gp_surface with the hyperparameter search (64-contact subset)"))
     rows.append(dict(name="surface.speed.9x14_gp_fixed_hyper", value=1e3 * t_gp_fixed, unit="ms",
                      target="<= 20", passed=bool(t_gp_fixed <= 0.020),
                      note="fit_gp_surface with given hyperparameters (a refit per new contact)"))
+    return rows
+
+
+def incremental_speed(p, n, quick: bool) -> list[dict]:
+    """The incremental GP: one contact's update at 126 contacts (extend the factor + the new
+    posterior's weights), a whole 9x14 survey through GPTracker, and ``palpate estimate``'s
+    library call on a 20x20 survey (400 noisy contacts) against ``thesis-highest``. CPU time
+    (``time.process_time``) besides wall time: the machine is shared."""
+    import tempfile
+    from pathlib import Path
+
+    from palpate.estimation import estimate_file
+
+    rows = []
+    reps = 20 if quick else 100
+    gp = fit_gp_surface(p, n)
+    cpu = wall = 0.0
+    for _ in range(reps):
+        state = GPState(gp.hyper, plane_mean(p[:-1], n[:-1]), capacity=len(p))
+        state.add(p[:-1], n[:-1])
+        t, c = time.perf_counter(), time.process_time()
+        state.add(p[-1], n[-1])
+        state.surface()
+        wall += time.perf_counter() - t
+        cpu += time.process_time() - c
+    rows.append(dict(name="surface.speed.gp_update_one_contact_at_126", value=1e3 * cpu / reps,
+                     unit="ms", target="<= 2", passed=bool(cpu / reps <= 0.002),
+                     note=f"CPU; wall {1e3 * wall / reps:.2f} ms; GPState.add + surface()"))
+    t, c = time.perf_counter(), time.process_time()
+    tracker = GPTracker()
+    for k in range(len(p)):
+        tracker.extend(p[k], n[k])
+    rows.append(dict(name="surface.speed.gp_tracker_9x14_survey", value=time.process_time() - c,
+                     unit="s", note=f"CPU for all 126 updates; wall {time.perf_counter() - t:.2f} "
+                     f"s; {tracker.searches} hyperparameter searches"))
+    surf = truth_surfaces.get_surface("convex_peak")
+    P, N = surf.probe_grid(20, 20)
+    p20, n20 = noisy_contacts(P.reshape(-1, 3), N.reshape(-1, 3), np.random.default_rng(7))
+    L, I = np.meshgrid(np.arange(20), np.arange(20), indexing="ij")
+    times = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "contacts.csv"
+        body = "".join(f"{a},{b},{q[0]:.6f},{q[1]:.6f},{q[2]:.6f},{m[0]:.6f},{m[1]:.6f},"
+                       f"{m[2]:.6f}\n" for a, b, q, m in zip(L.ravel(), I.ravel(), p20, n20))
+        path.write_text("line,index,x,y,z,nx,ny,nz\n" + body)
+        for method in ("thesis-highest", "gp"):
+            t, c = time.perf_counter(), time.process_time()
+            estimate_file(contacts=path, out=Path(tmp) / method, method=method)
+            times[method] = (time.process_time() - c, time.perf_counter() - t)
+    ratio = times["gp"][0] / times["thesis-highest"][0]
+    rows.append(dict(name="surface.speed.20x20_estimate_gp_over_thesis", value=ratio, unit="x",
+                     target="<= 2", passed=bool(ratio <= 2.0),
+                     note=f"estimate_file CPU gp {times['gp'][0]:.2f} s / thesis-highest "
+                     f"{times['thesis-highest'][0]:.2f} s (wall {times['gp'][1]:.2f} / "
+                     f"{times['thesis-highest'][1]:.2f} s)"))
     return rows
 
 
@@ -279,7 +341,8 @@ def targets(table, agg, names, grids, calib):
     for g in grids:
         gname = f"{g[0]}x{g[1]}"
         for noise in ("none", "0.5mm/3deg"):
-            for m in ("gp", "thesis-highest", "thesis-literal-highest", "linear", "rbf_tps"):
+            for m in ("gp", "thesis-highest", "thesis-literal-highest", "linear", "rbf_tps",
+                      "bed_mesh"):
                 rows.append(dict(name=f"surface.rmse.{gname}.{noise}.{m}",
                                  value=agg[(gname, noise, m)]["rmse_mm"], unit="mm"))
     # Conservative modes.
@@ -330,14 +393,14 @@ def format_table(agg, grids, markdown=False):
 
 def format_per_surface(table, names, grids, markdown=True):
     out = ["\n| surface | grid | noise | gp | thesis-highest | thesis-literal-highest | linear | "
-           "clough_tocher | rbf_tps |", "|" + "---|" * 9]
+           "clough_tocher | rbf_tps | bed_mesh |", "|" + "---|" * 10]
     for s in names:
         for g in grids:
             gname = f"{g[0]}x{g[1]}"
             for noise in ("none", "0.5mm/3deg"):
                 vals = [table[(s, gname, noise, m)]["rmse_mm"] for m in
                         ("gp", "thesis-highest", "thesis-literal-highest", "linear",
-                         "clough_tocher", "rbf_tps")]
+                         "clough_tocher", "rbf_tps", "bed_mesh")]
                 out.append(f"| {s} | {gname} | {noise} | " + " | ".join(f"{v:.3f}" for v in vals)
                            + " |")
     return "\n".join(out)
@@ -385,6 +448,77 @@ def thesis_vs_linear(quick: bool) -> list[tuple]:
     return [(m, *worst[m]) for m in guarded]
 
 
+CAL_SURFACES = ("convex_peak", "concave_dip", "many_bumps", "cylinder", "ycb_cracker_box")
+HELD_OUT_SURFACES = ("waves", "curved_ramp", "sphere_cap", "peanut", "ycb_soup_can",
+                     "ycb_mustard_bottle")
+CAL_SEEDS = (0, 1, 2)
+HELD_OUT_SEEDS = (5, 6, 7)
+
+
+def _conservative_cases(names, seeds):
+    """(grid, noise, truth - mean, std, sigma_p) of the GP on every case (40 x 40 scoring grid
+    of :func:`accuracy`)."""
+    cases = []
+    for name in names:
+        surf = truth_surfaces.get_surface(name)
+        x0, y0, x1, y1 = surf.region
+        mx, my = 0.02 * (x1 - x0), 0.02 * (y1 - y0)
+        qx, qy = np.meshgrid(np.linspace(x0 + mx, x1 - mx, 40), np.linspace(y0 + my, y1 - my, 40))
+        zt = surf.height(qx, qy)
+        ok = np.isfinite(zt)
+        for lines, points in GRIDS:
+            P, N = surf.probe_grid(lines, points)
+            p0, n0 = P.reshape(-1, 3), N.reshape(-1, 3)
+            for seed in (None,) + tuple(seeds):
+                p, n = (p0, n0) if seed is None else noisy_contacts(
+                    p0, n0, np.random.default_rng(1000 * seed + 7))
+                gp = fit_gp_surface(p, n)
+                z, s = gp.height_and_std(qx, qy)
+                cases.append((f"{lines}x{points}", "none" if seed is None else "noisy",
+                              zt[ok] - z[ok], s[ok], gp.hyper.sigma_p_m))
+        print(f"# conservative: {name} done", file=sys.stderr, flush=True)
+    return cases
+
+
+def _below_and_margin(cases, k, beta):
+    """Per (grid, noise): mean over cases of the fraction below the truth and of the margin
+    (upper - truth) [mm] of mean + k sqrt(std^2 + (beta sigma_p)^2)."""
+    acc = defaultdict(list)
+    for grid, noise, d, s, sp in cases:
+        u = k * np.sqrt(s * s + (beta * sp) ** 2)
+        acc[(grid, noise)].append((np.mean(d > u), 1e3 * np.mean(u - d)))
+    return {key: tuple(np.mean(v, axis=0)) for key, v in acc.items()}
+
+
+def conservative_calibration(fit: bool = False) -> list[str]:
+    """Calibrate (``fit``: search k, beta on the calibration set for the smallest mean margin
+    with every grid and noise level at <= 5 % below) and check the GP's conservative mode on
+    held-out surfaces and seeds. Returns printable lines."""
+    from palpate.systems.gp_surface import GPSurface
+
+    cal = _conservative_cases(CAL_SURFACES, CAL_SEEDS)
+    k, beta = GPSurface.CONSERVATIVE_K, GPSurface.CONSERVATIVE_NOISE_FRACTION
+    if fit:
+        best = None
+        for kk in np.arange(2.0, 6.01, 0.25):
+            for bb in np.arange(0.0, 1.51, 0.1):
+                r = _below_and_margin(cal, kk, bb)
+                if max(v[0] for v in r.values()) <= 0.05:
+                    m = float(np.mean([v[1] for v in r.values()]))
+                    if best is None or m < best[0]:
+                        best = (m, float(kk), float(bb))
+        if best is not None:
+            k, beta = best[1], best[2]
+    held = _conservative_cases(HELD_OUT_SURFACES, HELD_OUT_SEEDS)
+    lines = [f"k = {k:g}, beta = {beta:g}"]
+    for title, cases in (("calibration set", cal), ("held-out surfaces and seeds", held)):
+        r = _below_and_margin(cases, k, beta)
+        lines.append(title + ": " + ", ".join(
+            f"{g} {nz}: {100 * v[0]:.1f} % below, margin {v[1]:.2f} mm"
+            for (g, nz), v in sorted(r.items())))
+    return lines
+
+
 _LAST = {}
 
 
@@ -400,6 +534,10 @@ def run(quick: bool) -> list[dict]:
 
 if __name__ == "__main__":
     quick = "--quick" in sys.argv
+    if "--conservative" in sys.argv:
+        for line in conservative_calibration(fit="--fit" in sys.argv):
+            print(line)
+        sys.exit(0)
     if "--thesis-vs-linear" in sys.argv:
         for m, ratio, where in thesis_vs_linear(quick):
             print(f"{m:<16} worst RMSE / linear {ratio:.3f}  ({where})")

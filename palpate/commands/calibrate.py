@@ -1,9 +1,10 @@
-"""``palpate calibrate [sensors]``: measure the tactile module's calibration with the arm.
+"""``palpate calibrate [sensors | pad]``: measure the tactile module's calibration.
 
 Usage::
 
     palpate calibrate --arm-port /dev/ttyUSB0 --sensor-port /dev/ttyACM1 [--out calibration.yaml]
     palpate calibrate --simulated [--scenario FILE] [--out calibration.yaml]
+    palpate calibrate pad CONTACTS.csv (--sphere X,Y,Z,R | --surface sphere_cap) [--out FILE]
 
 With the pad in the air and nothing within 40 cm of the arm: the gyroscope bias and the
 barometer's baseline and drift at rest (``--rest`` seconds), then a sequence of 25 poses that
@@ -12,6 +13,13 @@ chip's alignment in the pad (gravity against forward kinematics, thesis 3.3.4). 
 calibration YAML that ``palpate deploy`` and ``palpate simulate`` read with ``--calibration``.
 The library is :mod:`palpate.calibration`; targets other than ``sensors`` register in
 :data:`TARGETS`.
+
+``pad`` fits the pad's measurement model (docs/surface.md, "The pad measurement model") on a
+survey of a reference sphere: in simulation ``palpate simulate --surface sphere_cap`` and
+``--surface sphere_cap`` here; on the arm a calibration ball whose centre and radius in the base
+frame W (metres) are given with ``--sphere``. It writes the YAML (tilt arm, face offset and their
+residuals) that ``palpate estimate --pad-calibration FILE`` applies (library:
+:mod:`palpate.pad_calibration`).
 """
 
 from __future__ import annotations
@@ -28,6 +36,9 @@ def register(subparsers) -> None:
         description=__doc__.split("\n\n")[3])
     p.add_argument("target", nargs="?", default="sensors", choices=sorted(TARGETS),
                    help="what to calibrate (default: sensors)")
+    p.add_argument("contacts", nargs="?", default=None,
+                   help="pad only: contacts CSV of the sphere survey (line,index,x,y,z,nx,ny,nz; "
+                        "metres, frame W)")
     p.add_argument("--arm-port", metavar="PORT", default=None,
                    help="serial device of the Dynamixel bus (U2D2), e.g. /dev/ttyUSB0")
     p.add_argument("--sensor-port", metavar="PORT", default=None,
@@ -37,8 +48,13 @@ def register(subparsers) -> None:
                         "the file palpate simulate --calibration reads")
     p.add_argument("--scenario", metavar="FILE", default=None,
                    help="scenario YAML whose hardware: section applies (IDs, profiles)")
-    p.add_argument("--out", metavar="FILE", default="calibration.yaml",
-                   help="calibration file to write (default %(default)s)")
+    p.add_argument("--out", metavar="FILE", default=None,
+                   help="calibration file to write (default calibration.yaml; pad: "
+                        "out/pad_calibration.yaml)")
+    ref = p.add_mutually_exclusive_group()
+    ref.add_argument("--sphere", help="pad only: X,Y,Z,R, the reference ball's centre and radius "
+                                      "in W [m]")
+    ref.add_argument("--surface", help="pad only: a named sphere truth surface (sphere_cap)")
     p.add_argument("--rest", type=float, default=5.0, metavar="S",
                    help="seconds at rest for the gyroscope bias and barometer (default 5)")
     p.add_argument("--dwell", type=float, default=0.5, metavar="S",
@@ -52,6 +68,12 @@ def run_sensors(args) -> int:
     from palpate.calibration import calibrate_on_arm, save_calibration
     from palpate.diagrams.scenario import load_scenario
 
+    for option in ("contacts", "sphere", "surface"):
+        if getattr(args, option) is not None:
+            raise input_error(f"{option} is given for the sensors calibration",
+                              where=option if option == "contacts" else f"--{option}",
+                              fix="use it with `palpate calibrate pad`")
+    args.out = args.out or "calibration.yaml"
     for name, value in (("--rest", args.rest), ("--dwell", args.dwell)):
         if not (math.isfinite(value) and 0.1 <= value <= 120):
             raise input_error(f"{name} is {value}", where=name, fix="give 0.1 to 120 seconds")
@@ -90,7 +112,26 @@ def run_sensors(args) -> int:
     return 0
 
 
-TARGETS = {"sensors": run_sensors}
+def run_pad(args) -> int:
+    from palpate.pad_calibration import calibrate_pad_file
+
+    if args.contacts is None:
+        raise input_error("no contacts file", where="palpate calibrate pad",
+                          fix="give the contacts CSV of a sphere survey: palpate calibrate pad "
+                              "out/simulate/contacts.csv --surface sphere_cap")
+    if args.sphere is None and args.surface is None:
+        raise input_error("no reference sphere", where="palpate calibrate pad",
+                          fix="give --sphere X,Y,Z,R (metres, frame W) or --surface sphere_cap")
+    out = args.out or "out/pad_calibration.yaml"
+    cal = calibrate_pad_file(args.contacts, out, sphere=args.sphere, surface=args.surface)
+    print(f"pad calibration from {cal.contacts} contacts on {cal.reference}: tilt arm "
+          f"{1e3 * cal.tilt_arm_m:.2f} mm (residual {1e3 * cal.offset_residual_m:.2f} mm), face "
+          f"offset {1e3 * cal.face_offset_m:+.3f} mm (std {1e3 * cal.face_offset_std_m:.3f} mm) "
+          f"-> {out}")
+    return 0
+
+
+TARGETS = {"sensors": run_sensors, "pad": run_pad}
 
 
 def run(args) -> int:
