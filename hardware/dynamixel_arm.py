@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import select
+import termios
 
 import numpy as np
 
@@ -42,6 +43,10 @@ from palpate.errors import SafetyStop
 from palpate.hardware import dynamixel_emulator as table
 from palpate.hardware.config import HardwareConfig
 from palpate.models import arm as arm_model
+
+#: What a vanished or failed serial port raises through pyserial and the SDK (EIO, a hung-up tty,
+#: a closed descriptor): a named fault of the port, never a traceback.
+PORT_ERRORS = (OSError, termios.error, ValueError)
 
 TICKS_PER_REV = 4096
 CENTER_TICKS = 2048
@@ -149,6 +154,7 @@ class DynamixelArm:
         self.q_measured: np.ndarray | None = None
         self.last_goal: np.ndarray | None = None
         self.stopped = False
+        self.port_error: str | None = None  # set when the port itself failed (unplugged)
 
     # -- naming ---------------------------------------------------------------------------------
     def name(self, dxl_id: int) -> str:
@@ -242,18 +248,27 @@ class DynamixelArm:
             if self._read(dxl_id, table.TORQUE_ENABLE, "configuration") != 1:
                 self._write(dxl_id, table.TORQUE_ENABLE, 1)
 
-    def _retry(self, call):
-        for attempt in range(self.retries + 1):
-            out = call()
-            if out[-2] == dynamixel_sdk.COMM_SUCCESS:
-                return out
+    def _port_lost(self, error: BaseException, during: str) -> ArmFault:
+        """The port itself failed (the U2D2 unplugged or without power): stop, name the port."""
+        self.port_error = f"{type(error).__name__}: {error}"
+        return self._fault(None, f"the port failed ({self.port_error}; unplugged or without "
+                           "power?)", during)
+
+    def _retry(self, call, during: str = "a read"):
+        try:
+            for attempt in range(self.retries + 1):
+                out = call()
+                if out[-2] == dynamixel_sdk.COMM_SUCCESS:
+                    return out
+        except PORT_ERRORS as error:
+            raise self._port_lost(error, during) from error
         return out
 
     def _read(self, dxl_id: int, field, during: str) -> int:
         address, size = field
         reader = {1: self.packet.read1ByteTxRx, 2: self.packet.read2ByteTxRx,
                   4: self.packet.read4ByteTxRx}[size]
-        value, result, error = self._retry(lambda: reader(self.port, dxl_id, address))
+        value, result, error = self._retry(lambda: reader(self.port, dxl_id, address), during)
         if result != dynamixel_sdk.COMM_SUCCESS:
             raise self._fault(dxl_id, self._comm_text(result), f"{during} (read of address "
                               f"{address})")
@@ -264,7 +279,8 @@ class DynamixelArm:
         writer = {1: self.packet.write1ByteTxRx, 2: self.packet.write2ByteTxRx,
                   4: self.packet.write4ByteTxRx}[size]
         result, error = self._retry(lambda: writer(self.port, dxl_id, address,
-                                                   int(value) & ((1 << 8 * size) - 1)))
+                                                   int(value) & ((1 << 8 * size) - 1)),
+                                    "configuration")
         if result != dynamixel_sdk.COMM_SUCCESS:
             raise self._fault(dxl_id, self._comm_text(result), f"configuration (write of address "
                               f"{address})")
@@ -277,7 +293,10 @@ class DynamixelArm:
         group = dynamixel_sdk.GroupSyncWrite(self.port, self.packet, address, size)
         for dxl_id, value in zip(self.ids, values):
             group.addParam(dxl_id, list(int(value).to_bytes(size, "little", signed=value < 0)))
-        return group.txPacket() == dynamixel_sdk.COMM_SUCCESS
+        try:
+            return group.txPacket() == dynamixel_sdk.COMM_SUCCESS
+        except PORT_ERRORS as error:
+            raise self._port_lost(error, f"a write of address {address}") from error
 
     def _sync_read(self, field, during: str, *, signed: bool) -> np.ndarray:
         address, size = field
@@ -285,10 +304,13 @@ class DynamixelArm:
         for dxl_id in self.ids:
             group.addParam(dxl_id)
         for attempt in range(self.retries + 1):
-            result = group.txPacket()
-            if result == dynamixel_sdk.COMM_SUCCESS:
-                self._wait_for_reply()
-                result = group.rxPacket()
+            try:
+                result = group.txPacket()
+                if result == dynamixel_sdk.COMM_SUCCESS:
+                    self._wait_for_reply()
+                    result = group.rxPacket()
+            except PORT_ERRORS as error:
+                raise self._port_lost(error, during) from error
             if result == dynamixel_sdk.COMM_SUCCESS:
                 return np.array([int.from_bytes(bytes(group.data_dict[i]), "little",
                                                 signed=signed) for i in self.ids])
@@ -348,26 +370,46 @@ class DynamixelArm:
         self.stopped = True
         if self.port is None or not self.port.is_open:
             return "the port was not open"
-        self.port.is_using = False  # an interrupted SDK call leaves the port marked busy
-        if self.config.on_fault == "torque_off":
-            ok = self._sync_write(table.TORQUE_ENABLE, [0] * len(self.ids))
-            return "torque off" if ok else "torque-off write failed"
-        q = self.q_measured if self.q_measured is not None else None
-        if q is None:
-            return "holding (no position known yet, goals unchanged)"
-        lo_ticks, hi_ticks = limit_ticks(self.lower, self.upper)
-        ok = self._sync_write(table.GOAL_POSITION, np.clip(rad_to_ticks(q), lo_ticks, hi_ticks))
-        return "holding at the last measured position" if ok else "hold write failed"
+        if self.port_error is not None:
+            return ("the port failed, so no stop could be sent: the servos hold their last goal "
+                    "on their own while powered")
+        try:
+            self.port.is_using = False  # an interrupted SDK call leaves the port marked busy
+            if self.config.on_fault == "torque_off":
+                ok = self._sync_write_raw(table.TORQUE_ENABLE, [0] * len(self.ids))
+                return "torque off" if ok else "torque-off write failed"
+            q = self.q_measured if self.q_measured is not None else None
+            if q is None:
+                return "holding (no position known yet, goals unchanged)"
+            lo_ticks, hi_ticks = limit_ticks(self.lower, self.upper)
+            ok = self._sync_write_raw(table.GOAL_POSITION,
+                                      np.clip(rad_to_ticks(q), lo_ticks, hi_ticks))
+            return "holding at the last measured position" if ok else "hold write failed"
+        except Exception as error:  # the port vanished mid-stop: report, never raise
+            self.port_error = f"{type(error).__name__}: {error}"
+            return (f"the stop could not be sent ({self.port_error}): the servos hold their last "
+                    "goal on their own while powered")
+
+    def _sync_write_raw(self, field, values) -> bool:
+        """GroupSyncWrite without the fault path (for :meth:`stop`); may raise a port error."""
+        address, size = field
+        group = dynamixel_sdk.GroupSyncWrite(self.port, self.packet, address, size)
+        for dxl_id, value in zip(self.ids, values):
+            group.addParam(dxl_id, list(int(value).to_bytes(size, "little", signed=value < 0)))
+        return group.txPacket() == dynamixel_sdk.COMM_SUCCESS
 
     def close(self, *, torque_off: bool = False) -> None:
         """Close the port; with ``torque_off`` the servos go limp first (the arm may fall)."""
         if self.port is None:
             return
-        if self.port.is_open:
-            self.port.is_using = False
-            if torque_off:
-                self._sync_write(table.TORQUE_ENABLE, [0] * len(self.ids))
-            self.port.closePort()
+        try:
+            if self.port.is_open:
+                self.port.is_using = False
+                if torque_off and self.port_error is None:
+                    self._sync_write_raw(table.TORQUE_ENABLE, [0] * len(self.ids))
+                self.port.closePort()
+        except Exception as error:  # a vanished port: nothing more to say to it
+            self.port_error = self.port_error or f"{type(error).__name__}: {error}"
         self.port = None
 
     def __enter__(self) -> "DynamixelArm":

@@ -37,6 +37,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import struct
+import termios
 import time
 
 import numpy as np
@@ -212,8 +213,14 @@ class TactileStream:
         self.parser = FrameParser()
 
     def poll(self) -> list[TactileSample]:
-        n = self.serial.in_waiting
-        data = self.serial.read(n) if n else b""
+        """New valid samples; a failed port (unplugged) raises :class:`StreamPortError`."""
+        try:
+            n = self.serial.in_waiting
+            data = self.serial.read(n) if n else b""
+        except (OSError, termios.error, ValueError) as error:
+            raise StreamPortError(f"tactile module on {self.port}: the port failed "
+                                  f"({type(error).__name__}: {error}; unplugged or without "
+                                  "power?)") from error
         return self.parser.feed(data) if data else []
 
     def wait_for_sample(self, timeout_s: float) -> TactileSample:
@@ -230,7 +237,15 @@ class TactileStream:
                          "--sensor-port, the baud rate and the module's power")
 
     def close(self) -> None:
-        self.serial.close()
+        """Close the port; never raises (a vanished port has nothing more to say)."""
+        try:
+            self.serial.close()
+        except Exception:
+            pass
+
+
+class StreamPortError(SafetyStop):
+    """The tactile module's serial port itself failed (unplugged, no power)."""
 
 
 @dataclasses.dataclass
@@ -309,7 +324,12 @@ class TactileStreamSystem(LeafSystem):
     def _update(self, context, discrete_state):
         x = context.get_discrete_state(self._state).value().copy()
         now = self._clock()
-        good = self.watchdog.update(self.stream.poll(), now)
+        try:
+            samples = self.stream.poll()
+        except StreamPortError as error:  # a vanished port trips the watchdog, named
+            self.watchdog._trip(str(error).split(": ", 1)[1])
+            samples = []
+        good = self.watchdog.update(samples, now)
         if good:
             s = good[-1]
             x[0:10] = np.concatenate([s.accel_S, s.gyro_S, s.mag_S, [s.pressure_kPa]])

@@ -1,20 +1,37 @@
 """The contacts CSV codec: ``line,index,x,y,z,nx,ny,nz`` (metres; the pad-face contact point and
 outward unit normal, both in frame W), the format ``palpate estimate`` reads and every survey writes.
 
-Other columns (``t``, truth columns) are allowed and ignored by :func:`read_contacts`.
+Other columns (``t``, truth columns) are allowed and ignored by :func:`read_contacts`. A last
+column ``crc`` (``palpate deploy``'s recorded rows, :func:`palpate.fileio.with_crc`) is verified on
+every row: a torn or changed row is refused with its line number.
 """
 
 from __future__ import annotations
 
 import csv
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from palpate.errors import input_error
+from palpate.fileio import CRC_COLUMN, row_is_whole
 
 COLUMNS = ("line", "index", "x", "y", "z", "nx", "ny", "nz")
+#: Most rows read (a GP with slope observations solves a 3N x 3N system: at this count about
+#: 0.3 GB; 100k contacts would need 720 GB).
+MAX_CONTACTS = 2000
+#: Largest |x|, |y|, |z| of a contact [m]: far beyond the arm's reach, so a unit mistake.
+MAX_COORDINATE_M = 10.0
+#: Contacts spread less than this in x and y are "at one point" [m].
+MIN_SPREAD_M = 1e-6
+#: A normal with a smaller z component is horizontal or inward (warned about, not refused).
+MIN_NORMAL_Z = 0.1
+
+
+class ContactsWarning(UserWarning):
+    """A contacts file that can be read but looks wrong (named rows)."""
 #: Accepted deviation of a normal's length from 1 (rounding in a CSV written to 4 decimals).
 UNIT_TOL = 1e-3
 
@@ -28,7 +45,11 @@ def read_contacts(path: str | Path):
     except OSError as error:
         raise input_error(f"cannot read the file ({error.strerror})", where=str(path),
                           fix="pass an existing CSV file of contacts") from None
-    rows = list(csv.reader(text.splitlines()))
+    except UnicodeDecodeError as error:
+        raise input_error(f"byte {error.start} is not UTF-8 text", where=str(path),
+                          fix="save the contacts as a UTF-8 (or ASCII) CSV file") from None
+    raw = text.splitlines()
+    rows = list(csv.reader(raw))
     if not rows:
         raise input_error("the file is empty", where=f"{name} line 1",
                           fix="write a header line,index,x,y,z,nx,ny,nz and one row per contact")
@@ -38,12 +59,24 @@ def read_contacts(path: str | Path):
         raise input_error(f"the header has no column {', '.join(missing)}", where=f"{name} line 1",
                           fix="name the columns line,index,x,y,z,nx,ny,nz (others are ignored)")
     col = {c: header.index(c) for c in COLUMNS}
+    checked = header[-1] == CRC_COLUMN  # palpate deploy's rows carry a CRC-32 check column
+    if len(rows) - 1 > MAX_CONTACTS:
+        raise input_error(f"{len(rows) - 1} rows, above the limit of {MAX_CONTACTS} contacts",
+                          where=name, fix=f"estimate a part of the survey (at most "
+                                          f"{MAX_CONTACTS} rows), or thin the contacts")
     p, n, lines, idx, where = [], [], [], [], []
     seen: dict[tuple[int, int], int] = {}
     for number, row in enumerate(rows[1:], start=2):
         if not row or all(not cell.strip() for cell in row):
             continue
         at = f"{name} line {number}"
+        if checked and not row_is_whole(raw[number - 1]):
+            torn = number == len(rows) and not text.endswith(("\n", "\r"))
+            raise input_error(
+                "the row is incomplete (the recording stopped while writing it)" if torn else
+                "the row fails its check column (crc): it was changed after it was recorded",
+                where=at, fix="continue the survey with `palpate deploy --resume DIR` (it cuts "
+                              "a torn last row and probes it again), or delete that row")
         if len(row) < len(header):
             raise input_error(f"{len(row)} fields, the header has {len(header)}", where=at,
                               fix="give every row a value in every column")
@@ -59,6 +92,11 @@ def read_contacts(path: str | Path):
             if c not in ("line", "index") and not math.isfinite(values[c]):
                 raise input_error(f"{c} is {cell}", where=at,
                                   fix="give finite numbers (metres for x,y,z; a unit normal)")
+            if c in ("x", "y", "z") and abs(values[c]) > MAX_COORDINATE_M:
+                raise input_error(f"{c} is {cell} m, beyond {MAX_COORDINATE_M:g} m of the arm's "
+                                  "base", where=at,
+                                  fix="give positions in metres in the base frame W (the arm "
+                                      "reaches about 0.4 m)")
         if values["line"] < 0 or values["index"] < 0:
             raise input_error(f"line {values['line']}, index {values['index']} is negative",
                               where=at, fix="number lines and indices from 0")
@@ -80,6 +118,17 @@ def read_contacts(path: str | Path):
         lines.append(key[0])
         idx.append(key[1])
         where.append(number)
+    if len(p) >= 2 and np.ptp(np.asarray(p)[:, :2], axis=0).max() < MIN_SPREAD_M:
+        raise input_error(f"all {len(p)} contacts are at one (x, y) = ({p[0][0]:.6g}, "
+                          f"{p[0][1]:.6g}) m", where=name,
+                          fix="record contacts spread over the surface (a survey grid)")
+    facing = [w for w, nn in zip(where, n) if nn[2] < MIN_NORMAL_Z]
+    if facing:
+        shown = ", ".join(str(w) for w in facing[:10]) + (" ..." if len(facing) > 10 else "")
+        warnings.warn(f"{name}: {len(facing)} contact normal(s) are horizontal or point down "
+                      f"(nz < {MIN_NORMAL_Z:g}) on line(s) {shown}: a surface seen from above "
+                      "has upward normals; check the frame (W, z up) and the normals' sign",
+                      ContactsWarning, stacklevel=2)
     lines_arr = np.asarray(lines, dtype=int)
     counts = {a: int(np.sum(lines_arr == a)) for a in sorted(set(lines))}
     for a, count in counts.items():

@@ -41,10 +41,13 @@ from pathlib import Path
 import numpy as np
 
 from palpate.errors import PalpateError, SafetyStop, UnreachableError, input_error
-from palpate.fileio import AppendLog, atomic_output_dir, atomic_write_text
+from palpate.fileio import (AppendLog, atomic_output_dir, atomic_write_text, check_output_dir,
+                            output_lock)
 
-CONTACT_HEADER = "line,index,x,y,z,nx,ny,nz,t"
-MISS_HEADER = "line,index,reason,t"
+# Every row ends with a CRC-32 check column (palpate.fileio.with_crc): resume tells a whole row
+# from one torn by a crash; `palpate estimate` verifies it too.
+CONTACT_HEADER = "line,index,x,y,z,nx,ny,nz,t,crc"
+MISS_HEADER = "line,index,reason,t,crc"
 CHUNK_S = 0.1  # simulated time between checks for new contacts [s]
 STREAM_CHECK_S = 0.5  # preflight window of the sensor stream [s]
 
@@ -268,27 +271,48 @@ class Pacer:
 
 # -- recorded data ---------------------------------------------------------------------------
 
-def read_recorded(out: Path) -> tuple[list[tuple], set[tuple[int, int]]]:
-    """Rows of DIR/contacts.csv and the (line, index) of every probe done (contacts, misses)."""
-    rows, done = [], set()
-    for name in ("contacts.csv", "misses.csv"):
+def read_recorded(out: Path, plan=None, *, cut: bool = False
+                  ) -> tuple[list[tuple], set[tuple[int, int]]]:
+    """Rows of DIR/contacts.csv and the (line, index) of every probe done (contacts, misses).
+
+    Every row is verified by its check column (``palpate.fileio.read_checked_rows``). A torn
+    last row (a crash while it was written) is not counted: with ``cut`` the file is cut back to
+    its last whole row (the torn bytes kept in ``NAME.torn``) so the probe is done again. With
+    ``plan``, a row of a probe not in the plan (a foreign row) or a probe recorded twice is
+    refused with the row named.
+    """
+    from palpate.fileio import cut_torn_tail, read_checked_rows
+
+    rows, done = [], {}
+    planned = None if plan is None else {(tg.line, tg.index) for tg in plan}
+    for name, header in (("contacts.csv", CONTACT_HEADER), ("misses.csv", MISS_HEADER)):
         path = out / name
         if not path.exists():
             continue
-        lines = path.read_text(encoding="utf-8").splitlines()
-        for number, line in enumerate(lines[1:], start=2):
-            if not line.strip():
-                continue
-            cells = line.split(",")
+        checked = read_checked_rows(path, header=header)
+        if checked.torn is not None and cut:
+            cut_torn_tail(path, checked)
+            print(f"deploy: {path} ended in a torn row (the run stopped while writing it); cut "
+                  f"it (kept in {path.name}.torn), its probe is done again")
+        for number, cells in checked.rows:
+            where = f"{path} line {number}"
             try:
                 key = (int(cells[0]), int(cells[1]))
             except (ValueError, IndexError):
-                raise input_error(f"{line!r} does not start with line,index", where=f"{path} "
-                                  f"line {number}", fix="remove the damaged row, then resume")
-            done.add(key)
+                raise input_error(f"{','.join(cells)[:60]!r} does not start with line,index",
+                                  where=where, fix="remove the damaged row, then resume")
+            if planned is not None and key not in planned:
+                raise input_error(f"probe line {key[0]}, index {key[1]} is not in this survey's "
+                                  "plan (a row of another survey?)", where=where,
+                                  fix="remove the row, or resume the directory it came from")
+            if key in done:
+                raise input_error(f"probe line {key[0]}, index {key[1]} is recorded twice (also "
+                                  f"{done[key]})", where=where,
+                                  fix="keep one row per probe, then resume")
+            done[key] = where
             if name == "contacts.csv":
                 rows.append(tuple(cells))
-    return rows, done
+    return rows, set(done)
 
 
 def _contact_row(c) -> str:
@@ -305,7 +329,6 @@ def _miss_row(m) -> str:
 # -- the run ---------------------------------------------------------------------------------
 
 def run(args: argparse.Namespace) -> int:
-    from palpate.diagrams.scenario import scenario_to_yaml
     from palpate.diagrams.survey import make_plan
 
     if not (math.isfinite(args.real_time_rate) and 0.0 < args.real_time_rate <= 1.0):
@@ -318,28 +341,46 @@ def run(args: argparse.Namespace) -> int:
             raise input_error(f"--method is {args.method!r}", where="--method",
                               fix=f"use one of {', '.join(METHODS)}")
     scenario, out, resuming = load_configuration(args)
+    if not resuming:
+        check_output_dir(out)
     plan = make_plan(scenario)
-    recorded, done = read_recorded(out) if resuming else ([], set())
-    remaining = [tg for tg in plan if (tg.line, tg.index) not in done]
     check_plan(scenario, plan)
-    report = device_preflight(scenario)
-    print(f"preflight: servos {scenario.hardware.joint_ids} answer (model "
-          f"{scenario.hardware.model_number}), q = "
-          f"{np.round(report['q_rad'], 3).tolist()} rad; stream "
-          f"{report['stream']['rate_hz']:.0f} Hz; {len(plan)} probes planned, all reachable"
-          + (f"; resuming: {len(done)} done, {len(remaining)} to go" if resuming else ""))
     if args.dry_run:
+        _, done = read_recorded(out, plan) if resuming else ([], set())
+        remaining = [tg for tg in plan if (tg.line, tg.index) not in done]
+        _print_preflight(scenario, plan, device_preflight(scenario), resuming, done, remaining)
         for tg in remaining:
             print(f"  line {tg.line} index {tg.index}: ({tg.x:.4f}, {tg.y:.4f}) m")
         return 0
     if not resuming and (out / "contacts.csv").exists():
         raise input_error(f"{out / 'contacts.csv'} already exists", where="--out",
                           fix=f"choose a new --out, or continue it with --resume {out}")
-    out.mkdir(parents=True, exist_ok=True)
+    with output_lock(out, tool="palpate deploy"):
+        return _run_locked(args, scenario, plan, out, resuming)
+
+
+def _print_preflight(scenario, plan, report, resuming, done, remaining) -> None:
+    print(f"preflight: servos {scenario.hardware.joint_ids} answer (model "
+          f"{scenario.hardware.model_number}), q = "
+          f"{np.round(report['q_rad'], 3).tolist()} rad; stream "
+          f"{report['stream']['rate_hz']:.0f} Hz; {len(plan)} probes planned, all reachable"
+          + (f"; resuming: {len(done)} done, {len(remaining)} to go" if resuming else ""))
+
+
+def _run_locked(args, scenario, plan, out: Path, resuming: bool) -> int:
+    """The survey, holding the directory's lock: preflight, record, estimate, deploy.json."""
+    from palpate.diagrams.scenario import scenario_to_yaml
+
+    _, done = read_recorded(out, plan, cut=True) if resuming else ([], set())
+    remaining = [tg for tg in plan if (tg.line, tg.index) not in done]
+    report = device_preflight(scenario)
+    _print_preflight(scenario, plan, report, resuming, done, remaining)
     if not resuming:
         atomic_write_text(out / "scenario.yaml", scenario_to_yaml(scenario))
     status = {"started": time.strftime("%Y-%m-%dT%H:%M:%S"), "resumed": resuming,
               "preflight": report, "probes_planned": len(plan), "probes_before": len(done)}
+    resume = (f"palpate deploy --resume {out} --arm-port {scenario.hardware.arm_port} "
+              f"--sensor-port {scenario.hardware.sensor_port}")
     try:
         if remaining:
             status["lift_off_steps"] = lift_clear(scenario, rate=args.real_time_rate)
@@ -347,12 +388,36 @@ def run(args: argparse.Namespace) -> int:
         else:
             status["result"] = "nothing left to probe"
         _write_estimate(out, args.method)
+    except BaseException as error:
+        # Whatever raised (a fault, a vanished port, Ctrl-C, a bug): the arm was stopped where
+        # the error arose; the status says why and the message how to continue.
+        status["result"] = "stopped"
+        status.setdefault("stop_reason", _describe(error))
+        n = _safe(lambda: len(read_recorded(out)[0]))()
+        kept = (f"{n} contacts recorded so far are safe in {out}/contacts.csv" if n is not None
+                else f"the contacts recorded so far are in {out}/contacts.csv")
+        if isinstance(error, KeyboardInterrupt):
+            print(f"palpate deploy: interrupted; the arm was stopped; {kept}; continue with: "
+                  f"{resume}")
+            raise
+        raise SafetyStop(f"{_describe(error).rstrip('.')}. {kept}; after fixing the cause, "
+                         f"continue with: {resume}") from error
     finally:
-        atomic_write_text(out / "deploy.json", json.dumps(status, indent=2, default=float) + "\n")
+        _safe(atomic_write_text)(out / "deploy.json",
+                                 json.dumps(status, indent=2, default=str) + "\n")
     rows, _ = read_recorded(out)
     print(f"deploy: {len(rows)} contacts in {out}/contacts.csv; surface.obj, patches.json, "
           f"summary.json, streams/, deploy.json")
     return 0
+
+
+def _describe(error: BaseException) -> str:
+    """The error as a sentence: PalpateErrors are already one; others get their type named."""
+    if isinstance(error, PalpateError):
+        return str(error)
+    if isinstance(error, KeyboardInterrupt):
+        return "interrupted (Ctrl-C)"
+    return f"unexpected {type(error).__name__}: {error}"
 
 
 def _survey(scenario, remaining, out: Path, result: dict, rate: float) -> None:
@@ -368,8 +433,8 @@ def _survey(scenario, remaining, out: Path, result: dict, rate: float) -> None:
     station = sd.station
     arm = station.GetSubsystemByName("dynamixel_arm").arm
     stream_system = station.GetSubsystemByName("tactile_stream")
-    contacts_log = AppendLog(out / "contacts.csv", header=CONTACT_HEADER)
-    misses_log = AppendLog(out / "misses.csv", header=MISS_HEADER)
+    contacts_log = AppendLog(out / "contacts.csv", header=CONTACT_HEADER, checked=True)
+    misses_log = AppendLog(out / "misses.csv", header=MISS_HEADER, checked=True)
     simulator = Simulator(sd.diagram)
     context = simulator.get_mutable_context()
     ctrl_ctx = sd.controller.GetMyContextFromRoot(context)
@@ -377,7 +442,7 @@ def _survey(scenario, remaining, out: Path, result: dict, rate: float) -> None:
     budget = survey_time_budget(scenario, len(remaining))
     wall0 = time.perf_counter()
     pacer = Pacer(rate)
-    result["pacing"] = pacer
+    result["pacing"] = {"rate": pacer.rate, "slips": 0, "slipped_s": 0.0}
 
     def collect():
         nonlocal n_contacts, n_misses
@@ -417,46 +482,39 @@ def _survey(scenario, remaining, out: Path, result: dict, rate: float) -> None:
             raise SafetyStop(f"the survey did not finish within its time budget ({budget:.0f} s)")
         result["result"] = "complete"
     except BaseException as error:
-        arm.stop()  # hold or torque off, whatever raised (KeyboardInterrupt included)
+        action = arm.stop()  # hold or torque off, whatever raised; never raises
         result["result"] = "stopped"
-        result["stop_reason"] = str(error) or type(error).__name__
+        result["stop_reason"] = _describe(error)
+        result["arm_action"] = action
         _safe(collect)()
-        _finish(out, sd, context, simulator, stream_system, result, wall0, n_contacts, n_misses)
-        close_hardware_station(station)
-        contacts_log.close()
-        misses_log.close()
-        if isinstance(error, KeyboardInterrupt):
-            print(f"palpate deploy: interrupted; the arm was stopped; {n_contacts} contacts are "
-                  f"in {out}/contacts.csv; continue with --resume {out}")
-            raise
-        resume = (f"palpate deploy --resume {out} --arm-port {scenario.hardware.arm_port} "
-                  f"--sensor-port {scenario.hardware.sensor_port}")
-        message = str(error).rstrip(".")
-        if isinstance(error, PalpateError):
-            raise SafetyStop(f"{message}. {n_contacts} contacts recorded so far are safe in "
-                             f"{out}/contacts.csv; after fixing the cause, continue with: "
-                             f"{resume}") from error
+        _safe(_finish)(out, sd, context, simulator, stream_system, result, wall0,
+                       n_contacts, n_misses, pacer)
+        _safe(close_hardware_station)(station)
+        _safe(contacts_log.close)()
+        _safe(misses_log.close)()
         raise
-    _finish(out, sd, context, simulator, stream_system, result, wall0, n_contacts, n_misses)
+    _finish(out, sd, context, simulator, stream_system, result, wall0, n_contacts, n_misses,
+            pacer)
     close_hardware_station(station)
     contacts_log.close()
     misses_log.close()
 
 
 def _safe(fn):
-    def call():
+    """``fn`` that returns None instead of raising (the stop path itself never raises)."""
+    def call(*args, **kwargs):
         try:
-            return fn()
+            return fn(*args, **kwargs)
         except Exception:
             return None
     return call
 
 
-def _finish(out, sd, context, simulator, stream_system, result, wall0, n_contacts, n_misses):
+def _finish(out, sd, context, simulator, stream_system, result, wall0, n_contacts, n_misses,
+            pacer=None):
     from palpate.diagrams.survey import survey_logs
     from palpate.hardware.tactile_stream import HEALTH_FIELDS
 
-    pacer = result.pop("pacing", None)
     if pacer is not None:
         result["pacing"] = {"rate": pacer.rate, "slips": pacer.slips,
                             "slipped_s": pacer.slipped_s}
