@@ -390,10 +390,88 @@ def _require(cond: bool, key: str, value, fix: str, where: str) -> None:
         raise input_error(f"'{key}' is {value!r}", where=where, fix=fix)
 
 
+def _check_finite(obj, key: str, where: str) -> None:
+    """Every number of the tree (dataclasses, Drake config classes, lists) is finite: a NaN
+    passes no range check written as a comparison that fails (NaN > 0 is False, but so is
+    NaN < 0), an infinity makes no physical sense anywhere in a scenario."""
+    if isinstance(obj, bool) or obj is None or isinstance(obj, str):
+        return
+    if isinstance(obj, (int, float)):
+        if not math.isfinite(obj):
+            raise input_error(f"'{key}' is {obj!r}", where=where,
+                              fix=f"give '{key}' a finite number")
+        return
+    if isinstance(obj, (list, tuple)):
+        for i, item in enumerate(obj):
+            _check_finite(item, f"{key}[{i}]", where)
+        return
+    for name in _fields(type(obj)):
+        _check_finite(getattr(obj, name), f"{key}.{name}" if key else name, where)
+
+
+#: Most force the pad may gain over one plant step plus one barometer period while descending,
+#: as a fraction of survey.force_limit_N: the controller sees the pressure once per barometer
+#: sample and its stop reaches the plant on the next step, so a longer step lets the force run
+#: past the limit (0.5 s gave 5.2 N against 3 N).
+FORCE_STEP_FRACTION = 0.25
+
+
+def max_time_step(scenario: Scenario) -> float:
+    """The longest plant step [s] at which the force limit holds: while descending at
+    ``survey.descent_speed_mps`` the pad's axial spring (``module.compression_stiffness_N_per_m``)
+    gains k v newtons per second; over one step plus one barometer period that gain must stay
+    within FORCE_STEP_FRACTION of ``survey.force_limit_N``."""
+    rate = scenario.module.compression_stiffness_N_per_m * scenario.survey.descent_speed_mps
+    budget = FORCE_STEP_FRACTION * scenario.survey.force_limit_N / rate
+    return budget - 1.0 / scenario.barometer.rate_hz
+
+
+def _validate_hardware(h, where: str) -> None:
+    """Every ``hardware.*`` key (the real arm's bus, servos and the sensor stream)."""
+    r = _require
+    r(isinstance(h.arm_port, str) and h.arm_port.strip() != "", "hardware.arm_port", h.arm_port,
+      "give the Dynamixel bus's serial device, e.g. /dev/ttyUSB0", where)
+    r(isinstance(h.sensor_port, str) and h.sensor_port.strip() != "", "hardware.sensor_port",
+      h.sensor_port, "give the tactile module's serial device, e.g. /dev/ttyACM0", where)
+    for name in ("arm_baudrate", "sensor_baudrate"):
+        value = getattr(h, name)
+        r(isinstance(value, int) and 1200 <= value <= 10_500_000, f"hardware.{name}", value,
+          "give the link's speed in bit/s (bus 1000000, stream 115200)", where)
+    ids = list(h.joint_ids)
+    r(len(ids) == 4, "hardware.joint_ids", ids, "give the 4 IDs of joint1..joint4, e.g. "
+      "[11, 12, 13, 14]", where)
+    r(all(isinstance(i, int) and 0 <= i <= 252 for i in ids), "hardware.joint_ids", ids,
+      "give Dynamixel IDs from 0 to 252", where)
+    r(len(set(ids)) == len(ids), "hardware.joint_ids", ids,
+      "give each joint its own ID (two servos cannot share one bus ID)", where)
+    r(0 < h.model_number <= 0xFFFF, "hardware.model_number", h.model_number,
+      "give the servos' model number, 1020 for the XM430-W350", where)
+    r(0.001 <= h.control_period_s <= 0.1, "hardware.control_period_s", h.control_period_s,
+      "give a control period from 0.001 to 0.1 s (0.01: 100 Hz)", where)
+    r(h.control_period_s <= h.status_period_s <= 10.0, "hardware.status_period_s",
+      h.status_period_s, f"give a period from the control period ({h.control_period_s:g} s) "
+      "to 10 s", where)
+    for name, top in (("profile_velocity", 32767), ("profile_acceleration", 32767),
+                      ("position_p_gain", 16383), ("position_i_gain", 16383),
+                      ("position_d_gain", 16383)):
+        value = getattr(h, name)
+        r(0 <= value <= top, f"hardware.{name}", value,
+          f"give a value from 0 to {top} (XM430-W350 control table)", where)
+    r(1 <= h.latency_timer_ms <= 255, "hardware.latency_timer_ms", h.latency_timer_ms,
+      "give the FTDI latency timer in ms, from 1 to 255 (1 with ROBOTIS's udev rule)", where)
+    r(0 <= h.read_retries <= 10, "hardware.read_retries", h.read_retries,
+      "give 0 to 10 extra attempts of a failed read", where)
+    r(0.01 <= h.stream_timeout_s <= 5.0, "hardware.stream_timeout_s", h.stream_timeout_s,
+      "give the sensor watchdog's timeout from 0.01 to 5 s (at 100 Hz, 0.2 s is 20 frames)",
+      where)
+
+
 def validate(scenario: Scenario, *, where: str = "scenario") -> Scenario:
     """Check value ranges; raise InputError naming the first bad key. Returns ``scenario``."""
     s = scenario
     r = _require
+    _check_finite(s, "", where)
+    _validate_hardware(s.hardware, where)
     r(s.plant.contact_model in ("point", "hydroelastic", "hydroelastic_with_fallback"),
       "plant.contact_model", s.plant.contact_model,
       "use point, hydroelastic or hydroelastic_with_fallback (the pad needs hydroelastic)", where)
@@ -477,6 +555,12 @@ def validate(scenario: Scenario, *, where: str = "scenario") -> Scenario:
     r(v.dwell_s >= 0, "survey.dwell_s", v.dwell_s, "use a value >= 0", where)
     r(s.visualization.publish_period_s > 0, "visualization.publish_period_s",
       s.visualization.publish_period_s, "use a positive period [s]", where)
+    longest = max_time_step(s)
+    r(s.plant.time_step <= longest, "plant.time_step", s.plant.time_step,
+      f"use at most {max(longest, 0.0):.4g} s: at a longer step the pad's force runs past "
+      f"survey.force_limit_N ({v.force_limit_N:g} N) before the controller can stop "
+      f"(descending at {v.descent_speed_mps:g} m/s on a {s.module.compression_stiffness_N_per_m:g}"
+      " N/m pad)", where)
     return s
 
 
@@ -520,6 +604,9 @@ def load_scenario(path: str | os.PathLike | None = None, *, overrides: str = "")
         except OSError as exc:
             raise input_error(f"cannot be read ({exc.strerror})", where=str(p),
                               fix="give the path of a scenario YAML file") from None
+        except UnicodeDecodeError as exc:
+            raise input_error(f"byte {exc.start} is not UTF-8 text", where=str(p),
+                              fix="save the scenario as a UTF-8 YAML file") from None
         scenario = scenario_from_yaml(text, where=str(p))
     if overrides.strip():
         scenario = scenario_from_yaml(overrides, where="scenario overrides", defaults=scenario)
@@ -547,5 +634,5 @@ __all__ = [
     "ATMOSPHERE_KPA", "BarometerConfig", "ImuAxisConfig", "MagnetometerConfig", "ModuleConfig",
     "Scenario", "ServoConfig", "SurfaceConfig", "SurveyConfig", "TableConfig",
     "VisualizationConfig", "default_scenario_path", "load_scenario", "scenario_from_yaml",
-    "scenario_to_yaml", "scenarios_equal", "validate",
+    "max_time_step", "scenario_to_yaml", "scenarios_equal", "validate",
 ]

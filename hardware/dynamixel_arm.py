@@ -248,13 +248,20 @@ class DynamixelArm:
             if self._read(dxl_id, table.TORQUE_ENABLE, "configuration") != 1:
                 self._write(dxl_id, table.TORQUE_ENABLE, 1)
 
-    def _port_lost(self, error: BaseException, during: str) -> ArmFault:
+    def _port_lost(self, error: BaseException | None, during: str) -> ArmFault:
         """The port itself failed (the U2D2 unplugged or without power): stop, name the port."""
-        self.port_error = f"{type(error).__name__}: {error}"
+        if error is not None:
+            self.port_error = f"{type(error).__name__}: {error}"
         return self._fault(None, f"the port failed ({self.port_error}; unplugged or without "
                            "power?)", during)
 
+    def _check_port(self, during: str) -> None:
+        """A port that failed once stays failed: every later call is the same named fault."""
+        if self.port_error is not None:
+            raise self._port_lost(None, during)
+
     def _retry(self, call, during: str = "a read"):
+        self._check_port(during)
         try:
             for attempt in range(self.retries + 1):
                 out = call()
@@ -290,6 +297,7 @@ class DynamixelArm:
 
     def _sync_write(self, field, values) -> bool:
         address, size = field
+        self._check_port(f"a write of address {address}")
         group = dynamixel_sdk.GroupSyncWrite(self.port, self.packet, address, size)
         for dxl_id, value in zip(self.ids, values):
             group.addParam(dxl_id, list(int(value).to_bytes(size, "little", signed=value < 0)))
@@ -300,6 +308,7 @@ class DynamixelArm:
 
     def _sync_read(self, field, during: str, *, signed: bool) -> np.ndarray:
         address, size = field
+        self._check_port(during)
         group = dynamixel_sdk.GroupSyncRead(self.port, self.packet, address, size)
         for dxl_id in self.ids:
             group.addParam(dxl_id)

@@ -19,9 +19,9 @@ from palpate.errors import input_error
 from palpate.fileio import CRC_COLUMN, row_is_whole
 
 COLUMNS = ("line", "index", "x", "y", "z", "nx", "ny", "nz")
-#: Most rows read (a GP with slope observations solves a 3N x 3N system: at this count about
-#: 0.3 GB; 100k contacts would need 720 GB).
-MAX_CONTACTS = 2000
+#: Most rows read (about 20 MB of text; the thesis patches estimate 10,000 in 0.1 s; the GP's own,
+#: lower limit is palpate.estimation.MAX_GP_CONTACTS).
+MAX_CONTACTS = 200_000
 #: Largest |x|, |y|, |z| of a contact [m]: far beyond the arm's reach, so a unit mistake.
 MAX_COORDINATE_M = 10.0
 #: Contacts spread less than this in x and y are "at one point" [m].

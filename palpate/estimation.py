@@ -11,7 +11,7 @@ import numpy as np
 
 from palpate.contacts_io import read_contacts
 from palpate.errors import input_error
-from palpate.fileio import atomic_output_dir
+from palpate.fileio import atomic_output_dir, check_output_dir, output_lock
 from palpate.systems.bezier import BezierSurface, fit_bezier_surface
 from palpate.systems.mesh_export import obj_bytes
 from palpate.systems.surface_estimator import estimate_from_arrays, parse_method
@@ -21,11 +21,39 @@ def estimate_file(*, contacts, out, method: str, mesh_samples: int = 9,
                   tool: str = "palpate estimate") -> dict:
     """Read ``contacts`` (CSV), estimate with ``method``, write ``surface.obj``, ``patches.json``
     and ``summary.json`` into ``out`` atomically. Returns the summary."""
+    check_output_dir(out)
+    with output_lock(out, tool=tool):
+        return _estimate_file(contacts=contacts, out=out, method=method,
+                              mesh_samples=mesh_samples, tool=tool)
+
+
+#: Most contacts the GP estimator is given (measured, 2 shared cores: 100 contacts 3.9 s CPU,
+#: 400 15 s; 1000 did not finish in 5 min).
+MAX_GP_CONTACTS = 500
+#: Most vertices of the written mesh (about 100 MB of OBJ text; beyond it a mistake).
+MAX_MESH_VERTICES = 2_000_000
+
+
+def _estimate_file(*, contacts, out, method, mesh_samples, tool) -> dict:
     p, n, lines, idx, _ = read_contacts(contacts)
     family, guard, rule = parse_method(method)
+    if family == "gp" and len(p) > MAX_GP_CONTACTS:
+        raise input_error(f"{len(p)} contacts, above the GP's limit of {MAX_GP_CONTACTS} (its "
+                          "hyperparameter fit grows with the cube of the count: 400 contacts "
+                          "take about 15 s, 1000 over 5 min)", where=f"{Path(contacts).name}",
+                          fix="use --method thesis-highest (linear in the contacts), or "
+                              "estimate a part of the survey")
     if mesh_samples < 2:
         raise input_error(f"--mesh-samples is {mesh_samples}", where="--mesh-samples",
                           fix="give 2 or more samples per patch side")
+    cells = int(max(np.ptp(idx), np.ptp(lines), 1))
+    vertices_planned = (cells * mesh_samples) ** 2  # an upper bound for both mesh kinds
+    if vertices_planned > MAX_MESH_VERTICES:
+        most = int(MAX_MESH_VERTICES ** 0.5 // cells)
+        raise input_error(f"--mesh-samples {mesh_samples} makes a mesh of about "
+                          f"{vertices_planned:.3g} vertices, above the limit of "
+                          f"{MAX_MESH_VERTICES:,}", where="--mesh-samples",
+                          fix=f"give at most {most} samples per patch side for this survey")
     t0 = time.perf_counter()
     estimate = estimate_from_arrays(p, n, lines, idx, method=method)
     fit_s = time.perf_counter() - t0

@@ -266,6 +266,11 @@ def output_lock(directory: str | os.PathLike, *, tool: str) -> Iterator[Path]:
     from palpate.errors import input_error
 
     directory = Path(directory)
+    created = []  # the folders made for the lock: removed again if the run wrote nothing
+    probe = directory
+    while not probe.exists() and probe != probe.parent:
+        created.append(probe)
+        probe = probe.parent
     directory.mkdir(parents=True, exist_ok=True)
     lock = directory / LOCK_NAME
     for _ in range(3):
@@ -288,7 +293,10 @@ def output_lock(directory: str | os.PathLike, *, tool: str) -> Iterator[Path]:
                     pid = int(holder[0])
                 except (OSError, ValueError, IndexError):
                     pid = -1
-            if pid == os.getpid() or (pid > 0 and _pid_alive(pid)):
+            if pid == os.getpid():  # this process holds it already (a library call inside a
+                yield lock            # command that locked the directory): nested, not taken
+                return
+            if pid > 0 and _pid_alive(pid):
                 what = " ".join(holder[1:]) if pid > 0 else "another run"
                 raise input_error(f"{directory} is being written by process {pid} ({what})",
                                   where="--out",
@@ -307,6 +315,11 @@ def output_lock(directory: str | os.PathLike, *, tool: str) -> Iterator[Path]:
     finally:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(lock)
+        for folder in created:
+            try:
+                folder.rmdir()  # only when empty: nothing was written
+            except OSError:
+                break
 
 
 def check_output_dir(path: str | os.PathLike, *, where: str = "--out") -> Path:

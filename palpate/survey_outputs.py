@@ -19,9 +19,12 @@ def simulate_survey(*, scenario, out, method: str, meshcat=None, progress=None):
     """Run the survey diagram of ``scenario`` against the simulated station and write every
     output into ``out`` (atomically). Returns ``(result, metrics)``."""
     from palpate.diagrams.survey import run_survey
+    from palpate.fileio import check_output_dir, output_lock
 
-    result = run_survey(scenario, meshcat=meshcat, method=method, progress=progress)
-    metrics = write_outputs(result, scenario, out, method=method, meshcat=meshcat)
+    check_output_dir(out)  # before the survey runs, not after it (nothing would be saved)
+    with output_lock(out, tool="palpate simulate"):
+        result = run_survey(scenario, meshcat=meshcat, method=method, progress=progress)
+        metrics = write_outputs(result, scenario, out, method=method, meshcat=meshcat)
     return result, metrics
 
 
@@ -256,7 +259,9 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
     region = tuple(scenario.survey.region)
     estimate = result.estimate
 
-    with atomic_output_dir(out) as tmp:
+    # replace: the directory's outputs as a whole (a smaller survey over an earlier one leaves
+    # none of the earlier files, e.g. its surface.obj, beside the new contacts).
+    with atomic_output_dir(out, replace=True) as tmp:
         # contacts.csv
         rows = ["line,index,x,y,z,nx,ny,nz,t,x_true,y_true,z_true,nx_true,ny_true,nz_true,"
                 "normal_error_deg"]

@@ -203,10 +203,16 @@ def kernel():
 
     ``cache=True`` keeps the machine code beside the source (or in numba's user cache when that
     folder is read-only), so only the first run on a machine pays the ~2 s compilation.
+    Without a writable cache folder (a read-only install and no writable HOME) numba refuses
+    ``cache=True`` with a RuntimeError; then the kernel is compiled in memory for this process
+    (the same machine code, ~2 s per process) instead of failing.
     """
     import numba
 
-    return numba.njit(cache=True, nogil=True)(_run)
+    try:
+        return numba.njit(cache=True, nogil=True)(_run)
+    except (RuntimeError, OSError):  # "cannot cache function '_run': no locator available"
+        return numba.njit(cache=False, nogil=True)(_run)
 
 
 def _samples(w_S, a_S, m_S) -> np.ndarray:

@@ -3,6 +3,7 @@ emulators driven by the simulated station (hardware in the loop), with a fault a
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 import time
@@ -405,3 +406,132 @@ def test_pacer_sleeps_when_ahead_and_slips_instead_of_racing_when_behind():
     n = len(slept)
     pacer.wait(1.04)
     assert pacer.slips == 1 and len(slept) == n
+
+
+@pytest.mark.slow
+def test_kill_9_at_random_moments_always_resumes_to_every_probe_exactly_once(tmp_path):
+    """A HIL deploy killed with SIGKILL at several random moments (seeded), each time resumed:
+    the survey ends complete with every planned probe recorded exactly once, whole rows only."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from palpate.commands.deploy import CONTACT_HEADER, MISS_HEADER
+    from palpate.fileio import read_checked_rows
+    from palpate.hardware.hil import HardwareInTheLoop
+
+    scenario = _hil_scenario(tmp_path / "scenario.yaml")
+    out = tmp_path / "deploy"
+    rng = np.random.default_rng(12)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    kills = []
+    with HardwareInTheLoop(scenario, time_scale=HIL_RATE, seed=9) as hil:
+        common = ["--arm-port", hil.arm_port, "--sensor-port", hil.sensor_port,
+                  "--real-time-rate", str(HIL_RATE)]
+        first = ["--scenario", str(tmp_path / "scenario.yaml"), "--out", str(out)]
+        stops = []
+        for attempt in range(8):
+            argv = [sys.executable, "-m", "palpate", "deploy", *common,
+                    *(["--resume", str(out)] if (out / "scenario.yaml").exists() else first)]
+            proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE,
+                                    stderr=subprocess.STDOUT, text=True)
+            # Three kills at random moments of the run (start-up, preflight, lift-off, probing,
+            # writing a row), then a run left to finish.
+            delay = float(rng.uniform(4.0, 30.0)) if attempt < 3 else None
+            try:
+                log, _ = proc.communicate(timeout=delay if delay is not None else 400)
+                if delay is not None:  # finished before its kill
+                    kills.append(None)
+                if proc.returncode == 0:
+                    break
+                # A safety stop (on a loaded host: a servo reply late past its retries, the
+                # controller's stale-IMU limit) is a safe outcome too; it must say how to resume.
+                assert proc.returncode == 2 and "continue with: palpate deploy --resume" in log, log
+                stops.append(log.strip().splitlines()[-1])
+            except subprocess.TimeoutExpired:
+                if delay is None:
+                    proc.kill()
+                    raise
+                proc.send_signal(signal.SIGKILL)
+                proc.communicate()
+                kills.append(delay)
+        else:
+            raise AssertionError(f"the survey did not finish: kills {kills}, stops {stops}")
+    assert len([k for k in kills if k]) >= 2, kills  # at least two runs really were killed
+    keys = []
+    for name, header in (("contacts.csv", CONTACT_HEADER), ("misses.csv", MISS_HEADER)):
+        if (out / name).exists():
+            checked = read_checked_rows(out / name, header=header)
+            assert checked.torn is None
+            keys += [(int(c[0]), int(c[1])) for _, c in checked.rows]
+    assert sorted(keys) == [(0, 0), (0, 1), (1, 0), (1, 1)], (kills, stops, keys)
+    assert '"result": "complete"' in (out / "deploy.json").read_text() or \
+        '"result": "nothing left to probe"' in (out / "deploy.json").read_text()
+    assert not (out / ".palpate.lock").exists()
+
+
+def _unplug_path(port: str) -> int:
+    """Every descriptor of this process open on ``port`` now refers to a hung-up pty (EIO on
+    every call: the device pulled out). Returns how many were unplugged."""
+    import os
+
+    target = os.path.realpath(port)
+    n = 0
+    for name in os.listdir("/proc/self/fd"):
+        try:
+            if os.readlink(f"/proc/self/fd/{name}") != target:
+                continue
+        except OSError:
+            continue
+        master, slave = os.openpty()
+        os.dup2(slave, int(name))
+        os.close(slave)
+        os.close(master)
+        n += 1
+    return n
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("which", ["sensor", "both"])
+def test_an_unplugged_device_mid_survey_is_a_named_safe_stop_with_everything_written(
+        tmp_path, capsys, which):
+    from palpate.hardware.hil import HardwareInTheLoop
+
+    scenario = _hil_scenario(tmp_path / "scenario.yaml")
+    out = tmp_path / "deploy"
+    with HardwareInTheLoop(scenario, time_scale=HIL_RATE, seed=6) as hil:
+        pulled = []
+
+        def unplug_after_first_contact():
+            deadline = time.monotonic() + 150
+            while time.monotonic() < deadline:
+                path = out / "contacts.csv"
+                if path.exists() and len(path.read_text().splitlines()) >= 2:
+                    pulled.append(_unplug_path(hil.sensor_port))
+                    if which == "both":
+                        pulled.append(_unplug_path(hil.arm_port))
+                    return
+                time.sleep(0.05)
+
+        injector = threading.Thread(target=unplug_after_first_contact, daemon=True)
+        injector.start()
+        rc = main(["deploy", "--arm-port", hil.arm_port, "--sensor-port", hil.sensor_port,
+                   "--real-time-rate", str(HIL_RATE), "--scenario",
+                   str(tmp_path / "scenario.yaml"), "--out", str(out)])
+        injector.join(5)
+    err = capsys.readouterr().err
+    assert pulled and all(pulled), pulled
+    assert rc == 2, err
+    assert "Traceback" not in err
+    if which == "sensor":
+        assert f"tactile module on {hil.sensor_port}: the port failed" in err, err
+    else:  # whichever is noticed first is named; the stop path itself did not raise
+        assert "the port failed" in err and "unplugged or without power?" in err, err
+    assert f"continue with: palpate deploy --resume {out}" in err
+    kept = _contacts(out)
+    assert 1 <= len(kept) < 4 and np.all(np.isfinite(kept))
+    status = json.loads((out / "deploy.json").read_text())
+    assert status["result"] == "stopped" and "the port failed" in status["stop_reason"]
+    assert (out / "streams" / "arm.csv").exists() and (out / "streams" / "imu.csv").exists()
+    assert not (out / ".palpate.lock").exists()

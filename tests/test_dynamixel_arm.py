@@ -299,3 +299,33 @@ def test_system_stop_request_stops_the_arm(bus):
         assert bus.read(11, emu.GOAL_POSITION) == 2048
     finally:
         arm.close()
+
+
+def _unplug(serial_port) -> None:
+    """The port's descriptor now refers to a hung-up pty (EIO on every call: the U2D2 pulled)."""
+    import os
+
+    master, slave = os.openpty()
+    os.dup2(slave, serial_port.fileno())
+    os.close(slave)
+    os.close(master)
+
+
+@pytest.mark.parametrize("on_fault", ["hold", "torque_off"])
+def test_an_unplugged_bus_is_a_named_fault_and_stop_and_close_never_raise(bus, on_fault):
+    arm = make_arm(bus, on_fault=on_fault)
+    arm.open()
+    try:
+        _unplug(arm.port.ser)
+        for call in (arm.read_positions, lambda: arm.write_goals(arm.q_measured),
+                     arm.read_status):
+            arm.stopped = False
+            with pytest.raises(ArmFault) as caught:
+                call()
+            text = str(caught.value)
+            assert f"the Dynamixel bus on {bus.port}: the port failed (" in text, text
+            assert "unplugged or without power?" in text and "the arm was stopped" in text
+        assert "servos hold their last goal" in arm.stop()
+    finally:
+        arm.close(torque_off=True)  # never raises on a vanished port
+    assert arm.port is None

@@ -41,3 +41,95 @@ def test_append_log_keeps_every_line_written_before_a_crash(tmp_path):
     with AppendLog(path, header="a,b") as again:
         again.write_line("3,4")
     assert path.read_text() == "a,b\n1,2\n3,4\n"
+
+
+def test_replace_leaves_no_stale_output_of_an_earlier_larger_run(tmp_path):
+    out = tmp_path / "out"
+    with atomic_output_dir(out, replace=True) as d:
+        for name in ("contacts.csv", "surface.obj", "patches.json"):
+            (d / name).write_text("first")
+        (d / "report").mkdir()
+        (d / "report" / "metrics.json").write_text("{}")
+    (out / "notes.txt").write_text("mine")  # not palpate's: never touched
+    with atomic_output_dir(out, replace=True) as d:  # a smaller run: no surface this time
+        (d / "contacts.csv").write_text("second")
+    assert sorted(p.name for p in out.iterdir()) == [".palpate-outputs", "contacts.csv",
+                                                     "notes.txt"]
+    assert (out / "contacts.csv").read_text() == "second"
+
+
+def test_one_writer_per_directory_and_stale_locks_are_taken_over(tmp_path):
+    import subprocess
+
+    from palpate.errors import InputError
+    from palpate.fileio import LOCK_NAME, output_lock
+
+    out = tmp_path / "out"
+    with output_lock(out, tool="palpate simulate") as lock:
+        assert lock.read_text().split()[0] == str(os.getpid())
+        with output_lock(out, tool="palpate estimate"):  # the same process: nested
+            pass
+        assert lock.exists()
+    assert not (out / LOCK_NAME).exists()
+    # Held by another live process: refused with a sentence naming it.
+    holder = subprocess.Popen(["sleep", "30"])
+    try:
+        (out / LOCK_NAME).write_text(f"{holder.pid} palpate deploy\n")
+        with pytest.raises(InputError, match=rf"being written by process {holder.pid} "
+                                             r"\(palpate deploy\); wait for that run"):
+            with output_lock(out, tool="palpate estimate"):
+                pass
+    finally:
+        holder.kill()
+        holder.wait()
+    # Its process is gone (a kill -9): the stale lock is taken over.
+    with output_lock(out, tool="palpate estimate") as lock:
+        assert lock.read_text().split()[0] == str(os.getpid())
+
+
+def test_two_concurrent_estimates_into_one_directory_one_is_refused(tmp_path):
+    import subprocess
+    import sys
+
+    from palpate.cli import main
+    from palpate.fileio import LOCK_NAME
+
+    csv = tmp_path / "c.csv"
+    csv.write_text("line,index,x,y,z,nx,ny,nz\n0,0,0.1,0,0.02,0,0,1\n0,1,0.2,0,0.02,0,0,1\n"
+                   "1,0,0.1,0.02,0.02,0,0,1\n1,1,0.2,0.02,0.02,0,0,1\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        (out / LOCK_NAME).write_text(f"{holder.pid} palpate estimate\n")
+        assert main(["estimate", str(csv), "--out", str(out)]) == 2
+    finally:
+        holder.kill()
+        holder.wait()
+    assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]  # nothing written
+
+
+@pytest.mark.parametrize("kind", ["file", "dangling", "below_file", "read_only"])
+def test_output_paths_are_checked_before_anything_runs(tmp_path, kind):
+    from palpate.errors import InputError
+    from palpate.fileio import check_output_dir
+
+    target = tmp_path / "out"
+    if kind == "file":
+        target.write_text("x")
+        message = "is an existing file"
+    elif kind == "dangling":
+        target.symlink_to(tmp_path / "nowhere")
+        message = "does not exist"
+    elif kind == "below_file":
+        (tmp_path / "f").write_text("x")
+        target = tmp_path / "f" / "out"
+        message = "cannot be created below it"
+    else:
+        if os.geteuid() == 0:
+            pytest.skip("root writes into read-only directories")
+        (tmp_path / "ro").mkdir(mode=0o555)
+        target = tmp_path / "ro" / "out"
+        message = "is not writable"
+    with pytest.raises(InputError, match=message):
+        check_output_dir(target)

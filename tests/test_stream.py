@@ -240,3 +240,34 @@ def test_watchdog_trips_on_a_stale_stream_or_nan(emulated, kind, amount, reason)
         assert np.all(np.abs(gyro_before) < 0.05)
     finally:
         stream.close()
+
+
+def unplug(serial_port) -> None:
+    """Make an open pyserial port behave as a device that vanished: its descriptor now refers
+    to a pty whose other side is closed (a hung-up tty: EIO on every call, like a USB adapter
+    pulled out)."""
+    import os
+
+    master, slave = os.openpty()
+    os.dup2(slave, serial_port.fileno())
+    os.close(slave)
+    os.close(master)
+
+
+def test_an_unplugged_port_trips_the_watchdog_naming_the_port(emulated):
+    stream = ts.TactileStream(emulated.port)
+    try:
+        system = ts.TactileStreamSystem(stream, timeout_s=0.1)
+        simulator = Simulator(system)
+        simulator.Initialize()
+        simulator.AdvanceTo(0.05)
+        unplug(stream.serial)
+        with pytest.raises(ts.StreamPortError, match=f"{emulated.port}: the port failed"):
+            stream.poll()
+        simulator.AdvanceTo(0.1)  # no exception out of the system: its watchdog trips
+        context = simulator.get_context()
+        assert system.GetOutputPort("sensor_fault").Eval(context)[0] == 1
+        assert "the port failed (OSError" in system.watchdog.reason
+        assert "unplugged" in system.watchdog.reason
+    finally:
+        stream.close()  # never raises on a vanished port

@@ -345,6 +345,13 @@ def run(args: argparse.Namespace) -> int:
         check_output_dir(out)
     plan = make_plan(scenario)
     check_plan(scenario, plan)
+    from palpate.preflight import check_survey_size
+    from palpate.systems.surface_estimator import DEFAULT_METHOD
+
+    size = check_survey_size(scenario, args.method or DEFAULT_METHOD, hardware=True,
+                             where="--grid" if args.grid else "scenario survey.lines/points")
+    if size:
+        print(f"deploy: {size}")
     if args.dry_run:
         _, done = read_recorded(out, plan) if resuming else ([], set())
         remaining = [tg for tg in plan if (tg.line, tg.index) not in done]

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from palpate.errors import input_error
-from palpate.fileio import atomic_write_text
+from palpate.fileio import atomic_write_text, check_output_dir
 
 REQUIRED = ("t", "ax", "ay", "az", "gx", "gy", "gz")
 MAGNETOMETER = ("mx", "my", "mz")
@@ -148,6 +148,36 @@ def _check_rate(t: np.ndarray, rate: float, name: str) -> None:
         raise input_error(f"the time stamps advance at {file_rate:.6g} Hz but --rate is {rate:g}",
                           where=f"{name} column t",
                           fix=f"pass --rate {file_rate:.6g} (the filter's dt is 1/rate)")
+    _check_gaps(t, rate, name)
+
+
+#: A step of t longer than this many sample periods is a jump (two recordings joined, a clock
+#: reset): refused, since the filter would integrate the gyroscope over the wrong time.
+MAX_JUMP_PERIODS = 50
+#: A step longer than this many periods is a gap (dropped samples): named on stderr.
+GAP_PERIODS = 1.5
+
+
+def _check_gaps(t: np.ndarray, rate: float, name: str) -> None:
+    """Name gaps in ``t`` (samples dropped: the filter's fixed dt then lags the clock) and
+    refuse jumps (a gap of more than MAX_JUMP_PERIODS periods). Rows are counted from the
+    first sample (row 1)."""
+    dt = np.diff(t) * rate
+    jumps = np.flatnonzero(dt > MAX_JUMP_PERIODS)
+    if len(jumps):
+        k = int(jumps[0])
+        raise input_error(f"t jumps from {t[k]:.6g} s to {t[k + 1]:.6g} s between samples "
+                          f"{k + 1} and {k + 2} ({dt[k]:.0f} sample periods)",
+                          where=f"{name} column t",
+                          fix="split the file at the jump and fuse each part (two recordings "
+                              "joined, or the clock was reset)")
+    gaps = np.flatnonzero(dt > GAP_PERIODS)
+    if len(gaps):
+        shown = ", ".join(f"after sample {k + 1} ({dt[k]:.1f} periods)" for k in gaps[:5])
+        lost = float(np.sum(np.round(dt[gaps]) - 1))
+        print(f"palpate fuse: warning: {name}: {len(gaps)} gap(s) in t, about {lost:.0f} "
+              f"samples missing ({shown}{' ...' if len(gaps) > 5 else ''}); the filter steps "
+              "1/rate per sample, so its orientation lags across each gap", file=sys.stderr)
 
 
 def format_quaternions(t: np.ndarray, q_NS: np.ndarray) -> str:
@@ -167,6 +197,20 @@ def run(args: argparse.Namespace) -> int:
     _check_option("--zeta", args.zeta, positive=False)
     _check_option("--still", args.still, positive=False)
     name = Path(args.imu_csv).name
+    if args.out is not None:
+        out = Path(args.out)
+        try:
+            same = out.exists() and out.samefile(args.imu_csv)
+        except OSError:
+            same = False
+        if same or out.resolve() == Path(args.imu_csv).resolve():
+            raise input_error(f"--out {args.out} is the input file", where="--out",
+                              fix="write the quaternions to another file (the input would be "
+                                  "replaced)")
+        check_output_dir(out.parent if str(out.parent) else ".", where="--out")
+        if out.is_dir():
+            raise input_error(f"{out} is a directory", where="--out",
+                              fix="give a file name for t,qw,qx,qy,qz")
     t, cols = read_imu_csv(args.imu_csv)
     _check_rate(t, args.rate, name)
     w_S = np.column_stack([cols["gx"], cols["gy"], cols["gz"]])

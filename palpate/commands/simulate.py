@@ -128,16 +128,22 @@ class ProgressBar:
 
 def run(args: argparse.Namespace) -> int:
     from palpate.diagrams.survey import make_plan
-    from palpate.preflight import check_clearance, check_reach
+    from palpate.fileio import check_output_dir
+    from palpate.preflight import check_clearance, check_reach, check_survey_size
     from palpate.replay import make_meshcat
     from palpate.survey_outputs import simulate_survey
     from palpate.systems.surface_estimator import DEFAULT_METHOD
 
     scenario = scenario_from_args(args)
+    check_output_dir(args.out)  # before the survey: a run that cannot be saved is not started
     plan = make_plan(scenario)
     check_clearance(scenario, where=args.scenario or "scenario")
     check_reach(scenario, plan, where="--region" if args.region else "scenario survey.region")
     method = args.method or DEFAULT_METHOD
+    size = check_survey_size(scenario, method, where="--grid" if args.grid else
+                             "scenario survey.lines/points")
+    if size:
+        print(f"palpate simulate: {size}", file=sys.stderr)
     meshcat = make_meshcat()
     if args.meshcat:
         print(f"meshcat: {meshcat.web_url()}", file=sys.stderr)

@@ -108,10 +108,10 @@ def load_survey(args: argparse.Namespace):
     if metrics_path.is_file():
         try:
             metrics = json.loads(metrics_path.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as e:
+        except (OSError, ValueError) as e:  # JSONDecodeError and UnicodeDecodeError
             raise input_error(f"cannot be read as JSON ({e})", where=str(metrics_path),
                               fix="rerun the survey or delete the broken file") from None
-        name = metrics.get("surface_name")
+        name = metrics.get("surface_name") if isinstance(metrics, dict) else None
         if name not in SURFACES:
             raise input_error(f"surface {name!r} has no analytic truth to print a texture on",
                               where=f"{metrics_path} surface_name",
@@ -119,6 +119,14 @@ def load_survey(args: argparse.Namespace):
                                   "curved_ramp (thesis surface 5)")
         scenario.surface.name = name
         scenario.surface.mesh = ""
+    else:
+        import sys
+
+        truth = (f"mesh {scenario.surface.mesh}" if scenario.surface.mesh
+                 else f"surface {scenario.surface.name!r}")
+        print(f"palpate texture: {metrics_path} does not exist (not a `palpate simulate` "
+              f"survey?): assuming the {truth} of {args.scenario or 'the default scenario'} "
+              "is the surface surveyed", file=sys.stderr)
     if args.seed is not None:
         scenario.seed = int(args.seed)
     validate(scenario, where=args.scenario or "scenario")
