@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import sys
+import warnings
 
 from palpate import __version__
 from palpate.errors import PalpateError
@@ -34,17 +36,39 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Exit status of an unexpected exception (a bug): sysexits' EX_SOFTWARE.
+EXIT_BUG = 70
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except PalpateError as error:
-        print(f"palpate {args.command}: error: {error}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"palpate {args.command}: interrupted", file=sys.stderr)
-        return 130
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        # A warning about the user's input is a sentence too, not a source line.
+        print(f"palpate {args.command}: warning: {message}", file=sys.stderr)
+
+    with warnings.catch_warnings():
+        warnings.showwarning = show
+        try:
+            return int(args.func(args) or 0)
+        except PalpateError as error:
+            print(f"palpate {args.command}: error: {error}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print(f"palpate {args.command}: interrupted", file=sys.stderr)
+            return 130
+        except MemoryError:
+            print(f"palpate {args.command}: error: out of memory; the input is larger than this "
+                  "machine can take: give a smaller one", file=sys.stderr)
+            return 2
+        except Exception as error:  # a bug: say so in one sentence (the traceback on request)
+            if os.environ.get("PALPATE_TRACEBACK"):
+                raise
+            print(f"palpate {args.command}: internal error (a bug, please report it with the "
+                  f"command line): {type(error).__name__}: {error}; set PALPATE_TRACEBACK=1 to "
+                  "see where", file=sys.stderr)
+            return EXIT_BUG
 
 
 if __name__ == "__main__":
