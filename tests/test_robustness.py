@@ -17,12 +17,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from palpate.cli import EXIT_BUG, main
 
-SETTINGS = settings(max_examples=40, deadline=None,
+SETTINGS = settings(max_examples=60, deadline=None,
                     suppress_health_check=[HealthCheck.function_scoped_fixture,
                                            HealthCheck.too_slow])
 
@@ -40,12 +40,22 @@ def call(argv: list[str]) -> tuple[int, str, str]:
 
 
 def assert_sentence_or_success(rc: int, err: str) -> None:
+    # Seen in --hypothesis-show-statistics: how often each outcome and error kind came up.
+    event("success" if rc == 0 else (err.strip().splitlines() or ["?"])[-1].split(":")[1:3]
+          .__repr__()[:60])
     assert rc != EXIT_BUG, err
     assert "Traceback" not in err, err
     if rc != 0:
         assert rc == 2, (rc, err)
         last = err.strip().splitlines()[-1] if err.strip() else ""
         assert "error" in last and len(last) > 20, err
+
+
+def fresh(tmp_path: Path) -> Path:
+    """A new empty folder per example (hypothesis runs many examples in one test)."""
+    import tempfile
+
+    return Path(tempfile.mkdtemp(dir=tmp_path))
 
 
 def tree(path: Path) -> dict[str, bytes]:
@@ -73,7 +83,7 @@ def contacts_csv(draw) -> bytes:
     """A CSV that looks like contacts: a (possibly damaged) header and rows of number-ish cells."""
     columns = ["line", "index", "x", "y", "z", "nx", "ny", "nz"]
     header = draw(st.permutations(columns + draw(st.sampled_from([[], ["t"], ["crc"]]))))
-    if draw(st.booleans()):
+    if draw(st.integers(0, 3)) == 0:
         header = header[:draw(st.integers(0, len(header)))]
     rows = []
     for line in range(draw(st.integers(0, 3))):
@@ -81,12 +91,12 @@ def contacts_csv(draw) -> bytes:
             cells = {"line": str(line), "index": str(index),
                      "x": f"{0.1 + 0.02 * index:.4f}", "y": f"{0.02 * line:.4f}",
                      "z": "0.02", "nx": "0", "ny": "0", "nz": "1", "t": "1.0", "crc": "0"}
-            for c in draw(st.lists(st.sampled_from(header or ["x"]), max_size=2)):
-                cells[c] = draw(NUMBER_TEXT)
+            if draw(st.integers(0, 5)) == 0:
+                cells[draw(st.sampled_from(header or ["x"]))] = draw(NUMBER_TEXT)
             rows.append(",".join(cells.get(c, "0") for c in header))
     text = "\n".join([",".join(header), *rows]) + draw(st.sampled_from(["", "\n", "\r\n"]))
     data = text.encode()
-    if draw(st.booleans()):  # a few damaged bytes
+    if draw(st.integers(0, 3)) == 0:  # a few damaged bytes
         pos = draw(st.integers(0, max(0, len(data) - 1)))
         data = data[:pos] + draw(st.binary(max_size=4)) + data[pos + 1:]
     return data
@@ -100,9 +110,9 @@ def imu_csv(draw) -> bytes:
     rows = []
     t = 0.0
     for k in range(draw(st.integers(0, 30))):
-        t += draw(st.sampled_from([0.01, 0.01, 0.01, 0.02, 0.0, -0.01, 5.0]))
+        t += draw(st.sampled_from([0.01] * 40 + [0.02, 0.0, -0.01, 5.0]))
         cells = [f"{t:.4f}"] + ["0.1"] * (len(columns) - 1)
-        if columns and draw(st.integers(0, 9)) == 0:
+        if columns and draw(st.integers(0, 29)) == 0:
             cells[draw(st.integers(0, len(columns) - 1))] = draw(NUMBER_TEXT)
         rows.append(",".join(cells))
     return ("\n".join([",".join(columns), *rows]) + "\n").encode()
@@ -146,8 +156,9 @@ def scenario_yaml(draw) -> bytes:
 @SETTINGS
 @given(data=st.one_of(st.binary(max_size=300), contacts_csv()),
        method=st.sampled_from(["thesis-highest", "gp"]),
-       mesh_samples=st.sampled_from(["9", "2", "1", "0", "-3", "100000", "x"]))
+       mesh_samples=st.sampled_from(["9"] * 8 + ["2", "1", "0", "-3", "100000", "x"]))
 def test_estimate_on_any_input(tmp_path, data, method, mesh_samples):
+    tmp_path = fresh(tmp_path)
     path = tmp_path / "contacts.csv"
     path.write_bytes(data)
     out = tmp_path / "out"
@@ -166,9 +177,11 @@ def test_estimate_on_any_input(tmp_path, data, method, mesh_samples):
 
 @SETTINGS
 @given(data=st.one_of(st.binary(max_size=300), imu_csv()),
-       rate=st.sampled_from(["100", "0", "-5", "nan", "inf", "1e308", "abc", "99.5"]),
-       beta=st.sampled_from(["0.1", "-1", "nan"]), to_input=st.booleans())
+       rate=st.sampled_from(["100"] * 12 + ["0", "-5", "nan", "inf", "1e308", "abc", "99.5"]),
+       beta=st.sampled_from(["0.1"] * 8 + ["-1", "nan"]),
+       to_input=st.sampled_from([False] * 8 + [True]))
 def test_fuse_on_any_input(tmp_path, data, rate, beta, to_input):
+    tmp_path = fresh(tmp_path)
     path = tmp_path / "imu.csv"
     path.write_bytes(data)
     out = path if to_input else tmp_path / "q.csv"
@@ -184,12 +197,14 @@ def test_fuse_on_any_input(tmp_path, data, rate, beta, to_input):
 
 
 @SETTINGS
-@given(data=scenario_yaml(), grid=st.sampled_from([None, "2x2", "0x3", "1x5", "axb", "3x-1",
-                                                   "100x100"]),
-       region=st.sampled_from([None, "0.1,-0.02,0.2,0.02", "nan,0,1,1", "1,2,3", "0.3,0,0.1,0"]))
+@given(data=scenario_yaml(), grid=st.sampled_from([None] * 6 + ["2x2", "0x3", "1x5", "axb",
+                                                               "3x-1", "100x100"]),
+       region=st.sampled_from([None] * 6 + ["0.1,-0.02,0.2,0.02", "nan,0,1,1", "1,2,3",
+                                            "0.3,0,0.1,0"]))
 def test_simulate_checks_scenario_and_options_before_running(tmp_path, data, grid, region):
     """The scenario and options are parsed and checked; the --out below a file is refused before
     any survey runs (so no example here runs a simulation)."""
+    tmp_path = fresh(tmp_path)
     path = tmp_path / "scenario.yaml"
     path.write_bytes(data)
     (tmp_path / "file").write_text("x")
@@ -210,6 +225,7 @@ def test_deploy_resume_on_any_recorded_directory_loses_nothing(tmp_path, scenari
                                                                misses, torn):
     """--resume of a directory holding random files: a sentence (the ports do not exist, so no
     survey starts); the recorded rows are never lost: a cut torn tail is kept in .torn."""
+    tmp_path = fresh(tmp_path)
     from palpate.commands.deploy import CONTACT_HEADER
     from palpate.fileio import with_crc
 
@@ -233,9 +249,10 @@ def test_deploy_resume_on_any_recorded_directory_loses_nothing(tmp_path, scenari
 
 @SETTINGS
 @given(contacts=st.binary(max_size=200), metrics=st.binary(max_size=80),
-       speed=st.sampled_from(["10", "nan", "-1", "1e9"]),
-       texture=st.sampled_from(["C", "all", "Z", ""]))
+       speed=st.sampled_from(["10"] * 8 + ["nan", "-1", "1e9"]),
+       texture=st.sampled_from(["C"] * 8 + ["all", "Z", ""]))
 def test_texture_on_any_survey_directory(tmp_path, contacts, metrics, speed, texture):
+    tmp_path = fresh(tmp_path)
     survey = tmp_path / "survey"
     (survey / "report").mkdir(parents=True)
     (survey / "contacts.csv").write_bytes(contacts)
