@@ -229,8 +229,13 @@ def _hil_scenario(path: Path) -> Scenario:
 
 
 def _contacts(out: Path) -> np.ndarray:
-    lines = (out / "contacts.csv").read_text().splitlines()[1:]
-    return np.array([[float(v) for v in line.split(",")] for line in lines if line])
+    """The recorded contacts (line, index, x, y, z, nx, ny, nz, t), every row's check column
+    verified."""
+    from palpate.commands.deploy import CONTACT_HEADER
+    from palpate.fileio import read_checked_rows
+
+    checked = read_checked_rows(out / "contacts.csv", header=CONTACT_HEADER)
+    return np.array([[float(v) for v in cells] for _, cells in checked.rows])
 
 
 @pytest.mark.slow
@@ -525,7 +530,8 @@ def test_an_unplugged_device_mid_survey_is_a_named_safe_stop_with_everything_wri
     assert rc == 2, err
     assert "Traceback" not in err
     if which == "sensor":
-        assert f"tactile module on {hil.sensor_port}: the port failed" in err, err
+        assert f"the tactile sensor stream failed its watchdog ({hil.sensor_port}: the port " \
+            "failed (OSError" in err, err
     else:  # whichever is noticed first is named; the stop path itself did not raise
         assert "the port failed" in err and "unplugged or without power?" in err, err
     assert f"continue with: palpate deploy --resume {out}" in err
