@@ -103,6 +103,33 @@ def test_an_existing_survey_is_not_overwritten(ports, tmp_path, capsys):
     assert f"continue it with --resume {out}" in capsys.readouterr().err
 
 
+def test_a_second_writer_or_a_bad_out_is_refused_before_the_devices_are_touched(
+        ports, devices, tmp_path, capsys):
+    import subprocess
+    import sys
+
+    from palpate.fileio import LOCK_NAME
+
+    bus, _ = devices
+    requests = bus.stats()["requests"]
+    out = tmp_path / "run"
+    out.mkdir()
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        (out / LOCK_NAME).write_text(f"{other.pid} palpate deploy\n")
+        assert main(["deploy", *ports, "--grid", "2x2", "--out", str(out)]) == 2
+        assert f"is being written by process {other.pid} (palpate deploy)" in \
+            capsys.readouterr().err
+    finally:
+        other.kill()
+        other.wait()
+    (tmp_path / "file").write_text("x")
+    assert main(["deploy", *ports, "--grid", "2x2", "--out", str(tmp_path / "file")]) == 2
+    assert "is an existing file, not a directory" in capsys.readouterr().err
+    assert bus.stats()["requests"] == requests  # not a packet was sent
+    assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]
+
+
 def test_bad_options_are_named_before_anything_runs(ports, capsys, tmp_path):
     assert main(["deploy", *ports, "--real-time-rate", "2"]) == 2
     assert "--real-time-rate is 2.0" in capsys.readouterr().err
