@@ -209,7 +209,12 @@ class TactileStream:
             raise SafetyStop(f"cannot open the tactile module's port {port}: {error}; check "
                              "--sensor-port and that the module is plugged in") from error
         self.port = port
-        self.serial.reset_input_buffer()
+        try:
+            self.serial.reset_input_buffer()
+        except (OSError, termios.error, ValueError) as error:
+            self.close()
+            raise StreamPortError(f"tactile module on {port}: the port failed ({error}; "
+                                  "unplugged or without power?)") from error
         self.parser = FrameParser()
 
     def poll(self) -> list[TactileSample]:

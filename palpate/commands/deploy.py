@@ -395,6 +395,8 @@ def _run_locked(args, scenario, plan, out: Path, resuming: bool) -> int:
         else:
             status["result"] = "nothing left to probe"
         _write_estimate(out, args.method)
+    except SystemExit:
+        raise
     except BaseException as error:
         # Whatever raised (a fault, a vanished port, Ctrl-C, a bug): the arm was stopped where
         # the error arose; the status says why and the message how to continue.
