@@ -556,7 +556,7 @@ def validate(scenario: Scenario, *, where: str = "scenario") -> Scenario:
     r(s.visualization.publish_period_s > 0, "visualization.publish_period_s",
       s.visualization.publish_period_s, "use a positive period [s]", where)
     longest = max_time_step(s)
-    r(s.plant.time_step <= longest, "plant.time_step", s.plant.time_step,
+    r(s.plant.time_step <= longest + 1e-9, "plant.time_step", s.plant.time_step,
       f"use at most {max(longest, 0.0):.4g} s: at a longer step the pad's force runs past "
       f"survey.force_limit_N ({v.force_limit_N:g} N) before the controller can stop "
       f"(descending at {v.descent_speed_mps:g} m/s on a {s.module.compression_stiffness_N_per_m:g}"
