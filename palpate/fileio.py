@@ -32,7 +32,8 @@ def _umask() -> int:
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically, with the permissions ``open`` would give (0666 & ~umask)."""
+    """Write ``data`` to ``path`` atomically, with the permissions ``open`` would give
+    (0666 & ~umask)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -132,7 +133,7 @@ class AppendLog:
         self.close()
 
 
-# -- verifiable rows -------------------------------------------------------------------------------
+# -- verifiable rows ----------------------------------------------------------------------
 # A recorded row ends with ",crc": 8 hex digits of the CRC-32 (zlib) of the row's text before that
 # comma. A crash mid-write leaves at most the last row torn (rows are appended and fsynced one at
 # a time); every row can be checked on its own, so a torn or damaged row is never taken as data.
@@ -241,7 +242,7 @@ def cut_torn_tail(path: str | os.PathLike, checked: CheckedRows) -> str | None:
     return torn.decode("utf-8", errors="replace")
 
 
-# -- one writer per output directory ------------------------------------------------------------------
+# -- one writer per output directory --------------------------------------------------------
 
 LOCK_NAME = ".palpate.lock"
 

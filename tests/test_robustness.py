@@ -109,7 +109,7 @@ def imu_csv(draw) -> bytes:
                                     ["t", "ax", "gx"], []]))
     rows = []
     t = 0.0
-    for k in range(draw(st.integers(0, 30))):
+    for _ in range(draw(st.integers(0, 30))):
         t += draw(st.sampled_from([0.01] * 40 + [0.02, 0.0, -0.01, 5.0]))
         cells = [f"{t:.4f}"] + ["0.1"] * (len(columns) - 1)
         if columns and draw(st.integers(0, 29)) == 0:

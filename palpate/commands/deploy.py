@@ -300,7 +300,8 @@ def read_recorded(out: Path, plan=None, *, cut: bool = False
                 key = (int(cells[0]), int(cells[1]))
             except (ValueError, IndexError):
                 raise input_error(f"{','.join(cells)[:60]!r} does not start with line,index",
-                                  where=where, fix="remove the damaged row, then resume")
+                                  where=where, fix="remove the damaged row, then resume"
+                                  ) from None
             if planned is not None and key not in planned:
                 raise input_error(f"probe line {key[0]}, index {key[1]} is not in this survey's "
                                   "plan (a row of another survey?)", where=where,
