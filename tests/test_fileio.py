@@ -70,7 +70,8 @@ def test_one_writer_per_directory_and_stale_locks_are_taken_over(tmp_path):
         with output_lock(out, tool="palpate estimate"):  # the same process: nested
             pass
         assert lock.exists()
-    assert not (out / LOCK_NAME).exists()
+    assert not out.exists()  # the folder it made for the lock, empty: removed again
+    out.mkdir()
     # Held by another live process: refused with a sentence naming it.
     holder = subprocess.Popen(["sleep", "30"])
     try:
@@ -126,10 +127,12 @@ def test_output_paths_are_checked_before_anything_runs(tmp_path, kind):
         target = tmp_path / "f" / "out"
         message = "cannot be created below it"
     else:
-        if os.geteuid() == 0:
-            pytest.skip("root writes into read-only directories")
         (tmp_path / "ro").mkdir(mode=0o555)
         target = tmp_path / "ro" / "out"
         message = "is not writable"
-    with pytest.raises(InputError, match=message):
-        check_output_dir(target)
+    with pytest.MonkeyPatch.context() as mp:
+        if kind == "read_only" and os.geteuid() == 0:  # root may write anywhere: ask as a user
+            mp.setattr(os, "access", lambda path, mode: False)
+        with pytest.raises(InputError, match=message):
+            check_output_dir(target)
+    assert not (tmp_path / "ro" / "out").exists()

@@ -469,3 +469,30 @@ def test_numba_without_a_writable_cache_compiles_in_memory(monkeypatch):
         assert np.allclose(np.linalg.norm(q, axis=1), 1.0)
     finally:
         madgwick.kernel.cache_clear()
+
+
+@pytest.mark.slow
+def test_at_the_longest_accepted_step_the_force_limit_holds_and_outputs_replace_the_old(
+        tmp_path):
+    """A 2x2 simulated survey at max_time_step (17.5 ms by default; 0.5 s gave 5.2 N): the
+    largest pad force stays within survey.force_limit_N. The output directory held an earlier
+    run's outputs: the ones this run does not write are gone, a user's file is kept."""
+    from palpate.diagrams.scenario import Scenario, max_time_step
+
+    s = Scenario()
+    step = max_time_step(s)
+    path = tmp_path / "s.yaml"
+    path.write_text(f"plant:\n  time_step: {step:.6f}\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "old_only.json").write_text("{}")  # an output of an earlier, larger run
+    (out / ".palpate-outputs").write_text("old_only.json\ncontacts.csv\n")
+    (out / "mine.txt").write_text("kept")
+    rc, _, err = call(["simulate", "--scenario", str(path), "--grid", "2x2", "--out", str(out),
+                       "--no-progress"])
+    assert rc == 0, err
+    metrics = json.loads((out / "report" / "metrics.json").read_text())
+    assert metrics["probes"]["contacts"] == 4
+    assert metrics["max_contact_force_N"] <= s.survey.force_limit_N
+    assert not (out / "old_only.json").exists() and (out / "mine.txt").read_text() == "kept"
+    assert (out / "surface.obj").exists() and not (out / ".palpate.lock").exists()
