@@ -151,7 +151,9 @@ def _log(path, header, rows):
 def _grid(lines, points):
     from types import SimpleNamespace
 
-    return [SimpleNamespace(line=a, index=i) for a in range(lines) for i in range(points)]
+    # The targets of CONTACT_ROWS: x = 0.1 + 0.1 index, y = 0.02 line [m].
+    return [SimpleNamespace(line=a, index=i, x=0.1 + 0.1 * i, y=0.02 * a)
+            for a in range(lines) for i in range(points)]
 
 
 CONTACT_ROWS = ["0,0,0.100000,0.000000,0.020000,0.000000,0.000000,1.000000,3.000",
@@ -207,6 +209,10 @@ def test_damaged_foreign_or_duplicate_rows_are_refused_with_the_row_named(tmp_pa
     # A whole, valid row of a probe this survey never planned (another survey's).
     path.write_text(text + with_crc("7,3,0.1,0.0,0.02,0,0,1,3.0") + "\n")
     with pytest.raises(InputError, match=r"line 5: probe line 7, index 3 is not in this survey"):
+        read_recorded(tmp_path, _grid(2, 2))
+    # A valid row of a planned probe, but far from its target (another region's survey).
+    path.write_text(text + with_crc("1,1,0.25,0.06,0.02,0,0,1,3.0") + "\n")
+    with pytest.raises(InputError, match=r"line 5: the contact at \(0.2500, 0.0600\) m lies 64 mm"):
         read_recorded(tmp_path, _grid(2, 2))
     # The same probe twice.
     path.write_text(text + with_crc(CONTACT_ROWS[0]) + "\n")

@@ -284,7 +284,7 @@ def read_recorded(out: Path, plan=None, *, cut: bool = False
     from palpate.fileio import cut_torn_tail, read_checked_rows
 
     rows, done = [], {}
-    planned = None if plan is None else {(tg.line, tg.index) for tg in plan}
+    planned = None if plan is None else {(tg.line, tg.index): tg for tg in plan}
     for name, header in (("contacts.csv", CONTACT_HEADER), ("misses.csv", MISS_HEADER)):
         path = out / name
         if not path.exists():
@@ -306,6 +306,8 @@ def read_recorded(out: Path, plan=None, *, cut: bool = False
                 raise input_error(f"probe line {key[0]}, index {key[1]} is not in this survey's "
                                   "plan (a row of another survey?)", where=where,
                                   fix="remove the row, or resume the directory it came from")
+            if planned is not None and name == "contacts.csv":
+                _check_near_target(cells, planned[key], where)
             if key in done:
                 raise input_error(f"probe line {key[0]}, index {key[1]} is recorded twice (also "
                                   f"{done[key]})", where=where,
@@ -314,6 +316,26 @@ def read_recorded(out: Path, plan=None, *, cut: bool = False
             if name == "contacts.csv":
                 rows.append(tuple(cells))
     return rows, set(done)
+
+
+#: Farthest a recorded contact point lies from its probe's target in x, y [m]: the pad face
+#: (24 mm square, half-diagonal 17 mm) lands centred on the target, so a contact farther away is
+#: a row of another survey (another region or grid) written into this directory.
+FOREIGN_TOLERANCE_M = 0.03
+
+
+def _check_near_target(cells, target, where: str) -> None:
+    try:
+        x, y = float(cells[2]), float(cells[3])
+    except (ValueError, IndexError):
+        raise input_error(f"{','.join(cells)[:60]!r} has no x, y", where=where,
+                          fix="remove the damaged row, then resume") from None
+    off = math.hypot(x - target.x, y - target.y)
+    if not off <= FOREIGN_TOLERANCE_M:
+        raise input_error(f"the contact at ({x:.4f}, {y:.4f}) m lies {off * 1e3:.0f} mm from its "
+                          f"probe's target ({target.x:.4f}, {target.y:.4f}) m (a row of another "
+                          "survey?)", where=where,
+                          fix="remove the row, or resume the directory it came from")
 
 
 def _contact_row(c) -> str:
