@@ -248,6 +248,30 @@ def test_deploy_resume_on_any_recorded_directory_loses_nothing(tmp_path, scenari
 
 
 @SETTINGS
+@given(scenario=scenario_yaml(),
+       grid=st.sampled_from([None] * 4 + ["2x2", "0x0", "2x", "9999x9999", "-1x2"]),
+       region=st.sampled_from([None] * 4 + ["0.12,-0.03,0.2,0.03", "inf,0,0,0", "a,b,c,d"]),
+       rate=st.sampled_from(["1"] * 16 + ["0", "-1", "nan", "2", "1e-300"]),
+       method=st.sampled_from([None] * 4 + ["gp", "nope", "thesis-highest"]))
+def test_deploy_options_and_scenario_on_any_input(tmp_path, scenario, grid, region, rate,
+                                                  method):
+    """Random scenario and options with ports that do not exist: a sentence (at the latest the
+    device preflight), nothing written into --out."""
+    tmp_path = fresh(tmp_path)
+    path = tmp_path / "s.yaml"
+    path.write_bytes(scenario)
+    argv = ["deploy", "--arm-port", str(tmp_path / "no-arm"), "--sensor-port",
+            str(tmp_path / "no-sensor"), "--scenario", str(path), "--out", str(tmp_path / "out"),
+            "--real-time-rate", rate]
+    for option, value in (("--grid", grid), ("--region", region), ("--method", method)):
+        argv += [option, value] if value is not None else []
+    rc, _, err = call(argv)
+    assert rc == 2
+    assert_sentence_or_success(rc, err)
+    assert not (tmp_path / "out").exists()
+
+
+@SETTINGS
 @given(contacts=st.binary(max_size=200), metrics=st.binary(max_size=80),
        speed=st.sampled_from(["10"] * 8 + ["nan", "-1", "1e9"]),
        texture=st.sampled_from(["C"] * 8 + ["all", "Z", ""]))
