@@ -3,6 +3,7 @@ emulators driven by the simulated station (hardware in the loop), with a fault a
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 import time
@@ -102,6 +103,33 @@ def test_an_existing_survey_is_not_overwritten(ports, tmp_path, capsys):
     assert f"continue it with --resume {out}" in capsys.readouterr().err
 
 
+def test_a_second_writer_or_a_bad_out_is_refused_before_the_devices_are_touched(
+        ports, devices, tmp_path, capsys):
+    import subprocess
+    import sys
+
+    from palpate.fileio import LOCK_NAME
+
+    bus, _ = devices
+    requests = bus.stats()["requests"]
+    out = tmp_path / "run"
+    out.mkdir()
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        (out / LOCK_NAME).write_text(f"{other.pid} palpate deploy\n")
+        assert main(["deploy", *ports, "--grid", "2x2", "--out", str(out)]) == 2
+        assert f"is being written by process {other.pid} (palpate deploy)" in \
+            capsys.readouterr().err
+    finally:
+        other.kill()
+        other.wait()
+    (tmp_path / "file").write_text("x")
+    assert main(["deploy", *ports, "--grid", "2x2", "--out", str(tmp_path / "file")]) == 2
+    assert "is an existing file, not a directory" in capsys.readouterr().err
+    assert bus.stats()["requests"] == requests  # not a packet was sent
+    assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]
+
+
 def test_bad_options_are_named_before_anything_runs(ports, capsys, tmp_path):
     assert main(["deploy", *ports, "--real-time-rate", "2"]) == 2
     assert "--real-time-rate is 2.0" in capsys.readouterr().err
@@ -112,15 +140,106 @@ def test_bad_options_are_named_before_anything_runs(ports, capsys, tmp_path):
     assert not (tmp_path / "r").exists()
 
 
+def _log(path, header, rows):
+    from palpate.fileio import AppendLog
+
+    with AppendLog(path, header=header, checked=True) as log:
+        for row in rows:
+            log.write_line(row)
+
+
+def _grid(lines, points):
+    from types import SimpleNamespace
+
+    # The targets of CONTACT_ROWS: x = 0.1 + 0.1 index, y = 0.02 line [m].
+    return [SimpleNamespace(line=a, index=i, x=0.1 + 0.1 * i, y=0.02 * a)
+            for a in range(lines) for i in range(points)]
+
+
+CONTACT_ROWS = ["0,0,0.100000,0.000000,0.020000,0.000000,0.000000,1.000000,3.000",
+                "0,1,0.200000,0.000000,0.020000,0.000000,0.000000,1.000000,5.000",
+                "1,0,0.100000,0.020000,0.021000,0.000000,0.000000,1.000000,7.000",
+                "1,1,0.200000,0.020000,0.021000,0.000000,0.000000,1.000000,9.000"]
+
+
 def test_read_recorded_counts_contacts_and_misses(tmp_path):
-    (tmp_path / "contacts.csv").write_text("line,index,x,y,z,nx,ny,nz,t\n"
-                                           "0,0,0.1,0,0.02,0,0,1,3.0\n0,1,0.2,0,0.02,0,0,1,5.0\n")
-    (tmp_path / "misses.csv").write_text("line,index,reason,t\n1,0,no contact,9.0\n")
-    rows, done = read_recorded(tmp_path)
+    from palpate.commands.deploy import CONTACT_HEADER, MISS_HEADER
+
+    _log(tmp_path / "contacts.csv", CONTACT_HEADER, CONTACT_ROWS[:2])
+    _log(tmp_path / "misses.csv", MISS_HEADER, ["1,0,no contact,9.0"])
+    rows, done = read_recorded(tmp_path, _grid(2, 2))
     assert len(rows) == 2 and done == {(0, 0), (0, 1), (1, 0)}
-    (tmp_path / "misses.csv").write_text("line,index,reason,t\nx,0,bad,1\n")
-    with pytest.raises(Exception, match="misses.csv line 2"):
-        read_recorded(tmp_path)
+    assert rows[0][:3] == ("0", "0", "0.100000")  # the check column is not a data cell
+
+
+def test_a_torn_last_row_is_cut_kept_aside_and_its_probe_redone(tmp_path):
+    from palpate.commands.deploy import CONTACT_HEADER
+    from palpate.fileio import with_crc
+
+    path = tmp_path / "contacts.csv"
+    _log(path, CONTACT_HEADER, CONTACT_ROWS[:2])
+    whole = path.read_bytes()
+    # Every way a crash can tear the third row: any prefix of it, with or without its newline
+    # cut off (but not the complete row).
+    third = (with_crc(CONTACT_ROWS[2]) + "\n").encode()
+    for cut in range(1, len(third) - 1):
+        path.write_bytes(whole + third[:cut])
+        rows, done = read_recorded(tmp_path, _grid(2, 2), cut=True)
+        assert done == {(0, 0), (0, 1)} and len(rows) == 2, cut
+        assert path.read_bytes() == whole  # cut back to the last whole row
+        assert (tmp_path / "contacts.csv.torn").read_bytes().endswith(third[:cut] + b"\n")
+    # Without cut (a dry run) the torn row is not counted and the file is left alone.
+    path.write_bytes(whole + third[:10])
+    assert read_recorded(tmp_path, _grid(2, 2))[1] == {(0, 0), (0, 1)}
+    assert path.read_bytes() == whole + third[:10]
+
+
+def test_damaged_foreign_or_duplicate_rows_are_refused_with_the_row_named(tmp_path):
+    from palpate.commands.deploy import CONTACT_HEADER
+    from palpate.errors import InputError
+    from palpate.fileio import with_crc
+
+    path = tmp_path / "contacts.csv"
+    _log(path, CONTACT_HEADER, CONTACT_ROWS[:3])
+    text = path.read_text()
+    # A digit changed in a middle row (not a crash: the file was edited or the disk failed).
+    path.write_text(text.replace("0.200000,0.000000,0.020000", "0.200000,0.000000,0.030000"))
+    with pytest.raises(InputError, match=r"contacts.csv line 3: .*fails its check column"):
+        read_recorded(tmp_path, _grid(2, 2))
+    # A whole, valid row of a probe this survey never planned (another survey's).
+    path.write_text(text + with_crc("7,3,0.1,0.0,0.02,0,0,1,3.0") + "\n")
+    with pytest.raises(InputError, match=r"line 5: probe line 7, index 3 is not in this survey"):
+        read_recorded(tmp_path, _grid(2, 2))
+    # A valid row of a planned probe, but far from its target (another region's survey).
+    path.write_text(text + with_crc("1,1,0.25,0.06,0.02,0,0,1,3.0") + "\n")
+    with pytest.raises(InputError, match=r"line 5: the contact at \(0.2500, 0.0600\) m lies 64 mm"):
+        read_recorded(tmp_path, _grid(2, 2))
+    # The same probe twice.
+    path.write_text(text + with_crc(CONTACT_ROWS[0]) + "\n")
+    with pytest.raises(InputError, match=r"line 5: probe line 0, index 0 is recorded twice"):
+        read_recorded(tmp_path, _grid(2, 2))
+    # A file of another format (an older deploy, another program).
+    path.write_text("line,index,x,y,z,nx,ny,nz,t\n0,0,0.1,0,0.02,0,0,1,3.0\n")
+    with pytest.raises(InputError, match=r"line 1: the header is"):
+        read_recorded(tmp_path, _grid(2, 2))
+    path.write_bytes(text.encode() + b"0,1,\xff\xfe,0\n0,1\n")
+    with pytest.raises(InputError, match="not UTF-8"):
+        read_recorded(tmp_path, _grid(2, 2))
+
+
+def test_estimate_reads_deploys_checked_rows_and_refuses_a_torn_one(tmp_path, capsys):
+    from palpate.commands.deploy import CONTACT_HEADER
+
+    path = tmp_path / "contacts.csv"
+    _log(path, CONTACT_HEADER, CONTACT_ROWS)
+    assert main(["estimate", str(path), "--method", "thesis-highest", "--out",
+                 str(tmp_path / "e")]) == 0
+    assert (tmp_path / "e" / "surface.obj").exists()
+    path.write_text(path.read_text()[:-7])  # the last row torn by a crash
+    assert main(["estimate", str(path), "--out", str(tmp_path / "f")]) == 2
+    err = capsys.readouterr().err
+    assert "contacts.csv line 5: the row is incomplete" in err and "--resume" in err
+    assert not (tmp_path / "f").exists()
 
 
 # -- hardware in the loop ------------------------------------------------------------------------
@@ -143,8 +262,13 @@ def _hil_scenario(path: Path) -> Scenario:
 
 
 def _contacts(out: Path) -> np.ndarray:
-    lines = (out / "contacts.csv").read_text().splitlines()[1:]
-    return np.array([[float(v) for v in line.split(",")] for line in lines if line])
+    """The recorded contacts (line, index, x, y, z, nx, ny, nz, t), every row's check column
+    verified."""
+    from palpate.commands.deploy import CONTACT_HEADER
+    from palpate.fileio import read_checked_rows
+
+    checked = read_checked_rows(out / "contacts.csv", header=CONTACT_HEADER)
+    return np.array([[float(v) for v in cells] for _, cells in checked.rows])
 
 
 @pytest.mark.slow
@@ -348,3 +472,133 @@ def test_pacer_sleeps_when_ahead_and_slips_instead_of_racing_when_behind():
     n = len(slept)
     pacer.wait(1.04)
     assert pacer.slips == 1 and len(slept) == n
+
+
+@pytest.mark.slow
+def test_kill_9_at_random_moments_always_resumes_to_every_probe_exactly_once(tmp_path):
+    """A HIL deploy killed with SIGKILL at several random moments (seeded), each time resumed:
+    the survey ends complete with every planned probe recorded exactly once, whole rows only."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from palpate.commands.deploy import CONTACT_HEADER, MISS_HEADER
+    from palpate.fileio import read_checked_rows
+    from palpate.hardware.hil import HardwareInTheLoop
+
+    scenario = _hil_scenario(tmp_path / "scenario.yaml")
+    out = tmp_path / "deploy"
+    rng = np.random.default_rng(12)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    kills = []
+    with HardwareInTheLoop(scenario, time_scale=HIL_RATE, seed=9) as hil:
+        common = ["--arm-port", hil.arm_port, "--sensor-port", hil.sensor_port,
+                  "--real-time-rate", str(HIL_RATE)]
+        first = ["--scenario", str(tmp_path / "scenario.yaml"), "--out", str(out)]
+        stops = []
+        for attempt in range(8):
+            argv = [sys.executable, "-m", "palpate", "deploy", *common,
+                    *(["--resume", str(out)] if (out / "scenario.yaml").exists() else first)]
+            proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE,
+                                    stderr=subprocess.STDOUT, text=True)
+            # Three kills at random moments of the run (start-up, preflight, lift-off, probing,
+            # writing a row), then a run left to finish.
+            delay = float(rng.uniform(4.0, 30.0)) if attempt < 3 else None
+            try:
+                log, _ = proc.communicate(timeout=delay if delay is not None else 400)
+                if delay is not None:  # finished before its kill
+                    kills.append(None)
+                if proc.returncode == 0:
+                    break
+                # A safety stop (on a loaded host: a servo reply late past its retries, the
+                # controller's stale-IMU limit) is a safe outcome too; it must say how to resume.
+                assert proc.returncode == 2 and "continue with: palpate deploy --resume" in log, log
+                stops.append(log.strip().splitlines()[-1])
+            except subprocess.TimeoutExpired:
+                if delay is None:
+                    proc.kill()
+                    raise
+                proc.send_signal(signal.SIGKILL)
+                proc.communicate()
+                kills.append(delay)
+        else:
+            raise AssertionError(f"the survey did not finish: kills {kills}, stops {stops}")
+    assert len([k for k in kills if k]) >= 2, kills  # at least two runs really were killed
+    keys = []
+    for name, header in (("contacts.csv", CONTACT_HEADER), ("misses.csv", MISS_HEADER)):
+        if (out / name).exists():
+            checked = read_checked_rows(out / name, header=header)
+            assert checked.torn is None
+            keys += [(int(c[0]), int(c[1])) for _, c in checked.rows]
+    assert sorted(keys) == [(0, 0), (0, 1), (1, 0), (1, 1)], (kills, stops, keys)
+    assert '"result": "complete"' in (out / "deploy.json").read_text() or \
+        '"result": "nothing left to probe"' in (out / "deploy.json").read_text()
+    assert not (out / ".palpate.lock").exists()
+
+
+def _unplug_path(port: str) -> int:
+    """Every descriptor of this process open on ``port`` now refers to a hung-up pty (EIO on
+    every call: the device pulled out). Returns how many were unplugged."""
+    import os
+
+    target = os.path.realpath(port)
+    n = 0
+    for name in os.listdir("/proc/self/fd"):
+        try:
+            if os.readlink(f"/proc/self/fd/{name}") != target:
+                continue
+        except OSError:
+            continue
+        master, slave = os.openpty()
+        os.dup2(slave, int(name))
+        os.close(slave)
+        os.close(master)
+        n += 1
+    return n
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("which", ["sensor", "both"])
+def test_an_unplugged_device_mid_survey_is_a_named_safe_stop_with_everything_written(
+        tmp_path, capsys, which):
+    from palpate.hardware.hil import HardwareInTheLoop
+
+    scenario = _hil_scenario(tmp_path / "scenario.yaml")
+    out = tmp_path / "deploy"
+    with HardwareInTheLoop(scenario, time_scale=HIL_RATE, seed=6) as hil:
+        pulled = []
+
+        def unplug_after_first_contact():
+            deadline = time.monotonic() + 150
+            while time.monotonic() < deadline:
+                path = out / "contacts.csv"
+                if path.exists() and len(path.read_text().splitlines()) >= 2:
+                    pulled.append(_unplug_path(hil.sensor_port))
+                    if which == "both":
+                        pulled.append(_unplug_path(hil.arm_port))
+                    return
+                time.sleep(0.05)
+
+        injector = threading.Thread(target=unplug_after_first_contact, daemon=True)
+        injector.start()
+        rc = main(["deploy", "--arm-port", hil.arm_port, "--sensor-port", hil.sensor_port,
+                   "--real-time-rate", str(HIL_RATE), "--scenario",
+                   str(tmp_path / "scenario.yaml"), "--out", str(out)])
+        injector.join(5)
+    err = capsys.readouterr().err
+    assert pulled and all(pulled), pulled
+    assert rc == 2, err
+    assert "Traceback" not in err
+    if which == "sensor":
+        assert f"the tactile sensor stream failed its watchdog ({hil.sensor_port}: the port " \
+            "failed (OSError" in err, err
+    else:  # whichever is noticed first is named; the stop path itself did not raise
+        assert "the port failed" in err and "unplugged or without power?" in err, err
+    assert f"continue with: palpate deploy --resume {out}" in err
+    kept = _contacts(out)
+    assert 1 <= len(kept) < 4 and np.all(np.isfinite(kept))
+    status = json.loads((out / "deploy.json").read_text())
+    assert status["result"] == "stopped" and "the port failed" in status["stop_reason"]
+    assert (out / "streams" / "arm.csv").exists() and (out / "streams" / "imu.csv").exists()
+    assert not (out / ".palpate.lock").exists()
