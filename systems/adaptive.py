@@ -50,10 +50,11 @@ import numpy as np
 
 from palpate.errors import UnreachableError, input_error
 from palpate.systems.contact import Contact
-from palpate.systems.gp_surface import GPHyper, GPSurface, fit_gp_surface
+from palpate.systems.gp_surface import (PLANE_MEANS, GPHyper, GPSurface, fit_gp_surface,
+                                         loo_residuals)
 from palpate.systems.survey_plan import ProbeTarget, check_region
 
-ACQUISITIONS = ("std", "curvature")
+ACQUISITIONS = ("std", "curvature", "detail")
 """Acquisition functions :func:`acquisition` knows."""
 
 Reachable = Callable[[float, float], bool]
@@ -79,7 +80,17 @@ class PlannerConfig:
     # Candidate lattice: this many points along each side of the region.
     lattice: int = 33
     # Acquisition function, one of ACQUISITIONS.
-    acquisition: str = "curvature"
+    acquisition: str = "detail"
+    # Exploration floor of the "detail" acquisition: the share of the mean detail every place
+    # gets, so relief no contact has touched yet is still looked for.
+    detail_floor: float = 0.1
+    # Plane mean of the GP (gp_surface.PLANE_MEANS): "median" is robust to the cluster of
+    # probes an adaptive survey puts on local relief.
+    plane: str = "median"
+    # Refit the GP hyperparameters every this many new contacts (and whenever the newest
+    # contact is more than check_z standard deviations from its prediction); in between, the
+    # previous hyperparameters are kept (one Cholesky factorisation, no likelihood search).
+    refit_every: int = 4
     # Weight of the curvature factor of the "curvature" acquisition (0: the "std" rule).
     curvature_weight: float = 3.0
     # Curvature added to the mean in that factor's denominator [1/m] (see the module docstring).
@@ -121,7 +132,7 @@ class PlannerConfig:
                               where=where, fix="give at least (1, 1); (3, 3) is the default")
         object.__setattr__(self, "seed_grid", (lines, points))
         for name in ("min_spacing_m", "travel_weight", "curvature_weight",
-                     "curvature_floor_per_m", "check_z"):
+                     "curvature_floor_per_m", "check_z", "detail_floor"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise input_error(f"{name} is {v!r}", where=where, fix=f"set {name} >= 0")
@@ -135,6 +146,12 @@ class PlannerConfig:
         if not isinstance(self.lattice, (int, np.integer)) or self.lattice < 3:
             raise input_error(f"lattice {self.lattice!r} is below 3", where=where,
                               fix="use at least 3 candidates per side (33 is the default)")
+        if not isinstance(self.refit_every, (int, np.integer)) or self.refit_every < 1:
+            raise input_error(f"refit_every {self.refit_every!r} is below 1", where=where,
+                              fix="refit at least every 1 contact (4 is the default)")
+        if self.plane not in PLANE_MEANS:
+            raise input_error(f"plane {self.plane!r} is unknown", where=where,
+                              fix="choose one of: " + ", ".join(PLANE_MEANS))
         if self.acquisition not in ACQUISITIONS:
             raise input_error(f"acquisition {self.acquisition!r} is unknown", where=where,
                               fix="choose one of: " + ", ".join(ACQUISITIONS))
@@ -155,6 +172,7 @@ class Decision:
     ``score``: the winning candidate's score (NaN for seeds and stops). ``gp``: the fitted
     estimate (None before 2 contacts). ``check_z``: the calibration statistic, the largest
     |z-score| of the last contacts predicted from the others (NaN when not computed).
+    ``refit``: whether this step searched the GP hyperparameters (else it kept the previous).
     """
 
     target: tuple | None
@@ -163,6 +181,7 @@ class Decision:
     score: float = float("nan")
     gp: GPSurface | None = None
     check_z: float = float("nan")
+    refit: bool = False
 
 
 def seed_points(region, seed_grid) -> np.ndarray:
@@ -196,15 +215,38 @@ def curvature_norm(Z: np.ndarray, hx: float, hy: float) -> np.ndarray:
     return np.sqrt(zxx * zxx + 2.0 * zxy * zxy + zyy * zyy)
 
 
-def acquisition(gp: GPSurface, X: np.ndarray, Y: np.ndarray, kind: str = "curvature",
-                curvature_weight: float = 1.0, curvature_floor_per_m: float = 1.0
-                ) -> tuple[np.ndarray, np.ndarray]:
+def detail_map(gp: GPSurface, X: np.ndarray, Y: np.ndarray, region) -> np.ndarray:
+    """Where the measured relief is finer than the contacts resolve [m], on the lattice X, Y:
+    each contact's leave-one-out residual (height, and slope times the mean contact spacing
+    rho = sqrt(area / N), combined in quadrature), spread by a Gaussian of width rho and
+    normalised (a kernel-weighted average of the nearby contacts' residuals)."""
+    r_z, r_g = loo_residuals(gp)
+    x0, y0, x1, y1 = region
+    rho = math.sqrt(max((x1 - x0) * (y1 - y0), 1e-12) / max(len(gp.X), 1))
+    e = np.sqrt(r_z ** 2 + rho ** 2 * np.sum(r_g ** 2, axis=-1))
+    q = np.stack([np.ravel(X), np.ravel(Y)], axis=-1)
+    d2 = ((q[:, None, :] - gp.X[None, :, :]) ** 2).sum(-1)
+    w = np.exp(-(d2 - d2.min(axis=1, keepdims=True)) / (2.0 * rho * rho))
+    return ((w @ e) / w.sum(axis=1)).reshape(np.shape(X))
+
+
+def acquisition(gp: GPSurface, X: np.ndarray, Y: np.ndarray, kind: str = "detail",
+                curvature_weight: float = 1.0, curvature_floor_per_m: float = 1.0, *,
+                region=None, detail_floor: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
     """(a, std) on the lattice X, Y (indexing "ij") [m]; see the module docstring for ``kind``."""
     z, s = gp.height_and_std(X, Y)
-    if kind == "std" or curvature_weight == 0.0:
+    if kind == "std":
         return s, s
+    if kind == "detail":
+        if region is None:
+            region = (float(np.min(X)), float(np.min(Y)), float(np.max(X)), float(np.max(Y)))
+        d = detail_map(gp, X, Y, region)
+        floor = detail_floor * float(np.mean(d)) + 1e-12
+        return s * (floor + d), s
     if kind != "curvature":
         raise ValueError(f"acquisition {kind!r} is not one of {ACQUISITIONS}")
+    if curvature_weight == 0.0:
+        return s, s
     hx = float(X[1, 0] - X[0, 0])
     hy = float(Y[0, 1] - Y[0, 0])
     k = curvature_norm(z, hx, hy)
@@ -220,7 +262,8 @@ def predicted_rms(std: np.ndarray) -> float:
 
 
 def plan_next(p_W: np.ndarray, n_W: np.ndarray, issued_xy: np.ndarray, config: PlannerConfig,
-              feasible: np.ndarray, *, warm_start: GPHyper | None = None) -> Decision:
+              feasible: np.ndarray, *, warm_start: GPHyper | None = None,
+              refit_at: int | None = None) -> Decision:
     """Pure planning step.
 
     Args:
@@ -230,7 +273,11 @@ def plan_next(p_W: np.ndarray, n_W: np.ndarray, issued_xy: np.ndarray, config: P
         feasible: (lattice, lattice) bool mask of the candidates inside the region the arm can
             reach (spacing is applied here).
         warm_start: GP hyperparameters to start the fit from (the previous step's).
-    Returns the :class:`Decision`.
+        refit_at: how many contacts there were when the hyperparameters were last searched
+            (None: never). With ``warm_start`` given and fewer than ``config.refit_every``
+            contacts since, ``warm_start`` is kept unless the newest contact is more than
+            ``config.check_z`` standard deviations from its prediction by the others.
+    Returns the :class:`Decision` (``refit`` says whether the hyperparameters were searched).
     """
     p_W = np.asarray(p_W, float).reshape(-1, 3)
     n_W = np.asarray(n_W, float).reshape(-1, 3)
@@ -244,7 +291,15 @@ def plan_next(p_W: np.ndarray, n_W: np.ndarray, issued_xy: np.ndarray, config: P
     for xy in seeds:
         if not _near_any(xy, issued_xy, 1e-9) and _feasible_point(xy, cand, feasible):
             return Decision((float(xy[0]), float(xy[1])), "seed")
-    gp = fit_surface(p_W, n_W, warm_start=warm_start) if len(p_W) >= 2 else None
+    gp, refit = None, False
+    if len(p_W) >= 2:
+        if (warm_start is not None and refit_at is not None
+                and len(p_W) - refit_at < config.refit_every):
+            gp = fit_gp_surface(p_W, n_W, hyper=warm_start, plane=config.plane)
+            if calibration_z(p_W, n_W, gp, 1, plane=config.plane) > config.check_z:
+                gp = None                      # the newest contact surprised the model: refit
+        if gp is None:
+            gp, refit = fit_surface(p_W, n_W, warm_start=warm_start, plane=config.plane), True
     ok = feasible.ravel().copy()
     taken = np.concatenate([issued_xy, p_W[:, :2]]) if len(p_W) else issued_xy
     if len(taken):
@@ -258,16 +313,17 @@ def plan_next(p_W: np.ndarray, n_W: np.ndarray, issued_xy: np.ndarray, config: P
         i = int(np.argmax(np.where(ok, a, -np.inf)))
         return Decision((float(cand[i, 0]), float(cand[i, 1])), "acquisition", score=float(a[i]))
     a, s = acquisition(gp, X, Y, config.acquisition, config.curvature_weight,
-                       config.curvature_floor_per_m)
+                       config.curvature_floor_per_m, region=config.region,
+                       detail_floor=config.detail_floor)
     rms = predicted_rms(s)
     cz = float("nan")
     n_seeded = sum(1 for xy in issued_xy if _near_any(xy, seeds, 1e-9))
     if rms <= config.tolerance_m and k - n_seeded >= config.min_adaptive_probes:
-        cz = calibration_z(p_W, n_W, gp, config.check_probes)
+        cz = calibration_z(p_W, n_W, gp, config.check_probes, plane=config.plane)
         if cz <= config.check_z:
-            return Decision(None, "tolerance", rms, gp=gp, check_z=cz)
+            return Decision(None, "tolerance", rms, gp=gp, check_z=cz, refit=refit)
     if not ok.any():
-        return Decision(None, "exhausted", rms, gp=gp, check_z=cz)
+        return Decision(None, "exhausted", rms, gp=gp, check_z=cz, refit=refit)
     a = a.ravel()
     a_max = float(a[ok].max())
     score = a / a_max if a_max > 0 else np.zeros_like(a)
@@ -277,10 +333,11 @@ def plan_next(p_W: np.ndarray, n_W: np.ndarray, issued_xy: np.ndarray, config: P
     score = np.where(ok, score, -np.inf)
     i = int(np.argmax(score))
     return Decision((float(cand[i, 0]), float(cand[i, 1])), "acquisition", rms,
-                    float(score[i]), gp, cz)
+                    float(score[i]), gp, cz, refit)
 
 
-def calibration_z(p_W: np.ndarray, n_W: np.ndarray, gp: GPSurface, m: int) -> float:
+def calibration_z(p_W: np.ndarray, n_W: np.ndarray, gp: GPSurface, m: int, *,
+                  plane: str = "median") -> float:
     """Largest |z_j - mean_-j| / sqrt(std_-j^2 + sigma_p^2) over the last ``m`` contacts j,
     each predicted by the GP refitted without it (``gp``'s hyperparameters, W, metres); +inf
     with fewer than m + 3 contacts (too few to check)."""
@@ -290,7 +347,7 @@ def calibration_z(p_W: np.ndarray, n_W: np.ndarray, gp: GPSurface, m: int) -> fl
     worst = 0.0
     for j in range(n - m, n):
         keep = np.arange(n) != j
-        g = fit_gp_surface(p_W[keep], n_W[keep], hyper=gp.hyper)
+        g = fit_gp_surface(p_W[keep], n_W[keep], hyper=gp.hyper, plane=plane)
         z, s = g.height_and_std(p_W[j, 0], p_W[j, 1])
         sd = math.sqrt(float(s) ** 2 + gp.hyper.sigma_p_m ** 2)
         worst = max(worst, abs(float(p_W[j, 2]) - float(z)) / sd)
@@ -298,15 +355,15 @@ def calibration_z(p_W: np.ndarray, n_W: np.ndarray, gp: GPSurface, m: int) -> fl
 
 
 def fit_surface(p_W: np.ndarray, n_W: np.ndarray, *,
-                warm_start: GPHyper | None = None) -> GPSurface:
+                warm_start: GPHyper | None = None, plane: str = "median") -> GPSurface:
     """The GP of :func:`palpate.systems.gp_surface.fit_gp_surface` on the contacts (W, metres),
     its hyperparameters searched from the default start and, when given, from ``warm_start``
     too; the fit with the lower negative log marginal likelihood wins. (A warm start alone can
     stay in a long-length-scale optimum that seeds aliased with a periodic surface suggest.)"""
-    cold = fit_gp_surface(p_W, n_W)
+    cold = fit_gp_surface(p_W, n_W, plane=plane)
     if warm_start is None:
         return cold
-    warm = fit_gp_surface(p_W, n_W, warm_start=warm_start)
+    warm = fit_gp_surface(p_W, n_W, warm_start=warm_start, plane=plane)
     return warm if warm.nll < cold.nll else cold
 
 
@@ -384,6 +441,7 @@ class AdaptivePlanner:
         self.issued: list[tuple[float, float]] = []
         self.decisions: list[Decision] = []
         self._hyper: GPHyper | None = None
+        self._refit_at: int | None = None
         self._seeds = seed_points(self.config.region, self.config.seed_grid)
 
     @property
@@ -410,21 +468,23 @@ class AdaptivePlanner:
         return out
 
     def decide(self, contacts: Sequence[Contact], issued_xy, *,
-               warm_start: GPHyper | None = None) -> Decision:
+               warm_start: GPHyper | None = None, refit_at: int | None = None) -> Decision:
         """Stateless step for a caller that keeps the history itself (e.g. in a controller's
         state): the :class:`Decision` for these contacts and these targets issued so far
         ((K, 2) [m]), without changing this planner."""
         p, n = _contact_arrays(contacts)
         return plan_next(p, n, np.asarray(issued_xy, float).reshape(-1, 2), self.config,
-                         self.feasible, warm_start=warm_start)
+                         self.feasible, warm_start=warm_start, refit_at=refit_at)
 
     def next_target(self, contacts: Sequence[Contact]) -> tuple[float, float] | None:
         """Next probe (x, y) in W [m] given all contacts so far, or None (stop)."""
         if self.decisions and self.decisions[-1].target is None:
             return None
-        d = self.decide(contacts, self.issued, warm_start=self._hyper)
+        d = self.decide(contacts, self.issued, warm_start=self._hyper, refit_at=self._refit_at)
         if d.gp is not None:
             self._hyper = d.gp.hyper
+        if d.refit:
+            self._refit_at = len(contacts)
         self.decisions.append(d)
         if d.target is not None:
             self.issued.append(d.target)

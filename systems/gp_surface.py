@@ -45,6 +45,8 @@ MIN_NZ = 0.2
 #: 0.1 mm and 0.01 rad (0.6 deg), one e-fold per standard deviation.
 PRIOR_LOG_SIGMA_P = (float(np.log(1e-4)), 1.0)
 PRIOR_LOG_SIGMA_N = (float(np.log(1e-2)), 1.0)
+#: Ways :func:`fit_gp_surface` takes the plane mean from the data.
+PLANE_MEANS = ("mean", "median")
 #: Position noise above which a second, low-noise fit is tried and the better one by
 #: leave-one-out height error kept [m].
 LOW_NOISE_P_M = 2e-4
@@ -288,14 +290,18 @@ def _loo_height_mse(theta, X, y, g2, use_g, keep):
 def fit_gp_surface(p_W, n_W, *, hyper: GPHyper | None = None,
                    sigma_p_bounds_m=(1e-5, 1.0e-3), sigma_n_bounds_rad=(1e-3, 0.1),
                    conservative_k: float = GPSurface.CONSERVATIVE_K,
-                   warm_start: GPHyper | None = None) -> GPSurface:
+                   warm_start: GPHyper | None = None, plane: str = "mean") -> GPSurface:
     """Fit the GP to contacts: p_W (N, 3) positions [m] and n_W (N, 3) outward unit normals, in W.
 
     Args:
         hyper: fixed hyperparameters (skip the marginal-likelihood fit) or None.
         sigma_p_bounds_m, sigma_n_bounds_rad: search bounds of the two noise levels.
         warm_start: start the search here (e.g. the previous fit when one contact was added).
-    Raises ValueError with fewer than 2 contacts.
+        plane: how the plane mean is taken from the data: ``"mean"`` (mean slope, offset
+            through the centroid) or ``"median"`` (median slope and offset: robust when probes
+            cluster on local relief, as an adaptive survey's do; a cluster of probes on a bump
+            would otherwise lift the plane, and the estimate, over the flat rest).
+    Raises ValueError with fewer than 2 contacts or an unknown ``plane``.
     """
     p_W = np.asarray(p_W, dtype=float).reshape(-1, 3)
     n_W = np.asarray(n_W, dtype=float).reshape(-1, 3)
@@ -304,9 +310,12 @@ def fit_gp_surface(p_W, n_W, *, hyper: GPHyper | None = None,
     X = p_W[:, :2].copy()
     z = p_W[:, 2].copy()
     G, use_g = slopes_from_normals(n_W)
-    # Plane mean: slope = mean usable slope, offset through the centroid.
-    b = G[use_g].mean(axis=0) if use_g.any() else np.zeros(2)
-    a = float(np.mean(z - X @ b))
+    if plane not in PLANE_MEANS:
+        raise ValueError(f"fit_gp_surface: plane {plane!r} is not one of {PLANE_MEANS}")
+    # Plane mean: slope = mean (median) usable slope, offset through the centroid (median).
+    centre = np.mean if plane == "mean" else np.median
+    b = centre(G[use_g], axis=0) if use_g.any() else np.zeros(2)
+    a = float(centre(z - X @ b))
     y = np.concatenate([z - a - X @ b, np.where(use_g, G[:, 0] - b[0], 0.0),
                         np.where(use_g, G[:, 1] - b[1], 0.0)])
     g2 = np.where(use_g, np.einsum("nk,nk->n", G, G), 0.0)
@@ -367,3 +376,19 @@ def fit_gp_surface(p_W, n_W, *, hyper: GPHyper | None = None,
     alpha = linalg.cho_solve((chol, True), y, check_finite=False)
     return GPSurface(X, y, (a, float(b[0]), float(b[1])), hyper, chol, alpha, noise,
                      conservative_k=conservative_k, nll=nll)
+
+
+def loo_residuals(gp: GPSurface) -> tuple[np.ndarray, np.ndarray]:
+    """Leave-one-out residuals of every observation of ``gp``, in closed form from its Cholesky
+    factor (Rasmussen & Williams 2006, eq. 5.12: r_i = [K^-1 y]_i / [K^-1]_ii, with the
+    hyperparameters held): heights (N,) [m] and slopes (N, 2) [1] (zero where a contact's slope
+    was not observed). A large residual marks a contact the others did not predict: relief
+    finer than the contacts around it resolve."""
+    n = len(gp.X)
+    Kinv_diag = np.sum(linalg.solve_triangular(gp._chol, np.eye(gp._chol.shape[0]), lower=True,
+                                               check_finite=False) ** 2, axis=0)
+    r = gp._alpha / Kinv_diag
+    # Unobserved slopes carry a huge variance: their residual is meaningless, report zero.
+    informative = Kinv_diag * gp.hyper.signal_m ** 2 > 1e-9
+    r = np.where(informative, r, 0.0)
+    return r[:n].copy(), np.stack([r[n:2 * n], r[2 * n:3 * n]], axis=-1)
