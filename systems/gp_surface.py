@@ -434,13 +434,23 @@ def _loo_height_mse(theta, X, y, g2, use_g, keep, footprint_m=0.0):
     return float(np.mean(r * r))
 
 
-def plane_mean(p_W, n_W) -> tuple[float, float, float]:
+#: Ways :func:`plane_mean` takes the prior-mean plane from the contacts.
+PLANE_MEANS = ("mean", "median")
+
+
+def plane_mean(p_W, n_W, plane: str = "mean") -> tuple[float, float, float]:
     """The GP's prior mean, a plane z = a + b_x x + b_y y in W: slope = mean usable slope of the
-    contacts, offset through their centroid."""
+    contacts, offset through their centroid (``plane="mean"``); or the median slope and offset
+    (``"median"``: robust when probes cluster on local relief, as an adaptive survey's do: a
+    cluster of probes on a bump would otherwise lift the plane, and the estimate, over the flat
+    rest). Raises ValueError for another ``plane``."""
+    if plane not in PLANE_MEANS:
+        raise ValueError(f"plane_mean: plane {plane!r} is not one of {PLANE_MEANS}")
+    centre = np.mean if plane == "mean" else np.median
     p_W = np.asarray(p_W, float).reshape(-1, 3)
     G, use_g = slopes_from_normals(n_W)
-    b = G[use_g].mean(axis=0) if use_g.any() else np.zeros(2)
-    a = float(np.mean(p_W[:, 2] - p_W[:, :2] @ b))
+    b = centre(G[use_g], axis=0) if use_g.any() else np.zeros(2)
+    a = float(centre(p_W[:, 2] - p_W[:, :2] @ b))
     return a, float(b[0]), float(b[1])
 
 
@@ -462,8 +472,8 @@ def spread_subset(X: np.ndarray, m: int) -> np.ndarray:
 
 def search_hyperparameters(p_W, n_W, *, sigma_p_bounds_m=(1e-5, 1.0e-3),
                            sigma_n_bounds_rad=(1e-3, 0.1), warm_start: GPHyper | None = None,
-                           footprint_m: float = 0.0, max_contacts: int = HYPER_SEARCH_MAX
-                           ) -> tuple[GPHyper, float]:
+                           footprint_m: float = 0.0, max_contacts: int = HYPER_SEARCH_MAX,
+                           plane: str = "mean") -> tuple[GPHyper, float]:
     """Maximum a posteriori hyperparameters of the GP on contacts p_W, n_W (W, metres) and the
     negative log marginal likelihood (plus priors) there; on at most ``max_contacts`` of them
     (:func:`spread_subset`). ``footprint_m`` is kept fixed (a calibrated property of the pad)."""
@@ -477,7 +487,7 @@ def search_hyperparameters(p_W, n_W, *, sigma_p_bounds_m=(1e-5, 1.0e-3),
     sub = spread_subset(X_all, max_contacts)
     p_W, n_W = p_W[sub], n_W[sub]
     X = p_W[:, :2].copy()
-    a, bx, by = plane_mean(p_W, n_W)
+    a, bx, by = plane_mean(p_W, n_W, plane)
     G, use_g = slopes_from_normals(n_W)
     y = np.concatenate([p_W[:, 2] - a - X @ np.array([bx, by]),
                         np.where(use_g, G[:, 0] - bx, 0.0), np.where(use_g, G[:, 1] - by, 0.0)])
@@ -597,7 +607,8 @@ def fit_gp_surface(p_W, n_W, *, hyper: GPHyper | None = None,
                    sigma_p_bounds_m=(1e-5, 1.0e-3), sigma_n_bounds_rad=(1e-3, 0.1),
                    conservative_k: float = GPSurface.CONSERVATIVE_K,
                    warm_start: GPHyper | None = None, footprint_m: float | None = None,
-                   max_search_contacts: int = HYPER_SEARCH_MAX) -> GPSurface:
+                   max_search_contacts: int = HYPER_SEARCH_MAX, plane: str = "mean"
+                   ) -> GPSurface:
     """Fit the GP to contacts: p_W (N, 3) positions [m] and n_W (N, 3) outward unit normals, in W.
 
     Args:
@@ -608,7 +619,8 @@ def fit_gp_surface(p_W, n_W, *, hyper: GPHyper | None = None,
             ``hyper`` or ``warm_start``, else 0, point contacts).
         max_search_contacts: the search runs on at most this many contacts
             (:func:`spread_subset`); the posterior always uses all of them.
-    Raises ValueError with fewer than 2 contacts.
+        plane: how the prior-mean plane is taken from the contacts (:func:`plane_mean`).
+    Raises ValueError with fewer than 2 contacts or an unknown ``plane``.
     """
     p_W = np.asarray(p_W, dtype=float).reshape(-1, 3)
     n_W = np.asarray(n_W, dtype=float).reshape(-1, 3)
@@ -620,8 +632,9 @@ def fit_gp_surface(p_W, n_W, *, hyper: GPHyper | None = None,
             footprint_m = warm_start.footprint_m if warm_start is not None else 0.0
         hyper, nll = search_hyperparameters(
             p_W, n_W, sigma_p_bounds_m=sigma_p_bounds_m, sigma_n_bounds_rad=sigma_n_bounds_rad,
-            warm_start=warm_start, footprint_m=footprint_m, max_contacts=max_search_contacts)
-    state = GPState(hyper, plane_mean(p_W, n_W), capacity=len(p_W))
+            warm_start=warm_start, footprint_m=footprint_m, max_contacts=max_search_contacts,
+            plane=plane)
+    state = GPState(hyper, plane_mean(p_W, n_W, plane), capacity=len(p_W))
     state.add(p_W, n_W)
     return state.surface(conservative_k=conservative_k, nll=nll)
 
@@ -698,3 +711,19 @@ class GPTracker:
             self.searches += 1
             self._surprise, self._dof = 0.0, 0
         return self.state.surface(conservative_k=self.conservative_k, nll=self.nll)
+
+
+def loo_residuals(gp: GPSurface) -> tuple[np.ndarray, np.ndarray]:
+    """Leave-one-out residuals of every observation of ``gp``, in closed form from its Cholesky
+    factor (Rasmussen & Williams 2006, eq. 5.12: r_i = [K^-1 y]_i / [K^-1]_ii, hyperparameters
+    held): heights (N,) [m] and slopes (N, 2) [1] (zero where a contact's slope was not
+    observed). A large residual marks a contact the others did not predict: relief finer than
+    the contacts around it resolve. Observations are laid out per contact (z, g_x, g_y)."""
+    L = gp._chol
+    n = len(gp.X)
+    Kinv_diag = np.sum(linalg.solve_triangular(L, np.eye(L.shape[0]), lower=True,
+                                               check_finite=False) ** 2, axis=0)
+    r = gp._alpha / Kinv_diag
+    # Unobserved slopes carry a huge variance: their residual is meaningless, report zero.
+    r = np.where(Kinv_diag * gp.hyper.signal_m ** 2 > 1e-9, r, 0.0).reshape(n, 3)
+    return r[:, 0].copy(), r[:, 1:].copy()
