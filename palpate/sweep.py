@@ -1,0 +1,831 @@
+"""Sweeps: many simulated surveys (surfaces x grids x seeds x methods x scenario overrides),
+run in parallel on Dask, one result row per case.
+
+The library under ``palpate sweep`` and the sweep-shaped benchmarks:
+
+- :class:`SweepSpec` (YAML via ``yaml_load_typed``, :func:`load_spec`): which surfaces (named truth
+  surfaces, the YCB presets, user meshes), grids, seeds, estimators and scenario overrides;
+- :func:`expand` turns a spec into :class:`Case` rows with stable ids (a hash of the row). Cases
+  that differ only in the method share one simulation (a :class:`Group`): the survey is
+  simulated once and its contacts re-estimated with each method, the cheap axis;
+- :func:`run_group` runs one group in a worker (preflight, one survey, the report's metrics per
+  method; an exception becomes an error record, the sweep goes on);
+- :func:`run_sweep` submits the groups to a ``dask.distributed`` cluster (a ``LocalCluster`` of
+  N single-threaded worker processes, or an existing scheduler's address), keeps every finished
+  case as ``cases/<id>.json`` as it finishes (a rerun skips them), appends its row to
+  ``results.csv`` and draws the summary plots.
+
+A case's metrics depend only on its row (the scenario is rebuilt from it in the worker and every
+random source takes the case's seed), not on the worker or the order; the wall times differ.
+Frames and units of the metrics: those of ``report/metrics.json`` (palpate.survey_outputs).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import io
+import itertools
+import json
+import os
+import socket
+import tempfile
+import time
+import traceback
+import typing
+from pathlib import Path
+from typing import Callable
+
+from palpate.errors import input_error
+from palpate.fileio import atomic_write_bytes, atomic_write_text
+
+RESULTS_CSV = "results.csv"
+CASES_DIR = "cases"
+
+#: Record fields that measure time or place, not the survey: excluded from determinism checks.
+TIMING_KEYS = ("wall_time_s", "real_time_factor", "case_wall_time_s", "simulation_wall_time_s",
+               "worker", "finished_at")
+
+
+# ---- the spec ------------------------------------------------------------------------------------
+@dataclasses.dataclass
+class SurfaceSpec:
+    """One surface of a sweep: a named truth surface or a user mesh (frame W, metres)."""
+
+    # Name of a truth surface of palpate.models.surfaces.SURFACES (e.g. convex_peak, waves), the
+    # YCB presets included (ycb_cracker_box, ycb_soup_can, ycb_mustard_bottle); empty with `mesh`.
+    name: str = ""
+    # Path of a user surface mesh (Wavefront OBJ), relative to the spec's folder; its placement
+    # (surface.mesh_scale, surface.mesh_xyz, surface.mesh_rpy_deg, ...) goes in `overrides`.
+    mesh: str = ""
+    # Name of the surface in the results and plots (default: `name`, or the mesh file's stem).
+    label: str = ""
+    # Scenario overrides for this surface only, as dotted keys of palpate/diagrams/scenario.py,
+    # e.g. {survey.safe_height_m: 0.09, surface.mesh_scale: 0.001}.
+    overrides: dict[str, str] = dataclasses.field(default_factory=dict)
+
+
+def _default_surfaces() -> list[SurfaceSpec]:
+    return [SurfaceSpec(name="convex_peak")]
+
+
+@dataclasses.dataclass
+class SweepSpec:
+    """A sweep: every combination of surface x grid x seed x method x `vary` value is a case."""
+
+    # Base scenario YAML (relative to the spec's folder); empty: the built-in defaults.
+    scenario: str = ""
+    # Surfaces probed.
+    surfaces: list[SurfaceSpec] = dataclasses.field(default_factory=_default_surfaces)
+    # Survey grids "LxP" (lines x points per line, at least 2x2) over the scenario's region.
+    grids: list[str] = dataclasses.field(default_factory=lambda: ["3x3"])
+    # Probe budgets of the adaptive planner (systems/adaptive.py). Not supported yet: the planner
+    # is not driven inside a simulated survey (docs/adaptive.md, Integration); must stay empty.
+    adaptive_budgets: list[int] = dataclasses.field(default_factory=list)
+    # Seeds of every random source (sensor noise, biases), one simulated survey each.
+    seeds: list[int] = dataclasses.field(default_factory=lambda: [0])
+    # Surface estimators (palpate estimate --method), applied to the same survey's contacts.
+    methods: list[str] = dataclasses.field(default_factory=lambda: ["gp"])
+    # Scenario overrides for every case (dotted keys), e.g. {plant.time_step: 0.004}.
+    overrides: dict[str, str] = dataclasses.field(default_factory=dict)
+    # Swept scenario keys: each dotted key takes each listed value (all combinations), e.g.
+    # {module.tilt_stiffness_Nm_per_rad: [0.02, 0.05]}.
+    vary: dict[str, list[str]] = dataclasses.field(default_factory=dict)
+    # Times a case is run again after its worker died (Dask `retries`).
+    retries: int = 2
+
+
+def _resolve_types(schema) -> None:
+    if dataclasses.is_dataclass(schema):
+        hints = typing.get_type_hints(schema)
+        for f in dataclasses.fields(schema):
+            f.type = hints[f.name]
+            _resolve_types(f.type)
+    for arg in typing.get_args(schema):
+        _resolve_types(arg)
+
+
+_resolve_types(SweepSpec)
+
+_FIELDS = {f.name for f in dataclasses.fields(SweepSpec)}
+_SURFACE_FIELDS = {f.name for f in dataclasses.fields(SurfaceSpec)}
+_RESERVED_OVERRIDES = {"seed": "seeds", "survey.lines": "grids", "survey.points": "grids",
+                       "surface.name": "surfaces", "surface.mesh": "surfaces"}
+
+
+def _json_values(mapping, key: str, where: str, *, lists: bool = False) -> dict[str, str]:
+    """Override values (any YAML value) as JSON text, so the typed loader sees strings."""
+    if mapping is None:
+        return {}
+    if not isinstance(mapping, dict):
+        raise input_error(f"'{key}' is {mapping!r}, not a mapping", where=where,
+                          fix=f"write '{key}' as 'dotted.key: value' lines, e.g. "
+                              "survey.dwell_s: 0.3")
+    out = {}
+    for k, v in mapping.items():
+        if lists:
+            if not isinstance(v, list) or not v:
+                raise input_error(f"'{key}.{k}' is {v!r}, not a list of values", where=where,
+                                  fix=f"list the values '{k}' takes, e.g. [0.02, 0.05]")
+            out[str(k)] = [json.dumps(x) for x in v]
+        else:
+            out[str(k)] = json.dumps(v)
+    return out
+
+
+def spec_from_yaml(text: str, *, where: str = "sweep spec") -> SweepSpec:
+    """Parse and check a sweep spec (YAML text); errors name the key and the fix."""
+    from pydrake.common.yaml import yaml_load, yaml_load_typed
+
+    try:
+        raw = yaml_load(data=text) if text.strip() else {}
+    except Exception as exc:  # the parser's own error types vary
+        msg = " ".join(str(exc).split())
+        raise input_error(f"is not valid YAML ({msg})", where=where,
+                          fix="fix the YAML syntax (indentation, 'key: value')") from None
+    raw = raw or {}
+    if not isinstance(raw, dict):
+        raise input_error("is not a mapping", where=where,
+                          fix="write the spec as 'key: value' lines (see docs/sweep.md)")
+    for k in raw:
+        if k not in _FIELDS:
+            raise input_error(f"key '{k}' is not a field of a sweep spec", where=where,
+                              fix=f"use one of: {', '.join(sorted(_FIELDS))} (docs/sweep.md)")
+    raw["overrides"] = _json_values(raw.get("overrides"), "overrides", where)
+    raw["vary"] = _json_values(raw.get("vary"), "vary", where, lists=True)
+    surfaces = raw.get("surfaces")
+    if surfaces is not None:
+        if not isinstance(surfaces, list):
+            raise input_error(f"'surfaces' is {surfaces!r}, not a list", where=where,
+                              fix="list the surfaces, e.g. [{name: convex_peak}, {name: waves}]")
+        for i, s in enumerate(surfaces):
+            if isinstance(s, str):
+                surfaces[i] = s = {"name": s}
+            if not isinstance(s, dict):
+                raise input_error(f"'surfaces[{i}]' is {s!r}", where=where,
+                                  fix="give a surface as a name or {name: ...} / {mesh: ...}")
+            for k in s:
+                if k not in _SURFACE_FIELDS:
+                    raise input_error(f"key 'surfaces[{i}].{k}' is not a field of a surface",
+                                      where=where,
+                                      fix=f"use one of: {', '.join(sorted(_SURFACE_FIELDS))}")
+            s["overrides"] = _json_values(s.get("overrides"), f"surfaces[{i}].overrides", where)
+    for k in ("grids", "seeds", "methods", "adaptive_budgets"):
+        if k in raw and not isinstance(raw[k], list):
+            raw[k] = [raw[k]]
+    for k in ("seeds", "adaptive_budgets"):
+        for i, v in enumerate(raw.get(k, [])):
+            if not isinstance(v, int) or isinstance(v, bool):
+                raise input_error(f"'{k}[{i}]' is {v!r}, not a whole number", where=where,
+                                  fix=f"list '{k}' as whole numbers, e.g. [0, 1, 2]")
+    if "retries" in raw and (not isinstance(raw["retries"], int)
+                             or isinstance(raw["retries"], bool)):
+        raise input_error(f"'retries' is {raw['retries']!r}, not a whole number", where=where,
+                          fix="give retries as a whole number, e.g. 2")
+    if "grids" in raw:
+        raw["grids"] = [g if isinstance(g, str) else str(g) for g in raw["grids"]]
+    try:
+        spec = yaml_load_typed(schema=SweepSpec, data=json.dumps(raw), defaults=SweepSpec())
+    except (RuntimeError, ValueError) as exc:
+        msg = " ".join(str(exc).split())
+        raise input_error(f"could not be read as a sweep spec ({msg})", where=where,
+                          fix="check the named key's type against docs/sweep.md") from None
+    return validate_spec(spec, where=where)
+
+
+def validate_spec(spec: SweepSpec, *, where: str = "sweep spec") -> SweepSpec:
+    """Check the axes (names, grids, seeds, methods); raise InputError naming the key."""
+    from palpate.models.surfaces import SURFACES
+    from palpate.systems.surface_estimator import METHODS
+    from palpate.systems.survey_plan import parse_grid
+
+    if not spec.surfaces:
+        raise input_error("'surfaces' is empty", where=where, fix="list at least one surface")
+    for i, s in enumerate(spec.surfaces):
+        if bool(s.name) == bool(s.mesh):
+            raise input_error(f"'surfaces[{i}]' gives {'both' if s.name else 'neither'} name "
+                              "and mesh", where=where,
+                              fix="give a surface either a name or a mesh file")
+        if s.name and s.name not in SURFACES:
+            raise input_error(f"'surfaces[{i}].name' is {s.name!r}", where=where,
+                              fix="use one of: " + ", ".join(sorted(SURFACES)))
+        for k in s.overrides:
+            _check_override_key(k, f"surfaces[{i}].overrides", where)
+    labels = [surface_label(s) for s in spec.surfaces]
+    dup = sorted({x for x in labels if labels.count(x) > 1})
+    if dup:
+        raise input_error(f"surface label {dup[0]!r} is used twice", where=where,
+                          fix="give the surfaces distinct 'label's")
+    if spec.adaptive_budgets:
+        raise input_error(
+            f"'adaptive_budgets' is {spec.adaptive_budgets}: the adaptive planner is not yet "
+            "driven inside a simulated survey (docs/adaptive.md, Integration)", where=where,
+            fix="sweep grids for now ('grids: [3x3, 5x5]') and leave adaptive_budgets empty")
+    if not spec.grids:
+        raise input_error("'grids' is empty", where=where, fix="list grids, e.g. [3x3, 5x5]")
+    for i, g in enumerate(spec.grids):
+        try:
+            lines, points = parse_grid(g)
+        except Exception:
+            raise input_error(f"'grids[{i}]' is {g!r}", where=where,
+                              fix="write a grid as LINESxPOINTS, e.g. 3x3") from None
+        if lines < 2 or points < 2:
+            raise input_error(f"'grids[{i}]' is {g!r}, smaller than 2x2", where=where,
+                              fix="a surface needs at least 2 lines of 2 points")
+    if not spec.seeds or any(s < 0 for s in spec.seeds):
+        raise input_error(f"'seeds' is {spec.seeds}", where=where,
+                          fix="list seeds >= 0, e.g. [0, 1, 2]")
+    if not spec.methods:
+        raise input_error("'methods' is empty", where=where, fix="list estimators, e.g. [gp]")
+    for i, m in enumerate(spec.methods):
+        if m not in METHODS:
+            raise input_error(f"'methods[{i}]' is {m!r}", where=where,
+                              fix="use one of: " + ", ".join(METHODS))
+    for name, axis in (("grids", spec.grids), ("seeds", spec.seeds), ("methods", spec.methods)):
+        if len(set(axis)) != len(axis):
+            raise input_error(f"'{name}' lists a value twice ({axis})", where=where,
+                              fix="list each value once")
+    for k in spec.overrides:
+        _check_override_key(k, "overrides", where)
+    for k in spec.vary:
+        _check_override_key(k, "vary", where)
+    if spec.retries < 0:
+        raise input_error(f"'retries' is {spec.retries}", where=where, fix="use 0 or more")
+    return spec
+
+
+def _check_override_key(key: str, field: str, where: str) -> None:
+    if key in _RESERVED_OVERRIDES:
+        raise input_error(f"'{field}.{key}' is set by the sweep's axes", where=where,
+                          fix=f"use the spec's '{_RESERVED_OVERRIDES[key]}' instead")
+    if not key or any(not part for part in key.split(".")):
+        raise input_error(f"'{field}' key {key!r} is not a dotted scenario key", where=where,
+                          fix="write keys like survey.dwell_s (palpate/diagrams/scenario.py)")
+
+
+def load_spec(path: str | os.PathLike) -> tuple[SweepSpec, Path]:
+    """Load a spec file; returns the spec and the folder its relative paths are taken from."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise input_error(f"cannot be read ({exc.strerror})", where=str(p),
+                          fix="give the path of a sweep spec YAML file (docs/sweep.md)") from None
+    return spec_from_yaml(text, where=str(p)), p.resolve().parent
+
+
+def surface_label(s: SurfaceSpec) -> str:
+    return s.label or s.name or Path(s.mesh).stem
+
+
+# ---- cases ---------------------------------------------------------------------------------------
+def _digest(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()
+                          ).hexdigest()[:12]
+
+
+def _file_sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    """One row of a sweep: a surface, grid, seed, method and overrides. ``id`` hashes the row."""
+
+    id: str
+    sim_id: str                # shared by the cases that differ only in the method
+    row: dict                  # JSON-safe: what the case's result depends on
+
+
+@dataclasses.dataclass(frozen=True)
+class Group:
+    """The cases of one simulated survey (one per method) and what a worker needs to run it:
+    the whole scenario as YAML and the bytes of a user mesh (workers need not share files)."""
+
+    sim_id: str
+    cases: tuple
+    scenario_yaml: str
+    mesh_name: str = ""
+    mesh_bytes: bytes = b""
+
+
+def _nested(key: str, value) -> dict:
+    out = value
+    for part in reversed(key.split(".")):
+        out = {part: out}
+    return out
+
+
+def apply_overrides(scenario, overrides: dict, *, where: str):
+    """Layer dotted-key overrides (values already parsed) onto a scenario, checked by the
+    scenario loader (an unknown key or a wrong type names the dotted key)."""
+    from palpate.diagrams.scenario import scenario_from_yaml
+
+    for key in sorted(overrides):
+        scenario = scenario_from_yaml(json.dumps(_nested(key, overrides[key])),
+                                      where=f"{where} '{key}'", defaults=scenario)
+    return scenario
+
+
+def expand(spec: SweepSpec, base_dir: str | os.PathLike = ".", *,
+           where: str = "sweep spec") -> list[Group]:
+    """Every case of the spec, grouped by simulation, in spec order (surface, grid, seed, vary,
+    method). Builds and checks each group's scenario here, before anything runs."""
+    from palpate.diagrams.scenario import load_scenario, scenario_to_yaml
+    from palpate.systems.survey_plan import parse_grid
+
+    base_dir = Path(base_dir)
+    scen_path = None
+    scen_sha = ""
+    if spec.scenario:
+        scen_path = Path(spec.scenario).expanduser()
+        if not scen_path.is_absolute():
+            scen_path = base_dir / scen_path
+        if not scen_path.is_file():
+            raise input_error(f"'scenario' {spec.scenario!r} is not a file", where=where,
+                              fix="give a scenario YAML path relative to the spec's folder")
+        scen_sha = _file_sha(scen_path)
+    base = load_scenario(scen_path)
+    vary_keys = sorted(spec.vary)
+    vary_values = [[json.loads(v) for v in spec.vary[k]] for k in vary_keys]
+    groups = []
+    for i, s in enumerate(spec.surfaces):
+        mesh_path = None
+        mesh_sha = ""
+        if s.mesh:
+            mesh_path = Path(s.mesh).expanduser()
+            if not mesh_path.is_absolute():
+                mesh_path = base_dir / mesh_path
+            if not mesh_path.is_file() or mesh_path.suffix.lower() != ".obj":
+                raise input_error(f"'surfaces[{i}].mesh' {s.mesh!r} is not an OBJ file",
+                                  where=where,
+                                  fix="give a Wavefront OBJ path relative to the spec's folder")
+            mesh_sha = _file_sha(mesh_path)
+        fixed = {k: json.loads(v) for k, v in spec.overrides.items()}
+        fixed.update({k: json.loads(v) for k, v in s.overrides.items()})
+        for grid in spec.grids:
+            lines, points = parse_grid(grid)
+            for seed in spec.seeds:
+                for combo in itertools.product(*vary_values):
+                    overrides = dict(fixed)
+                    overrides.update(zip(vary_keys, combo))
+                    sim_row = {"surface": surface_label(s), "surface_name": s.name,
+                               "mesh": s.mesh, "mesh_sha256": mesh_sha,
+                               "scenario": spec.scenario, "scenario_sha256": scen_sha,
+                               "grid": f"{lines}x{points}", "lines": lines, "points": points,
+                               "seed": int(seed), "overrides": overrides,
+                               "vary": dict(zip(vary_keys, combo))}
+                    scenario = _case_scenario(base, s, mesh_path, lines, points, seed,
+                                              overrides, where=f"{where} surfaces[{i}]")
+                    sim_id = _digest(sim_row)
+                    cases = tuple(Case(_digest({**sim_row, "method": m}), sim_id,
+                                       {**sim_row, "method": m}) for m in spec.methods)
+                    groups.append(Group(sim_id, cases, scenario_to_yaml(scenario),
+                                        mesh_path.name if mesh_path else "",
+                                        mesh_path.read_bytes() if mesh_path else b""))
+    ids = [g.sim_id for g in groups]
+    if len(set(ids)) != len(ids):
+        raise input_error("two cases have the same row", where=where,
+                          fix="list each surface, grid, seed and varied value once")
+    return groups
+
+
+def _case_scenario(base, s: SurfaceSpec, mesh_path, lines, points, seed, overrides, *, where):
+    import copy
+
+    scenario = copy.deepcopy(base)
+    if s.name:
+        scenario.surface.name = s.name
+        scenario.surface.mesh = ""
+    else:
+        scenario.surface.mesh = str(mesh_path)
+    scenario.survey.lines, scenario.survey.points = int(lines), int(points)
+    scenario.seed = int(seed)
+    return apply_overrides(scenario, overrides, where=where)
+
+
+# ---- one group, in a worker ----------------------------------------------------------------------
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        elif isinstance(v, (list, tuple)):
+            out[key] = json.dumps(v)
+        else:
+            out[key] = v
+    return out
+
+
+def _group_scenario(group: Group, tmp: Path):
+    from palpate.diagrams.scenario import scenario_from_yaml
+
+    scenario = scenario_from_yaml(group.scenario_yaml, where=f"case {group.sim_id}")
+    if group.mesh_bytes:          # the worker's own copy of the mesh (no shared file system)
+        d = tmp / hashlib.sha256(group.mesh_bytes).hexdigest()[:16]
+        d.mkdir(parents=True, exist_ok=True)
+        path = d / group.mesh_name
+        if not path.exists():
+            atomic_write_bytes(path, group.mesh_bytes)
+        scenario.surface.mesh = str(path)
+    return scenario
+
+
+def _estimate(result, method: str):
+    """The estimate of ``method`` from a survey's contacts, as the survey's SurfaceEstimator
+    would give it (None below the method's minimum or when no patch forms)."""
+    from palpate.systems.bezier import BezierSurface
+    from palpate.systems.surface_estimator import estimate_surface, minimum_contacts
+
+    if len(result.contacts) < minimum_contacts(method):
+        return None
+    est = estimate_surface(result.contacts, method=method)
+    return None if isinstance(est, BezierSurface) and len(est) == 0 else est
+
+
+def run_group(group: Group) -> list[dict]:
+    """Run one simulated survey and score it with every method of the group; one record per
+    case. Any exception becomes an error record (message and traceback) for the cases it hit."""
+
+    from threadpoolctl import threadpool_limits
+
+    # One BLAS thread, as in a Dask worker (which sets OMP/OPENBLAS/MKL_NUM_THREADS=1): a
+    # multithreaded BLAS sums in another order and the GP fit differs in the last bits.
+    with threadpool_limits(limits=1):
+        return _run_group(group)
+
+
+def _run_group(group: Group) -> list[dict]:
+    from palpate.diagrams.survey import make_plan, run_survey
+    from palpate.preflight import check_clearance, check_reach
+    from palpate.survey_outputs import survey_metrics
+    from palpate.systems.surface_estimator import DEFAULT_METHOD
+
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    t0 = time.perf_counter()
+    try:
+        with tempfile.TemporaryDirectory(prefix="palpate-sweep-") as tmp:
+            scenario = _group_scenario(group, Path(tmp))
+            where = f"case {group.sim_id}"
+            plan = make_plan(scenario)
+            check_clearance(scenario, where=where)
+            check_reach(scenario, plan, where=where)
+            # The survey never reads its estimate (controller -> estimator only), so one run
+            # serves every method; the default method's estimate is the survey's own.
+            result = run_survey(scenario, method=DEFAULT_METHOD)
+    except Exception as exc:
+        wall = time.perf_counter() - t0
+        return [_error_record(c, exc, wall, worker) for c in group.cases]
+    sim_wall = time.perf_counter() - t0
+    records = []
+    for c in group.cases:
+        t1 = time.perf_counter()
+        method = c.row["method"]
+        try:
+            res = result if method == DEFAULT_METHOD else dataclasses.replace(
+                result, estimate=_estimate(result, method))
+            metrics, _ = survey_metrics(res, scenario, method=method)
+        except Exception as exc:
+            records.append(_error_record(c, exc, sim_wall + time.perf_counter() - t1, worker))
+            continue
+        records.append({"id": c.id, "sim_id": c.sim_id, "row": c.row, "status": "ok",
+                        "metrics": metrics,
+                        "simulation_wall_time_s": sim_wall,
+                        "case_wall_time_s": sim_wall + time.perf_counter() - t1,
+                        "worker": worker, "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                        "error": "", "traceback": ""})
+    return records
+
+
+def _error_record(case: Case, exc: BaseException, wall: float, worker: str) -> dict:
+    return {"id": case.id, "sim_id": case.sim_id, "row": case.row, "status": "error",
+            "metrics": {}, "simulation_wall_time_s": wall, "case_wall_time_s": wall,
+            "worker": worker, "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            "error": f"{type(exc).__name__}: {exc}",
+            "traceback": "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))}
+
+
+# ---- the table -----------------------------------------------------------------------------------
+_ROW_COLUMNS = ("id", "sim_id", "status", "surface", "surface_name", "mesh", "grid", "lines",
+                "points", "seed", "method", "overrides")
+_TAIL_COLUMNS = ("simulation_wall_time_s", "case_wall_time_s", "worker", "finished_at", "error",
+                 "traceback")
+
+
+def table_row(record: dict) -> dict:
+    """The flat CSV row of a case record: the case row, every metric (dotted names; lists as
+    JSON), the wall times and the error."""
+    row = {"id": record["id"], "sim_id": record["sim_id"], "status": record["status"]}
+    r = record["row"]
+    for k in _ROW_COLUMNS[3:]:
+        v = r.get(k, "")
+        row[k] = json.dumps(v, sort_keys=True) if isinstance(v, (dict, list)) else v
+    for k, v in sorted(r.get("vary", {}).items()):
+        row[f"vary.{k}"] = json.dumps(v)
+    row.update({f"metrics.{k}": v for k, v in _flatten(record.get("metrics", {})).items()})
+    for k in _TAIL_COLUMNS:
+        row[k] = record.get(k, "")
+    return row
+
+
+def _columns(rows: list[dict]) -> list[str]:
+    cols: list[str] = []
+    seen = set()
+    for r in rows:
+        for k in r:
+            if k not in seen:
+                seen.add(k)
+                cols.append(k)
+    head = [c for c in cols if c not in _TAIL_COLUMNS]
+    return head + [c for c in _TAIL_COLUMNS if c in seen]
+
+
+def _csv_text(columns: list[str], rows: list[dict], header: bool = True) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=columns, restval="", extrasaction="raise",
+                       lineterminator="\n")
+    if header:
+        w.writeheader()
+    for r in rows:
+        w.writerow(r)
+    return buf.getvalue()
+
+
+class ResultsTable:
+    """``results.csv``: rewritten (atomically) from the kept records, then one row appended per
+    finished case (the header is rewritten when a case brings new columns)."""
+
+    def __init__(self, path: Path, records: list[dict]):
+        self.path = path
+        self.rows = [table_row(r) for r in records]
+        self.columns = _columns(self.rows)
+        self.rewrite()
+
+    def rewrite(self) -> None:
+        atomic_write_text(self.path, _csv_text(self.columns, self.rows))
+
+    def add(self, record: dict) -> None:
+        row = table_row(record)
+        self.rows.append(row)
+        if set(row) <= set(self.columns):
+            with open(self.path, "a", encoding="utf-8") as f:
+                f.write(_csv_text(self.columns, [row], header=False))
+                f.flush()
+                os.fsync(f.fileno())
+        else:
+            self.columns = _columns(self.rows)
+            self.rewrite()
+
+    def finish(self, order: list[str]) -> None:
+        """Rewrite in spec order (the cases of this spec first, then older ones)."""
+        rank = {cid: i for i, cid in enumerate(order)}
+        self.rows.sort(key=lambda r: rank.get(r["id"], len(rank)))
+        self.columns = _columns(self.rows)
+        self.rewrite()
+
+
+def read_results(path: str | os.PathLike) -> list[dict]:
+    """The rows of a results.csv (strings, as csv reads them)."""
+    with open(path, newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+# ---- the sweep -----------------------------------------------------------------------------------
+@dataclasses.dataclass
+class SweepSummary:
+    """What a run of a sweep did."""
+
+    out: Path
+    cases: int               # cases in the spec
+    skipped: int             # already finished before this run
+    ran: int                 # cases run now
+    failed: int              # of those, recorded as errors
+    simulations: int         # surveys simulated now
+    wall_time_s: float
+    workers: int
+    plots: list
+
+
+def _load_record(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None          # a torn or foreign file: the case runs again
+
+
+def _keep(out: Path, record: dict) -> None:
+    atomic_write_text(out / CASES_DIR / f"{record['id']}.json",
+                      json.dumps(record, indent=1, sort_keys=True, default=_json_default) + "\n")
+
+
+def _json_default(v):
+    import numpy as np
+
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    raise TypeError(f"{type(v).__name__} is not JSON serialisable")
+
+
+def _clean(record: dict) -> dict:
+    """The record as it reads back from its JSON file (so fresh and kept rows print alike)."""
+    return json.loads(json.dumps(record, sort_keys=True, default=_json_default))
+
+
+def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, base_dir: str | os.PathLike = ".",
+              workers: int | None = None, scheduler: str | None = None,
+              runner: Callable[[Group], list[dict]] = run_group,
+              progress: Callable[[str], None] | None = None,
+              where: str = "sweep spec") -> SweepSummary:
+    """Run every unfinished case of ``spec`` and write ``out``: ``cases/<id>.json`` per case as
+    it finishes, ``results.csv`` (one row per case), ``summary_*.png``.
+
+    ``workers``: processes of a local Dask cluster (default: the machine's cores; 0 runs the
+    groups one by one in this process, no Dask). ``scheduler``: the address of an existing
+    Dask scheduler (``tcp://host:8786``) instead. Finished cases (status ok) are skipped; failed
+    ones run again.
+    """
+    out = Path(out)
+    groups = expand(spec, base_dir, where=where)
+    order = [c.id for g in groups for c in g.cases]
+    (out / CASES_DIR).mkdir(parents=True, exist_ok=True)
+    kept = {}
+    for p in sorted((out / CASES_DIR).glob("*.json")):
+        r = _load_record(p)
+        if r is not None and r.get("id") == p.stem:
+            kept[r["id"]] = r
+    done = {cid for cid, r in kept.items() if r.get("status") == "ok"}
+    todo = [g for g in groups if any(c.id not in done for c in g.cases)]
+    skipped = sum(1 for cid in order if cid in done)
+    # The table starts from every kept record except the cases about to run again.
+    rerun = {c.id for g in todo for c in g.cases}
+    table = ResultsTable(out / RESULTS_CSV, [kept[cid] for cid in sorted(
+        kept, key=lambda i: order.index(i) if i in order else len(order)) if cid not in rerun])
+    say = progress or (lambda s: None)
+    say(f"{len(order)} cases ({len(groups)} surveys x {len(spec.methods)} methods): "
+        f"{skipped} already finished, {len(rerun)} to run")
+    t0 = time.perf_counter()
+    ran = failed = 0
+    n_workers = 0
+
+    def finish(records: list[dict]) -> None:
+        nonlocal ran, failed
+        for r in records:
+            r = _clean(r)
+            _keep(out, r)
+            table.add(r)
+            ran += 1
+            failed += r["status"] != "ok"
+            tail = (f"error: {r['error'].splitlines()[0] if r['error'] else ''}"
+                    if r["status"] != "ok" else
+                    f"RMSE {_fmt(r['metrics']['surface']['rmse_mm'])} mm, normal error median "
+                    f"{_fmt(r['metrics']['contacts']['normal_error_deg']['median'])} deg")
+            say(f"[{ran}/{len(rerun)}] {r['id']} {r['row']['surface']} {r['row']['grid']} "
+                f"seed {r['row']['seed']} {r['row']['method']}: {r['status']}, "
+                f"{r['case_wall_time_s']:.1f} s; {tail}")
+
+    if todo and workers == 0 and scheduler is None:
+        n_workers = 1
+        for g in todo:
+            finish(runner(g))
+    elif todo:
+        from distributed import Client, LocalCluster, as_completed
+
+        cluster = None
+        if scheduler is not None:
+            try:
+                client = Client(scheduler, timeout="30s")
+            except Exception as exc:
+                raise input_error(f"no Dask scheduler answers at {scheduler!r} ({exc})",
+                                  where="--scheduler",
+                                  fix="start one with 'dask scheduler' and give its tcp:// "
+                                      "address, or drop --scheduler for a local cluster") from None
+        else:
+            n = workers if workers is not None else (os.cpu_count() or 1)
+            # Single-threaded worker processes (a survey is one Python thread); the dashboard
+            # off; everything bound to localhost.
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                   host="127.0.0.1", dashboard_address=None)
+            client = Client(cluster)
+        try:
+            n_workers = len(client.scheduler_info().get("workers", {}))
+            futures = {client.submit(runner, g, key=f"palpate-sweep-{g.sim_id}",
+                                     retries=spec.retries, pure=False): g for g in todo}
+            for fut in as_completed(futures):
+                g = futures[fut]
+                try:
+                    records = fut.result()
+                except Exception as exc:      # the worker died too often (KilledWorker), ...
+                    records = [_error_record(c, exc, float("nan"), "") for c in g.cases]
+                finish(records)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    wall = time.perf_counter() - t0
+    table.finish(order)
+    plots = plot_summary(out, [r for r in (_load_record(out / CASES_DIR / f"{cid}.json")
+                                           for cid in order) if r is not None])
+    return SweepSummary(out=out, cases=len(order), skipped=skipped, ran=ran, failed=failed,
+                        simulations=len(todo), wall_time_s=wall, workers=n_workers, plots=plots)
+
+
+def _fmt(v) -> str:
+    try:
+        return f"{float(v):.2f}"
+    except (TypeError, ValueError):
+        return "n/a"
+
+
+# ---- plots ---------------------------------------------------------------------------------------
+def plot_summary(out: Path, records: list[dict]) -> list[str]:
+    """``summary_errors.png``: per surface (columns), the surface RMSE against probe count per
+    method (top) and the contact normal error against probe count (bottom); points are the
+    mean over seeds, bars the range. Returns the file names written."""
+    import numpy as np
+
+    ok = [r for r in records if r.get("status") == "ok"]
+    if not ok:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    surfaces = list(dict.fromkeys(r["row"]["surface"] for r in ok))
+    fig, axes = plt.subplots(2, len(surfaces), figsize=(4.2 * len(surfaces) + 0.6, 7.2),
+                             squeeze=False)
+
+    def series(rs, value, by):
+        keys = list(dict.fromkeys(by(r) for r in rs))
+        out = {}
+        for k in keys:
+            pts = {}
+            for r in rs:
+                if by(r) == k:
+                    v = value(r)
+                    if v is not None and np.isfinite(v):
+                        pts.setdefault(r["row"]["lines"] * r["row"]["points"], []).append(v)
+            if pts:
+                x = sorted(pts)
+                out[k] = (np.array(x), [np.array(pts[i]) for i in x])
+        return out
+
+    def vary_tag(r):
+        v = r["row"].get("vary", {})
+        return "".join(f", {k.split('.')[-1]}={json.dumps(x)}" for k, x in sorted(v.items()))
+
+    for j, name in enumerate(surfaces):
+        rs = [r for r in ok if r["row"]["surface"] == name]
+        rmse = series(rs, lambda r: r["metrics"]["surface"]["rmse_mm"],
+                      lambda r: r["row"]["method"] + vary_tag(r))
+        normal = series([r for r in rs if r["row"]["method"] == rs[0]["row"]["method"]],
+                        lambda r: r["metrics"]["contacts"]["normal_error_deg"]["median"],
+                        vary_tag)
+        for ax, data, ylabel in ((axes[0][j], rmse, "surface RMSE [mm]"),
+                                 (axes[1][j], normal, "normal error, median [deg]")):
+            for label, (x, vals) in data.items():
+                mean = np.array([v.mean() for v in vals])
+                lo = mean - np.array([v.min() for v in vals])
+                hi = np.array([v.max() for v in vals]) - mean
+                ax.errorbar(x, mean, yerr=[lo, hi], marker="o", capsize=3,
+                            label=(label.lstrip(", ") or "all methods"))
+            xs = sorted({int(v) for x, _ in data.values() for v in x})
+            if xs:
+                ax.set_xticks(xs)
+                ax.set_xlim(xs[0] - 1, xs[-1] + 1)
+            ax.set_xlabel("probes (grid lines x points)")
+            ax.set_ylabel(ylabel)
+            ax.grid(True, alpha=0.3)
+            if data:
+                ax.legend(fontsize=7)
+        axes[0][j].set_title(name, fontsize=10)
+        n_seeds = len({r["row"]["seed"] for r in rs})
+        axes[1][j].set_title(f"{name}: contacts' normals ({n_seeds} seed"
+                             f"{'s' if n_seeds != 1 else ''}; mean, bars: range)", fontsize=9)
+    n_failed = sum(1 for r in records if r.get("status") != "ok")
+    fig.suptitle("Sweep: error against probe count per method and surface"
+                 + (f" ({n_failed} failed cases not shown)" if n_failed else ""), fontsize=11)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    atomic_write_bytes(out / "summary_errors.png", buf.getvalue())
+    return ["summary_errors.png"]
+
+
+def comparable(record: dict) -> dict:
+    """A record without the fields that measure time or place (for determinism checks)."""
+    def strip(d):
+        if isinstance(d, dict):
+            return {k: strip(v) for k, v in d.items() if k not in TIMING_KEYS}
+        return d
+    return strip(record)
+
+
+__all__ = ["Case", "Group", "SurfaceSpec", "SweepSpec", "SweepSummary", "apply_overrides",
+           "comparable", "expand", "load_spec", "plot_summary", "read_results", "run_group",
+           "run_sweep", "spec_from_yaml", "table_row", "validate_spec"]
