@@ -1,7 +1,8 @@
 """Benchmark of the whole simulated survey (issue 5 targets).
 
-For each benchmark surface, a full survey (5x5; ``quick``: 3x3 of the default surface) through
-``palpate.diagrams.survey.run_survey`` against the simulated station, then the report's metrics:
+For each benchmark surface, a full survey (5x5; ``quick``: 3x3 of the default surface), run as
+a sweep (``palpate.sweep``: one case per surface, in this process) against the simulated
+station, then the report's metrics:
 normal error against the truth normal at the true contact [deg], the largest contact force on
 the pad [N], the surface RMSE against the same estimator given the survey's *true* contacts
 (ratio), and simulated over wall time.
@@ -19,19 +20,24 @@ SURFACES = ("convex_peak", "concave_dip", "waves", "many_bumps", "curved_ramp", 
             "sphere_cap", "cylinder")
 
 
-def _one(name: str, grid: int, seed: int = 0) -> dict:
-    from palpate.survey_outputs import survey_metrics
-    from palpate.diagrams.scenario import Scenario
-    from palpate.diagrams.survey import run_survey
+def _sweep(names, grid: int, seed: int = 0) -> list[dict]:
+    """The surveys through the sweep library (palpate.sweep): one case per surface, default
+    scenario and estimator, run one by one in this process (the real-time factors stay those of
+    a lone survey); the report's metrics of each, in order."""
+    import tempfile
+
+    from palpate.sweep import SurfaceSpec, SweepSpec, run_sweep, validate_spec
     from palpate.systems.surface_estimator import DEFAULT_METHOD
 
-    scenario = Scenario()
-    scenario.surface.name = name
-    scenario.survey.lines = scenario.survey.points = grid
-    scenario.seed = seed
-    result = run_survey(scenario)
-    metrics, _ = survey_metrics(result, scenario, method=DEFAULT_METHOD)
-    return metrics
+    spec = validate_spec(SweepSpec(surfaces=[SurfaceSpec(name=n) for n in names],
+                                   grids=[f"{grid}x{grid}"], seeds=[seed],
+                                   methods=[DEFAULT_METHOD]))
+    with tempfile.TemporaryDirectory(prefix="bench-survey-") as out:
+        summary = run_sweep(spec, out, workers=0)
+    bad = [r for r in summary.records if r["status"] != "ok"]
+    if bad:
+        raise RuntimeError(f"survey {bad[0]['row']['surface']}: {bad[0]['error']}")
+    return [r["metrics"] for r in summary.records]
 
 
 def run(quick: bool) -> list[dict]:
@@ -40,8 +46,7 @@ def run(quick: bool) -> list[dict]:
     names = ("convex_peak",) if quick else tuple(s for s in SURFACES if s in KNOWN)
     grid = 3 if quick else 5
     rows, errors, maxes, forces, ratios, rtfs, misses = [], [], [], [], [], [], 0
-    for name in names:
-        m = _one(name, grid)
+    for name, m in zip(names, _sweep(names, grid)):
         per = m["contacts"]["normal_error_deg"].get("per_contact", [])
         errors += per
         ne = m["contacts"]["normal_error_deg"]

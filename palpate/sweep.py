@@ -606,6 +606,7 @@ class SweepSummary:
     wall_time_s: float
     workers: int
     plots: list
+    records: list            # every kept record of the spec's cases, in spec order
 
 
 def _load_record(path: Path) -> dict | None:
@@ -727,10 +728,12 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, base_dir: str | os.Pat
                 cluster.close()
     wall = time.perf_counter() - t0
     table.finish(order)
-    plots = plot_summary(out, [r for r in (_load_record(out / CASES_DIR / f"{cid}.json")
-                                           for cid in order) if r is not None])
+    records = [r for r in (_load_record(out / CASES_DIR / f"{cid}.json") for cid in order)
+               if r is not None]
+    plots = plot_summary(out, records)
     return SweepSummary(out=out, cases=len(order), skipped=skipped, ran=ran, failed=failed,
-                        simulations=len(todo), wall_time_s=wall, workers=n_workers, plots=plots)
+                        simulations=len(todo), wall_time_s=wall, workers=n_workers, plots=plots,
+                        records=records)
 
 
 def _fmt(v) -> str:
