@@ -18,7 +18,7 @@ import sys
 import tempfile
 import time
 
-SURFACES = ("convex_peak", "tilted_plane", "sphere_cap", "curved_ramp")
+SURFACES = ("convex_peak", "tilted_plane", "sphere_cap", "cylinder")
 OVERRIDES = {"survey.safe_height_m": 0.05, "survey.dwell_s": 0.3, "survey.move_s": 0.5}
 
 
@@ -37,7 +37,7 @@ def run(quick: bool) -> list[dict]:
 
     names = SURFACES[:2] if quick else SURFACES
     spec = _spec(names)
-    rows, results, rates = [], {}, {}
+    rows, results, rates, cpu_rates = [], {}, {}, {}
     for workers in (1, 2):
         load0 = os.getloadavg()[0]
         with tempfile.TemporaryDirectory(prefix="bench-sweep-") as out:
@@ -50,13 +50,19 @@ def run(quick: bool) -> list[dict]:
         results[workers] = {r["id"]: comparable(r)["metrics"] for r in s.records}
         rates[workers] = s.ran / (wall / 60.0)
         sim = sum(r["simulation_wall_time_s"] for r in s.records) / len(spec.methods)
+        cpu = sum(r["case_cpu_time_s"] for r in s.records)
+        cpu_rates[workers] = s.ran / (cpu / 60.0)
         rows.append({
             "name": f"sweep {workers} worker{'s' if workers > 1 else ''}: throughput",
             "value": rates[workers], "unit": "cases/min",
             "note": f"{s.ran} cases ({s.simulations} 2x2 surveys x {len(spec.methods)} methods) "
                     f"in {wall:.0f} s wall incl. cluster start/stop; surveys took {sim:.0f} s "
-                    f"summed; load average {load0:.1f} -> {os.getloadavg()[0]:.1f} on "
+                    f"wall, {cpu:.0f} s CPU summed ({cpu / (wall * workers):.0%} of the "
+                    f"workers' wall time on CPU); load average {load0:.1f} -> {os.getloadavg()[0]:.1f} on "
                     f"{os.cpu_count()} cores (shared machine)"})
+    rows.append({"name": "sweep: cases per CPU-minute of the workers", "value": cpu_rates[1],
+                 "unit": "cases/min", "note": f"{cpu_rates[2]:.1f} with 2 workers; the "
+                 "throughput of one idle core, independent of the load"})
     same = results[1] == results[2]
     rows.append({"name": "sweep: 2 workers / 1 worker throughput", "value": rates[2] / rates[1],
                  "unit": "x", "note": "ideal 2 on 2 idle cores"})

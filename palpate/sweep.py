@@ -45,7 +45,7 @@ CASES_DIR = "cases"
 
 #: Record fields that measure time or place, not the survey: excluded from determinism checks.
 TIMING_KEYS = ("wall_time_s", "real_time_factor", "case_wall_time_s", "simulation_wall_time_s",
-               "worker", "finished_at")
+               "case_cpu_time_s", "worker", "finished_at")
 
 
 # ---- the spec ------------------------------------------------------------------------------------
@@ -465,6 +465,7 @@ def _run_group(group: Group) -> list[dict]:
 
     worker = f"{socket.gethostname()}:{os.getpid()}"
     t0 = time.perf_counter()
+    c0 = time.process_time()
     try:
         with tempfile.TemporaryDirectory(prefix="palpate-sweep-") as tmp:
             scenario = _group_scenario(group, Path(tmp))
@@ -479,9 +480,11 @@ def _run_group(group: Group) -> list[dict]:
         wall = time.perf_counter() - t0
         return [_error_record(c, exc, wall, worker) for c in group.cases]
     sim_wall = time.perf_counter() - t0
+    sim_cpu = time.process_time() - c0
     records = []
     for c in group.cases:
         t1 = time.perf_counter()
+        c1 = time.process_time()
         method = c.row["method"]
         try:
             res = result if method == DEFAULT_METHOD else dataclasses.replace(
@@ -494,6 +497,7 @@ def _run_group(group: Group) -> list[dict]:
                         "metrics": metrics,
                         "simulation_wall_time_s": sim_wall,
                         "case_wall_time_s": sim_wall + time.perf_counter() - t1,
+                        "case_cpu_time_s": sim_cpu + time.process_time() - c1,
                         "worker": worker, "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
                         "error": "", "traceback": ""})
     return records
@@ -510,7 +514,7 @@ def _error_record(case: Case, exc: BaseException, wall: float, worker: str) -> d
 # ---- the table -----------------------------------------------------------------------------------
 _ROW_COLUMNS = ("id", "sim_id", "status", "surface", "surface_name", "mesh", "grid", "lines",
                 "points", "seed", "method", "overrides")
-_TAIL_COLUMNS = ("simulation_wall_time_s", "case_wall_time_s", "worker", "finished_at", "error",
+_TAIL_COLUMNS = ("simulation_wall_time_s", "case_wall_time_s", "case_cpu_time_s", "worker", "finished_at", "error",
                  "traceback")
 
 
@@ -652,7 +656,6 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, base_dir: str | os.Pat
     out = Path(out)
     groups = expand(spec, base_dir, where=where)
     order = [c.id for g in groups for c in g.cases]
-    (out / CASES_DIR).mkdir(parents=True, exist_ok=True)
     kept = {}
     for p in sorted((out / CASES_DIR).glob("*.json")):
         r = _load_record(p)
@@ -663,12 +666,16 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, base_dir: str | os.Pat
     skipped = sum(1 for cid in order if cid in done)
     # The table starts from every kept record except the cases about to run again.
     rerun = {c.id for g in todo for c in g.cases}
+    t0 = time.perf_counter()
+    client = cluster = None
+    if todo and not (workers == 0 and scheduler is None):
+        client, cluster = _connect(workers, scheduler)   # before anything is written
+    (out / CASES_DIR).mkdir(parents=True, exist_ok=True)
     table = ResultsTable(out / RESULTS_CSV, [kept[cid] for cid in sorted(
         kept, key=lambda i: order.index(i) if i in order else len(order)) if cid not in rerun])
     say = progress or (lambda s: None)
     say(f"{len(order)} cases ({len(groups)} surveys x {len(spec.methods)} methods): "
         f"{skipped} already finished, {len(rerun)} to run")
-    t0 = time.perf_counter()
     ran = failed = 0
     n_workers = 0
 
@@ -693,26 +700,12 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, base_dir: str | os.Pat
         for g in todo:
             finish(runner(g))
     elif todo:
-        from distributed import Client, LocalCluster, as_completed
+        from distributed import as_completed
 
-        cluster = None
-        if scheduler is not None:
-            try:
-                client = Client(scheduler, timeout="30s")
-            except Exception as exc:
-                raise input_error(f"no Dask scheduler answers at {scheduler!r} ({exc})",
-                                  where="--scheduler",
-                                  fix="start one with 'dask scheduler' and give its tcp:// "
-                                      "address, or drop --scheduler for a local cluster") from None
-        else:
-            n = workers if workers is not None else (os.cpu_count() or 1)
-            # Single-threaded worker processes (a survey is one Python thread); the dashboard
-            # off; everything bound to localhost.
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address=None)
-            client = Client(cluster)
         try:
             n_workers = len(client.scheduler_info().get("workers", {}))
+            if n_workers == 0:
+                say("the scheduler has no workers yet: the cases wait for one (dask worker)")
             futures = {client.submit(runner, g, key=f"palpate-sweep-{g.sim_id}",
                                      retries=spec.retries, pure=False): g for g in todo}
             for fut in as_completed(futures):
@@ -734,6 +727,26 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, base_dir: str | os.Pat
     return SweepSummary(out=out, cases=len(order), skipped=skipped, ran=ran, failed=failed,
                         simulations=len(todo), wall_time_s=wall, workers=n_workers, plots=plots,
                         records=records)
+
+
+def _connect(workers: int | None, scheduler: str | None):
+    """A Dask client of the scheduler at ``scheduler``, or of a new LocalCluster of ``workers``
+    single-threaded processes (default: one per core) on 127.0.0.1 with no dashboard."""
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            return Client(scheduler, timeout="30s"), None
+        except Exception as exc:
+            raise input_error(f"no Dask scheduler answers at {scheduler!r} ({exc})",
+                              where="--scheduler",
+                              fix="start one with 'dask scheduler' and give its tcp:// "
+                                  "address, or drop --scheduler for a local cluster") from None
+    n = workers if workers is not None else (os.cpu_count() or 1)
+    # A survey is one Python thread: one thread per worker process.
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                           dashboard_address=None)
+    return Client(cluster), cluster
 
 
 def _fmt(v) -> str:

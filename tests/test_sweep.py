@@ -157,7 +157,7 @@ def test_sweep_on_two_workers_matches_cases_run_one_by_one(tmp_path):
                 assert kept["worker"] != fresh["worker"]      # another process, same numbers
             else:
                 assert fresh["error"] == kept["error"]
-    assert all(by_id[c.id]["status"] for g in groups for c in g.cases)
+    assert set(by_id) == {c.id for g in groups for c in g.cases}
 
     # A rerun skips the finished cases (no survey is simulated) and runs the failed ones again.
     stamps = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "cluster" / "cases").glob("*")}
@@ -170,3 +170,23 @@ def test_sweep_on_two_workers_matches_cases_run_one_by_one(tmp_path):
     assert [r["id"] for r in rows2] == [c.id for g in groups for c in g.cases]   # spec order
     assert {r["id"]: r["metrics.surface.rmse_mm"] for r in rows2} == \
         {r["id"]: r["metrics.surface.rmse_mm"] for r in rows}
+
+
+def test_command_records_a_failing_case_and_refuses_a_bad_spec(tmp_path, capsys):
+    from palpate.cli import main as cli_main
+
+    spec = tmp_path / "spec.yaml"
+    spec.write_text("surfaces: [{name: flat, overrides: {survey.region: [0.4, 0, 0.42, 0.01]}}]\n"
+                    "grids: [2x2]\n")
+    out = tmp_path / "out"
+    # The only case is out of reach: recorded (exit status 1), no survey simulated.
+    assert cli_main(["sweep", str(spec), "--out", str(out), "--workers", "0", "--quiet"]) == 1
+    (row,) = read_results(out / "results.csv")
+    assert row["status"] == "error" and "out of the arm's reach" in row["error"]
+    assert "1 cases, 0 already finished, 1 run" in capsys.readouterr().out
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("grids: [3x3]\nmethod: [gp]\n")
+    assert cli_main(["sweep", str(bad), "--out", str(tmp_path / "none")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.yaml" in err and "key 'method' is not a field" in err and "Traceback" not in err
+    assert not (tmp_path / "none").exists()
