@@ -45,7 +45,7 @@ def run(quick: bool) -> list[dict]:
 
     names = ("convex_peak",) if quick else tuple(s for s in SURFACES if s in KNOWN)
     grid = 3 if quick else 5
-    rows, errors, maxes, forces, ratios, rtfs, misses = [], [], [], [], [], [], 0
+    rows, errors, forces, ratios, rtfs, misses = [], [], [], [], [], 0
     for name, m in zip(names, _sweep(names, grid)):
         per = m["contacts"]["normal_error_deg"].get("per_contact", [])
         errors += per

@@ -58,8 +58,8 @@ def run(quick: bool) -> list[dict]:
             "note": f"{s.ran} cases ({s.simulations} 2x2 surveys x {len(spec.methods)} methods) "
                     f"in {wall:.0f} s wall incl. cluster start/stop; surveys took {sim:.0f} s "
                     f"wall, {cpu:.0f} s CPU summed ({cpu / (wall * workers):.0%} of the "
-                    f"workers' wall time on CPU); load average {load0:.1f} -> {os.getloadavg()[0]:.1f} on "
-                    f"{os.cpu_count()} cores (shared machine)"})
+                    f"workers' wall time on CPU); load average {load0:.1f} -> "
+                    f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared machine)"})
     rows.append({"name": "sweep: cases per CPU-minute of the workers", "value": cpu_rates[1],
                  "unit": "cases/min", "note": f"{cpu_rates[2]:.1f} with 2 workers; the "
                  "throughput of one idle core, independent of the load"})

@@ -514,8 +514,8 @@ def _error_record(case: Case, exc: BaseException, wall: float, worker: str) -> d
 # ---- the table -----------------------------------------------------------------------------------
 _ROW_COLUMNS = ("id", "sim_id", "status", "surface", "surface_name", "mesh", "grid", "lines",
                 "points", "seed", "method", "overrides")
-_TAIL_COLUMNS = ("simulation_wall_time_s", "case_wall_time_s", "case_cpu_time_s", "worker", "finished_at", "error",
-                 "traceback")
+_TAIL_COLUMNS = ("simulation_wall_time_s", "case_wall_time_s", "case_cpu_time_s", "worker",
+                 "finished_at", "error", "traceback")
 
 
 def table_row(record: dict) -> dict:
