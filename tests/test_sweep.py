@@ -79,6 +79,24 @@ def test_cases_have_stable_ids_and_methods_share_a_survey():
     assert g.cases[0].row["overrides"]["survey.dwell_s"] == 0.3
 
 
+def test_vary_sweeps_scenario_keys_and_sets_them_in_the_scenario():
+    from palpate.diagrams.scenario import scenario_from_yaml
+
+    text = SPEC + "vary: {module.tilt_stiffness_Nm_per_rad: [0.02, 0.05], survey.dwell_s: [0.4]}\n"
+    groups = expand(spec_from_yaml(text), ".")
+    assert len(groups) == 6
+    seen = set()
+    for g in groups:
+        row = g.cases[0].row
+        scenario = scenario_from_yaml(g.scenario_yaml)
+        k = row["vary"]["module.tilt_stiffness_Nm_per_rad"]
+        assert scenario.module.tilt_stiffness_Nm_per_rad == k
+        assert scenario.survey.dwell_s == 0.4          # vary wins over the spec's overrides
+        assert (scenario.survey.lines, scenario.survey.points, scenario.seed) == (2, 2, 0)
+        seen.add((row["surface"], k))
+    assert len(seen) == 6
+
+
 def test_a_user_mesh_travels_with_its_case(tmp_path):
     from palpate.models.surfaces import ycb_dir
     from palpate.sweep import _group_scenario
