@@ -458,6 +458,13 @@ def run_group(group: Group) -> list[dict]:
 
 
 def _run_group(group: Group) -> list[dict]:
+    # The worker's copy of a user mesh lives as long as the group: the survey and the truth of
+    # the metrics both read it.
+    with tempfile.TemporaryDirectory(prefix="palpate-sweep-") as tmp:
+        return _run_group_in(group, Path(tmp))
+
+
+def _run_group_in(group: Group, tmp: Path) -> list[dict]:
     from palpate.diagrams.survey import make_plan, run_survey
     from palpate.preflight import check_clearance, check_reach
     from palpate.survey_outputs import survey_metrics
@@ -467,15 +474,14 @@ def _run_group(group: Group) -> list[dict]:
     t0 = time.perf_counter()
     c0 = time.process_time()
     try:
-        with tempfile.TemporaryDirectory(prefix="palpate-sweep-") as tmp:
-            scenario = _group_scenario(group, Path(tmp))
-            where = f"case {group.sim_id}"
-            plan = make_plan(scenario)
-            check_clearance(scenario, where=where)
-            check_reach(scenario, plan, where=where)
-            # The survey never reads its estimate (controller -> estimator only), so one run
-            # serves every method; the default method's estimate is the survey's own.
-            result = run_survey(scenario, method=DEFAULT_METHOD)
+        scenario = _group_scenario(group, tmp)
+        where = f"case {group.sim_id}"
+        plan = make_plan(scenario)
+        check_clearance(scenario, where=where)
+        check_reach(scenario, plan, where=where)
+        # The survey never reads its estimate (controller -> estimator only), so one run
+        # serves every method; the default method's estimate is the survey's own.
+        result = run_survey(scenario, method=DEFAULT_METHOD)
     except Exception as exc:
         wall = time.perf_counter() - t0
         return [_error_record(c, exc, wall, worker) for c in group.cases]

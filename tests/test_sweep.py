@@ -116,6 +116,27 @@ def test_a_user_mesh_travels_with_its_case(tmp_path):
     assert scenario.survey.safe_height_m == 0.09
 
 
+def test_the_mesh_copy_outlives_the_scoring(tmp_path, monkeypatch):
+    """The truth metrics of a mesh case read the worker's copy of the mesh after the survey."""
+    import palpate.diagrams.survey as survey
+    import palpate.survey_outputs as outputs
+    from palpate.models.surfaces import ycb_dir
+
+    (tmp_path / "can.obj").write_bytes((ycb_dir() / "005_tomato_soup_can.obj").read_bytes())
+    spec = spec_from_yaml("surfaces: [{mesh: can.obj, overrides: {survey.safe_height_m: 0.09, "
+                          "surface.mesh_rpy_deg: [90, 0, 0], "
+                          "survey.region: [0.124, -0.03, 0.136, 0.03]}}]\ngrids: [2x2]")
+    (g,) = expand(spec, tmp_path)
+    seen = []
+    monkeypatch.setattr(survey, "run_survey", lambda scenario, method: object())
+    monkeypatch.setattr(outputs, "survey_metrics", lambda result, scenario, method: (
+        seen.append(Path(scenario.surface.mesh).read_bytes() == g.mesh_bytes)
+        or {"surface": {"rmse_mm": 0.0}}, {}))
+    (rec,) = run_group(g)
+    assert rec["status"] == "ok", rec["traceback"]
+    assert seen == [True]
+
+
 # ---- a small sweep on 2 workers (slow) -----------------------------------------------------------
 def _dies_once(group, *, marker: str):
     """A runner whose worker process dies the first time it gets the out-of-reach group."""
