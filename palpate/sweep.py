@@ -824,10 +824,13 @@ def plot_summary(out: Path, records: list[dict]) -> list[str]:
             ax.grid(True, alpha=0.3)
             if data:
                 ax.legend(fontsize=7)
+            else:
+                ax.text(0.5, 0.5, "no finite values\n(no truth for this surface?)",
+                        ha="center", va="center", transform=ax.transAxes, fontsize=9)
         axes[0][j].set_title(name, fontsize=10)
         n_seeds = len({r["row"]["seed"] for r in rs})
-        axes[1][j].set_title(f"{name}: contacts' normals ({n_seeds} seed"
-                             f"{'s' if n_seeds != 1 else ''}; mean, bars: range)", fontsize=9)
+        axes[1][j].set_title(f"{name}: normals, {n_seeds} seed{'s' if n_seeds != 1 else ''} "
+                             "(mean; bars: range)", fontsize=9)
     n_failed = sum(1 for r in records if r.get("status") != "ok")
     fig.suptitle("Sweep: error against probe count per method and surface"
                  + (f" ({n_failed} failed cases not shown)" if n_failed else ""), fontsize=11)
