@@ -50,19 +50,25 @@ def run(quick: bool) -> list[dict]:
         results[workers] = {r["id"]: comparable(r)["metrics"] for r in s.records}
         rates[workers] = s.ran / (wall / 60.0)
         sim = sum(r["simulation_wall_time_s"] for r in s.records) / len(spec.methods)
-        cpu = sum(r["case_cpu_time_s"] for r in s.records)
+        # CPU of the worker processes per survey (the methods of a survey share its simulation:
+        # the largest of its cases' CPU times, which each include the simulation).
+        per_sim = {}
+        for r in s.records:
+            per_sim[r["sim_id"]] = max(per_sim.get(r["sim_id"], 0.0), r["case_cpu_time_s"])
+        cpu = sum(per_sim.values())
         cpu_rates[workers] = s.ran / (cpu / 60.0)
         rows.append({
             "name": f"sweep {workers} worker{'s' if workers > 1 else ''}: throughput",
             "value": rates[workers], "unit": "cases/min",
             "note": f"{s.ran} cases ({s.simulations} 2x2 surveys x {len(spec.methods)} methods) "
                     f"in {wall:.0f} s wall incl. cluster start/stop; surveys took {sim:.0f} s "
-                    f"wall, {cpu:.0f} s CPU summed ({cpu / (wall * workers):.0%} of the "
+                    f"wall, {cpu:.0f} s CPU ({cpu / (wall * workers):.0%} of the "
                     f"workers' wall time on CPU); load average {load0:.1f} -> "
                     f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared machine)"})
     rows.append({"name": "sweep: cases per CPU-minute of the workers", "value": cpu_rates[1],
-                 "unit": "cases/min", "note": f"{cpu_rates[2]:.1f} with 2 workers; the "
-                 "throughput of one idle core, independent of the load"})
+                 "unit": "cases/min", "note": f"{cpu_rates[2]:.1f} with 2 workers (CPU time of the surveys and "
+                 "their scoring in the workers): what one idle core would do, less load-bound "
+                 "than the wall-clock rows"})
     same = results[1] == results[2]
     rows.append({"name": "sweep: 2 workers / 1 worker throughput", "value": rates[2] / rates[1],
                  "unit": "x", "note": "ideal 2 on 2 idle cores"})
