@@ -66,7 +66,8 @@ def run(quick: bool) -> list[dict]:
                     f"workers' wall time on CPU); load average {load0:.1f} -> "
                     f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared machine)"})
     rows.append({"name": "sweep: cases per CPU-minute of the workers", "value": cpu_rates[1],
-                 "unit": "cases/min", "note": f"{cpu_rates[2]:.1f} with 2 workers (CPU time of the surveys and "
+                 "unit": "cases/min",
+                 "note": f"{cpu_rates[2]:.1f} with 2 workers (CPU time of the surveys and "
                  "their scoring in the workers): what one idle core would do, less load-bound "
                  "than the wall-clock rows"})
     same = results[1] == results[2]
