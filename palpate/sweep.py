@@ -92,7 +92,9 @@ class SweepSpec:
     # Swept scenario keys: each dotted key takes each listed value (all combinations), e.g.
     # {module.tilt_stiffness_Nm_per_rad: [0.02, 0.05]}.
     vary: dict[str, list[str]] = dataclasses.field(default_factory=dict)
-    # Times a case is run again after its worker died (Dask `retries`).
+    # Dask `retries` of a case's task that failed outside the case's own error handling (a
+    # case whose worker process died is rescheduled by Dask's scheduler in any case, up to its
+    # `distributed.scheduler.allowed-failures`, 3 by default).
     retries: int = 2
 
 
