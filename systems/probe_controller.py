@@ -37,6 +37,13 @@ limit) aborts the probe (miss, retract) or, outside a probe, stops; an IMU strea
 ``stale_s`` or non-finite stops; a commanded joint step beyond ``max_joint_step_rad`` stops.
 ``STOPPED`` holds the measured joint positions and never moves again.
 
+Structure: the phases are the :class:`Phase` enum and each has one handler
+(``ProbeController._on_<phase>``, dispatched by ``_HANDLERS``) after the checks every tick runs
+(:meth:`ProbeController._watch`, :meth:`ProbeController._force_limit`).  The state
+(:class:`ProbeState`, abstract state in the Drake Context) is split by concern: the current
+``motion``, the ``probe`` in progress, the ``watchdog``'s memory and the ``record`` of what the
+survey produced.
+
 Frames: W base, E end effector, S sensor, F face centre, P pad pivot, N filter earth frame
 (docs/ARCHITECTURE.md).  Metres, radians, seconds, kPa.  The pure core is
 :class:`ProbeController` (``step(state, inputs) -> state``, no Drake); the Drake wrapper is
@@ -47,6 +54,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import enum
 import math
 from typing import Protocol, Sequence
 
@@ -200,45 +208,122 @@ class Miss:
     t: float
 
 
-@dataclasses.dataclass
-class ProbeState:
-    """Everything the controller remembers (copied each step; holds data only)."""
+class Phase(enum.StrEnum):
+    """The controller's phases; ``phase.code`` (its position here) is the number logged in the
+    streams.  A StrEnum: ``Phase.DONE == "DONE"``, and it serialises as its name."""
 
-    phase: str = "START"
+    START = "START"
+    ALIGN_MOVE = "ALIGN_MOVE"
+    CALIBRATE = "CALIBRATE"
+    MOVE = "MOVE"
+    ARRIVE = "ARRIVE"
+    DESCEND = "DESCEND"
+    PRESS = "PRESS"
+    DWELL = "DWELL"
+    RETRACT = "RETRACT"
+    DONE = "DONE"
+    STOPPED = "STOPPED"
+
+    @property
+    def code(self) -> int:
+        return _PHASE_CODES[self]
+
+
+_PHASE_CODES = {p: i for i, p in enumerate(Phase)}
+PHASES = tuple(p.value for p in Phase)
+"""Phase names; ``PHASES.index(phase)`` (= ``Phase(phase).code``) is the numeric code logged in
+the streams."""
+
+
+@dataclasses.dataclass
+class Motion:
+    """The current commanded motion of F (frame W): a straight-line polyline (``MOVE``,
+    ``RETRACT``, and the descent's start point) or the first joint-space move."""
+
+    seg_from: np.ndarray | None = None   # start of the current straight segment, p_WF [m]
+    seg_t0: float = 0.0                  # when it started [s]
+    seg_speed: float = 0.0               # [m/s]
+    waypoints: tuple = ()                # remaining ends of segments, p_WF (3,) [m]
+    then: Phase | None = None            # phase after ARRIVE (CALIBRATE or DESCEND)
+    q_from: np.ndarray | None = None     # joint-space alignment move [rad]
+    q_goal: np.ndarray | None = None
+    align_duration: float = 0.0          # [s]
+
+
+@dataclasses.dataclass
+class ProbeProgress:
+    """The probe in progress (reset when a target starts)."""
+
     target: int = -1                     # index into the plan
-    phase_t0: float = 0.0
-    q_cmd: np.ndarray | None = None
-    waypoints: list = dataclasses.field(default_factory=list)   # remaining [p_WF (3,)] of a move
-    seg_from: np.ndarray | None = None
-    seg_t0: float = 0.0
-    seg_speed: float = 0.0
-    next_phase: str = ""
-    descent_floor_z: float = 0.0
-    R_WN: np.ndarray | None = None
+    descent_floor_z: float = 0.0         # no contact down to here: a miss [m, W]
+    t_contact: float = float("nan")      # first touch [s]
+    max_excess_kPa: float = 0.0          # largest barometer excess during this probe
+    normal_history: tuple = ()           # ((t, n_W), ...) over the settle window
+
+
+@dataclasses.dataclass
+class Watchdog:
+    """The stale-IMU watchdog's memory."""
+
+    last_imu: tuple | None = None        # (gyro_S..., accel_S...) of the last new IMU sample
+    last_imu_change_t: float = 0.0
+
+
+@dataclasses.dataclass
+class Record:
+    """What the survey has produced so far (only ever grows)."""
+
     contacts: tuple = ()
     misses: tuple = ()
-    stop_reason: str = ""
-    last_imu: tuple | None = None        # (gyro_S, accel_S) of the last new IMU sample
-    last_imu_change_t: float = 0.0
-    normal_history: list = dataclasses.field(default_factory=list)   # [(t, n_W)]
-    probe_max_excess: float = 0.0
-    max_excess_kPa: float = 0.0          # over the whole run
     probe_log: tuple = ()                # (line, index, t_contact, t_record, max_excess) per probe
-    t_contact: float = float("nan")
+    max_excess_kPa: float = 0.0          # over the whole run
+    stop_reason: str = ""
+    R_WN: np.ndarray | None = None       # alignment of the filter's earth frame N in W
+
+
+def _forward(group: str, name: str):
+    """A read-write property of ProbeState that forwards to ``self.<group>.<name>``."""
+    def get(self):
+        return getattr(getattr(self, group), name)
+
+    def put(self, value):
+        setattr(getattr(self, group), name, value)
+    return property(get, put, doc=f"``{group}.{name}``")
+
+
+@dataclasses.dataclass
+class ProbeState:
+    """Everything the controller remembers, split by concern; held in the Drake Context
+    (abstract state) and copied by :meth:`ProbeController.step`, which never mutates a
+    field in place (it assigns new arrays and tuples)."""
+
+    phase: Phase = Phase.START
+    phase_t0: float = 0.0
+    q_cmd: np.ndarray | None = None      # the joint command [rad] (None: not yet commanded)
+    motion: Motion = dataclasses.field(default_factory=Motion)
+    probe: ProbeProgress = dataclasses.field(default_factory=ProbeProgress)
+    watchdog: Watchdog = dataclasses.field(default_factory=Watchdog)
+    record: Record = dataclasses.field(default_factory=Record)
+
+    contacts = _forward("record", "contacts")
+    misses = _forward("record", "misses")
+    probe_log = _forward("record", "probe_log")
+    max_excess_kPa = _forward("record", "max_excess_kPa")
+    stop_reason = _forward("record", "stop_reason")
+    R_WN = _forward("record", "R_WN")
+    target = _forward("probe", "target")
+
+    def copy(self) -> "ProbeState":
+        """A copy whose groups can be assigned to without touching this one."""
+        s = copy.copy(self)
+        s.motion, s.probe = copy.copy(self.motion), copy.copy(self.probe)
+        s.watchdog, s.record = copy.copy(self.watchdog), copy.copy(self.record)
+        return s
 
     def __deepcopy__(self, memo):
-        # step() never mutates a field in place (it assigns new arrays, lists and tuples), so a
-        # shallow copy is a full copy; Drake clones the abstract state on every update.
-        return copy.copy(self)
-
-    q_from: np.ndarray | None = None     # joint-space alignment move
-    q_goal: np.ndarray | None = None
-    align_duration: float = 0.0
-
-
-PHASES = ("START", "ALIGN_MOVE", "CALIBRATE", "MOVE", "ARRIVE", "DESCEND", "PRESS", "DWELL",
-          "RETRACT", "DONE", "STOPPED")
-"""Phase names; ``PHASES.index(phase)`` is the numeric code logged in the streams."""
+        # Fields are never mutated in place, so copying the groups is a full copy; Drake clones
+        # the abstract state on every update.
+        return self.copy()
 
 
 def approach_R_WE(yaw: float) -> np.ndarray:
@@ -351,11 +436,22 @@ class ProbeController:
         return floor
 
     # ---- helpers -----------------------------------------------------------------------------
-    def _begin_move(self, s: ProbeState, t, p_from, waypoints, speed, next_phase, phase="MOVE"):
+    def _begin_move(self, s: ProbeState, t, p_from, waypoints, speed, then: Phase | None,
+                    phase: Phase = Phase.MOVE):
+        """Start a straight-line polyline of F (W) at ``speed``: ``MOVE`` goes on to ``ARRIVE``
+        and then ``then``; ``RETRACT`` goes on to the next target."""
         s.phase, s.phase_t0 = phase, t
-        s.seg_from = np.asarray(p_from, float)
-        s.waypoints = [np.asarray(w, float) for w in waypoints]
-        s.seg_t0, s.seg_speed, s.next_phase = t, speed, next_phase
+        m = s.motion
+        m.seg_from = np.asarray(p_from, float)
+        m.waypoints = tuple(np.asarray(w, float) for w in waypoints)
+        m.seg_t0, m.seg_speed, m.then = t, speed, then
+
+    def _retract(self, s: ProbeState, t, p_from):
+        """Straight up to the safe height, then the next target."""
+        c = self.cfg
+        p_from = np.asarray(p_from, float)
+        self._begin_move(s, t, p_from, [np.array([p_from[0], p_from[1], c.safe_z_m])],
+                         c.move_speed_m_s, None, phase=Phase.RETRACT)
 
     def _solve_on_line(self, a: np.ndarray, b: np.ndarray, p: np.ndarray, seed) -> np.ndarray:
         """IK of the point p on the straight line a -> b: joint-space interpolation between IK
@@ -401,26 +497,27 @@ class ProbeController:
 
     def _advance_segment(self, s: ProbeState, t) -> tuple[np.ndarray, bool]:
         """Point of the current straight-line move at time t, and whether all waypoints are done."""
-        while s.waypoints:
-            goal = s.waypoints[0]
-            length = float(np.linalg.norm(goal - s.seg_from))
-            duration = length / s.seg_speed
-            if t - s.seg_t0 < duration:
-                frac = (t - s.seg_t0) / duration if duration > 0 else 1.0
-                return s.seg_from + frac * (goal - s.seg_from), False
-            s.seg_t0 += duration
-            s.seg_from = goal
-            s.waypoints = s.waypoints[1:]
-        return s.seg_from, True
+        m = s.motion
+        while m.waypoints:
+            goal = m.waypoints[0]
+            length = float(np.linalg.norm(goal - m.seg_from))
+            duration = length / m.seg_speed
+            if t - m.seg_t0 < duration:
+                frac = (t - m.seg_t0) / duration if duration > 0 else 1.0
+                return m.seg_from + frac * (goal - m.seg_from), False
+            m.seg_t0 += duration
+            m.seg_from = goal
+            m.waypoints = m.waypoints[1:]
+        return m.seg_from, True
 
     def _stop(self, s: ProbeState, t, q_meas, reason: str) -> ProbeState:
-        s.phase, s.phase_t0, s.stop_reason = "STOPPED", t, reason
+        s.phase, s.phase_t0, s.stop_reason = Phase.STOPPED, t, reason
         s.q_cmd = np.array(q_meas, float)
-        s.waypoints = []
+        s.motion.waypoints = ()
         return s
 
     def _miss(self, s: ProbeState, t, reason: str):
-        tg = self.plan[s.target]
+        tg = self.plan[s.probe.target]
         s.misses = s.misses + (Miss(tg.line, tg.index, reason, t),)
 
     def _check_reachable(self, tg: ProbeTarget, q_near) -> str | None:
@@ -460,11 +557,11 @@ class ProbeController:
     def _start_next_target(self, s: ProbeState, t, p_F, q_meas) -> ProbeState:
         c = self.cfg
         while True:
-            s.target += 1
-            if s.target >= len(self.plan):
-                s.phase, s.phase_t0 = "DONE", t
+            s.probe = ProbeProgress(target=s.probe.target + 1)
+            if s.probe.target >= len(self.plan):
+                s.phase, s.phase_t0 = Phase.DONE, t
                 return s
-            tg = self.plan[s.target]
+            tg = self.plan[s.probe.target]
             reason = self._check_reachable(tg, s.q_cmd if s.q_cmd is not None else q_meas)
             if reason is None:
                 break
@@ -476,7 +573,7 @@ class ProbeController:
         if band is not None:
             floor = max(floor, band[0] - c.max_below_m)
             slow_from = min(c.safe_z_m, band[1] + c.approach_clearance_m)
-        s.descent_floor_z = floor
+        s.probe.descent_floor_z = floor
         start = np.asarray(p_F, float)
         ways = []
         if start[2] < c.safe_z_m - 1e-9:
@@ -484,9 +581,7 @@ class ProbeController:
         ways.append(np.array([tg.x, tg.y, c.safe_z_m]))
         if slow_from < c.safe_z_m - 1e-9:
             ways.append(np.array([tg.x, tg.y, slow_from]))
-        s.probe_max_excess = 0.0
-        s.t_contact = float("nan")
-        self._begin_move(s, t, start, ways, c.move_speed_m_s, "DESCEND")
+        self._begin_move(s, t, start, ways, c.move_speed_m_s, Phase.DESCEND)
         return s
 
     # ---- the state machine -------------------------------------------------------------------
@@ -494,169 +589,246 @@ class ProbeController:
         return ProbeState()
 
     def done(self, s: ProbeState) -> bool:
-        return s.phase in ("DONE", "STOPPED")
+        return s.phase in (Phase.DONE, Phase.STOPPED)
 
     def step(self, state: ProbeState, u: ProbeInputs) -> ProbeState:
-        """One control tick at time ``u.t``; returns the new state (``state`` is not modified)."""
-        s = copy.copy(state)
-        c, t = self.cfg, u.t
-        q_meas = np.asarray(u.q, float)
-        if s.phase == "STOPPED":
-            return s
-        if s.phase == "DONE":
-            return s
+        """One control tick at time ``u.t``; returns the new state (``state`` is not modified).
 
-        # ---- watchdogs (every phase) -----------------------------------------------------
+        The watchdogs and the force limit run first, in every phase; then the handler of the
+        phase (``_HANDLERS``)."""
+        if state.phase in (Phase.DONE, Phase.STOPPED):
+            return state
+        s = state.copy()
+        t = u.t
+        q_meas = np.asarray(u.q, float)
+        stopped = self._watch(s, u, q_meas)
+        if stopped is not None:
+            return stopped
+        R_WE, p_WE = np.asarray(u.R_WE, float), np.asarray(u.p_WE, float)
+        tick = _Tick(u, q_meas, R_WE, p_WE, self.p_WF_nominal(R_WE, p_WE), float(u.excess_kPa))
+        stopped = self._force_limit(s, tick)
+        if stopped is not None:
+            return stopped
+        return self._HANDLERS[s.phase](self, s, tick)
+
+    # ---- checks of every tick ----------------------------------------------------------------
+    def _watch(self, s: ProbeState, u: ProbeInputs, q_meas) -> ProbeState | None:
+        """Non-finite and stale sensor readings: the stopped state, or None."""
+        c, t, w = self.cfg, u.t, s.watchdog
         # Scalar checks (this runs at every control tick): the IMU sample as a tuple of floats.
         imu = tuple(_floats(u.gyro_S)) + tuple(_floats(u.accel_S))
         if not all(map(math.isfinite, imu)) or not all(map(math.isfinite, _floats(q_meas))):
             return self._stop(s, t, np.where(np.isfinite(q_meas), q_meas, 0.0)
                               if s.q_cmd is None else s.q_cmd,
                               f"non-finite sensor reading at t={t:.3f} s")
-        if s.last_imu is None or imu != s.last_imu:
-            s.last_imu, s.last_imu_change_t = imu, t
-        elif t - s.last_imu_change_t > c.stale_s:
+        if w.last_imu is None or imu != w.last_imu:
+            w.last_imu, w.last_imu_change_t = imu, t
+        elif t - w.last_imu_change_t > c.stale_s:
             return self._stop(s, t, q_meas, f"stale IMU: no new sample for "
-                              f"{t - s.last_imu_change_t:.3f} s (> stale_s {c.stale_s} s)")
-        excess = float(u.excess_kPa)
-        s.max_excess_kPa = max(s.max_excess_kPa, excess)
-        s.probe_max_excess = max(s.probe_max_excess, excess)
-        R_WE, p_WE = np.asarray(u.R_WE, float), np.asarray(u.p_WE, float)
-        p_F = self.p_WF_nominal(R_WE, p_WE)
-        if excess > c.max_excess_kPa:
-            if s.phase in ("DESCEND", "PRESS", "DWELL"):
-                self._miss(s, t, f"force limit: pressure {excess:.2f} kPa over baseline "
+                              f"{t - w.last_imu_change_t:.3f} s (> stale_s {c.stale_s} s)")
+        return None
+
+    def _force_limit(self, s: ProbeState, k: "_Tick") -> ProbeState | None:
+        """Track the largest excess; over the limit abort the probe (and retract) or, outside
+        a probe, stop.  Returns the stopped state or None."""
+        c, t = self.cfg, k.u.t
+        s.max_excess_kPa = max(s.max_excess_kPa, k.excess)
+        s.probe.max_excess_kPa = max(s.probe.max_excess_kPa, k.excess)
+        if k.excess > c.max_excess_kPa:
+            if s.phase in (Phase.DESCEND, Phase.PRESS, Phase.DWELL):
+                self._miss(s, t, f"force limit: pressure {k.excess:.2f} kPa over baseline "
                                  f"> max_excess_kPa {c.max_excess_kPa}")
-                self._begin_move(s, t, p_F, [np.array([p_F[0], p_F[1], c.safe_z_m])],
-                                 c.move_speed_m_s, "NEXT", phase="RETRACT")
-            elif s.phase != "RETRACT":
-                return self._stop(s, t, q_meas, f"unexpected contact: pressure {excess:.2f} kPa "
-                                  f"over baseline in phase {s.phase}")
+                self._retract(s, t, k.p_F)
+            elif s.phase != Phase.RETRACT:
+                return self._stop(s, t, k.q_meas, f"unexpected contact: pressure "
+                                  f"{k.excess:.2f} kPa over baseline in phase {s.phase}")
+        return None
 
-        if s.phase == "START":
-            above = np.array([self.align_xy[0], self.align_xy[1], c.safe_z_m])
-            try:
-                q_goal = np.asarray(self.kin.solve(above, q_meas), float)
-            except UnreachableError as e:
-                return self._stop(s, t, q_meas, f"alignment pose unreachable: {e}")
-            # Joint-space move from wherever the arm starts (it may not point down yet).
-            s.phase, s.phase_t0 = "ALIGN_MOVE", t
-            s.q_from, s.q_goal = q_meas.copy(), q_goal
-            s.seg_from, s.next_phase = above, "CALIBRATE"
-            s.align_duration = float(np.max(np.abs(q_goal - q_meas))) / c.joint_speed_rad_s
+    # ---- one handler per phase ---------------------------------------------------------------
+    def _on_start(self, s: ProbeState, k: "_Tick") -> ProbeState:
+        c, t = self.cfg, k.u.t
+        above = np.array([self.align_xy[0], self.align_xy[1], c.safe_z_m])
+        try:
+            q_goal = np.asarray(self.kin.solve(above, k.q_meas), float)
+        except UnreachableError as e:
+            return self._stop(s, t, k.q_meas, f"alignment pose unreachable: {e}")
+        # Joint-space move from wherever the arm starts (it may not point down yet).
+        s.phase, s.phase_t0 = Phase.ALIGN_MOVE, t
+        s.motion = Motion(seg_from=above, then=Phase.CALIBRATE, q_from=k.q_meas.copy(),
+                          q_goal=q_goal, align_duration=float(np.max(np.abs(q_goal - k.q_meas)))
+                          / c.joint_speed_rad_s)
+        return self._on_align_move(s, k)
 
-        if s.phase == "ALIGN_MOVE":
-            frac = 1.0 if s.align_duration <= 0 else min(1.0, (t - s.phase_t0) / s.align_duration)
-            s.q_cmd = s.q_from + frac * (s.q_goal - s.q_from)
-            if frac >= 1.0:
-                s.phase, s.phase_t0 = "ARRIVE", t
-            return s
-
-        if s.phase in ("MOVE", "ARRIVE") and s.next_phase == "DESCEND" and u.in_contact:
-            descending = (s.phase == "ARRIVE" or (len(s.waypoints) == 1
-                                                   and s.waypoints[0][2] < s.seg_from[2] - 1e-9))
-            if not descending:
-                return self._stop(s, t, q_meas, f"unexpected contact in transit at "
-                                  f"{np.round(p_F, 4)} m (above the safe height's surface?)")
-            # The surface is higher than the neighbours predicted: press from here.
-            here, _ = self._advance_segment(s, t) if s.phase == "MOVE" else (s.seg_from, True)
-            s.phase, s.t_contact, s.waypoints = "PRESS", t, []
-            s.seg_from, s.seg_t0 = np.asarray(here, float), t
-            return s
-
-        if s.phase in ("MOVE", "RETRACT"):
-            p, finished = self._advance_segment(s, t)
-            line = (s.seg_from, s.waypoints[0]) if s.waypoints else None
-            reason = self._command(s, p, q_meas, line)
-            if reason:
-                return self._stop(s, t, q_meas, reason)
-            if finished:
-                s.phase_t0 = t
-                if s.next_phase == "NEXT":
-                    return self._start_next_target(s, t, s.seg_from, q_meas)
-                s.phase = "ARRIVE"
-            return s
-
-        if s.phase == "ARRIVE":
-            err = float(np.linalg.norm(p_F - s.seg_from))
-            if err <= c.arrive_tol_m:
-                s.phase, s.phase_t0 = s.next_phase, t
-                if s.phase == "DESCEND":
-                    s.seg_t0 = t
-            elif t - s.phase_t0 > c.arrive_timeout_s:
-                return self._stop(s, t, q_meas, f"arm did not reach {np.round(s.seg_from, 4)} m "
-                                  f"within {c.arrive_timeout_s} s (off by {err * 1000:.1f} mm)")
-            return s
-
-        if s.phase == "CALIBRATE":
-            if t - s.phase_t0 >= c.calibrate_s:
-                # Thesis eq. 3.39 (imu_world_aligned): R_WN = R_WS_fk R_NS^T.
-                s.R_WN = align_world_from_filter(self.R_WS_fk(R_WE), np.asarray(u.R_NS, float))
-                return self._start_next_target(s, t, p_F, q_meas)
-            return s
-
-        if s.phase in ("DESCEND", "PRESS"):
-            if s.phase == "DESCEND" and u.in_contact:
-                s.phase, s.t_contact = "PRESS", t
-            if s.phase == "PRESS" and excess >= c.press_kPa:
-                # Pressed enough for the soft pad to settle onto the surface: hold here.
-                s.phase, s.phase_t0 = "DWELL", t
-                s.normal_history = []
-                return s
-            speed = c.descent_speed_m_s if s.phase == "DESCEND" else c.press_speed_m_s
-            if s.phase == "PRESS" and s.t_contact == t and s.seg_t0 != t:
-                s.seg_from = np.array([s.seg_from[0], s.seg_from[1],
-                                       s.seg_from[2] - c.descent_speed_m_s * (t - s.seg_t0)])
-                s.seg_t0 = t
-            z = s.seg_from[2] - speed * (t - s.seg_t0)
-            if s.phase == "PRESS" and z <= s.descent_floor_z:
-                s.phase, s.phase_t0 = "DWELL", t
-                s.normal_history = []
-                return s
-            if z <= s.descent_floor_z:
-                self._miss(s, t, f"no contact down to z = {s.descent_floor_z:.4f} m")
-                self._begin_move(s, t, np.array([s.seg_from[0], s.seg_from[1], z]),
-                                 [np.array([s.seg_from[0], s.seg_from[1], c.safe_z_m])],
-                                 c.move_speed_m_s, "NEXT", phase="RETRACT")
-                return s
-            bottom = np.array([s.seg_from[0], s.seg_from[1], s.descent_floor_z])
-            reason = self._command(s, np.array([s.seg_from[0], s.seg_from[1], z]), q_meas,
-                                   (s.seg_from, bottom))
-            if reason:
-                return self._stop(s, t, q_meas, reason)
-            return s
-
-        if s.phase == "DWELL":
-            if c.normal_mode == "aligned":
-                R_WS = s.R_WN @ np.asarray(u.R_NS, float)
-            else:   # the filter's up direction in S: z_N expressed in S
-                R_WS = R_WS_from_tilt(self.R_WS_fk(R_WE), np.asarray(u.R_NS, float)[2, :])
-            n_W = R_WS[:, 2]
-            s.normal_history = [(tt, n) for tt, n in s.normal_history
-                                if t - tt <= c.settle_window_s] + [(t, n_W)]
-            dt_in = t - s.phase_t0
-            steady = (len(s.normal_history) > 1
-                      and t - s.normal_history[0][0] >= 0.9 * c.settle_window_s
-                      and max(angle_deg(n, n_W) for _, n in s.normal_history) <= c.settle_deg)
-            still = float(np.linalg.norm(u.gyro_S)) < c.settle_gyro_rad_s
-            if not u.in_contact and dt_in > 0.05:
-                self._miss(s, t, "contact lost during dwell")
-            elif dt_in >= c.dwell_max_s or (dt_in >= c.dwell_min_s and steady and still):
-                tg = self.plan[s.target]
-                # The normal: the mean over the settle window (averages the filter's noise).
-                n = np.mean([v for _, v in s.normal_history], axis=0)
-                n = n / np.linalg.norm(n)
-                R_WS = rotation_between(n_W, n) @ R_WS
-                p = self.contact_point(R_WE, p_WE, R_WS, excess)
-                s.contacts = s.contacts + (Contact(tg.line, tg.index, p, n, t),)
-                s.probe_log = s.probe_log + ((tg.line, tg.index, s.t_contact, t,
-                                              s.probe_max_excess),)
-            else:
-                return s
-            self._begin_move(s, t, p_F, [np.array([p_F[0], p_F[1], c.safe_z_m])],
-                             c.move_speed_m_s, "NEXT", phase="RETRACT")
-            return s
+    def _on_align_move(self, s: ProbeState, k: "_Tick") -> ProbeState:
+        m, t = s.motion, k.u.t
+        frac = 1.0 if m.align_duration <= 0 else min(1.0, (t - s.phase_t0) / m.align_duration)
+        s.q_cmd = m.q_from + frac * (m.q_goal - m.q_from)
+        if frac >= 1.0:
+            s.phase, s.phase_t0 = Phase.ARRIVE, t
         return s
+
+    def _on_calibrate(self, s: ProbeState, k: "_Tick") -> ProbeState:
+        t = k.u.t
+        if t - s.phase_t0 >= self.cfg.calibrate_s:
+            # Thesis eq. 3.39 (imu_world_aligned): R_WN = R_WS_fk R_NS^T.
+            s.R_WN = align_world_from_filter(self.R_WS_fk(k.R_WE), np.asarray(k.u.R_NS, float))
+            return self._start_next_target(s, t, k.p_F, k.q_meas)
+        return s
+
+    def _touched_on_approach(self, s: ProbeState, k: "_Tick") -> ProbeState | None:
+        """Contact while moving to (or waiting above) a probe: on the final way down the surface
+        is higher than the neighbours predicted, so press from here; elsewhere, stop."""
+        m, t = s.motion, k.u.t
+        if m.then != Phase.DESCEND or not k.u.in_contact:
+            return None
+        descending = (s.phase == Phase.ARRIVE or (len(m.waypoints) == 1
+                                                  and m.waypoints[0][2] < m.seg_from[2] - 1e-9))
+        if not descending:
+            return self._stop(s, t, k.q_meas, f"unexpected contact in transit at "
+                              f"{np.round(k.p_F, 4)} m (above the safe height's surface?)")
+        here, _ = self._advance_segment(s, t) if s.phase == Phase.MOVE else (m.seg_from, True)
+        s.phase, s.probe.t_contact, m.waypoints = Phase.PRESS, t, ()
+        m.seg_from, m.seg_t0 = np.asarray(here, float), t
+        return s
+
+    def _follow_line(self, s: ProbeState, k: "_Tick") -> tuple[ProbeState | None, bool]:
+        """Command the current point of the polyline; (stopped state or None, finished)."""
+        p, finished = self._advance_segment(s, k.u.t)
+        m = s.motion
+        line = (m.seg_from, m.waypoints[0]) if m.waypoints else None
+        reason = self._command(s, p, k.q_meas, line)
+        if reason:
+            return self._stop(s, k.u.t, k.q_meas, reason), True
+        return None, finished
+
+    def _on_move(self, s: ProbeState, k: "_Tick") -> ProbeState:
+        touched = self._touched_on_approach(s, k)
+        if touched is not None:
+            return touched
+        stopped, finished = self._follow_line(s, k)
+        if stopped is not None:
+            return stopped
+        if finished:
+            s.phase, s.phase_t0 = Phase.ARRIVE, k.u.t
+        return s
+
+    def _on_retract(self, s: ProbeState, k: "_Tick") -> ProbeState:
+        stopped, finished = self._follow_line(s, k)
+        if stopped is not None:
+            return stopped
+        if finished:
+            s.phase_t0 = k.u.t
+            return self._start_next_target(s, k.u.t, s.motion.seg_from, k.q_meas)
+        return s
+
+    def _on_arrive(self, s: ProbeState, k: "_Tick") -> ProbeState:
+        touched = self._touched_on_approach(s, k)
+        if touched is not None:
+            return touched
+        c, t, m = self.cfg, k.u.t, s.motion
+        err = float(np.linalg.norm(k.p_F - m.seg_from))
+        if err <= c.arrive_tol_m:
+            s.phase, s.phase_t0 = m.then, t
+            if s.phase == Phase.DESCEND:
+                m.seg_t0 = t
+        elif t - s.phase_t0 > c.arrive_timeout_s:
+            return self._stop(s, t, k.q_meas, f"arm did not reach {np.round(m.seg_from, 4)} m "
+                              f"within {c.arrive_timeout_s} s (off by {err * 1000:.1f} mm)")
+        return s
+
+    def _on_descend(self, s: ProbeState, k: "_Tick") -> ProbeState:
+        if k.u.in_contact:
+            s.phase, s.probe.t_contact = Phase.PRESS, k.u.t
+            return self._on_press(s, k)
+        return self._lower(s, k, self.cfg.descent_speed_m_s)
+
+    def _on_press(self, s: ProbeState, k: "_Tick") -> ProbeState:
+        c, t, m = self.cfg, k.u.t, s.motion
+        if k.excess >= c.press_kPa:
+            # Pressed enough for the soft pad to settle onto the surface: hold here.
+            return self._begin_dwell(s, t)
+        if s.probe.t_contact == t and m.seg_t0 != t:
+            # The first press tick: the descent went on until now; press from where it got.
+            m.seg_from = np.array([m.seg_from[0], m.seg_from[1],
+                                   m.seg_from[2] - c.descent_speed_m_s * (t - m.seg_t0)])
+            m.seg_t0 = t
+        return self._lower(s, k, c.press_speed_m_s)
+
+    def _lower(self, s: ProbeState, k: "_Tick", speed: float) -> ProbeState:
+        """Move F straight down from ``motion.seg_from`` at ``speed`` towards the descent
+        floor: at the floor a press dwells, a descent records a miss and retracts."""
+        c, t, m, floor = self.cfg, k.u.t, s.motion, s.probe.descent_floor_z
+        z = m.seg_from[2] - speed * (t - m.seg_t0)
+        if z <= floor:
+            if s.phase == Phase.PRESS:
+                return self._begin_dwell(s, t)
+            self._miss(s, t, f"no contact down to z = {floor:.4f} m")
+            self._retract(s, t, np.array([m.seg_from[0], m.seg_from[1], z]))
+            return s
+        bottom = np.array([m.seg_from[0], m.seg_from[1], floor])
+        reason = self._command(s, np.array([m.seg_from[0], m.seg_from[1], z]), k.q_meas,
+                               (m.seg_from, bottom))
+        if reason:
+            return self._stop(s, t, k.q_meas, reason)
+        return s
+
+    def _begin_dwell(self, s: ProbeState, t) -> ProbeState:
+        s.phase, s.phase_t0 = Phase.DWELL, t
+        s.probe.normal_history = ()
+        return s
+
+    def _on_dwell(self, s: ProbeState, k: "_Tick") -> ProbeState:
+        c, t, u, p = self.cfg, k.u.t, k.u, s.probe
+        if c.normal_mode == "aligned":
+            R_WS = s.R_WN @ np.asarray(u.R_NS, float)
+        else:   # the filter's up direction in S: z_N expressed in S
+            R_WS = R_WS_from_tilt(self.R_WS_fk(k.R_WE), np.asarray(u.R_NS, float)[2, :])
+        n_W = R_WS[:, 2]
+        p.normal_history = tuple((tt, n) for tt, n in p.normal_history
+                                 if t - tt <= c.settle_window_s) + ((t, n_W),)
+        dt_in = t - s.phase_t0
+        steady = (len(p.normal_history) > 1
+                  and t - p.normal_history[0][0] >= 0.9 * c.settle_window_s
+                  and max(angle_deg(n, n_W) for _, n in p.normal_history) <= c.settle_deg)
+        still = float(np.linalg.norm(u.gyro_S)) < c.settle_gyro_rad_s
+        if not u.in_contact and dt_in > 0.05:
+            self._miss(s, t, "contact lost during dwell")
+        elif dt_in >= c.dwell_max_s or (dt_in >= c.dwell_min_s and steady and still):
+            tg = self.plan[p.target]
+            # The normal: the mean over the settle window (averages the filter's noise).
+            n = np.mean([v for _, v in p.normal_history], axis=0)
+            n = n / np.linalg.norm(n)
+            R_WS = rotation_between(n_W, n) @ R_WS
+            point = self.contact_point(k.R_WE, k.p_WE, R_WS, k.excess)
+            s.contacts = s.contacts + (Contact(tg.line, tg.index, point, n, t),)
+            s.probe_log = s.probe_log + ((tg.line, tg.index, p.t_contact, t,
+                                          p.max_excess_kPa),)
+        else:
+            return s
+        self._retract(s, t, k.p_F)
+        return s
+
+    def _on_end(self, s: ProbeState, k: "_Tick") -> ProbeState:
+        return s
+
+    _HANDLERS = {
+        Phase.START: _on_start, Phase.ALIGN_MOVE: _on_align_move,
+        Phase.CALIBRATE: _on_calibrate, Phase.MOVE: _on_move, Phase.ARRIVE: _on_arrive,
+        Phase.DESCEND: _on_descend, Phase.PRESS: _on_press, Phase.DWELL: _on_dwell,
+        Phase.RETRACT: _on_retract, Phase.DONE: _on_end, Phase.STOPPED: _on_end,
+    }
+
+
+@dataclasses.dataclass(frozen=True)
+class _Tick:
+    """One tick's inputs with what every handler derives from them (frame W)."""
+
+    u: ProbeInputs
+    q_meas: np.ndarray      # measured joints (4,) [rad]
+    R_WE: np.ndarray
+    p_WE: np.ndarray
+    p_F: np.ndarray         # untilted face centre from forward kinematics [m]
+    excess: float           # barometer excess [kPa]
 
 
 class ProbeControllerSystem(LeafSystem):
@@ -698,7 +870,7 @@ class ProbeControllerSystem(LeafSystem):
             prerequisites_of_calc={self.abstract_state_ticket(self._state)})
         self.DeclareVectorOutputPort(
             "phase", 1, lambda ctx, out: out.SetAtIndex(
-                0, float(PHASES.index(self.probe_state(ctx).phase))),
+                0, float(Phase(self.probe_state(ctx).phase).code)),
             prerequisites_of_calc={self.abstract_state_ticket(self._state)})
 
     def probe_state(self, context) -> ProbeState:
