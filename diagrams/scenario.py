@@ -245,9 +245,10 @@ class SurveyConfig:
     region: list[float] = dataclasses.field(default_factory=lambda: [0.125, -0.025, 0.175, 0.025])
     # Height of the pad face above the table top when travelling between probes [m].
     safe_height_m: float = 0.07
-    # Descent speed of the pad toward the surface [m/s].
-    descent_speed_mps: float = 0.01
-    # Time held in contact before recording, letting the filter settle [s].
+    # Contact speed: the final descent of the pad toward the surface [m/s] (under the safe
+    # approach speed of docs/survey.md: detector latency x pad stiffness vs the force limit).
+    descent_speed_mps: float = 0.02
+    # The dwell in contact ends when the pad has settled, or after twice this at most [s].
     dwell_s: float = 0.5
     # Duration of a move between probes at the safe height [s].
     move_s: float = 1.0

@@ -33,6 +33,7 @@ from palpate.models import tactile_module as tm
 from palpate.systems.arm_ik import fk_X_WE, solve_probe_ik
 from palpate.systems.contact_detector import ContactDetector, DetectorConfig
 from palpate.systems.kinematics import ArmKinematics
+from palpate.systems.servo import profile_limits
 from palpate.systems.probe_controller import (ControllerConfig, ModuleGeometry, ProbeController,
                                               ProbeControllerSystem, ProbeState)
 from palpate.systems.surface_estimator import DEFAULT_METHOD, SurfaceEstimator
@@ -66,12 +67,23 @@ def module_geometry(scenario: Scenario) -> ModuleGeometry:
 def controller_config(scenario: Scenario) -> ControllerConfig:
     """Controller limits from ``scenario.survey`` (force limit through the barometer's gain)."""
     v, top = scenario.survey, scenario.table.top_z
+    v_joint, a_joint = profile_limits(scenario.hardware.profile_velocity,
+                                      scenario.hardware.profile_acceleration)
     return ControllerConfig(
         safe_z_m=top + v.safe_height_m, table_z_m=top,
-        descent_speed_m_s=v.descent_speed_mps, dwell_min_s=v.dwell_s,
-        dwell_max_s=max(v.dwell_s + 1.0, 1.5), max_below_m=v.max_overtravel_m,
+        descent_speed_m_s=v.descent_speed_mps, dwell_min_s=min(0.1, v.dwell_s),
+        dwell_max_s=max(2.0 * v.dwell_s, 0.2), max_below_m=v.max_overtravel_m,
         max_excess_kPa=v.force_limit_N * scenario.barometer.kPa_per_N,
-        calibrate_s=2.0 * FUSION_CALIBRATION_S + 0.2)
+        calibrate_s=2.0 * FUSION_CALIBRATION_S + 0.2,
+        pad_half_width_m=0.5 * tm.PAD_SIZE[0],
+        joint_speed_limit_rad_s=JOINT_PROFILE_SHARE[0] * v_joint,
+        joint_accel_limit_rad_s2=JOINT_PROFILE_SHARE[1] * a_joint)
+
+
+JOINT_PROFILE_SHARE = (0.8, 0.8)
+"""Share of the servos' Profile Velocity and Profile Acceleration the controller's timed paths
+use: the XM430 re-plans its own profile towards each new goal, so a commanded motion within
+these shares is followed with a lag of a few milliradians instead of being clipped."""
 
 
 def make_plan(scenario: Scenario):
@@ -110,12 +122,15 @@ class SurveyDiagram:
 
 def build_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
                  method: str = DEFAULT_METHOD, log: bool = True,
-                 calibration=None) -> SurveyDiagram:
+                 calibration=None,
+                 controller_overrides: dict | None = None) -> SurveyDiagram:
     """Build the survey Diagram around ``make_station(scenario, hardware)``.
 
     ``calibration``: a :class:`palpate.systems.sensor_calibration.Calibration`; when given, a
     ``sensor_correction`` system (gyroscope bias, magnetometer hard/soft iron, chip-to-S
     alignment) sits between the station's IMU ports and everything that reads them.
+    ``controller_overrides`` replaces fields of :func:`controller_config` (benchmarks and tests,
+    e.g. ``{"prediction_offset_m": -0.005}``).
     """
     plan = make_plan(scenario)
     builder = DiagramBuilder()
@@ -125,8 +140,8 @@ def build_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
     fusion = builder.AddNamedSystem("fusion", _make_fusion(scenario))
     detector = builder.AddNamedSystem("contact_detector", ContactDetector(
         DetectorConfig(), period_s=1.0 / scenario.barometer.rate_hz))
-    core = ProbeController(plan, ArmProbeKinematics(), controller_config(scenario),
-                           module_geometry(scenario))
+    cfg = dataclasses.replace(controller_config(scenario), **(controller_overrides or {}))
+    core = ProbeController(plan, ArmProbeKinematics(), cfg, module_geometry(scenario))
     controller = builder.AddNamedSystem("probe_controller", ProbeControllerSystem(
         core, period_s=scenario.hardware.control_period_s))
     estimator = builder.AddNamedSystem("surface_estimator", SurfaceEstimator(method=method))
@@ -198,6 +213,7 @@ class SurveyResult:
     sim_time_s: float
     wall_time_s: float
     plan: list
+    cpu_time_s: float = float("nan")   # process CPU time of the run (the load-robust figure)
 
 
 _PLANT_STATE_LOG = "_sim_plant_state"
@@ -253,7 +269,8 @@ def run_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
                method: str = DEFAULT_METHOD,
                progress: Callable[[int, int, float], None] | None = None,
                chunk_s: float = 0.5, real_time_rate: float = 0.0,
-               calibration=None) -> SurveyResult:
+               calibration=None,
+               controller_overrides: dict | None = None) -> SurveyResult:
     """Build and run a whole survey; returns contacts, misses, the estimate and the logs.
 
     ``progress(done_probes, total_probes, sim_time_s)`` is called after every ``chunk_s`` of
@@ -261,7 +278,7 @@ def run_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
     possible; with ``hardware=True`` it is at least 1.0).
     """
     sd = build_survey(scenario, hardware=hardware, meshcat=meshcat, method=method,
-                      calibration=calibration)
+                      calibration=calibration, controller_overrides=controller_overrides)
     if hardware and real_time_rate <= 0.0:
         real_time_rate = 1.0          # the real arm runs on the wall clock
     simulator = Simulator(sd.diagram)
@@ -272,7 +289,7 @@ def run_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
     budget = survey_time_budget(scenario, total)
     if meshcat is not None:
         meshcat.StartRecording()
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     simulator.Initialize()
     t = 0.0
     while True:
@@ -284,7 +301,7 @@ def run_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
         if progress is not None:
             s = sd.controller.probe_state(ctrl_ctx)
             progress(len(s.contacts) + len(s.misses), total, t)
-    wall = time.perf_counter() - wall0
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     if meshcat is not None:
         meshcat.StopRecording()
         meshcat.PublishRecording()
@@ -293,4 +310,5 @@ def run_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
         sd.estimator.GetMyContextFromRoot(context))
     return SurveyResult(contacts=tuple(status.contacts), misses=tuple(status.misses),
                         status=status, estimate=estimate, logs=survey_logs(sd, context),
-                        sim_time_s=float(context.get_time()), wall_time_s=wall, plan=sd.plan)
+                        sim_time_s=float(context.get_time()), wall_time_s=wall, plan=sd.plan,
+                        cpu_time_s=cpu)

@@ -206,6 +206,46 @@ RMSE_FLOOR_MM = 0.05
 median distance from the true tangent plane (0.16 mm), below which a reference measures nothing."""
 
 
+TOUCH_FORCE_N = 0.02
+"""True pad force above which the pad counts as touching (the detector latency's start) [N]."""
+
+
+def _stats(v) -> dict:
+    v = np.asarray([x for x in v if np.isfinite(x)], float)
+    if not len(v):
+        return {"median": float("nan"), "max": float("nan"), "n": 0}
+    return {"median": float(np.median(v)), "max": float(np.max(v)), "n": int(len(v))}
+
+
+def probe_timing(result) -> dict:
+    """How long the probes took (arm time, s): the cycle between consecutive recorded contacts,
+    the settle time of each dwell, the approach each probe used and, with the simulation's true
+    pad force, the contact detector's latency (first true touch above ``TOUCH_FORCE_N`` before
+    the detection, to the detection)."""
+    log = tuple(result.status.probe_log)
+    records = [r.t_record for r in log]
+    out = {"cycle_s": _stats(np.diff(records)) if len(records) > 1 else _stats([]),
+           "settle_s": _stats([r.settle_s for r in log]),
+           "settled_fraction": (float(np.mean([bool(r.settled) for r in log])) if log
+                                else float("nan")),
+           "approach": {m: sum(1 for r in log if r.approach == m)
+                        for m in ("predicted", "neighbours", "safe height")}}
+    lat = []
+    if "sim_pad_force_N" in result.logs:
+        t, f = result.logs["sim_pad_force_N"]
+        touching = np.linalg.norm(f, axis=1) > TOUCH_FORCE_N
+        for r in log:
+            k = int(np.searchsorted(t, r.t_contact))
+            if not np.isfinite(r.t_contact) or k >= len(t) or not touching[min(k, len(t) - 1)]:
+                continue
+            j = k
+            while j > 0 and touching[j - 1]:
+                j -= 1
+            lat.append(float(r.t_contact - t[j]))
+    out["detector_latency_s"] = _stats(lat)
+    return out
+
+
 def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
     """Metrics of a survey against the simulation truth (report/metrics.json), and the arrays
     they came from (p, n, lines, idx, p_true, n_true)."""
@@ -240,9 +280,13 @@ def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
         "contacts": cm,
         "sim_time_s": result.sim_time_s, "wall_time_s": result.wall_time_s,
         "real_time_factor": result.sim_time_s / max(result.wall_time_s, 1e-9),
+        "cpu_time_s": getattr(result, "cpu_time_s", float("nan")),
+        "real_time_factor_cpu": result.sim_time_s / max(getattr(result, "cpu_time_s",
+                                                                float("nan")), 1e-9),
         "max_pressure_excess_kPa": result.status.max_excess_kPa,
         "R_WN": None if result.status.R_WN is None else np.asarray(result.status.R_WN).tolist(),
     }
+    metrics["probe_timing"] = probe_timing(result)
     if "sim_pad_force_N" in result.logs:
         f = result.logs["sim_pad_force_N"][1]
         metrics["max_contact_force_N"] = float(np.max(np.linalg.norm(f, axis=1))) if len(f) else 0.0
@@ -294,10 +338,10 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
     with atomic_output_dir(out, replace=True) as tmp:
         # contacts.csv
         rows = ["line,index,x,y,z,nx,ny,nz,t,x_true,y_true,z_true,nx_true,ny_true,nz_true,"
-                "normal_error_deg"]
+                "normal_error_deg,settle_s"]
         per = cm["normal_error_deg"].get("per_contact", [float("nan")] * len(contacts))
         for i, c in enumerate(contacts):
-            vals = [*c.p_W, *c.n_W, c.t, *p_true[i], *n_true[i], per[i]]
+            vals = [*c.p_W, *c.n_W, c.t, *p_true[i], *n_true[i], per[i], c.settle_s]
             rows.append(f"{c.line},{c.index}," + ",".join(
                 "nan" if not np.isfinite(v) else f"{v:.9g}" for v in vals))
         (tmp / "contacts.csv").write_text("\n".join(rows) + "\n", encoding="utf-8")

@@ -22,6 +22,7 @@ class Contact:
         p_W: contact position, the point where the pad face touches the surface, in W [m], (3,).
         n_W: outward unit surface normal in W, (3,).
         t: simulation or wall time of the record [s] (NaN when unknown).
+        settle_s: how long the pad dwelt until it settled [s] (NaN when unknown).
     """
 
     line: int
@@ -29,6 +30,7 @@ class Contact:
     p_W: np.ndarray
     n_W: np.ndarray
     t: float = float("nan")
+    settle_s: float = float("nan")
 
     def __post_init__(self):
         p = np.asarray(self.p_W, dtype=float).reshape(3)

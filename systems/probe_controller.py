@@ -56,7 +56,7 @@ import copy
 import dataclasses
 import enum
 import math
-from typing import Protocol, Sequence
+from typing import NamedTuple, Protocol, Sequence
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -66,6 +66,8 @@ from pydrake.systems.framework import LeafSystem
 from palpate.errors import UnreachableError, input_error
 from palpate.systems.arm_ik import align_world_from_filter
 from palpate.systems.contact import Contact
+from palpate.systems.probe_motion import (PathMove, fit_predictor, footprint,
+                                          joint_rate_per_metre, predict_under_pad)
 from palpate.systems.survey_plan import ProbeTarget
 
 
@@ -109,9 +111,15 @@ class ControllerConfig:
     # Height of the table top in W [m] and the clearance F always keeps above it [m].
     table_z_m: float = 0.0
     table_clearance_m: float = 0.003
-    # Transit speed of F [m/s] and descent speed [m/s] (thesis: descend slowly).
-    move_speed_m_s: float = 0.10
+    # Transit speed and acceleration of F [m/s, m/s^2] (inf: constant speed) and the contact
+    # speed of the final descent [m/s] (docs/survey.md: the safe approach speed bound).
+    move_speed_m_s: float = 0.15
+    move_accel_m_s2: float = 1.0
     descent_speed_m_s: float = 0.010
+    # Joint speed and acceleration the timed paths may use [rad/s, rad/s^2] (a share of the
+    # XM430 Profile Velocity / Acceleration, so the servos' profile follows; inf: no cap).
+    joint_speed_limit_rad_s: float = math.inf
+    joint_accel_limit_rad_s2: float = math.inf
     # Arrival tolerance of the measured F at a waypoint [m] and how long to wait for it [s].
     arrive_tol_m: float = 0.003
     arrive_timeout_s: float = 2.0
@@ -119,17 +127,24 @@ class ControllerConfig:
     joint_speed_rad_s: float = 0.6
     # Still period at the alignment pose for the gyro-bias calibration [s].
     calibrate_s: float = 1.0
-    # Dwell on contact: at least / at most [s], and the settle test.
-    dwell_min_s: float = 0.3
-    dwell_max_s: float = 1.5
+    # Dwell on contact until settled: at least / at most (the timeout) [s], and the settle
+    # test over the last settle_window_s: gyroscope norm, fused normal spread [deg] and the
+    # barometer's rate [kPa/s] (a least-squares slope; 2 kPa/s is ~4x its noise's over 0.2 s).
+    dwell_min_s: float = 0.1
+    dwell_max_s: float = 1.0
     settle_gyro_rad_s: float = 0.03
     settle_deg: float = 0.3
     settle_window_s: float = 0.2
+    settle_kPa_s: float = 2.0
     # After the first touch the pad is pressed on at press_speed_m_s until the barometer reads
     # press_kPa over its baseline (the soft pad needs a little force to lie flat on a slope,
     # 5 kPa is 2 N at the simulated module's 2.5 kPa/N), then held for the dwell.
+    # The press runs at press_speed_max_m_s and slows linearly over the last press_slow_kPa to
+    # press_speed_m_s (small overshoot of the press force).
     press_kPa: float = 5.0
-    press_speed_m_s: float = 0.005
+    press_speed_m_s: float = 0.004
+    press_speed_max_m_s: float = 0.016
+    press_slow_kPa: float = 2.5
     # Where the recorded normal's heading comes from: "aligned" (thesis 3.3.4: n_W = (R_WN
     # R_NS)[:, 2], heading from the filter, i.e. the magnetometer) or "tilt" (the filter's
     # gravity direction in S for the tilt, the heading from forward kinematics: the pad's
@@ -148,6 +163,25 @@ class ControllerConfig:
     max_slope_deg: float = 40.0
     neighbour_radius_m: float = 0.05
     approach_clearance_m: float = 0.004
+    # Predictive approach: with at least predict_min_contacts contacts and the estimate's std at
+    # the target under predict_max_std_m, the fast approach ends at its prediction + max(margin,
+    # k std) instead of above the neighbours' band.  prediction_offset_m shifts the prediction
+    # (tests: -0.005 predicts 5 mm below the real surface).
+    predict: bool = True
+    predict_min_contacts: int = 3
+    predict_max_std_m: float = 0.0015
+    predict_margin_m: float = 0.005
+    predict_k_std: float = 3.0
+    prediction_offset_m: float = 0.0
+    # Blended retract + travel: lift lift_m off the contact, then straight to the next approach
+    # point when that line keeps travel_clearance_m over the surface's upper bound (checked at
+    # clearance_samples points), else over a travel height that does; never above safe_z_m.
+    blend: bool = True
+    lift_m: float = 0.003
+    # Half the pad face's edge [m] (the clearance and the prediction look under the whole face).
+    pad_half_width_m: float = 0.012
+    travel_clearance_m: float = 0.004
+    clearance_samples: int = 7
     # Knot spacing of the joint-space interpolation of straight-line moves [m] (one IK solve
     # per knot instead of per tick).
     ik_knot_m: float = 0.002
@@ -159,17 +193,24 @@ class ControllerConfig:
         for name in ("move_speed_m_s", "descent_speed_m_s", "arrive_tol_m", "arrive_timeout_s",
                      "dwell_max_s", "settle_gyro_rad_s", "settle_deg", "settle_window_s",
                      "max_excess_kPa", "stale_s", "max_joint_step_rad", "max_below_m",
-                     "joint_speed_rad_s", "press_kPa", "press_speed_m_s"):
+                     "joint_speed_rad_s", "press_kPa", "press_speed_m_s", "move_accel_m_s2",
+                     "joint_speed_limit_rad_s", "joint_accel_limit_rad_s2", "press_speed_max_m_s",
+                     "press_slow_kPa", "settle_kPa_s", "predict_max_std_m", "predict_margin_m"):
             v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
+            if not (v > 0 and not math.isnan(v)):
                 raise input_error(f"{name} is {v!r}", where=where, fix=f"set {name} > 0")
-        for name in ("calibrate_s", "dwell_min_s", "table_clearance_m"):
+        for name in ("calibrate_s", "dwell_min_s", "table_clearance_m", "lift_m",
+                     "travel_clearance_m", "predict_k_std"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise input_error(f"{name} is {v!r}", where=where, fix=f"set {name} >= 0")
         if self.normal_mode not in ("aligned", "tilt"):
             raise input_error(f"normal_mode is {self.normal_mode!r}", where=where,
                               fix='use "aligned" or "tilt"')
+        if self.press_speed_m_s > self.press_speed_max_m_s:
+            raise input_error(f"press_speed_m_s {self.press_speed_m_s} > press_speed_max_m_s "
+                              f"{self.press_speed_max_m_s}", where=where,
+                              fix="set press_speed_m_s <= press_speed_max_m_s")
         if self.dwell_min_s > self.dwell_max_s:
             raise input_error(f"dwell_min_s {self.dwell_min_s} > dwell_max_s {self.dwell_max_s}",
                               where=where, fix="set dwell_min_s <= dwell_max_s")
@@ -240,10 +281,11 @@ class Motion:
     """The current commanded motion of F (frame W): a straight-line polyline (``MOVE``,
     ``RETRACT``, and the descent's start point) or the first joint-space move."""
 
-    seg_from: np.ndarray | None = None   # start of the current straight segment, p_WF [m]
-    seg_t0: float = 0.0                  # when it started [s]
-    seg_speed: float = 0.0               # [m/s]
-    waypoints: tuple = ()                # remaining ends of segments, p_WF (3,) [m]
+    path: PathMove | None = None         # the timed polyline being followed (MOVE, RETRACT)
+    seg_from: np.ndarray | None = None   # the point F is commanded at (descent, press), or the
+    #                                      end of the last path (ARRIVE's target) [m]
+    seg_t0: float = 0.0                  # time of seg_from [s]
+    line_top: np.ndarray | None = None   # top of the vertical line of a descent [m]
     then: Phase | None = None            # phase after ARRIVE (CALIBRATE or DESCEND)
     q_from: np.ndarray | None = None     # joint-space alignment move [rad]
     q_goal: np.ndarray | None = None
@@ -259,6 +301,12 @@ class ProbeProgress:
     t_contact: float = float("nan")      # first touch [s]
     max_excess_kPa: float = 0.0          # largest barometer excess during this probe
     normal_history: tuple = ()           # ((t, n_W), ...) over the settle window
+    pressure_history: tuple = ()         # ((t, excess_kPa), ...) over the settle window
+    approach: str = ""                   # "predicted", "neighbours" or "safe height"
+    blended: bool = False                # on a blended path from the last contact
+    cautious: bool = False               # re-approached from the safe height, no prediction
+    predicted_z: float = float("nan")    # the estimate's height at the target [m]
+    predicted_std: float = float("nan")  # and its posterior std [m]
 
 
 @dataclasses.dataclass
@@ -275,7 +323,7 @@ class Record:
 
     contacts: tuple = ()
     misses: tuple = ()
-    probe_log: tuple = ()                # (line, index, t_contact, t_record, max_excess) per probe
+    probe_log: tuple = ()                # ProbeRecord per recorded contact
     max_excess_kPa: float = 0.0          # over the whole run
     stop_reason: str = ""
     R_WN: np.ndarray | None = None       # alignment of the filter's earth frame N in W
@@ -384,6 +432,32 @@ def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
                                    a0 * b0 + a1 * b1 + a2 * b2))
 
 
+class ProbeRecord(NamedTuple):
+    """One recorded probe's timing (``ProbeState.probe_log``); times in s, heights in m (W)."""
+
+    line: int
+    index: int
+    t_contact: float          # contact detected
+    t_record: float           # contact recorded (end of the dwell)
+    max_excess_kPa: float     # largest barometer excess during the probe
+    settle_s: float           # dwell until settled (or the timeout)
+    settled: bool             # False: the dwell ended on its timeout
+    approach: str             # "predicted", "neighbours" or "safe height"
+    predicted_z: float        # the estimate's height at the target (NaN: none)
+    predicted_std: float
+
+
+def rate_of(history) -> float:
+    """Least-squares slope of ((t, value), ...) [value/s] (0 with fewer than 2 samples)."""
+    n = len(history)
+    if n < 2:
+        return 0.0
+    tm = sum(t for t, _ in history) / n
+    vm = sum(v for _, v in history) / n
+    den = sum((t - tm) ** 2 for t, _ in history)
+    return 0.0 if den <= 0.0 else sum((t - tm) * (v - vm) for t, v in history) / den
+
+
 class ProbeController:
     """Pure survey state machine: ``state = controller.step(state, inputs)``.
 
@@ -436,22 +510,39 @@ class ProbeController:
         return floor
 
     # ---- helpers -----------------------------------------------------------------------------
-    def _begin_move(self, s: ProbeState, t, p_from, waypoints, speed, then: Phase | None,
-                    phase: Phase = Phase.MOVE):
-        """Start a straight-line polyline of F (W) at ``speed``: ``MOVE`` goes on to ``ARRIVE``
-        and then ``then``; ``RETRACT`` goes on to the next target."""
+    def _begin_move(self, s: ProbeState, t, p_from, waypoints, then: Phase | None,
+                    phase: Phase = Phase.MOVE, q_seed=None):
+        """Start a timed polyline of F (W) from ``p_from`` through ``waypoints`` (one trapezoid
+        over its length, capped by the transit limits and the joints' profile limits).  ``MOVE``
+        goes on to ``ARRIVE`` and then ``then``; ``RETRACT`` with ``then`` None goes on to the
+        next target, with ``then`` DESCEND it is a blended lift that becomes ``MOVE``."""
+        c = self.cfg
+        points = [np.asarray(p_from, float)] + [np.asarray(w, float) for w in waypoints]
+        v, a = c.move_speed_m_s, c.move_accel_m_s2
+        if math.isfinite(c.joint_speed_limit_rad_s) or math.isfinite(c.joint_accel_limit_rad_s2):
+            seed = q_seed if q_seed is not None else s.q_cmd
+            try:
+                qs = []
+                for pt in points:
+                    seed = np.asarray(self.kin.solve(pt, seed), float)
+                    qs.append(seed)
+                r = joint_rate_per_metre(qs, points)
+            except UnreachableError:
+                r = 0.0            # the move itself stops with the reason when it gets there
+            if r > 0.0:
+                v = min(v, c.joint_speed_limit_rad_s / r)
+                a = min(a, c.joint_accel_limit_rad_s2 / r)
         s.phase, s.phase_t0 = phase, t
         m = s.motion
-        m.seg_from = np.asarray(p_from, float)
-        m.waypoints = tuple(np.asarray(w, float) for w in waypoints)
-        m.seg_t0, m.seg_speed, m.then = t, speed, then
+        m.path = PathMove.make(points, t, v, a)
+        m.seg_from, m.seg_t0, m.then = points[-1], t, then
 
     def _retract(self, s: ProbeState, t, p_from):
         """Straight up to the safe height, then the next target."""
         c = self.cfg
         p_from = np.asarray(p_from, float)
         self._begin_move(s, t, p_from, [np.array([p_from[0], p_from[1], c.safe_z_m])],
-                         c.move_speed_m_s, None, phase=Phase.RETRACT)
+                         None, phase=Phase.RETRACT)
 
     def _solve_on_line(self, a: np.ndarray, b: np.ndarray, p: np.ndarray, seed) -> np.ndarray:
         """IK of the point p on the straight line a -> b: joint-space interpolation between IK
@@ -495,25 +586,14 @@ class ProbeController:
         s.q_cmd = q
         return None
 
-    def _advance_segment(self, s: ProbeState, t) -> tuple[np.ndarray, bool]:
-        """Point of the current straight-line move at time t, and whether all waypoints are done."""
-        m = s.motion
-        while m.waypoints:
-            goal = m.waypoints[0]
-            length = float(np.linalg.norm(goal - m.seg_from))
-            duration = length / m.seg_speed
-            if t - m.seg_t0 < duration:
-                frac = (t - m.seg_t0) / duration if duration > 0 else 1.0
-                return m.seg_from + frac * (goal - m.seg_from), False
-            m.seg_t0 += duration
-            m.seg_from = goal
-            m.waypoints = m.waypoints[1:]
-        return m.seg_from, True
+    def _advance_segment(self, s: ProbeState, t) -> tuple[np.ndarray, int, bool]:
+        """Point of the current path at time t, its segment, and whether it is finished."""
+        return s.motion.path.at(t)
 
     def _stop(self, s: ProbeState, t, q_meas, reason: str) -> ProbeState:
         s.phase, s.phase_t0, s.stop_reason = Phase.STOPPED, t, reason
         s.q_cmd = np.array(q_meas, float)
-        s.motion.waypoints = ()
+        s.motion.path = None
         return s
 
     def _miss(self, s: ProbeState, t, reason: str):
@@ -554,7 +634,51 @@ class ProbeController:
             low, high = min(lows), max(highs)
         return low, high
 
-    def _start_next_target(self, s: ProbeState, t, p_F, q_meas) -> ProbeState:
+    def predictor(self, s: ProbeState):
+        """The estimate the approach predicts from (:func:`~palpate.systems.probe_motion.
+        fit_predictor` over the contacts so far), or None: prediction off or too few
+        contacts."""
+        c = self.cfg
+        if not c.predict or len(s.contacts) < max(2, c.predict_min_contacts):
+            return None
+        return fit_predictor(s.contacts)
+
+    def prediction(self, gp, x: float, y: float) -> tuple[float, float] | None:
+        """(z [m], std [m]): the highest surface the estimate predicts under the pad face
+        centred at (x, y) (plus the config's test offset), or None: no estimate, or unsure
+        (std over ``predict_max_std_m``)."""
+        c = self.cfg
+        if gp is None:
+            return None
+        z, sd, _ = predict_under_pad(gp, x, y, c.pad_half_width_m)
+        if not (math.isfinite(z) and math.isfinite(sd)) or sd > c.predict_max_std_m:
+            return None
+        return z + c.prediction_offset_m, sd
+
+    def _surface_upper(self, s: ProbeState, gp, x: float, y: float) -> float:
+        """The highest the surface can be under the pad face centred at (x, y) [m, W] as far
+        as the controller knows: the estimate's mean + k std when it is sure, else the
+        neighbours' slope cones (at the face's corners), else the safe height."""
+        c = self.cfg
+        pred = self.prediction(gp, x, y)
+        if pred is not None:
+            _, _, upper = predict_under_pad(gp, x, y, c.pad_half_width_m)
+            return upper + c.prediction_offset_m
+        highs = []
+        for fx, fy in zip(*footprint(x, y, c.pad_half_width_m)):
+            band = self.expected_band(s, ProbeTarget(-1, -1, float(fx), float(fy)))
+            if band is None:
+                return c.safe_z_m
+            highs.append(band[1])
+        return max(highs)
+
+    def _start_next_target(self, s: ProbeState, t, p_F, q_meas,
+                           from_contact: bool = False) -> ProbeState:
+        """Plan the next reachable target: its descent floor, where the fast approach ends
+        (the estimate's prediction plus a margin from its uncertainty; else the neighbours'
+        band; else the safe height) and the path there (blended from the contact just recorded
+        when ``from_contact``: lift, then straight to the approach point if that clears the
+        surface's upper bound, else over a travel height about the object)."""
         c = self.cfg
         while True:
             s.probe = ProbeProgress(target=s.probe.target + 1)
@@ -566,23 +690,73 @@ class ProbeController:
             if reason is None:
                 break
             self._miss(s, t, reason)
-        # Fast down to just above where the neighbours say the surface can be, then slowly.
+        gp = self.predictor(s)
+        approach = self._plan_approach(s, tg, gp)
+        start = np.asarray(p_F, float)
+        if from_contact and c.blend:
+            lift = np.array([start[0], start[1], min(start[2] + c.lift_m, c.safe_z_m)])
+            fs = np.linspace(0.0, 1.0, max(2, c.clearance_samples))
+            uppers = [self._surface_upper(s, gp, *(lift[:2] + f * (approach[:2] - lift[:2])))
+                      for f in fs]
+            clear = all(lift[2] + f * (approach[2] - lift[2]) >= u + c.travel_clearance_m
+                        for f, u in zip(fs[1:-1], uppers[1:-1]))
+            ways = [lift]
+            if not clear:
+                zt = min(c.safe_z_m, max(max(uppers) + c.travel_clearance_m, lift[2]))
+                if zt > lift[2] + 1e-9:
+                    ways.append(np.array([lift[0], lift[1], zt]))
+                ways.append(np.array([tg.x, tg.y, max(zt, approach[2])]))
+            if clear or approach[2] < ways[-1][2] - 1e-9:
+                ways.append(approach)
+            s.probe.blended = True
+            self._begin_move(s, t, start, ways, Phase.DESCEND, phase=Phase.RETRACT)
+            return s
+        self._path_over_safe_height(s, t, start, approach, Phase.MOVE)
+        return s
+
+    def _plan_approach(self, s: ProbeState, tg: ProbeTarget, gp) -> np.ndarray:
+        """Set the probe's descent floor and approach mode; returns where the fast approach
+        ends (p_WF [m]): the estimate ``gp``'s prediction + max(margin, k std) when it is sure,
+        else just above the neighbours' band, else the safe height."""
+        c = self.cfg
         floor = self.floor_z()
-        slow_from = c.safe_z_m
+        slow_from, mode = c.safe_z_m, "safe height"
         band = self.expected_band(s, tg)
         if band is not None:
             floor = max(floor, band[0] - c.max_below_m)
-            slow_from = min(c.safe_z_m, band[1] + c.approach_clearance_m)
-        s.probe.descent_floor_z = floor
-        start = np.asarray(p_F, float)
+            slow_from, mode = min(c.safe_z_m, band[1] + c.approach_clearance_m), "neighbours"
+        pred = self.prediction(gp, tg.x, tg.y)
+        if pred is not None:
+            z, sd = pred
+            s.probe.predicted_z, s.probe.predicted_std = z, sd
+            z_fast = z + max(c.predict_margin_m, c.predict_k_std * sd)
+            if z_fast < slow_from:
+                slow_from, mode = z_fast, "predicted"
+        slow_from = max(slow_from, floor + c.approach_clearance_m)
+        s.probe.descent_floor_z, s.probe.approach = floor, mode
+        return np.array([tg.x, tg.y, min(slow_from, c.safe_z_m)])
+
+    def _reapproach(self, s: ProbeState, t, here) -> ProbeState:
+        """A blended path touched something before its final descent: the surface is not where
+        the estimate said.  Lift to the safe height and approach this target as the first
+        probes do (neighbours' band, no prediction)."""
+        tg = self.plan[s.probe.target]
+        s.probe.cautious, s.probe.blended = True, False
+        s.probe.predicted_z = s.probe.predicted_std = float("nan")
+        approach = self._plan_approach(s, tg, None)
+        self._path_over_safe_height(s, t, np.asarray(here, float), approach, Phase.RETRACT)
+        return s
+
+    def _path_over_safe_height(self, s: ProbeState, t, start, approach, phase: Phase):
+        """Up to the safe height, across, down to ``approach`` (the path of the first probes)."""
+        c = self.cfg
         ways = []
         if start[2] < c.safe_z_m - 1e-9:
             ways.append(np.array([start[0], start[1], c.safe_z_m]))
-        ways.append(np.array([tg.x, tg.y, c.safe_z_m]))
-        if slow_from < c.safe_z_m - 1e-9:
-            ways.append(np.array([tg.x, tg.y, slow_from]))
-        self._begin_move(s, t, start, ways, c.move_speed_m_s, Phase.DESCEND)
-        return s
+        ways.append(np.array([approach[0], approach[1], c.safe_z_m]))
+        if approach[2] < c.safe_z_m - 1e-9:
+            ways.append(approach)
+        self._begin_move(s, t, start, ways, Phase.DESCEND, phase=phase)
 
     # ---- the state machine -------------------------------------------------------------------
     def initial_state(self) -> ProbeState:
@@ -677,35 +851,45 @@ class ProbeController:
 
     def _touched_on_approach(self, s: ProbeState, k: "_Tick") -> ProbeState | None:
         """Contact while moving to (or waiting above) a probe: on the final way down the surface
-        is higher than the neighbours predicted, so press from here; elsewhere, stop."""
+        is higher than predicted, so press from here; elsewhere, stop."""
         m, t = s.motion, k.u.t
         if m.then != Phase.DESCEND or not k.u.in_contact:
             return None
-        descending = (s.phase == Phase.ARRIVE or (len(m.waypoints) == 1
-                                                  and m.waypoints[0][2] < m.seg_from[2] - 1e-9))
-        if not descending:
-            return self._stop(s, t, k.q_meas, f"unexpected contact in transit at "
-                              f"{np.round(k.p_F, 4)} m (above the safe height's surface?)")
-        here, _ = self._advance_segment(s, t) if s.phase == Phase.MOVE else (m.seg_from, True)
-        s.phase, s.probe.t_contact, m.waypoints = Phase.PRESS, t, ()
+        if s.phase == Phase.ARRIVE:
+            here = m.seg_from
+        else:
+            here, seg, finished = self._advance_segment(s, t)
+            pts = m.path.points
+            last = len(pts) - 2
+            d = pts[-1] - pts[-2] if len(pts) > 1 else np.zeros(3)
+            final_down = finished or (seg == last and d[2] < -1e-9
+                                      and math.hypot(d[0], d[1]) < 1e-3)
+            if not final_down and s.probe.blended and s.phase == Phase.MOVE:
+                return self._reapproach(s, t, here)
+            if not final_down:
+                return self._stop(s, t, k.q_meas, f"unexpected contact in transit at "
+                                  f"{np.round(k.p_F, 4)} m (above the safe height's surface?)")
+        s.phase, s.probe.t_contact, m.path = Phase.PRESS, t, None
         m.seg_from, m.seg_t0 = np.asarray(here, float), t
+        m.line_top = m.seg_from
         return s
 
-    def _follow_line(self, s: ProbeState, k: "_Tick") -> tuple[ProbeState | None, bool]:
-        """Command the current point of the polyline; (stopped state or None, finished)."""
-        p, finished = self._advance_segment(s, k.u.t)
+    def _follow_line(self, s: ProbeState, k: "_Tick") -> tuple[ProbeState | None, int, bool]:
+        """Command the current point of the path; (stopped state or None, segment, finished)."""
         m = s.motion
-        line = (m.seg_from, m.waypoints[0]) if m.waypoints else None
+        p, seg, finished = self._advance_segment(s, k.u.t)
+        pts = m.path.points
+        line = (pts[seg], pts[seg + 1]) if len(pts) > 1 else None
         reason = self._command(s, p, k.q_meas, line)
         if reason:
-            return self._stop(s, k.u.t, k.q_meas, reason), True
-        return None, finished
+            return self._stop(s, k.u.t, k.q_meas, reason), seg, True
+        return None, seg, finished
 
     def _on_move(self, s: ProbeState, k: "_Tick") -> ProbeState:
         touched = self._touched_on_approach(s, k)
         if touched is not None:
             return touched
-        stopped, finished = self._follow_line(s, k)
+        stopped, _, finished = self._follow_line(s, k)
         if stopped is not None:
             return stopped
         if finished:
@@ -713,12 +897,22 @@ class ProbeController:
         return s
 
     def _on_retract(self, s: ProbeState, k: "_Tick") -> ProbeState:
-        stopped, finished = self._follow_line(s, k)
+        """Up from the surface: straight to the safe height and on to the next target (after a
+        miss or an abort), or the lift of a blended path, which becomes ``MOVE`` once the pad
+        is off the surface (contact is expected until then)."""
+        stopped, seg, finished = self._follow_line(s, k)
         if stopped is not None:
             return stopped
+        t, m = k.u.t, s.motion
+        if m.then is None:
+            if finished:
+                s.phase_t0 = t
+                return self._start_next_target(s, t, m.seg_from, k.q_meas)
+            return s
         if finished:
-            s.phase_t0 = k.u.t
-            return self._start_next_target(s, k.u.t, s.motion.seg_from, k.q_meas)
+            s.phase, s.phase_t0 = Phase.ARRIVE, t
+        elif seg >= 1 and not k.u.in_contact:
+            s.phase, s.phase_t0 = Phase.MOVE, t
         return s
 
     def _on_arrive(self, s: ProbeState, k: "_Tick") -> ProbeState:
@@ -730,7 +924,7 @@ class ProbeController:
         if err <= c.arrive_tol_m:
             s.phase, s.phase_t0 = m.then, t
             if s.phase == Phase.DESCEND:
-                m.seg_t0 = t
+                m.seg_t0, m.line_top = t, m.seg_from
         elif t - s.phase_t0 > c.arrive_timeout_s:
             return self._stop(s, t, k.q_meas, f"arm did not reach {np.round(m.seg_from, 4)} m "
                               f"within {c.arrive_timeout_s} s (off by {err * 1000:.1f} mm)")
@@ -742,69 +936,86 @@ class ProbeController:
             return self._on_press(s, k)
         return self._lower(s, k, self.cfg.descent_speed_m_s)
 
+    def press_speed(self, excess_kPa: float) -> float:
+        """Press speed [m/s] at a barometer excess: ``press_speed_max_m_s`` far from
+        ``press_kPa``, falling linearly over the last ``press_slow_kPa`` to ``press_speed_m_s``
+        (the pad is met fast and reaches the press force slowly: small overshoot)."""
+        c = self.cfg
+        left = (c.press_kPa - float(excess_kPa)) / c.press_slow_kPa
+        return c.press_speed_m_s + (c.press_speed_max_m_s - c.press_speed_m_s) * min(
+            1.0, max(0.0, left))
+
     def _on_press(self, s: ProbeState, k: "_Tick") -> ProbeState:
-        c, t, m = self.cfg, k.u.t, s.motion
+        c = self.cfg
         if k.excess >= c.press_kPa:
             # Pressed enough for the soft pad to settle onto the surface: hold here.
-            return self._begin_dwell(s, t)
-        if s.probe.t_contact == t and m.seg_t0 != t:
-            # The first press tick: the descent went on until now; press from where it got.
-            m.seg_from = np.array([m.seg_from[0], m.seg_from[1],
-                                   m.seg_from[2] - c.descent_speed_m_s * (t - m.seg_t0)])
-            m.seg_t0 = t
-        return self._lower(s, k, c.press_speed_m_s)
+            return self._begin_dwell(s, k.u.t)
+        return self._lower(s, k, self.press_speed(k.excess))
 
     def _lower(self, s: ProbeState, k: "_Tick", speed: float) -> ProbeState:
-        """Move F straight down from ``motion.seg_from`` at ``speed`` towards the descent
-        floor: at the floor a press dwells, a descent records a miss and retracts."""
-        c, t, m, floor = self.cfg, k.u.t, s.motion, s.probe.descent_floor_z
+        """Move F straight down from ``motion.seg_from`` at ``speed`` since ``seg_t0`` towards
+        the descent floor: at the floor a press dwells, a descent records a miss and retracts."""
+        t, m, floor = k.u.t, s.motion, s.probe.descent_floor_z
         z = m.seg_from[2] - speed * (t - m.seg_t0)
+        here = np.array([m.seg_from[0], m.seg_from[1], z])
+        m.seg_from, m.seg_t0 = here, t
         if z <= floor:
             if s.phase == Phase.PRESS:
                 return self._begin_dwell(s, t)
             self._miss(s, t, f"no contact down to z = {floor:.4f} m")
-            self._retract(s, t, np.array([m.seg_from[0], m.seg_from[1], z]))
+            self._retract(s, t, here)
             return s
-        bottom = np.array([m.seg_from[0], m.seg_from[1], floor])
-        reason = self._command(s, np.array([m.seg_from[0], m.seg_from[1], z]), k.q_meas,
-                               (m.seg_from, bottom))
+        top = m.line_top if m.line_top is not None else here
+        reason = self._command(s, here, k.q_meas, (top, np.array([top[0], top[1], floor])))
         if reason:
             return self._stop(s, t, k.q_meas, reason)
         return s
 
     def _begin_dwell(self, s: ProbeState, t) -> ProbeState:
         s.phase, s.phase_t0 = Phase.DWELL, t
-        s.probe.normal_history = ()
+        s.probe.normal_history = s.probe.pressure_history = ()
         return s
 
     def _on_dwell(self, s: ProbeState, k: "_Tick") -> ProbeState:
+        """Hold until settled: over the last ``settle_window_s`` the fused normal within
+        ``settle_deg``, the barometer's rate under ``settle_kPa_s`` and the gyroscope under
+        ``settle_gyro_rad_s`` (after at least ``dwell_min_s``), or ``dwell_max_s`` at most;
+        then record the contact with its settle time and lift towards the next target."""
         c, t, u, p = self.cfg, k.u.t, k.u, s.probe
         if c.normal_mode == "aligned":
             R_WS = s.R_WN @ np.asarray(u.R_NS, float)
         else:   # the filter's up direction in S: z_N expressed in S
             R_WS = R_WS_from_tilt(self.R_WS_fk(k.R_WE), np.asarray(u.R_NS, float)[2, :])
         n_W = R_WS[:, 2]
+        w = c.settle_window_s
         p.normal_history = tuple((tt, n) for tt, n in p.normal_history
-                                 if t - tt <= c.settle_window_s) + ((t, n_W),)
+                                 if t - tt <= w) + ((t, n_W),)
+        p.pressure_history = tuple((tt, e) for tt, e in p.pressure_history
+                                   if t - tt <= w) + ((t, k.excess),)
         dt_in = t - s.phase_t0
-        steady = (len(p.normal_history) > 1
-                  and t - p.normal_history[0][0] >= 0.9 * c.settle_window_s
-                  and max(angle_deg(n, n_W) for _, n in p.normal_history) <= c.settle_deg)
+        full = len(p.normal_history) > 1 and t - p.normal_history[0][0] >= 0.9 * w
+        steady = full and max(angle_deg(n, n_W) for _, n in p.normal_history) <= c.settle_deg
         still = float(np.linalg.norm(u.gyro_S)) < c.settle_gyro_rad_s
+        calm = full and abs(rate_of(p.pressure_history)) <= c.settle_kPa_s
         if not u.in_contact and dt_in > 0.05:
             self._miss(s, t, "contact lost during dwell")
-        elif dt_in >= c.dwell_max_s or (dt_in >= c.dwell_min_s and steady and still):
-            tg = self.plan[p.target]
-            # The normal: the mean over the settle window (averages the filter's noise).
-            n = np.mean([v for _, v in p.normal_history], axis=0)
-            n = n / np.linalg.norm(n)
-            R_WS = rotation_between(n_W, n) @ R_WS
-            point = self.contact_point(k.R_WE, k.p_WE, R_WS, k.excess)
-            s.contacts = s.contacts + (Contact(tg.line, tg.index, point, n, t),)
-            s.probe_log = s.probe_log + ((tg.line, tg.index, p.t_contact, t,
-                                          p.max_excess_kPa),)
-        else:
+            self._retract(s, t, k.p_F)
             return s
+        if not (dt_in >= c.dwell_max_s or (dt_in >= c.dwell_min_s and steady and still
+                                            and calm)):
+            return s
+        tg = self.plan[p.target]
+        # The normal: the mean over the settle window (averages the filter's noise).
+        n = np.mean([v for _, v in p.normal_history], axis=0)
+        n = n / np.linalg.norm(n)
+        R_WS = rotation_between(n_W, n) @ R_WS
+        point = self.contact_point(k.R_WE, k.p_WE, R_WS, k.excess)
+        s.contacts = s.contacts + (Contact(tg.line, tg.index, point, n, t, settle_s=dt_in),)
+        s.probe_log = s.probe_log + (ProbeRecord(
+            tg.line, tg.index, p.t_contact, t, p.max_excess_kPa, dt_in,
+            dt_in < c.dwell_max_s, p.approach, p.predicted_z, p.predicted_std),)
+        if c.blend:
+            return self._start_next_target(s, t, k.p_F, k.q_meas, from_contact=True)
         self._retract(s, t, k.p_F)
         return s
 

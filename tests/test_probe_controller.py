@@ -354,3 +354,93 @@ def test_knot_interpolation_stays_on_the_line_with_the_real_arm():
             R_WE, p_WE = kin.forward(q)
             worst = max(worst, float(np.linalg.norm(ctrl.p_WF_nominal(R_WE, p_WE) - p)))
         assert worst < 20e-6, worst
+
+
+# ---- issue 15: predictive approach, settling, timed and blended paths ----------------------
+
+def test_trapezoid_reaches_the_end_within_its_limits():
+    from palpate.systems.probe_motion import Trapezoid
+
+    for length, v, a in ((0.05, 0.15, 1.0), (0.004, 0.15, 1.0), (0.02, 0.1, math.inf)):
+        tr = Trapezoid(length, v, a)
+        ts = np.linspace(0.0, tr.duration, 2001)
+        s = np.array([tr.s_at(t) for t in ts])
+        assert s[0] == 0.0 and s[-1] == pytest.approx(length, abs=1e-12)
+        speed = np.diff(s) / np.diff(ts)
+        assert speed.max() <= v * (1 + 1e-6) and speed.min() >= -1e-12
+        if math.isfinite(a):
+            # Rest to rest: the time-optimal duration for the limits.
+            d_a = v * v / a
+            best = 2 * math.sqrt(length / a) if length < d_a else length / v + v / a
+            assert tr.duration == pytest.approx(best, rel=1e-9)
+            assert np.abs(np.diff(speed) / np.diff(ts)[1:]).max() <= a * 1.01
+
+
+def test_timed_paths_keep_the_joint_profile_limits():
+    """With the joint caps set, no commanded joint moves faster than the cap on any tick (the
+    Cartesian arm's joints are the end-effector coordinates: 1 rad per metre)."""
+    cfg = ControllerConfig(safe_z_m=0.08, calibrate_s=0.5, joint_speed_limit_rad_s=0.05,
+                           joint_accel_limit_rad_s2=0.5)
+    s, log = run(ProbeController(PLAN, CartesianArm(), cfg, GEO), World())
+    assert s.phase == "DONE", s.stop_reason
+    phases = log["phase"][-len(log["q_cmd"]):]
+    q = log["q_cmd"]
+    v = np.abs(np.diff(q[:, :3], axis=0)) / DT
+    moving = np.isin(phases[1:], ("MOVE", "RETRACT"))
+    # One tick of slack for the step where a path starts (its first point is where F is).
+    assert v[moving].max() <= cfg.joint_speed_limit_rad_s * 1.02
+
+
+DENSE = plan_lines((0.125, -0.025, 0.175, 0.025), 4, 4)    # 17 x 17 mm, like the 5x5 survey
+
+
+def test_predictive_approach_is_faster_and_records_the_same_contacts():
+    base = ControllerConfig(safe_z_m=0.08, calibrate_s=0.5, predict=False)
+    fast = ControllerConfig(safe_z_m=0.08, calibrate_s=0.5)
+    s0, log0 = run(ProbeController(DENSE, CartesianArm(), base, GEO), World())
+    s1, log1 = run(ProbeController(DENSE, CartesianArm(), fast, GEO), World())
+    assert s0.phase == s1.phase == "DONE"
+    modes = [r.approach for r in s1.probe_log]
+    assert modes[:fast.predict_min_contacts] != ["predicted"] * fast.predict_min_contacts
+    assert modes.count("predicted") >= 8, modes
+    # A plane is predicted exactly: the slow descent is the margin, not the neighbours' band.
+    assert len(log1["phase"]) < len(log0["phase"])
+    for a, b in zip(s0.contacts, s1.contacts):
+        assert np.linalg.norm(a.p_W - b.p_W) < 0.3e-3
+        assert angle_deg(a.n_W, b.n_W) < 0.05
+    assert s1.max_excess_kPa < fast.max_excess_kPa
+
+
+@pytest.mark.parametrize("offset_m", [-0.005, -0.015])
+def test_surface_higher_than_the_prediction_keeps_the_force_limit(offset_m):
+    """The estimate predicting 5 mm (and 15 mm) below the real surface: the pad meets it in the
+    slow descent or at the end of the fast approach, presses, records every contact, and the
+    barometer never passes the force limit."""
+    cfg = ControllerConfig(safe_z_m=0.08, calibrate_s=0.5, prediction_offset_m=offset_m)
+    s, log = run(ProbeController(DENSE, CartesianArm(), cfg, GEO), World())
+    assert s.phase == "DONE", s.stop_reason
+    assert sum(r.approach == "predicted" for r in s.probe_log) >= 8
+    assert s.max_excess_kPa < cfg.max_excess_kPa
+    assert len(s.contacts) == len(DENSE), s.misses
+    # The compression never went past the force limit's (K_KPA_PER_M: 1 kPa per mm).
+    assert log["depth"].max() < cfg.max_excess_kPa / K_KPA_PER_M
+
+
+def test_dwell_ends_when_settled_and_records_the_settle_time():
+    cfg = ControllerConfig(safe_z_m=0.08, calibrate_s=0.5)
+    s, _ = run(ProbeController(PLAN, CartesianArm(), cfg, GEO), World())
+    assert s.phase == "DONE"
+    for c, r in zip(s.contacts, s.probe_log):
+        assert c.settle_s == pytest.approx(r.settle_s)
+        # The still world settles after the window (the earliest the test can pass), well
+        # before the timeout.
+        assert cfg.settle_window_s * 0.9 <= c.settle_s < cfg.dwell_max_s
+        assert r.settled
+
+
+def test_rate_of_is_the_least_squares_slope():
+    from palpate.systems.probe_controller import rate_of
+
+    hist = tuple((0.02 * i, 1.0 + 3.0 * 0.02 * i) for i in range(10))
+    assert rate_of(hist) == pytest.approx(3.0)
+    assert rate_of(((0.0, 1.0),)) == 0.0

@@ -47,7 +47,7 @@ from palpate.fileio import (AppendLog, atomic_output_dir, atomic_write_text, che
 
 # Every row ends with a CRC-32 check column (palpate.fileio.with_crc): resume tells a whole row
 # from one torn by a crash; `palpate estimate` verifies it too.
-CONTACT_HEADER = "line,index,x,y,z,nx,ny,nz,t,crc"
+CONTACT_HEADER = "line,index,x,y,z,nx,ny,nz,t,settle_s,crc"
 MISS_HEADER = "line,index,reason,t,crc"
 CHUNK_S = 0.1  # simulated time between checks for new contacts [s]
 
@@ -204,7 +204,7 @@ def _check_near_target(cells, target, where: str) -> None:
 def _contact_row(c) -> str:
     p, n = np.asarray(c.p_W, float), np.asarray(c.n_W, float)
     return (f"{c.line},{c.index},{p[0]:.6f},{p[1]:.6f},{p[2]:.6f},"
-            f"{n[0]:.6f},{n[1]:.6f},{n[2]:.6f},{c.t:.3f}")
+            f"{n[0]:.6f},{n[1]:.6f},{n[2]:.6f},{c.t:.3f},{c.settle_s:.3f}")
 
 
 def _miss_row(m) -> str:
