@@ -130,3 +130,39 @@ def test_simulate_2x2_end_to_end(tmp_path):
     imu = np.genfromtxt(out / "streams" / "imu.csv", delimiter=",", names=True)
     # At rest the accelerometer reads about +g along z_S (pad face down): median over the run.
     assert abs(np.median(imu["az_S_mps2"]) - 9.81) < 0.3
+
+
+@pytest.mark.slow
+def test_survey_over_a_surface_5mm_higher_than_predicted_stays_under_the_force_limit():
+    """Issue 15: the estimate's prediction shifted 5 mm below the real surface (the controller's
+    test offset) on a 4x4 survey of the default surface (17 mm spacing: predictions are sure
+    from the fourth probe on). Every probe is recorded, the true pad force stays under the
+    scenario's 3 N limit, and the predicted approaches met the surface in their slow descent."""
+    from palpate.diagrams.scenario import Scenario
+    from palpate.diagrams.survey import run_survey
+    from palpate.survey_outputs import probe_timing
+
+    scenario = Scenario()
+    scenario.survey.lines = scenario.survey.points = 4
+    result = run_survey(scenario, controller_overrides={"prediction_offset_m": -0.005})
+    assert result.status.phase == "DONE", result.status.stop_reason
+    assert len(result.contacts) == 16 and not result.misses
+    force = np.linalg.norm(result.logs["sim_pad_force_N"][1], axis=1)
+    assert force.max() <= scenario.survey.force_limit_N
+    timing = probe_timing(result)
+    assert timing["approach"]["predicted"] >= 6, timing
+    # The 5 mm error was in force: each predicted approach planned from the estimate over the
+    # contacts recorded before it, minus 5 mm.
+    from palpate.systems.probe_motion import fit_predictor, predict_under_pad
+
+    for k, r in enumerate(result.status.probe_log):
+        if r.approach != "predicted":
+            continue
+        z0, _, _ = predict_under_pad(fit_predictor(result.contacts[:k]),
+                                     *_target_xy(result.plan, r), 0.012)
+        assert r.predicted_z == pytest.approx(z0 - 0.005, abs=1e-9)
+
+
+def _target_xy(plan, record):
+    tg = next(t for t in plan if (t.line, t.index) == (record.line, record.index))
+    return tg.x, tg.y
