@@ -1,0 +1,336 @@
+"""Where the probe controller's probes go (issue 15): geometry of the module, reachability of
+each probe before moving, the neighbours' height band, the estimate's prediction under the pad
+face, and the timed, blended paths between probes (:class:`ProbePlanner`, the base of
+:class:`~palpate.systems.probe_controller.ProbeController`).
+
+Frames: W base, E end effector, F face centre (docs/ARCHITECTURE.md).  Metres, radians, seconds.
+Pure numpy over :class:`ProbeKinematics`; no Drake.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol, Sequence
+
+import numpy as np
+
+from palpate.errors import UnreachableError, input_error
+from palpate.systems.probe_motion import (PathMove, fit_predictor, footprint,
+                                          joint_rate_per_metre, predict_under_pad)
+from palpate.systems.probe_state import (ControllerConfig, Miss, ModuleGeometry, Phase,
+                                         ProbeProgress, ProbeState)
+from palpate.systems.survey_plan import ProbeTarget
+
+
+class ProbeKinematics(Protocol):
+    """What the controller needs of the arm (implemented over ``palpate.systems.kinematics``)."""
+
+    def solve(self, p_WF: np.ndarray, q_near: np.ndarray) -> np.ndarray:
+        """Joint positions (4,) putting the untilted face centre F at ``p_WF`` with the end effector
+        pointing straight down; raises UnreachableError naming the target and the limit."""
+
+    def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(R_WE (3,3), p_WE (3,)) for joint positions q."""
+
+
+class ProbePlanner:
+    """Where the probes go: the controller's geometry, reachability, the surface prediction and
+    the timed paths between probes (the base of :class:`~palpate.systems.probe_controller.
+    ProbeController`, which holds the state machine).
+
+    Args:
+        plan: probe targets in visiting order (``palpate.systems.survey_plan.plan_lines``).
+        kinematics: the arm (:class:`ProbeKinematics`).
+        config: motion and safety limits.
+        geometry: the module's pivot and face (``models/tactile_module.py``).
+        align_xy: (x, y) of F at the alignment pose [m] (default: the first target).
+    """
+
+    def __init__(self, plan: Sequence[ProbeTarget], kinematics: ProbeKinematics,
+                 config: ControllerConfig = ControllerConfig(),
+                 geometry: ModuleGeometry = ModuleGeometry(), align_xy=None):
+        if not plan:
+            raise input_error("the survey plan is empty", where="probe controller",
+                              fix="give at least one probe target")
+        self.plan = tuple(plan)
+        self.kin = kinematics
+        self.cfg = config
+        self.geo = geometry
+        self._p_EP = np.asarray(geometry.p_EP, dtype=float)
+        self._p_PF_S = np.asarray(geometry.p_PF_S, dtype=float)
+        self._R_ES = np.asarray(geometry.R_ES, dtype=float)
+        self._p_EF = geometry.p_EF()
+        self._line_key, self._knots = None, {}   # memo of _solve_on_line (a pure function)
+        first = self.plan[0]
+        self.align_xy = np.asarray(align_xy if align_xy is not None else (first.x, first.y), float)
+
+    # ---- geometry --------------------------------------------------------------------------
+    def p_WF_nominal(self, R_WE, p_WE) -> np.ndarray:
+        """Untilted face centre in W from an end-effector pose."""
+        return p_WE + R_WE @ self._p_EF
+
+    def R_WS_fk(self, R_WE) -> np.ndarray:
+        """Untilted sensor orientation from the end-effector orientation."""
+        return R_WE @ self._R_ES
+
+    def contact_point(self, R_WE, p_WE, R_WS, excess_kPa: float = 0.0) -> np.ndarray:
+        """Face centre with the pad tilted to R_WS and compressed by ``excess_kPa`` times
+        ``compression_m_per_kPa`` along -x_E: p_WE + R_WE (p_EP - d x_E) + R_WS p_PF_S."""
+        d = self.geo.compression_m_per_kPa * max(float(excess_kPa), 0.0)
+        return p_WE + R_WE @ (self._p_EP - np.array([d, 0.0, 0.0])) + R_WS @ self._p_PF_S
+
+    def floor_z(self) -> float:
+        c = self.cfg
+        floor = c.table_z_m + c.table_clearance_m
+        if c.expected_z_m is not None:
+            floor = max(floor, c.expected_z_m - c.max_below_m)
+        return floor
+
+    # ---- helpers -----------------------------------------------------------------------------
+    def _begin_move(self, s: ProbeState, t, p_from, waypoints, then: Phase | None,
+                    phase: Phase = Phase.MOVE, q_seed=None):
+        """Start a timed polyline of F (W) from ``p_from`` through ``waypoints`` (one trapezoid
+        over its length, capped by the transit limits and the joints' profile limits).  ``MOVE``
+        goes on to ``ARRIVE`` and then ``then``; ``RETRACT`` with ``then`` None goes on to the
+        next target, with ``then`` DESCEND it is a blended lift that becomes ``MOVE``."""
+        c = self.cfg
+        points = [np.asarray(p_from, float)] + [np.asarray(w, float) for w in waypoints]
+        v, a = c.move_speed_m_s, c.move_accel_m_s2
+        if math.isfinite(c.joint_speed_limit_rad_s) or math.isfinite(c.joint_accel_limit_rad_s2):
+            seed = q_seed if q_seed is not None else s.q_cmd
+            try:
+                qs = []
+                for pt in points:
+                    seed = np.asarray(self.kin.solve(pt, seed), float)
+                    qs.append(seed)
+                r = joint_rate_per_metre(qs, points)
+            except UnreachableError:
+                r = 0.0            # the move itself stops with the reason when it gets there
+            if r > 0.0:
+                v = min(v, c.joint_speed_limit_rad_s / r)
+                a = min(a, c.joint_accel_limit_rad_s2 / r)
+        s.phase, s.phase_t0 = phase, t
+        m = s.motion
+        m.path = PathMove.make(points, t, v, a)
+        m.seg_from, m.seg_t0, m.then = points[-1], t, then
+
+    def _retract(self, s: ProbeState, t, p_from):
+        """Straight up to the safe height, then the next target."""
+        c = self.cfg
+        p_from = np.asarray(p_from, float)
+        self._begin_move(s, t, p_from, [np.array([p_from[0], p_from[1], c.safe_z_m])],
+                         None, phase=Phase.RETRACT)
+
+    def _solve_on_line(self, a: np.ndarray, b: np.ndarray, p: np.ndarray, seed) -> np.ndarray:
+        """IK of the point p on the straight line a -> b: joint-space interpolation between IK
+        solutions at knots every ``ik_knot_m`` along the line (memoised per line).  The chord
+        error of that interpolation is second order in the knot spacing (microns at 2 mm),
+        and it replaces one IK solve per tick by one per knot."""
+        d = b - a
+        length = float(np.linalg.norm(d))
+        h = self.cfg.ik_knot_m
+        if length <= 0.0 or h <= 0.0:
+            return np.asarray(self.kin.solve(p, seed), float)
+        n = max(1, int(math.ceil(length / h)))
+        u = float(np.clip(np.dot(p - a, d) / (length * length), 0.0, 1.0)) * n
+        k = min(int(u), n - 1)
+        key = (a.tobytes(), b.tobytes())
+        if key != self._line_key:
+            self._line_key, self._knots = key, {}
+        q = []
+        for j in (k, k + 1):
+            if j not in self._knots:
+                near = self._knots.get(j - 1, self._knots.get(j + 1, seed))
+                self._knots[j] = np.asarray(self.kin.solve(a + d * (j / n), near), float)
+            q.append(self._knots[j])
+        w = u - k
+        return (1.0 - w) * q[0] + w * q[1]
+
+    def _command(self, s: ProbeState, p_WF, q_meas, line=None) -> str | None:
+        """Set q_cmd to put F at p_WF (on the straight ``line`` (a, b) when given); returns a
+        stop reason or None."""
+        seed = s.q_cmd if s.q_cmd is not None else q_meas
+        try:
+            if line is not None:
+                q = self._solve_on_line(line[0], line[1], np.asarray(p_WF, float), seed)
+            else:
+                q = np.asarray(self.kin.solve(np.asarray(p_WF, float), seed), float)
+        except UnreachableError as e:
+            return f"unreachable during motion: {e}"
+        if s.q_cmd is not None and np.max(np.abs(q - s.q_cmd)) > self.cfg.max_joint_step_rad:
+            return (f"joint step {np.max(np.abs(q - s.q_cmd)):.3f} rad exceeds "
+                    f"max_joint_step_rad {self.cfg.max_joint_step_rad}")
+        s.q_cmd = q
+        return None
+
+    def _advance_segment(self, s: ProbeState, t) -> tuple[np.ndarray, int, bool]:
+        """Point of the current path at time t, its segment, and whether it is finished."""
+        return s.motion.path.at(t)
+
+    def _stop(self, s: ProbeState, t, q_meas, reason: str) -> ProbeState:
+        s.phase, s.phase_t0, s.stop_reason = Phase.STOPPED, t, reason
+        s.q_cmd = np.array(q_meas, float)
+        s.motion.path = None
+        return s
+
+    def _miss(self, s: ProbeState, t, reason: str):
+        tg = self.plan[s.probe.target]
+        s.misses = s.misses + (Miss(tg.line, tg.index, reason, t),)
+
+    def _check_reachable(self, tg: ProbeTarget, q_near) -> str | None:
+        """Solve IK for the transit point and along the whole descent; None if all reachable."""
+        c = self.cfg
+        zs = np.linspace(c.safe_z_m, self.floor_z(), max(2, c.reach_samples))
+        q = np.asarray(q_near, float)
+        try:
+            for z in zs:
+                q = self.kin.solve(np.array([tg.x, tg.y, z]), q)
+        except UnreachableError as e:
+            return f"unreachable: {e}"
+        return None
+
+    def expected_band(self, s: ProbeState, tg: ProbeTarget) -> tuple[float, float] | None:
+        """Where the surface can be at ``tg`` given the contacts so far: each neighbour within
+        ``neighbour_radius_m`` bounds it to its own height +- distance * tan(max_slope_deg).
+        Returns (z_low, z_high) [m], the intersection of those bounds, or None without
+        neighbours."""
+        c = self.cfg
+        slope = math.tan(math.radians(c.max_slope_deg))
+        lows, highs = [], []
+        for k in s.contacts:
+            d = math.hypot(k.p_W[0] - tg.x, k.p_W[1] - tg.y)
+            if d <= c.neighbour_radius_m:
+                lows.append(k.p_W[2] - slope * d)
+                highs.append(k.p_W[2] + slope * d)
+        if not highs:
+            return None
+        # Every neighbour's cone must hold: the band is their intersection; if they disagree
+        # (the slope bound was wrong somewhere) fall back to their union.
+        low, high = max(lows), min(highs)
+        if low > high:
+            low, high = min(lows), max(highs)
+        return low, high
+
+    def predictor(self, s: ProbeState):
+        """The estimate the approach predicts from (:func:`~palpate.systems.probe_motion.
+        fit_predictor` over the contacts so far), or None: prediction off or too few
+        contacts."""
+        c = self.cfg
+        if not c.predict or len(s.contacts) < max(2, c.predict_min_contacts):
+            return None
+        return fit_predictor(s.contacts)
+
+    def prediction(self, gp, x: float, y: float) -> tuple[float, float] | None:
+        """(z [m], std [m]): the highest surface the estimate predicts under the pad face
+        centred at (x, y) (plus the config's test offset), or None: no estimate, or unsure
+        (std over ``predict_max_std_m``)."""
+        c = self.cfg
+        if gp is None:
+            return None
+        z, sd, _ = predict_under_pad(gp, x, y, c.pad_half_width_m)
+        if not (math.isfinite(z) and math.isfinite(sd)) or sd > c.predict_max_std_m:
+            return None
+        return z + c.prediction_offset_m, sd
+
+    def _surface_upper(self, s: ProbeState, gp, x: float, y: float) -> float:
+        """The highest the surface can be under the pad face centred at (x, y) [m, W] as far
+        as the controller knows: the estimate's mean + k std when it is sure, else the
+        neighbours' slope cones (at the face's corners), else the safe height."""
+        c = self.cfg
+        pred = self.prediction(gp, x, y)
+        if pred is not None:
+            _, _, upper = predict_under_pad(gp, x, y, c.pad_half_width_m)
+            return upper + c.prediction_offset_m
+        highs = []
+        for fx, fy in zip(*footprint(x, y, c.pad_half_width_m)):
+            band = self.expected_band(s, ProbeTarget(-1, -1, float(fx), float(fy)))
+            if band is None:
+                return c.safe_z_m
+            highs.append(band[1])
+        return max(highs)
+
+    def _start_next_target(self, s: ProbeState, t, p_F, q_meas,
+                           from_contact: bool = False) -> ProbeState:
+        """Plan the next reachable target: its descent floor, where the fast approach ends
+        (the estimate's prediction plus a margin from its uncertainty; else the neighbours'
+        band; else the safe height) and the path there (blended from the contact just recorded
+        when ``from_contact``: lift, then straight to the approach point if that clears the
+        surface's upper bound, else over a travel height about the object)."""
+        c = self.cfg
+        while True:
+            s.probe = ProbeProgress(target=s.probe.target + 1)
+            if s.probe.target >= len(self.plan):
+                s.phase, s.phase_t0 = Phase.DONE, t
+                return s
+            tg = self.plan[s.probe.target]
+            reason = self._check_reachable(tg, s.q_cmd if s.q_cmd is not None else q_meas)
+            if reason is None:
+                break
+            self._miss(s, t, reason)
+        gp = self.predictor(s)
+        approach = self._plan_approach(s, tg, gp)
+        start = np.asarray(p_F, float)
+        if from_contact and c.blend:
+            lift = np.array([start[0], start[1], min(start[2] + c.lift_m, c.safe_z_m)])
+            fs = np.linspace(0.0, 1.0, max(2, c.clearance_samples))
+            uppers = [self._surface_upper(s, gp, *(lift[:2] + f * (approach[:2] - lift[:2])))
+                      for f in fs]
+            clear = all(lift[2] + f * (approach[2] - lift[2]) >= u + c.travel_clearance_m
+                        for f, u in zip(fs[1:-1], uppers[1:-1]))
+            ways = [lift]
+            if not clear:
+                zt = min(c.safe_z_m, max(max(uppers) + c.travel_clearance_m, lift[2]))
+                if zt > lift[2] + 1e-9:
+                    ways.append(np.array([lift[0], lift[1], zt]))
+                ways.append(np.array([tg.x, tg.y, max(zt, approach[2])]))
+            if clear or approach[2] < ways[-1][2] - 1e-9:
+                ways.append(approach)
+            s.probe.blended = True
+            self._begin_move(s, t, start, ways, Phase.DESCEND, phase=Phase.RETRACT)
+            return s
+        self._path_over_safe_height(s, t, start, approach, Phase.MOVE)
+        return s
+
+    def _plan_approach(self, s: ProbeState, tg: ProbeTarget, gp) -> np.ndarray:
+        """Set the probe's descent floor and approach mode; returns where the fast approach
+        ends (p_WF [m]): the estimate ``gp``'s prediction + max(margin, k std) when it is sure,
+        else just above the neighbours' band, else the safe height."""
+        c = self.cfg
+        floor = self.floor_z()
+        slow_from, mode = c.safe_z_m, "safe height"
+        band = self.expected_band(s, tg)
+        if band is not None:
+            floor = max(floor, band[0] - c.max_below_m)
+            slow_from, mode = min(c.safe_z_m, band[1] + c.approach_clearance_m), "neighbours"
+        pred = self.prediction(gp, tg.x, tg.y)
+        if pred is not None:
+            z, sd = pred
+            s.probe.predicted_z, s.probe.predicted_std = z, sd
+            z_fast = z + max(c.predict_margin_m, c.predict_k_std * sd)
+            if z_fast < slow_from:
+                slow_from, mode = z_fast, "predicted"
+        slow_from = max(slow_from, floor + c.approach_clearance_m)
+        s.probe.descent_floor_z, s.probe.approach = floor, mode
+        return np.array([tg.x, tg.y, min(slow_from, c.safe_z_m)])
+
+    def _reapproach(self, s: ProbeState, t, here) -> ProbeState:
+        """A blended path touched something before its final descent: the surface is not where
+        the estimate said.  Lift to the safe height and approach this target as the first
+        probes do (neighbours' band, no prediction)."""
+        tg = self.plan[s.probe.target]
+        s.probe.cautious, s.probe.blended = True, False
+        s.probe.predicted_z = s.probe.predicted_std = float("nan")
+        approach = self._plan_approach(s, tg, None)
+        self._path_over_safe_height(s, t, np.asarray(here, float), approach, Phase.RETRACT)
+        return s
+
+    def _path_over_safe_height(self, s: ProbeState, t, start, approach, phase: Phase):
+        """Up to the safe height, across, down to ``approach`` (the path of the first probes)."""
+        c = self.cfg
+        ways = []
+        if start[2] < c.safe_z_m - 1e-9:
+            ways.append(np.array([start[0], start[1], c.safe_z_m]))
+        ways.append(np.array([approach[0], approach[1], c.safe_z_m]))
+        if approach[2] < c.safe_z_m - 1e-9:
+            ways.append(approach)
+        self._begin_move(s, t, start, ways, Phase.DESCEND, phase=phase)
