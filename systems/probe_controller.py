@@ -236,7 +236,14 @@ class ProbeController(ProbePlanner):
             return touched
         c, t, m = self.cfg, k.u.t, s.motion
         err = float(np.linalg.norm(k.p_F - m.seg_from))
-        if err <= c.arrive_tol_m:
+        # Before a descent the arm must also have caught up (F moving no faster than the
+        # contact speed since the last tick): the servos' lag would carry it in faster.
+        last = m.last_p_F
+        m.last_p_F = (t, k.p_F)
+        still = m.then != Phase.DESCEND or (
+            last is not None and t > last[0]
+            and float(np.linalg.norm(k.p_F - last[1])) <= c.descent_speed_m_s * (t - last[0]))
+        if err <= c.arrive_tol_m and still:
             s.phase, s.phase_t0 = m.then, t
             if s.phase == Phase.DESCEND:
                 m.seg_t0, m.line_top = t, m.seg_from

@@ -112,6 +112,7 @@ class ProbePlanner:
         s.phase, s.phase_t0 = phase, t
         m = s.motion
         m.path = PathMove.make(points, t, v, a)
+        m.last_p_F = None
         m.seg_from, m.seg_t0, m.then = points[-1], t, then
 
     def _retract(self, s: ProbeState, t, p_from):
@@ -275,7 +276,10 @@ class ProbePlanner:
             fs = np.linspace(0.0, 1.0, max(2, c.clearance_samples))
             uppers = [self._surface_upper(s, gp, *(lift[:2] + f * (approach[:2] - lift[:2])))
                       for f in fs]
-            clear = all(lift[2] + f * (approach[2] - lift[2]) >= u + c.travel_clearance_m
+            # The last approach_vertical_m straight down: a surface higher than predicted by up
+            # to the margin is met at the end of that vertical, where the path comes to rest.
+            above = np.array([tg.x, tg.y, min(approach[2] + c.approach_vertical_m, c.safe_z_m)])
+            clear = all(lift[2] + f * (above[2] - lift[2]) >= u + c.travel_clearance_m
                         for f, u in zip(fs[1:-1], uppers[1:-1]))
             ways = [lift]
             if not clear:
@@ -283,6 +287,8 @@ class ProbePlanner:
                 if zt > lift[2] + 1e-9:
                     ways.append(np.array([lift[0], lift[1], zt]))
                 ways.append(np.array([tg.x, tg.y, max(zt, approach[2])]))
+            if clear and above[2] > approach[2] + 1e-9:
+                ways.append(above)
             if clear or approach[2] < ways[-1][2] - 1e-9:
                 ways.append(approach)
             s.probe.blended = True

@@ -116,6 +116,8 @@ class ControllerConfig:
     # clearance_samples points), else over a travel height that does; never above safe_z_m.
     blend: bool = True
     lift_m: float = 0.003
+    # The blended path's last stretch straight down onto the approach point [m].
+    approach_vertical_m: float = 0.003
     # Half the pad face's edge [m] (the clearance and the prediction look under the whole face).
     pad_half_width_m: float = 0.012
     travel_clearance_m: float = 0.004
@@ -138,6 +140,7 @@ class ControllerConfig:
             if not (v > 0 and not math.isnan(v)):
                 raise input_error(f"{name} is {v!r}", where=where, fix=f"set {name} > 0")
         for name in ("calibrate_s", "dwell_min_s", "table_clearance_m", "lift_m",
+                     "approach_vertical_m",
                      "travel_clearance_m", "predict_k_std"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
@@ -224,6 +227,7 @@ class Motion:
     #                                      end of the last path (ARRIVE's target) [m]
     seg_t0: float = 0.0                  # time of seg_from [s]
     line_top: np.ndarray | None = None   # top of the vertical line of a descent [m]
+    last_p_F: tuple | None = None        # (t, measured p_WF) at the last ARRIVE tick
     then: Phase | None = None            # phase after ARRIVE (CALIBRATE or DESCEND)
     q_from: np.ndarray | None = None     # joint-space alignment move [rad]
     q_goal: np.ndarray | None = None
