@@ -81,8 +81,8 @@ class ControllerConfig:
     # press_speed_m_s (small overshoot of the press force).
     press_kPa: float = 5.0
     press_speed_m_s: float = 0.004
-    press_speed_max_m_s: float = 0.016
-    press_slow_kPa: float = 2.5
+    press_speed_max_m_s: float = 0.014
+    press_slow_kPa: float = 3.0
     # Where the recorded normal's heading comes from: "aligned" (thesis 3.3.4: n_W = (R_WN
     # R_NS)[:, 2], heading from the filter, i.e. the magnetometer) or "tilt" (the filter's
     # gravity direction in S for the tilt, the heading from forward kinematics: the pad's
