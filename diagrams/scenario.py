@@ -247,7 +247,7 @@ class SurveyConfig:
     safe_height_m: float = 0.07
     # Contact speed: the final descent of the pad toward the surface [m/s] (under the safe
     # approach speed of docs/survey.md: detector latency x pad stiffness vs the force limit).
-    descent_speed_mps: float = 0.015
+    descent_speed_mps: float = 0.012
     # The dwell in contact ends when the pad has settled, or after twice this at most [s].
     dwell_s: float = 0.5
     # Duration of a move between probes at the safe height [s].

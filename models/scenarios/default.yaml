@@ -24,6 +24,6 @@ survey:
   points: 5
   region: [0.125, -0.025, 0.175, 0.025]   # x0, y0, x1, y1 [m] in W
   safe_height_m: 0.07
-  descent_speed_mps: 0.015                # contact speed, under the safe bound of docs/survey.md
+  descent_speed_mps: 0.012                # contact speed: docs/survey.md (bound, max_time_step)
   dwell_s: 0.5
   force_limit_N: 3.0
