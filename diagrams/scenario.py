@@ -235,6 +235,21 @@ class BarometerConfig:
 
 
 @dataclasses.dataclass
+class AdaptiveConfig:
+    """Adaptive probing (docs/adaptive.md): a seed grid, then each next probe where the estimate
+    is least certain about relief the contacts have shown (``palpate.systems.adaptive``)."""
+
+    # Plan the probes online instead of the lines x points grid.
+    enabled: bool = False
+    # Most probes, seeds and misses included.
+    budget: int = 14
+    # Stop early when the predicted RMS error is at most this [m] (0: run to the budget).
+    tolerance_m: float = 0.0
+    # Seed grid: lines, points (over survey.region, visited like the grid's lines).
+    seed_grid: list[int] = dataclasses.field(default_factory=lambda: [2, 2])
+
+
+@dataclasses.dataclass
 class SurveyConfig:
     """The survey plan (read by the probe controller, issue 5). Frames W, metres."""
 
@@ -256,6 +271,8 @@ class SurveyConfig:
     force_limit_N: float = 3.0
     # Maximum descent below the expected surface height before declaring a miss [m].
     max_overtravel_m: float = 0.03
+    # Adaptive probing instead of the grid (off by default).
+    adaptive: AdaptiveConfig = dataclasses.field(default_factory=AdaptiveConfig)
 
 
 @dataclasses.dataclass
@@ -554,6 +571,13 @@ def validate(scenario: Scenario, *, where: str = "scenario") -> Scenario:
                  "max_overtravel_m"):
         r(getattr(v, name) > 0, f"survey.{name}", getattr(v, name), "use a positive value", where)
     r(v.dwell_s >= 0, "survey.dwell_s", v.dwell_s, "use a value >= 0", where)
+    a = v.adaptive
+    r(a.budget >= 1, "survey.adaptive.budget", a.budget, "use at least 1 probe", where)
+    r(a.tolerance_m >= 0, "survey.adaptive.tolerance_m", a.tolerance_m,
+      "use a value >= 0 [m] (0: run to the budget)", where)
+    r(len(a.seed_grid) == 2 and all(int(k) == k and k >= 1 for k in a.seed_grid),
+      "survey.adaptive.seed_grid", a.seed_grid, "give lines, points, each >= 1 (e.g. [2, 2])",
+      where)
     r(s.visualization.publish_period_s > 0, "visualization.publish_period_s",
       s.visualization.publish_period_s, "use a positive period [s]", where)
     longest = max_time_step(s)

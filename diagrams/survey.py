@@ -86,7 +86,36 @@ use: the XM430 re-plans its own profile towards each new goal, so a commanded mo
 these shares is followed with a lag of a few milliradians instead of being clipped."""
 
 
-def make_plan(scenario: Scenario):
+def make_adaptive_planner(scenario: Scenario):
+    """The :class:`~palpate.systems.adaptive.AdaptivePlanner` of ``scenario.survey.adaptive``
+    (None when it is off): region, budget, tolerance, seed grid, and a reachability predicate
+    checking the probe IK at the heights the controller checks (transit down to its floor)."""
+    a = scenario.survey.adaptive
+    if not a.enabled:
+        return None
+    from palpate.systems.adaptive import AdaptivePlanner, ik_reach_predicate
+
+    cfg = controller_config(scenario)
+    floor = cfg.table_z_m + cfg.table_clearance_m           # as ProbePlanner.floor_z
+    if cfg.expected_z_m is not None:
+        floor = max(floor, cfg.expected_z_m - cfg.max_below_m)
+    zs = np.linspace(cfg.safe_z_m, floor, max(2, cfg.reach_samples))
+    return AdaptivePlanner(tuple(scenario.survey.region), int(a.budget), float(a.tolerance_m),
+                           tuple(int(k) for k in a.seed_grid), reachable=ik_reach_predicate(zs))
+
+
+def make_plan(scenario: Scenario, planner=None):
+    """The probe targets in visiting order: the grid's lines, or the adaptive seed plan (of
+    ``planner``, else of :func:`make_adaptive_planner`) when ``survey.adaptive`` is on."""
+    if planner is None:
+        planner = make_adaptive_planner(scenario)
+    if planner is not None:
+        plan = planner.seed_plan()
+        if not plan:
+            raise input_error("no seed probe of the adaptive survey is reachable",
+                              where="scenario survey.region",
+                              fix="move survey.region into the arm's reach")
+        return plan
     v = scenario.survey
     if v.lines < 2 or v.points < 2:
         raise input_error(f"the grid {v.lines}x{v.points} is smaller than 2x2",
@@ -123,8 +152,11 @@ class SurveyDiagram:
 def build_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
                  method: str = DEFAULT_METHOD, log: bool = True,
                  calibration=None,
-                 controller_overrides: dict | None = None) -> SurveyDiagram:
+                 controller_overrides: dict | None = None, plan=None) -> SurveyDiagram:
     """Build the survey Diagram around ``make_station(scenario, hardware)``.
+
+    ``plan``: the probe targets to visit (default :func:`make_plan`; ``palpate deploy --resume``
+    passes the ones not yet recorded). With ``survey.adaptive`` on, more are planned online.
 
     ``calibration``: a :class:`palpate.systems.sensor_calibration.Calibration`; when given, a
     ``sensor_correction`` system (gyroscope bias, magnetometer hard/soft iron, chip-to-S
@@ -132,7 +164,8 @@ def build_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
     ``controller_overrides`` replaces fields of :func:`controller_config` (benchmarks and tests,
     e.g. ``{"prediction_offset_m": -0.005}``).
     """
-    plan = make_plan(scenario)
+    adaptive = make_adaptive_planner(scenario)
+    plan = make_plan(scenario, adaptive) if plan is None else tuple(plan)
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", make_station(scenario, hardware=hardware,
                                                               meshcat=meshcat))
@@ -141,7 +174,8 @@ def build_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
     detector = builder.AddNamedSystem("contact_detector", ContactDetector(
         DetectorConfig(), period_s=1.0 / scenario.barometer.rate_hz))
     cfg = dataclasses.replace(controller_config(scenario), **(controller_overrides or {}))
-    core = ProbeController(plan, ArmProbeKinematics(), cfg, module_geometry(scenario))
+    core = ProbeController(plan, ArmProbeKinematics(), cfg, module_geometry(scenario),
+                           adaptive=adaptive)
     controller = builder.AddNamedSystem("probe_controller", ProbeControllerSystem(
         core, period_s=scenario.hardware.control_period_s))
     estimator = builder.AddNamedSystem("surface_estimator", SurfaceEstimator(method=method))
@@ -285,7 +319,8 @@ def run_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
     simulator.set_target_realtime_rate(real_time_rate)
     context = simulator.get_mutable_context()
     ctrl_ctx = sd.controller.GetMyContextFromRoot(context)
-    total = len(sd.plan)
+    adaptive = sd.controller.controller.adaptive
+    total = adaptive.config.budget if adaptive is not None else len(sd.plan)
     budget = survey_time_budget(scenario, total)
     if meshcat is not None:
         meshcat.StartRecording()
@@ -310,5 +345,5 @@ def run_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
         sd.estimator.GetMyContextFromRoot(context))
     return SurveyResult(contacts=tuple(status.contacts), misses=tuple(status.misses),
                         status=status, estimate=estimate, logs=survey_logs(sd, context),
-                        sim_time_s=float(context.get_time()), wall_time_s=wall, plan=sd.plan,
-                        cpu_time_s=cpu)
+                        sim_time_s=float(context.get_time()), wall_time_s=wall,
+                        plan=tuple(sd.plan) + tuple(status.record.added), cpu_time_s=cpu)

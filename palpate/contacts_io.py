@@ -36,8 +36,13 @@ class ContactsWarning(UserWarning):
 UNIT_TOL = 1e-3
 
 
-def read_contacts(path: str | Path):
-    """Parse and check a contacts CSV; returns (p_W, n_W, lines, indices, file_line_numbers)."""
+def read_contacts(path: str | Path, *, grid: bool = True):
+    """Parse and check a contacts CSV; returns (p_W, n_W, lines, indices, file_line_numbers).
+
+    ``grid``: the contacts must form survey lines (at least 2 lines of 2 or more points, none
+    of a single point), as the thesis patches need. With ``grid=False`` any line structure or
+    none is accepted (an adaptive survey's scattered probes), given at least 3 contacts whose
+    (x, y) do not all lie on one straight line (a surface needs an area)."""
     path = Path(path)
     name = path.name
     try:
@@ -130,6 +135,15 @@ def read_contacts(path: str | Path):
                       "has upward normals; check the frame (W, z up) and the normals' sign",
                       ContactsWarning, stacklevel=2)
     lines_arr = np.asarray(lines, dtype=int)
+    if not grid:
+        xy = np.asarray(p, dtype=float).reshape(-1, 3)[:, :2]
+        if len(xy) < 3 or np.linalg.matrix_rank(xy - xy.mean(axis=0), tol=1e-6) < 2:
+            raise input_error(f"{len(xy)} contact(s) whose (x, y) span no area",
+                              where=f"{name} line {len(rows)}",
+                              fix="record at least 3 contacts not all on one straight line")
+        return (np.asarray(p, dtype=float).reshape(-1, 3),
+                np.asarray(n, dtype=float).reshape(-1, 3), lines_arr,
+                np.asarray(idx, dtype=int), where)
     counts = {a: int(np.sum(lines_arr == a)) for a in sorted(set(lines))}
     for a, count in counts.items():
         if count == 1:

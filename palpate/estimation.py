@@ -38,7 +38,7 @@ MAX_MESH_VERTICES = 2_000_000
 
 
 def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration=None) -> dict:
-    p, n, lines, idx, _ = read_contacts(contacts)
+    p, n, lines, idx, _ = read_contacts(contacts, grid=parse_method(method)[0] != "thesis")
     cal = None
     if pad_calibration is not None:
         from palpate.pad_calibration import apply_pad_calibration, read_pad_calibration
@@ -68,7 +68,7 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
     fit_s = time.perf_counter() - t0
     patches = estimate if isinstance(estimate, BezierSurface) else fit_bezier_surface(
         p, n, lines, idx, middle="highest", guard=True)
-    if len(patches) == 0:
+    if len(patches) == 0 and isinstance(estimate, BezierSurface):
         raise input_error("no patch can be formed: no two neighbouring lines share two "
                           "neighbouring probe indices", where=f"{Path(contacts).name}",
                           fix="record lines whose probes have matching indices")

@@ -310,3 +310,42 @@ def plot_patches(out_dir: Path, nets: np.ndarray, p_W: np.ndarray | None = None,
     n = 0 if nets is None else len(nets)
     ax.set_title(f"Estimated surface: {n} Bezier patches{title} (cf. thesis fig. 5.9)")
     return _save(fig, Path(out_dir) / "fig5_9_estimation.png")
+
+
+def plot_probe_order(out_dir: Path, estimate, p_W: np.ndarray, region, *,
+                     seeds: int = 0, title: str = "") -> Path:
+    """``probe_order.png``: the estimate's height over the region (W, x forward, y left, mm
+    colours) with the probes numbered in the order they were taken; the first ``seeds`` (the
+    adaptive survey's seed grid) drawn as squares, the planned ones as circles joined by the
+    path the pad travelled."""
+    plt = _plt()
+    x0, y0, x1, y1 = (float(v) for v in region)
+    fig, ax = plt.subplots(figsize=(6.2, 5.2))
+    if estimate is not None:
+        X, Y = np.meshgrid(np.linspace(x0, x1, 81), np.linspace(y0, y1, 81))
+        Z = np.asarray(estimate.height(X, Y), float)
+        cs = ax.contourf(X * 1e3, Y * 1e3, Z * 1e3, levels=20, cmap="viridis")
+        fig.colorbar(cs, ax=ax, label="estimated height z_W [mm]")
+    p = np.asarray(p_W, float).reshape(-1, 3)
+    if len(p):
+        ax.plot(p[:, 0] * 1e3, p[:, 1] * 1e3, "-", color="white", lw=0.8, alpha=0.8)
+        k = min(seeds, len(p))
+        ax.plot(p[:k, 0] * 1e3, p[:k, 1] * 1e3, "s", ms=8, mfc="none", mec="red",
+                label="seed probes")
+        ax.plot(p[k:, 0] * 1e3, p[k:, 1] * 1e3, "o", ms=8, mfc="none", mec="orange",
+                label="planned probes")
+        for i, (x, y) in enumerate(p[:, :2] * 1e3, start=1):
+            ax.annotate(str(i), (x, y), xytext=(4, 4), textcoords="offset points",
+                        color="white", fontsize=8)
+        ax.legend(loc="lower right", fontsize=8)
+    else:
+        ax.text(0.5, 0.5, "no contacts: nothing to draw", ha="center", va="center",
+                transform=ax.transAxes)
+    mx, my = 0.06 * (x1 - x0) + 1e-4, 0.06 * (y1 - y0) + 1e-4   # room for border probes
+    ax.set_xlim((x0 - mx) * 1e3, (x1 + mx) * 1e3)
+    ax.set_ylim((y0 - my) * 1e3, (y1 + my) * 1e3)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x_W [mm]")
+    ax.set_ylabel("y_W [mm]")
+    ax.set_title(title or f"probe order ({len(p)} contacts)")
+    return _save(fig, Path(out_dir) / "probe_order.png")

@@ -246,6 +246,22 @@ def probe_timing(result) -> dict:
     return out
 
 
+def _adaptive_metrics(result, scenario) -> dict | None:
+    """The adaptive planner's settings and decisions (None for a grid survey): each decision's
+    time [s], reason, target (x, y) in W [m] and predicted RMS error [m]."""
+    a = scenario.survey.adaptive
+    if not a.enabled:
+        return None
+    record = result.status.record
+    return {"budget": a.budget, "tolerance_m": a.tolerance_m, "seed_grid": list(a.seed_grid),
+            "stop": record.adaptive_stop,
+            "probes_planned_online": len(record.added),
+            "decisions": [{"t_s": float(t), "reason": reason,
+                           "target_m": None if xy is None else [float(v) for v in xy],
+                           "predicted_rms_m": float(rms)}
+                          for t, reason, xy, rms in record.adaptive_log]}
+
+
 def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
     """Metrics of a survey against the simulation truth (report/metrics.json), and the arrays
     they came from (p, n, lines, idx, p_true, n_true)."""
@@ -271,7 +287,9 @@ def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
     metrics = {
         "surface_name": (Path(scenario.surface.mesh).name if scenario.surface.mesh
                          else scenario.surface.name),
-        "grid": [scenario.survey.lines, scenario.survey.points],
+        "grid": ([] if scenario.survey.adaptive.enabled
+                 else [scenario.survey.lines, scenario.survey.points]),
+        "adaptive": _adaptive_metrics(result, scenario),
         "region_m": list(region), "seed": scenario.seed, "method": method,
         "probes": {"planned": len(result.plan), "contacts": len(contacts),
                    "misses": len(result.misses),
@@ -356,7 +374,7 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
             comment = f"palpate simulate, method {method}, frame W, metres"
             (tmp / "surface.obj").write_bytes(obj_bytes(mesh[0], mesh[1], comment=comment))
             (tmp / "patches.json").write_text(json.dumps(patches.to_json(), indent=1) + "\n")
-        _write_figures(rep, result, contacts, nets, p, n)
+        _write_figures(rep, result, contacts, nets, p, n, region)
         report.write_metrics(rep / "metrics.json", metrics)
         if meshcat is not None:
             add_survey_overlays(meshcat, p_W=p, n_W=n, control_points=control_points_of(nets),
@@ -367,13 +385,18 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
     return metrics
 
 
-def _write_figures(rep: Path, result, contacts, nets, p, n) -> None:
+def _write_figures(rep: Path, result, contacts, nets, p, n, region=None) -> None:
     from palpate import report
     from palpate.systems.probe_controller import quat_to_R
 
     logs = result.logs
     report.plot_markers(rep, p, n, nets)
     report.plot_patches(rep, nets, p)
+    added = getattr(result.status.record, "added", ())
+    if added or getattr(result.status.record, "adaptive_log", ()):
+        report.plot_probe_order(rep, result.estimate, p, region,
+                                seeds=len(result.plan) - len(added),
+                                title=f"adaptive survey: probe order ({len(p)} contacts)")
     if not contacts:
         return
     lines = sorted({c.line for c in contacts})

@@ -326,7 +326,7 @@ class ProbeController(ProbePlanner):
         if not (dt_in >= c.dwell_max_s or (dt_in >= c.dwell_min_s and steady and still
                                             and calm)):
             return s
-        tg = self.plan[p.target]
+        tg = self.target(s, p.target)
         # The normal: the mean over the settle window (averages the filter's noise).
         n = np.mean([v for _, v in p.normal_history], axis=0)
         n = n / np.linalg.norm(n)

@@ -44,15 +44,22 @@ class ProbePlanner:
         config: motion and safety limits.
         geometry: the module's pivot and face (``models/tactile_module.py``).
         align_xy: (x, y) of F at the alignment pose [m] (default: the first target).
+        adaptive: an :class:`~palpate.systems.adaptive.AdaptivePlanner` or None. With one,
+            ``plan`` is its seed plan and, once the plan is used up, each next target comes
+            from ``adaptive.decide`` on the contacts so far; the targets it adds, the GP
+            hyperparameters it warm-starts from and when it last searched them are kept in the
+            state (``record.added``, ``record.adaptive_hyper``, ``record.adaptive_refit_at``),
+            so the controller stays a pure function of its state.
     """
 
     def __init__(self, plan: Sequence[ProbeTarget], kinematics: ProbeKinematics,
                  config: ControllerConfig = ControllerConfig(),
-                 geometry: ModuleGeometry = ModuleGeometry(), align_xy=None):
+                 geometry: ModuleGeometry = ModuleGeometry(), align_xy=None, adaptive=None):
         if not plan:
             raise input_error("the survey plan is empty", where="probe controller",
                               fix="give at least one probe target")
         self.plan = tuple(plan)
+        self.adaptive = adaptive
         self.kin = kinematics
         self.cfg = config
         self.geo = geometry
@@ -174,8 +181,39 @@ class ProbePlanner:
         s.motion.path = None
         return s
 
+    def target(self, s: ProbeState, i: int) -> ProbeTarget:
+        """The i-th target of the survey: the plan's, then those added online (adaptive)."""
+        n = len(self.plan)
+        return self.plan[i] if i < n else s.record.added[i - n]
+
+    def planned(self, s: ProbeState) -> int:
+        """How many targets the survey has so far (the plan and those added online)."""
+        return len(self.plan) + len(s.record.added)
+
+    def _extend_plan(self, s: ProbeState, t) -> bool:
+        """Ask the adaptive planner for one more target (pure: the history is in ``s``);
+        True if it gave one (appended to ``s.record.added``), False when it stops."""
+        if self.adaptive is None:
+            return False
+        issued = [(tg.x, tg.y) for tg in self.plan] + [(tg.x, tg.y) for tg in s.record.added]
+        d = self.adaptive.decide(s.contacts, issued, warm_start=s.record.adaptive_hyper,
+                                 refit_at=s.record.adaptive_refit_at)
+        if d.gp is not None:
+            s.record.adaptive_hyper = d.gp.hyper
+        if d.refit:
+            s.record.adaptive_refit_at = len(s.contacts)
+        s.record.adaptive_log = s.record.adaptive_log + ((t, d.reason, d.target,
+                                                          d.predicted_rms_m),)
+        if d.target is None:
+            s.record.adaptive_stop = d.reason
+            return False
+        line = self.adaptive.config.seed_grid[0]
+        n = sum(1 for tg in self.plan + s.record.added if tg.line == line)
+        s.record.added = s.record.added + (ProbeTarget(line, n, *d.target),)
+        return True
+
     def _miss(self, s: ProbeState, t, reason: str):
-        tg = self.plan[s.probe.target]
+        tg = self.target(s, s.probe.target)
         s.misses = s.misses + (Miss(tg.line, tg.index, reason, t),)
 
     def _check_reachable(self, tg: ProbeTarget, q_near) -> str | None:
@@ -260,10 +298,10 @@ class ProbePlanner:
         c = self.cfg
         while True:
             s.probe = ProbeProgress(target=s.probe.target + 1)
-            if s.probe.target >= len(self.plan):
+            if s.probe.target >= self.planned(s) and not self._extend_plan(s, t):
                 s.phase, s.phase_t0 = Phase.DONE, t
                 return s
-            tg = self.plan[s.probe.target]
+            tg = self.target(s, s.probe.target)
             reason = self._check_reachable(tg, s.q_cmd if s.q_cmd is not None else q_meas)
             if reason is None:
                 break
@@ -323,7 +361,7 @@ class ProbePlanner:
         """A blended path touched something before its final descent: the surface is not where
         the estimate said.  Lift to the safe height and approach this target as the first
         probes do (neighbours' band, no prediction)."""
-        tg = self.plan[s.probe.target]
+        tg = self.target(s, s.probe.target)
         s.probe.cautious, s.probe.blended = True, False
         s.probe.predicted_z = s.probe.predicted_std = float("nan")
         approach = self._plan_approach(s, tg, None)

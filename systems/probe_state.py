@@ -269,6 +269,14 @@ class Record:
     max_excess_kPa: float = 0.0          # over the whole run
     stop_reason: str = ""
     R_WN: np.ndarray | None = None       # alignment of the filter's earth frame N in W
+    # Adaptive probing (empty without a planner): targets added online after the plan, the GP
+    # hyperparameters the planner warm-starts from, the contact count at its last search,
+    # (t, reason, target, predicted RMS [m]) per decision, and why it stopped.
+    added: tuple = ()
+    adaptive_hyper: object | None = None
+    adaptive_refit_at: int | None = None
+    adaptive_log: tuple = ()
+    adaptive_stop: str = ""
 
 
 def _forward(group: str, name: str):

@@ -26,17 +26,19 @@ class ProbeTarget:
     y: float
 
 
-def parse_grid(text: str, *, where: str = "--grid") -> tuple[int, int]:
-    """Parse ``"LxP"`` (lines x points per line), e.g. ``"5x5"``; both at least 2."""
+def parse_grid(text: str, *, where: str = "--grid", minimum: int = 2) -> tuple[int, int]:
+    """Parse ``"LxP"`` (lines x points per line), e.g. ``"5x5"``; both at least ``minimum``."""
     parts = str(text).lower().replace("×", "x").split("x")
     try:
         lines, points = (int(p) for p in parts)
     except ValueError:
         raise input_error(f"{text!r} is not LINESxPOINTS", where=where,
                           fix="write two whole numbers joined by x, e.g. 5x5") from None
-    if lines < 2 or points < 2:
-        raise input_error(f"{text!r} has fewer than 2 lines or 2 points per line", where=where,
-                          fix="a surface patch needs at least 2x2 probes; use e.g. 2x2 or 5x5")
+    if lines < minimum or points < minimum:
+        raise input_error(f"{text!r} has fewer than {minimum} lines or {minimum} points per "
+                          "line", where=where,
+                          fix="a surface patch needs at least 2x2 probes; use e.g. 2x2 or 5x5"
+                          if minimum == 2 else f"use at least {minimum}x{minimum}")
     if lines * points > 10_000:
         raise input_error(f"{text!r} asks for {lines * points} probes", where=where,
                           fix="use at most 10000 probes")

@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from palpate.adaptive_options import add_adaptive_options, apply_adaptive_options
 from palpate.errors import PalpateError, SafetyStop, UnreachableError, input_error
 from palpate.arm_session import Pacer, device_preflight, lift_clear, lift_path  # noqa: F401
 from palpate.fileio import (AppendLog, atomic_output_dir, atomic_write_text, check_output_dir,
@@ -80,6 +81,7 @@ def register(subparsers) -> None:
                    help="surface estimator (default: palpate estimate's default)")
     p.add_argument("--calibration", metavar="FILE", default=None,
                    help="sensor calibration YAML (palpate calibrate) applied to the IMU stream")
+    add_adaptive_options(p)
     p.set_defaults(func=run)
 
 
@@ -96,12 +98,19 @@ def load_configuration(args: argparse.Namespace):
         if not saved.is_file():
             raise input_error(f"{saved} does not exist", where="--resume",
                               fix="give the directory of an earlier `palpate deploy --out DIR`")
-        for option in ("scenario", "grid", "region"):
-            if getattr(args, option):
-                raise input_error(f"--{option} cannot change a survey being resumed",
-                                  where=f"--{option}",
-                                  fix=f"drop --{option}: --resume uses {saved}")
+        for option in ("scenario", "grid", "region", "adaptive", "budget", "tolerance",
+                       "seed_grid"):
+            if getattr(args, option, None):
+                flag = "--" + option.replace("_", "-")
+                raise input_error(f"{flag} cannot change a survey being resumed",
+                                  where=flag, fix=f"drop {flag}: --resume uses {saved}")
         scenario = load_scenario(saved)
+        if scenario.survey.adaptive.enabled:
+            raise input_error("resuming an adaptive survey is not supported yet (the planner "
+                              "would have to be replayed over the recorded contacts)",
+                              where="--resume",
+                              fix=f"start a new survey; {out}/contacts.csv keeps what was "
+                                  "recorded (palpate estimate reads it)")
     else:
         out = Path(args.out)
         scenario = load_scenario(args.scenario)
@@ -109,6 +118,7 @@ def load_configuration(args: argparse.Namespace):
             scenario.survey.lines, scenario.survey.points = parse_grid(args.grid)
         if args.region:
             scenario.survey.region = list(parse_region(args.region))
+        apply_adaptive_options(args, scenario)
     scenario.hardware = dataclasses.replace(scenario.hardware, arm_port=args.arm_port,
                                             sensor_port=args.sensor_port)
     return scenario, out, bool(args.resume)
@@ -329,9 +339,8 @@ def _survey(scenario, remaining, out: Path, result: dict, rate: float,
     from palpate.diagrams.hardware_station import close_hardware_station
     from palpate.diagrams.survey import build_survey, survey_time_budget
 
-    sd = build_survey(scenario, hardware=True, calibration=calibration)
     # The probe controller visits only the probes not yet recorded (a resumed survey).
-    sd.controller.controller.plan = tuple(remaining)
+    sd = build_survey(scenario, hardware=True, calibration=calibration, plan=remaining)
     station = sd.station
     arm = station.GetSubsystemByName("dynamixel_arm").arm
     stream_system = station.GetSubsystemByName("tactile_stream")
@@ -341,7 +350,9 @@ def _survey(scenario, remaining, out: Path, result: dict, rate: float,
     context = simulator.get_mutable_context()
     ctrl_ctx = sd.controller.GetMyContextFromRoot(context)
     n_contacts = n_misses = 0
-    budget = survey_time_budget(scenario, len(remaining))
+    adaptive = sd.controller.controller.adaptive
+    budget = survey_time_budget(scenario, adaptive.config.budget if adaptive is not None
+                                else len(remaining))
     wall0 = time.perf_counter()
     pacer = Pacer(rate)
     result["pacing"] = {"rate": pacer.rate, "slips": 0, "slipped_s": 0.0}

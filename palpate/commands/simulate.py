@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from palpate.adaptive_options import add_adaptive_options, apply_adaptive_options
 from palpate.errors import input_error
 
 DEFAULT_OUT = "out/simulate"
@@ -56,6 +57,7 @@ def register(subparsers) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--calibration", metavar="FILE", default=None,
                    help="sensor calibration YAML (palpate calibrate) applied to the IMU ports")
+    add_adaptive_options(p)
     p.set_defaults(func=run)
 
 
@@ -86,6 +88,7 @@ def scenario_from_args(args: argparse.Namespace):
         scenario.survey.lines, scenario.survey.points = parse_grid(args.grid)
     if args.region is not None:
         scenario.survey.region = list(parse_region(args.region))
+    apply_adaptive_options(args, scenario)
     if args.seed is not None:
         if args.seed < 0:
             raise input_error(f"{args.seed} is negative", where="--seed",
@@ -162,7 +165,10 @@ def run(args: argparse.Namespace) -> int:
     finally:
         bar.close()
     ne = metrics["contacts"]["normal_error_deg"]
-    print(f"survey {scenario.survey.lines}x{scenario.survey.points} of "
+    a = scenario.survey.adaptive
+    shape = (f"adaptive (budget {a.budget}, seeds {a.seed_grid[0]}x{a.seed_grid[1]})"
+             if a.enabled else f"{scenario.survey.lines}x{scenario.survey.points}")
+    print(f"survey {shape} of "
           f"{metrics['surface_name']}: {metrics['probes']['contacts']} contacts, "
           f"{metrics['probes']['misses']} misses; normal error median {_f(ne['median'])} deg, "
           f"max {_f(ne['max'])} deg; surface RMSE {_f(metrics['surface']['rmse_mm'])} mm; "
