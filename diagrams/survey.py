@@ -178,7 +178,8 @@ def build_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
                            adaptive=adaptive)
     controller = builder.AddNamedSystem("probe_controller", ProbeControllerSystem(
         core, period_s=scenario.hardware.control_period_s))
-    estimator = builder.AddNamedSystem("surface_estimator", SurfaceEstimator(method=method))
+    estimator = builder.AddNamedSystem("surface_estimator", SurfaceEstimator(
+        method=method, plane="median" if adaptive is not None else "mean"))
 
     out = station.GetOutputPort
     if calibration is not None:

@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from palpate.contacts_io import read_contacts
-from palpate.errors import input_error
+from palpate.errors import InputError, input_error
 from palpate.fileio import atomic_output_dir, check_output_dir, output_lock
 from palpate.systems.bezier import BezierSurface, fit_bezier_surface
 from palpate.systems.mesh_export import obj_bytes
@@ -37,8 +38,25 @@ MAX_GP_CONTACTS = 500
 MAX_MESH_VERTICES = 2_000_000
 
 
+def _read_for(contacts, method: str):
+    """The contacts for ``method``, and the GP's prior-mean plane: the thesis patches need
+    survey lines; the GP takes scattered contacts too, with a median plane when they do not
+    form lines (an adaptive survey's probes cluster on relief: docs/adaptive.md)."""
+    if parse_method(method)[0] == "thesis":
+        return read_contacts(contacts), "mean"
+    try:
+        with warnings.catch_warnings(record=True) as seen:   # warn once, from the read kept
+            warnings.simplefilter("always")
+            result = read_contacts(contacts)
+    except InputError:
+        return read_contacts(contacts, grid=False), "median"
+    for w in seen:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return result, "mean"
+
+
 def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration=None) -> dict:
-    p, n, lines, idx, _ = read_contacts(contacts, grid=parse_method(method)[0] != "thesis")
+    (p, n, lines, idx, _), plane = _read_for(contacts, method)
     cal = None
     if pad_calibration is not None:
         from palpate.pad_calibration import apply_pad_calibration, read_pad_calibration
@@ -64,7 +82,7 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
                           f"{MAX_MESH_VERTICES:,}", where="--mesh-samples",
                           fix=f"give at most {most} samples per patch side for this survey")
     t0 = time.perf_counter()
-    estimate = estimate_from_arrays(p, n, lines, idx, method=method)
+    estimate = estimate_from_arrays(p, n, lines, idx, method=method, plane=plane)
     fit_s = time.perf_counter() - t0
     patches = estimate if isinstance(estimate, BezierSurface) else fit_bezier_surface(
         p, n, lines, idx, middle="highest", guard=True)

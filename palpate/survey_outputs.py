@@ -323,7 +323,9 @@ def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
             x, y = p[:, 0], p[:, 1]
             p_ref = np.column_stack([x, y, np.asarray(surface.height(x, y), float).reshape(-1)])
             n_ref = np.asarray(surface.normal(x, y), float).reshape(-1, 3)
-            ref = estimate_from_arrays(p_ref, n_ref, lines, idx, method=method)
+            ref = estimate_from_arrays(p_ref, n_ref, lines, idx, method=method,
+                                       plane="median" if scenario.survey.adaptive.enabled
+                                       else "mean")
             metrics["surface_from_true_contacts"] = report.surface_errors(
                 ref.height, surface.height, region)
     r_true = metrics["surface_from_true_contacts"]["rmse_mm"]

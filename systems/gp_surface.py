@@ -661,7 +661,10 @@ class GPTracker:
     (the SurfaceEstimator LeafSystem keeps one in its Context's cache)."""
 
     def __init__(self, policy: RefitPolicy = RefitPolicy(), *, footprint_m: float = 0.0,
-                 conservative_k: float = GPSurface.CONSERVATIVE_K):
+                 conservative_k: float = GPSurface.CONSERVATIVE_K, plane: str = "mean"):
+        if plane not in PLANE_MEANS:
+            raise ValueError(f"GPTracker: plane {plane!r} is not one of {PLANE_MEANS}")
+        self.plane = plane
         self.policy = policy
         self.footprint_m = float(footprint_m)
         self.conservative_k = float(conservative_k)
@@ -703,8 +706,9 @@ class GPTracker:
         if self._needs_search():
             warm = self.state.hyper if self.state is not None else None
             hyper, self.nll = search_hyperparameters(self.p_W, self.n_W, warm_start=warm,
-                                                     footprint_m=self.footprint_m)
-            self.state = GPState(hyper, plane_mean(self.p_W, self.n_W),
+                                                     footprint_m=self.footprint_m,
+                                                     plane=self.plane)
+            self.state = GPState(hyper, plane_mean(self.p_W, self.n_W, self.plane),
                                  capacity=2 * len(self.p_W))
             self.state.add(self.p_W, self.n_W)
             self.n_at_search = len(self.p_W)

@@ -64,11 +64,14 @@ def contacts_to_arrays(contacts: Sequence[Contact]):
 
 
 def estimate_from_arrays(p_W, n_W, lines, indices, *, method: str = DEFAULT_METHOD,
-                         warm_start: GPHyper | None = None) -> SurfaceEstimate:
-    """Fit ``method`` to contacts given as arrays (W, metres; outward unit normals)."""
+                         warm_start: GPHyper | None = None, plane: str = "mean"
+                         ) -> SurfaceEstimate:
+    """Fit ``method`` to contacts given as arrays (W, metres; outward unit normals).
+    ``plane``: the GP's prior-mean plane (gp_surface.plane_mean; "median" for the clustered
+    probes of an adaptive survey)."""
     family, guard, rule = parse_method(method)
     if family == "gp":
-        return fit_gp_surface(p_W, n_W, warm_start=warm_start)
+        return fit_gp_surface(p_W, n_W, warm_start=warm_start, plane=plane)
     return fit_bezier_surface(p_W, n_W, lines, indices, middle=rule, guard=guard)
 
 
@@ -118,11 +121,13 @@ class SurfaceEstimator(LeafSystem):
     hyperparameter searches).
     """
 
-    def __init__(self, *, method: str = DEFAULT_METHOD, policy: RefitPolicy = RefitPolicy()):
+    def __init__(self, *, method: str = DEFAULT_METHOD, policy: RefitPolicy = RefitPolicy(),
+                 plane: str = "mean"):
         super().__init__()
         parse_method(method)
         self.method = method
         self.policy = policy
+        self.plane = plane
         self._contacts_port = self.DeclareAbstractInputPort(
             "contacts", AbstractValue.Make(tuple()))
         self._memo_entry = self.DeclareCacheEntry(
@@ -147,7 +152,7 @@ class SurfaceEstimator(LeafSystem):
             memo.estimate, memo.tracker = None, None
         elif family == "gp":
             if not grows or memo.tracker is None:
-                memo.tracker = GPTracker(self.policy)
+                memo.tracker = GPTracker(self.policy, plane=self.plane)
                 new = contacts
             else:
                 new = contacts[len(memo.tracker):]
