@@ -105,3 +105,17 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
         (tmp / "patches.json").write_text(json.dumps(patches.to_json(), indent=1) + "\n")
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def write_std_map(*, contacts, out, method: str) -> Path:
+    """``out/report/std_map.png``: the estimate's std over the contacts' x-y bounding box in W
+    with the probe points (:func:`palpate.report.plot_error_maps` without a truth, as on the
+    real arm); for a method without std the figure says so. Returns the path."""
+    from palpate import report
+
+    p, n, lines, idx, _ = read_contacts(contacts)
+    estimate = estimate_from_arrays(p, n, lines, idx, method=method)
+    region = (*p[:, :2].min(axis=0), *p[:, :2].max(axis=0))
+    folder = Path(out) / "report"
+    folder.mkdir(parents=True, exist_ok=True)
+    return report.plot_error_maps(folder, estimate, region, p)

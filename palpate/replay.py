@@ -6,7 +6,9 @@ records the animation; this module adds the survey's results on top (frame W, me
 - ``/survey/contacts``: a sphere at each contact p_W (red);
 - ``/survey/normals``: the recorded outward normals n_W as line segments (blue);
 - ``/survey/control_points``: the patches' edge and middle control points (green);
-- ``/survey/patches``: the estimated surface as a triangle mesh (translucent orange);
+- ``/survey/patches``: the estimated surface as a triangle mesh (translucent orange), or, with
+  per-vertex colours (in simulation: the height error on the report's colour scale), a glTF
+  mesh with vertex colours (:func:`add_colored_mesh`);
 
 then :meth:`Meshcat.StaticHtml` writes one HTML file holding the scene and the animation, which
 any browser opens offline.  Meshcat serves on localhost only (:func:`make_meshcat`).
@@ -36,8 +38,10 @@ def make_meshcat() -> Meshcat:
 def add_survey_overlays(meshcat: Meshcat, *, p_W: np.ndarray, n_W: np.ndarray,
                         control_points: np.ndarray | None = None,
                         mesh: tuple[np.ndarray, np.ndarray] | None = None,
-                        normal_length_m: float = 0.015, contact_radius_m: float = 0.0015) -> None:
-    """Draw contacts, normals, control points and the estimated surface mesh (all W, metres)."""
+                        normal_length_m: float = 0.015, contact_radius_m: float = 0.0015,
+                        mesh_rgb: np.ndarray | None = None) -> None:
+    """Draw contacts, normals, control points and the estimated surface mesh (all W, metres);
+    ``mesh_rgb`` (V, 3) sRGB in [0, 1]: colour the mesh per vertex instead of orange."""
     p_W = np.asarray(p_W, float).reshape(-1, 3)
     n_W = np.asarray(n_W, float).reshape(-1, 3)
     meshcat.Delete("/survey")
@@ -53,10 +57,78 @@ def add_survey_overlays(meshcat: Meshcat, *, p_W: np.ndarray, n_W: np.ndarray,
             path = f"/survey/control_points/{k}"
             meshcat.SetObject(path, Sphere(0.6 * contact_radius_m), CONTROL_RGBA)
             meshcat.SetTransform(path, RigidTransform(c))
-    if mesh is not None:
+    if mesh is not None and mesh_rgb is not None:
+        add_colored_mesh(meshcat, "/survey/patches", *mesh, mesh_rgb)
+    elif mesh is not None:
         vertices, triangles = mesh
         meshcat.SetTriangleMesh("/survey/patches", np.asarray(vertices, float).T,
                                 np.asarray(triangles, np.int32).T, PATCH_RGBA)
+
+
+def gltf_text(vertices: np.ndarray, triangles: np.ndarray, rgb: np.ndarray) -> str:
+    """A self-contained glTF 2.0 document (JSON, buffer embedded as base64) of a triangle mesh
+    with per-vertex colours: vertices (V, 3) in W [m] (z up), triangles (T, 3), rgb (V, 3) sRGB
+    in [0, 1]. glTF is y-up, so positions are stored as (x, z, -y): a z-up reader (Drake,
+    Meshcat) gets W back. Colours are stored linear (glTF's COLOR_0), i.e. sRGB decoded, so a
+    viewer shows the sRGB colours given; both sides are drawn (double-sided material)."""
+    import base64
+    import json
+
+    v = np.asarray(vertices, float).reshape(-1, 3)
+    pos = np.ascontiguousarray(np.stack([v[:, 0], v[:, 2], -v[:, 1]], axis=1), np.float32)
+    c = np.clip(np.asarray(rgb, float).reshape(-1, 3), 0.0, 1.0)
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
+    idx = np.ascontiguousarray(np.asarray(triangles, np.uint32).reshape(-1))
+    if len(lin) != len(pos):
+        raise ValueError(f"gltf: {len(lin)} colours for {len(pos)} vertices")
+    parts = [pos.tobytes(), np.ascontiguousarray(lin).tobytes(), idx.tobytes()]
+    offsets = np.concatenate([[0], np.cumsum([len(b) for b in parts])]).astype(int)
+    data = b"".join(parts)
+    doc = {
+        "asset": {"version": "2.0", "generator": "palpate"},
+        "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "COLOR_0": 1},
+                                    "indices": 2, "material": 0}]}],
+        "materials": [{"pbrMetallicRoughness": {"baseColorFactor": [1.0, 1.0, 1.0, 1.0],
+                                                "metallicFactor": 0.0,
+                                                "roughnessFactor": 1.0},
+                       "doubleSided": True}],
+        "buffers": [{"byteLength": len(data), "uri": "data:application/octet-stream;base64,"
+                     + base64.b64encode(data).decode("ascii")}],
+        "bufferViews": [{"buffer": 0, "byteOffset": int(offsets[k]),
+                         "byteLength": int(offsets[k + 1] - offsets[k]),
+                         "target": 34963 if k == 2 else 34962} for k in range(3)],
+        "accessors": [
+            {"bufferView": 0, "componentType": 5126, "count": len(pos), "type": "VEC3",
+             "min": pos.min(axis=0).tolist(), "max": pos.max(axis=0).tolist()},
+            {"bufferView": 1, "componentType": 5126, "count": len(lin), "type": "VEC3"},
+            {"bufferView": 2, "componentType": 5125, "count": int(idx.size), "type": "SCALAR"}],
+    }
+    return json.dumps(doc)
+
+
+def add_colored_mesh(meshcat: Meshcat, path: str, vertices, triangles, rgb) -> None:
+    """Draw a triangle mesh (W, metres) with per-vertex sRGB colours at ``path`` (Meshcat's own
+    triangle meshes take one colour, so this goes through a glTF file; the scene, hence the
+    replay, embeds its contents)."""
+    import tempfile
+
+    from pydrake.geometry import Mesh
+
+    with tempfile.TemporaryDirectory(prefix="palpate-gltf-") as tmp:
+        file = Path(tmp) / "surface.gltf"
+        file.write_text(gltf_text(vertices, triangles, rgb), encoding="ascii")
+        meshcat.SetObject(path, Mesh(str(file)), Rgba(1.0, 1.0, 1.0, 1.0))
+
+
+TRUTH_SURFACE_PATH = "/drake/visualizer/surface_visual"
+"""Where the simulated station's truth surface is drawn (``diagrams/station.py``)."""
+
+
+def show_through(meshcat: Meshcat, path: str, opacity: float = 0.35) -> None:
+    """Draw the object at ``path`` translucent (e.g. the truth surface, so the estimate's
+    error colours under it show)."""
+    meshcat.SetProperty(path, "modulated_opacity", float(opacity))
 
 
 def control_points_of(nets: np.ndarray) -> np.ndarray:

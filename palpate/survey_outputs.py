@@ -322,7 +322,9 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
     """Write every output of a survey into ``out`` atomically; returns the metrics."""
     from palpate import report
     from palpate.fileio import atomic_output_dir
-    from palpate.replay import add_survey_overlays, control_points_of, frame_region, write_replay
+    from palpate.mcap_log import write_survey_mcap
+    from palpate.replay import (TRUTH_SURFACE_PATH, add_survey_overlays, control_points_of,
+                                frame_region, show_through, write_replay)
     from palpate.systems.mesh_export import obj_bytes
 
     metrics, a = survey_metrics(result, scenario, method=method)
@@ -357,10 +359,15 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
             (tmp / "surface.obj").write_bytes(obj_bytes(mesh[0], mesh[1], comment=comment))
             (tmp / "patches.json").write_text(json.dumps(patches.to_json(), indent=1) + "\n")
         _write_figures(rep, result, contacts, nets, p, n)
+        mesh_rgb = write_error_maps(rep, estimate, scenario, p, mesh)
+        write_survey_mcap(tmp / "survey.mcap", result.logs, contacts, mesh=mesh,
+                          mesh_rgb=mesh_rgb, R_WN=result.status.R_WN)
         report.write_metrics(rep / "metrics.json", metrics)
         if meshcat is not None:
             add_survey_overlays(meshcat, p_W=p, n_W=n, control_points=control_points_of(nets),
-                                mesh=mesh)
+                                mesh=mesh, mesh_rgb=mesh_rgb)
+            if mesh_rgb is not None:   # let the error colours show through the truth surface
+                show_through(meshcat, TRUTH_SURFACE_PATH)
             z = float(np.nanmean(p[:, 2])) if len(p) else scenario.table.top_z
             frame_region(meshcat, region, z)
             write_replay(meshcat, tmp / "replay.html")
@@ -402,3 +409,27 @@ def _write_figures(rep: Path, result, contacts, nets, p, n) -> None:
         pitch_true = report.pitch_deg(logs["sim_X_WS_true"][1][:m, 3:].reshape(-1, 3, 3))
     streams["arm"] = {"t": tx[:m], "p_WE": logs["X_WE"][1][:m, :3]}
     report.plot_path_and_pitch(rep, streams, times, pitch_E, pitch_S, pitch_true, title=title)
+
+
+def write_error_maps(rep: Path, estimate, scenario, p_W, mesh):
+    """``report/error_maps.png`` (height error, normal error, std over the survey region, with
+    the probe points; :func:`palpate.report.plot_error_maps`) against the scenario's truth
+    surface, or ``std_map.png`` when it has none. Returns the estimate mesh's vertex colours on
+    the height-error scale of the figure (sRGB, (V, 3)) for the replay, or None."""
+    from palpate import report
+    from palpate.diagrams.station import station_surface
+
+    if estimate is None:
+        return None
+    try:
+        surface = station_surface(scenario)
+    except Exception:      # a surface without analytic truth: the std map alone
+        surface = None
+    region = tuple(scenario.survey.region)
+    fields = report.error_fields(estimate, region, surface=surface)
+    report.plot_error_maps(rep, estimate, region, p_W, fields=fields)
+    if mesh is None or surface is None:
+        return None
+    v = np.asarray(mesh[0], float)
+    err = v[:, 2] - np.asarray(surface.height(v[:, 0], v[:, 1]), float).reshape(-1)
+    return report.colors_for(err, report.map_scales(fields)["height_error_m"])

@@ -76,3 +76,102 @@ def test_replay_renders_in_headless_chromium(tmp_path):
     r, g, b = img[..., 0], img[..., 1], img[..., 2]
     orange = (r - b > 80) & (r > g) & (g > b)
     assert orange.mean() > 0.02, f"only {orange.mean():.4f} of the pixels show the patches"
+
+
+# A script appended to a copy of the replay: once the embedded commands have run, it lists every
+# three.js mesh of the Meshcat scene as "path vertex-count has-vertex-colours" in a <pre>, which
+# `chromium --dump-dom` prints.
+SCENE_PROBE = """
+<script>
+setTimeout(function () {
+  var out = [];
+  viewer.scene.traverse(function (o) {
+    if (!o.isMesh) return;
+    var names = [], p = o;
+    while (p) { if (p.name) names.unshift(p.name); p = p.parent; }
+    var a = o.geometry && o.geometry.attributes;
+    out.push(names.join('/') + ' ' + (a && a.position ? a.position.count : -1) + ' '
+             + (a && a.color ? 1 : 0));
+  });
+  var pre = document.createElement('pre');
+  pre.id = 'scene-probe';
+  pre.textContent = out.join('\\n');
+  document.body.appendChild(pre);
+}, 2000);
+</script>
+"""
+
+
+def chromium(args, tmp_path):
+    return subprocess.run(
+        [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync",
+         f"--user-data-dir={tmp_path / 'profile'}", "--window-size=800,600",
+         "--virtual-time-budget=8000", *args],
+        check=True, timeout=180, capture_output=True, text=True)
+
+
+def scene_meshes(html_path, tmp_path) -> dict[str, tuple[int, bool]]:
+    """{scene path: (vertex count, has vertex colours)} of every mesh the browser built."""
+    import re
+
+    html = html_path.read_text()
+    probe = tmp_path / "probe.html"
+    cut = html.rfind("</body>")
+    probe.write_text(html[:cut] + SCENE_PROBE + html[cut:])
+    dom = chromium(["--dump-dom", probe.as_uri()], tmp_path).stdout
+    m = re.search(r'<pre id="scene-probe">(.*?)</pre>', dom, re.S)
+    assert m, "the scene probe did not run: the replay's viewer failed to load"
+    out = {}
+    for line in m.group(1).strip().splitlines():
+        path, count, colours = line.rsplit(" ", 2)
+        out[path] = (int(count), colours == "1")
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (tools/ensure_chromium.sh)")
+def test_replay_shows_robotis_arm_meshes_and_error_colours(tmp_path):
+    """The station's replay in headless Chromium: each arm link is drawn with ROBOTIS's mesh
+    (as many vertices as its OBJ file has triangle corners), the estimate carries per-vertex
+    colours, and the screenshot shows the dark servos and the coloured surface."""
+    from PIL import Image
+    from pydrake.systems.analysis import Simulator
+
+    from palpate.diagrams.scenario import scenario_from_yaml
+    from palpate.diagrams.station import make_station
+    from palpate.models import arm as arm_mod
+    from palpate.models.surfaces import read_obj
+    from palpate.replay import add_colored_mesh
+
+    meshcat = make_meshcat()
+    s = scenario_from_yaml("{}")
+    station = make_station(s, meshcat=meshcat)
+    ctx = station.CreateDefaultContext()
+    station.GetInputPort("arm_position_command").FixValue(ctx, s.servo.q0)
+    Simulator(station, ctx).AdvanceTo(0.02)
+    p, n, net, (verts, tris) = synthetic_scene()
+    add_survey_overlays(meshcat, p_W=p, n_W=n)
+    rgb = np.column_stack([np.linspace(0, 1, len(verts)), np.zeros(len(verts)),
+                           np.linspace(1, 0, len(verts))])
+    add_colored_mesh(meshcat, "/survey/patches", verts, tris, rgb)
+    frame_region(meshcat, s.survey.region, 0.05, distance_m=0.45)
+    html = write_replay(meshcat, tmp_path / "replay.html")
+
+    meshes = scene_meshes(html, tmp_path)
+    files = {**{k: v[0] for k, v in arm_mod.LINK_MESHES.items()},
+             **{f"gripper_{k}_finger": v for k, v in arm_mod.FINGER_MESHES.items()}}
+    for body, obj in files.items():
+        _, triangles = read_obj(arm_mod.MODELS_DIR / arm_mod.MESH_DIR / obj)
+        path = f"Scene/drake/visualizer/arm/{body}/arm/{body}_visual"
+        assert path in meshes, f"{body}'s visual mesh is not in the scene"
+        assert meshes[path][0] == 3 * len(triangles), body
+    surface = [k for k in meshes if k.startswith("Scene/survey/patches")]
+    assert surface and all(meshes[k][1] for k in surface), "no vertex colours on the estimate"
+
+    shot = tmp_path / "shot.png"
+    chromium([f"--screenshot={shot}", html.as_uri()], tmp_path)
+    img = np.asarray(Image.open(shot).convert("RGB")).astype(int)
+    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 200
+    dark = (img.max(axis=2) < 45)                 # the XM430 servos (material "servo")
+    assert dark.mean() > 0.002, f"only {dark.mean():.4f} of the pixels show the servos"

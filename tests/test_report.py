@@ -125,3 +125,128 @@ def test_probe_errors_separate_the_pad_normal_from_the_estimate():
     assert e["raw_normal_error_deg"]["median"] == pytest.approx(2.0, abs=1e-6)
     assert e["estimate_normal_error_deg"]["max"] == pytest.approx(0.0, abs=1e-5)
     assert e["estimate_height_error_mm"]["mean"] == pytest.approx(0.3, abs=1e-9)
+
+
+# ---- error and std maps (figures a person reads: checked as images) ---------------------------
+def grid_contacts(surface, region, lines=4, points=4, noise_m=0.0, seed=0):
+    rng = np.random.default_rng(seed)
+    xs = np.linspace(region[0], region[2], points)
+    ys = np.linspace(region[1], region[3], lines)
+    X, Y = np.meshgrid(xs, ys)          # rows: lines (y), columns: index along x
+    x, y = X.ravel(), Y.ravel()
+    p = np.column_stack([x, y, surface.height(x, y) + rng.normal(0, noise_m, x.size)])
+    n = np.asarray(surface.normal(x, y)).reshape(-1, 3)
+    lines_, idx = np.divmod(np.arange(x.size), points)
+    return p, n, lines_, idx
+
+
+@pytest.fixture(scope="module")
+def peak_estimates():
+    from palpate.models.surfaces import get_surface
+    from palpate.systems.surface_estimator import estimate_from_arrays
+
+    surface = get_surface("convex_peak")
+    region = (0.125, -0.025, 0.175, 0.025)
+    p, n, lines, idx = grid_contacts(surface, region, noise_m=2e-4)
+    return surface, region, p, {m: estimate_from_arrays(p, n, lines, idx, method=m)
+                                for m in ("gp", "thesis-highest")}
+
+
+def test_error_fields_against_known_truth(peak_estimates):
+    surface, region, p, est = peak_estimates
+    f = report.error_fields(est["gp"], region, surface=surface, n=31)
+    X, Y = np.meshgrid(f["xs"], f["ys"], indexing="ij")
+    np.testing.assert_allclose(f["height_error_m"],
+                               est["gp"].height(X, Y) - surface.height(X, Y), atol=1e-15)
+    # The truth as its own estimate: no error anywhere.
+    class Exact:
+        method = "exact"
+        height = staticmethod(surface.height)
+        normal_at = staticmethod(surface.normal)
+
+    g = report.error_fields(Exact(), region, surface=surface, n=11)
+    assert np.nanmax(np.abs(g["height_error_m"])) == 0.0
+    assert np.nanmax(g["normal_error_deg"]) < 1e-5
+    # GP std, in metres: the estimate's own std on the grid, and it grows away from the
+    # contacts (20 mm beyond the probed region it exceeds every value at the contacts).
+    np.testing.assert_allclose(f["std_m"], est["gp"].std(X, Y), atol=1e-15)
+    wide = (region[0] - 0.02, region[1] - 0.02, region[2] + 0.02, region[3] + 0.02)
+    w = report.error_fields(est["gp"], wide, n=11)
+    assert w["std_m"][0, 0] > 2 * np.max(est["gp"].std(p[:, 0], p[:, 1]))
+    # Without std (the thesis patches) and without truth (the real arm).
+    h = report.error_fields(est["thesis-highest"], region)
+    assert h["std_m"] is None and h["height_error_m"] is None
+
+
+def figure_pixels(fig, dpi=100):
+    """Render fig without cropping: (RGB image, data->pixel function per axes)."""
+    import io
+
+    from PIL import Image
+
+    fig.set_dpi(dpi)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    img = np.asarray(Image.open(buf).convert("RGB")).astype(int)
+    h = img.shape[0]
+
+    def to_px(ax, xy):
+        d = ax.transData.transform(xy)
+        return np.column_stack([d[:, 0], h - d[:, 1]]).round().astype(int)
+    return img, to_px
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method,truth,panels", [("gp", True, 3), ("thesis-highest", True, 3),
+                                                 ("gp", False, 1),
+                                                 ("thesis-highest", False, 1)])
+def test_error_map_images(tmp_path, peak_estimates, method, truth, panels):
+    surface, region, p, est = peak_estimates
+    fields = report.error_fields(est[method], region, surface=surface if truth else None)
+    fig = report.error_maps_figure(fields, p)
+    axes = [ax for ax in fig.axes if ax.get_label() != "<colorbar>"]
+    bars = [ax for ax in fig.axes if ax.get_label() == "<colorbar>"]
+    assert len(axes) == panels
+    labels = [b.get_ylabel() for b in bars]
+    want = (["height error, estimate - truth [mm]", "normal error [deg]"] if truth else [])
+    if method == "gp":
+        want.append("estimate std (GP posterior) [mm]")
+    assert labels == want                        # every colour scale labelled, with its unit
+    for bar in bars:
+        ticks = [t for t in bar.get_yticks() if bar.get_ylim()[0] <= t <= bar.get_ylim()[1]]
+        assert len(ticks) >= 3                   # a readable scale, not one tick
+    if truth:                                    # the height error scale is symmetric about 0
+        lo, hi = bars[0].get_ylim()
+        assert lo == pytest.approx(-hi) and hi > 0
+    if method != "gp":
+        texts = " ".join(t.get_text() for t in axes[-1].texts)
+        assert "no std" in texts and method in texts
+    img, to_px = figure_pixels(fig)
+    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 50     # not blank
+    for ax in axes:
+        (dots,) = [c for c in ax.collections if c.get_label() == "probe points"]
+        np.testing.assert_allclose(dots.get_offsets(), p[:, :2] * 1e3)
+        # Each probe point is drawn: its pixel is the marker's black.
+        px = to_px(ax, p[:, :2] * 1e3)
+        centre = img[px[:, 1], px[:, 0]]
+        assert np.all(centre.max(axis=1) < 60), centre
+        if ax.images:                            # the map itself fills the region with colour
+            data = ax.images[0].get_array()
+            assert np.isfinite(data).mean() > 0.8
+    report._plt().close(fig)
+    path = report.plot_error_maps(tmp_path, est[method], region, p,
+                                  surface=surface if truth else None)
+    assert path.name == ("error_maps.png" if truth else "std_map.png")
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+
+
+def test_colors_follow_the_figure_scale():
+    fields = {"height_error_m": np.array([[-0.002, 0.0, 0.001]]), "normal_error_deg": None,
+              "std_m": None}
+    scale = report.map_scales(fields)["height_error_m"]
+    assert scale[1:3] == (-2.0, 2.0)
+    rgb = report.colors_for([-0.002, 0.0, 0.002, np.nan], scale)
+    assert rgb[0, 2] > rgb[0, 0] and rgb[2, 0] > rgb[2, 2]     # blue below, red above truth
+    assert np.all(rgb[1] > 0.9)                                  # white at zero error
+    np.testing.assert_allclose(rgb[3], 0.6)                      # grey where undefined

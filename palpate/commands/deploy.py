@@ -25,8 +25,10 @@ Usage::
 4. At the end, from all contacts of the directory: ``surface.obj``, ``patches.json`` and
    ``summary.json`` exactly as ``palpate estimate DIR/contacts.csv`` writes them, ``streams/``
    (the recorded signals of this run as CSV, the format of ``palpate simulate``, with its
-   README) and ``deploy.json`` (run status, counts, stream health, preflight). There is no
-   ground truth on the real arm, so no truth columns and no error metrics.
+   README), ``survey.mcap`` (the same signals, the contacts and the estimate as ROS 2 messages,
+   ``palpate.mcap_log``), ``report/std_map.png`` (the estimate's std with the probe points) and
+   ``deploy.json`` (run status, counts, stream health, preflight). There is no ground truth on
+   the real arm, so no truth columns, no error maps and no error metrics.
 """
 
 from __future__ import annotations
@@ -277,7 +279,8 @@ def _run_locked(args, scenario, plan, out: Path, resuming: bool, calibration=Non
         atomic_write_text(out / "scenario.yaml", scenario_to_yaml(scenario))
     status = {"started": time.strftime("%Y-%m-%dT%H:%M:%S"), "resumed": resuming,
               "preflight": report, "probes_planned": len(plan), "probes_before": len(done),
-              "calibration": str(Path(args.calibration).resolve()) if calibration else None}
+              "calibration": str(Path(args.calibration).resolve()) if calibration else None,
+              "method": args.method}
     resume = (f"palpate deploy --resume {out} --arm-port {scenario.hardware.arm_port} "
               f"--sensor-port {scenario.hardware.sensor_port}")
     try:
@@ -308,7 +311,7 @@ def _run_locked(args, scenario, plan, out: Path, resuming: bool, calibration=Non
                                  json.dumps(status, indent=2, default=str) + "\n")
     rows, _ = read_recorded(out)
     print(f"deploy: {len(rows)} contacts in {out}/contacts.csv; surface.obj, patches.json, "
-          f"summary.json, streams/, deploy.json")
+          f"summary.json, report/std_map.png, streams/, survey.mcap, deploy.json")
     return 0
 
 
@@ -432,15 +435,26 @@ def _finish(out, sd, context, simulator, stream_system, result, wall0, n_contact
             result["present_current_A"] = [float(v) for v in arm.last_status.current_A]
         from palpate.survey_outputs import write_streams
 
+        logs = survey_logs(sd, context)
         with atomic_output_dir(out / "streams") as tmp:
-            write_streams(tmp, survey_logs(sd, context))
+            write_streams(tmp, logs)
     except Exception as error:  # the recorded contacts matter more than the logs
         result["streams_error"] = str(error)
+        return
+    try:
+        from palpate.mcap_log import write_deploy_mcap
+
+        state = sd.controller.probe_state(sd.controller.GetMyContextFromRoot(context))
+        result["mcap_messages"] = write_deploy_mcap(out, logs, state.contacts,
+                                                    R_WN=state.R_WN,
+                                                    method=result.get("method"))
+    except Exception as error:  # the recorded contacts matter more than the log
+        result["mcap_error"] = str(error)
 
 
 def _write_estimate(out: Path, method: str | None) -> None:
     """surface.obj, patches.json, summary.json from all contacts, as `palpate estimate` does."""
-    from palpate.estimation import estimate_file
+    from palpate.estimation import estimate_file, write_std_map
     from palpate.systems.surface_estimator import DEFAULT_METHOD
 
     rows, _ = read_recorded(out)
@@ -452,5 +466,8 @@ def _write_estimate(out: Path, method: str | None) -> None:
                                 method=method or DEFAULT_METHOD, tool="palpate deploy")
         print(f"{summary['method']}: {summary['contacts']} contacts, {summary['patches']} patches "
               f"-> {out}/surface.obj, patches.json, summary.json")
+        std_map = write_std_map(contacts=out / "contacts.csv", out=out,
+                                method=method or DEFAULT_METHOD)
+        print(f"std map -> {std_map}")
     except PalpateError as error:
         print(f"deploy: no surface estimate: {error}")
