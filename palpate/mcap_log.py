@@ -150,6 +150,22 @@ def quat_xyzw(R: np.ndarray) -> dict:
     return {"x": s * x, "y": s * y, "z": s * z, "w": s * w}
 
 
+def quats_xyzw(R: np.ndarray) -> list[dict]:
+    """Rotation matrices (n, 3, 3) as ROS quaternion dicts (x, y, z, w), w >= 0."""
+    from palpate.systems.quaternion import from_rotation_matrix
+
+    q = from_rotation_matrix(np.asarray(R, float).reshape(-1, 3, 3))   # w, x, y, z
+    return [{"x": x, "y": y, "z": z, "w": w} for w, x, y, z in q.tolist()]
+
+
+def _rot_batch(axis, angles) -> np.ndarray:
+    """Rotations (n, 3, 3) about the unit ``axis`` by ``angles`` (n,) [rad] (Rodrigues)."""
+    x, y, z = axis
+    k = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]], float)
+    a = np.asarray(angles, float)[:, None, None]
+    return np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * (k @ k)
+
+
 def _transform(parent: str, child: str, t: float, p, R) -> dict:
     return {"header": _header(t, parent), "child_frame_id": child,
             "transform": {"translation": dict(zip("xyz", (float(v) for v in p))),
@@ -217,11 +233,6 @@ def triangle_marker(t: float, vertices, triangles, rgb=None) -> dict:
             "mesh_file": {"filename": "", "data": b""}, "mesh_use_embedded_materials": False}
 
 
-def _sample(t_log, data, t):
-    k = int(np.clip(np.searchsorted(t_log, t, side="right") - 1, 0, len(t_log) - 1))
-    return data[k]
-
-
 # ---- the writer ---------------------------------------------------------------------------------
 def write_survey_mcap(path, logs: dict, contacts, *, mesh=None, mesh_rgb=None,
                       R_WN=None) -> dict:
@@ -236,8 +247,7 @@ def write_survey_mcap(path, logs: dict, contacts, *, mesh=None, mesh_rgb=None,
     from palpate.fileio import atomic_write_bytes
     from palpate.models import arm
     from palpate.models import tactile_module as tm
-    from palpate.systems.arm_ik import fk_X_WE
-    from palpate.systems.probe_controller import quat_to_R
+    from palpate.systems.quaternion import to_rotation_matrix
 
     buf = io.BytesIO()
     counts = {topic: 0 for topic in TOPICS}
@@ -256,15 +266,20 @@ def write_survey_mcap(path, logs: dict, contacts, *, mesh=None, mesh_rgb=None,
 
     zero9 = [0.0] * 9
     unknown9 = [-1.0] + [0.0] * 8
+    identity = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
     R_WN = None if R_WN is None else np.asarray(R_WN, float)
     t_q, q_NS = logs.get("q_NS", (np.zeros(0), np.zeros((0, 4))))
-    R_ES0 = np.asarray(tm.R_ES, float)
     p_ES = np.asarray(tm.P_ES, float)
 
     def R_WS_fused(t):
-        if R_WN is None or len(t_q) == 0:
+        """R_WS = R_WN R_NS at times t (the last filter sample at or before), or None."""
+        if R_WN is None or len(t_q) == 0 or len(t) == 0:
             return None
-        return R_WN @ quat_to_R(_sample(t_q, q_NS, t))
+        k = np.clip(np.searchsorted(t_q, t, side="right") - 1, 0, len(t_q) - 1)
+        return R_WN @ to_rotation_matrix(np.asarray(q_NS, float)[k])
+
+    def xyz(rows, scale=1.0):
+        return [{"x": a, "y": b, "z": c} for a, b, c in (np.asarray(rows, float) * scale).tolist()]
 
     t0 = min([float(v[0][0]) for v in logs.values() if len(v[0])] or [0.0])
     put("/tf_static", t0, {"transforms": [
@@ -275,55 +290,73 @@ def write_survey_mcap(path, logs: dict, contacts, *, mesh=None, mesh_rgb=None,
     if "imu_gyro_S" in logs:
         t, g = logs["imu_gyro_S"]
         _, a = logs["imu_accel_S"]
-        for k in range(min(len(t), len(a))):
-            R = R_WS_fused(t[k])
-            put("/imu", t[k], {
-                "header": _header(t[k], "tactile_sensor"),
-                "orientation": (quat_xyzw(R) if R is not None
-                                else {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}),
-                "orientation_covariance": zero9 if R is not None else unknown9,
-                "angular_velocity": dict(zip("xyz", (float(v) for v in g[k]))),
-                "angular_velocity_covariance": zero9,
-                "linear_acceleration": dict(zip("xyz", (float(v) for v in a[k]))),
-                "linear_acceleration_covariance": zero9})
+        n = min(len(t), len(a))
+        R = R_WS_fused(t[:n])
+        quats = quats_xyzw(R) if R is not None else [identity] * n
+        cov = zero9 if R is not None else unknown9
+        for k, (tk, gk, ak) in enumerate(zip(t[:n].tolist(), xyz(g[:n]), xyz(a[:n]))):
+            put("/imu", tk, {"header": _header(tk, "tactile_sensor"), "orientation": quats[k],
+                             "orientation_covariance": cov, "angular_velocity": gk,
+                             "angular_velocity_covariance": zero9, "linear_acceleration": ak,
+                             "linear_acceleration_covariance": zero9})
     if "imu_mag_S" in logs:
         t, m = logs["imu_mag_S"]
-        for k in range(len(t)):
-            put("/magnetic_field", t[k], {
-                "header": _header(t[k], "tactile_sensor"),
-                "magnetic_field": dict(zip("xyz", (float(v) * 1e-6 for v in m[k]))),
-                "magnetic_field_covariance": zero9})
+        for tk, mk in zip(t.tolist(), xyz(m, 1e-6)):
+            put("/magnetic_field", tk, {"header": _header(tk, "tactile_sensor"),
+                                        "magnetic_field": mk, "magnetic_field_covariance": zero9})
     if "pressure_kPa" in logs:
         t, pk = logs["pressure_kPa"]
-        for k in range(len(t)):
-            put("/barometer", t[k], {"header": _header(t[k], "tactile_sensor"),
-                                     "fluid_pressure": float(pk[k, 0]) * 1e3, "variance": 0.0})
+        for tk, pa in zip(t.tolist(), (np.asarray(pk, float)[:, 0] * 1e3).tolist()):
+            put("/barometer", tk, {"header": _header(tk, "tactile_sensor"),
+                                   "fluid_pressure": pa, "variance": 0.0})
     names = ["joint1", "joint2", "joint3", "joint4"]
-    t_truth, S_truth = logs.get("sim_X_WS_true", (np.zeros(0), None))
     for log, topic in (("arm_position_measured", "/joint_states"),
                        ("arm_position_command", "/joint_commands")):
-        if log not in logs:
-            continue
-        t, q = logs[log]
-        for k in range(len(t)):
-            put(topic, t[k], {"header": _header(t[k], ""), "name": names,
-                              "position": [float(v) for v in q[k, :4]], "velocity": [],
-                              "effort": []})
-            if topic != "/joint_states":
-                continue
-            tfs = [_transform(a, b, t[k], p, R) for a, b, p, R in joint_transforms(q[k])]
-            R_WS = R_WS_fused(t[k])
-            if R_WS is not None:
-                X_WE = fk_X_WE(q[k, :4])
-                R_ES = X_WE[:3, :3].T @ R_WS
-            else:
-                R_ES = R_ES0
-            tfs.append(_transform("end_effector", "tactile_sensor", t[k], p_ES, R_ES))
-            if len(t_truth):
-                row = _sample(t_truth, S_truth, t[k])
-                tfs.append(_transform("base_link", "tactile_sensor_true", t[k], row[:3],
-                                      row[3:12].reshape(3, 3)))
-            put("/tf", t[k], {"transforms": tfs})
+        if log in logs:
+            t, q = logs[log]
+            for tk, qk in zip(t.tolist(), np.asarray(q, float)[:, :4].tolist()):
+                put(topic, tk, {"header": _header(tk, ""), "name": names, "position": qk,
+                                "velocity": [], "effort": []})
+    if "arm_position_measured" in logs:
+        t, q = logs["arm_position_measured"]
+        q = np.asarray(q, float)[:, :4]
+        origins = (arm.P_BASE_JOINT1, arm.P_LINK2_JOINT2, arm.P_LINK3_JOINT3,
+                   arm.P_LINK4_JOINT4)
+        joints = []
+        for i in range(4):      # rotation about a unit axis: (axis sin(q/2), cos(q/2))
+            ax = np.asarray(arm.JOINT_AXES[i], float)
+            h = 0.5 * q[:, i]
+            quat = np.column_stack([np.outer(np.sin(h), ax), np.cos(h)]).tolist()
+            trans = dict(zip("xyz", (float(v) for v in origins[i])))
+            joints.append((f"link{i + 1}", f"link{i + 2}", trans,
+                           [dict(zip("xyzw", v)) for v in quat]))
+        R_WS = R_WS_fused(t)
+        if R_WS is not None:    # R_WE = Rz(q1) Ry(q2 + q3 + q4) (axes z, y, y, y)
+            R_WE = np.einsum("nij,njk->nik", _rot_batch((0, 0, 1), q[:, 0]),
+                             _rot_batch((0, 1, 0), q[:, 1:].sum(axis=1)))
+            pad = quats_xyzw(np.einsum("nji,njk->nik", R_WE, R_WS))
+        else:
+            pad = [quat_xyzw(tm.R_ES)] * len(t)
+        pad_p = dict(zip("xyz", (float(v) for v in p_ES)))
+        true = None
+        if "sim_X_WS_true" in logs and len(logs["sim_X_WS_true"][0]):
+            tt, S = logs["sim_X_WS_true"]
+            k = np.clip(np.searchsorted(tt, t, side="right") - 1, 0, len(tt) - 1)
+            S = np.asarray(S, float)[k]
+            true = list(zip(xyz(S[:, :3]), quats_xyzw(S[:, 3:12].reshape(-1, 3, 3))))
+        for k, tk in enumerate(t.tolist()):
+            head = _header(tk, "")
+            tfs = [{"header": {**head, "frame_id": a}, "child_frame_id": b,
+                    "transform": {"translation": tr, "rotation": rot[k]}}
+                   for a, b, tr, rot in joints]
+            tfs.append({"header": {**head, "frame_id": "end_effector"},
+                        "child_frame_id": "tactile_sensor",
+                        "transform": {"translation": pad_p, "rotation": pad[k]}})
+            if true is not None:
+                tfs.append({"header": {**head, "frame_id": "base_link"},
+                            "child_frame_id": "tactile_sensor_true",
+                            "transform": {"translation": true[k][0], "rotation": true[k][1]}})
+            put("/tf", tk, {"transforms": tfs})
     cs = sorted(contacts, key=lambda c: c.t)
     for k, c in enumerate(cs):
         done = cs[:k + 1]

@@ -287,8 +287,19 @@ def test_deploy_surveys_the_simulated_arm_end_to_end_and_matches_simulate(tmp_pa
     assert rc == 0, (f"bridge steps {truth['steps']}, late {truth['late']}",
                      capsys.readouterr().err)
     for name in ("contacts.csv", "surface.obj", "patches.json", "summary.json", "deploy.json",
-                 "streams/arm.csv", "streams/imu.csv", "streams/README.md"):
+                 "streams/arm.csv", "streams/imu.csv", "streams/README.md",
+                 "report/std_map.png"):
         assert (out / name).exists(), name
+    assert not (out / "report" / "error_maps.png").exists()      # no truth on the real arm
+    from mcap.reader import make_reader
+
+    with open(out / "survey.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    counts = {summary.channels[c].topic: n
+              for c, n in summary.statistics.channel_message_counts.items()}
+    assert counts["/contacts"] == 4 and counts["/surface_estimate"] == 1
+    assert counts["/imu"] > 100 and counts["/tf"] == counts["/joint_states"] > 100
+    assert json.loads((out / "deploy.json").read_text())["mcap_messages"] == counts
     got = _contacts(out)
     assert len(got) == 4
     # Against the truth: the pad-face point on the surface and the outward normal.

@@ -113,9 +113,19 @@ def test_simulate_2x2_end_to_end(tmp_path):
                  "streams/fusion.csv", "streams/truth.csv"):
         assert (out / name).stat().st_size > 100, name
     pngs = sorted(x.name for x in (out / "report").glob("*.png"))
-    assert pngs == ["fig5_3_barometer.png", "fig5_4_accelerometer.png", "fig5_5_gyroscope.png",
-                    "fig5_6_translation.png", "fig5_7_orientation.png", "fig5_8_markers.png",
-                    "fig5_9_estimation.png"]
+    assert pngs == ["error_maps.png", "fig5_3_barometer.png", "fig5_4_accelerometer.png",
+                    "fig5_5_gyroscope.png", "fig5_6_translation.png", "fig5_7_orientation.png",
+                    "fig5_8_markers.png", "fig5_9_estimation.png"]
+    # The MCAP log: one message per logged sample and per contact, the estimate once.
+    from mcap.reader import make_reader
+
+    with open(out / "survey.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    counts = {summary.channels[c].topic: n
+              for c, n in summary.statistics.channel_message_counts.items()}
+    n_imu = len(np.genfromtxt(out / "streams" / "imu.csv", delimiter=",", skip_header=1))
+    assert counts["/imu"] == n_imu and counts["/contacts"] == 4
+    assert counts["/surface_estimate"] == 1 and counts["/tf"] == counts["/joint_states"] > 0
     # The contact detector on the simulated barometer agrees with the true pad force: contact
     # flagged wherever the true compression is clearly above the threshold's force (0.3 kPa at
     # 2.5 kPa/N = 0.12 N; 0.5 N leaves room for noise), and never with the pad unloaded.
