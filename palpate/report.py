@@ -395,6 +395,8 @@ def error_maps_figure(fields: dict, p_W, *, title: str = ""):
     panel saying the method gives none), each with its labelled colour bar and the probe points
     (contacts ``p_W`` (n, 3), W [m]) as black dots."""
     plt = _plt()
+    from matplotlib.ticker import MaxNLocator
+
     scales = map_scales(fields)
     panels = [k for k in ("height_error_m", "normal_error_deg") if fields.get(k) is not None]
     panels.append("std_m")
@@ -411,6 +413,8 @@ def error_maps_figure(fields: dict, p_W, *, title: str = ""):
         ax.set_xlim(extent[0] - mx, extent[1] + mx)      # probe points on the edge show whole
         ax.set_ylim(extent[2] - my, extent[3] + my)
         ax.set_aspect("equal")
+        ax.xaxis.set_major_locator(MaxNLocator(4))      # readable on a narrow region too
+        ax.yaxis.set_major_locator(MaxNLocator(5))
         if key in scales:
             cmap_name, vmin, vmax, unit, label = scales[key]
             cmap = plt.get_cmap(cmap_name).with_extremes(bad="0.85")

@@ -359,9 +359,10 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
             (tmp / "surface.obj").write_bytes(obj_bytes(mesh[0], mesh[1], comment=comment))
             (tmp / "patches.json").write_text(json.dumps(patches.to_json(), indent=1) + "\n")
         _write_figures(rep, result, contacts, nets, p, n)
-        mesh_rgb = write_error_maps(rep, estimate, scenario, p, mesh)
-        write_survey_mcap(tmp / "survey.mcap", result.logs, contacts, mesh=mesh,
-                          mesh_rgb=mesh_rgb, R_WN=result.status.R_WN)
+        mesh_rgb = _warn_on_error("report/error_maps.png", write_error_maps, rep, estimate,
+                                  scenario, p, mesh)
+        _warn_on_error("survey.mcap", write_survey_mcap, tmp / "survey.mcap", result.logs,
+                       contacts, mesh=mesh, mesh_rgb=mesh_rgb, R_WN=result.status.R_WN)
         report.write_metrics(rep / "metrics.json", metrics)
         if meshcat is not None:
             add_survey_overlays(meshcat, p_W=p, n_W=n, control_points=control_points_of(nets),
@@ -409,6 +410,19 @@ def _write_figures(rep: Path, result, contacts, nets, p, n) -> None:
         pitch_true = report.pitch_deg(logs["sim_X_WS_true"][1][:m, 3:].reshape(-1, 3, 3))
     streams["arm"] = {"t": tx[:m], "p_WE": logs["X_WE"][1][:m, :3]}
     report.plot_path_and_pitch(rep, streams, times, pitch_E, pitch_S, pitch_true, title=title)
+
+
+def _warn_on_error(what: str, fn, *args, **kwargs):
+    """``fn(*args, **kwargs)``; on a failure say so on stderr and go on (None): the survey's
+    contacts, estimate and streams matter more than one figure or log."""
+    import sys
+
+    try:
+        return fn(*args, **kwargs)
+    except Exception as error:
+        print(f"palpate: warning: {what} not written ({type(error).__name__}: {error})",
+              file=sys.stderr)
+        return None
 
 
 def write_error_maps(rep: Path, estimate, scenario, p_W, mesh):

@@ -154,3 +154,44 @@ def to_matrix(tf) -> np.ndarray:
     X[:3, :3] = to_rotation_matrix(np.array([r.w, r.x, r.y, r.z]))
     X[:3, 3] = [tf.translation.x, tf.translation.y, tf.translation.z]
     return X
+
+
+def test_deploy_log_carries_the_estimate_coloured_by_its_std(tmp_path):
+    """On the real arm: the Marker holds the GP fitted to every contact in contacts.csv, its
+    colours on the std scale (lightest where the std is largest, between the probes)."""
+    from palpate import report
+    from palpate.mcap_log import write_deploy_mcap
+
+    def z(x, y):                                   # a bowl-shaped cap, 1-2 mm of relief
+        return 0.03 - 5.0 * ((x - 0.15) ** 2 + y ** 2)
+
+    rows = ["line,index,x,y,z,nx,ny,nz,t"]
+    for line, y in enumerate((-0.02, 0.0, 0.02)):
+        for index, x in enumerate((0.13, 0.15, 0.17)):
+            n = np.array([10.0 * (x - 0.15), 10.0 * y, 1.0])
+            n /= np.linalg.norm(n)
+            rows.append(f"{line},{index},{x},{y},{z(x, y)},{n[0]},{n[1]},{n[2]},"
+                        f"{line * 3 + index}")
+    (tmp_path / "contacts.csv").write_text("\n".join(rows) + "\n")
+    counts = write_deploy_mcap(tmp_path, synthetic_logs(truth=False), [], R_WN=np.eye(3))
+    assert counts["/surface_estimate"] == 1
+    got, _ = read_back(tmp_path / "survey.mcap")
+    marker = got["/surface_estimate"][2][0]
+    pts = np.array([[p.x, p.y, p.z] for p in marker.points])
+    rgb = np.array([[c.r, c.g, c.b] for c in marker.colors])
+    assert len(pts) == len(rgb) > 0 and len(pts) % 3 == 0
+    np.testing.assert_allclose(pts[:, 2], z(pts[:, 0], pts[:, 1]), atol=5e-4)
+    # The colours are the GP's std on the scale of std_map.png (magma: dark small, light large).
+    from palpate.contacts_io import read_contacts
+    from palpate.systems.surface_estimator import estimate_from_arrays
+
+    p, n, lines, idx, _ = read_contacts(tmp_path / "contacts.csv")
+    gp = estimate_from_arrays(p, n, lines, idx, method="gp")
+    std = gp.std(pts[:, 0], pts[:, 1])
+    assert np.ptp(std) > 0.2 * std.max()              # a map with something to show
+    region = (*p[:, :2].min(axis=0), *p[:, :2].max(axis=0))
+    scale = report.map_scales(report.error_fields(gp, region))["std_m"]
+    np.testing.assert_allclose(rgb, report.colors_for(std, scale), atol=1e-6)
+    assert scale[0] == "magma"
+    order = np.argsort(std)
+    assert rgb[order[-1]].sum() > rgb[order[0]].sum() + 0.5

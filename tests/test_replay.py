@@ -78,26 +78,40 @@ def test_replay_renders_in_headless_chromium(tmp_path):
     assert orange.mean() > 0.02, f"only {orange.mean():.4f} of the pixels show the patches"
 
 
-# A script appended to a copy of the replay: once the embedded commands have run, it lists every
-# three.js mesh of the Meshcat scene as "path vertex-count has-vertex-colours" in a <pre>, which
-# `chromium --dump-dom` prints.
+# A script appended to a copy of the replay: once the embedded commands have run (the glTF
+# loader parses asynchronously: it polls until a mesh under `wait_for` exists, at most 10 s), it
+# lists every three.js mesh of the Meshcat scene as "path vertex-count has-vertex-colours" in a
+# <pre>, which `chromium --dump-dom` prints.
 SCENE_PROBE = """
 <script>
-setTimeout(function () {
-  var out = [];
-  viewer.scene.traverse(function (o) {
-    if (!o.isMesh) return;
-    var names = [], p = o;
-    while (p) { if (p.name) names.unshift(p.name); p = p.parent; }
-    var a = o.geometry && o.geometry.attributes;
-    out.push(names.join('/') + ' ' + (a && a.position ? a.position.count : -1) + ' '
-             + (a && a.color ? 1 : 0));
-  });
-  var pre = document.createElement('pre');
-  pre.id = 'scene-probe';
-  pre.textContent = out.join('\\n');
-  document.body.appendChild(pre);
-}, 2000);
+(function () {
+  var tries = 0;
+  function meshes() {
+    var out = [];
+    viewer.scene.traverse(function (o) {
+      if (!o.isMesh) return;
+      var names = [], p = o;
+      while (p) { if (p.name) names.unshift(p.name); p = p.parent; }
+      var a = o.geometry && o.geometry.attributes;
+      out.push(names.join('/') + ' ' + (a && a.position ? a.position.count : -1) + ' '
+               + (a && a.color ? 1 : 0));
+    });
+    return out;
+  }
+  function probe() {
+    var out = meshes();
+    tries += 1;
+    if (!out.some(function (l) { return l.indexOf('WAIT_FOR') >= 0; }) && tries < 40) {
+      setTimeout(probe, 250);
+      return;
+    }
+    var pre = document.createElement('pre');
+    pre.id = 'scene-probe';
+    pre.textContent = out.join('\\n');
+    document.body.appendChild(pre);
+  }
+  setTimeout(probe, 1000);
+})();
 </script>
 """
 
@@ -107,19 +121,20 @@ def chromium(args, tmp_path):
         [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
          f"--user-data-dir={tmp_path / 'profile'}", "--window-size=800,600",
-         "--virtual-time-budget=8000", *args],
+         *args],
         check=True, timeout=180, capture_output=True, text=True)
 
 
-def scene_meshes(html_path, tmp_path) -> dict[str, tuple[int, bool]]:
+def scene_meshes(html_path, tmp_path, wait_for: str) -> dict[str, tuple[int, bool]]:
     """{scene path: (vertex count, has vertex colours)} of every mesh the browser built."""
     import re
 
     html = html_path.read_text()
     probe = tmp_path / "probe.html"
     cut = html.rfind("</body>")
-    probe.write_text(html[:cut] + SCENE_PROBE + html[cut:])
-    dom = chromium(["--dump-dom", probe.as_uri()], tmp_path).stdout
+    probe.write_text(html[:cut] + SCENE_PROBE.replace("WAIT_FOR", wait_for) + html[cut:])
+    dom = chromium(["--dump-dom", "--virtual-time-budget=20000", probe.as_uri()],
+                   tmp_path).stdout
     m = re.search(r'<pre id="scene-probe">(.*?)</pre>', dom, re.S)
     assert m, "the scene probe did not run: the replay's viewer failed to load"
     out = {}
@@ -158,7 +173,7 @@ def test_replay_shows_robotis_arm_meshes_and_error_colours(tmp_path):
     frame_region(meshcat, s.survey.region, 0.05, distance_m=0.45)
     html = write_replay(meshcat, tmp_path / "replay.html")
 
-    meshes = scene_meshes(html, tmp_path)
+    meshes = scene_meshes(html, tmp_path, wait_for="survey/patches")
     files = {**{k: v[0] for k, v in arm_mod.LINK_MESHES.items()},
              **{f"gripper_{k}_finger": v for k, v in arm_mod.FINGER_MESHES.items()}}
     for body, obj in files.items():
@@ -170,7 +185,7 @@ def test_replay_shows_robotis_arm_meshes_and_error_colours(tmp_path):
     assert surface and all(meshes[k][1] for k in surface), "no vertex colours on the estimate"
 
     shot = tmp_path / "shot.png"
-    chromium([f"--screenshot={shot}", html.as_uri()], tmp_path)
+    chromium(["--virtual-time-budget=8000", f"--screenshot={shot}", html.as_uri()], tmp_path)
     img = np.asarray(Image.open(shot).convert("RGB")).astype(int)
     assert len(np.unique(img.reshape(-1, 3), axis=0)) > 200
     dark = (img.max(axis=2) < 45)                 # the XM430 servos (material "servo")
