@@ -61,7 +61,8 @@ _DEFS = {
         "float64[9] linear_acceleration_covariance\n"),
     "sensor_msgs/MagneticField": ("std_msgs/Header header\ngeometry_msgs/Vector3 magnetic_field\n"
                                   "float64[9] magnetic_field_covariance\n"),
-    "sensor_msgs/FluidPressure": "std_msgs/Header header\nfloat64 fluid_pressure\nfloat64 variance\n",
+    "sensor_msgs/FluidPressure": ("std_msgs/Header header\nfloat64 fluid_pressure\n"
+                                  "float64 variance\n"),
     "sensor_msgs/JointState": ("std_msgs/Header header\nstring[] name\nfloat64[] position\n"
                                "float64[] velocity\nfloat64[] effort\n"),
     "sensor_msgs/PointField": ("uint8 INT8=1\nuint8 UINT8=2\nuint8 INT16=3\nuint8 UINT16=4\n"
