@@ -392,17 +392,19 @@ def _survey(scenario, remaining, out: Path, result: dict, rate: float,
         result["stop_reason"] = _describe(error)
         result["arm_action"] = action
         _safe(collect)()
-        _safe(_finish)(out, sd, context, simulator, stream_system, result, wall0,
-                       n_contacts, n_misses, pacer)
+        recorded = _safe(_finish)(out, sd, context, simulator, stream_system, result, wall0,
+                                  n_contacts, n_misses, pacer)
         _safe(close_hardware_station)(station)
         _safe(contacts_log.close)()
         _safe(misses_log.close)()
+        _write_mcap(out, recorded, result)
         raise
-    _finish(out, sd, context, simulator, stream_system, result, wall0, n_contacts, n_misses,
-            pacer)
+    recorded = _finish(out, sd, context, simulator, stream_system, result, wall0, n_contacts,
+                       n_misses, pacer)
     close_hardware_station(station)
     contacts_log.close()
     misses_log.close()
+    _write_mcap(out, recorded, result)
 
 
 def _safe(fn):
@@ -438,15 +440,23 @@ def _finish(out, sd, context, simulator, stream_system, result, wall0, n_contact
         logs = survey_logs(sd, context)
         with atomic_output_dir(out / "streams") as tmp:
             write_streams(tmp, logs)
+        state = sd.controller.probe_state(sd.controller.GetMyContextFromRoot(context))
+        return logs, state.contacts, state.R_WN
     except Exception as error:  # the recorded contacts matter more than the logs
         result["streams_error"] = str(error)
+        return None
+
+
+def _write_mcap(out: Path, recorded, result: dict) -> None:
+    """DIR/survey.mcap from this run's (logs, contacts, R_WN), after the devices are released
+    (fitting the estimate for its Marker takes a moment)."""
+    if recorded is None:
         return
     try:
         from palpate.mcap_log import write_deploy_mcap
 
-        state = sd.controller.probe_state(sd.controller.GetMyContextFromRoot(context))
-        result["mcap_messages"] = write_deploy_mcap(out, logs, state.contacts,
-                                                    R_WN=state.R_WN,
+        logs, contacts, R_WN = recorded
+        result["mcap_messages"] = write_deploy_mcap(out, logs, contacts, R_WN=R_WN,
                                                     method=result.get("method"))
     except Exception as error:  # the recorded contacts matter more than the log
         result["mcap_error"] = str(error)
