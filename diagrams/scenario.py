@@ -58,7 +58,7 @@ class SurfaceConfig:
     size: list[float] = dataclasses.field(default_factory=list)
     # Other numeric keywords of the named surface, e.g. {base: 0.03} (height of the relief's
     # zero above the table [m]), {scale: 0.5}, {slope_deg: 10}, {amplitude: 0.01}; see the
-    # surface's class in palpate/models/surfaces.py (`python -m palpate.models.surfaces`).
+    # surface's class in palpate/models/surfaces/ (`python -m palpate.models.surfaces`).
     params: dict[str, float] = dataclasses.field(default_factory=dict)
     # Axis keyword ("x" or "y") of the surfaces that take one (cylinder, peanut); empty: default.
     axis: str = ""
