@@ -62,14 +62,16 @@ class SurfaceConfig:
     params: dict[str, float] = dataclasses.field(default_factory=dict)
     # Axis keyword ("x" or "y") of the surfaces that take one (cylinder, peanut); empty: default.
     axis: str = ""
-    # Path of a user surface mesh (Wavefront OBJ); empty: use `name`. A relative path is taken
-    # relative to the scenario file's folder when it exists there.
+    # Path of a user surface mesh (Wavefront OBJ, STL or PLY); empty: use `name`. A relative
+    # path is taken relative to the scenario file's folder when it exists there. The mesh is
+    # placed exactly by mesh_scale, mesh_rpy_deg and mesh_xyz (a mesh in base-frame metres
+    # stays where it is); only with `centre` given is it laid on the table centred there.
     mesh: str = ""
     # Uniform scale of the mesh's coordinates to metres (e.g. 0.001 for a mesh in mm).
     mesh_scale: float = 1.0
-    # Position in W of the mesh's origin [m] after scaling and rotating (z raised if needed so
-    # nothing is below the table). Empty: the mesh lies on the table, its bounding box centred
-    # at `centre` (or the default centre), see palpate.models.surfaces.MeshSurface.
+    # Position in W of the mesh's origin [m] after scaling and rotating, exactly. Empty: (0, 0,
+    # 0), or, with `centre` given, the mesh lies on the table, its bounding box centred at
+    # `centre` (see palpate.models.surfaces.MeshSurface).
     mesh_xyz: list[float] = dataclasses.field(default_factory=list)
     # Orientation of the mesh in W: roll, pitch, yaw (extrinsic x-y-z) [deg].
     mesh_rpy_deg: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
@@ -488,7 +490,7 @@ def validate(scenario: Scenario, *, where: str = "scenario") -> Scenario:
       s.surface.size, "give two positive lengths [m], or [] for the surface's default", where)
     r(s.surface.axis in ("", "x", "y"), "surface.axis", s.surface.axis, "use x, y or ''", where)
     r(len(s.surface.mesh_xyz) in (0, 3), "surface.mesh_xyz", s.surface.mesh_xyz,
-      "give 3 numbers x, y, z [m], or [] to lay the mesh on the table at surface.centre",
+      "give 3 numbers x, y, z [m] (the mesh origin in W), or [] for (0, 0, 0)",
       where)
     r(len(s.surface.mesh_rpy_deg) == 3, "surface.mesh_rpy_deg", s.surface.mesh_rpy_deg,
       "give 3 angles roll, pitch, yaw [deg]", where)

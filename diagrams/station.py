@@ -15,6 +15,8 @@ Outputs:
 - ``pressure_kPa`` (1,): barometer [kPa].
 Sim-only outputs (``sim_`` prefix; for reports and metrics only):
 - ``sim_contact_results``: the plant's ContactResults.
+- ``sim_collisions``: tuple of ``palpate.systems.collision_log.Collision`` (every pair of
+  geometries not of the pad that began touching, with its time and scoped names).
 - ``sim_X_WS_true`` / ``sim_X_WF_true``: RigidTransform of S (the MARG) / F (face centre) in W.
 - ``sim_pad_force_N`` (3,): total contact force on the pad, in W [N].
 - ``sim_pad_compression_N`` (1,): its compressive component along z_S [N] (drives the barometer).
@@ -60,6 +62,7 @@ from palpate.diagrams.scenario import Scenario, validate
 from palpate.errors import PalpateError, input_error
 from palpate.models import (FACE_FRAME, JOINT_NAMES, MODULE_JOINTS, MODULE_MODEL_NAME,
                             PAD_BODY, PAD_COLLISION, Q_LOWER, Q_UPPER, SENSOR_FRAME, add_arm, add_tactile_module)
+from palpate.systems.collision_log import CollisionLog
 from palpate.systems.sensors import (STREAM_ACCEL, STREAM_GYRO, STREAM_MAG, Barometer,
                                      BarometerModel, Marg, PadForce, SensorPose,
                                      ThreeAxisModel, earth_field_W)
@@ -98,21 +101,28 @@ def make_station(scenario: Scenario, hardware: bool = False, meshcat=None, *,
 # ------------------------------------------------------------------------------------------
 # Building blocks, one concern each.
 
-def surface_from_config(cfg):
-    """The truth Surface (palpate.models.surfaces) a SurfaceConfig names, placed in W."""
+def surface_from_config(cfg, region=None):
+    """The truth Surface (palpate.models.surfaces) a SurfaceConfig names, placed in W.
+
+    A user mesh (``cfg.mesh``: OBJ, STL or PLY) is placed exactly as the keys say: scaled by
+    ``mesh_scale``, rotated by ``mesh_rpy_deg``, its origin at ``mesh_xyz`` (default (0, 0, 0):
+    a mesh in base-frame metres stays where it is). Only with ``cfg.centre`` given is it laid
+    on the table with its bounding box centred there (an explicit opt-in). ``region`` (x0, y0,
+    x1, y1) [m], the survey's, is then its metrics window (not checked: probes that fall off
+    the object are warned about by ``palpate.preflight.mesh_placement``, not refused)."""
     from palpate.models import surfaces
 
     if cfg.mesh:
         if not Path(cfg.mesh).is_file():
             raise input_error(f"mesh file {cfg.mesh!r} does not exist", where="surface.mesh",
-                              fix="give the path of a Wavefront OBJ file")
-        if cfg.mesh_xyz:
-            return surfaces.MeshSurface.from_file(cfg.mesh, scale=cfg.mesh_scale,
-                                                  xyz=tuple(cfg.mesh_xyz),
-                                                  rpy_deg=tuple(cfg.mesh_rpy_deg))
-        placement = {"centre": tuple(cfg.centre)} if cfg.centre else {}
-        return surfaces.MeshSurface(cfg.mesh, scale=cfg.mesh_scale,
-                                    rpy_deg=tuple(cfg.mesh_rpy_deg), **placement)
+                              fix="give the path of an OBJ, STL or PLY mesh file")
+        options = {"scale": cfg.mesh_scale, "rpy_deg": tuple(cfg.mesh_rpy_deg)}
+        if region is not None:
+            options.update(window=tuple(region), check_window=False)
+        if cfg.centre and not cfg.mesh_xyz:
+            return surfaces.MeshSurface(cfg.mesh, centre=tuple(cfg.centre), **options)
+        xyz = tuple(cfg.mesh_xyz) if cfg.mesh_xyz else (0.0, 0.0, 0.0)
+        return surfaces.MeshSurface.from_file(cfg.mesh, xyz=xyz, **options)
     kwargs = dict(cfg.params)
     if cfg.centre:
         kwargs["centre"] = tuple(cfg.centre)
@@ -215,6 +225,38 @@ def _make_pad_compliant(plant, scene_graph, module, scenario: Scenario) -> list:
     return ids
 
 
+ARM_HYDROELASTIC_MODULUS_PA = 1.0e8
+"""Hydroelastic modulus given to every arm, gripper and module-mount collision box [Pa]: stiff
+(far above the pad's 7e5) so a link that meets the object stops on it within a fraction
+of a millimetre, yet compliant so it meets the object's own mesh (a rigid geometry without
+hydroelastic properties falls back to point contact, which uses the mesh's convex hull: a roof
+over any concave top). docs/station.md has the measured cost."""
+ARM_DISSIPATION_S_PER_M = 1.0
+"""Hunt-Crossley dissipation of those boxes [s/m]."""
+
+
+def _make_arm_compliant(plant, scene_graph, instances, skip) -> list:
+    """Give every collision geometry of the model ``instances`` except ``skip`` (the pad's)
+    stiff compliant-hydroelastic properties, so each is in contact with the object's real
+    mesh, never its convex hull. Returns the geometry ids changed."""
+    changed = []
+    skip = set(skip)
+    for instance in instances:
+        for index in plant.GetBodyIndices(instance):
+            for gid in plant.GetCollisionGeometriesForBody(plant.get_body(index)):
+                if gid in skip:
+                    continue
+                props = ProximityProperties()
+                AddContactMaterial(dissipation=ARM_DISSIPATION_S_PER_M,
+                                   friction=CoulombFriction(0.5, 0.4), properties=props)
+                AddCompliantHydroelasticProperties(
+                    resolution_hint=0.01, hydroelastic_modulus=ARM_HYDROELASTIC_MODULUS_PA,
+                    properties=props)
+                scene_graph.AssignRole(plant.get_source_id(), gid, props, RoleAssign.kReplace)
+                changed.append(gid)
+    return changed
+
+
 def _set_gains(plant, instance, names, kp, kd, effort=None) -> None:
     """Implicit PD gains on the actuators ``names`` (set before Finalize, by name: the model's
     actuator indices are empty before Finalize)."""
@@ -249,10 +291,11 @@ def _make_sim_station(scenario: Scenario, *, meshcat=None, sensor_stage=None) ->
     module = add_tactile_module(plant, parser, arm=arm)
 
     # The surface and the table (rigid hydroelastic), the pad (compliant hydroelastic).
-    surface = surface_from_config(scenario.surface)
+    surface = surface_from_config(scenario.surface, scenario.survey.region)
     _add_surface(plant, scenario, surface)
     _add_table(plant, scenario)
     pad_geometries = _make_pad_compliant(plant, scene_graph, module, scenario)
+    _make_arm_compliant(plant, scene_graph, (arm, module), skip=pad_geometries)
 
     # Servos and the module's compliance: implicit PD actuators, gains before Finalize.
     s = scenario.servo
@@ -337,11 +380,18 @@ def _make_sim_station(scenario: Scenario, *, meshcat=None, sensor_stage=None) ->
     builder.Connect(force.GetOutputPort("compression_N"), baro.get_input_port())
     sensors["pressure_kPa"] = baro.get_output_port()
 
-    # Sim-only truth.
+    # Sim-only truth: which non-pad geometry touched what (names for the report).
+    inspector = scene_graph.model_inspector()
+    names = {gid.get_value(): inspector.GetName(gid)
+             for gid in inspector.GetAllGeometryIds(Role.kProximity)}
+    collisions = builder.AddNamedSystem("collision_log", CollisionLog(
+        names, [g.get_value() for g in pad_geometries], period_s=0.05))
+    builder.Connect(plant.get_contact_results_output_port(), collisions.get_input_port())
     q_true = builder.AddNamedSystem("q_true", _Select(2 * len(JOINT_NAMES), 0, len(JOINT_NAMES)))
     builder.Connect(plant.get_state_output_port(arm), q_true.get_input_port())
     truth = {
         "sim_contact_results": plant.get_contact_results_output_port(),
+        "sim_collisions": collisions.get_output_port(),
         "sim_X_WS_true": pose_S.get_output_port(),
         "sim_X_WF_true": pose_F.get_output_port(),
         "sim_pad_force_N": force.GetOutputPort("f_W"),
@@ -413,7 +463,7 @@ def frame_poses_from_states(station: Diagram, states: np.ndarray, frame_names,
 
 def station_surface(scenario: Scenario):
     """The truth Surface the simulated station of ``scenario`` is built around (for metrics)."""
-    return surface_from_config(scenario.surface)
+    return surface_from_config(scenario.surface, scenario.survey.region)
 
 
 __all__ = ["CONTRACT_INPUTS", "CONTRACT_OUTPUTS", "frame_poses_from_states", "make_station",

@@ -198,6 +198,9 @@ class SurveyResult:
     sim_time_s: float
     wall_time_s: float
     plan: list
+    # Simulation only: palpate.systems.collision_log.Collision records (non-pad geometry pairs
+    # that began touching), in time order; () on hardware.
+    collisions: tuple = ()
 
 
 _PLANT_STATE_LOG = "_sim_plant_state"
@@ -291,6 +294,13 @@ def run_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
     status = sd.controller.probe_state(ctrl_ctx)
     estimate = sd.estimator.GetOutputPort("surface_estimate").Eval(
         sd.estimator.GetMyContextFromRoot(context))
+    collisions = ()
+    station_ports = {sd.station.get_output_port(i).get_name()
+                     for i in range(sd.station.num_output_ports())}
+    if "sim_collisions" in station_ports:
+        collisions = tuple(sd.station.GetOutputPort("sim_collisions").Eval(
+            sd.station.GetMyContextFromRoot(context)))
     return SurveyResult(contacts=tuple(status.contacts), misses=tuple(status.misses),
                         status=status, estimate=estimate, logs=survey_logs(sd, context),
-                        sim_time_s=float(context.get_time()), wall_time_s=wall, plan=sd.plan)
+                        sim_time_s=float(context.get_time()), wall_time_s=wall, plan=sd.plan,
+                        collisions=collisions)

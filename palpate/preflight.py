@@ -6,6 +6,8 @@ Shared by ``palpate simulate``, ``palpate deploy`` and the benchmarks: each rais
 
 from __future__ import annotations
 
+import numpy as np
+
 from palpate.errors import UnreachableError, input_error
 
 
@@ -18,7 +20,7 @@ def check_clearance(scenario, *, where: str) -> None:
     in transit a touch is an unexpected contact and stops the survey)."""
     from palpate.diagrams.station import station_surface
 
-    top = station_surface(scenario).height_range(n=41)[1]
+    top = surface_top(station_surface(scenario), tuple(scenario.survey.region))
     safe = scenario.table.top_z + scenario.survey.safe_height_m
     if safe < top + CLEARANCE_M:
         need = top + CLEARANCE_M - scenario.table.top_z
@@ -138,3 +140,96 @@ def _duration(seconds: float) -> str:
     if seconds < 7200:
         return f"{seconds / 60:.0f} min"
     return f"{seconds / 3600:.1f} h"
+
+
+PAD_REACH_M = 0.017
+"""How far around a probe the pad and its mount can meet the object [m] (half the pad's
+24 mm diagonal)."""
+
+MM_HINT_M = 1.0
+"""A mesh larger than this across [m] is most likely in millimetres."""
+
+
+def surface_top(surface, region, *, n: int = 41) -> float:
+    """Highest point of the surface the pad can meet over the probed ``region`` (x0, y0, x1,
+    y1) [m] in W: the analytic surface over the region; a mesh over the region grown by
+    ``PAD_REACH_M`` (its rims and tabs just outside still meet the pad), NaN if nothing."""
+    if not hasattr(surface, "bounds"):
+        return surface.height_range(n=n)[1]
+    x0, y0, x1, y1 = region
+    g = PAD_REACH_M
+    X, Y = np.meshgrid(np.linspace(x0 - g, x1 + g, n), np.linspace(y0 - g, y1 + g, n))
+    Z = np.asarray(surface.height(X, Y), float)
+    return float(np.nanmax(Z)) if np.isfinite(Z).any() else float("nan")
+
+
+def mesh_placement(scenario, plan) -> list[str]:
+    """Where a user mesh lies, as lines to print (frame W, metres): its bounding box, a hint
+    when it is larger than a metre (millimetres?), a warning when it dips under the table top,
+    and one naming every probe of ``plan`` that falls off the object onto the table.
+    Empty for a named analytic surface."""
+    from palpate.diagrams.station import station_surface
+
+    surface = station_surface(scenario)
+    if not hasattr(surface, "bounds") or not scenario.surface.mesh:
+        return []
+    x0, y0, z0, x1, y1, z1 = surface.bounds
+    table = scenario.table.top_z
+    out = [f"mesh {surface.path.name}: bounding box in W x {x0:.4f}..{x1:.4f}, "
+           f"y {y0:.4f}..{y1:.4f}, z {z0:.4f}..{z1:.4f} m"]
+    size = max(x1 - x0, y1 - y0, z1 - z0)
+    if size > MM_HINT_M:
+        out.append(f"hint: the mesh is {size:.1f} m across; if its units are millimetres, "
+                   f"give --mesh-scale 0.001 (scenario surface.mesh_scale)")
+    if z0 < table - 1e-4:
+        out.append(f"warning: the mesh reaches {1e3 * (table - z0):.1f} mm below the table top "
+                   f"(z = {table:.3f} m); raise it with --mesh-xyz (surface.mesh_xyz)")
+    off = []
+    for tg in plan:
+        z = float(np.asarray(surface.height(tg.x, tg.y), float).reshape(-1)[0])
+        if not np.isfinite(z) or z <= table + 1e-3:
+            off.append(tg)
+    if off:
+        names = ", ".join(f"(line {tg.line}, index {tg.index}) at ({tg.x:.3f}, {tg.y:.3f})"
+                          for tg in off)
+        out.append(f"warning: {len(off)} of {len(plan)} probes fall off the object onto the "
+                   f"table: {names}; move --region onto the object (x {x0:.3f}..{x1:.3f}, "
+                   f"y {y0:.3f}..{y1:.3f}) or the mesh with --mesh-xyz")
+    return out
+
+
+def start_pose(scenario, plan, *, clearance: float = CLEARANCE_M):
+    """Check the start pose ``servo.q0`` against the object (frame W, metres).
+
+    Returns ``(q0, note)``: ``note`` is None when the pad face at ``q0`` (forward kinematics)
+    is at least ``clearance`` above the object under and around it (``PAD_REACH_M``);
+    otherwise ``q0`` is the travel-height pose above the first probe (the face centre at
+    ``survey.safe_height_m`` over it, pointing down) and ``note`` says why and names the
+    scenario fix."""
+    from palpate.diagrams.station import station_surface
+    from palpate.models.tactile_module import P_EF
+    from palpate.systems.arm_ik import fk_X_WE, solve_probe_ik
+
+    q0 = np.asarray(scenario.servo.q0, float)
+    X = fk_X_WE(q0)
+    p_F = X[:3, 3] + X[:3, :3] @ np.asarray(P_EF, float)
+    surface = station_surface(scenario)
+    g = PAD_REACH_M
+    X_, Y_ = np.meshgrid(np.linspace(p_F[0] - g, p_F[0] + g, 9),
+                         np.linspace(p_F[1] - g, p_F[1] + g, 9))
+    Z = np.asarray(surface.height(X_, Y_), float)
+    if hasattr(surface, "bounds"):
+        inside = np.isfinite(Z)
+    else:   # an analytic surface exists over its region only (the formulas run on outside)
+        inside = surface.contains(X_, Y_)
+    top = float(np.max(Z[inside])) if np.any(inside) else -np.inf
+    if p_F[2] >= top + clearance:
+        return q0, None
+    first = plan[0]
+    z = scenario.table.top_z + scenario.survey.safe_height_m
+    q = solve_probe_ik((first.x, first.y, z), p_ET=P_EF, q_current=q0)
+    values = ", ".join(f"{v:.3f}" for v in q)
+    return q, (f"start pose: servo.q0 puts the pad face at z = {p_F[2]:.3f} m, within "
+               f"{1e3 * clearance:.0f} mm of the object (top {top:.3f} m) under it; starting "
+               f"from the travel height above the first probe instead (set servo.q0 to "
+               f"[{values}] in the scenario to start there explicitly)")

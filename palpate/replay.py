@@ -28,9 +28,34 @@ CONTROL_RGBA = Rgba(0.1, 0.7, 0.2, 1.0)
 PATCH_RGBA = Rgba(0.95, 0.6, 0.2, 0.75)
 
 
-def make_meshcat() -> Meshcat:
-    """A Meshcat server bound to localhost (never to other interfaces), without the stats plot."""
-    return Meshcat(MeshcatParams(host="localhost", show_stats_plot=False))
+def free_localhost_port() -> int:
+    """A TCP port free on localhost now (the kernel's pick)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return int(s.getsockname()[1])
+
+
+def make_meshcat(serve: bool = True) -> Meshcat:
+    """A Meshcat bound to localhost (never to other interfaces), without the stats plot.
+
+    ``serve=True``: Drake's default port range (7000-7099) and its INFO line with the URL, for
+    a person to open. ``serve=False``: only to record a replay (``write_replay``): on a free
+    port the kernel picks, Drake's INFO line silenced (Drake's Meshcat always listens; nothing
+    is announced and nobody is told to connect)."""
+    if serve:
+        return Meshcat(MeshcatParams(host="localhost", show_stats_plot=False))
+    import logging
+
+    drake_log = logging.getLogger("drake")
+    level = drake_log.level
+    drake_log.setLevel(logging.WARNING)
+    try:
+        return Meshcat(MeshcatParams(host="localhost", port=free_localhost_port(),
+                                     show_stats_plot=False))
+    finally:
+        drake_log.setLevel(level)
 
 
 def add_survey_overlays(meshcat: Meshcat, *, p_W: np.ndarray, n_W: np.ndarray,

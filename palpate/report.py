@@ -275,7 +275,9 @@ def plot_markers(out_dir: Path, p_W: np.ndarray, n_W: np.ndarray, nets: np.ndarr
     ax.set_xlabel("x [mm]")
     ax.set_ylabel("y [mm]")
     ax.set_zlabel("z [mm] (scale exaggerated)")
-    _equal_3d(ax, np.concatenate(pts))
+    pts = np.concatenate(pts)
+    if len(pts):                    # guard: an empty survey has nothing to frame
+        _equal_3d(ax, pts)
     ax.legend(fontsize=8, loc="upper left")
     ax.set_title(f"Contacts, normals and control points{title} (cf. thesis fig. 5.8)")
     return _save(fig, Path(out_dir) / "fig5_8_markers.png")

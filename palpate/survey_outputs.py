@@ -201,6 +201,22 @@ def probe_errors(estimate, surface, p_W, n_W) -> dict:
             "estimate_height_error_mm": stats(dz)}
 
 
+def survey_complete(result) -> bool:
+    """True when every planned probe gave a contact and the survey ended in DONE."""
+    return result.status.phase == "DONE" and len(result.contacts) == len(result.plan)
+
+
+COLLISION_LOOKBACK_S = 3.0
+"""How far before a miss or stop a collision record is taken as its cause [s]."""
+
+
+def _pairs_before(result, t: float) -> list[str]:
+    """The non-pad geometry pairs (simulation contact results) that began touching in the
+    ``COLLISION_LOOKBACK_S`` before ``t`` and may still be touching: "A touched B" strings."""
+    return [f"{c.geometry_a} / {c.geometry_b}" for c in getattr(result, "collisions", ())
+            if t - COLLISION_LOOKBACK_S <= c.t <= t + 0.1]
+
+
 RMSE_FLOOR_MM = 0.05
 """Floor of the reference RMSE in the RMSE ratio [mm]: about a third of the recorded points'
 median distance from the true tangent plane (0.16 mm), below which a reference measures nothing."""
@@ -235,8 +251,13 @@ def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
         "region_m": list(region), "seed": scenario.seed, "method": method,
         "probes": {"planned": len(result.plan), "contacts": len(contacts),
                    "misses": len(result.misses),
-                   "miss_list": [dataclasses.asdict(m) for m in result.misses]},
+                   "miss_list": [dict(dataclasses.asdict(m), geometry_pairs=_pairs_before(
+                       result, m.t)) for m in result.misses]},
         "final_phase": result.status.phase, "stop_reason": result.status.stop_reason,
+        "stop_geometry_pairs": (_pairs_before(result, result.status.phase_t0)
+                                if result.status.phase == "STOPPED" else []),
+        "complete": survey_complete(result),
+        "collisions": [dataclasses.asdict(c) for c in getattr(result, "collisions", ())],
         "contacts": cm,
         "sim_time_s": result.sim_time_s, "wall_time_s": result.wall_time_s,
         "real_time_factor": result.sim_time_s / max(result.wall_time_s, 1e-9),
@@ -306,13 +327,24 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
         rep.mkdir()
         nets = np.zeros((0, 3, 3, 3))
         mesh = None
-        if estimate is not None and len(contacts) >= 4:
-            patches, mesh = _patches_and_mesh(p, n, lines, idx, estimate, method)
-            nets = patches.nets
-            comment = f"palpate simulate, method {method}, frame W, metres"
-            (tmp / "surface.obj").write_bytes(obj_bytes(mesh[0], mesh[1], comment=comment))
-            (tmp / "patches.json").write_text(json.dumps(patches.to_json(), indent=1) + "\n")
-        _write_figures(rep, result, contacts, nets, p, n)
+        not_written = {}
+        if estimate is None or len(contacts) < 4:
+            why = f"{len(contacts)} contacts (a surface needs at least 4 on 2 lines)"
+            not_written.update({"surface.obj": why, "patches.json": why})
+        else:
+            try:
+                patches, mesh = _patches_and_mesh(p, n, lines, idx, estimate, method)
+            except Exception as error:      # e.g. every contact on one line: no patch
+                why = f"no surface from these contacts ({type(error).__name__}: {error})"
+                not_written.update({"surface.obj": why, "patches.json": why})
+            else:
+                nets = patches.nets
+                comment = f"palpate simulate, method {method}, frame W, metres"
+                (tmp / "surface.obj").write_bytes(obj_bytes(mesh[0], mesh[1], comment=comment))
+                (tmp / "patches.json").write_text(json.dumps(patches.to_json(), indent=1)
+                                                  + "\n")
+        not_written.update(_write_figures(rep, result, contacts, nets, p, n))
+        metrics["not_written"] = not_written
         report.write_metrics(rep / "metrics.json", metrics)
         if meshcat is not None:
             add_survey_overlays(meshcat, p_W=p, n_W=n, control_points=control_points_of(nets),
@@ -323,15 +355,42 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
     return metrics
 
 
-def _write_figures(rep: Path, result, contacts, nets, p, n) -> None:
+FIGURES = ("fig5_3_barometer.png", "fig5_4_accelerometer.png", "fig5_5_gyroscope.png",
+           "fig5_6_translation.png", "fig5_7_orientation.png", "fig5_8_markers.png",
+           "fig5_9_estimation.png")
+"""The report's figures (report/), thesis figures 5.3-5.9."""
+
+
+def _write_figures(rep: Path, result, contacts, nets, p, n) -> dict:
+    """Draw every figure that can be drawn; returns {figure: why it was not drawn}."""
+    skipped = {}
+
+    def attempt(names, draw, why_not=None):
+        if why_not:
+            skipped.update({name: why_not for name in names})
+            return
+        try:
+            draw()
+        except Exception as error:     # a figure must never cost the other outputs
+            skipped.update({name: f"drawing failed ({type(error).__name__}: {error})"
+                            for name in names})
+
+    from palpate import report
+
+    none = "no contact was recorded" if not contacts else None
+    attempt(["fig5_8_markers.png"], lambda: report.plot_markers(rep, p, n, nets), none)
+    attempt(["fig5_9_estimation.png"], lambda: report.plot_patches(rep, nets, p),
+            none or (None if len(nets) else "no surface patch (fewer than 4 contacts on 2 "
+                                            "lines)"))
+    attempt(list(FIGURES[:5]), lambda: _line_figures(rep, result, contacts), none)
+    return skipped
+
+
+def _line_figures(rep: Path, result, contacts) -> None:
     from palpate import report
     from palpate.systems.probe_controller import quat_to_R
 
     logs = result.logs
-    report.plot_markers(rep, p, n, nets)
-    report.plot_patches(rep, nets, p)
-    if not contacts:
-        return
     lines = sorted({c.line for c in contacts})
     line = lines[len(lines) // 2]
     times = [c.t for c in contacts if c.line == line]

@@ -58,6 +58,7 @@ from pydrake.systems.framework import LeafSystem
 from palpate.errors import UnreachableError, input_error
 from palpate.systems.arm_ik import align_world_from_filter
 from palpate.systems.contact import Contact
+from palpate.systems.motion_monitor import MotionMonitor
 from palpate.systems.survey_plan import ProbeTarget
 
 
@@ -198,6 +199,8 @@ class Miss:
     index: int
     reason: str
     t: float
+    # "unreachable", "no_contact", "blocked", "force_limit", "contact_lost" ("" if unknown).
+    kind: str = ""
 
 
 @dataclasses.dataclass
@@ -225,6 +228,7 @@ class ProbeState:
     max_excess_kPa: float = 0.0          # over the whole run
     probe_log: tuple = ()                # (line, index, t_contact, t_record, max_excess) per probe
     t_contact: float = float("nan")
+    monitor: object = None               # MotionMonitor state (systems/motion_monitor.py)
 
     def __deepcopy__(self, memo):
         # step() never mutates a field in place (it assigns new arrays, lists and tuples), so a
@@ -308,11 +312,14 @@ class ProbeController:
         config: motion and safety limits.
         geometry: the module's pivot and face (``models/tactile_module.py``).
         align_xy: (x, y) of F at the alignment pose [m] (default: the first target).
+        monitor: collision detection from joint tracking and stalled descents
+            (:class:`~palpate.systems.motion_monitor.MotionMonitor`, default limits).
     """
 
     def __init__(self, plan: Sequence[ProbeTarget], kinematics: ProbeKinematics,
                  config: ControllerConfig = ControllerConfig(),
-                 geometry: ModuleGeometry = ModuleGeometry(), align_xy=None):
+                 geometry: ModuleGeometry = ModuleGeometry(), align_xy=None,
+                 monitor: MotionMonitor | None = None):
         if not plan:
             raise input_error("the survey plan is empty", where="probe controller",
                               fix="give at least one probe target")
@@ -320,6 +327,7 @@ class ProbeController:
         self.kin = kinematics
         self.cfg = config
         self.geo = geometry
+        self.monitor = monitor if monitor is not None else MotionMonitor()
         self._p_EP = np.asarray(geometry.p_EP, dtype=float)
         self._p_PF_S = np.asarray(geometry.p_PF_S, dtype=float)
         self._R_ES = np.asarray(geometry.R_ES, dtype=float)
@@ -419,9 +427,31 @@ class ProbeController:
         s.waypoints = []
         return s
 
-    def _miss(self, s: ProbeState, t, reason: str):
+    def _miss(self, s: ProbeState, t, reason: str, kind: str = ""):
         tg = self.plan[s.target]
-        s.misses = s.misses + (Miss(tg.line, tg.index, reason, t),)
+        s.misses = s.misses + (Miss(tg.line, tg.index, reason, t, kind),)
+
+    def _watch_motion(self, s: ProbeState, t, q_meas, p_F, excess) -> ProbeState | None:
+        """The motion monitor's hook: a blocked descent is a miss (retract, next probe), a
+        tracking error in transit stops the survey; None when nothing happened."""
+        if s.q_cmd is None:
+            return None
+        R_WE_c, p_WE_c = self.kin.forward(s.q_cmd)
+        z_cmd = float(self.p_WF_nominal(np.asarray(R_WE_c), np.asarray(p_WE_c))[2])
+        s.monitor, event = self.monitor.check(
+            s.monitor, t=t, phase=s.phase, q_cmd=_floats(s.q_cmd), q_meas=_floats(q_meas),
+            z_cmd=z_cmd, z_meas=float(p_F[2]), excess_kPa=excess)
+        if event is None:
+            return None
+        tg = self.plan[s.target] if 0 <= s.target < len(self.plan) else None
+        where = f"probe (line {tg.line}, index {tg.index}): " if tg is not None else ""
+        if event.kind == "blocked" and s.phase == "DESCEND":
+            self._miss(s, t, event.describe(), kind="blocked")
+            self._begin_move(s, t, p_F, [np.array([p_F[0], p_F[1], self.cfg.safe_z_m])],
+                             self.cfg.move_speed_m_s, "NEXT", phase="RETRACT")
+            s.q_cmd = np.array(q_meas, float)    # stop pushing: hold where the arm is
+            return s
+        return self._stop(s, t, q_meas, f"{where}{event.describe()} in phase {s.phase}")
 
     def _check_reachable(self, tg: ProbeTarget, q_near) -> str | None:
         """Solve IK for the transit point and along the whole descent; None if all reachable."""
@@ -468,7 +498,7 @@ class ProbeController:
             reason = self._check_reachable(tg, s.q_cmd if s.q_cmd is not None else q_meas)
             if reason is None:
                 break
-            self._miss(s, t, reason)
+            self._miss(s, t, reason, kind="unreachable")
         # Fast down to just above where the neighbours say the surface can be, then slowly.
         floor = self.floor_z()
         slow_from = c.safe_z_m
@@ -526,12 +556,17 @@ class ProbeController:
         if excess > c.max_excess_kPa:
             if s.phase in ("DESCEND", "PRESS", "DWELL"):
                 self._miss(s, t, f"force limit: pressure {excess:.2f} kPa over baseline "
-                                 f"> max_excess_kPa {c.max_excess_kPa}")
+                                 f"> max_excess_kPa {c.max_excess_kPa}", kind="force_limit")
                 self._begin_move(s, t, p_F, [np.array([p_F[0], p_F[1], c.safe_z_m])],
                                  c.move_speed_m_s, "NEXT", phase="RETRACT")
             elif s.phase != "RETRACT":
                 return self._stop(s, t, q_meas, f"unexpected contact: pressure {excess:.2f} kPa "
                                   f"over baseline in phase {s.phase}")
+
+        if s.phase in ("MOVE", "ARRIVE", "RETRACT", "DESCEND"):
+            watched = self._watch_motion(s, t, q_meas, p_F, excess)
+            if watched is not None:
+                return watched
 
         if s.phase == "START":
             above = np.array([self.align_xy[0], self.align_xy[1], c.safe_z_m])
@@ -614,7 +649,13 @@ class ProbeController:
                 s.normal_history = []
                 return s
             if z <= s.descent_floor_z:
-                self._miss(s, t, f"no contact down to z = {s.descent_floor_z:.4f} m")
+                if p_F[2] - s.descent_floor_z > self.monitor.cfg.stall_m:
+                    self._miss(s, t, f"the pad stopped at z = {p_F[2]:.4f} m (commanded "
+                                     f"{s.descent_floor_z:.4f} m) with no pressure: blocked",
+                               kind="blocked")
+                else:
+                    self._miss(s, t, f"no contact down to z = {s.descent_floor_z:.4f} m",
+                               kind="no_contact")
                 self._begin_move(s, t, np.array([s.seg_from[0], s.seg_from[1], z]),
                                  [np.array([s.seg_from[0], s.seg_from[1], c.safe_z_m])],
                                  c.move_speed_m_s, "NEXT", phase="RETRACT")
@@ -640,7 +681,7 @@ class ProbeController:
                       and max(angle_deg(n, n_W) for _, n in s.normal_history) <= c.settle_deg)
             still = float(np.linalg.norm(u.gyro_S)) < c.settle_gyro_rad_s
             if not u.in_contact and dt_in > 0.05:
-                self._miss(s, t, "contact lost during dwell")
+                self._miss(s, t, "contact lost during dwell", kind="contact_lost")
             elif dt_in >= c.dwell_max_s or (dt_in >= c.dwell_min_s and steady and still):
                 tg = self.plan[s.target]
                 # The normal: the mean over the settle window (averages the filter's noise).

@@ -515,12 +515,14 @@ def test_mesh_extend_and_from_file(tmp_path):
         ramp.mesh(4, extend=-0.01)
     with pytest.raises(InputError, match="no height"):
         S.get_surface("ycb_soup_can").mesh(10, extend=0.05)
-    # from_file: the origin goes to xyz; raised so the object rests on (not in) the table.
+    # from_file: the origin goes to xyz exactly (never moved); how far it sinks is reported.
     flat = S.get_surface("flat", base=0.02, centre=(0.0, 0.0), size=(0.04, 0.04))
     path = flat.write_obj(tmp_path / "block.obj", resolution=2)
     sunk = S.MeshSurface.from_file(path, xyz=(0.14, 0.01, -0.05))
-    np.testing.assert_allclose(sunk.p_WO, [0.14, 0.01, 0.0], atol=1e-15)
-    assert sunk.height(0.14, 0.01) == pytest.approx(0.02)
+    np.testing.assert_allclose(sunk.p_WO, [0.14, 0.01, -0.05], atol=1e-15)
+    assert sunk.height(0.14, 0.01) == pytest.approx(-0.03)
+    assert sunk.below_bottom_m == pytest.approx(0.05)
+    assert S.MeshSurface.from_file(path).height(0.0, 0.0) == pytest.approx(0.02)  # stays put
     lifted = S.MeshSurface.from_file(path, xyz=(0.14, 0.01, 0.01))
     assert lifted.height(0.14, 0.01) == pytest.approx(0.03)
     assert lifted.centre == pytest.approx((0.14, 0.01), abs=lifted.spacing)  # window on a grid

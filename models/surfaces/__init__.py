@@ -31,14 +31,16 @@ from palpate.models.surfaces.analytic import (AnalyticSurface, ConcaveDip, Conve
 from palpate.models.surfaces.base import (DEFAULT_BASE, DEFAULT_CENTRE, DEFAULT_SIZE,
                                           MIN_THICKNESS, PAD_FIT_RADIUS, Region, Surface,
                                           normal_from_gradient, write_obj)
-from palpate.models.surfaces.mesh import (MeshSurface, VerticalRayCaster, mesh_surface,
-                                          read_obj, rotation_rpy)
+from palpate.models.surfaces.mesh import (MESH_SUFFIXES, MeshSurface, VerticalRayCaster,
+                                          mesh_surface, read_mesh, read_obj, rotation_rpy,
+                                          write_mesh)
 from palpate.models.surfaces.registry import (ANALYTIC_SURFACES, SURFACES, THESIS_SURFACES,
                                               YCB_SURFACES, SurfaceEntry, accepted_keys,
                                               get_surface, summary_table)
 from palpate.models.surfaces.ycb import YCB_CENTRE, YCB_PRESETS, YcbPreset, ycb_dir
 
 __all__ = [
+    "MESH_SUFFIXES", "read_mesh", "write_mesh",
     "DEFAULT_BASE", "DEFAULT_CENTRE", "DEFAULT_SIZE", "MIN_THICKNESS", "MANY_BUMPS",
     "Surface", "AnalyticSurface", "ConvexPeak", "ConcaveDip", "Waves", "ManyBumps",
     "CurvedRamp", "Cylinder", "SphereCap", "Peanut", "TiltedPlane", "Flat", "MeshSurface",

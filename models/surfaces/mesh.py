@@ -76,6 +76,59 @@ def read_obj(path) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(vertices, float), np.asarray(faces, np.int64)
 
 
+MESH_SUFFIXES = (".obj", ".stl", ".ply")
+"""File types a mesh surface is read from: Wavefront OBJ (our reader), STL and PLY (trimesh)."""
+
+
+def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (N, 3) and triangles (M, 3) of an OBJ, STL (ASCII or binary) or PLY file, units
+    as stored. OBJ goes through :func:`read_obj`; STL and PLY through trimesh (vertices merged
+    as stored, no repair). Raises :class:`InputError` naming the file for anything unreadable."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        return read_obj(path)
+    if suffix not in MESH_SUFFIXES:
+        raise input_error(f"{path.name!r} is not a mesh file this reader knows ({suffix or 'no suffix'})",
+                          where=str(path), fix="give a .obj, .stl or .ply triangle mesh")
+    try:
+        import trimesh
+
+        mesh = trimesh.load(str(path), file_type=suffix[1:], force="mesh", process=False)
+        vertices = np.asarray(mesh.vertices, float)
+        faces = np.asarray(mesh.faces, np.int64)
+    except OSError as error:
+        raise input_error(f"cannot read the mesh file ({error.strerror or error})",
+                          where=str(path), fix=f"give the path of a readable {suffix} file") from None
+    except Exception as error:   # trimesh raises plain exceptions on malformed files
+        raise input_error(f"cannot parse the mesh ({type(error).__name__}: {error})",
+                          where=str(path), fix=f"give a valid {suffix[1:].upper()} triangle mesh") from None
+    if faces.ndim != 2 or len(faces) == 0 or faces.shape[1] != 3:
+        raise input_error("the file has no triangles", where=str(path),
+                          fix=f"give a {suffix[1:].upper()} file with triangle faces")
+    if not np.all(np.isfinite(vertices)):
+        raise input_error("the file has non-finite vertex coordinates", where=str(path),
+                          fix="remove NaN or infinite vertices")
+    return vertices, faces
+
+
+def write_mesh(path, vertices: np.ndarray, triangles: np.ndarray, comment: str = "") -> Path:
+    """Write a triangle mesh as OBJ (:func:`write_obj`), STL (binary) or PLY (binary) by the
+    path's suffix, atomically; units as given."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        return write_obj(path, vertices, triangles, comment=comment)
+    import trimesh
+
+    from palpate.fileio import atomic_write_bytes
+
+    data = trimesh.Trimesh(np.asarray(vertices, float), np.asarray(triangles, np.int64),
+                           process=False).export(file_type=suffix[1:])
+    atomic_write_bytes(path, data if isinstance(data, bytes) else data.encode())
+    return path
+
+
 def rotation_rpy(rpy_deg: Sequence[float]) -> np.ndarray:
     """R = Rz(yaw) Ry(pitch) Rx(roll) for fixed-axis roll, pitch, yaw in degrees (Drake's RPY)."""
     r, p, y = np.radians(np.asarray(rpy_deg, float))
@@ -229,8 +282,10 @@ class MeshSurface(Surface):
     R_WO = Rz(yaw) Ry(pitch) Rx(roll) (``rpy_deg``, fixed axes, degrees) and translated,
     p_W = R_WO (scale p_O) + p_WO. By default (``xyz=None``) p_WO puts the centre of the
     object's bounding box at ``centre`` = (x, y) in W and its lowest point at z = ``bottom``
-    (0: resting on the table). With ``xyz`` given (see :meth:`from_file`), p_WO = xyz, raised
-    if needed so that no point lies below ``bottom``.
+    (0: resting on the table): the convenience of the YCB presets. With ``xyz`` given (see
+    :meth:`from_file`), p_WO = xyz exactly: a mesh already in base-frame metres stays where it
+    is with ``xyz = (0, 0, 0)`` (nothing is moved; ``below_bottom_m`` says how far it dips
+    under ``bottom``, for a warning).
 
     The height z(x, y) is the highest hit of a vertical ray (NaN where the ray misses); the
     gradient and the outward normal come from the hit triangle's plane (normal flipped upward
@@ -251,7 +306,7 @@ class MeshSurface(Surface):
     def __init__(self, path, *, name: str | None = None, rpy_deg=(0.0, 0.0, 0.0), scale=1.0,
                  centre=DEFAULT_CENTRE, bottom=0.0, window=None, max_slope_deg=30.0,
                  max_size=DEFAULT_SIZE, spacing=0.001, smoothing=PAD_FIT_RADIUS, margin=0.002,
-                 step_tolerance=0.0005, xyz=None):
+                 step_tolerance=0.0005, xyz=None, check_window=True):
         self.path = Path(path)
         self.name = name or self.path.stem
         rpy = _triple(rpy_deg, "rpy_deg", self.name)
@@ -276,7 +331,7 @@ class MeshSurface(Surface):
         else:
             ox, oy, oz = _triple(xyz, "xyz", self.name, what="coordinates", unit="metres",
                                  names="[x, y, z]")
-            self.p_WO = np.array([ox, oy, max(oz, self.bottom - lo[2])])
+            self.p_WO = np.array([ox, oy, oz])
             cx, cy = ox + 0.5 * (lo[0] + hi[0]), oy + 0.5 * (lo[1] + hi[1])
         self.R_WO = R_WO
         #: (x, y) of the placed bounding box's centre in W [m]
@@ -285,6 +340,8 @@ class MeshSurface(Surface):
         self.triangles = triangles
         self._caster = VerticalRayCaster(self.vertices_W, triangles)
         self.bounds = (*(self.vertices_W.min(axis=0)), *(self.vertices_W.max(axis=0)))
+        #: how far the placed mesh reaches below ``bottom`` [m] (0 if it does not)
+        self.below_bottom_m = max(0.0, self.bottom - float(self.bounds[2]))
         if window is None:
             self.region = self.find_window()
             self.window_given = False
@@ -292,13 +349,15 @@ class MeshSurface(Surface):
             x0, y0, x1, y1 = _quad(window, "window", self.name)
             self.region = (x0, y0, x1, y1)
             self.window_given = True
-            self.check_window()
+            if check_window:
+                self.check_window()
 
     @classmethod
-    def from_file(cls, path, *, scale=1.0, xyz=(0.15, 0.0, 0.0), rpy_deg=(0.0, 0.0, 0.0),
+    def from_file(cls, path, *, scale=1.0, xyz=(0.0, 0.0, 0.0), rpy_deg=(0.0, 0.0, 0.0),
                   **options) -> "MeshSurface":
-        """A user mesh (``--surface-mesh FILE.obj``) with its origin placed at ``xyz`` in W [m]
-        after scaling and rotating by ``rpy_deg``; raised if needed to rest on the table.
+        """A user mesh (``--surface-mesh FILE``: OBJ, STL or PLY) with its origin placed at
+        ``xyz`` in W [m] after scaling and rotating by ``rpy_deg``, exactly (the default keeps
+        a mesh in base-frame metres where it is).
         ``options``: any other keyword of :class:`MeshSurface` (window, max_slope_deg, ...)."""
         return cls(path, scale=scale, xyz=xyz, rpy_deg=rpy_deg, **options)
 
@@ -467,16 +526,16 @@ _OBJ_CACHE: dict[tuple[str, int, int], tuple[np.ndarray, np.ndarray]] = {}
 
 
 def _read_obj_cached(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`read_obj`, remembered per (resolved path, size, mtime) for this process."""
+    """:func:`read_mesh`, remembered per (resolved path, size, mtime) for this process."""
     try:
         stat = path.stat()
         key = (str(path.resolve()), stat.st_size, stat.st_mtime_ns)
     except OSError:
-        return read_obj(path)  # raises the InputError naming the file
+        return read_mesh(path)  # raises the InputError naming the file
     if key not in _OBJ_CACHE:
         if len(_OBJ_CACHE) >= 8:
             _OBJ_CACHE.pop(next(iter(_OBJ_CACHE)))
-        _OBJ_CACHE[key] = read_obj(path)
+        _OBJ_CACHE[key] = read_mesh(path)
     vertices, triangles = _OBJ_CACHE[key]
     return vertices.copy(), triangles.copy()
 

@@ -1,6 +1,7 @@
 """``palpate simulate``: the whole thesis experiment in simulation, with its report.
 
     palpate simulate [--scenario FILE] [--surface NAME | --surface-mesh FILE] [--grid LxP]
+                     [--mesh-xyz X,Y,Z] [--mesh-rpy R,P,Y] [--mesh-scale S]
                      [--region X0,Y0,X1,Y1] [--out DIR] [--seed N] [--meshcat] [--method M]
 
 Runs the survey diagram (``palpate.diagrams.survey``) against the simulated station and writes,
@@ -14,10 +15,18 @@ all at once into DIR (nothing half-written on an error):
 - ``streams/``: the raw signals as CSV (see ``streams/README.md`` written beside them);
 - ``report/``: ``metrics.json`` and the PNG figures like thesis figures 5.3-5.9;
 - ``replay.html``: a self-contained Meshcat replay (arm, surface, contacts, normals, control
-  points, patches); Meshcat serves on localhost only.
+  points, patches), recorded on a free localhost port without serving anyone; ``--meshcat``
+  also serves the live view (its URL is printed).
+
+A mesh (OBJ, STL or PLY) is placed exactly as ``--mesh-xyz`` (its origin in W [m], default
+0,0,0: a mesh in base-frame metres stays where it is), ``--mesh-rpy`` (fixed-axis roll, pitch,
+yaw [deg]) and ``--mesh-scale`` (e.g. 0.001 for millimetres) say; its bounding box in W is
+printed, with warnings naming the probes that fall off it onto the table.
 
 Every option and the scenario are checked before anything runs; an error names the option or
-key and the fix.
+key and the fix. Exit status: 0 every probe recorded; 3 the survey is incomplete (misses or a
+safety stop; every output that can be written is, metrics.json says what was not and why);
+2 bad input.
 """
 
 from __future__ import annotations
@@ -32,6 +41,8 @@ import numpy as np
 from palpate.errors import input_error
 
 DEFAULT_OUT = "out/simulate"
+EXIT_INCOMPLETE = 3
+"""Exit status of a survey that ran but did not record every probe (outputs are written)."""
 
 
 def register(subparsers) -> None:
@@ -43,7 +54,18 @@ def register(subparsers) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--surface", default=None,
                    help="named truth surface (palpate.models.surfaces), e.g. convex_peak")
-    g.add_argument("--surface-mesh", default=None, help="surface mesh OBJ file (metres)")
+    g.add_argument("--surface-mesh", default=None,
+                   help="object mesh: OBJ, STL or PLY, placed by --mesh-xyz/--mesh-rpy/"
+                        "--mesh-scale (default: as stored, in base-frame metres)")
+    p.add_argument("--mesh-xyz", default=None,
+                   help="X,Y,Z: the mesh origin in the base frame W [m] after scaling and "
+                        "rotating (scenario surface.mesh_xyz; default 0,0,0)")
+    p.add_argument("--mesh-rpy", default=None,
+                   help="R,P,Y: the mesh orientation in W, fixed-axis roll, pitch, yaw [deg] "
+                        "(scenario surface.mesh_rpy_deg)")
+    p.add_argument("--mesh-scale", default=None,
+                   help="S: uniform scale of the mesh to metres, e.g. 0.001 for millimetres "
+                        "(scenario surface.mesh_scale)")
     p.add_argument("--grid", default=None, help="LINESxPOINTS, e.g. 5x5 (default: scenario's)")
     p.add_argument("--region", default=None,
                    help="X0,Y0,X1,Y1 probed region in the base frame [m] (default: scenario's)")
@@ -63,7 +85,7 @@ def register(subparsers) -> None:
 def scenario_from_args(args: argparse.Namespace):
     """The scenario with the command-line options applied, checked (raises InputError)."""
     from palpate.diagrams.scenario import load_scenario, validate
-    from palpate.models.surfaces import SURFACES
+    from palpate.models.surfaces import MESH_SUFFIXES, SURFACES
     from palpate.systems.survey_plan import parse_grid, parse_region
 
     scenario = load_scenario(args.scenario)
@@ -78,10 +100,24 @@ def scenario_from_args(args: argparse.Namespace):
         if not mesh.is_file():
             raise input_error(f"{str(mesh)!r} is not a file", where="--surface-mesh",
                               fix="give the path of a Wavefront OBJ surface mesh in metres")
-        if mesh.suffix.lower() != ".obj":
-            raise input_error(f"{mesh.name!r} is not an .obj file", where="--surface-mesh",
-                              fix="convert the mesh to Wavefront OBJ")
+        if mesh.suffix.lower() not in MESH_SUFFIXES:
+            raise input_error(f"{mesh.name!r} is not an .obj, .stl or .ply file",
+                              where="--surface-mesh", fix="convert the mesh to OBJ, STL or PLY")
         scenario.surface.mesh = str(mesh.resolve())
+    if args.mesh_xyz is not None:
+        scenario.surface.mesh_xyz = _numbers(args.mesh_xyz, 3, "--mesh-xyz", "X,Y,Z in metres")
+    if args.mesh_rpy is not None:
+        scenario.surface.mesh_rpy_deg = _numbers(args.mesh_rpy, 3, "--mesh-rpy",
+                                                 "R,P,Y in degrees")
+    if args.mesh_scale is not None:
+        (s,) = _numbers(args.mesh_scale, 1, "--mesh-scale", "one number > 0, e.g. 0.001")
+        if s <= 0:
+            raise input_error(f"{args.mesh_scale!r} is not positive", where="--mesh-scale",
+                              fix="give a scale > 0, e.g. 0.001 for a mesh in millimetres")
+        scenario.surface.mesh_scale = s
+    if (args.mesh_xyz or args.mesh_rpy or args.mesh_scale) and not scenario.surface.mesh:
+        raise input_error("placement given without a mesh", where="--mesh-xyz/--mesh-rpy/"
+                          "--mesh-scale", fix="give --surface-mesh FILE (or surface.mesh)")
     if args.grid is not None:
         scenario.survey.lines, scenario.survey.points = parse_grid(args.grid)
     if args.region is not None:
@@ -99,6 +135,17 @@ def scenario_from_args(args: argparse.Namespace):
             raise input_error(f"no method {args.method!r}", where="--method",
                               fix="choose one of: " + ", ".join(METHODS))
     return scenario
+
+
+def _numbers(text: str, n: int, where: str, fix: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != n or not all(np.isfinite(values)):
+        raise input_error(f"{text!r} is not {n} number{'s' if n > 1 else ''}", where=where,
+                          fix=f"give {fix}")
+    return values
 
 
 # ---- the run -------------------------------------------------------------------------------------
@@ -131,7 +178,8 @@ class ProgressBar:
 def run(args: argparse.Namespace) -> int:
     from palpate.diagrams.survey import make_plan
     from palpate.fileio import check_output_dir
-    from palpate.preflight import check_clearance, check_reach, check_survey_size
+    from palpate.preflight import (check_clearance, check_reach, check_survey_size,
+                                   mesh_placement, start_pose)
     from palpate.replay import make_meshcat
     from palpate.survey_outputs import simulate_survey
     from palpate.systems.surface_estimator import DEFAULT_METHOD
@@ -144,14 +192,20 @@ def run(args: argparse.Namespace) -> int:
 
         calibration = load_calibration(args.calibration)
     plan = make_plan(scenario)
+    for line in mesh_placement(scenario, plan):
+        print(line, file=sys.stderr)
     check_clearance(scenario, where=args.scenario or "scenario")
     check_reach(scenario, plan, where="--region" if args.region else "scenario survey.region")
+    q0, note = start_pose(scenario, plan)
+    if note:
+        print(note, file=sys.stderr)
+        scenario.servo.q0 = [float(v) for v in q0]
     method = args.method or DEFAULT_METHOD
     size = check_survey_size(scenario, method, where="--grid" if args.grid else
                              "scenario survey.lines/points")
     if size:
         print(f"palpate simulate: {size}", file=sys.stderr)
-    meshcat = make_meshcat()
+    meshcat = make_meshcat(serve=args.meshcat)
     if args.meshcat:
         print(f"meshcat: {meshcat.web_url()}", file=sys.stderr)
     bar = ProgressBar(enabled=not args.no_progress)
@@ -171,14 +225,22 @@ def run(args: argparse.Namespace) -> int:
           f"-> {args.out}/ (report/metrics.json, report/*.png, replay.html)")
     if args.meshcat and sys.stdin.isatty():
         input(f"meshcat: the survey stays at {meshcat.web_url()}; press Enter to quit ")
+    for miss in metrics["probes"]["miss_list"]:
+        pairs = f" [{'; '.join(miss['geometry_pairs'])}]" if miss["geometry_pairs"] else ""
+        print(f"miss (line {miss['line']}, index {miss['index']}): {miss['reason']}{pairs}",
+              file=sys.stderr)
+    for name, why in metrics.get("not_written", {}).items():
+        print(f"not written: {name}: {why}", file=sys.stderr)
     if result.status.phase == "STOPPED":
-        print(f"safety stop: {result.status.stop_reason}", file=sys.stderr)
-        return 1
+        pairs = metrics.get("stop_geometry_pairs") or []
+        print(f"safety stop: {result.status.stop_reason}"
+              + (f" [{'; '.join(pairs)}]" if pairs else ""), file=sys.stderr)
+    if not metrics["complete"]:
+        print(f"survey incomplete: {metrics['probes']['contacts']} of "
+              f"{metrics['probes']['planned']} probes recorded (exit status "
+              f"{EXIT_INCOMPLETE})", file=sys.stderr)
+        return EXIT_INCOMPLETE
     return 0
-
-
-def _f(v) -> str:
-    return "n/a" if v is None or not np.isfinite(v) else f"{v:.2f}"
 
 
 def _f(v) -> str:
