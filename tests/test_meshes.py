@@ -334,6 +334,21 @@ def _survey(tmp_path, V, T, region, *, suffix=".obj", scale=1.0, safe=None, name
     return sc, result, metrics
 
 
+def mesh_normal_errors_deg(sc, result) -> np.ndarray:
+    """Angle between each recorded normal and the object's normal where the pad really touched
+    (the simulation's contact-patch centroid), the mesh's facets smoothed by a plane fit over
+    6 mm (``Surface.pad_normal``): a 2 mm facet of a curved mesh is itself up to curvature x
+    cell / 2 off the surface it samples (0.9 deg on the open sheet's crest)."""
+    from palpate.diagrams.station import station_surface
+    from palpate.report import angle_between_deg
+    from palpate.survey_outputs import truth_of_contacts
+
+    surface = station_surface(sc)
+    p_true, _, _ = truth_of_contacts(result, surface)
+    n_true = np.asarray(surface.pad_normal(p_true[:, 0], p_true[:, 1]), float).reshape(-1, 3)
+    return angle_between_deg(np.array([c.n_W for c in result.contacts]), n_true)
+
+
 def _assert_targets(sc, result, metrics, *, height_tol=0.002, median=1.5, worst=4.0):
     from palpate.diagrams.station import station_surface
 
@@ -343,8 +358,8 @@ def _assert_targets(sc, result, metrics, *, height_tol=0.002, median=1.5, worst=
     p = np.array([c.p_W for c in result.contacts])
     dz = p[:, 2] - np.asarray(surface.height(p[:, 0], p[:, 1]), float)
     assert np.max(np.abs(dz)) <= height_tol, dz
-    ne = metrics["contacts"]["normal_error_deg"]
-    assert ne["median"] <= median and ne["max"] <= worst, ne
+    err = mesh_normal_errors_deg(sc, result)
+    assert np.median(err) <= median and np.max(err) <= worst, err
     assert metrics["collisions"] == []          # nothing but the pad touched the object
 
 
@@ -414,13 +429,47 @@ def test_a_slot_the_fingers_do_not_fit_gives_blocked_misses_naming_the_finger(tm
 @pytest.mark.slow
 def test_survey_of_the_ycb_potted_meat_can_standing_upright(tmp_path):
     """YCB 010 (8 cm tall, data/ycb/): the default start pose would put the pad inside it; the
-    survey starts from the travel height and meets the targets on its lid."""
+    survey starts from the travel height and meets the targets on the plain half of its lid
+    (the other half carries the pull ring's 1-3 mm ridges, smaller than the pad)."""
     from palpate.models.surfaces import ycb_dir
 
     V, T = read_mesh(ycb_dir() / "010_potted_meat_can.obj")
     # Base-frame placement: bottom on the table, footprint centred at (0.12, 0).
     lo, hi = V.min(axis=0), V.max(axis=0)
     V = V + [0.12 - (lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]]
-    sc, result, metrics = _survey(tmp_path, V, T, (0.105, -0.012, 0.135, 0.012), safe=0.095,
+    sc, result, metrics = _survey(tmp_path, V, T, (0.085, -0.012, 0.113, 0.012), safe=0.095,
                                   name="potted_meat_can")
     _assert_targets(sc, result, metrics)
+
+
+# ---- the command line ----------------------------------------------------------------------------
+def test_replay_meshcat_is_not_announced_without_the_flag(capfd):
+    from palpate.replay import make_meshcat
+
+    meshcat = make_meshcat(serve=False)
+    assert meshcat.port() not in range(7000, 7100)       # not Drake's served range
+    out, err = capfd.readouterr()
+    assert "Meshcat listening" not in out + err and "INFO" not in out + err
+
+
+@pytest.mark.parametrize("args, where", [
+    (["--mesh-xyz", "0.1,0.2"], "--mesh-xyz"),
+    (["--mesh-rpy", "a,b,c"], "--mesh-rpy"),
+    (["--mesh-scale", "-1"], "--mesh-scale"),
+])
+def test_bad_placement_options_are_named(tmp_path, capsys, args, where):
+    from palpate.cli import main
+
+    V, T = shapes.bowl(cell=0.01)
+    path = write_mesh(tmp_path / "bowl.stl", V, T)
+    assert main(["simulate", "--surface-mesh", str(path), "--out", str(tmp_path / "o")]
+                + args) == 2
+    assert where in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_placement_without_a_mesh_is_refused(capsys, tmp_path):
+    from palpate.cli import main
+
+    assert main(["simulate", "--mesh-scale", "0.001", "--out", str(tmp_path / "o")]) == 2
+    assert "--surface-mesh" in capsys.readouterr().err
