@@ -43,7 +43,7 @@ def _cases():
         "open sheet": (shapes.open_sheet, square, ".obj", 1.0, None),
         "bowl in mm (PLY)": (lambda: (lambda V, T: (V * 1000.0, T))(*shapes.bowl()), square,
                              ".ply", 0.001, None),
-        "YCB 010 potted meat can": (ycb010, (0.085, -0.012, 0.113, 0.012), ".obj", 1.0, 0.095),
+        "YCB 010 potted meat can": (ycb010, (0.091, -0.010, 0.115, 0.010), ".obj", 1.0, 0.095),
     }
 
 

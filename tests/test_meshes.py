@@ -421,7 +421,10 @@ def test_a_slot_the_fingers_do_not_fit_gives_blocked_misses_naming_the_finger(tm
     for m in misses:
         assert m["kind"] == "blocked"
         z = float(m["reason"].split("z = ")[1].split(" m")[0])
-        assert z == pytest.approx(0.055 - 0.024, abs=0.001)
+        # The fingers end 24 mm above the pad face; pushed down by the servos, the blocked arm
+        # pivots a little about the fingers' contact (measured 0.3-2.5 mm lower), never near
+        # the slot's floor (0.015 m).
+        assert 0.055 - 0.024 - 0.003 <= z <= 0.055 - 0.024 + 0.001
         assert any("finger" in pair and "surface" in pair for pair in m["geometry_pairs"])
     assert (tmp_path / "out" / "report" / "metrics.json").is_file()
 
@@ -437,7 +440,9 @@ def test_survey_of_the_ycb_potted_meat_can_standing_upright(tmp_path):
     # Base-frame placement: bottom on the table, footprint centred at (0.12, 0).
     lo, hi = V.min(axis=0), V.max(axis=0)
     V = V + [0.12 - (lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]]
-    sc, result, metrics = _survey(tmp_path, V, T, (0.085, -0.012, 0.113, 0.012), safe=0.095,
+    # The lid between its rim (x < 0.075 m) and the pull ring's ridges (x > 0.127 m), the pad's
+    # 12 mm half width kept off both.
+    sc, result, metrics = _survey(tmp_path, V, T, (0.091, -0.010, 0.115, 0.010), safe=0.095,
                                   name="potted_meat_can")
     _assert_targets(sc, result, metrics)
 
