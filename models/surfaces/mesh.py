@@ -89,8 +89,9 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     if suffix == ".obj":
         return read_obj(path)
     if suffix not in MESH_SUFFIXES:
-        raise input_error(f"{path.name!r} is not a mesh file this reader knows ({suffix or 'no suffix'})",
-                          where=str(path), fix="give a .obj, .stl or .ply triangle mesh")
+        raise input_error(f"{path.name!r} is not a mesh file this reader knows "
+                          f"({suffix or 'no suffix'})", where=str(path),
+                          fix="give a .obj, .stl or .ply triangle mesh")
     try:
         import trimesh
 
@@ -99,10 +100,12 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
         faces = np.asarray(mesh.faces, np.int64)
     except OSError as error:
         raise input_error(f"cannot read the mesh file ({error.strerror or error})",
-                          where=str(path), fix=f"give the path of a readable {suffix} file") from None
+                          where=str(path),
+                          fix=f"give the path of a readable {suffix} file") from None
     except Exception as error:   # trimesh raises plain exceptions on malformed files
         raise input_error(f"cannot parse the mesh ({type(error).__name__}: {error})",
-                          where=str(path), fix=f"give a valid {suffix[1:].upper()} triangle mesh") from None
+                          where=str(path),
+                          fix=f"give a valid {suffix[1:].upper()} triangle mesh") from None
     if faces.ndim != 2 or len(faces) == 0 or faces.shape[1] != 3:
         raise input_error("the file has no triangles", where=str(path),
                           fix=f"give a {suffix[1:].upper()} file with triangle faces")
