@@ -410,14 +410,28 @@ def test_survey_of_a_can_with_a_rim_and_a_tab_records_every_probe_on_top(tmp_pat
 
 
 @pytest.mark.slow
-def test_a_slot_the_fingers_do_not_fit_gives_blocked_misses_naming_the_finger(tmp_path):
-    """The pad fits in the slot, the gripper's fingers do not: every probe is a 'blocked' miss
-    at the height where the fingers land on the rim (24 mm above the pad face), with the
-    geometry pair from the contact results, and the outputs are still written."""
+def test_a_slot_the_fingers_do_not_fit_gives_blocked_misses_naming_the_finger(tmp_path, capsys):
+    """The pad fits in the slot, the gripper's fingers do not: through the command line, every
+    probe is a 'blocked' miss at the height where the fingers land on the rim (24 mm above the
+    pad face), with the geometry pair from the contact results; the outputs are still written
+    and the exit status says the survey is incomplete."""
+    import json
+
+    from palpate.cli import main
+    from palpate.commands.simulate import EXIT_INCOMPLETE
+
     V, T = shapes.slot()
-    sc, result, metrics = _survey(tmp_path, V, T, (0.13, -0.002, 0.16, 0.002), name="slot")
+    path = write_mesh(tmp_path / "slot.ply", V, T)
+    out = tmp_path / "out"
+    rc = main(["simulate", "--surface-mesh", str(path), "--mesh-xyz", "0,0,0", "--grid", "3x3",
+               "--region", "0.13,-0.002,0.16,0.002", "--out", str(out), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == EXIT_INCOMPLETE, err
+    assert "bounding box in W x 0.0850..0.2050" in err and "Traceback" not in err
+    assert "survey incomplete: 0 of 9 probes recorded" in err
+    metrics = json.loads((out / "report" / "metrics.json").read_text())
     misses = metrics["probes"]["miss_list"]
-    assert len(misses) == len(result.plan) and not result.contacts
+    assert len(misses) == 9 and metrics["probes"]["contacts"] == 0
     for m in misses:
         assert m["kind"] == "blocked"
         z = float(m["reason"].split("z = ")[1].split(" m")[0])
@@ -426,7 +440,10 @@ def test_a_slot_the_fingers_do_not_fit_gives_blocked_misses_naming_the_finger(tm
         # the slot's floor (0.015 m).
         assert 0.055 - 0.024 - 0.003 <= z <= 0.055 - 0.024 + 0.001
         assert any("finger" in pair and "surface" in pair for pair in m["geometry_pairs"])
-    assert (tmp_path / "out" / "report" / "metrics.json").is_file()
+        assert f"miss (line {m['line']}, index {m['index']}): the pad stopped at" in err
+    for name in ("contacts.csv", "streams/arm.csv", "replay.html"):
+        assert (out / name).is_file(), name
+    assert "fig5_9_estimation.png" in metrics["not_written"]
 
 
 @pytest.mark.slow
