@@ -98,6 +98,10 @@ class ProbeController(ProbePlanner):
         stopped = self._force_limit(s, tick)
         if stopped is not None:
             return stopped
+        if s.phase in (Phase.MOVE, Phase.ARRIVE, Phase.RETRACT, Phase.DESCEND):
+            watched = self._watch_motion(s, tick)
+            if watched is not None:
+                return watched
         return self._HANDLERS[s.phase](self, s, tick)
 
     # ---- checks of every tick ----------------------------------------------------------------
@@ -126,12 +130,37 @@ class ProbeController(ProbePlanner):
         if k.excess > c.max_excess_kPa:
             if s.phase in (Phase.DESCEND, Phase.PRESS, Phase.DWELL):
                 self._miss(s, t, f"force limit: pressure {k.excess:.2f} kPa over baseline "
-                                 f"> max_excess_kPa {c.max_excess_kPa}")
+                                 f"> max_excess_kPa {c.max_excess_kPa}", kind="force_limit")
                 self._retract(s, t, k.p_F)
             elif s.phase != Phase.RETRACT:
                 return self._stop(s, t, k.q_meas, f"unexpected contact: pressure "
                                   f"{k.excess:.2f} kPa over baseline in phase {s.phase}")
         return None
+
+    def _watch_motion(self, s: ProbeState, k: "_Tick") -> ProbeState | None:
+        """The motion monitor (signals the real arm has too): a blocked descent is a miss
+        (retract, next probe), a joint tracking error in transit stops the survey; None when
+        nothing happened."""
+        if s.q_cmd is None:
+            return None
+        t = k.u.t
+        R_WE_c, p_WE_c = self.kin.forward(s.q_cmd)
+        z_cmd = float(self.p_WF_nominal(np.asarray(R_WE_c), np.asarray(p_WE_c))[2])
+        s.watchdog.monitor, event = self.monitor.check(
+            s.watchdog.monitor, t=t, phase=str(s.phase), q_cmd=_floats(s.q_cmd),
+            q_meas=_floats(k.q_meas), z_cmd=z_cmd, z_meas=float(k.p_F[2]),
+            excess_kPa=k.excess)
+        if event is None:
+            return None
+        i = s.probe.target
+        tg = self.target(s, i) if 0 <= i < self.planned(s) else None
+        where = f"probe (line {tg.line}, index {tg.index}): " if tg is not None else ""
+        if event.kind == "blocked" and s.phase == Phase.DESCEND:
+            self._miss(s, t, event.describe(), kind="blocked")
+            self._retract(s, t, k.p_F)
+            s.q_cmd = np.array(k.q_meas, float)    # stop pushing: hold where the arm is
+            return s
+        return self._stop(s, t, k.q_meas, f"{where}{event.describe()} in phase {s.phase}")
 
     # ---- one handler per phase ---------------------------------------------------------------
     def _on_start(self, s: ProbeState, k: "_Tick") -> ProbeState:
@@ -284,7 +313,11 @@ class ProbeController(ProbePlanner):
         if z <= floor:
             if s.phase == Phase.PRESS:
                 return self._begin_dwell(s, t)
-            self._miss(s, t, f"no contact down to z = {floor:.4f} m")
+            if k.p_F[2] - floor > self.monitor.cfg.stall_m:
+                self._miss(s, t, f"the pad stopped at z = {k.p_F[2]:.4f} m (commanded "
+                                 f"{floor:.4f} m) with no pressure: blocked", kind="blocked")
+            else:
+                self._miss(s, t, f"no contact down to z = {floor:.4f} m", kind="no_contact")
             self._retract(s, t, here)
             return s
         top = m.line_top if m.line_top is not None else here
@@ -320,7 +353,7 @@ class ProbeController(ProbePlanner):
         still = float(np.linalg.norm(u.gyro_S)) < c.settle_gyro_rad_s
         calm = full and abs(rate_of(p.pressure_history)) <= c.settle_kPa_s
         if not u.in_contact and dt_in > 0.05:
-            self._miss(s, t, "contact lost during dwell")
+            self._miss(s, t, "contact lost during dwell", kind="contact_lost")
             self._retract(s, t, k.p_F)
             return s
         if not (dt_in >= c.dwell_max_s or (dt_in >= c.dwell_min_s and steady and still

@@ -15,6 +15,7 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from palpate.errors import UnreachableError, input_error
+from palpate.systems.motion_monitor import MotionMonitor
 from palpate.systems.probe_motion import (PathMove, fit_predictor, footprint,
                                           joint_rate_per_metre, predict_under_pad)
 from palpate.systems.probe_state import (ControllerConfig, Miss, ModuleGeometry, Phase,
@@ -50,16 +51,20 @@ class ProbePlanner:
             hyperparameters it warm-starts from and when it last searched them are kept in the
             state (``record.added``, ``record.adaptive_hyper``, ``record.adaptive_refit_at``),
             so the controller stays a pure function of its state.
+        monitor: collision detection from joint tracking and stalled descents
+            (:class:`~palpate.systems.motion_monitor.MotionMonitor`, default limits).
     """
 
     def __init__(self, plan: Sequence[ProbeTarget], kinematics: ProbeKinematics,
                  config: ControllerConfig = ControllerConfig(),
-                 geometry: ModuleGeometry = ModuleGeometry(), align_xy=None, adaptive=None):
+                 geometry: ModuleGeometry = ModuleGeometry(), align_xy=None, adaptive=None,
+                 monitor: MotionMonitor | None = None):
         if not plan:
             raise input_error("the survey plan is empty", where="probe controller",
                               fix="give at least one probe target")
         self.plan = tuple(plan)
         self.adaptive = adaptive
+        self.monitor = monitor if monitor is not None else MotionMonitor()
         self.kin = kinematics
         self.cfg = config
         self.geo = geometry
@@ -212,9 +217,9 @@ class ProbePlanner:
         s.record.added = s.record.added + (ProbeTarget(line, n, *d.target),)
         return True
 
-    def _miss(self, s: ProbeState, t, reason: str):
+    def _miss(self, s: ProbeState, t, reason: str, kind: str = ""):
         tg = self.target(s, s.probe.target)
-        s.misses = s.misses + (Miss(tg.line, tg.index, reason, t),)
+        s.misses = s.misses + (Miss(tg.line, tg.index, reason, t, kind),)
 
     def _check_reachable(self, tg: ProbeTarget, q_near) -> str | None:
         """Solve IK for the transit point and along the whole descent; None if all reachable."""
@@ -305,7 +310,7 @@ class ProbePlanner:
             reason = self._check_reachable(tg, s.q_cmd if s.q_cmd is not None else q_meas)
             if reason is None:
                 break
-            self._miss(s, t, reason)
+            self._miss(s, t, reason, kind="unreachable")
         gp = self.predictor(s)
         approach = self._plan_approach(s, tg, gp)
         start = np.asarray(p_F, float)

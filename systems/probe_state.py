@@ -188,6 +188,8 @@ class Miss:
     index: int
     reason: str
     t: float
+    # "unreachable", "no_contact", "blocked", "force_limit", "contact_lost" ("" if unknown).
+    kind: str = ""
 
 
 class Phase(enum.StrEnum):
@@ -257,6 +259,7 @@ class Watchdog:
 
     last_imu: tuple | None = None        # (gyro_S..., accel_S...) of the last new IMU sample
     last_imu_change_t: float = 0.0
+    monitor: object = None               # MotionMonitor state (systems/motion_monitor.py)
 
 
 @dataclasses.dataclass
