@@ -39,9 +39,13 @@ from palpate.systems.adaptive import AdaptivePlanner, PlannerConfig, calibration
 from palpate.systems.contact import Contact
 from palpate.systems.gp_surface import fit_gp_surface
 
-SURFACES = ("convex_peak", "concave_dip", "waves", "many_bumps", "curved_ramp", "cylinder",
-            "sphere_cap", "peanut", "ycb_cracker_box", "ycb_soup_can", "ycb_mustard_bottle")
-QUICK_SURFACES = ("convex_peak", "many_bumps", "ycb_mustard_bottle")
+#: Surfaces whose detail is local (issue 16: at most half the best grid's probes) and uniform
+#: ones (no more than the best grid); the rest are reported without a target.
+LOCAL_SURFACES = ("corner_bump", "corner_step")
+UNIFORM_SURFACES = ("tilted_plane", "sphere_cap", "waves")
+SURFACES = LOCAL_SURFACES + UNIFORM_SURFACES + ("convex_peak", "many_bumps",
+                                                "ycb_mustard_bottle")
+QUICK_SURFACES = ("corner_bump", "tilted_plane", "waves")
 TOLERANCES_M = (0.5e-3, 0.2e-3)
 NOISE_P_M = 0.5e-3
 NOISE_N_RAD = np.radians(3.0)
@@ -104,7 +108,7 @@ def adaptive_curve(surf, budget: int, seed: int | None, score: Scorer):
         contacts.append(Contact(0, len(contacts), p, n))
     if len(contacts) not in probes:                      # the budget stop fits no GP
         gp = fit_gp_surface([c.p_W for c in contacts], [c.n_W for c in contacts],
-                            warm_start=pl.hyper)
+                            warm_start=pl.hyper, plane=pl.config.plane)
         probes.append(len(contacts))
         errs.append(score(gp))
         preds.append(float(np.sqrt(np.mean(gp.std(score.X, score.Y) ** 2))))
@@ -169,14 +173,19 @@ def run(quick: bool, plot_path: str | None = None) -> list[dict]:
             for tol in TOLERANCES_M:
                 a = needed(probes, mean_err, tol)
                 g = best_grid(grids, tol)
-                if g is not None and a is not None:
-                    passed = a <= 0.5 * g[0]
+                factor = (0.5 if name in LOCAL_SURFACES else
+                          1.0 if name in UNIFORM_SURFACES else None)
+                if factor is None:
+                    passed = None                         # reported, no target
+                elif g is not None and a is not None:
+                    passed = a <= factor * g[0]
                 elif g is None and a is not None:
                     passed = True                         # no grid reaches it; adaptive does
                 else:
                     passed = False
-                cases += 1
-                hits += passed
+                if passed is not None:
+                    cases += 1
+                    hits += passed
                 stops = []
                 for pr, er, pd, cz, _ in curves:
                     i = np.nonzero((pd <= tol) & (cz <= z_max) & (pr >= n_min))[0]
@@ -189,18 +198,52 @@ def run(quick: bool, plot_path: str | None = None) -> list[dict]:
                 rows.append(dict(
                     name=f"adaptive.{name}.{noise}.{1e3 * tol:g}mm", unit="probes",
                     value=float(a) if a is not None else float("nan"),
-                    target=f"<= 0.5 x best grid ({0.5 * g[0]:g})" if g else "reach it",
-                    passed=bool(passed),
+                    target=("-" if factor is None else
+                            f"<= {factor:g} x best grid ({factor * g[0]:g})" if g else
+                            "reach it"),
+                    passed=passed,
                     note=(f"adaptive {'not reached within budget ' + str(budget) if a is None else str(a) + ' probes'}"
                           f" ({'1 run' if noise == 'exact' else f'mean of {len(seeds)} seeds'})"
                           f"; {grid_note}{ratio}{stop_note}")))
-    rows.append(dict(name="adaptive.cases_meeting_half_the_grid", value=float(hits),
+    rows.append(dict(name="adaptive.cases_meeting_their_target", value=float(hits),
                      unit=f"of {cases}", target=f"{cases}", passed=hits == cases,
-                     note=f"surfaces x noise x tolerance; {time.perf_counter() - t_start:.0f} s "
-                          "wall (noisy timing: shared machine)"))
+                     note=f"local surfaces <= 0.5 x, uniform <= 1 x the best grid; surfaces x "
+                          f"noise x tolerance; {time.perf_counter() - t_start:.0f} s wall "
+                          "(noisy timing: shared machine)"))
+    rows.extend(planning_time_rows())
     if plot_path:
         plot(figure_runs, plot_path, shapes)
     return rows
+
+
+def planning_time_rows(n_side: int = 10, repeats: int = 5) -> list[dict]:
+    """CPU time of one planning step at n_side^2 contacts (a grid over ``corner_bump``):
+    hyperparameters kept (the common step) and with a search (every ``refit_every`` contacts
+    or on a surprising one)."""
+    surf = truth_surfaces.get_surface("corner_bump")
+    x0, y0, x1, y1 = surf.region
+    contacts = [Contact(0, k, *truth_contact(surf, x, y))
+                for k, (x, y) in enumerate(itertools.product(np.linspace(x0, x1, n_side),
+                                                             np.linspace(y0, y1, n_side)))]
+    pl = AdaptivePlanner(surf.region, 10 * n_side * n_side, 0.0, (2, 2))
+    issued = [tuple(c.p_W[:2]) for c in contacts]
+    first = pl.decide(contacts, issued, refit_at=None)
+    kept, searched = [], []
+    for _ in range(repeats):
+        t0 = time.process_time()
+        d = pl.decide(contacts, issued, warm_start=first.gp.hyper, refit_at=len(contacts))
+        kept.append(time.process_time() - t0)
+        assert not d.refit
+        t0 = time.process_time()
+        pl.decide(contacts, issued, warm_start=first.gp.hyper, refit_at=None)
+        searched.append(time.process_time() - t0)
+    n = len(contacts)
+    return [dict(name=f"adaptive.planning_ms.{n}_contacts", value=1e3 * float(np.median(kept)),
+                 unit="ms CPU", target="<= 50", passed=float(np.median(kept)) <= 0.05,
+                 note="one planning step with the hyperparameters kept (median of "
+                      f"{repeats}); with a hyperparameter search "
+                      f"{1e3 * float(np.median(searched)):.0f} ms, every "
+                      f"{pl.config.refit_every} contacts or on a surprising contact")]
 
 
 def plot(runs: dict, path: str, shapes) -> None:

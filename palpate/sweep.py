@@ -45,7 +45,7 @@ CASES_DIR = "cases"
 
 #: Record fields that measure time or place, not the survey: excluded from determinism checks.
 TIMING_KEYS = ("wall_time_s", "real_time_factor", "case_wall_time_s", "simulation_wall_time_s",
-               "case_cpu_time_s", "worker", "finished_at")
+               "case_cpu_time_s", "cpu_time_s", "real_time_factor_cpu", "worker", "finished_at")
 
 
 # ---- the spec ------------------------------------------------------------------------------------

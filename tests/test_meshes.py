@@ -223,9 +223,10 @@ def test_controller_records_a_blocked_probe_as_a_miss_and_goes_on():
     ctrl = ProbeController(plan, kin, ControllerConfig(safe_z_m=0.07, calibrate_s=0.0))
     tg = plan[0]
     q = kin.solve(np.array([tg.x, tg.y, 0.05]), np.zeros(4))
-    s = ProbeState(phase="DESCEND", target=0, phase_t0=0.0, q_cmd=q, seg_from=np.array(
-        [tg.x, tg.y, 0.05]), seg_t0=0.0, next_phase="DESCEND", descent_floor_z=0.003,
-        R_WN=np.eye(3))
+    s = ProbeState(phase="DESCEND", phase_t0=0.0, q_cmd=q)
+    s.probe.target, s.probe.descent_floor_z = 0, 0.003
+    s.motion.seg_from, s.motion.seg_t0 = np.array([tg.x, tg.y, 0.05]), 0.0
+    s.R_WN = np.eye(3)
     R_WE, p_WE = kin.forward(q)            # the arm stays where it is: blocked at 0.05 m
     t = 0.0
     for k in range(200):
@@ -240,8 +241,8 @@ def test_controller_records_a_blocked_probe_as_a_miss_and_goes_on():
     assert miss.kind == "blocked" and (miss.line, miss.index) == (tg.line, tg.index)
     assert "the pad stopped at z = 0.0500 m" in miss.reason
     # Blocked once the command is 6 mm below the held face, plus the 0.2 s it must last.
-    assert t == pytest.approx(0.006 / 0.010 + 0.2, abs=0.02)
-    assert s.phase == "RETRACT" and s.next_phase == "NEXT"
+    assert t == pytest.approx(0.006 / ctrl.cfg.descent_speed_m_s + 0.2, abs=0.02)
+    assert s.phase == "RETRACT"
 
 
 # ---- incomplete surveys still report --------------------------------------------------------
@@ -262,8 +263,9 @@ def _fake_result(contacts, misses, phase="DONE", stop_reason="", n_plan=9, stop_
             "imu_gyro_S": (t, rows(3)), "imu_mag_S": (t, rows(3)),
             "pressure_kPa": (t, rows(1) + 101.3), "pressure_excess_kPa": (t, rows(1)),
             "in_contact": (t, rows(1)), "q_NS": (t, np.tile([1.0, 0, 0, 0], (n, 1)))}
-    status = ProbeState(phase=phase, stop_reason=stop_reason, phase_t0=stop_t,
-                        contacts=tuple(contacts), misses=tuple(misses))
+    status = ProbeState(phase=phase, phase_t0=stop_t)
+    status.stop_reason, status.contacts, status.misses = stop_reason, tuple(contacts), \
+        tuple(misses)
     return SurveyResult(contacts=tuple(contacts), misses=tuple(misses), status=status,
                         estimate=None, logs=logs, sim_time_s=2.0, wall_time_s=1.0,
                         plan=plan_lines((0.13, -0.02, 0.17, 0.02), 3, 3)[:n_plan],

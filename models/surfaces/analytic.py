@@ -416,3 +416,65 @@ class Flat(AnalyticSurface):
         return z, z.copy(), z.copy()
 
 
+
+
+class CornerBump(AnalyticSurface):
+    """A gently tilted plane with one round bump near a corner: detail in one part of the region.
+
+    g = t_u u + t_v v + A exp(-((u - u_b)^2 + (v - v_b)^2) / 2 s^2), with the tilt (t_u, t_v) =
+    ``tilt`` (0.05, 0.02), A = ``amplitude`` (5 mm), s = ``width`` (10 mm) and the bump's centre
+    (u_b, v_b) = ``at`` (0.5, 0.5) times the half sizes (in the +x, +y quadrant). For benchmarking
+    adaptive probing: everything but one corner is a plane.
+    """
+
+    name = "corner_bump"
+
+    def __init__(self, *, amplitude=0.005, width=0.010, at=(0.5, 0.5), tilt=(0.05, 0.02),
+                 **placement):
+        super().__init__(**placement)
+        self.amplitude = _scalar(amplitude, "amplitude", self.name, 0.0, exclusive=True)
+        self.width = _scalar(width, "width", self.name, 0.0, exclusive=True)
+        self.at = _pair(at, "at", self.name)
+        self.tilt = _pair(tilt, "tilt", self.name)
+
+    def relief(self, u, v):
+        du = u - self.at[0] * self._half[0]
+        dv = v - self.at[1] * self._half[1]
+        e, eu, ev = _gauss(du, dv, self.width, self.width)
+        tu, tv = self.tilt
+        return (tu * u + tv * v + self.amplitude * e, tu + self.amplitude * eu,
+                tv + self.amplitude * ev)
+
+    def shape_parameters(self):
+        return {"amplitude": self.amplitude, "width": self.width, "at": list(self.at),
+                "tilt": list(self.tilt)}
+
+
+class CornerStep(AnalyticSurface):
+    """A tilted plane with a raised, rounded plateau over one quadrant: an edge in one part of
+    the region. g = t_u u + t_v v + H s((u - u_e) / w) s((v - v_e) / w), s the logistic
+    function, H = ``height`` (3 mm), w = ``edge_width`` (3 mm; edges about 4 w wide), the
+    plateau's corner (u_e, v_e) = ``at`` (0.3, 0.3) times the half sizes."""
+
+    name = "corner_step"
+
+    def __init__(self, *, height=0.003, edge_width=0.003, at=(0.3, 0.3), tilt=(0.05, 0.02),
+                 **placement):
+        super().__init__(**placement)
+        self.height_m = _scalar(height, "height", self.name, 0.0, exclusive=True)
+        self.edge_width = _scalar(edge_width, "edge_width", self.name, 0.0, exclusive=True)
+        self.at = _pair(at, "at", self.name)
+        self.tilt = _pair(tilt, "tilt", self.name)
+
+    def relief(self, u, v):
+        w = self.edge_width
+        su = 0.5 * (1.0 + np.tanh(0.5 * (u - self.at[0] * self._half[0]) / w))
+        sv = 0.5 * (1.0 + np.tanh(0.5 * (v - self.at[1] * self._half[1]) / w))
+        dsu, dsv = su * (1.0 - su) / w, sv * (1.0 - sv) / w
+        tu, tv = self.tilt
+        H = self.height_m
+        return tu * u + tv * v + H * su * sv, tu + H * dsu * sv, tv + H * su * dsv
+
+    def shape_parameters(self):
+        return {"height": self.height_m, "edge_width": self.edge_width, "at": list(self.at),
+                "tilt": list(self.tilt)}

@@ -10,8 +10,9 @@ from typing import Callable
 import numpy as np
 
 from palpate.errors import input_error
-from palpate.models.surfaces.analytic import (ConcaveDip, ConvexPeak, CurvedRamp, Cylinder, Flat,
-                                              ManyBumps, Peanut, SphereCap, TiltedPlane, Waves)
+from palpate.models.surfaces.analytic import (ConcaveDip, ConvexPeak, CornerBump, CornerStep,
+                                              CurvedRamp, Cylinder, Flat, ManyBumps, Peanut,
+                                              SphereCap, TiltedPlane, Waves)
 from palpate.models.surfaces.base import Surface
 from palpate.models.surfaces.mesh import MeshSurface, mesh_surface
 from palpate.models.surfaces.ycb import YCB_PRESETS, _ycb_factory
@@ -28,7 +29,7 @@ class SurfaceEntry:
 SURFACES: dict[str, SurfaceEntry] = {
     cls.name: SurfaceEntry(cls, (cls.__doc__ or "").strip().splitlines()[0])
     for cls in (ConvexPeak, ConcaveDip, Waves, ManyBumps, CurvedRamp, Cylinder, SphereCap,
-                Peanut, TiltedPlane, Flat)
+                Peanut, TiltedPlane, Flat, CornerBump, CornerStep)
 }
 
 #: Registry names of the closed-form surfaces.
