@@ -19,6 +19,7 @@ demo: $(STAMP)
 	$(VENV)/bin/palpate simulate --out out/simulate
 
 test: $(STAMP)
+	$(VENV)/bin/ruff check .
 	bash tools/ensure_chromium.sh
 	$(PY) -m pytest -n 2 -m 'not realtime' --durations=15
 	$(PY) -m pytest -m realtime --durations=5

@@ -147,6 +147,10 @@ def best_grid(errors: dict, tol: float):
     return min(ok) if ok else None
 
 
+def reached(a: int | None, budget: int) -> str:
+    return f"not reached within budget {budget}" if a is None else f"{a} probes"
+
+
 def run(quick: bool, plot_path: str | None = None) -> list[dict]:
     names = QUICK_SURFACES if quick else SURFACES
     budget = 30 if quick else 40
@@ -202,7 +206,7 @@ def run(quick: bool, plot_path: str | None = None) -> list[dict]:
                             f"<= {factor:g} x best grid ({factor * g[0]:g})" if g else
                             "reach it"),
                     passed=passed,
-                    note=(f"adaptive {'not reached within budget ' + str(budget) if a is None else str(a) + ' probes'}"
+                    note=(f"adaptive {reached(a, budget)}"
                           f" ({'1 run' if noise == 'exact' else f'mean of {len(seeds)} seeds'})"
                           f"; {grid_note}{ratio}{stop_note}")))
     rows.append(dict(name="adaptive.cases_meeting_their_target", value=float(hits),

@@ -97,7 +97,8 @@ def accuracy(quick: bool):
     grids = ((5, 5), (9, 9)) if quick else GRIDS
     seeds = 2 if quick else SEEDS
     table = {}
-    raw_below = defaultdict(list)        # thesis-highest truth-minus-estimate, noisy, for the offset
+    # thesis-highest truth-minus-estimate, noisy, for the offset
+    raw_below = defaultdict(list)
     for name in names:
         surf = truth_surfaces.get_surface(name)
         x0, y0, x1, y1 = surf.region

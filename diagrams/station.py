@@ -61,7 +61,8 @@ from pydrake.systems.sensors import Accelerometer, Gyroscope
 from palpate.diagrams.scenario import Scenario, validate
 from palpate.errors import PalpateError, input_error
 from palpate.models import (FACE_FRAME, JOINT_NAMES, MODULE_JOINTS, MODULE_MODEL_NAME,
-                            PAD_BODY, PAD_COLLISION, Q_LOWER, Q_UPPER, SENSOR_FRAME, add_arm, add_tactile_module)
+                            PAD_BODY, PAD_COLLISION, Q_LOWER, Q_UPPER, SENSOR_FRAME, add_arm,
+                            add_tactile_module)
 from palpate.systems.collision_log import CollisionLog
 from palpate.systems.sensors import (STREAM_ACCEL, STREAM_GYRO, STREAM_MAG, Barometer,
                                      BarometerModel, Marg, PadForce, SensorPose,
@@ -148,10 +149,10 @@ def mesh_resolution(surface, *, max_cells: int, facet_deg: float, samples: int =
     hx, hy = (x1 - x0) / (samples - 1), (y1 - y0) / (samples - 1)
     theta = np.radians(facet_deg)
     cells = []
-    for size, step, d_along, d_across in ((x1 - x0, hx, np.gradient(zx, hx, axis=1),
-                                           np.gradient(zy, hx, axis=1)),
-                                          (y1 - y0, hy, np.gradient(zy, hy, axis=0),
-                                           np.gradient(zx, hy, axis=0))):
+    for size, _step, d_along, d_across in ((x1 - x0, hx, np.gradient(zx, hx, axis=1),
+                                            np.gradient(zy, hx, axis=1)),
+                                           (y1 - y0, hy, np.gradient(zy, hy, axis=0),
+                                            np.gradient(zx, hy, axis=0))):
         k = float(np.nanmax(np.abs(d_along) + np.abs(d_across)))
         n = max_cells if not np.isfinite(k) else int(np.ceil(size * k / (2 * theta)))
         cells.append(int(min(max_cells, max(2, n))))

@@ -122,14 +122,15 @@ class DynamixelArm:
         config: bus and servo settings (port, baud rate, IDs, model, profiles, gains, on_fault).
         port: serial device overriding ``config.arm_port`` (e.g. an emulator's pty).
         lower, upper: joint limits [rad], joint1..joint4.
-        latency_timer_ms: overrides ``config.latency_timer_ms``, the SDK's LATENCY_TIMER (its reply timeout is 2x this + 2 ms + wire
-            time). The U2D2's FTDI chip is set to 1 ms by ROBOTIS's udev rule; the SDK's default
-            16 is conservative. It is a module-level setting of the SDK, so it applies to every
-            port of this process.
-        retries: overrides ``config.read_retries``, extra attempts of a read after a failed one before it is a fault (a single
-            noisy packet on a long cable, or a reply delayed past the timeout on a loaded
-            host, is not worth stopping a survey; a dead servo still faults within
-            (1 + retries) timeouts, about 0.1 s, while the servos hold their last goal).
+        latency_timer_ms: overrides ``config.latency_timer_ms``, the SDK's LATENCY_TIMER (its
+            reply timeout is 2x this + 2 ms + wire time). The U2D2's FTDI chip is set to 1 ms
+            by ROBOTIS's udev rule; the SDK's default 16 is conservative. It is a module-level
+            setting of the SDK, so it applies to every port of this process.
+        retries: overrides ``config.read_retries``, extra attempts of a read after a failed one
+            before it is a fault (a single noisy packet on a long cable, or a reply delayed past
+            the timeout on a loaded host, is not worth stopping a survey; a dead servo still
+            faults within (1 + retries) timeouts, about 0.1 s, while the servos hold their last
+            goal).
     """
 
     def __init__(self, config: HardwareConfig, *, port: str | None = None,
@@ -205,7 +206,7 @@ class DynamixelArm:
     def preflight(self) -> None:
         """Ping every joint ID: it must answer, with the configured model and no hardware error."""
         for dxl_id in self.ids:
-            model, result, error = self._retry(lambda: self.packet.ping(self.port, dxl_id))
+            model, result, error = self._retry(lambda i=dxl_id: self.packet.ping(self.port, i))
             if result != dynamixel_sdk.COMM_SUCCESS:
                 raise self._fault(dxl_id, f"missing: {self._comm_text(result)} to PING on "
                                   f"{self.port_name} at {self.config.arm_baudrate} bit/s (likely "
@@ -270,7 +271,7 @@ class DynamixelArm:
     def _retry(self, call, during: str = "a read"):
         self._check_port(during)
         try:
-            for attempt in range(self.retries + 1):
+            for _attempt in range(self.retries + 1):
                 out = call()
                 if out[-2] == dynamixel_sdk.COMM_SUCCESS:
                     return out
@@ -319,7 +320,7 @@ class DynamixelArm:
         group = dynamixel_sdk.GroupSyncRead(self.port, self.packet, address, size)
         for dxl_id in self.ids:
             group.addParam(dxl_id)
-        for attempt in range(self.retries + 1):
+        for _attempt in range(self.retries + 1):
             try:
                 result = group.txPacket()
                 if result == dynamixel_sdk.COMM_SUCCESS:

@@ -1,5 +1,6 @@
 """The contacts CSV codec: ``line,index,x,y,z,nx,ny,nz`` (metres; the pad-face contact point and
-outward unit normal, both in frame W), the format ``palpate estimate`` reads and every survey writes.
+outward unit normal, both in frame W), the format ``palpate estimate`` reads and every survey
+writes.
 
 Other columns (``t``, truth columns) are allowed and ignored by :func:`read_contacts`. A last
 column ``crc`` (``palpate deploy``'s recorded rows, :func:`palpate.fileio.with_crc`) is verified on

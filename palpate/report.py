@@ -258,7 +258,8 @@ def plot_markers(out_dir: Path, p_W: np.ndarray, n_W: np.ndarray, nets: np.ndarr
     n_W = np.asarray(n_W, float).reshape(-1, 3)
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
-    ax.scatter(p_W[:, 0], p_W[:, 1], p_W[:, 2], color="C3", s=25, label="contacts", depthshade=False)
+    ax.scatter(p_W[:, 0], p_W[:, 1], p_W[:, 2], color="C3", s=25, label="contacts",
+               depthshade=False)
     if len(p_W):
         span = max(np.ptp(p_W[:, 0]), np.ptp(p_W[:, 1]), 10.0)
         L = 0.12 * span

@@ -32,8 +32,9 @@ its height must lie within ``check_z`` standard deviations (posterior std and po
 combined) of that prediction. Too few contacts for the check (fewer than ``check_probes + 3``):
 no tolerance stop. Nor before ``min_adaptive_probes`` probes beyond the seed grid: seeds can
 alias a periodic surface (measured: 3 x 3 seeds on every crest of ``waves`` fit a flat GP whose
-every check passes, predicted RMS 0.001 mm, true 3.6 mm); probes between the seeds expose it. There is no random source: for the same contacts the
-planner returns the same target (ties go to the first candidate in lattice order).
+every check passes, predicted RMS 0.001 mm, true 3.6 mm); probes between the seeds expose it.
+There is no random source: for the same contacts the planner returns the same target (ties go
+to the first candidate in lattice order).
 
 Frames and units: everything in W (the arm's ``base_link``, x forward, z up), metres. The pure
 core is :func:`plan_next`; :class:`AdaptivePlanner` keeps the issued targets and the last GP
@@ -51,10 +52,10 @@ import numpy as np
 from palpate.errors import UnreachableError, input_error
 from palpate.systems.contact import Contact
 from palpate.systems.gp_surface import (PLANE_MEANS, GPHyper, GPSurface, fit_gp_surface,
-                                         loo_residuals)
+                                         loo_residuals, posterior_height_cov)
 from palpate.systems.survey_plan import ProbeTarget, check_region
 
-ACQUISITIONS = ("std", "curvature", "detail")
+ACQUISITIONS = ("std", "curvature", "detail", "ivr")
 """Acquisition functions :func:`acquisition` knows."""
 
 Reachable = Callable[[float, float], bool]
@@ -230,10 +231,39 @@ def detail_map(gp: GPSurface, X: np.ndarray, Y: np.ndarray, region) -> np.ndarra
     return ((w @ e) / w.sum(axis=1)).reshape(np.shape(X))
 
 
+#: Side of the lattice over which "ivr" integrates the variance reduction.
+IVR_LATTICE = 17
+
+
+def detail_variance_reduction(gp: GPSurface, X: np.ndarray, Y: np.ndarray, region,
+                              detail_floor: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """(a, std) on the candidate lattice X, Y: the detail-weighted integrated variance
+    reduction of a height observation at each candidate c,
+    a(c) = sum_q w(q) cov(q, c)^2 / (var(c) + sigma_p^2), over an IVR_LATTICE^2 lattice q of the
+    region, with w = detail_floor * mean d + d (:func:`detail_map`). Unlike the std it does not
+    favour the border (a probe there reduces the variance of fewer places), and it puts probes
+    where the measured relief is finer than the contacts resolve."""
+    if region is None:
+        region = (float(np.min(X)), float(np.min(Y)), float(np.max(X)), float(np.max(Y)))
+    x0, y0, x1, y1 = region
+    Qx, Qy = candidate_lattice(region, IVR_LATTICE)
+    q = np.stack([Qx.ravel(), Qy.ravel()], -1)
+    c = np.stack([np.ravel(X), np.ravel(Y)], -1)
+    P = posterior_height_cov(gp, c, q)                    # (candidates, lattice) [m^2]
+    var_c = np.maximum(gp.std(c[:, 0], c[:, 1]) ** 2, 0.0)
+    d = detail_map(gp, Qx, Qy, region).ravel()
+    w = detail_floor * float(np.mean(d)) + d + 1e-15
+    a = (P * P) @ w / (var_c + gp.hyper.sigma_p_m ** 2)
+    s = np.sqrt(var_c)
+    return a.reshape(np.shape(X)), s.reshape(np.shape(X))
+
+
 def acquisition(gp: GPSurface, X: np.ndarray, Y: np.ndarray, kind: str = "detail",
                 curvature_weight: float = 1.0, curvature_floor_per_m: float = 1.0, *,
                 region=None, detail_floor: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
     """(a, std) on the lattice X, Y (indexing "ij") [m]; see the module docstring for ``kind``."""
+    if kind == "ivr":
+        return detail_variance_reduction(gp, X, Y, region, detail_floor)
     z, s = gp.height_and_std(X, Y)
     if kind == "std":
         return s, s

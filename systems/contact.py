@@ -36,7 +36,8 @@ class Contact:
         p = np.asarray(self.p_W, dtype=float).reshape(3)
         n = np.asarray(self.n_W, dtype=float).reshape(3)
         if not np.all(np.isfinite(p)):
-            raise ValueError(f"Contact(line={self.line}, index={self.index}): p_W={p} is not finite")
+            raise ValueError(f"Contact(line={self.line}, index={self.index}): p_W={p} is not "
+                             "finite")
         norm = np.linalg.norm(n)
         if not np.isfinite(norm) or abs(norm - 1.0) > 1e-6:
             raise ValueError(

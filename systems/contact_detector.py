@@ -68,7 +68,8 @@ class DetectorConfig:
                 raise input_error(f"{name} is {getattr(self, name)!r}", where=where,
                                   fix=f"set {name} >= 1")
         if not (np.isfinite(self.settle_s) and self.settle_s >= 0):
-            raise input_error(f"settle_s is {self.settle_s!r}", where=where, fix="set settle_s >= 0")
+            raise input_error(f"settle_s is {self.settle_s!r}", where=where,
+                              fix="set settle_s >= 0")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,4 +1,5 @@
-"""Control point between two contacts (thesis section 4.2), vectorised, with the rules it leaves out.
+"""Control point between two contacts (thesis section 4.2), vectorised, with the rules it leaves
+out.
 
 Frames: every point and normal is in W (the arm's ``base_link`` frame, x forward, z up), metres.
 

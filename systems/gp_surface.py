@@ -731,3 +731,18 @@ def loo_residuals(gp: GPSurface) -> tuple[np.ndarray, np.ndarray]:
     # Unobserved slopes carry a huge variance: their residual is meaningless, report zero.
     r = np.where(Kinv_diag * gp.hyper.signal_m ** 2 > 1e-9, r, 0.0).reshape(n, 3)
     return r[:, 0].copy(), r[:, 1:].copy()
+
+
+def posterior_height_cov(gp: GPSurface, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Posterior covariance of the heights f at points A (m, 2) and B (k, 2) in W [m^2]:
+    k(A, B) - k(A, X) K^-1 k(X, B) with the SE kernel of ``gp``'s hyperparameters (the point
+    heights, not footprint averages)."""
+    A = np.asarray(A, float).reshape(-1, 2)
+    B = np.asarray(B, float).reshape(-1, 2)
+    h = gp.hyper
+    Va = linalg.solve_triangular(gp._chol, _query_f_cov(A, gp.X, h).T, lower=True,
+                                 check_finite=False)
+    Vb = linalg.solve_triangular(gp._chol, _query_f_cov(B, gp.X, h).T, lower=True,
+                                 check_finite=False)
+    d2 = ((A[:, None, :] - B[None, :, :]) ** 2).sum(-1)
+    return h.signal_m ** 2 * np.exp(-0.5 * d2 / (h.length_m * h.length_m)) - Va.T @ Vb

@@ -414,6 +414,7 @@ class Barometer(_SampledSensor):
 
 
 __all__ = [
-    "Barometer", "BarometerModel", "Marg", "PadForce", "SensorPose", "NoiseTable", "ThreeAxisModel", "compressive_force", "contact_on_bodies", "earth_field_W",
+    "Barometer", "BarometerModel", "Marg", "PadForce", "SensorPose", "NoiseTable",
+    "ThreeAxisModel", "compressive_force", "contact_on_bodies", "earth_field_W",
     "field_in_sensor", "quantise_int16", "sample_noise_std",
 ]

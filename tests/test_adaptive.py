@@ -52,8 +52,8 @@ def run(planner, truth, limit=200):
     return targets, contacts
 
 
-def rmse(contacts, truth, n=30):
-    gp = fit_gp_surface([c.p_W for c in contacts], [c.n_W for c in contacts])
+def rmse(contacts, truth, n=30, plane="mean"):
+    gp = fit_gp_surface([c.p_W for c in contacts], [c.n_W for c in contacts], plane=plane)
     X, Y = np.meshgrid(np.linspace(REGION[0], REGION[2], n), np.linspace(REGION[1], REGION[3], n))
     return float(np.sqrt(np.mean((gp.height(X, Y) - truth(X, Y)[0]) ** 2)))
 
@@ -99,7 +99,8 @@ def test_picks_the_most_uncertain_feasible_candidate():
 
 
 def test_respects_spacing_region_and_reach():
-    reach = lambda x, y: x <= 0.175 or y < 0.0          # the upper-right quarter is out of reach
+    def reach(x, y):                    # the upper-right quarter is out of reach
+        return x <= 0.175 or y < 0.0
     pl = AdaptivePlanner(REGION, 12, 0.0, (3, 3), reachable=reach, min_spacing_m=0.006,
                          lattice=17)
     targets, _ = run(pl, bump)
@@ -199,7 +200,8 @@ def test_adaptive_beats_every_regular_grid_on_a_narrow_bump():
     adaptive = None
     while (xy := pl.next_target(contacts)) is not None:
         contacts.append(contact(bump, *xy, k=len(contacts)))
-        if len(contacts) >= 4 and rmse(contacts, bump) <= tol:
+        # The planner's own estimate: the GP with the median prior plane (clustered probes).
+        if len(contacts) >= 4 and rmse(contacts, bump, plane="median") <= tol:
             adaptive = len(contacts)
             break
     assert adaptive is not None
@@ -256,3 +258,26 @@ def test_tolerance_stop_is_not_fooled_by_seeds_aliased_with_waves():
     X, Y = np.meshgrid(np.linspace(x0, x1, 30), np.linspace(y0, y1, 30))
     err = np.sqrt(np.mean((pl.last.gp.height(X, Y) - surf.height(X, Y)) ** 2))
     assert err <= 1.0e-3                                    # 2x the tolerance; 3.6 mm unchecked
+
+
+def test_ivr_acquisition_prefers_the_middle_and_its_covariance_matches_the_std():
+    """Integrated variance reduction (acquisition "ivr"): with 4 corner contacts on a plane the
+    probe that removes the most variance is the region's centre (the std rule would also take
+    an edge midpoint); its posterior covariance's diagonal is the GP's variance."""
+    from palpate.systems.adaptive import detail_variance_reduction
+    from palpate.systems.gp_surface import posterior_height_cov
+
+    cs = [contact(plane, x, y, k) for k, (x, y) in enumerate(seed_points(REGION, (2, 2)))]
+    gp = fit_gp_surface([c.p_W for c in cs], [c.n_W for c in cs])
+    X, Y = candidate_lattice(REGION, 17)
+    a, s = detail_variance_reduction(gp, X, Y, REGION)
+    assert np.all(a >= 0) and np.all(np.isfinite(a))
+    i, j = np.unravel_index(int(np.argmax(a)), a.shape)
+    assert abs(i - 8) <= 1 and abs(j - 8) <= 1, (i, j)
+    q = np.stack([X.ravel(), Y.ravel()], -1)[::37]
+    P = posterior_height_cov(gp, q, q)
+    assert np.allclose(np.diag(P), gp.std(q[:, 0], q[:, 1]) ** 2, rtol=1e-6,
+                       atol=1e-12 * gp.hyper.signal_m ** 2)
+    pl = AdaptivePlanner(REGION, 6, 0.0, (2, 2), acquisition="ivr", lattice=17)
+    targets, _ = run(pl, plane)
+    assert len(targets) == 6

@@ -1,4 +1,5 @@
-"""Biquadratic Bezier patches (thesis 4.3): the Bernstein definition, continuity, surveys, queries."""
+"""Biquadratic Bezier patches (thesis 4.3): the Bernstein definition, continuity, surveys,
+queries."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,5 @@
-"""Barometric contact detector: synthetic presses with MPL115A2-like noise, quantisation and drift."""
+"""Barometric contact detector: synthetic presses with MPL115A2-like noise, quantisation and
+drift."""
 
 from __future__ import annotations
 

@@ -39,8 +39,11 @@ def test_contact_metrics():
 
 
 def test_surface_errors_known_offset_and_coverage():
-    truth = lambda x, y: 0.01 + 0.1 * x
-    est = lambda x, y: np.where(x < 0.15, truth(x, y) + 0.0005, np.nan)
+    def truth(x, y):
+        return 0.01 + 0.1 * x
+
+    def est(x, y):
+        return np.where(x < 0.15, truth(x, y) + 0.0005, np.nan)
     e = report.surface_errors(est, truth, (0.10, -0.02, 0.20, 0.02), n=21)
     assert e["rmse_mm"] == pytest.approx(0.5, abs=1e-9)
     assert e["max_mm"] == pytest.approx(0.5, abs=1e-9)

@@ -168,7 +168,9 @@ def test_estimate_on_any_input(tmp_path, data, method, mesh_samples):
     assert_sentence_or_success(rc, err)
     if rc == 0:
         assert sorted(tree(out)) == ["patches.json", "summary.json", "surface.obj"]
-        assert json.loads((out / "summary.json").read_text())["contacts"] >= 4
+        # The thesis patches need 2 lines of 2; the GP takes 3 scattered contacts spanning an area.
+        least = 4 if method.startswith("thesis") else 3
+        assert json.loads((out / "summary.json").read_text())["contacts"] >= least
     else:
         assert tree(out) == before  # nothing half-written
     assert path.read_bytes() == data  # the input is never touched

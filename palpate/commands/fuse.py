@@ -70,10 +70,11 @@ def read_imu_csv(path: str | Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     try:
         text = path.read_text(encoding="utf-8-sig")  # tolerate a byte-order mark
     except FileNotFoundError:
-        raise input_error("no such file", where=str(path), fix="give the path of an IMU CSV file")
+        raise input_error("no such file", where=str(path),
+                          fix="give the path of an IMU CSV file") from None
     except (OSError, UnicodeDecodeError) as error:
         raise input_error(f"cannot be read ({error})", where=str(path),
-                          fix="give a readable UTF-8 CSV file")
+                          fix="give a readable UTF-8 CSV file") from None
     reader = csv.reader(io.StringIO(text))
     header = None
     header_line = 0
@@ -124,7 +125,8 @@ def read_imu_csv(path: str | Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
                 raise input_error(f"column {c} is {field!r}, not a number",
                                   where=f"{name} line {line}, column {c}",
                                   fix="write the sample time in s" if c == "t" else
-                                  f"write {c} in {UNITS[c]} (or nan for a missing reading)")
+                                  f"write {c} in {UNITS[c]} (or nan for a missing reading)"
+                                  ) from None
             if c == "t" and not math.isfinite(v):
                 raise input_error(f"column t is {field!r}", where=f"{name} line {line}, column t",
                                   fix="write the sample time in s as a finite number")
@@ -225,7 +227,7 @@ def run(args: argparse.Namespace) -> int:
             raise input_error(str(error), where=f"{name} rows with t < {t[0] + args.still:g} s "
                               f"(--still {args.still:g})",
                               fix="record a still period at the start, shorten --still, or "
-                                  "pass --still 0")
+                                  "pass --still 0") from None
     result = madgwick.fuse(w_S, a_S, m_S, rate_hz=args.rate, beta=args.beta, zeta=args.zeta,
                            w_bias0_S=bias)
     text = format_quaternions(t, result.q_NS)
