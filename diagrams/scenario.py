@@ -607,8 +607,9 @@ def scenario_from_yaml(text: str, *, where: str = "scenario", defaults: Scenario
     _check_tree(raw or {}, Scenario, "", where)
     base = defaults if defaults is not None else Scenario()
     try:
-        scenario = yaml_load_typed(schema=Scenario, data=text or "{}", defaults=base)
-    except (RuntimeError, ValueError) as exc:
+        scenario = yaml_load_typed(schema=Scenario, data=text if text.strip() else "{}",
+                                   defaults=base)
+    except Exception as exc:  # RuntimeError, ValueError, the YAML reader's own errors
         raise input_error(f"could not be read as a scenario ({exc})", where=where,
                           fix="check the named key against palpate/diagrams/scenario.py") from None
     if scenario.surface.mesh and where.endswith((".yaml", ".yml")):

@@ -9,6 +9,9 @@ from __future__ import annotations
 import numpy as np
 
 from palpate.errors import UnreachableError, input_error
+# The mesh checks live with the mesh, which runs them on every placed mesh; re-exported here.
+from palpate.models.surfaces.mesh import (MAX_SURFACE_EXTENT_M, MIN_SURFACE_EXTENT_M,  # noqa: F401
+                                          check_surface_vertices)
 
 
 CLEARANCE_M = 0.01
@@ -50,55 +53,6 @@ def check_reach(scenario, plan, *, where: str) -> None:
                     f"probe (line {tg.line}, index {tg.index}) at x={tg.x:.3f}, y={tg.y:.3f} m "
                     f"is out of the arm's reach at z={z:.3f} m ({e})", where=where,
                     fix=fix) from None
-
-
-MAX_SURFACE_EXTENT_M = 2.0
-"""Largest side of a surface mesh's bounding box [m]: the arm reaches about 0.4 m, so a mesh
-several metres wide is a unit mistake (a scan in millimetres read as metres: meshing it at the
-pad's resolution would need tens of GiB)."""
-MIN_SURFACE_EXTENT_M = 1e-3
-"""Least side of the mesh's footprint in x and y [m]: below it there is nothing to probe."""
-
-
-def check_surface_vertices(vertices, triangles=None, *, where: str = "surface.mesh") -> None:
-    """A loaded surface mesh (vertices in W after placement, metres; optional triangles as
-    vertex indices) makes physical sense: finite, at most MAX_SURFACE_EXTENT_M across (else
-    most likely millimetres: the fix names ``surface.mesh_scale``), a footprint of at least
-    MIN_SURFACE_EXTENT_M in x and y, and triangles of non-zero area. Raises InputError."""
-    import numpy as np
-
-    v = np.asarray(vertices, dtype=float)
-    if v.ndim != 2 or v.shape[1] != 3 or len(v) < 3:
-        raise input_error(f"the mesh has {len(v) if v.ndim else 0} vertices", where=where,
-                          fix="give a surface mesh of at least one triangle")
-    if not np.all(np.isfinite(v)):
-        bad = int(np.argmax(~np.all(np.isfinite(v), axis=1)))
-        raise input_error(f"vertex {bad + 1} is {v[bad].tolist()}", where=where,
-                          fix="give finite vertex coordinates")
-    span = np.ptp(v, axis=0)
-    if span.max() > MAX_SURFACE_EXTENT_M:
-        guess = " (millimetres?)" if span.max() > 100 * MAX_SURFACE_EXTENT_M / 4 else ""
-        raise input_error(f"the mesh spans {span[0]:.4g} x {span[1]:.4g} x {span[2]:.4g} m"
-                          f"{guess}, more than {MAX_SURFACE_EXTENT_M:g} m", where=where,
-                          fix="give the mesh in metres, or scale it: surface.mesh_scale: 0.001 "
-                              "for a mesh in millimetres (--mesh-scale)")
-    if min(span[0], span[1]) < MIN_SURFACE_EXTENT_M:
-        raise input_error(f"the mesh's footprint is {span[0] * 1e3:.3g} x {span[1] * 1e3:.3g} mm "
-                          "(degenerate: a line or a point seen from above)", where=where,
-                          fix="give a surface with extent in x and y, laid with its top up "
-                              "(surface.mesh_rpy_deg)")
-    if triangles is not None:
-        t = np.asarray(triangles, dtype=int).reshape(-1, 3)
-        if len(t) == 0 or t.min() < 0 or t.max() >= len(v):
-            raise input_error(f"the mesh's triangles index {len(t)} faces over {len(v)} "
-                              "vertices", where=where,
-                              fix="give faces whose indices name existing vertices")
-        area = 0.5 * np.linalg.norm(np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]]),
-                                    axis=1)
-        if float(area.sum()) < MIN_SURFACE_EXTENT_M ** 2:
-            raise input_error(f"the mesh's {len(t)} triangles have a total area of "
-                              f"{area.sum():.3g} m^2 (degenerate)", where=where,
-                              fix="give a surface mesh whose faces have area")
 
 
 #: The measured real-time factor of a simulated survey (README: 5.9-7.7x on 2 cores) used to say
