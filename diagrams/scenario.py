@@ -249,6 +249,8 @@ class AdaptiveConfig:
     tolerance_m: float = 0.0
     # Seed grid: lines, points (over survey.region, visited like the grid's lines).
     seed_grid: list[int] = dataclasses.field(default_factory=lambda: [2, 2])
+    # Acquisition (palpate.systems.adaptive.ACQUISITIONS): detail, ivr, curvature or std.
+    acquisition: str = "detail"
 
 
 @dataclasses.dataclass
@@ -580,6 +582,8 @@ def validate(scenario: Scenario, *, where: str = "scenario") -> Scenario:
     r(len(a.seed_grid) == 2 and all(int(k) == k and k >= 1 for k in a.seed_grid),
       "survey.adaptive.seed_grid", a.seed_grid, "give lines, points, each >= 1 (e.g. [2, 2])",
       where)
+    r(a.acquisition in ("detail", "ivr", "curvature", "std"), "survey.adaptive.acquisition",
+      a.acquisition, "use detail, ivr, curvature or std", where)
     r(s.visualization.publish_period_s > 0, "visualization.publish_period_s",
       s.visualization.publish_period_s, "use a positive period [s]", where)
     longest = max_time_step(s)

@@ -101,7 +101,8 @@ def make_adaptive_planner(scenario: Scenario):
         floor = max(floor, cfg.expected_z_m - cfg.max_below_m)
     zs = np.linspace(cfg.safe_z_m, floor, max(2, cfg.reach_samples))
     return AdaptivePlanner(tuple(scenario.survey.region), int(a.budget), float(a.tolerance_m),
-                           tuple(int(k) for k in a.seed_grid), reachable=ik_reach_predicate(zs))
+                           tuple(int(k) for k in a.seed_grid), reachable=ik_reach_predicate(zs),
+                           acquisition=a.acquisition)
 
 
 def make_plan(scenario: Scenario, planner=None):

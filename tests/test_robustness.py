@@ -522,3 +522,20 @@ def test_at_the_longest_accepted_step_the_force_limit_holds_and_outputs_replace_
     assert metrics["max_contact_force_N"] <= s.survey.force_limit_N
     assert not (out / "old_only.json").exists() and (out / "mine.txt").read_text() == "kept"
     assert (out / "surface.obj").exists() and not (out / ".palpate.lock").exists()
+
+
+@pytest.mark.parametrize("argv", [
+    ["texture", "--survey", "{d}", "--out", "{f}"],
+    ["texture", "evaluate", "{d}", "--out", "{f}"],
+    ["texture", "plates", "--out", "{f}"],
+    ["texture", "record", "--arm-port", "/dev/null", "--sensor-port", "/dev/null", "--survey",
+     "{d}", "--label", "B", "--out", "{f}"],
+])
+def test_texture_outputs_that_cannot_be_written_are_refused_first(tmp_path, argv, capsys):
+    """--out an existing file: a sentence naming --out before any slide, device or training."""
+    f = tmp_path / "a_file"
+    f.write_text("keep me")
+    rc = main([a.format(d=tmp_path, f=f) for a in argv])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--out" in err and "Traceback" not in err
+    assert f.read_text() == "keep me"

@@ -168,8 +168,10 @@ def _speed_m_s(value) -> float:
 
 
 def run_record(args) -> int:
+    from palpate.fileio import check_output_dir
     from palpate.texture_record import RecordOptions, record_slides
 
+    check_output_dir(args.out)   # before the arm moves
     files = record_slides(RecordOptions(
         survey=Path(args.survey), arm_port=args.arm_port, sensor_port=args.sensor_port,
         label=args.label, out=Path(args.out), repeats=args.repeats, session=args.session,
@@ -218,10 +220,10 @@ def run_classify(args) -> int:
 
 
 def run_evaluate(args) -> int:
-    from palpate.fileio import atomic_write_text
+    from palpate.fileio import atomic_write_text, check_output_dir
     from palpate.texture_learning import evaluate_set
 
-    out = Path(args.out)
+    out = check_output_dir(args.out)
     res = evaluate_set(args.set_dir, channels=_channels(args.channels),
                        png=out / "confusion.png", speed_m_s=_speed_m_s(args.speed))
     atomic_write_text(out / "evaluate.json", json.dumps(res, indent=1) + "\n")
@@ -237,11 +239,13 @@ def run_evaluate(args) -> int:
 
 
 def run_plates(args) -> int:
+    from palpate.fileio import check_output_dir
     from palpate.plates import write_plates
     from palpate.systems.texture import TEXTURE_NAMES
 
     name = str(args.texture).strip().upper()
     names = list(TEXTURE_NAMES) if name == "ALL" else [n.strip() for n in name.split(",")]
+    check_output_dir(args.out)
     files = write_plates(args.out, names=names, surface=args.surface)
     print("-> " + ", ".join(str(f) for f in files) + f", {args.out}/plates.json")
     return 0
@@ -339,7 +343,10 @@ def run(args: argparse.Namespace) -> int:
     from palpate.systems.texture import TEXTURES
     from palpate.systems.texture_features import stream_spectra, texture_features, train_classifier
 
+    from palpate.fileio import check_output_dir
+
     textures = check_args(args)
+    check_output_dir(args.out)   # before the slides run, not after (nothing would be saved)
     scenario, estimate, _, region = load_survey(args)
     plan = plan_from_survey(args, scenario, estimate, region)
     surface = station_surface(scenario)
