@@ -130,11 +130,10 @@ def test_placement_notes_hint_millimetres_and_name_the_probes_off_the_object(tmp
     V, T = shapes.bowl()
     mm = write_mesh(tmp_path / "bowl_mm.ply", V * 1000.0, T)
     sc = _scenario(mm)
-    notes = mesh_placement(sc, make_plan(sc))
-    assert notes[0].startswith("mesh bowl_mm.ply: bounding box in W x 100.0000..200.0000")
-    assert any("--mesh-scale 0.001" in n for n in notes)
-    off = [n for n in notes if "fall off the object" in n]
-    assert off and "9 of 9" in off[0] and "(line 2, index 2)" in off[0]
+    # A mesh far over a metre across (millimetres read as metres) is refused with the fix named,
+    # before the ray caster or the window search (issue 12: it once asked for tens of GiB).
+    with pytest.raises(InputError, match="millimetres.*--mesh-scale"):
+        mesh_placement(sc, make_plan(sc))
     sc.surface.mesh_scale = 0.001
     notes = mesh_placement(sc, make_plan(sc))
     assert len(notes) == 1 and "x 0.1000..0.2000" in notes[0]
