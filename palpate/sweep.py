@@ -80,8 +80,8 @@ class SweepSpec:
     surfaces: list[SurfaceSpec] = dataclasses.field(default_factory=_default_surfaces)
     # Survey grids "LxP" (lines x points per line, at least 2x2) over the scenario's region.
     grids: list[str] = dataclasses.field(default_factory=lambda: ["3x3"])
-    # Probe budgets of the adaptive planner (systems/adaptive.py). Not supported yet: the planner
-    # is not driven inside a simulated survey (docs/adaptive.md, Integration); must stay empty.
+    # Probe budgets of adaptive surveys (survey.adaptive, docs/adaptive.md): each budget is one
+    # more survey plan beside the grids (seed grid and acquisition from the scenario).
     adaptive_budgets: list[int] = dataclasses.field(default_factory=list)
     # Seeds of every random source (sensor noise, biases), one simulated survey each.
     seeds: list[int] = dataclasses.field(default_factory=lambda: [0])
@@ -113,6 +113,8 @@ _resolve_types(SweepSpec)
 _FIELDS = {f.name for f in dataclasses.fields(SweepSpec)}
 _SURFACE_FIELDS = {f.name for f in dataclasses.fields(SurfaceSpec)}
 _RESERVED_OVERRIDES = {"seed": "seeds", "survey.lines": "grids", "survey.points": "grids",
+                       "survey.adaptive.enabled": "adaptive_budgets",
+                       "survey.adaptive.budget": "adaptive_budgets",
                        "surface.name": "surfaces", "surface.mesh": "surfaces"}
 
 
@@ -219,12 +221,11 @@ def validate_spec(spec: SweepSpec, *, where: str = "sweep spec") -> SweepSpec:
     if dup:
         raise input_error(f"surface label {dup[0]!r} is used twice", where=where,
                           fix="give the surfaces distinct 'label's")
-    if spec.adaptive_budgets:
-        raise input_error(
-            f"'adaptive_budgets' is {spec.adaptive_budgets}: the adaptive planner is not yet "
-            "driven inside a simulated survey (docs/adaptive.md, Integration)", where=where,
-            fix="sweep grids for now ('grids: [3x3, 5x5]') and leave adaptive_budgets empty")
-    if not spec.grids:
+    for i, b in enumerate(spec.adaptive_budgets):
+        if not 4 <= b <= 10000:
+            raise input_error(f"'adaptive_budgets[{i}]' is {b}", where=where,
+                              fix="give budgets of 4 to 10000 probes (the 2x2 seed grid is 4)")
+    if not spec.grids and not spec.adaptive_budgets:
         raise input_error("'grids' is empty", where=where, fix="list grids, e.g. [3x3, 5x5]")
     for i, g in enumerate(spec.grids):
         try:
@@ -366,8 +367,9 @@ def expand(spec: SweepSpec, base_dir: str | os.PathLike = ".", *,
             mesh_sha = _file_sha(mesh_path)
         fixed = {k: json.loads(v) for k, v in spec.overrides.items()}
         fixed.update({k: json.loads(v) for k, v in s.overrides.items()})
-        for grid in spec.grids:
-            lines, points = parse_grid(grid)
+        plans = ([(grid, *parse_grid(grid), 0) for grid in spec.grids]
+                 + [(f"adaptive-{b}", 0, 0, int(b)) for b in spec.adaptive_budgets])
+        for grid, lines, points, budget in plans:
             for seed in spec.seeds:
                 for combo in itertools.product(*vary_values):
                     overrides = dict(fixed)
@@ -375,11 +377,13 @@ def expand(spec: SweepSpec, base_dir: str | os.PathLike = ".", *,
                     sim_row = {"surface": surface_label(s), "surface_name": s.name,
                                "mesh": s.mesh, "mesh_sha256": mesh_sha,
                                "scenario": spec.scenario, "scenario_sha256": scen_sha,
-                               "grid": f"{lines}x{points}", "lines": lines, "points": points,
+                               "grid": grid, "lines": lines, "points": points,
+                               **({"adaptive_budget": budget} if budget else {}),
                                "seed": int(seed), "overrides": overrides,
                                "vary": dict(zip(vary_keys, combo))}
                     scenario = _case_scenario(base, s, mesh_path, lines, points, seed,
-                                              overrides, where=f"{where} surfaces[{i}]")
+                                              overrides, where=f"{where} surfaces[{i}]",
+                                              budget=budget)
                     sim_id = _digest(sim_row)
                     cases = tuple(Case(_digest({**sim_row, "method": m}), sim_id,
                                        {**sim_row, "method": m}) for m in spec.methods)
@@ -393,7 +397,8 @@ def expand(spec: SweepSpec, base_dir: str | os.PathLike = ".", *,
     return groups
 
 
-def _case_scenario(base, s: SurfaceSpec, mesh_path, lines, points, seed, overrides, *, where):
+def _case_scenario(base, s: SurfaceSpec, mesh_path, lines, points, seed, overrides, *, where,
+                   budget: int = 0):
     import copy
 
     scenario = copy.deepcopy(base)
@@ -402,7 +407,10 @@ def _case_scenario(base, s: SurfaceSpec, mesh_path, lines, points, seed, overrid
         scenario.surface.mesh = ""
     else:
         scenario.surface.mesh = str(mesh_path)
-    scenario.survey.lines, scenario.survey.points = int(lines), int(points)
+    if budget:
+        scenario.survey.adaptive.enabled, scenario.survey.adaptive.budget = True, int(budget)
+    else:
+        scenario.survey.lines, scenario.survey.points = int(lines), int(points)
     scenario.seed = int(seed)
     return apply_overrides(scenario, overrides, where=where)
 
@@ -792,7 +800,9 @@ def plot_summary(out: Path, records: list[dict]) -> list[str]:
                 if by(r) == k:
                     v = value(r)
                     if v is not None and np.isfinite(v):
-                        pts.setdefault(r["row"]["lines"] * r["row"]["points"], []).append(v)
+                        row = r["row"]
+                        n = row.get("adaptive_budget") or row["lines"] * row["points"]
+                        pts.setdefault(n, []).append(v)
             if pts:
                 x = sorted(pts)
                 out[k] = (np.array(x), [np.array(pts[i]) for i in x])
@@ -821,7 +831,7 @@ def plot_summary(out: Path, records: list[dict]) -> list[str]:
             if xs:
                 ax.set_xticks(xs)
                 ax.set_xlim(xs[0] - 1, xs[-1] + 1)
-            ax.set_xlabel("probes (grid lines x points)")
+            ax.set_xlabel("probes (grid lines x points, or adaptive budget)")
             ax.set_ylabel(ylabel)
             ax.grid(True, alpha=0.3)
             if data:

@@ -45,7 +45,7 @@ def test_spec_errors_name_the_key_and_the_fix():
         "overrides: {seed: 3}": "use the spec's 'seeds'",
         "overrides: {survey.lines: 3}": "use the spec's 'grids'",
         "vary: {survey.dwell_s: 0.3}": "'vary.survey.dwell_s' is 0.3, not a list",
-        "adaptive_budgets: [12]": "not yet driven inside a simulated survey",
+        "adaptive_budgets: [2]": "'adaptive_budgets[0]' is 2",
     }
     for text, expected in cases.items():
         with pytest.raises(InputError) as e:
@@ -229,3 +229,20 @@ def test_command_records_a_failing_case_and_refuses_a_bad_spec(tmp_path, capsys)
     err = capsys.readouterr().err
     assert "bad.yaml" in err and "key 'method' is not a field" in err and "Traceback" not in err
     assert not (tmp_path / "none").exists()
+
+
+def test_adaptive_budgets_are_surveys_of_their_own(tmp_path):
+    """An adaptive budget is one more survey plan beside the grids: its case runs the planner to
+    the budget inside the simulated survey, and its row names the budget."""
+    spec = spec_from_yaml("overrides: {survey.safe_height_m: 0.05, survey.dwell_s: 0.3}\n"
+                          "surfaces: [{name: convex_peak}]\ngrids: []\nadaptive_budgets: [5]\n"
+                          "seeds: [0]\nmethods: [gp]\n")
+    (group,) = expand(spec, ".")
+    (case,) = group.cases
+    assert case.row["grid"] == "adaptive-5" and case.row["adaptive_budget"] == 5
+    (rec,) = run_group(group)
+    assert rec["status"] == "ok", rec.get("error")
+    m = rec["metrics"]
+    assert m["probes"]["contacts"] == 5 and m["adaptive"]["stop"] == "budget"
+    with pytest.raises(InputError, match="'grids' is empty"):
+        spec_from_yaml("grids: []\n")
