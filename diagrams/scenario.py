@@ -24,6 +24,7 @@ from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
 from pydrake.multibody.plant import MultibodyPlantConfig
 
 from palpate.errors import input_error
+from palpate.fileio import read_user_text
 from palpate.hardware.config import HardwareConfig
 
 # Standard atmosphere at sea level [kPa], the barometer's default baseline.
@@ -631,14 +632,7 @@ def load_scenario(path: str | os.PathLike | None = None, *, overrides: str = "")
         scenario = validate(Scenario(), where="default scenario")
     else:
         p = Path(path)
-        try:
-            text = p.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise input_error(f"cannot be read ({exc.strerror})", where=str(p),
-                              fix="give the path of a scenario YAML file") from None
-        except UnicodeDecodeError as exc:
-            raise input_error(f"byte {exc.start} is not UTF-8 text", where=str(p),
-                              fix="save the scenario as a UTF-8 YAML file") from None
+        text = read_user_text(p, fix="give the path of a scenario YAML file")
         scenario = scenario_from_yaml(text, where=str(p))
     if overrides.strip():
         scenario = scenario_from_yaml(overrides, where="scenario overrides", defaults=scenario)

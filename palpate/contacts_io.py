@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from palpate.errors import input_error
+from palpate.fileio import read_user_text
 from palpate.fileio import CRC_COLUMN, row_is_whole
 
 COLUMNS = ("line", "index", "x", "y", "z", "nx", "ny", "nz")
@@ -46,14 +47,8 @@ def read_contacts(path: str | Path, *, grid: bool = True):
     (x, y) do not all lie on one straight line (a surface needs an area)."""
     path = Path(path)
     name = path.name
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except OSError as error:
-        raise input_error(f"cannot read the file ({error.strerror})", where=str(path),
-                          fix="pass an existing CSV file of contacts") from None
-    except UnicodeDecodeError as error:
-        raise input_error(f"byte {error.start} is not UTF-8 text", where=str(path),
-                          fix="save the contacts as a UTF-8 (or ASCII) CSV file") from None
+    text = read_user_text(path, fix="pass an existing CSV file of contacts",
+                          encoding="utf-8-sig")
     raw = text.splitlines()
     rows = list(csv.reader(raw))
     if not rows:

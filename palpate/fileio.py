@@ -348,3 +348,20 @@ def check_output_dir(path: str | os.PathLike, *, where: str = "--out") -> Path:
         raise input_error(f"{probe} is not writable", where=where,
                           fix="give a directory you can write to")
     return p
+
+
+def read_user_text(path: str | os.PathLike, *, fix: str, encoding: str = "utf-8") -> str:
+    """The text of a file a user named, or an InputError naming the file: unreadable
+    (``fix`` says what to pass) or not UTF-8 (the first bad byte named). ``encoding``
+    "utf-8-sig" also accepts a byte-order mark."""
+    from palpate.errors import input_error
+
+    p = Path(path)
+    try:
+        return p.read_text(encoding=encoding)
+    except OSError as error:
+        raise input_error(f"cannot read the file ({error.strerror or error})", where=str(p),
+                          fix=fix) from None
+    except UnicodeDecodeError as error:
+        raise input_error(f"byte {error.start} is not UTF-8 text", where=str(p),
+                          fix="save the file as UTF-8 (or ASCII) text") from None

@@ -27,6 +27,7 @@ import numpy as np
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from palpate.errors import input_error
+from palpate.fileio import read_user_text
 from palpate.fileio import atomic_write_text
 from palpate.systems.pad_model import tilt_offset_touch_points
 
@@ -95,11 +96,7 @@ def write_pad_calibration(path, cal: PadCalibration) -> None:
 def read_pad_calibration(path) -> PadCalibration:
     """Read a pad calibration YAML; InputError naming the file on a bad file."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as error:
-        raise input_error(f"cannot read the file ({error.strerror})", where=str(path),
-                          fix="pass a file written by palpate calibrate pad") from None
+    text = read_user_text(path, fix="pass a file written by palpate calibrate pad")
     try:
         cal = yaml_load_typed(schema=PadCalibration, data=text)
     except Exception as error:                        # yaml_load_typed's errors are RuntimeError

@@ -38,7 +38,7 @@ from pathlib import Path
 from typing import Callable
 
 from palpate.errors import input_error
-from palpate.fileio import atomic_write_bytes, atomic_write_text
+from palpate.fileio import atomic_write_bytes, atomic_write_text, read_user_text
 
 RESULTS_CSV = "results.csv"
 CASES_DIR = "cases"
@@ -270,11 +270,7 @@ def _check_override_key(key: str, field: str, where: str) -> None:
 def load_spec(path: str | os.PathLike) -> tuple[SweepSpec, Path]:
     """Load a spec file; returns the spec and the folder its relative paths are taken from."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise input_error(f"cannot be read ({exc.strerror})", where=str(p),
-                          fix="give the path of a sweep spec YAML file (docs/sweep.md)") from None
+    text = read_user_text(p, fix="give the path of a sweep spec YAML file (docs/sweep.md)")
     return spec_from_yaml(text, where=str(p)), p.resolve().parent
 
 

@@ -539,3 +539,18 @@ def test_texture_outputs_that_cannot_be_written_are_refused_first(tmp_path, argv
     err = capsys.readouterr().err
     assert rc == 2 and "--out" in err and "Traceback" not in err
     assert f.read_text() == "keep me"
+
+
+@pytest.mark.parametrize("argv", [
+    ["sweep", "{f}", "--out", "{o}", "--workers", "0"],
+    ["estimate", "{c}", "--pad-calibration", "{f}", "--out", "{o}"],
+])
+def test_non_utf8_spec_and_calibration_files_get_a_sentence(tmp_path, argv, capsys):
+    f = tmp_path / "bad.yaml"
+    f.write_bytes(b"key: \xff\xfe value\n")
+    c = tmp_path / "c.csv"
+    c.write_text("line,index,x,y,z,nx,ny,nz\n" + "".join(
+        f"{a},{b},{0.14 + 0.01 * b},{0.01 * a},0.03,0,0,1\n" for a in (0, 1) for b in (0, 1)))
+    rc = main([a.format(f=f, o=tmp_path / "out", c=c) for a in argv])
+    err = capsys.readouterr().err
+    assert rc == 2 and "not UTF-8" in err and "bad.yaml" in err and "Traceback" not in err

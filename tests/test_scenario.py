@@ -94,7 +94,7 @@ def test_unknown_key_lists_the_valid_ones(tmp_path):
 def test_invalid_yaml_and_missing_file(tmp_path):
     with pytest.raises(InputError, match="not valid YAML"):
         scenario_from_yaml("survey: [1, 2", where="x.yaml")
-    with pytest.raises(InputError, match="cannot be read"):
+    with pytest.raises(InputError, match="cannot read the file"):
         load_scenario(tmp_path / "absent.yaml")
 
 
