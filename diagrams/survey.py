@@ -26,6 +26,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
+from palpate.diagrams.runner import run_until_done
 from palpate.diagrams.scenario import Scenario
 from palpate.diagrams.station import make_station
 from palpate.errors import input_error
@@ -330,17 +331,13 @@ def run_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
     if meshcat is not None:
         meshcat.StartRecording()
     wall0, cpu0 = time.perf_counter(), time.process_time()
-    simulator.Initialize()
-    t = 0.0
-    while True:
-        status = sd.controller.probe_state(ctrl_ctx)
-        if sd.controller.controller.done(status) or t >= budget:
-            break
-        t = min(t + chunk_s, budget)
-        simulator.AdvanceTo(t)
+
+    def on_step(t: float) -> None:
         if progress is not None:
             s = sd.controller.probe_state(ctrl_ctx)
             progress(len(s.contacts) + len(s.misses), total, t)
+
+    run_until_done(simulator, end_time_s=budget, step_s=chunk_s, on_step=on_step)
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     if meshcat is not None:
         meshcat.StopRecording()

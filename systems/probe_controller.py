@@ -58,7 +58,7 @@ import math
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import EventStatus, LeafSystem
 
 from palpate.errors import UnreachableError
 from palpate.systems.arm_ik import align_world_from_filter
@@ -405,6 +405,9 @@ class ProbeControllerSystem(LeafSystem):
         q_NS (4,) fused orientation of S in N, quaternion w-x-y-z (the MadgwickFilter output);
         imu_gyro_S (3,) [rad/s]; imu_accel_S (3,) [m/s^2];
         in_contact (1,) and pressure_excess_kPa (1,) from the ContactDetector.
+    The tick after the survey is done or stopped, the update returns
+    ``EventStatus.ReachedTermination``: the simulator stops (diagrams/runner.py).
+
     Output ports:
         arm_position_command (4,) [rad] (the measured positions until the first tick);
         contacts (abstract tuple of Contact, all recorded so far);
@@ -456,8 +459,14 @@ class ProbeControllerSystem(LeafSystem):
             excess_kPa=float(self._excess.Eval(context)[0]))
 
     def _update(self, context, state):
-        new = self.controller.step(self.probe_state(context), self._inputs(context))
+        s = self.probe_state(context)
+        if self.controller.done(s):
+            # The tick after the survey ended: end the run (sim and hardware alike).
+            return EventStatus.ReachedTermination(
+                self, "survey done" if s.phase == Phase.DONE else f"stopped: {s.stop_reason}")
+        new = self.controller.step(s, self._inputs(context))
         state.get_mutable_abstract_state(int(self._state)).set_value(new)
+        return EventStatus.Succeeded()
 
     def _calc_command(self, context, output):
         s = self.probe_state(context)

@@ -340,6 +340,7 @@ def _survey(scenario, remaining, out: Path, result: dict, rate: float,
     from pydrake.systems.analysis import Simulator
 
     from palpate.diagrams.hardware_station import close_hardware_station
+    from palpate.diagrams.runner import run_until_done
     from palpate.diagrams.survey import build_survey, survey_time_budget
 
     # The probe controller visits only the probes not yet recorded (a resumed survey).
@@ -373,24 +374,18 @@ def _survey(scenario, remaining, out: Path, result: dict, rate: float,
         n_contacts, n_misses = len(s.contacts), len(s.misses)
         return s
 
+    next_check = [0.0]
+
+    def on_step(t: float) -> None:
+        if t >= next_check[0] - 1e-9:       # the recorded rows, every CHUNK_S
+            collect()
+            next_check[0] = t + CHUNK_S
+
     try:
-        simulator.Initialize()
-        # Paced here, one control period at a time, never racing to catch up (see Pacer);
-        # the first step's one-time costs (JIT, caches) come before the clock starts.
-        step = scenario.hardware.control_period_s
-        simulator.AdvanceTo(step)
-        pacer.start(context.get_time())
-        t = context.get_time()
-        next_check = t
-        while True:
-            if t >= next_check:
-                s = collect()
-                if sd.controller.controller.done(s) or t >= budget:
-                    break
-                next_check = t + CHUNK_S
-            t = min(t + step, budget)
-            simulator.AdvanceTo(t)
-            pacer.wait(t)
+        # The one runner (diagrams/runner.py), paced one control period at a time, never
+        # racing to catch up (see Pacer); the diagram ends the run itself when done or stopped.
+        run_until_done(simulator, end_time_s=budget, step_s=scenario.hardware.control_period_s,
+                       on_step=on_step, pacer=pacer)
         s = collect()
         if s.phase == "STOPPED":
             raise SafetyStop(f"the probe controller stopped the survey: {s.stop_reason}")
