@@ -275,7 +275,7 @@ def _contacts(out: Path) -> np.ndarray:
 def test_deploy_surveys_the_simulated_arm_end_to_end_and_matches_simulate(tmp_path, capsys):
     from palpate.diagrams.station import surface_from_config
     from palpate.diagrams.survey import run_survey
-    from palpate.hardware.hil import HardwareInTheLoop
+    from palpate.diagrams.hil import HardwareInTheLoop
 
     scenario = _hil_scenario(tmp_path / "scenario.yaml")
     out = tmp_path / "deploy"
@@ -324,7 +324,7 @@ def test_deploy_surveys_with_the_module_firmware_as_the_sensor_side(tmp_path, ca
     """The sensor side is firmware/code.py itself (CPython, Adafruit's drivers, the chip fakes
     of palpate.hardware.module_sim fed the simulated physics), streaming on a pty."""
     from palpate.diagrams.station import surface_from_config
-    from palpate.hardware.hil import HardwareInTheLoop
+    from palpate.diagrams.hil import HardwareInTheLoop
 
     scenario = _hil_scenario(tmp_path / "scenario.yaml")
     out = tmp_path / "deploy"
@@ -349,7 +349,7 @@ def test_deploy_surveys_with_the_module_firmware_as_the_sensor_side(tmp_path, ca
 
 @pytest.mark.slow
 def test_a_servo_fault_mid_survey_stops_safely_keeps_the_data_and_resumes(tmp_path, capsys):
-    from palpate.hardware.hil import HardwareInTheLoop
+    from palpate.diagrams.hil import HardwareInTheLoop
 
     scenario = _hil_scenario(tmp_path / "scenario.yaml")
     out = tmp_path / "deploy"
@@ -422,7 +422,7 @@ def test_lift_path_rises_straight_up_only_from_a_probing_posture():
 ])
 def test_a_failed_sensor_stream_mid_survey_stops_safely_and_keeps_the_data(
         tmp_path, capsys, fault, count, message):
-    from palpate.hardware.hil import HardwareInTheLoop
+    from palpate.diagrams.hil import HardwareInTheLoop
 
     scenario = _hil_scenario(tmp_path / "scenario.yaml")
     out = tmp_path / "deploy"
@@ -496,7 +496,7 @@ def test_kill_9_at_random_moments_always_resumes_to_every_probe_exactly_once(tmp
 
     from palpate.commands.deploy import CONTACT_HEADER, MISS_HEADER
     from palpate.fileio import read_checked_rows
-    from palpate.hardware.hil import HardwareInTheLoop
+    from palpate.diagrams.hil import HardwareInTheLoop
 
     scenario = _hil_scenario(tmp_path / "scenario.yaml")
     out = tmp_path / "deploy"
@@ -573,7 +573,7 @@ def _unplug_path(port: str) -> int:
 @pytest.mark.parametrize("which", ["sensor", "both"])
 def test_an_unplugged_device_mid_survey_is_a_named_safe_stop_with_everything_written(
         tmp_path, capsys, which):
-    from palpate.hardware.hil import HardwareInTheLoop
+    from palpate.diagrams.hil import HardwareInTheLoop
 
     scenario = _hil_scenario(tmp_path / "scenario.yaml")
     out = tmp_path / "deploy"

@@ -181,7 +181,7 @@ def test_preflight_failures_leave_nothing_open(scenario, devices):
 @pytest.mark.slow
 def test_hardware_station_drives_the_simulated_arm_through_the_bus():
     from palpate.diagrams.station import make_station
-    from palpate.hardware.hil import HardwareInTheLoop
+    from palpate.diagrams.hil import HardwareInTheLoop
 
     scenario = Scenario()
     with HardwareInTheLoop(scenario, seed=4) as hil:

@@ -81,7 +81,7 @@ def test_dry_run_preflights_the_devices_and_moves_nothing(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_record_train_classify_evaluate_hardware_in_the_loop(tmp_path, capsys):
-    from palpate.hardware.hil import HardwareInTheLoop
+    from palpate.diagrams.hil import HardwareInTheLoop
     from palpate.texture_learning import write_synthetic_set
 
     sc = _scenario()
@@ -124,7 +124,7 @@ def test_a_servo_fault_mid_record_stops_the_arm_and_keeps_the_slides_recorded(tm
     import threading
     import time
 
-    from palpate.hardware.hil import HardwareInTheLoop
+    from palpate.diagrams.hil import HardwareInTheLoop
 
     sc = _scenario()
     survey = _survey(tmp_path, sc)
