@@ -34,6 +34,7 @@ inverting the firmware's own axis map (its ``ACCEL_AXES``, ``GYRO_AXES``, ``MAG_
 
 from __future__ import annotations
 
+import abc
 import builtins
 import errno
 import importlib.util
@@ -152,20 +153,23 @@ class WallClock:
 
 # -- the I2C bus and the chips -----------------------------------------------------------------
 
-class I2CDeviceModel:
-    """A register-file I2C target: a write sets the sub-address (and writes what follows), a
-    read returns bytes from it. ``present = False``: it NACKs every transfer."""
+class I2CDeviceModel(abc.ABC):
+    """A register-file I2C target (the interface each chip model implements): a write sets the
+    sub-address (and writes what follows), a read returns bytes from it. ``present = False``:
+    it NACKs every transfer."""
 
     def __init__(self, address: int):
         self.address = address
         self.present = True
         self.pointer = 0
 
+    @abc.abstractmethod
     def write(self, data: bytes) -> None:
-        raise NotImplementedError
+        """A write transfer to this target: sub-address, then data."""
 
+    @abc.abstractmethod
     def read(self, n: int) -> bytes:
-        raise NotImplementedError
+        """A read transfer of ``n`` bytes from the current sub-address."""
 
 
 class I2CBusModel:
