@@ -243,6 +243,23 @@ def test_estimate_reads_deploys_checked_rows_and_refuses_a_torn_one(tmp_path, ca
     assert not (tmp_path / "f").exists()
 
 
+def _after_first_contact(out: Path, act, timeout_s: float = 120.0) -> threading.Thread:
+    """Start a thread that calls ``act()`` once ``out/contacts.csv`` holds a recorded row (or
+    gives up after ``timeout_s``): the fault injector of the mid-survey tests."""
+    def wait_then_act():
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            path = out / "contacts.csv"
+            if path.exists() and len(path.read_text().splitlines()) >= 2:
+                act()
+                return
+            time.sleep(0.05)
+
+    thread = threading.Thread(target=wait_then_act, daemon=True)
+    thread.start()
+    return thread
+
+
 # -- hardware in the loop ------------------------------------------------------------------------
 
 # The physics and the survey share this machine's 2 cores with the tests of others: pace both
@@ -358,17 +375,7 @@ def test_a_servo_fault_mid_survey_stops_safely_keeps_the_data_and_resumes(tmp_pa
         common = ["--arm-port", hil.arm_port, "--sensor-port", hil.sensor_port,
                   "--real-time-rate", str(HIL_RATE)]
 
-        def inject_after_first_contact():
-            deadline = time.monotonic() + 120
-            while time.monotonic() < deadline:
-                path = out / "contacts.csv"
-                if path.exists() and len(path.read_text().splitlines()) >= 2:
-                    hil.fault("arm", "no_reply", 12)
-                    return
-                time.sleep(0.05)
-
-        injector = threading.Thread(target=inject_after_first_contact, daemon=True)
-        injector.start()
+        injector = _after_first_contact(out, lambda: hil.fault("arm", "no_reply", 12))
         rc = main(["deploy", *common, "--scenario", str(tmp_path / "scenario.yaml"),
                    "--out", str(out)])
         injector.join(5)
@@ -429,17 +436,7 @@ def test_a_failed_sensor_stream_mid_survey_stops_safely_and_keeps_the_data(
     out = tmp_path / "deploy"
     with HardwareInTheLoop(scenario, time_scale=HIL_RATE, seed=6) as hil:
 
-        def unplug_after_first_contact():
-            deadline = time.monotonic() + 120
-            while time.monotonic() < deadline:
-                path = out / "contacts.csv"
-                if path.exists() and len(path.read_text().splitlines()) >= 2:
-                    hil.fault("sensor", fault, count)
-                    return
-                time.sleep(0.05)
-
-        injector = threading.Thread(target=unplug_after_first_contact, daemon=True)
-        injector.start()
+        injector = _after_first_contact(out, lambda: hil.fault("sensor", fault, count))
         rc = main(["deploy", "--arm-port", hil.arm_port, "--sensor-port", hil.sensor_port,
                    "--real-time-rate", str(HIL_RATE), "--scenario",
                    str(tmp_path / "scenario.yaml"), "--out", str(out)])
@@ -581,19 +578,12 @@ def test_an_unplugged_device_mid_survey_is_a_named_safe_stop_with_everything_wri
     with HardwareInTheLoop(scenario, time_scale=HIL_RATE, seed=6) as hil:
         pulled = []
 
-        def unplug_after_first_contact():
-            deadline = time.monotonic() + 150
-            while time.monotonic() < deadline:
-                path = out / "contacts.csv"
-                if path.exists() and len(path.read_text().splitlines()) >= 2:
-                    pulled.append(_unplug_path(hil.sensor_port))
-                    if which == "both":
-                        pulled.append(_unplug_path(hil.arm_port))
-                    return
-                time.sleep(0.05)
+        def unplug():
+            pulled.append(_unplug_path(hil.sensor_port))
+            if which == "both":
+                pulled.append(_unplug_path(hil.arm_port))
 
-        injector = threading.Thread(target=unplug_after_first_contact, daemon=True)
-        injector.start()
+        injector = _after_first_contact(out, unplug, timeout_s=150)
         rc = main(["deploy", "--arm-port", hil.arm_port, "--sensor-port", hil.sensor_port,
                    "--real-time-rate", str(HIL_RATE), "--scenario",
                    str(tmp_path / "scenario.yaml"), "--out", str(out)])
