@@ -217,9 +217,12 @@ def _pairs_before(result, t: float) -> list[str]:
             if t - COLLISION_LOOKBACK_S <= c.t <= t + 0.1]
 
 
-RMSE_FLOOR_MM = 0.05
-"""Floor of the reference RMSE in the RMSE ratio [mm]: about a third of the recorded points'
-median distance from the true tangent plane (0.16 mm), below which a reference measures nothing."""
+RMSE_FLOOR_MM = 0.15
+"""Floor of the reference RMSE in the RMSE ratio (``surface_rmse_ratio_to_true_contacts`` =
+RMSE / max(RMSE from the true contacts, this)) [mm]: about the recorded points' median distance
+from the true tangent plane (0.14 mm on the default 5x5), the resolution of a contact, below
+which a reference measures nothing but the estimator's own rounding. The one definition used by
+metrics.json, bench/bench_survey.py and the README's table (tests/test_numbers.py)."""
 
 
 TOUCH_FORCE_N = 0.02
@@ -362,6 +365,7 @@ def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
 def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
     """Write every output of a survey into ``out`` atomically; returns the metrics."""
     from palpate import report
+    from palpate.diagrams.station import station_surface
     from palpate.fileio import atomic_output_dir
     from palpate.mcap_log import write_survey_mcap
     from palpate.replay import (TRUTH_SURFACE_PATH, add_survey_overlays, control_points_of,
@@ -409,7 +413,12 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
                 (tmp / "surface.obj").write_bytes(obj_bytes(mesh[0], mesh[1], comment=comment))
                 (tmp / "patches.json").write_text(json.dumps(patches.to_json(), indent=1)
                                                   + "\n")
-        not_written.update(_write_figures(rep, result, contacts, nets, p, n, region))
+        try:
+            truth = station_surface(scenario)
+        except Exception:      # a surface without analytic truth: figures without it
+            truth = None
+        not_written.update(_write_figures(rep, result, contacts, nets, p, n, region,
+                                          truth=truth, rmse_mm=metrics["surface"]["rmse_mm"]))
         metrics["not_written"] = not_written
         mesh_rgb = _warn_on_error("report/error_maps.png", write_error_maps, rep, estimate,
                                   scenario, p, mesh)
@@ -433,8 +442,11 @@ FIGURES = ("fig5_3_barometer.png", "fig5_4_accelerometer.png", "fig5_5_gyroscope
 """The report's figures (report/), thesis figures 5.3-5.9."""
 
 
-def _write_figures(rep: Path, result, contacts, nets, p, n, region=None) -> dict:
-    """Draw every figure that can be drawn; returns {figure: why it was not drawn}."""
+def _write_figures(rep: Path, result, contacts, nets, p, n, region=None, *, truth=None,
+                   rmse_mm=None) -> dict:
+    """Draw every figure that can be drawn; returns {figure: why it was not drawn}. ``truth``:
+    the simulation's truth surface (None: unknown), ``rmse_mm``: the estimate's RMSE against it
+    (metrics.json's)."""
     skipped = {}
 
     def attempt(names, draw, why_not=None):
@@ -451,9 +463,11 @@ def _write_figures(rep: Path, result, contacts, nets, p, n, region=None) -> dict
 
     none = "no contact was recorded" if not contacts else None
     attempt(["fig5_8_markers.png"], lambda: report.plot_markers(rep, p, n, nets), none)
-    attempt(["fig5_9_estimation.png"], lambda: report.plot_patches(rep, nets, p),
-            none or (None if len(nets) else "no surface patch (fewer than 4 contacts on 2 "
-                                            "lines)"))
+    estimate = result.estimate
+    attempt(["fig5_9_estimation.png"], lambda: report.plot_estimate(
+        rep, estimate, region, p, truth=truth, rmse_mm=rmse_mm),
+            none or (None if estimate is not None and region is not None
+                     else "no surface estimate (fewer than 4 contacts on 2 lines)"))
     attempt(list(FIGURES[:5]), lambda: _line_figures(rep, result, contacts), none)
     added = getattr(result.status.record, "added", ())
     if added or getattr(result.status.record, "adaptive_log", ()):
@@ -463,22 +477,39 @@ def _write_figures(rep: Path, result, contacts, nets, p, n, region=None) -> dict
     return skipped
 
 
+def line_probes(result, line: int) -> np.ndarray:
+    """(n, 2) [t_contact, t_record] [s] of the recorded probes of survey line ``line``, in the
+    order taken (the probe log; record times alone when a probe is not in it)."""
+    log = {(r.line, r.index): (r.t_contact, r.t_record)
+           for r in getattr(result.status, "probe_log", ())}
+    rows = []
+    for c in sorted((c for c in result.contacts if c.line == line), key=lambda c: c.t):
+        tc, tr = log.get((c.line, c.index), (c.t, c.t))
+        rows.append((tc if np.isfinite(tc) else c.t, tr))
+    return np.asarray(rows, float).reshape(-1, 2)
+
+
 def _line_figures(rep: Path, result, contacts) -> None:
     from palpate import report
     from palpate.systems.probe_controller import quat_to_R
+    from palpate.systems.probe_state import Phase
 
     logs = result.logs
     lines = sorted({c.line for c in contacts})
     line = lines[len(lines) // 2]
-    times = [c.t for c in contacts if c.line == line]
+    probes = line_probes(result, line)
+    window = report.line_window(
+        probes, phase=logs.get("phase"), move_code=Phase.MOVE.code,
+        hold_codes=(Phase.PRESS.code, Phase.DWELL.code, Phase.RETRACT.code))
     streams = {
         "barometer": {"t": logs["pressure_kPa"][0], "pressure_kPa": logs["pressure_kPa"][1][:, 0]},
         "imu": {"t": logs["imu_accel_S"][0], "accel_S": logs["imu_accel_S"][1],
                 "gyro_S": logs["imu_gyro_S"][1]},
         "arm": {"t": logs["X_WE"][0], "p_WE": logs["X_WE"][1][:, :3]},
     }
-    title = f" (line {line})"
-    report.plot_line_signals(rep, streams, times, title=title)
+    title = f" (line {line} of {len(lines)}, lines numbered from 0)"
+    label = f"line {line}"
+    report.plot_line_signals(rep, streams, probes, title=title, window=window, line_label=label)
     tq, q = logs["arm_position_measured"]
     tx = logs["X_WE"][0]
     m = min(len(tq), len(tx))
@@ -493,7 +524,8 @@ def _line_figures(rep: Path, result, contacts) -> None:
     if "sim_X_WS_true" in logs:
         pitch_true = report.pitch_deg(logs["sim_X_WS_true"][1][:m, 3:].reshape(-1, 3, 3))
     streams["arm"] = {"t": tx[:m], "p_WE": logs["X_WE"][1][:m, :3]}
-    report.plot_path_and_pitch(rep, streams, times, pitch_E, pitch_S, pitch_true, title=title)
+    report.plot_path_and_pitch(rep, streams, probes, pitch_E, pitch_S, pitch_true, title=title,
+                               window=window, line_label=label)
 
 
 def _warn_on_error(what: str, fn, *args, **kwargs):

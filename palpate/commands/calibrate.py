@@ -30,15 +30,60 @@ import math
 from palpate.errors import input_error
 
 
-def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "calibrate", help="calibrate the tactile module's sensors with the arm",
-        description=__doc__.split("\n\n")[3])
-    p.add_argument("target", nargs="?", default="sensors", choices=sorted(TARGETS),
-                   help="what to calibrate (default: sensors)")
+PAD_USAGE = "palpate calibrate pad CONTACTS.csv (--sphere X,Y,Z,R | --surface sphere_cap) " \
+            "[--out FILE]"
+
+
+def _add_pad_arguments(p) -> None:
+    """The arguments of ``calibrate pad`` (on the calibrate parser and on its help page)."""
     p.add_argument("contacts", nargs="?", default=None,
                    help="pad only: contacts CSV of the sphere survey (line,index,x,y,z,nx,ny,nz; "
                         "metres, frame W)")
+    ref = p.add_mutually_exclusive_group()
+    ref.add_argument("--sphere", help="pad only: X,Y,Z,R, the reference ball's centre and radius "
+                                      "in W [m]")
+    ref.add_argument("--surface", help="pad only: a named sphere truth surface (sphere_cap)")
+
+
+def pad_help_parser():
+    """The parser whose help ``palpate calibrate pad --help`` prints (the pad's own usage)."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="palpate calibrate pad", usage=PAD_USAGE,
+                                description=__doc__.split("\n\n")[4])
+    _add_pad_arguments(p)
+    p.add_argument("--out", metavar="FILE", default=None,
+                   help="pad calibration YAML to write (default out/pad_calibration.yaml)")
+    return p
+
+
+def _help_action():
+    import argparse
+
+    class TargetHelp(argparse.Action):
+        """-h/--help: the pad's help after ``pad``, the sensors calibration's otherwise."""
+
+        def __init__(self, option_strings, dest, **kwargs):
+            super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS,
+                             help="show this help message and exit (after pad: the pad's)")
+
+        def __call__(self, parser, namespace, values, option_string=None):
+            chosen = pad_help_parser() if getattr(namespace, "target", None) == "pad" else parser
+            chosen.print_help()
+            parser.exit()
+
+    return TargetHelp
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "calibrate", help="calibrate the tactile module's sensors with the arm",
+        description=__doc__.split("\n\n")[3], add_help=False)
+    p.add_argument("-h", "--help", action=_help_action())
+    p.add_argument("target", nargs="?", default="sensors", choices=sorted(TARGETS),
+                   help="what to calibrate (default: sensors; `palpate calibrate pad --help` "
+                        "for the pad)")
+    _add_pad_arguments(p)
     p.add_argument("--arm-port", metavar="PORT", default=None,
                    help="serial device of the Dynamixel bus (U2D2), e.g. /dev/ttyUSB0")
     p.add_argument("--sensor-port", metavar="PORT", default=None,
@@ -51,10 +96,6 @@ def register(subparsers) -> None:
     p.add_argument("--out", metavar="FILE", default=None,
                    help="calibration file to write (default calibration.yaml; pad: "
                         "out/pad_calibration.yaml)")
-    ref = p.add_mutually_exclusive_group()
-    ref.add_argument("--sphere", help="pad only: X,Y,Z,R, the reference ball's centre and radius "
-                                      "in W [m]")
-    ref.add_argument("--surface", help="pad only: a named sphere truth surface (sphere_cap)")
     p.add_argument("--rest", type=float, default=5.0, metavar="S",
                    help="seconds at rest for the gyroscope bias and barometer (default 5)")
     p.add_argument("--dwell", type=float, default=0.5, metavar="S",

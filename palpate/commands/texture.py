@@ -70,7 +70,9 @@ def register(subparsers) -> None:
     p.add_argument("--depth", type=float, default=0.5,
                    help="face target below the conservative estimate [mm] (default %(default)s)")
     p.set_defaults(func=run)
-    actions = p.add_subparsers(dest="texture_action", metavar="ACTION")
+    # Optional: without an action, texture slides over a simulated survey (--survey DIR).
+    actions = p.add_subparsers(dest="texture_action", metavar="[ACTION]", required=False,
+                               title="actions (optional; without one: slide over a simulated survey)")
 
     r = actions.add_parser("record", help="slide over a deploy survey on the real arm and "
                                           "record the streams (every safety of deploy)",
