@@ -350,13 +350,15 @@ def plot_path_and_pitch(out_dir: Path, streams: dict, contact_times: Sequence,
         mx, mz = 0.08 * max(np.ptp(x), 5.0), 0.12 * max(np.ptp(z), 5.0)
         ax.set_xlim(x.min() - mx, x.max() + mx)
         ax.set_ylim(z.min() - mz - 3.0, z.max() + mz)
-        ax.legend(fontsize=7, loc="best", framealpha=0.85)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.13), ncol=3,
+                  frameon=False)                  # under the axes: never over the path
     ax.set_xlabel("end effector x_W [mm]")
     ax.set_ylabel("end effector z_W [mm]")
     ax.set_aspect("equal", adjustable="box")
     ax.set_title(f"End-effector path over a line{title} (cf. thesis fig. 5.6)")
     _caption(ax, contact_times, line_label, "x: the end effector when each contact is "
-             "recorded; arrows: direction of travel; colour: time; equal scales.")
+             "recorded; arrows: direction of travel;\ncolour: time; equal scales.",
+             below_pt=52.0)
     paths = [_save(fig, out_dir / "fig5_6_translation.png")]
     fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
     _robust_plot(axes[0], ta[m], np.asarray(pitch_E_deg)[m], "deg", lw=1.0, color="C0",

@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from palpate.adaptive_options import add_adaptive_options, apply_adaptive_options
+from palpate.clock import process_wall_time_s
 from palpate.errors import input_error
 
 DEFAULT_OUT = "out/simulate"
@@ -227,7 +228,8 @@ def run(args: argparse.Namespace) -> int:
           f"{metrics['probes']['misses']} misses; normal error median {_f(ne['median'])} deg, "
           f"max {_f(ne['max'])} deg; surface RMSE {_f(metrics['surface']['rmse_mm'])} mm; "
           f"max force {_f(metrics['max_contact_force_N'])} N; sim {result.sim_time_s:.1f} s in "
-          f"{result.wall_time_s:.1f} s wall ({metrics['real_time_factor']:.2f}x real time) "
+          f"{process_wall_time_s():.1f} s wall for the command ({result.wall_time_s:.1f} s "
+          f"simulating: {metrics['real_time_factor']:.2f}x real time) "
           f"-> {args.out}/ (report/metrics.json, report/*.png, replay.html)")
     if args.meshcat and sys.stdin.isatty():
         input(f"meshcat: the survey stays at {meshcat.web_url()}; press Enter to quit ")

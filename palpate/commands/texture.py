@@ -72,7 +72,8 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
     # Optional: without an action, texture slides over a simulated survey (--survey DIR).
     actions = p.add_subparsers(dest="texture_action", metavar="[ACTION]", required=False,
-                               title="actions (optional; without one: slide over a simulated survey)")
+                               title="actions (optional; without one: slide over a "
+                                     "simulated survey)")
 
     r = actions.add_parser("record", help="slide over a deploy survey on the real arm and "
                                           "record the streams (every safety of deploy)",
