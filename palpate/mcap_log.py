@@ -13,14 +13,17 @@ Topics (``TOPICS``):
 
 - ``/imu`` ``sensor_msgs/msg/Imu`` (frame ``tactile_sensor``): gyroscope w_WS_S [rad/s] and
   accelerometer specific force in S [m/s^2] at the IMU's rate; ``orientation`` is the
-  Madgwick estimate R_WS aligned to W (``R_WN R_NS``) when the alignment exists, else unknown
-  (``orientation_covariance[0] = -1``, the ROS convention).
+  Madgwick estimate R_WS aligned to W (``R_WN R_NS``) from the alignment on (the end of the
+  controller's CALIBRATE phase, :func:`alignment_time`); before it, and without an alignment,
+  unknown (identity with ``orientation_covariance[0] = -1``, the ROS convention).
 - ``/magnetic_field`` ``sensor_msgs/msg/MagneticField`` (``tactile_sensor``): field in S [T].
 - ``/barometer`` ``sensor_msgs/msg/FluidPressure`` (``tactile_sensor``): pressure [Pa].
 - ``/joint_states`` ``sensor_msgs/msg/JointState``: measured joint1..joint4 positions [rad];
   ``/joint_commands`` (same type): the goal positions sent.
-- ``/tf`` ``tf2_msgs/msg/TFMessage``: per arm sample, ``base_link`` -> ``link2`` .. ``link5``
-  from the measured joints (ROBOTIS's joint origins and axes, ``palpate.models.arm``) and
+- ``/tf`` ``tf2_msgs/msg/TFMessage``: per arm sample, the chain ``link1`` -> ``link2``,
+  ``link2`` -> ``link3``, ``link3`` -> ``link4``, ``link4`` -> ``link5`` from the measured
+  joints (ROBOTIS's joint origins and axes, ``palpate.models.arm``; with ``/tf_static``'s
+  ``base_link`` -> ``link1`` the tree is rooted at ``base_link``) and
   ``end_effector`` -> ``tactile_sensor`` from the fused, aligned pad orientation (the pad's tilt
   as the module measures it; nominal before the alignment); in simulation also ``base_link``
   -> ``tactile_sensor_true`` (the simulation truth). ``/tf_static``: ``base_link`` -> ``link1``,
@@ -235,6 +238,24 @@ def triangle_marker(t: float, vertices, triangles, rgb=None) -> dict:
 
 
 # ---- the writer ---------------------------------------------------------------------------------
+def alignment_time(logs: dict) -> float:
+    """When the filter's alignment R_WN came to exist [s]: the end of the controller's
+    CALIBRATE phase in the ``phase`` log (thesis 3.3.4: aligned after the calibration dwell);
+    -inf (aligned throughout) when the log has no CALIBRATE phase, e.g. a resumed run given its
+    alignment, or no phase log."""
+    from palpate.systems.probe_state import Phase
+
+    if "phase" not in logs or not len(logs["phase"][0]):
+        return -math.inf
+    t, code = logs["phase"]
+    code = np.asarray(code).reshape(-1).astype(int)
+    cal = Phase.CALIBRATE.code
+    ends = np.flatnonzero((code[:-1] == cal) & (code[1:] != cal)) + 1
+    if len(ends):
+        return float(np.asarray(t, float)[ends[0]])
+    return math.inf if np.any(code == cal) else -math.inf
+
+
 def write_survey_mcap(path, logs: dict, contacts, *, mesh=None, mesh_rgb=None,
                       R_WN=None) -> dict:
     """Write ``path`` (atomically) from a survey's logs (``{name: (t [s], rows)}``, the names of
@@ -272,12 +293,15 @@ def write_survey_mcap(path, logs: dict, contacts, *, mesh=None, mesh_rgb=None,
     t_q, q_NS = logs.get("q_NS", (np.zeros(0), np.zeros((0, 4))))
     p_ES = np.asarray(tm.P_ES, float)
 
+    t_align = alignment_time(logs)
+
     def R_WS_fused(t):
-        """R_WS = R_WN R_NS at times t (the last filter sample at or before), or None."""
+        """R_WS = R_WN R_NS at times t (the last filter sample at or before), or None; and the
+        mask of the times at or after the alignment (before it R_WN did not exist yet)."""
         if R_WN is None or len(t_q) == 0 or len(t) == 0:
-            return None
+            return None, np.zeros(len(t), bool)
         k = np.clip(np.searchsorted(t_q, t, side="right") - 1, 0, len(t_q) - 1)
-        return R_WN @ to_rotation_matrix(np.asarray(q_NS, float)[k])
+        return R_WN @ to_rotation_matrix(np.asarray(q_NS, float)[k]), np.asarray(t) >= t_align
 
     def xyz(rows, scale=1.0):
         return [{"x": a, "y": b, "z": c} for a, b, c in (np.asarray(rows, float) * scale).tolist()]
@@ -292,12 +316,14 @@ def write_survey_mcap(path, logs: dict, contacts, *, mesh=None, mesh_rgb=None,
         t, g = logs["imu_gyro_S"]
         _, a = logs["imu_accel_S"]
         n = min(len(t), len(a))
-        R = R_WS_fused(t[:n])
+        R, known = R_WS_fused(t[:n])
         quats = quats_xyzw(R) if R is not None else [identity] * n
-        cov = zero9 if R is not None else unknown9
         for k, (tk, gk, ak) in enumerate(zip(t[:n].tolist(), xyz(g[:n]), xyz(a[:n]))):
-            put("/imu", tk, {"header": _header(tk, "tactile_sensor"), "orientation": quats[k],
-                             "orientation_covariance": cov, "angular_velocity": gk,
+            # Before the alignment: orientation unknown (ROS: covariance[0] = -1).
+            put("/imu", tk, {"header": _header(tk, "tactile_sensor"),
+                             "orientation": quats[k] if known[k] else identity,
+                             "orientation_covariance": zero9 if known[k] else unknown9,
+                             "angular_velocity": gk,
                              "angular_velocity_covariance": zero9, "linear_acceleration": ak,
                              "linear_acceleration_covariance": zero9})
     if "imu_mag_S" in logs:
@@ -331,13 +357,15 @@ def write_survey_mcap(path, logs: dict, contacts, *, mesh=None, mesh_rgb=None,
             trans = dict(zip("xyz", (float(v) for v in origins[i])))
             joints.append((f"link{i + 1}", f"link{i + 2}", trans,
                            [dict(zip("xyzw", v)) for v in quat]))
-        R_WS = R_WS_fused(t)
+        R_WS, known = R_WS_fused(t)
+        nominal = quat_xyzw(tm.R_ES)
         if R_WS is not None:    # R_WE = Rz(q1) Ry(q2 + q3 + q4) (axes z, y, y, y)
             R_WE = np.einsum("nij,njk->nik", _rot_batch((0, 0, 1), q[:, 0]),
                              _rot_batch((0, 1, 0), q[:, 1:].sum(axis=1)))
-            pad = quats_xyzw(np.einsum("nji,njk->nik", R_WE, R_WS))
+            pad = [v if ok else nominal for v, ok in zip(
+                quats_xyzw(np.einsum("nji,njk->nik", R_WE, R_WS)), known)]
         else:
-            pad = [quat_xyzw(tm.R_ES)] * len(t)
+            pad = [nominal] * len(t)
         pad_p = dict(zip("xyz", (float(v) for v in p_ES)))
         true = None
         if "sim_X_WS_true" in logs and len(logs["sim_X_WS_true"][0]):

@@ -195,3 +195,37 @@ def test_deploy_log_carries_the_estimate_coloured_by_its_std(tmp_path):
     assert scale[0] == "magma"
     order = np.argsort(std)
     assert rgb[order[-1]].sum() > rgb[order[0]].sum() + 0.5
+
+
+def test_orientation_unknown_until_the_alignment(tmp_path):
+    """The alignment R_WN exists from the end of the CALIBRATE phase (the phase log): /imu has
+    covariance[0] = -1 and identity before it, the aligned R_WS after; /tf's pad is nominal
+    before it."""
+    from palpate.mcap_log import alignment_time
+    from palpate.models import tactile_module as tm
+    from palpate.systems.probe_state import Phase
+
+    logs = synthetic_logs()
+    t_arm = logs["arm_position_measured"][0]
+    code = np.where(t_arm < 0.2, Phase.CALIBRATE.code, Phase.MOVE.code)  # aligned at 0.2 s
+    logs["phase"] = (t_arm, code.reshape(-1, 1))
+    assert alignment_time(logs) == pytest.approx(0.2)
+    R_WN = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    write_survey_mcap(tmp_path / "a.mcap", logs, [], R_WN=R_WN)
+    got, _ = read_back(tmp_path / "a.mcap")
+    imu = got["/imu"][2]
+    t_imu = logs["imu_gyro_S"][0]
+    before, after = np.flatnonzero(t_imu < 0.2 - 1e-9), np.flatnonzero(t_imu >= 0.2 - 1e-9)
+    assert len(before) and len(after)
+    for k in before:
+        assert imu[k].orientation_covariance[0] == -1.0 and imu[k].orientation.w == 1.0
+    for k in after:
+        assert imu[k].orientation_covariance[0] == 0.0
+        assert imu[k].orientation.z == pytest.approx(math.sqrt(0.5), abs=1e-12)
+    pads = [{t.child_frame_id: t for t in m.transforms}["tactile_sensor"] for m in got["/tf"][2]]
+    nominal = to_matrix(pads[0].transform)[:3, :3]
+    np.testing.assert_allclose(nominal, tm.R_ES, atol=1e-12)
+    # With no CALIBRATE phase in the log the alignment holds throughout; without a phase log too.
+    assert alignment_time({"phase": (t_arm, np.full((len(t_arm), 1), Phase.MOVE.code))}) \
+        == -math.inf
+    assert alignment_time({}) == -math.inf
