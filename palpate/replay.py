@@ -165,13 +165,51 @@ def control_points_of(nets: np.ndarray) -> np.ndarray:
     return np.unique(np.round(pts, 9), axis=0)
 
 
-def frame_region(meshcat: Meshcat, region, z: float = 0.03, distance_m: float = 0.4) -> None:
-    """Point the default camera at the probed region (x0, y0, x1, y1) in W, from the front
-    right and above, ``distance_m`` away (0.4 m shows the arm and the contacts)."""
-    x0, y0, x1, y1 = region
-    target = np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1), z])
-    direction = np.array([0.6, -0.6, 0.53])
-    meshcat.SetCameraPose(target + distance_m * direction / np.linalg.norm(direction), target)
+CAMERA_FOV_DEG = 75.0
+"""Vertical field of view of Meshcat's default perspective camera (three.js) [deg]."""
+CAMERA_DIRECTION = (0.35, -0.8, 0.6)
+"""From the target towards the camera (W): to the arm's right (-y), a little in front of it and
+above; the arm is seen side on, reaching out over the region, so it does not hide it."""
+VIEW_MARGIN = 1.4
+"""The framed sphere's radius over the view's half-width: room around the arm's links."""
+FOREARM_TOWARD_BASE = 0.35
+"""Where the view reaches towards the arm's base: this fraction of the way from the region's
+centre to the base, 12 cm above the region (the forearm and wrist over a probe)."""
+
+
+def frame_region(meshcat: Meshcat, region, z: float = 0.03, distance_m: float | None = None,
+                 aspect: float = 4.0 / 3.0) -> None:
+    """Point the default camera at the probed region (x0, y0, x1, y1) in W at height ``z`` [m]
+    and the arm that probes it, from the front right and above (``CAMERA_DIRECTION``).
+
+    By default the distance frames both: the sphere around the region's corners, the pad's
+    travel above the region (8 cm) and the forearm over it (``FOREARM_TOWARD_BASE``) fills the
+    camera's view with a margin (``VIEW_MARGIN``; ``CAMERA_FOV_DEG`` vertical, ``aspect``
+    width/height), so the region is a large part of the frame and the arm above it in view.
+    ``distance_m`` overrides it."""
+    target, distance = region_view(region, z, aspect=aspect)
+    if distance_m is not None:
+        distance = float(distance_m)
+    direction = np.asarray(CAMERA_DIRECTION, float)
+    meshcat.SetCameraPose(target + distance * direction / np.linalg.norm(direction), target)
+
+
+def region_view(region, z: float, aspect: float = 4.0 / 3.0) -> tuple[np.ndarray, float]:
+    """(target (3,) in W [m], distance [m]) of :func:`frame_region`'s default camera: the
+    centre and radius of the sphere around the region's corners at ``z``, the region's centre
+    8 cm above ``z`` and the forearm's point; the distance at which that sphere fits the
+    narrower field of view."""
+    x0, y0, x1, y1 = (float(v) for v in region)
+    c = np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1), z])
+    forearm = np.array([*(c[:2] * (1.0 - FOREARM_TOWARD_BASE)), z + 0.12])
+    pts = np.array([[x0, y0, z], [x1, y0, z], [x0, y1, z], [x1, y1, z], c + [0, 0, 0.08],
+                    forearm], float)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    radius = float(np.max(np.linalg.norm(pts - centre, axis=1)))
+    half_v = np.radians(CAMERA_FOV_DEG) / 2
+    half = min(half_v, np.arctan(np.tan(half_v) * aspect))
+    return centre, max(VIEW_MARGIN * radius / np.sin(half), 0.05)
 
 
 def write_replay(meshcat: Meshcat, path) -> Path:

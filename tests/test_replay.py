@@ -190,3 +190,43 @@ def test_replay_shows_robotis_arm_meshes_and_error_colours(tmp_path):
     assert len(np.unique(img.reshape(-1, 3), axis=0)) > 200
     dark = (img.max(axis=2) < 45)                 # the XM430 servos (material "servo")
     assert dark.mean() > 0.002, f"only {dark.mean():.4f} of the pixels show the servos"
+
+
+@pytest.mark.parametrize("region", [(0.125, -0.025, 0.175, 0.025), (0.14, -0.03, 0.16, 0.03),
+                                    (0.11, -0.08, 0.21, 0.08), (0.05, 0.10, 0.15, 0.20)])
+def test_default_camera_frames_the_region_and_the_arm(region):
+    """Projected through Meshcat's default camera (pinhole, CAMERA_FOV_DEG vertical, 4:3), the
+    region's corners and the forearm's point over it are in view, and a small region spans at
+    least 1.5x the frame it did from the old fixed camera (0.4 m from the region's centre;
+    issue 29: the patch filled about a tenth of the frame)."""
+    from palpate.replay import CAMERA_DIRECTION, CAMERA_FOV_DEG, region_view
+
+    z = 0.035
+    x0, y0, x1, y1 = region
+    c = np.array([(x0 + x1) / 2, (y0 + y1) / 2, z])
+    f = 1.0 / np.tan(np.radians(CAMERA_FOV_DEG) / 2)       # image half-height = 1
+
+    def view(target, d, direction):
+        back = np.asarray(direction, float) / np.linalg.norm(direction)
+        eye = target + d * back
+        right = np.cross(-back, [0, 0, 1.0])
+        right /= np.linalg.norm(right)
+        up = np.cross(right, -back)
+
+        def project(p):
+            v = np.asarray(p, float) - eye
+            depth = -(v @ back)
+            assert depth > 0
+            return np.array([f * (v @ right) / depth, f * (v @ up) / depth])
+
+        corners = np.array([project([x, y, z]) for x in (x0, x1) for y in (y0, y1)])
+        span = max(np.ptp(corners[:, 0]) / (8 / 3), np.ptp(corners[:, 1]) / 2)
+        return corners, span, project
+
+    target, d = region_view(region, z)
+    corners, span, project = view(target, d, CAMERA_DIRECTION)
+    assert np.all(np.abs(corners[:, 0]) <= 4 / 3) and np.all(np.abs(corners[:, 1]) <= 1)
+    wrist = project([*(c[:2] * 0.65), z + 0.12])
+    assert abs(wrist[0]) <= 4 / 3 and abs(wrist[1]) <= 1
+    _, old_span, _ = view(c, 0.4, (0.6, -0.6, 0.53))
+    assert span >= min(1.5 * old_span, 0.25), (span, old_span)
