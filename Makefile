@@ -20,9 +20,10 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	bash tools/ensure_chromium.sh
+	@bash tools/ensure_chromium.sh
 	$(PY) -m pytest -n 2 -m 'not realtime' --durations=15
-	$(PY) -m pytest -m realtime --durations=5
+	@# The wall-clock tests one at a time, a line per test as it finishes (several minutes).
+	$(PY) -m pytest -m realtime -v --durations=5
 
 bench: $(STAMP)
 	$(PY) -m bench --out bench/results.json
