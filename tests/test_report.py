@@ -253,3 +253,102 @@ def test_colors_follow_the_figure_scale():
     assert rgb[0, 2] > rgb[0, 0] and rgb[2, 0] > rgb[2, 2]     # blue below, red above truth
     assert np.all(rgb[1] > 0.9)                                  # white at zero error
     np.testing.assert_allclose(rgb[3], 0.6)                      # grey where undefined
+
+
+# ---- issue 29: figures that tell the truth ----------------------------------------------------
+def test_line_window_holds_only_its_own_probes():
+    """With the phase log, a line's window starts where the move onto its first point starts
+    and ends where the retract after its last record ends: the neighbours' probes are outside."""
+    from palpate.systems.probe_state import Phase
+
+    t = np.arange(0.0, 30.0, 0.01)
+    code = np.full(len(t), Phase.MOVE.code)
+    # Probes of three lines: (t_contact, t_record); a press and dwell from each contact to its
+    # record, a retract for 0.3 s after it, moves in between.
+    lines = {0: [(2.0, 2.6), (4.0, 4.6)], 1: [(8.0, 8.6), (10.0, 10.6)],
+             2: [(14.0, 14.6), (16.0, 16.6)]}
+    for probes in lines.values():
+        for tc, tr in probes:
+            code[(t >= tc - 0.5) & (t < tc)] = Phase.DESCEND.code
+            code[(t >= tc) & (t < tr)] = Phase.DWELL.code
+            code[(t >= tr) & (t < tr + 0.3)] = Phase.RETRACT.code
+    hold = (Phase.PRESS.code, Phase.DWELL.code, Phase.RETRACT.code)
+    t0, t1 = report.line_window(lines[1], phase=(t, code), move_code=Phase.MOVE.code,
+                                hold_codes=hold)
+    assert 4.6 + 0.3 - 0.011 <= t0 <= 8.0 - 0.5     # after line 0's last retract, before line 1
+    assert t0 == pytest.approx(4.9, abs=0.011)
+    assert t1 == pytest.approx(10.9, abs=0.011)     # line 1's last retract ends
+    assert t1 < 14.0 - 0.5                          # line 2 not started
+    # Without the phase log: from the probes alone.
+    t0, t1 = report.line_window(lines[1])
+    assert t0 == pytest.approx(8.0 - report.LINE_LEAD_S) and t1 == pytest.approx(
+        10.6 + report.LINE_TAIL_S)
+
+
+def test_robust_limits_leave_a_spike_off_scale():
+    rng = np.random.default_rng(4)
+    y = rng.normal(0.0, 1.0, 1000)
+    y[500:504] = -108.0                             # a lift-off burst of 4 samples
+    lo, hi = report.robust_limits(y)
+    assert -5.0 < lo < -2.0 and 2.0 < hi < 5.0      # set by the trace, not the spike
+    plt = report._plt()
+    fig, ax = plt.subplots()
+    n = report._robust_plot(ax, np.arange(1000) * 0.01, y, "deg/s")
+    assert n >= 4 and ax.get_ylim() == pytest.approx((lo, hi))
+    assert "off scale" in ax.get_legend().get_texts()[0].get_text()
+    assert "-108" in ax.get_legend().get_texts()[0].get_text()
+    plt.close(fig)
+
+
+def test_markers_at_true_scale_and_estimate_states_exaggeration():
+    plt = report._plt()
+    fig = plt.figure()
+    ax = fig.add_subplot(projection="3d")
+    pts = np.array([[0.0, 0.0, 0.0], [50.0, 40.0, 10.0]])
+    assert report._frame_3d(ax, pts) == 1.0
+    (x0, x1), (y0, y1), (z0, z1) = ax.get_xlim(), ax.get_ylim(), ax.get_zlim()
+    box = ax.get_box_aspect()
+    # One scale on x, y and z: the box's sides are in the ratio of the axes' spans.
+    assert box[2] / box[0] == pytest.approx((z1 - z0) / (x1 - x0), rel=1e-6)
+    assert x0 < 0.0 and x1 > 50.0 and y0 < 0.0 and y1 > 40.0   # border points inside
+    factor = report._frame_3d(ax, pts, exaggerate_to=0.5)
+    assert factor > 1.5 and f"{factor:.1f}x" in report._z_label(factor)
+    plt.close(fig)
+
+
+def test_estimate_figure_of_the_reported_estimate_with_truth(tmp_path, peak_estimates):
+    surface, region, p, est = peak_estimates
+    path = report.plot_estimate(tmp_path, est["gp"], region, p, truth=surface, rmse_mm=0.37)
+    assert path.name == "fig5_9_estimation.png" and path.stat().st_size > 20_000
+
+
+@pytest.mark.parametrize("region", [(0.14, -0.03, 0.16, 0.03), (0.10, -0.02, 0.22, 0.02),
+                                    (0.125, -0.025, 0.175, 0.025)])
+def test_error_maps_fill_any_region_with_readable_ticks(peak_estimates, region):
+    """Narrow (20 x 60 mm), wide (120 x 40 mm) and square regions: each panel keeps the
+    region's aspect and fills most of its axes box, and no two x tick labels overlap."""
+    surface, _, p, est = peak_estimates
+    fields = report.error_fields(est["gp"], region, surface=surface, n=21)
+    fig = report.error_maps_figure(fields, p)
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    axes = [ax for ax in fig.axes if ax.get_label() != "<colorbar>"]
+    assert len(axes) == 3
+    x_span, y_span = (region[2] - region[0]), (region[3] - region[1])
+    for ax in axes:
+        box = ax.get_window_extent(renderer)
+        # Equal scales: pixels per mm alike on x and y.
+        sx = box.width / np.ptp(ax.get_xlim())
+        sy = box.height / np.ptp(ax.get_ylim())
+        assert sx == pytest.approx(sy, rel=0.02)
+        # The panel is not a sliver in a wide white cell: at least 1.2 in on its short side.
+        assert min(box.width, box.height) / fig.dpi >= 1.2
+        labels = [t.get_window_extent(renderer) for t in ax.get_xticklabels()
+                  if t.get_text() and ax.get_xlim()[0] <= t.get_position()[0] <= ax.get_xlim()[1]]
+        assert len(labels) >= 2
+        for a, b in zip(labels, labels[1:]):
+            assert a.x1 < b.x0, "x tick labels run together"
+    if x_span > 2 * y_span:                           # stacked: one column
+        xs = {round(ax.get_position().x0, 3) for ax in axes}
+        assert len(xs) == 1
+    report._plt().close(fig)
