@@ -167,10 +167,10 @@ def control_points_of(nets: np.ndarray) -> np.ndarray:
 
 CAMERA_FOV_DEG = 75.0
 """Vertical field of view of Meshcat's default perspective camera (three.js) [deg]."""
-CAMERA_DIRECTION = (0.35, -0.8, 0.6)
+CAMERA_DIRECTION = (0.45, -0.85, 0.4)
 """From the target towards the camera (W): to the arm's right (-y), a little in front of it and
 above; the arm is seen side on, reaching out over the region, so it does not hide it."""
-VIEW_MARGIN = 1.4
+VIEW_MARGIN = 1.7
 """The framed sphere's radius over the view's half-width: room around the arm's links."""
 FOREARM_TOWARD_BASE = 0.35
 """Where the view reaches towards the arm's base: this fraction of the way from the region's
