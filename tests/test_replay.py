@@ -229,4 +229,5 @@ def test_default_camera_frames_the_region_and_the_arm(region):
     wrist = project([*(c[:2] * 0.65), z + 0.12])
     assert abs(wrist[0]) <= 4 / 3 and abs(wrist[1]) <= 1
     _, old_span, _ = view(c, 0.4, (0.6, -0.6, 0.53))
-    assert span >= min(1.5 * old_span, 0.25), (span, old_span)
+    # Small regions come 1.5x closer; large ones, already framed, are no smaller.
+    assert span >= min(1.5 * old_span, 0.2) and span >= old_span, (span, old_span)
