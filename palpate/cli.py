@@ -11,6 +11,7 @@ import argparse
 import importlib
 import os
 import pkgutil
+import re
 import sys
 import warnings
 
@@ -40,9 +41,27 @@ def build_parser() -> argparse.ArgumentParser:
 EXIT_BUG = 70
 
 
+_NEGATIVE_VALUE = re.compile(r"^-\.?\d[\d.eE+\-]*(,[-+]?[\d.eE+\-]*)*$")
+
+
+def join_negative_values(argv: list[str]) -> list[str]:
+    """``--opt -0.1,0,0`` as ``--opt=-0.1,0,0``: argparse takes a value starting with '-' for an
+    option unless it is one plain negative number, so comma lists of numbers are joined to the
+    long option before them (a value of a flag-like option stays as typed)."""
+    out: list[str] = []
+    for tok in argv:
+        prev = out[-1] if out else ""
+        if (_NEGATIVE_VALUE.match(tok) and prev.startswith("--") and "=" not in prev
+                and len(prev) > 2):
+            out[-1] = f"{prev}={tok}"
+        else:
+            out.append(tok)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv)))
 
     def show(message, category, filename, lineno, file=None, line=None):
         # A warning about the user's input is a sentence too, not a source line.

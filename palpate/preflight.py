@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from palpate.errors import UnreachableError, input_error
+from palpate.errors import InputError, UnreachableError, input_error
 # The mesh checks live with the mesh, which runs them on every placed mesh; re-exported here.
 from palpate.models.surfaces.mesh import (MAX_SURFACE_EXTENT_M, MIN_SURFACE_EXTENT_M,  # noqa: F401
                                           check_surface_vertices)
@@ -20,39 +20,151 @@ CLEARANCE_M = 0.01
 
 def check_clearance(scenario, *, where: str) -> None:
     """The safe height must clear the simulated surface's top (the controller cannot know it;
-    in transit a touch is an unexpected contact and stops the survey)."""
+    in transit a touch is an unexpected contact and stops the survey). The height advised is
+    rounded up to the millimetre; when no height both clears the object and lets the pad reach
+    down, the advice is how to lay the object instead."""
     from palpate.diagrams.station import station_surface
+    from palpate.placement import _mm_up, max_reach_height
 
     top = surface_top(station_surface(scenario), tuple(scenario.survey.region))
-    safe = scenario.table.top_z + scenario.survey.safe_height_m
+    table = scenario.table.top_z
+    safe = table + scenario.survey.safe_height_m
     if safe < top + CLEARANCE_M:
-        need = top + CLEARANCE_M - scenario.table.top_z
-        raise input_error(
-            f"survey.safe_height_m {scenario.survey.safe_height_m:.3f} m puts the pad at z = "
-            f"{safe:.3f} m in transit, but the surface rises to z = {top:.3f} m", where=where,
-            fix=f"set survey.safe_height_m to at least {need:.3f} m (e.g. in a --scenario file)")
+        need = _mm_up(top + CLEARANCE_M - table)
+        zmax = max_reach_height(table)
+        what = (f"survey.safe_height_m {scenario.survey.safe_height_m:.3f} m puts the pad at "
+                f"z = {safe:.3f} m in transit, but the surface rises to z = {top:.3f} m")
+        if table + need > zmax:
+            raise input_error(what + f"; the {need:.3f} m it needs is above the highest "
+                              f"travel height ({zmax - table:.3f} m) from which the pad, facing "
+                              f"down, reaches down to the table", where=where,
+                              fix=_lay_it_down(scenario))
+        raise input_error(what, where=where,
+                          fix=f"give --safe-height {need:.3f} (scenario survey.safe_height_m)")
+
+
+def _lay_it_down(scenario) -> str:
+    """Advice for an object too tall as placed: the placement palpate would choose."""
+    from palpate.placement import place_object
+
+    s = scenario.surface
+    if not s.mesh:
+        return ("lower the surface (surface.params base) or survey a lower one: the pad reaches "
+                "down from at most the highest travel height")
+    try:
+        p = place_object(s.mesh, scale=s.mesh_scale, table_z=scenario.table.top_z,
+                         lines=scenario.survey.lines, points=scenario.survey.points)
+    except InputError as e:
+        return f"no resting pose of this object fits ({e.args[0] if e.args else e})"
+    rpy = ",".join(f"{v:g}" for v in p.rpy_deg)
+    return (f"lay it down: drop --mesh-xyz/--mesh-rpy (and surface.mesh_xyz) to let palpate "
+            f"place it, or give --mesh-rpy {rpy} alone (it is then lowered onto the table), "
+            f"top at z = {p.top_z:.3f} m")
 
 
 def check_reach(scenario, plan, *, where: str) -> None:
     """Every target reachable, pointing down, at the safe height and 1 cm above the table."""
     from palpate.models.tactile_module import P_EF
+    from palpate.placement import _mm_down, _mm_up, max_reach_height
     from palpate.systems.arm_ik import reachable_x_intervals, solve_probe_ik
 
     top = scenario.table.top_z
+    zmax = max_reach_height(top)
     for z in (top + scenario.survey.safe_height_m, top + 0.01):
         for tg in plan:
             try:
                 solve_probe_ik((tg.x, tg.y, z), p_ET=P_EF)
             except UnreachableError as e:
+                why = str(e).replace(" Move the target or change the pitch.", "").replace(
+                    " Move the target closer to the arm or change the pitch.", "")
                 spans = reachable_x_intervals(tg.y, z, step=2e-3, tol=1e-4)
-                span = ", ".join(f"{a:.3f}..{b:.3f}" for a, b in spans)
-                fix = (f"keep x within {span} m at y={tg.y:.3f} m" if span else
-                       f"nothing is reachable pointing down at y={tg.y:.3f} m, z={z:.3f} m: "
-                       "lower survey.safe_height_m or move the region")
+                span = ", ".join(f"{_mm_up(a):.3f}..{_mm_down(b):.3f}" for a, b in spans
+                                 if _mm_down(b) > _mm_up(a))
+                if z > zmax:
+                    fix = (f"the pad, facing down, reaches down to the table from travel "
+                           f"heights up to {zmax - top:.3f} m only: give --safe-height "
+                           f"{_mm_down(zmax - top):.3f} or lower if the object allows; if not, "
+                           + _lay_it_down(scenario))
+                elif span:
+                    fix = (f"keep the region's x within {span} m at y={tg.y:.3f} m "
+                           f"(--region X0,Y0,X1,Y1)")
+                else:
+                    fix = (f"nothing is reachable pointing down at y={tg.y:.3f} m, z={z:.3f} m: "
+                           "move the region nearer the arm's x axis (--region)")
                 raise input_error(
                     f"probe (line {tg.line}, index {tg.index}) at x={tg.x:.3f}, y={tg.y:.3f} m "
-                    f"is out of the arm's reach at z={z:.3f} m ({e})", where=where,
+                    f"is out of the arm's reach at z={z:.3f} m ({why})", where=where,
                     fix=fix) from None
+
+
+def check_region_on_surface(scenario, plan, *, where: str) -> None:
+    """A named analytic surface exists over its own region only: every probe's pad footprint
+    (the pad's half width around it) must lie on it. Refuses naming the surface's extent."""
+    from palpate.diagrams.station import station_surface
+    from palpate.models.tactile_module import PAD_SIZE
+
+    if scenario.surface.mesh:
+        return
+    surface = station_surface(scenario)
+    half = 0.5 * PAD_SIZE[0]
+    x0, y0, x1, y1 = surface.region
+    off = [tg for tg in plan if not (x0 + half - 1e-9 <= tg.x <= x1 - half + 1e-9 and
+                                     y0 + half - 1e-9 <= tg.y <= y1 - half + 1e-9)]
+    if not off:
+        return
+    from palpate.placement import _mm_down, _mm_up
+
+    tg = off[0]
+    a, b, c, d = _mm_up(x0 + half), _mm_up(y0 + half), _mm_down(x1 - half), _mm_down(y1 - half)
+    sx, sy = x1 - x0, y1 - y0
+    rx0, ry0, rx1, ry1 = scenario.survey.region
+    gx = _mm_up(2 * max(abs(rx0 - 0.5 * (x0 + x1)), abs(rx1 - 0.5 * (x0 + x1))) + 2 * half)
+    gy = _mm_up(2 * max(abs(ry0 - 0.5 * (y0 + y1)), abs(ry1 - 0.5 * (y0 + y1))) + 2 * half)
+    raise input_error(
+        f"{len(off)} of {len(plan)} probes leave the surface {surface.name!r} (x {x0:.3f}.."
+        f"{x1:.3f}, y {y0:.3f}..{y1:.3f} m; {sx:.3f} x {sy:.3f} m), e.g. (line {tg.line}, "
+        f"index {tg.index}) at ({tg.x:.3f}, {tg.y:.3f}) with the pad's {1e3 * half:.0f} mm half "
+        f"width", where=where,
+        fix=f"keep the region within x {a:.3f}..{c:.3f}, y {b:.3f}..{d:.3f} (--region "
+            f"{a:.3f},{b:.3f},{c:.3f},{d:.3f}), or grow the surface to cover it "
+            f"(scenario surface.size: [{max(gx, sx):.3f}, {max(gy, sy):.3f}])")
+
+
+def check_arm_clear(scenario, plan, q0, *, where: str) -> None:
+    """No arm link, finger or module mount box meets a user mesh at the start pose ``q0``, on
+    the moves at the travel height or at a probe's touch (palpate.placement.first_arm_hit)."""
+    from palpate.diagrams.station import station_surface
+    from palpate.placement import first_arm_hit
+
+    if not scenario.surface.mesh:
+        return
+    surface = station_surface(scenario)
+    hit = first_arm_hit(surface, plan, scenario.table.top_z + scenario.survey.safe_height_m,
+                        q0, table_z=scenario.table.top_z)
+    if hit is None:
+        return
+    label, box, depth = hit
+    raise input_error(f"the mesh overlaps the arm: {box} would meet the object "
+                      f"({1e3 * depth:.0f} mm deep with its {1e3 * ARM_CLEARANCE:.0f} mm "
+                      f"clearance) in {label}", where=where, fix=_place_here(scenario))
+
+
+ARM_CLEARANCE = 0.003
+
+
+def _place_here(scenario) -> str:
+    from palpate.placement import place_object
+
+    s = scenario.surface
+    try:
+        p = place_object(s.mesh, scale=s.mesh_scale, rpy_deg=tuple(s.mesh_rpy_deg),
+                         table_z=scenario.table.top_z, lines=scenario.survey.lines,
+                         points=scenario.survey.points)
+    except InputError as e:
+        return f"lay it down differently ({e.args[0] if e.args else e})"
+    return (f"drop --mesh-xyz (and surface.mesh_xyz) and give --place {p.centre[0]:.3f},"
+            f"{p.centre[1]:.3f} (or nothing: palpate places it), with --region and "
+            f"--safe-height left out")
 
 
 #: The measured real-time factor of a simulated survey (README: 5.9-7.7x on 2 cores) used to say
@@ -120,7 +232,8 @@ def surface_top(surface, region, *, n: int = 41) -> float:
 def mesh_placement(scenario, plan) -> list[str]:
     """Where a user mesh lies, as lines to print (frame W, metres): its bounding box, a hint
     when it is larger than a metre (millimetres?), a warning when it dips under the table top,
-    and one naming every probe of ``plan`` that falls off the object onto the table.
+    and one naming every probe of ``plan`` that falls off the object onto the table. Refuses
+    (InputError) a plan none of whose probes lands on the object, naming a region that does.
     Empty for a named analytic surface."""
     from palpate.diagrams.station import station_surface
 
@@ -143,6 +256,20 @@ def mesh_placement(scenario, plan) -> list[str]:
         z = float(np.asarray(surface.height(tg.x, tg.y), float).reshape(-1)[0])
         if not np.isfinite(z) or z <= table + 1e-3:
             off.append(tg)
+    if off and len(off) == len(plan):
+        from palpate.placement import suggest_region
+
+        got = suggest_region(surface, table)
+        if got is not None:
+            (a, b, c, d), safe = got
+            fix = (f"give --region {a:.3f},{b:.3f},{c:.3f},{d:.3f} --safe-height {safe:.3f} "
+                   f"(the largest part of its top the pad reaches), or drop --mesh-xyz to let "
+                   f"palpate place the object")
+        else:
+            fix = "move the object into the arm's reach: " + _place_here(scenario)
+        raise input_error(f"none of the {len(plan)} probes lands on the object (bounding box "
+                          f"x {x0:.3f}..{x1:.3f}, y {y0:.3f}..{y1:.3f}, z {z0:.3f}..{z1:.3f} m)",
+                          where="--region (survey.region)", fix=fix)
     if off:
         names = ", ".join(f"(line {tg.line}, index {tg.index}) at ({tg.x:.3f}, {tg.y:.3f})"
                           for tg in off)

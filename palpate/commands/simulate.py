@@ -1,8 +1,9 @@
 """``palpate simulate``: the whole thesis experiment in simulation, with its report.
 
     palpate simulate [--scenario FILE] [--surface NAME | --surface-mesh FILE] [--grid LxP]
-                     [--mesh-xyz X,Y,Z] [--mesh-rpy R,P,Y] [--mesh-scale S]
-                     [--region X0,Y0,X1,Y1] [--out DIR] [--seed N] [--meshcat] [--method M]
+                     [--place X,Y[,YAW] | --mesh-xyz X,Y,Z] [--mesh-rpy R,P,Y] [--mesh-scale S]
+                     [--region X0,Y0,X1,Y1] [--safe-height M] [--out DIR] [--seed N]
+                     [--meshcat] [--method M]
 
 Runs the survey diagram (``palpate.diagrams.survey``) against the simulated station and writes,
 all at once into DIR (nothing half-written on an error):
@@ -18,10 +19,16 @@ all at once into DIR (nothing half-written on an error):
   points, patches), recorded on a free localhost port without serving anyone; ``--meshcat``
   also serves the live view (its URL is printed).
 
-A mesh (OBJ, STL or PLY) is placed exactly as ``--mesh-xyz`` (its origin in W [m], default
-0,0,0: a mesh in base-frame metres stays where it is), ``--mesh-rpy`` (fixed-axis roll, pitch,
-yaw [deg]) and ``--mesh-scale`` (e.g. 0.001 for millimetres) say; its bounding box in W is
-printed, with warnings naming the probes that fall off it onto the table.
+A mesh (OBJ, STL or PLY) with no placement is laid on the table by palpate.placement: on a
+stable face (or as ``--mesh-rpy`` turns it, lowered onto the table), where the arm reaches most
+of its top (or at ``--place X,Y[,YAW]``); the region, the safe height and the start pose follow
+from it unless given, and what was chosen is printed as a scenario snippet. ``--mesh-xyz``
+(its origin in W [m]) places it exactly instead (a mesh in base-frame metres stays where it is
+with 0,0,0); ``--mesh-scale`` scales it (e.g. 0.001 for millimetres). Its bounding box in W is
+printed, with warnings naming the probes that fall off it onto the table. Refused before
+anything runs, with the fix: no probe on the object, the arm or mount meeting it on a planned
+pose, a region off a named surface, a safe height under the object or out of reach. Negative
+numbers may start an option's value (``--region -0.02,0.07,0.01,0.1``).
 
 Every option and the scenario are checked before anything runs; an error names the option or
 key and the fix. Exit status: 0 every probe recorded; 3 the survey is incomplete (misses or a
@@ -67,6 +74,13 @@ def register(subparsers) -> None:
     p.add_argument("--mesh-scale", default=None,
                    help="S: uniform scale of the mesh to metres, e.g. 0.001 for millimetres "
                         "(scenario surface.mesh_scale)")
+    p.add_argument("--place", default=None, metavar="X,Y[,YAW]",
+                   help="lay the mesh on the table, its footprint centred at X,Y in W [m], "
+                        "turned YAW [deg] about the vertical (default: where the arm reaches "
+                        "most of its top)")
+    p.add_argument("--safe-height", default=None, metavar="M",
+                   help="travel height of the pad face above the table [m] (scenario "
+                        "survey.safe_height_m; default: from the object's height)")
     p.add_argument("--grid", default=None, help="LINESxPOINTS, e.g. 5x5 (default: scenario's)")
     p.add_argument("--region", default=None,
                    help="X0,Y0,X1,Y1 probed region in the base frame [m] (default: scenario's)")
@@ -77,6 +91,9 @@ def register(subparsers) -> None:
     p.add_argument("--method", default=None,
                    help="surface estimator (palpate estimate --method; default its default)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--dry-run", action="store_true",
+                   help="place the object and run every check before the survey, then stop "
+                        "(exit 0 if the survey would start)")
     p.add_argument("--calibration", metavar="FILE", default=None,
                    help="sensor calibration YAML (palpate calibrate) applied to the IMU ports")
     add_adaptive_options(p)
@@ -120,6 +137,23 @@ def scenario_from_args(args: argparse.Namespace):
     if (args.mesh_xyz or args.mesh_rpy or args.mesh_scale) and not scenario.surface.mesh:
         raise input_error("placement given without a mesh", where="--mesh-xyz/--mesh-rpy/"
                           "--mesh-scale", fix="give --surface-mesh FILE (or surface.mesh)")
+    if getattr(args, "place", None) is not None:
+        if not scenario.surface.mesh:
+            raise input_error("--place given without a mesh", where="--place",
+                              fix="give --surface-mesh FILE (or surface.mesh)")
+        if args.mesh_xyz is not None:
+            raise input_error("--place and --mesh-xyz both given", where="--place",
+                              fix="give one: --place X,Y[,YAW] lays the object on the table "
+                                  "there, --mesh-xyz X,Y,Z puts its origin exactly")
+        values = _numbers(args.place, 3 if args.place.count(",") == 2 else 2, "--place",
+                          "X,Y [m] or X,Y,YAW [m, m, deg], e.g. 0.15,0,90")
+        args.place_values = tuple(values)
+    if getattr(args, "safe_height", None) is not None:
+        (h,) = _numbers(args.safe_height, 1, "--safe-height", "one height [m] > 0, e.g. 0.08")
+        if h <= 0:
+            raise input_error(f"{args.safe_height!r} is not above the table",
+                              where="--safe-height", fix="give a height > 0 [m], e.g. 0.08")
+        scenario.survey.safe_height_m = h
     if args.grid is not None:
         scenario.survey.lines, scenario.survey.points = parse_grid(args.grid)
     if args.region is not None:
@@ -181,8 +215,10 @@ class ProgressBar:
 def run(args: argparse.Namespace) -> int:
     from palpate.diagrams.survey import make_plan
     from palpate.fileio import check_output_dir
-    from palpate.preflight import (check_clearance, check_reach, check_survey_size,
-                                   mesh_placement, start_pose)
+    from palpate.placement import apply_placement
+    from palpate.preflight import (check_arm_clear, check_clearance, check_reach,
+                                   check_region_on_surface, check_survey_size, mesh_placement,
+                                   start_pose)
     from palpate.replay import make_meshcat
     from palpate.survey_outputs import simulate_survey
     from palpate.systems.surface_estimator import DEFAULT_METHOD
@@ -194,20 +230,35 @@ def run(args: argparse.Namespace) -> int:
         from palpate.calibration import load_calibration
 
         calibration = load_calibration(args.calibration)
+    for line in apply_placement(scenario, place=getattr(args, "place_values", None),
+                                rpy_given=args.mesh_rpy is not None,
+                                region_given=args.region is not None,
+                                safe_given=getattr(args, "safe_height", None) is not None):
+        print(line, file=sys.stderr)
     plan = make_plan(scenario)
     for line in mesh_placement(scenario, plan):
         print(line, file=sys.stderr)
+    where = "--region" if args.region else "scenario survey.region"
+    check_region_on_surface(scenario, plan, where=where)
     check_clearance(scenario, where=args.scenario or "scenario")
-    check_reach(scenario, plan, where="--region" if args.region else "scenario survey.region")
+    check_reach(scenario, plan, where=where)
     q0, note = start_pose(scenario, plan)
     if note:
         print(note, file=sys.stderr)
         scenario.servo.q0 = [float(v) for v in q0]
+    check_arm_clear(scenario, plan, scenario.servo.q0,
+                    where=f"--surface-mesh {Path(scenario.surface.mesh).name}")
     method = args.method or DEFAULT_METHOD
     size = check_survey_size(scenario, method, where="--grid" if args.grid else
                              "scenario survey.lines/points")
     if size:
         print(f"palpate simulate: {size}", file=sys.stderr)
+    if getattr(args, "dry_run", False):
+        print(f"dry run: {len(plan)} probes over region "
+              f"{', '.join(f'{v:.3f}' for v in scenario.survey.region)} at safe height "
+              f"{scenario.survey.safe_height_m:.3f} m pass every check; not simulated",
+              file=sys.stderr)
+        return 0
     meshcat = make_meshcat(serve=args.meshcat)
     if args.meshcat:
         print(f"meshcat: {meshcat.web_url()}", file=sys.stderr)
