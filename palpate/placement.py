@@ -66,26 +66,48 @@ def _joint1_xy() -> tuple[float, float]:
     return float(P_BASE_JOINT1[0]), float(P_BASE_JOINT1[1])
 
 
-@functools.lru_cache(maxsize=256)
+@functools.lru_cache(maxsize=512)
 def _radii_at(z_mm10: int) -> tuple[float, float] | None:
-    """(r_min, r_max) [m] about joint1's axis where F reaches face down at z = z_mm10/1e4 m."""
-    from palpate.systems.arm_ik import reachable_x_intervals
+    """(r_min, r_max) [m] about joint1's axis where the face centre F reaches, pointing down, at
+    z = z_mm10 / 1e4 m (IK within the joint limits along +x from joint1: a scan at 5 mm, the
+    edges bisected to 0.05 mm), None if nowhere."""
+    from palpate.models.tactile_module import P_EF
+    from palpate.systems.arm_ik import ik_candidates
 
-    jx, _ = _joint1_xy()
-    spans = reachable_x_intervals(0.0, z_mm10 / 1e4, x_min=jx, x_max=jx + 0.45, step=5e-3,
-                                  tol=5e-5)
-    if not spans:
+    jx, jy = _joint1_xy()
+    z = z_mm10 / 1e4
+
+    def ok(r: float) -> bool:
+        return any(c.valid for c in ik_candidates((jx + r, jy, z), p_ET=P_EF))
+
+    rs = np.arange(0.0, 0.45, 0.005)
+    flags = [ok(float(r)) for r in rs]
+    if not any(flags):
         return None
-    a, b = max(spans, key=lambda s: s[1] - s[0])
-    return max(a - jx, 0.0), b - jx
+    i0 = flags.index(True)
+    i1 = i0
+    while i1 + 1 < len(flags) and flags[i1 + 1]:
+        i1 += 1
+
+    def edge(r_in: float, r_out: float) -> float:
+        while abs(r_out - r_in) > 5e-5:
+            mid = 0.5 * (r_in + r_out)
+            r_in, r_out = (mid, r_out) if ok(mid) else (r_in, mid)
+        return r_in
+
+    lo = float(rs[i0]) if i0 == 0 else edge(float(rs[i0]), float(rs[i0 - 1]))
+    hi = float(rs[i1]) if i1 == len(rs) - 1 else edge(float(rs[i1]), float(rs[i1 + 1]))
+    return lo, hi
 
 
-def reach_radii(z_low: float, z_high: float, *, samples: int = 6) -> tuple[float, float] | None:
+def reach_radii(z_low: float, z_high: float) -> tuple[float, float] | None:
     """(r_min, r_max) [m]: distances from joint1's axis (in the xy plane of W) where the face
-    centre, pointing down, reaches every height from ``z_low`` to ``z_high`` [m in W]; None if
-    no distance does."""
+    centre, pointing down, reaches every height from ``z_low`` to ``z_high`` [m in W] (checked
+    at both ends and every 5 mm between); None if no distance does."""
+    zs = [z_low] + [z for z in np.arange(math.ceil(z_low / 0.005) * 0.005, z_high, 0.005)] + \
+        [z_high]
     lo, hi = 0.0, math.inf
-    for z in np.linspace(z_low, z_high, max(2, samples)):
+    for z in zs:
         r = _radii_at(int(round(float(z) * 1e4)))
         if r is None:
             return None
@@ -93,11 +115,12 @@ def reach_radii(z_low: float, z_high: float, *, samples: int = 6) -> tuple[float
     return (lo, hi) if hi > lo else None
 
 
+@functools.lru_cache(maxsize=16)
 def max_reach_height(table_z: float = 0.0) -> float:
     """The highest travel height [m in W] from which the face, pointing down, still reaches down
     to the controller's floor somewhere (bisection to 0.1 mm, rounded down to the mm)."""
     floor = table_z + FLOOR_CLEARANCE_M
-    lo, hi = floor, floor + 0.5
+    lo, hi = floor, floor + 0.45
     while hi - lo > 1e-4:
         mid = 0.5 * (lo + hi)
         if reach_radii(floor, mid) is not None:
@@ -163,14 +186,28 @@ def stable_orientations(vertices: np.ndarray, *, max_poses: int = MAX_POSES) -> 
 
     hull = trimesh.convex.convex_hull(np.asarray(vertices, float))
     com = np.asarray(hull.center_mass, float)
+    HV, HF = np.asarray(hull.vertices, float), np.asarray(hull.faces)
+    normals = np.asarray(hull.face_normals, float)
+    # Faces (vectorised) under which the centre of mass projects: barycentric test in 3-D.
+    a, b, c = HV[HF[:, 0]], HV[HF[:, 1]], HV[HF[:, 2]]
+    p = com - np.sum((com - a) * normals, axis=1)[:, None] * normals
+    v0, v1, v2 = b - a, c - a, p - a
+    d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
+    d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
+    den = np.where(np.abs(d00 * d11 - d01 * d01) > 1e-30, d00 * d11 - d01 * d01, np.inf)
+    bv = (d11 * d20 - d01 * d21) / den
+    bw = (d00 * d21 - d01 * d20) / den
+    under = (bv >= 0) & (bw >= 0) & (bv + bw <= 1)
     groups = [list(f) for f in hull.facets]
     seen = {int(i) for f in groups for i in f}
-    groups += [[i] for i in range(len(hull.faces)) if i not in seen]
+    groups += [[i] for i in range(len(HF)) if i not in seen]
     out: list[dict] = []
     for g in groups:
-        n = np.asarray(hull.face_normals[g[0]], float)
+        if not np.any(under[g]):
+            continue
+        n = normals[g[0]]
         R = _rotation_to_down(n)
-        pts = (hull.vertices[np.unique(hull.faces[g])] @ R.T)
+        pts = HV[np.unique(HF[g])] @ R.T
         c = R @ com
         h = float(c[2] - pts[:, 2].min())
         xy = pts[:, :2]
@@ -186,14 +223,14 @@ def stable_orientations(vertices: np.ndarray, *, max_poses: int = MAX_POSES) -> 
         if tip < MIN_TIP_DEG:
             continue
         # Yaw: the footprint's principal axes along x and y of W.
-        foot = (np.asarray(hull.vertices) @ R.T)[:, :2]
+        foot = (HV @ R.T)[:, :2]
         foot = foot - foot.mean(axis=0)
         w, V = np.linalg.eigh(foot.T @ foot)
         a = math.atan2(V[1, 1], V[0, 1])           # the long axis
         c_, s_ = math.cos(-a), math.sin(-a)
         R0 = np.array([[c_, -s_, 0], [s_, c_, 0], [0, 0, 1.0]]) @ R
         R = _snap(R0)
-        ext = np.ptp(np.asarray(hull.vertices) @ R.T, axis=0)
+        ext = np.ptp(HV @ R.T, axis=0)
         turn = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0))))
         out.append({"R": R, "com_height": h, "tip_deg": tip, "extent": ext, "turn": turn,
                     "square": R is not R0})
@@ -417,6 +454,17 @@ class _Candidate:
     surface: object = None
 
 
+def _pad_on(hit: np.ndarray) -> np.ndarray:
+    """Samples (``GRID_M`` apart) where the whole pad face centred there is over the object."""
+    from scipy import ndimage
+
+    from palpate.models.tactile_module import PAD_SIZE
+
+    k = int(round(0.5 * PAD_SIZE[0] / GRID_M))
+    return ndimage.minimum_filter(hit.astype(np.uint8), size=2 * k + 1, mode="constant",
+                                  cval=0).astype(bool)
+
+
 def _region_on(surface, safe_z, table_z, *, margin=REACH_MARGIN_M):
     """(region, area) of the largest rectangle of the object's gentle top that the face reaches
     from ``safe_z`` down (None, 0 if none), frame W."""
@@ -430,9 +478,9 @@ def _region_on(surface, safe_z, table_z, *, margin=REACH_MARGIN_M):
     xs = np.arange(x0, x1 + 0.5 * GRID_M, GRID_M)
     ys = np.arange(y0, y1 + 0.5 * GRID_M, GRID_M)
     X, Y = np.meshgrid(xs, ys)
-    good = surface._good_samples(X, Y)[0]
+    good, hit, _ = surface._good_samples(X, Y)
     r = np.hypot(X - jx, Y - jy)
-    ok = good & (r >= radii[0] + margin) & (r <= radii[1] - margin)
+    ok = good & _pad_on(hit) & (r >= radii[0] + margin) & (r <= radii[1] - margin)
     if not ok.any():
         return None, 0.0
     r0, c0, r1, c1 = _largest_rectangle(ok)
@@ -478,7 +526,8 @@ def _search(path, scale, rpy, table_z, place) -> tuple[_Candidate | None, str]:
     gx = np.arange(x0, x1 + 0.5 * GRID_M, GRID_M)
     gy = np.arange(y0, y1 + 0.5 * GRID_M, GRID_M)
     GX, GY = np.meshgrid(gx, gy)
-    good = base._good_samples(GX, GY)[0]
+    good, hit, _ = base._good_samples(GX, GY)
+    good = good & _pad_on(hit)
     cx0, cy0 = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
     scored = []
     for cx in xs:
@@ -505,7 +554,7 @@ def _search(path, scale, rpy, table_z, place) -> tuple[_Candidate | None, str]:
 
 
 def _describe_rpy(rpy) -> str:
-    return ",".join(f"{v:g}" for v in (round(a, 2) for a in rpy))
+    return ",".join(f"{v + 0.0:g}" for v in (round(a, 2) for a in rpy))
 
 
 def place_object(mesh, *, scale: float = 1.0, rpy_deg=None, place=None, table_z: float = 0.0,
@@ -567,8 +616,8 @@ def place_object(mesh, *, scale: float = 1.0, rpy_deg=None, place=None, table_z:
         try:
             other = place_object(mesh, scale=scale, rpy_deg=None, place=None, table_z=table_z,
                                  lines=lines, points=points)
-            fix += (f"lay it as palpate would: --mesh-rpy {_describe_rpy(other.rpy_deg)} with no "
-                    f"--place (or --place {other.centre[0]:.3f},{other.centre[1]:.3f})")
+            fix += (f"lay it down as palpate would: give --mesh-rpy "
+                    f"{_describe_rpy(other.rpy_deg)} instead (or no --mesh-rpy at all)")
         except Exception:
             fix += "no resting face of this object fits: scale it down (--mesh-scale) or " \
                    "give a smaller object"

@@ -38,28 +38,63 @@ def check_clearance(scenario, *, where: str) -> None:
             raise input_error(what + f"; the {need:.3f} m it needs is above the highest "
                               f"travel height ({zmax - table:.3f} m) from which the pad, facing "
                               f"down, reaches down to the table", where=where,
-                              fix=_lay_it_down(scenario))
+                              fix=placement_advice(scenario))
         raise input_error(what, where=where,
                           fix=f"give --safe-height {need:.3f} (scenario survey.safe_height_m)")
 
 
-def _lay_it_down(scenario) -> str:
-    """Advice for an object too tall as placed: the placement palpate would choose."""
-    from palpate.placement import place_object
+def placement_advice(scenario) -> str:
+    """The placement to give instead of the scenario's, as advice a user can follow: keep the
+    orientation and let palpate lay the object where the arm reaches it, or, when that
+    orientation is too tall for the pad to reach down from above it, the resting face palpate
+    would choose (palpate.placement.place_object)."""
+    from palpate.placement import CLEARANCE_M as clear, max_reach_height, place_object
 
     s = scenario.surface
+    table = scenario.table.top_z
     if not s.mesh:
         return ("lower the surface (surface.params base) or survey a lower one: the pad reaches "
-                "down from at most the highest travel height")
+                f"down from travel heights up to {max_reach_height(table) - table:.3f} m")
+    explicit = bool(s.mesh_xyz) or bool(s.centre)
+    drop = ("drop --mesh-xyz (and surface.mesh_xyz, surface.centre), --region and "
+            "--safe-height, and " if explicit else "drop --region and --safe-height, and ")
+    rpy = tuple(float(v) for v in s.mesh_rpy_deg)
+    kw = dict(scale=s.mesh_scale, table_z=table, lines=scenario.survey.lines,
+              points=scenario.survey.points)
     try:
-        p = place_object(s.mesh, scale=s.mesh_scale, table_z=scenario.table.top_z,
-                         lines=scenario.survey.lines, points=scenario.survey.points)
-    except InputError as e:
-        return f"no resting pose of this object fits ({e.args[0] if e.args else e})"
-    rpy = ",".join(f"{v:g}" for v in p.rpy_deg)
-    return (f"lay it down: drop --mesh-xyz/--mesh-rpy (and surface.mesh_xyz) to let palpate "
-            f"place it, or give --mesh-rpy {rpy} alone (it is then lowered onto the table), "
-            f"top at z = {p.top_z:.3f} m")
+        p = place_object(s.mesh, rpy_deg=rpy, **kw)
+        return (f"{drop}give --mesh-rpy {_fmt_list(rpy)} alone: palpate lays the object on the "
+                f"table where the arm reaches most of its top (its footprint centred at "
+                f"{_fmt_list(p.centre, 3)}; --place X,Y chooses the spot)")
+    except InputError:
+        pass
+    try:
+        p = place_object(s.mesh, rpy_deg=None, **kw)
+    except InputError:
+        zmax = max_reach_height(table)
+        return (f"no resting face of this object can be surveyed: the pad, facing down, "
+                f"reaches down to the table from travel heights up to {zmax - table:.3f} m "
+                f"(objects up to {zmax - table - clear:.3f} m tall); scale it (--mesh-scale) "
+                f"or survey a smaller object")
+    zmax = max_reach_height(table)
+    from palpate.placement import _surface
+
+    top = float(_surface(s.mesh, rpy, s.mesh_scale, (0.0, 0.0, 0.0)).bounds[5]) - \
+        float(_surface(s.mesh, rpy, s.mesh_scale, (0.0, 0.0, 0.0)).bounds[2])
+    return (f"as turned (--mesh-rpy {_fmt_list(rpy)}) it stands {top:.3f} m tall, above the "
+            f"{zmax - table - clear:.3f} m the pad can survey at any x (facing down, it "
+            f"reaches down to the table from travel heights up to {zmax - table:.3f} m, and "
+            f"travels {1e3 * clear:.0f} mm over the top); lay it down: {drop}give --mesh-rpy "
+            f"{_fmt_list(p.rpy_deg)} (or no placement options: palpate lays it so)")
+
+
+def _fmt_list(values, digits: int | None = None) -> str:
+    out = []
+    for v in values:
+        v = float(v) + 0.0
+        t = f"{v:.{digits}f}" if digits is not None else f"{round(v, 2):g}"
+        out.append("0" if float(t) == 0 and digits is None else t.replace("-0.000", "0.000"))
+    return ",".join(out)
 
 
 def check_reach(scenario, plan, *, where: str) -> None:
@@ -84,7 +119,7 @@ def check_reach(scenario, plan, *, where: str) -> None:
                     fix = (f"the pad, facing down, reaches down to the table from travel "
                            f"heights up to {zmax - top:.3f} m only: give --safe-height "
                            f"{_mm_down(zmax - top):.3f} or lower if the object allows; if not, "
-                           + _lay_it_down(scenario))
+                           + placement_advice(scenario))
                 elif span:
                     fix = (f"keep the region's x within {span} m at y={tg.y:.3f} m "
                            f"(--region X0,Y0,X1,Y1)")
@@ -146,25 +181,10 @@ def check_arm_clear(scenario, plan, q0, *, where: str) -> None:
     label, box, depth = hit
     raise input_error(f"the mesh overlaps the arm: {box} would meet the object "
                       f"({1e3 * depth:.0f} mm deep with its {1e3 * ARM_CLEARANCE:.0f} mm "
-                      f"clearance) in {label}", where=where, fix=_place_here(scenario))
+                      f"clearance) in {label}", where=where, fix=placement_advice(scenario))
 
 
 ARM_CLEARANCE = 0.003
-
-
-def _place_here(scenario) -> str:
-    from palpate.placement import place_object
-
-    s = scenario.surface
-    try:
-        p = place_object(s.mesh, scale=s.mesh_scale, rpy_deg=tuple(s.mesh_rpy_deg),
-                         table_z=scenario.table.top_z, lines=scenario.survey.lines,
-                         points=scenario.survey.points)
-    except InputError as e:
-        return f"lay it down differently ({e.args[0] if e.args else e})"
-    return (f"drop --mesh-xyz (and surface.mesh_xyz) and give --place {p.centre[0]:.3f},"
-            f"{p.centre[1]:.3f} (or nothing: palpate places it), with --region and "
-            f"--safe-height left out")
 
 
 #: The measured real-time factor of a simulated survey (README: 5.9-7.7x on 2 cores) used to say
@@ -266,7 +286,7 @@ def mesh_placement(scenario, plan) -> list[str]:
                    f"(the largest part of its top the pad reaches), or drop --mesh-xyz to let "
                    f"palpate place the object")
         else:
-            fix = "move the object into the arm's reach: " + _place_here(scenario)
+            fix = placement_advice(scenario)
         raise input_error(f"none of the {len(plan)} probes lands on the object (bounding box "
                           f"x {x0:.3f}..{x1:.3f}, y {y0:.3f}..{y1:.3f}, z {z0:.3f}..{z1:.3f} m)",
                           where="--region (survey.region)", fix=fix)
