@@ -121,8 +121,8 @@ def check_reach(scenario, plan, *, where: str) -> None:
                            f"{_mm_down(zmax - top):.3f} or lower if the object allows; if not, "
                            + placement_advice(scenario))
                 elif span:
-                    fix = (f"keep the region's x within {span} m at y={tg.y:.3f} m "
-                           f"(--region X0,Y0,X1,Y1)")
+                    fix = (f"keep the region's x within {span} m at y={tg.y:.3f} m"
+                           + _clipped_region(scenario.survey.region, z))
                 else:
                     fix = (f"nothing is reachable pointing down at y={tg.y:.3f} m, z={z:.3f} m: "
                            "move the region nearer the arm's x axis (--region)")
@@ -130,6 +130,26 @@ def check_reach(scenario, plan, *, where: str) -> None:
                     f"probe (line {tg.line}, index {tg.index}) at x={tg.x:.3f}, y={tg.y:.3f} m "
                     f"is out of the arm's reach at z={z:.3f} m ({why})", where=where,
                     fix=fix) from None
+
+
+def _clipped_region(region, z: float) -> str:
+    """", e.g. --region ..." : the region cut to the x the face reaches at height z over all
+    its y (corners and the x axis; an annulus), rounded inward to the mm; "" if none."""
+    from palpate.placement import _mm_down, _mm_up
+    from palpate.systems.arm_ik import reachable_x_intervals
+
+    x0, y0, x1, y1 = (float(v) for v in region)
+    lo, hi = x0, x1
+    for y in {y0, y1} | ({0.0} if y0 < 0.0 < y1 else set()):
+        spans = reachable_x_intervals(y, z, step=2e-3, tol=1e-4)
+        best = max(spans, key=lambda ab: min(ab[1], x1) - max(ab[0], x0), default=None)
+        if best is None:
+            return ""
+        lo, hi = max(lo, best[0]), min(hi, best[1])
+    lo, hi = _mm_up(lo + 1e-3), _mm_down(hi - 1e-3)
+    if hi <= lo:
+        return ""
+    return f", e.g. --region {lo:.3f},{y0:.3f},{hi:.3f},{y1:.3f}"
 
 
 def check_region_on_surface(scenario, plan, *, where: str) -> None:

@@ -1,0 +1,226 @@
+"""Default placement of a user's object, the options a user can type, and refusals before
+running whose advice, followed, is accepted (issue 26). Frame W, metres.
+
+The command-line tests run ``palpate simulate --dry-run`` (placement and every preflight check,
+no simulation step); the full 3x3 surveys of the shipped meshes are the table of docs/survey.md.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pytest
+
+from palpate.models.surfaces import ycb_dir
+from palpate.models.surfaces.mesh import write_mesh
+
+SOUP = str(ycb_dir() / "005_tomato_soup_can.obj")
+
+
+def _box(tmp_path, extents, name="box.stl"):
+    import trimesh
+
+    m = trimesh.creation.box(extents=extents)
+    return str(write_mesh(tmp_path / name, np.asarray(m.vertices), np.asarray(m.faces)))
+
+
+def _dry(tmp_path, capsys, *args):
+    """Run ``palpate simulate --dry-run ARGS``; (exit status, stderr). A survey never starts."""
+    import palpate.survey_outputs as so
+    from palpate.cli import main
+
+    def refuse(*a, **k):                        # pragma: no cover - a failure path
+        raise AssertionError("the survey started")
+
+    so_simulate, so.simulate_survey = so.simulate_survey, refuse
+    try:
+        rc = main(["simulate", "--dry-run", "--grid", "3x3", "--no-progress",
+                   "--out", str(tmp_path / "out")] + [str(a) for a in args])
+    finally:
+        so.simulate_survey = so_simulate
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "internal error" not in err, err
+    return rc, err
+
+
+def _options_in(err: str, *names: str) -> list[str]:
+    """The options an error's advice gives (``--name VALUE`` pairs of ``names``), as argv."""
+    out = []
+    for name in names:
+        found = re.findall(rf"{name} ([-\d.,]*\d)", err)
+        assert found, (name, err)
+        out += [name, found[-1]]                       # the advice comes after the problem
+    return out
+
+
+# ---- reach and resting faces ---------------------------------------------------------------------
+def test_reach_annulus_agrees_with_the_ik_at_its_edges():
+    from palpate.models.arm import P_BASE_JOINT1
+    from palpate.models.tactile_module import P_EF
+    from palpate.placement import max_reach_height, reach_radii
+    from palpate.systems.arm_ik import ik_candidates
+
+    def ok(r, z, yaw=0.4):
+        p = (P_BASE_JOINT1[0] + r * math.cos(yaw), r * math.sin(yaw), z)
+        return any(c.valid for c in ik_candidates(p, p_ET=P_EF))
+
+    for z in (0.003, 0.05, 0.09):
+        r0, r1 = reach_radii(z, z)
+        assert ok(r1 - 1e-3, z) and not ok(r1 + 1e-3, z)
+        if r0 > 2e-3:
+            assert ok(r0 + 1e-3, z) and not ok(r0 - 1e-3, z)
+    zmax = max_reach_height(0.0)
+    # The measured facts (shared README): x = 0.14 is out of reach at 0.115 m, x = 0.175 at 0.10.
+    assert 0.09 < zmax < 0.115
+    assert reach_radii(0.003, zmax) is not None
+    assert reach_radii(0.003, zmax + 0.002) is None
+    assert reach_radii(0.003, 0.10)[1] < 0.175 - P_BASE_JOINT1[0]
+
+
+def test_a_box_rests_on_its_largest_face_with_the_tipping_margin_of_its_sides():
+    import trimesh
+
+    from palpate.placement import stable_orientations
+
+    ext = (0.047, 0.083, 0.029)
+    poses = stable_orientations(np.asarray(trimesh.creation.box(extents=ext).vertices))
+    assert len(poses) == 3
+    h = [p["com_height"] for p in poses]
+    assert np.allclose(h, [0.0145, 0.0235, 0.0415], atol=1e-9)
+    # Lying flat: it tips over its nearer long edge, atan(23.5 / 14.5) = 58.3 deg.
+    assert poses[0]["tip_deg"] == pytest.approx(math.degrees(math.atan2(0.0235, 0.0145)),
+                                                abs=1e-6)
+    # Each pose is a right-angle turn (snapped), footprint long axis along x.
+    for p in poses:
+        assert np.allclose(np.abs(p["R"]).sum(axis=0), 1.0)
+        assert p["extent"][0] >= p["extent"][1] - 1e-12
+
+
+def test_placement_lays_a_box_where_every_probe_lands_reachable_and_clear(tmp_path):
+    from palpate.models.surfaces.mesh import MeshSurface
+    from palpate.models.tactile_module import P_EF, PAD_SIZE
+    from palpate.placement import first_arm_hit, place_object
+    from palpate.systems.arm_ik import solve_probe_ik
+    from palpate.systems.survey_plan import plan_lines
+
+    path = _box(tmp_path, (0.047, 0.083, 0.029))
+    p = place_object(path)
+    s = MeshSurface.from_file(path, xyz=p.xyz, rpy_deg=p.rpy_deg, window=p.region,
+                              check_window=False)
+    x0, y0, z0, x1, y1, z1 = s.bounds
+    assert z0 == pytest.approx(0.0, abs=2e-5) and z1 == pytest.approx(0.029, abs=5e-5)
+    assert p.safe_height_m >= z1 + 0.01 - 1e-9
+    half = PAD_SIZE[0] / 2
+    rx0, ry0, rx1, ry1 = p.region
+    assert x0 + half <= rx0 < rx1 <= x1 - half and y0 + half <= ry0 < ry1 <= y1 - half
+    plan = plan_lines(p.region, 3, 3)
+    for tg in plan:
+        for z in (0.003, p.safe_height_m):
+            solve_probe_ik((tg.x, tg.y, z), p_ET=P_EF)       # raises if unreachable
+    assert first_arm_hit(s, plan, p.safe_height_m, p.q0) is None
+
+
+# ---- the options a user can type -----------------------------------------------------------------
+def test_negative_numbers_start_option_values():
+    from palpate.cli import build_parser, join_negative_values
+
+    argv = join_negative_values(["simulate", "--region", "-0.024,0.069,0.006,0.099",
+                                 "--mesh-xyz", "-0.1,0,0", "--seed", "3", "--meshcat"])
+    args = build_parser().parse_args(argv)
+    assert args.region == "-0.024,0.069,0.006,0.099" and args.mesh_xyz == "-0.1,0,0"
+    assert args.meshcat and args.seed == 3
+
+
+@pytest.mark.slow
+def test_place_and_safe_height_options_and_the_snippet_reproduce_the_placement(tmp_path,
+                                                                              capsys):
+    path = _box(tmp_path, (0.047, 0.083, 0.029))
+    rc, err = _dry(tmp_path, capsys, "--surface-mesh", path, "--place", "0.14,0.02,90",
+                   "--safe-height", "0.05")
+    assert rc == 0, err
+    assert "footprint centred at (0.140, 0.020)" in err and "safe height 0.050 m" in err
+    # Turned 90 deg: the 83 mm side now along y.
+    b = [float(v) for v in re.search(r"bounding box in W x ([-\d.]+)\.\.([-\d.]+), "
+                                     r"y ([-\d.]+)\.\.([-\d.]+)", err).groups()]
+    assert b[1] - b[0] == pytest.approx(0.047, abs=2e-4)
+    assert b[3] - b[2] == pytest.approx(0.083, abs=2e-4)
+    # The printed snippet, kept as a scenario, places the mesh exactly and asks nothing more.
+    snippet = err[err.index("surface:\n"):err.index("mesh box.stl: bounding box")]
+    (tmp_path / "kept.yaml").write_text(snippet)
+    box_line = re.search(r"mesh box.stl: bounding box[^\n]*", err).group(0)
+    rc, err2 = _dry(tmp_path, capsys, "--scenario", tmp_path / "kept.yaml")
+    assert rc == 0, err2
+    assert "placement:" not in err2 and box_line in err2
+
+
+# ---- refusals, each followed ---------------------------------------------------------------------
+@pytest.mark.slow
+def test_a_standing_can_is_refused_with_the_face_to_lay_it_on_which_then_works(tmp_path,
+                                                                              capsys):
+    rc, err = _dry(tmp_path, capsys, "--surface-mesh", SOUP, "--mesh-rpy", "0,0,0")
+    assert rc == 2
+    assert "its top (0.102 m)" in err and "reaches heights from 0.003 to" in err
+    advice = _options_in(err, "--mesh-rpy")
+    rc, err = _dry(tmp_path, capsys, "--surface-mesh", SOUP, *advice)
+    assert rc == 0, err
+
+
+@pytest.mark.slow
+def test_the_issue_placement_at_the_origin_is_refused_and_the_advice_works(tmp_path, capsys):
+    rc, err = _dry(tmp_path, capsys, "--surface-mesh", SOUP, "--mesh-xyz", "0,0,0")
+    assert rc == 2 and "none of the 9 probes lands on the object" in err
+    assert "lay it down" in err and "above the" in err
+    rc, err = _dry(tmp_path, capsys, "--surface-mesh", SOUP, *_options_in(err, "--mesh-rpy"))
+    assert rc == 0, err
+
+
+def test_a_region_off_a_named_surface_is_refused_and_both_fixes_work(tmp_path, capsys):
+    rc, err = _dry(tmp_path, capsys, "--surface", "tilted_plane", "--region",
+                   "0.14,-0.04,0.20,0.04")
+    assert rc == 2 and "leave the surface 'tilted_plane' (x 0.110..0.190" in err
+    region = re.search(r"--region ([-\d.,]+)\)", err).group(1)
+    size = re.search(r"surface.size: \[([-\d., ]+)\]", err).group(1)
+    rc, err2 = _dry(tmp_path, capsys, "--surface", "tilted_plane", "--region", region)
+    assert rc == 0, err2
+    (tmp_path / "grown.yaml").write_text(f"surface: {{name: tilted_plane, size: [{size}]}}\n")
+    rc, err3 = _dry(tmp_path, capsys, "--scenario", tmp_path / "grown.yaml", "--region",
+                    "0.14,-0.04,0.20,0.04")
+    assert rc == 0, err3
+
+
+def test_a_low_safe_height_is_refused_with_one_rounded_up_that_works(tmp_path, capsys):
+    rc, err = _dry(tmp_path, capsys, "--surface", "convex_peak", "--safe-height", "0.03")
+    assert rc == 2 and "--safe-height" in err.split("; ", 1)[1]
+    advice = _options_in(err, "--safe-height")
+    rc, err = _dry(tmp_path, capsys, "--surface", "convex_peak", *advice)
+    assert rc == 0, err
+
+
+def test_probes_off_a_placed_mesh_are_refused_with_a_region_that_works(tmp_path, capsys):
+    path = _box(tmp_path, (0.047, 0.083, 0.029))
+    base = ["--surface-mesh", path, "--mesh-xyz", "0.15,0,0.0145"]
+    rc, err = _dry(tmp_path, capsys, *base, "--region", "-0.06,0.1,-0.03,0.12")
+    assert rc == 2 and "none of the 9 probes lands on the object" in err
+    rc, err = _dry(tmp_path, capsys, *base, *_options_in(err, "--region", "--safe-height"))
+    assert rc == 0, err
+
+
+def test_a_mesh_over_the_arm_base_is_refused_and_the_advice_works(tmp_path, capsys):
+    path = _box(tmp_path, (0.25, 0.12, 0.02))
+    rc, err = _dry(tmp_path, capsys, "--surface-mesh", path, "--mesh-xyz", "0.05,0,0.01",
+                   "--region", "0.13,-0.02,0.16,0.02")
+    assert rc == 2 and "the mesh overlaps the arm: link1" in err
+    assert "drop --mesh-xyz" in err
+    rc, err = _dry(tmp_path, capsys, "--surface-mesh", path, *_options_in(err, "--mesh-rpy"))
+    assert rc == 0, err
+
+
+def test_a_region_out_of_reach_is_refused_with_a_region_that_works(tmp_path, capsys):
+    path = _box(tmp_path, (0.20, 0.30, 0.01))
+    base = ["--surface-mesh", path, "--mesh-xyz", "0.2,0,0.005"]
+    rc, err = _dry(tmp_path, capsys, *base, "--region", "0.20,-0.02,0.26,0.02")
+    assert rc == 2 and "out of the arm's reach" in err and "change the pitch" not in err
+    rc, err = _dry(tmp_path, capsys, *base, *_options_in(err, "--region"))
+    assert rc == 0, err
