@@ -239,9 +239,9 @@ def run(args: argparse.Namespace) -> int:
     for line in mesh_placement(scenario, plan):
         print(line, file=sys.stderr)
     where = "--region" if args.region else "scenario survey.region"
-    check_region_on_surface(scenario, plan, where=where)
     check_clearance(scenario, where=args.scenario or "scenario")
     check_reach(scenario, plan, where=where)
+    check_region_on_surface(scenario, plan, where=where)
     q0, note = start_pose(scenario, plan)
     if note:
         print(note, file=sys.stderr)
