@@ -59,7 +59,7 @@ def _mm_down(v: float) -> float:
     return math.floor(round(v * 1e3, 6)) / 1e3
 
 
-# ---- reach ---------------------------------------------------------------------------------------
+# ---- reach ----
 def _joint1_xy() -> tuple[float, float]:
     from palpate.models.arm import P_BASE_JOINT1
 
@@ -130,7 +130,7 @@ def max_reach_height(table_z: float = 0.0) -> float:
     return _mm_down(lo)
 
 
-# ---- stable resting poses --------------------------------------------------------------------------
+# ---- stable resting poses ----
 def _rotation_to_down(n: np.ndarray) -> np.ndarray:
     """The smallest rotation taking the unit vector ``n`` to -z."""
     n = n / np.linalg.norm(n)
@@ -252,7 +252,7 @@ def stable_orientations(vertices: np.ndarray, *, max_poses: int = MAX_POSES) -> 
     return unique
 
 
-# ---- the arm's boxes against the object ---------------------------------------------------------------
+# ---- the arm's boxes against the object ----
 def _rot_z(a):
     c, s = math.cos(a), math.sin(a)
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
@@ -398,7 +398,7 @@ def first_arm_hit(surface, plan, safe_z, q0, *, table_z=0.0):
     return None
 
 
-# ---- the placement -------------------------------------------------------------------------------------
+# ---- the placement ----
 @dataclasses.dataclass(frozen=True)
 class Placement:
     """What :func:`place_object` chose (W, metres, degrees)."""
@@ -632,7 +632,7 @@ __all__ = ["Placement", "arm_hits", "first_arm_hit", "link_frames", "max_reach_h
            "place_object", "plan_poses", "reach_radii", "rpy_of", "stable_orientations"]
 
 
-# ---- the command's default placement ---------------------------------------------------------------
+# ---- the command's default placement ----
 def needs_placement(scenario) -> bool:
     """A user mesh with no placement of its own (no surface.mesh_xyz, no surface.centre)."""
     s = scenario.surface

@@ -78,7 +78,7 @@ def test_safe_height_below_the_surface_is_named(tmp_path, capsys):
     assert "survey.safe_height_m" in err and "give --safe-height" in err
     # The advice is rounded up: the crest (z ~ 0.068 m) plus the 10 mm clearance.
     need = float(err.split("give --safe-height ")[1].split()[0])
-    assert need >= 0.078 and round(need * 1e3) == need * 1e3
+    assert need >= 0.078 and abs(round(need * 1e3) - need * 1e3) < 1e-6
 
 
 # ---- the whole survey, 2x2, end to end (CI) ---------------------------------------------------

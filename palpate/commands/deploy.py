@@ -3,8 +3,8 @@
 Usage::
 
     palpate deploy --arm-port /dev/ttyUSB0 --sensor-port /dev/ttyACM0 [--scenario FILE]
-                   [--grid LxP] [--region X0,Y0,X1,Y1] [--out DIR] [--resume DIR] [--dry-run]
-                   [--method NAME]
+                   [--grid LxP] [--region X0,Y0,X1,Y1] [--scout | --safe-height M]
+                   [--out DIR] [--resume DIR] [--dry-run] [--method NAME]
 
 1. Plan and preflight, before any motion: every probe target reachable (IK with the pad facing
    down, at the travel height and at the table top), every servo answers with the right model
@@ -17,6 +17,11 @@ Usage::
    appended to ``DIR/contacts.csv`` (and each miss to ``DIR/misses.csv``) and flushed to disk as
    soon as the controller records it, so a crash, a fault or a power loss loses nothing already
    collected.
+   With ``--scout``, before the grid: the region's centre and corners are touched from the
+   highest travel height that reaches all of them (``palpate.scout``), with the same detector
+   and safeties; the object's top found sets the safe height (written to ``scenario.yaml``), a
+   scouting point that finds nothing or touches the table refuses the grid with a smaller
+   region, and the scouting contacts stay in ``DIR/scout/`` (contacts.csv, misses.csv, streams).
 3. A fault (a servo's timeout, a corrupt packet, a hardware error, the sensor watchdog), a
    safety stop of the probe controller or Ctrl-C stops the arm (``hardware.on_fault``: hold or
    torque off); the message names the device and the fault and how to resume.
@@ -75,6 +80,14 @@ def register(subparsers) -> None:
                    help="continue the interrupted survey recorded in DIR")
     p.add_argument("--dry-run", action="store_true",
                    help="run the preflight and print the plan; do not move the arm")
+    p.add_argument("--scout", action="store_true",
+                   help="first touch the region's centre and corners from a high travel "
+                        "height, set the safe height from the object's top found and check "
+                        "the object covers the region, then run the grid (scouting contacts "
+                        "in DIR/scout/)")
+    p.add_argument("--safe-height", default=None, metavar="M",
+                   help="travel height of the pad face above the table [m] (scenario "
+                        "survey.safe_height_m)")
     p.add_argument("--real-time-rate", type=float, default=1.0, metavar="R",
                    help="pace the survey at R x the wall clock (default 1; on the real arm it "
                         "must be 1, the filter integrates the gyroscope in simulated time; "
@@ -121,6 +134,19 @@ def load_configuration(args: argparse.Namespace):
         if args.region:
             scenario.survey.region = list(parse_region(args.region))
         apply_adaptive_options(args, scenario)
+        if getattr(args, "safe_height", None) is not None:
+            try:
+                h = float(args.safe_height)
+            except ValueError:
+                h = float("nan")
+            if not (math.isfinite(h) and h > 0):
+                raise input_error(f"{args.safe_height!r} is not a height above the table",
+                                  where="--safe-height", fix="give a height > 0 [m], e.g. 0.08")
+            scenario.survey.safe_height_m = h
+    if args.resume and (getattr(args, "scout", False) or getattr(args, "safe_height", None)):
+        flag = "--scout" if getattr(args, "scout", False) else "--safe-height"
+        raise input_error(f"{flag} cannot change a survey being resumed", where=flag,
+                          fix=f"drop {flag}: --resume uses the scouted {out}/scenario.yaml")
     scenario.hardware = dataclasses.replace(scenario.hardware, arm_port=args.arm_port,
                                             sensor_port=args.sensor_port)
     return scenario, out, bool(args.resume)
@@ -255,18 +281,31 @@ def run(args: argparse.Namespace) -> int:
                              where="--grid" if args.grid else "scenario survey.lines/points")
     if size:
         print(f"deploy: {size}")
+    scout = None
+    if getattr(args, "scout", False):
+        from palpate.scout import scout_scenario
+
+        if scenario.survey.adaptive.enabled:
+            raise input_error("--scout with an adaptive survey", where="--scout",
+                              fix="scout with a grid survey, or give --safe-height instead")
+        scout = scout_scenario(scenario)
+        print(f"scout: {len(scout[1])} touches (the region's centre and corners) from a travel "
+              f"height of {scout[0].survey.safe_height_m:.3f} m; the grid's safe height then "
+              f"follows from the top found")
     if args.dry_run:
         _, done = read_recorded(out, plan) if resuming else ([], set())
         remaining = [tg for tg in plan if (tg.line, tg.index) not in done]
         _print_preflight(scenario, plan, device_preflight(scenario), resuming, done, remaining)
         for tg in remaining:
             print(f"  line {tg.line} index {tg.index}: ({tg.x:.4f}, {tg.y:.4f}) m")
+        for tg in (scout[1] if scout else []):
+            print(f"  scout {tg.index}: ({tg.x:.4f}, {tg.y:.4f}) m")
         return 0
     if not resuming and (out / "contacts.csv").exists():
         raise input_error(f"{out / 'contacts.csv'} already exists", where="--out",
                           fix=f"choose a new --out, or continue it with --resume {out}")
     with output_lock(out, tool="palpate deploy"):
-        return _run_locked(args, scenario, plan, out, resuming, calibration)
+        return _run_locked(args, scenario, plan, out, resuming, calibration, scout)
 
 
 def _print_preflight(scenario, plan, report, resuming, done, remaining) -> None:
@@ -277,15 +316,17 @@ def _print_preflight(scenario, plan, report, resuming, done, remaining) -> None:
           + (f"; resuming: {len(done)} done, {len(remaining)} to go" if resuming else ""))
 
 
-def _run_locked(args, scenario, plan, out: Path, resuming: bool, calibration=None) -> int:
-    """The survey, holding the directory's lock: preflight, record, estimate, deploy.json."""
+def _run_locked(args, scenario, plan, out: Path, resuming: bool, calibration=None,
+                scout=None) -> int:
+    """The survey, holding the directory's lock: preflight, (scouting,) record, estimate,
+    deploy.json."""
     from palpate.diagrams.scenario import scenario_to_yaml
 
     _, done = read_recorded(out, plan, cut=True) if resuming else ([], set())
     remaining = [tg for tg in plan if (tg.line, tg.index) not in done]
     report = device_preflight(scenario)
     _print_preflight(scenario, plan, report, resuming, done, remaining)
-    if not resuming:
+    if not resuming and scout is None:
         atomic_write_text(out / "scenario.yaml", scenario_to_yaml(scenario))
     status = {"started": time.strftime("%Y-%m-%dT%H:%M:%S"), "resumed": resuming,
               "preflight": report, "probes_planned": len(plan), "probes_before": len(done),
@@ -294,6 +335,10 @@ def _run_locked(args, scenario, plan, out: Path, resuming: bool, calibration=Non
     resume = (f"palpate deploy --resume {out} --arm-port {scenario.hardware.arm_port} "
               f"--sensor-port {scenario.hardware.sensor_port}")
     try:
+        if scout is not None:
+            status["scout"] = _scout(scenario, scout, plan, out, args.real_time_rate,
+                                     calibration)
+            atomic_write_text(out / "scenario.yaml", scenario_to_yaml(scenario))
         if remaining:
             status["lift_off_steps"] = lift_clear(scenario, rate=args.real_time_rate)
             _survey(scenario, remaining, out, status, args.real_time_rate, calibration)
@@ -323,6 +368,33 @@ def _run_locked(args, scenario, plan, out: Path, resuming: bool, calibration=Non
     print(f"deploy: {len(rows)} contacts in {out}/contacts.csv; surface.obj, patches.json, "
           f"summary.json, report/std_map.png, streams/, survey.mcap, deploy.json")
     return 0
+
+
+def _scout(scenario, scout, plan, out: Path, rate: float, calibration=None) -> dict:
+    """Touch the scouting points (``scout`` = (scenario, targets) of palpate.scout), record
+    them in ``out/scout/`` like a survey, then set the survey's safe height from the top found
+    and check the object covers the region and the grid is reachable (raises otherwise)."""
+    from palpate.fileio import read_checked_rows
+    from palpate.scout import conclude
+
+    sc, targets = scout
+    result: dict = {"travel_height_m": sc.survey.safe_height_m}
+    result["lift_off_steps"] = lift_clear(sc, rate=rate)
+    _survey(sc, targets, out / "scout", result, rate, calibration)
+    contacts = [cells for _, cells in read_checked_rows(out / "scout" / "contacts.csv",
+                                                        header=CONTACT_HEADER).rows] \
+        if (out / "scout" / "contacts.csv").exists() else []
+    misses = [cells for _, cells in read_checked_rows(out / "scout" / "misses.csv",
+                                                      header=MISS_HEADER).rows] \
+        if (out / "scout" / "misses.csv").exists() else []
+    found = conclude(scenario, contacts, misses)
+    result.update(found)
+    check_plan(scenario, plan)
+    print(f"scout: the object's top is at z = {found['top_z_m']:.4f} m (heights "
+          f"{found['heights_m']} m); safe height {found['safe_height_m']:.3f} m (was "
+          f"{found['safe_height_before_m']:.3f}); every scouting point on the object; "
+          f"contacts in {out}/scout/contacts.csv")
+    return result
 
 
 def _describe(error: BaseException) -> str:
