@@ -604,7 +604,8 @@ def place_object(mesh, *, scale: float = 1.0, rpy_deg=None, place=None, table_z:
             continue
         b = cand.surface.bounds
         return Placement(mesh=path, scale=float(scale), rpy_deg=tuple(rpy), xyz=cand.xyz,
-                         centre=(round(0.5 * (b[0] + b[3]), 4), round(0.5 * (b[1] + b[4]), 4)),
+                         centre=(round(0.5 * (b[0] + b[3]), 4) + 0.0,
+                                 round(0.5 * (b[1] + b[4]), 4) + 0.0),
                          top_z=cand.top_z, region=cand.region,
                          safe_height_m=round(cand.safe_z - table_z, 3),
                          q0=tuple(round(float(v), 4) for v in q0), how=how)
@@ -673,8 +674,9 @@ def apply_placement(scenario, *, place=None, rpy_given: bool = False,
         scenario.servo.q0 = [round(float(a), 4) for a in q0]
     kept = dataclasses.replace(p, region=tuple(v.region), safe_height_m=v.safe_height_m,
                                q0=tuple(scenario.servo.q0))
+    cx, cy = (round(float(v), 3) + 0.0 for v in p.centre)
     return [f"placement: {Path(p.mesh).name} {p.how}, its footprint centred at "
-            f"({p.centre[0]:.3f}, {p.centre[1]:.3f}) m, top at z = {p.top_z:.3f} m; to keep "
+            f"({cx:.3f}, {cy:.3f}) m, top at z = {p.top_z:.3f} m; to keep "
             f"this, put in a --scenario file:", kept.snippet().rstrip()]
 
 
