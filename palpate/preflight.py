@@ -100,36 +100,47 @@ def _fmt_list(values, digits: int | None = None) -> str:
 def check_reach(scenario, plan, *, where: str) -> None:
     """Every target reachable, pointing down, at the safe height and 1 cm above the table."""
     from palpate.models.tactile_module import P_EF
-    from palpate.placement import _mm_down, _mm_up, max_reach_height
-    from palpate.systems.arm_ik import reachable_x_intervals, solve_probe_ik
+    from palpate.systems.arm_ik import solve_probe_ik
 
     top = scenario.table.top_z
-    zmax = max_reach_height(top)
     for z in (top + scenario.survey.safe_height_m, top + 0.01):
         for tg in plan:
             try:
                 solve_probe_ik((tg.x, tg.y, z), p_ET=P_EF)
             except UnreachableError as e:
-                why = str(e).replace(" Move the target or change the pitch.", "").replace(
-                    " Move the target closer to the arm or change the pitch.", "")
-                spans = reachable_x_intervals(tg.y, z, step=2e-3, tol=1e-4)
-                span = ", ".join(f"{_mm_up(a):.3f}..{_mm_down(b):.3f}" for a, b in spans
-                                 if _mm_down(b) > _mm_up(a))
-                if z > zmax:
-                    fix = (f"the pad, facing down, reaches down to the table from travel "
-                           f"heights up to {zmax - top:.3f} m only: give --safe-height "
-                           f"{_mm_down(zmax - top):.3f} or lower if the object allows; if not, "
-                           + placement_advice(scenario))
-                elif span:
-                    fix = (f"keep the region's x within {span} m at y={tg.y:.3f} m"
-                           + _clipped_region(scenario.survey.region, z))
-                else:
-                    fix = (f"nothing is reachable pointing down at y={tg.y:.3f} m, z={z:.3f} m: "
-                           "move the region nearer the arm's x axis (--region)")
                 raise input_error(
                     f"probe (line {tg.line}, index {tg.index}) at x={tg.x:.3f}, y={tg.y:.3f} m "
-                    f"is out of the arm's reach at z={z:.3f} m ({why})", where=where,
-                    fix=fix) from None
+                    f"is out of the arm's reach at z={z:.3f} m ({_why(e)})", where=where,
+                    fix=reach_advice(scenario, tg, z)) from None
+
+
+def _why(error) -> str:
+    """An IK error without its generic advice (the caller gives one that fits)."""
+    return str(error).replace(" Move the target or change the pitch.", "").replace(
+        " Move the target closer to the arm or change the pitch.", "")
+
+
+def reach_advice(scenario, tg, z: float) -> str:
+    """What to do about a probe ``tg`` out of reach at height ``z`` [m, W]: the x the face
+    reaches there (rounded inward) and a region cut to it; a lower travel height or a lower
+    object when nothing reaches down from ``z``."""
+    from palpate.placement import _mm_down, _mm_up, max_reach_height
+    from palpate.systems.arm_ik import reachable_x_intervals
+
+    top = scenario.table.top_z
+    zmax = max_reach_height(top)
+    spans = reachable_x_intervals(tg.y, z, step=2e-3, tol=1e-4)
+    span = ", ".join(f"{_mm_up(a):.3f}..{_mm_down(b):.3f}" for a, b in spans
+                     if _mm_down(b) > _mm_up(a))
+    if z > zmax:
+        return (f"the pad, facing down, reaches down to the table from travel heights up to "
+                f"{zmax - top:.3f} m only: give --safe-height {_mm_down(zmax - top):.3f} or "
+                f"lower if the object allows; if not, " + placement_advice(scenario))
+    if span:
+        return (f"keep the region's x within {span} m at y={tg.y:.3f} m"
+                + (_clipped_region(scenario.survey.region, z) or " (--region X0,Y0,X1,Y1)"))
+    return (f"nothing is reachable pointing down at y={tg.y:.3f} m, z={z:.3f} m: move the "
+            "region nearer the arm's x axis (--region)")
 
 
 def _clipped_region(region, z: float) -> str:

@@ -29,7 +29,9 @@ def test_scout_points_are_the_centre_and_corners_reached_from_the_highest_height
         for z in np.linspace(0.003, h, 8):
             solve_probe_ik((t.x, t.y, z), p_ET=P_EF)
     # 5 mm higher, some scouting point is out of reach (the height is the highest on 5 mm steps)
-    with pytest.raises(Exception):
+    from palpate.errors import UnreachableError
+
+    with pytest.raises(UnreachableError):
         for t in targets:
             for z in np.linspace(0.003, h + 0.005, 8):
                 solve_probe_ik((t.x, t.y, z), p_ET=P_EF)

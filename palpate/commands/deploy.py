@@ -164,10 +164,12 @@ def check_plan(scenario, plan) -> None:
             try:
                 q = kin.solve(np.array([tg.x, tg.y, z]), q)
             except UnreachableError as error:
+                from palpate.preflight import _why, reach_advice
+
                 raise UnreachableError(
                     f"probe line {tg.line}, index {tg.index} at ({tg.x:.4f}, {tg.y:.4f}) m, "
-                    f"{what} z = {z:.4f} m: {error}; choose a --region inside the arm's reach "
-                    "(with the pad facing down, x from about 0.06 to 0.23 m at y = 0)") from None
+                    f"{what} z = {z:.4f} m: {_why(error)}; "
+                    + reach_advice(scenario, tg, z)) from None
 
 
 # -- recorded data ---------------------------------------------------------------------------
