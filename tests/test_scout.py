@@ -74,6 +74,8 @@ def test_deploy_scout_finds_the_top_sets_the_safe_height_and_keeps_its_contacts(
     scenario.surface.mesh_cells = 16
     scenario.hardware.latency_timer_ms = 32
     scenario.hardware.read_retries = 3
+    # The sensor side is paced by the bridge on a machine shared by many: a frame can come late.
+    scenario.hardware.stream_timeout_s = 1.0
     (tmp_path / "scenario.yaml").write_text(scenario_to_yaml(scenario))
     out = tmp_path / "deploy"
     with HardwareInTheLoop(scenario, time_scale=rate, seed=3) as hil:
