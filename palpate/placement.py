@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from palpate.errors import input_error
+from palpate.errors import InputError, input_error
 
 CLEARANCE_M = 0.01
 """Least clearance of the pad face over the object's highest point in transit [m]
@@ -38,6 +38,9 @@ FLOOR_CLEARANCE_M = 0.003
 AUTO_MAX_SLOPE_DEG = 20.0
 """Steepest top-surface slope the default region keeps [deg]: where the 24 mm pad still lands
 flat enough to tilt onto it rather than slide off."""
+FALLBACK_MAX_SLOPE_DEG = 30.0
+"""The slope limit tried next when nothing is gentler (a thin rod's crest; the limit of the
+mesh benchmark windows, palpate.models.surfaces.MeshSurface)."""
 REACH_MARGIN_M = 0.003
 """Kept inside the computed reach annulus by a default region [m] (servo tracking, rounding)."""
 ARM_CLEARANCE_M = 0.003
@@ -486,17 +489,18 @@ def _region_on(surface, safe_z, table_z, *, margin=REACH_MARGIN_M):
     r0, c0, r1, c1 = _largest_rectangle(ok)
     if r1 < r0:
         return None, 0.0
-    m = 0.002
+    m = 0.001
     region = (_mm_up(xs[c0] + m), _mm_up(ys[r0] + m), _mm_down(xs[c1] - m), _mm_down(ys[r1] - m))
-    if region[2] - region[0] < 0.004 or region[3] - region[1] < 0.004:
+    if region[2] - region[0] < 0.002 or region[3] - region[1] < 0.002:
         return None, 0.0
     return region, (region[2] - region[0]) * (region[3] - region[1])
 
 
-def _search(path, scale, rpy, table_z, place) -> tuple[_Candidate | None, str]:
-    """The best spot for the object in orientation ``rpy`` (or at ``place``), with the reason
-    when there is none."""
-    base = _surface(path, rpy, scale, (0.0, 0.0, 0.0))
+def _search(path, scale, rpy, table_z, place, max_slope=AUTO_MAX_SLOPE_DEG
+            ) -> tuple[_Candidate | None, str]:
+    """The best spot for the object in orientation ``rpy`` (or at ``place``), its top's
+    slopes under ``max_slope`` [deg], with the reason when there is none."""
+    base = _surface(path, rpy, scale, (0.0, 0.0, 0.0), max_slope)
     x0, y0, z0, x1, y1, z1 = base.bounds
     height = z1 - z0
     top = table_z + height
@@ -541,13 +545,13 @@ def _search(path, scale, rpy, table_z, place) -> tuple[_Candidate | None, str]:
         if n == 0:
             break
         xyz = _lowered_xyz(path, rpy, scale, (cx, cy), table_z)
-        s = _surface(path, rpy, scale, xyz)
+        s = _surface(path, rpy, scale, xyz, max_slope)
         region, area = _region_on(s, safe_z, table_z)
         if region is not None and (best is None or area > best.area):
             best = _Candidate(tuple(rpy), xyz, region, area, float(s.bounds[5]), safe_z, s)
     if best is None:
         where = (f"at ({place[0]:.3f}, {place[1]:.3f})" if place is not None else "anywhere")
-        return None, (f"no part of its top with slopes under {AUTO_MAX_SLOPE_DEG:g} deg is "
+        return None, (f"no part of its top with slopes under {max_slope:g} deg is "
                       f"within the pad's reach (radius {radii[0]:.3f}..{radii[1]:.3f} m about "
                       f"joint1 at a travel height of {safe_z:.3f} m) {where}")
     return best, ""
@@ -591,7 +595,10 @@ def place_object(mesh, *, scale: float = 1.0, rpy_deg=None, place=None, table_z:
     reasons = []
     zmax = max_reach_height(table_z)
     for rpy, how in orientations:
-        cand, why = _search(path, scale, rpy, table_z, place)
+        for slope in (AUTO_MAX_SLOPE_DEG, FALLBACK_MAX_SLOPE_DEG):
+            cand, why = _search(path, scale, rpy, table_z, place, slope)
+            if cand is not None or "travel height" in why and "above the highest" in why:
+                break
         if cand is None:
             reasons.append((rpy, why))
             continue
@@ -609,20 +616,28 @@ def place_object(mesh, *, scale: float = 1.0, rpy_deg=None, place=None, table_z:
                          top_z=cand.top_z, region=cand.region,
                          safe_height_m=round(cand.safe_z - table_z, 3),
                          q0=tuple(round(float(v), 4) for v in q0), how=how)
-    detail = "; ".join(f"--mesh-rpy {_describe_rpy(r)}: {w}" for r, w in reasons) or \
+    detail = " | ".join(f"--mesh-rpy {_describe_rpy(r)}: {w}" for r, w in reasons) or \
         "no stable resting face found"
     fix = (f"the pad, facing down, reaches heights from {table_z + FLOOR_CLEARANCE_M:.3f} to "
            f"{zmax:.3f} m; ")
-    if rpy_deg is not None or place is not None:
+    kw = dict(scale=scale, table_z=table_z, lines=lines, points=points)
+    other = None
+    if place is not None:        # the same orientation elsewhere
         try:
-            other = place_object(mesh, scale=scale, rpy_deg=None, place=None, table_z=table_z,
-                                 lines=lines, points=points)
+            other = place_object(mesh, rpy_deg=rpy_deg, place=None, **kw)
+            fix += (f"place it where the arm reaches: --place {other.centre[0]:.3f},"
+                    f"{other.centre[1]:.3f} (or no --place: palpate chooses the spot)")
+        except InputError:
+            other = None
+    if other is None and (rpy_deg is not None or place is not None):
+        try:
+            other = place_object(mesh, rpy_deg=None, place=None, **kw)
             fix += (f"lay it down as palpate would: give --mesh-rpy "
-                    f"{_describe_rpy(other.rpy_deg)} instead (or no --mesh-rpy at all)")
-        except Exception:
-            fix += "no resting face of this object fits: scale it down (--mesh-scale) or " \
-                   "give a smaller object"
-    else:
+                    f"{_describe_rpy(other.rpy_deg)} instead, with no --place (or no --mesh-rpy "
+                    f"at all)")
+        except InputError:
+            other = None
+    if other is None:
         fix += "no resting face of this object fits: scale it down (--mesh-scale) or give a " \
                "smaller object"
     raise input_error(f"the object cannot be surveyed as placed: {detail}",

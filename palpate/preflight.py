@@ -35,7 +35,7 @@ def check_clearance(scenario, *, where: str) -> None:
         what = (f"survey.safe_height_m {scenario.survey.safe_height_m:.3f} m puts the pad at "
                 f"z = {safe:.3f} m in transit, but the surface rises to z = {top:.3f} m")
         if table + need > zmax:
-            raise input_error(what + f"; the {need:.3f} m it needs is above the highest "
+            raise input_error(what + f", and the {need:.3f} m it needs is above the highest "
                               f"travel height ({zmax - table:.3f} m) from which the pad, facing "
                               f"down, reaches down to the table", where=where,
                               fix=placement_advice(scenario))
@@ -188,7 +188,7 @@ def check_region_on_surface(scenario, plan, *, where: str) -> None:
     gy = _mm_up(2 * max(abs(ry0 - 0.5 * (y0 + y1)), abs(ry1 - 0.5 * (y0 + y1))) + 2 * half)
     raise input_error(
         f"{len(off)} of {len(plan)} probes leave the surface {surface.name!r} (x {x0:.3f}.."
-        f"{x1:.3f}, y {y0:.3f}..{y1:.3f} m; {sx:.3f} x {sy:.3f} m), e.g. (line {tg.line}, "
+        f"{x1:.3f}, y {y0:.3f}..{y1:.3f} m, {sx:.3f} x {sy:.3f} m), e.g. (line {tg.line}, "
         f"index {tg.index}) at ({tg.x:.3f}, {tg.y:.3f}) with the pad's {1e3 * half:.0f} mm half "
         f"width", where=where,
         fix=f"keep the region within x {a:.3f}..{c:.3f}, y {b:.3f}..{d:.3f} (--region "

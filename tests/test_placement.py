@@ -224,3 +224,53 @@ def test_a_region_out_of_reach_is_refused_with_a_region_that_works(tmp_path, cap
     assert rc == 2 and "out of the arm's reach" in err and "change the pitch" not in err
     rc, err = _dry(tmp_path, capsys, *base, *_options_in(err, "--region"))
     assert rc == 0, err
+
+
+# ---- meshes and placements not seen while writing the code -----------------------------------
+def _primitive(tmp_path, kind):
+    import trimesh
+
+    make = {
+        "bar": lambda: trimesh.creation.box(extents=(0.061, 0.037, 0.044)),
+        "capsule": lambda: trimesh.creation.capsule(radius=0.018, height=0.05, count=[24, 24]),
+        "tall_cylinder": lambda: trimesh.creation.cylinder(radius=0.025, height=0.13,
+                                                           sections=40),
+        "ball": lambda: trimesh.creation.icosphere(subdivisions=3, radius=0.03),
+    }[kind]()
+    m = make.copy()
+    m.apply_translation(-m.bounds[0] + [0.3, -0.2, 0.1])    # stored far from the arm, off the table
+    return str(write_mesh(tmp_path / f"{kind}.ply", np.asarray(m.vertices), np.asarray(m.faces)))
+
+
+def _follow(path, err):
+    """The rerun a message asks for: the mesh and the options its advice names, minus those it
+    says to drop."""
+    fix = err.split("; ", 1)[1]
+    argv = ["--surface-mesh", path]
+    for name in ("--mesh-rpy", "--place", "--region", "--safe-height"):
+        found = re.findall(rf"{name} ([-\d.,]*\d)", fix)
+        if found:
+            argv += [name, found[-1]]
+    return argv
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind, extra", [
+    ("bar", []),
+    ("bar", ["--place", "0.30,0.10"]),                 # out of reach
+    ("capsule", ["--mesh-rpy", "0,0,0"]),              # standing on its end
+    ("tall_cylinder", []),
+    ("tall_cylinder", ["--mesh-rpy", "0,0,0"]),        # 13 cm tall standing
+    ("ball", ["--place", "0.12,-0.05,30"]),
+    ("bar", ["--mesh-xyz", "0,0,0"]),                  # at the base, in the air
+])
+def test_unseen_meshes_and_placements_run_or_name_a_placement_that_does(tmp_path, capsys, kind,
+                                                                       extra):
+    path = _primitive(tmp_path, kind)
+    rc, err = _dry(tmp_path, capsys, "--surface-mesh", path, *extra)
+    if rc == 0:
+        assert "dry run: 9 probes" in err
+        return
+    assert rc == 2
+    rc, err2 = _dry(tmp_path, capsys, *_follow(path, err))
+    assert rc == 0, (err, err2)
