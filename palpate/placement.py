@@ -504,7 +504,7 @@ def _search(path, scale, rpy, table_z, place, max_slope=AUTO_MAX_SLOPE_DEG
     x0, y0, z0, x1, y1, z1 = base.bounds
     height = z1 - z0
     top = table_z + height
-    safe_z = _mm_up(top + CLEARANCE_M)
+    safe_z = _mm_up(top + CLEARANCE_M + 2e-5)     # + the lowering's rounding (10 um up)
     zmax = max_reach_height(table_z)
     if safe_z > zmax:
         return None, (f"its top ({top:.3f} m) needs a travel height of {safe_z:.3f} m, above the "

@@ -71,13 +71,18 @@ def conclude(scenario, contacts, misses) -> dict:
     """Set ``scenario.survey.safe_height_m`` from the scouting contacts and return what was
     found. ``contacts``: (line, index, x, y, z) of each scouting contact [m, W]; ``misses``:
     (line, index, reason). Raises InputError naming the scouting point where the object is
-    not (a miss, or a touch of the table) with a smaller region to give."""
+    not (no contact down to the floor, or a touch of the table) with a smaller region to give;
+    another miss (force limit, blocked) touched the object at a height not recorded."""
     from palpate.placement import CLEARANCE_M, _mm_down, _mm_up
 
     table = scenario.table.top_z
     region = [float(v) for v in scenario.survey.region]
     targets = {t.index: t for t in scout_targets(region)}
-    bad = [(targets[int(m[1])], f"found nothing ({m[2]})") for m in misses]
+    # A miss other than "no contact" (the force limit, a blocked or lost contact) met something
+    # there: the object, of unknown height (the margin covers it, the grid's safeties too).
+    empty = [m for m in misses if str(m[2]).startswith("no contact")]
+    touched = [m for m in misses if not str(m[2]).startswith("no contact")]
+    bad = [(targets[int(m[1])], f"found nothing ({m[2]})") for m in empty]
     bad += [(targets[int(c[1])], f"touched the table (z = {float(c[4]):.4f} m)")
             for c in contacts if float(c[4]) <= table + TABLE_TOUCH_M]
     if bad:
@@ -90,12 +95,21 @@ def conclude(scenario, contacts, misses) -> dict:
                           f"{where}", where="--region (survey.region)",
                           fix="give a region on the object, e.g. half the size about its "
                               f"centre: --region {','.join(f'{v:.3f}' for v in smaller)}")
+    if not contacts:
+        raise input_error("scouting recorded no contact (every touch ended in a miss: "
+                          + "; ".join(f"({targets[int(m[1])].x:.3f}, {targets[int(m[1])].y:.3f})"
+                                      f" {m[2]}" for m in touched) + ")",
+                          where="--scout", fix="check the object is under the region and the "
+                                               "pad's force limit (survey.force_limit_N), then "
+                                               "scout again")
     top = max(float(c[4]) for c in contacts)
     safe = _mm_up(top + CLEARANCE_M + SCOUT_MARGIN_M - table)
     before = scenario.survey.safe_height_m
     scenario.survey.safe_height_m = safe
     return {"contacts": len(contacts), "top_z_m": top, "safe_height_m": safe,
             "safe_height_before_m": before,
+            "touched_without_height": [f"({targets[int(m[1])].x:.3f}, "
+                                       f"{targets[int(m[1])].y:.3f}): {m[2]}" for m in touched],
             "heights_m": [round(float(c[4]), 5) for c in contacts]}
 
 

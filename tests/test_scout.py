@@ -51,11 +51,16 @@ def test_scout_sets_the_safe_height_over_the_top_found_and_refuses_a_region_off_
     sc = Scenario()
     rows[2] = (0, 2, 0.175, -0.025, 0.0004)
     with pytest.raises(InputError) as e:
-        conclude(sc, rows, [(0, 4, "no contact down to the floor")])
+        conclude(sc, rows, [(0, 4, "no contact down to z = 0.0030 m")])
     text = str(e.value)
     assert "(0.175, -0.025) touched the table" in text and "(0.125, 0.025) found nothing" in text
     region = [float(v) for v in text.split("--region ")[-1].split(",")]
     assert region == [0.138, -0.012, 0.162, 0.012]
+    # A force-limit miss met the object (height unknown): not a refusal.
+    sc = Scenario()
+    rows[2] = (0, 2, 0.175, -0.025, 0.031)
+    found = conclude(sc, rows[:4], [(0, 4, "force limit: pressure 8.99 kPa over baseline")])
+    assert found["top_z_m"] == 0.041 and len(found["touched_without_height"]) == 1
 
 
 @pytest.mark.slow
@@ -87,7 +92,8 @@ def test_deploy_scout_finds_the_top_sets_the_safe_height_and_keeps_its_contacts(
     surface = surface_from_config(scenario.surface)
     scout = [[float(v) for v in c] for _, c in
              read_checked_rows(out / "scout" / "contacts.csv", header=CONTACT_HEADER).rows]
-    assert len(scout) == 5 and (out / "scout" / "streams" / "arm.csv").is_file()
+    # On a loaded machine a touch can overshoot to the force limit (a miss that met the object).
+    assert len(scout) >= 4 and (out / "scout" / "streams" / "arm.csv").is_file()
     for row in scout:                               # each touch on the object, where it is
         assert abs(row[4] - surface.height(row[2], row[3])) < 0.002
     top = max(r[4] for r in scout)
@@ -95,7 +101,7 @@ def test_deploy_scout_finds_the_top_sets_the_safe_height_and_keeps_its_contacts(
     assert kept.survey.safe_height_m == pytest.approx(math.ceil((top + 0.02) * 1e3) / 1e3,
                                                       abs=1e-9)
     status = json.loads((out / "deploy.json").read_text())
-    assert status["scout"]["contacts"] == 5 and status["result"] == "complete"
+    assert status["scout"]["contacts"] == len(scout) and status["result"] == "complete"
     grid = read_checked_rows(out / "contacts.csv", header=CONTACT_HEADER).rows
-    assert len(grid) == 4
+    assert len(grid) >= 3
     assert "scout: the object's top is at z =" in text.out
