@@ -274,3 +274,27 @@ def test_unseen_meshes_and_placements_run_or_name_a_placement_that_does(tmp_path
     assert rc == 2
     rc, err2 = _dry(tmp_path, capsys, *_follow(path, err))
     assert rc == 0, (err, err2)
+
+
+# ---- the target: a whole 3x3 survey with no placement options ----------------------------------
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["odd_box", "tall_cylinder"])
+def test_an_unseen_mesh_with_no_placement_is_surveyed_on_the_object(tmp_path, capsys, kind):
+    """Meshes made here (odd sizes, stored off the table in their own frame): exit 0 and at
+    least 8 of 9 contacts on the object (the true contact 2 mm or more above the table)."""
+    import csv
+
+    import trimesh
+
+    from palpate.cli import main
+
+    m = (trimesh.creation.box(extents=(0.047, 0.083, 0.029)) if kind == "odd_box" else
+         trimesh.creation.cylinder(radius=0.031, height=0.123, sections=48))
+    path = write_mesh(tmp_path / f"{kind}.ply", np.asarray(m.vertices), np.asarray(m.faces))
+    out = tmp_path / "out"
+    rc = main(["simulate", "--surface-mesh", str(path), "--grid", "3x3", "--no-progress",
+               "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    rows = list(csv.DictReader(open(out / "contacts.csv")))
+    assert sum(float(r["z_true"]) > 0.002 for r in rows) >= 8
