@@ -218,6 +218,41 @@ def check_arm_clear(scenario, plan, q0, *, where: str) -> None:
 ARM_CLEARANCE = 0.003
 
 
+def prepare_simulation(scenario, *, place=None, rpy_given: bool = False,
+                       region_given: bool = False, safe_given: bool = False,
+                       where_region: str = "scenario survey.region",
+                       where_scenario: str = "scenario", log=None):
+    """Everything ``palpate simulate`` does before its first simulation step, in order: lay a
+    mesh without a placement on the table (palpate.placement.apply_placement), plan, and check
+    the mesh's placement, the safe height, the reach, a named surface's extent, the start pose
+    (replaced by the travel pose when it is inside the object) and the arm against the object.
+    ``log(line)`` gets each line to print as soon as it is known (before a refusal). Returns
+    the plan; raises InputError with the fix. ``scenario`` is updated."""
+    from pathlib import Path
+
+    from palpate.diagrams.survey import make_plan
+    from palpate.placement import apply_placement
+
+    log = log or (lambda line: None)
+    for line in apply_placement(scenario, place=place, rpy_given=rpy_given,
+                                region_given=region_given, safe_given=safe_given):
+        log(line)
+    plan = make_plan(scenario)
+    for line in mesh_placement(scenario, plan):
+        log(line)
+    check_clearance(scenario, where=where_scenario)
+    check_reach(scenario, plan, where=where_region)
+    check_region_on_surface(scenario, plan, where=where_region)
+    q0, note = start_pose(scenario, plan)
+    if note:
+        log(note)
+        scenario.servo.q0 = [float(v) for v in q0]
+    if scenario.surface.mesh:
+        check_arm_clear(scenario, plan, scenario.servo.q0,
+                        where=f"--surface-mesh {Path(scenario.surface.mesh).name}")
+    return plan
+
+
 #: The measured real-time factor of a simulated survey (README: 5.9-7.7x on 2 cores) used to say
 #: how long a large grid will take on the wall clock.
 SIM_REAL_TIME_FACTOR = 6.0

@@ -213,12 +213,8 @@ class ProgressBar:
 
 
 def run(args: argparse.Namespace) -> int:
-    from palpate.diagrams.survey import make_plan
     from palpate.fileio import check_output_dir
-    from palpate.placement import apply_placement
-    from palpate.preflight import (check_arm_clear, check_clearance, check_reach,
-                                   check_region_on_surface, check_survey_size, mesh_placement,
-                                   start_pose)
+    from palpate.preflight import check_survey_size, prepare_simulation
     from palpate.replay import make_meshcat
     from palpate.survey_outputs import simulate_survey
     from palpate.systems.surface_estimator import DEFAULT_METHOD
@@ -230,24 +226,12 @@ def run(args: argparse.Namespace) -> int:
         from palpate.calibration import load_calibration
 
         calibration = load_calibration(args.calibration)
-    for line in apply_placement(scenario, place=getattr(args, "place_values", None),
-                                rpy_given=args.mesh_rpy is not None,
-                                region_given=args.region is not None,
-                                safe_given=getattr(args, "safe_height", None) is not None):
-        print(line, file=sys.stderr)
-    plan = make_plan(scenario)
-    for line in mesh_placement(scenario, plan):
-        print(line, file=sys.stderr)
-    where = "--region" if args.region else "scenario survey.region"
-    check_clearance(scenario, where=args.scenario or "scenario")
-    check_reach(scenario, plan, where=where)
-    check_region_on_surface(scenario, plan, where=where)
-    q0, note = start_pose(scenario, plan)
-    if note:
-        print(note, file=sys.stderr)
-        scenario.servo.q0 = [float(v) for v in q0]
-    check_arm_clear(scenario, plan, scenario.servo.q0,
-                    where=f"--surface-mesh {Path(scenario.surface.mesh).name}")
+    plan = prepare_simulation(
+        scenario, place=getattr(args, "place_values", None), rpy_given=args.mesh_rpy is not None,
+        region_given=args.region is not None,
+        safe_given=getattr(args, "safe_height", None) is not None,
+        where_region="--region" if args.region else "scenario survey.region",
+        where_scenario=args.scenario or "scenario", log=lambda line: print(line, file=sys.stderr))
     method = args.method or DEFAULT_METHOD
     size = check_survey_size(scenario, method, where="--grid" if args.grid else
                              "scenario survey.lines/points")
