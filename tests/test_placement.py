@@ -165,6 +165,8 @@ def test_a_standing_can_is_refused_with_the_face_to_lay_it_on_which_then_works(t
     advice = _options_in(err, "--mesh-rpy")
     rc, err = _dry(tmp_path, capsys, "--surface-mesh", SOUP, *advice)
     assert rc == 0, err
+    # Turned as asked and only lowered onto the table: lying, 68 mm tall, bottom on the table.
+    assert re.search(r"z 0\.0000\.\.0\.06[78]\d m", err), err
 
 
 @pytest.mark.slow
