@@ -185,7 +185,7 @@ def stable_orientations(vertices: np.ndarray, *, max_poses: int = MAX_POSES) -> 
     of equal height and footprint counted once. (trimesh's own compute_stable_poses needs
     networkx; this quasi-static rule is the one it starts from.)"""
     import trimesh
-    from scipy.spatial import ConvexHull
+    from scipy.spatial import ConvexHull, QhullError
 
     hull = trimesh.convex.convex_hull(np.asarray(vertices, float))
     com = np.asarray(hull.center_mass, float)
@@ -216,7 +216,7 @@ def stable_orientations(vertices: np.ndarray, *, max_poses: int = MAX_POSES) -> 
         xy = pts[:, :2]
         try:
             ch = ConvexHull(xy)
-        except Exception:   # a degenerate (sliver) face: not a face to rest on
+        except QhullError:   # a degenerate (sliver) face: not a face to rest on
             continue
         d = -(ch.equations[:, :2] @ c[:2] + ch.equations[:, 2])   # inside distances
         margin = float(d.min())
@@ -358,12 +358,13 @@ def plan_poses(surface, plan, safe_z: float, q0, *, table_z: float = 0.0,
     from palpate.models.tactile_module import P_EF, PAD_SIZE
     from palpate.systems.arm_ik import solve_probe_ik
 
+    from palpate.errors import UnreachableError
+    from palpate.systems.arm_ik import fk_p_WT
+
     half = 0.5 * PAD_SIZE[0]
     poses = [("the start pose servo.q0", np.asarray(q0, float))]
     q = np.asarray(q0, float)
     prev = None
-    from palpate.systems.arm_ik import fk_p_WT
-
     p_prev = fk_p_WT(q, P_EF)
     for tg in plan:
         above = np.array([tg.x, tg.y, safe_z])
@@ -372,11 +373,14 @@ def plan_poses(surface, plan, safe_z: float, q0, *, table_z: float = 0.0,
             p = (1 - s) * p_prev + s * above
             try:
                 q = solve_probe_ik(p, p_ET=P_EF, q_current=q)
-            except Exception:
+            except UnreachableError:      # the reach check names it
                 continue
             poses.append((f"{where} probe (line {tg.line}, index {tg.index})", q))
-        q = solve_probe_ik(above, p_ET=P_EF, q_current=q)
-        poses.append((f"the transit above probe (line {tg.line}, index {tg.index})", q))
+        try:
+            q = solve_probe_ik(above, p_ET=P_EF, q_current=q)
+            poses.append((f"the transit above probe (line {tg.line}, index {tg.index})", q))
+        except UnreachableError:
+            pass
         X, Y = np.meshgrid(np.linspace(tg.x - half, tg.x + half, 5),
                            np.linspace(tg.y - half, tg.y + half, 5))
         zt = np.asarray(surface.height(X, Y), float)
@@ -385,7 +389,7 @@ def plan_poses(surface, plan, safe_z: float, q0, *, table_z: float = 0.0,
             qt = solve_probe_ik((tg.x, tg.y, max(top, table_z + FLOOR_CLEARANCE_M)), p_ET=P_EF,
                                 q_current=q)
             poses.append((f"the touch of probe (line {tg.line}, index {tg.index})", qt))
-        except Exception:
+        except UnreachableError:
             pass
         p_prev, prev = above, tg
     return poses
