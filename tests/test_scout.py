@@ -105,3 +105,22 @@ def test_deploy_scout_finds_the_top_sets_the_safe_height_and_keeps_its_contacts(
     grid = read_checked_rows(out / "contacts.csv", header=CONTACT_HEADER).rows
     assert len(grid) >= 3
     assert "scout: the object's top is at z =" in text.out
+
+
+@pytest.mark.realtime
+def test_deploy_scout_dry_run_names_the_scouting_points_and_moves_nothing(tmp_path, capsys):
+    from palpate.cli import main
+    from palpate.hardware import dynamixel_emulator as emu
+    from palpate.hardware.tactile_emulator import EmulatedTactileModule
+
+    with emu.EmulatedDynamixelBus([11, 12, 13, 14], seed=7) as bus, \
+            EmulatedTactileModule(seed=8) as module:
+        rc = main(["deploy", "--arm-port", bus.port, "--sensor-port", module.port, "--scout",
+                   "--grid", "2x2", "--out", str(tmp_path / "run"), "--dry-run"])
+        torque = [bus.read(i, emu.TORQUE_ENABLE) for i in (11, 12, 13, 14)]
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    assert "scout: 5 touches (the region's centre and corners) from a travel height of " \
+           "0.094 m" in text
+    assert text.count("  scout ") == 5 and "  scout 0: (0.1500, 0.0000) m" in text
+    assert torque == [0, 0, 0, 0] and not (tmp_path / "run").exists()
