@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from palpate.errors import UnreachableError, input_error
+from palpate.errors import InputError, UnreachableError, input_error
 # The mesh checks live with the mesh, which runs them on every placed mesh; re-exported here.
 from palpate.models.surfaces.mesh import (MAX_SURFACE_EXTENT_M, MIN_SURFACE_EXTENT_M,  # noqa: F401
                                           check_surface_vertices)
@@ -20,23 +20,87 @@ CLEARANCE_M = 0.01
 
 def check_clearance(scenario, *, where: str) -> None:
     """The safe height must clear the simulated surface's top (the controller cannot know it;
-    in transit a touch is an unexpected contact and stops the survey)."""
+    in transit a touch is an unexpected contact and stops the survey). The height advised is
+    rounded up to the millimetre; when no height both clears the object and lets the pad reach
+    down, the advice is how to lay the object instead."""
     from palpate.diagrams.station import station_surface
+    from palpate.placement import _mm_up, max_reach_height
 
     top = surface_top(station_surface(scenario), tuple(scenario.survey.region))
-    safe = scenario.table.top_z + scenario.survey.safe_height_m
+    table = scenario.table.top_z
+    safe = table + scenario.survey.safe_height_m
     if safe < top + CLEARANCE_M:
-        need = top + CLEARANCE_M - scenario.table.top_z
-        raise input_error(
-            f"survey.safe_height_m {scenario.survey.safe_height_m:.3f} m puts the pad at z = "
-            f"{safe:.3f} m in transit, but the surface rises to z = {top:.3f} m", where=where,
-            fix=f"set survey.safe_height_m to at least {need:.3f} m (e.g. in a --scenario file)")
+        need = _mm_up(top + CLEARANCE_M - table)
+        zmax = max_reach_height(table)
+        what = (f"survey.safe_height_m {scenario.survey.safe_height_m:.3f} m puts the pad at "
+                f"z = {safe:.3f} m in transit, but the surface rises to z = {top:.3f} m")
+        if table + need > zmax:
+            raise input_error(what + f", and the {need:.3f} m it needs is above the highest "
+                              f"travel height ({zmax - table:.3f} m) from which the pad, facing "
+                              f"down, reaches down to the table", where=where,
+                              fix=placement_advice(scenario))
+        raise input_error(what, where=where,
+                          fix=f"give --safe-height {need:.3f} (scenario survey.safe_height_m)")
+
+
+def placement_advice(scenario) -> str:
+    """The placement to give instead of the scenario's, as advice a user can follow: keep the
+    orientation and let palpate lay the object where the arm reaches it, or, when that
+    orientation is too tall for the pad to reach down from above it, the resting face palpate
+    would choose (palpate.placement.place_object)."""
+    from palpate.placement import CLEARANCE_M as clear, max_reach_height, place_object
+
+    s = scenario.surface
+    table = scenario.table.top_z
+    if not s.mesh:
+        return ("lower the surface (surface.params base) or survey a lower one: the pad reaches "
+                f"down from travel heights up to {max_reach_height(table) - table:.3f} m")
+    explicit = bool(s.mesh_xyz) or bool(s.centre)
+    drop = ("drop --mesh-xyz (and surface.mesh_xyz, surface.centre), --region and "
+            "--safe-height, and " if explicit else "drop --region and --safe-height, and ")
+    rpy = tuple(float(v) for v in s.mesh_rpy_deg)
+    kw = dict(scale=s.mesh_scale, table_z=table, lines=scenario.survey.lines,
+              points=scenario.survey.points)
+    try:
+        p = place_object(s.mesh, rpy_deg=rpy, **kw)
+        return (f"{drop}give --mesh-rpy {_fmt_list(rpy)} alone: palpate lays the object on the "
+                f"table where the arm reaches most of its top (its footprint centred at "
+                f"{_fmt_list(p.centre, 3)}; --place X,Y chooses the spot)")
+    except InputError:
+        pass
+    try:
+        p = place_object(s.mesh, rpy_deg=None, **kw)
+    except InputError:
+        zmax = max_reach_height(table)
+        return (f"no resting face of this object can be surveyed: the pad, facing down, "
+                f"reaches down to the table from travel heights up to {zmax - table:.3f} m "
+                f"(objects up to {zmax - table - clear:.3f} m tall); scale it (--mesh-scale) "
+                f"or survey a smaller object")
+    zmax = max_reach_height(table)
+    from palpate.placement import _surface
+
+    top = float(_surface(s.mesh, rpy, s.mesh_scale, (0.0, 0.0, 0.0)).bounds[5]) - \
+        float(_surface(s.mesh, rpy, s.mesh_scale, (0.0, 0.0, 0.0)).bounds[2])
+    return (f"as turned (--mesh-rpy {_fmt_list(rpy)}) it stands {top:.3f} m tall, above the "
+            f"{zmax - table - clear:.3f} m the pad can survey at any x (facing down, it "
+            f"reaches down to the table from travel heights up to {zmax - table:.3f} m, and "
+            f"travels {1e3 * clear:.0f} mm over the top); lay it down: {drop}give --mesh-rpy "
+            f"{_fmt_list(p.rpy_deg)} (or no placement options: palpate lays it so)")
+
+
+def _fmt_list(values, digits: int | None = None) -> str:
+    out = []
+    for v in values:
+        v = float(v) + 0.0
+        t = f"{v:.{digits}f}" if digits is not None else f"{round(v, 2):g}"
+        out.append("0" if float(t) == 0 and digits is None else t.replace("-0.000", "0.000"))
+    return ",".join(out)
 
 
 def check_reach(scenario, plan, *, where: str) -> None:
     """Every target reachable, pointing down, at the safe height and 1 cm above the table."""
     from palpate.models.tactile_module import P_EF
-    from palpate.systems.arm_ik import reachable_x_intervals, solve_probe_ik
+    from palpate.systems.arm_ik import solve_probe_ik
 
     top = scenario.table.top_z
     for z in (top + scenario.survey.safe_height_m, top + 0.01):
@@ -44,15 +108,149 @@ def check_reach(scenario, plan, *, where: str) -> None:
             try:
                 solve_probe_ik((tg.x, tg.y, z), p_ET=P_EF)
             except UnreachableError as e:
-                spans = reachable_x_intervals(tg.y, z, step=2e-3, tol=1e-4)
-                span = ", ".join(f"{a:.3f}..{b:.3f}" for a, b in spans)
-                fix = (f"keep x within {span} m at y={tg.y:.3f} m" if span else
-                       f"nothing is reachable pointing down at y={tg.y:.3f} m, z={z:.3f} m: "
-                       "lower survey.safe_height_m or move the region")
                 raise input_error(
                     f"probe (line {tg.line}, index {tg.index}) at x={tg.x:.3f}, y={tg.y:.3f} m "
-                    f"is out of the arm's reach at z={z:.3f} m ({e})", where=where,
-                    fix=fix) from None
+                    f"is out of the arm's reach at z={z:.3f} m ({_why(e)})", where=where,
+                    fix=reach_advice(scenario, tg, z)) from None
+
+
+def _why(error) -> str:
+    """An IK error without its generic advice (the caller gives one that fits)."""
+    return str(error).replace(" Move the target or change the pitch.", "").replace(
+        " Move the target closer to the arm or change the pitch.", "")
+
+
+def reach_advice(scenario, tg, z: float) -> str:
+    """What to do about a probe ``tg`` out of reach at height ``z`` [m, W]: the x the face
+    reaches there (rounded inward) and a region cut to it; a lower travel height or a lower
+    object when nothing reaches down from ``z``."""
+    from palpate.placement import _mm_down, _mm_up, max_reach_height
+    from palpate.systems.arm_ik import reachable_x_intervals
+
+    top = scenario.table.top_z
+    zmax = max_reach_height(top)
+    spans = reachable_x_intervals(tg.y, z, step=2e-3, tol=1e-4)
+    span = ", ".join(f"{_mm_up(a):.3f}..{_mm_down(b):.3f}" for a, b in spans
+                     if _mm_down(b) > _mm_up(a))
+    if z > zmax:
+        return (f"the pad, facing down, reaches down to the table from travel heights up to "
+                f"{zmax - top:.3f} m only: give --safe-height {_mm_down(zmax - top):.3f} or "
+                f"lower if the object allows; if not, " + placement_advice(scenario))
+    if span:
+        return (f"keep the region's x within {span} m at y={tg.y:.3f} m"
+                + (_clipped_region(scenario.survey.region, z) or " (--region X0,Y0,X1,Y1)"))
+    return (f"nothing is reachable pointing down at y={tg.y:.3f} m, z={z:.3f} m: move the "
+            "region nearer the arm's x axis (--region)")
+
+
+def _clipped_region(region, z: float) -> str:
+    """", e.g. --region ..." : the region cut to the x the face reaches at height z over all
+    its y (corners and the x axis; an annulus), rounded inward to the mm; "" if none."""
+    from palpate.placement import _mm_down, _mm_up
+    from palpate.systems.arm_ik import reachable_x_intervals
+
+    x0, y0, x1, y1 = (float(v) for v in region)
+    lo, hi = x0, x1
+    for y in {y0, y1} | ({0.0} if y0 < 0.0 < y1 else set()):
+        spans = reachable_x_intervals(y, z, step=2e-3, tol=1e-4)
+        best = max(spans, key=lambda ab: min(ab[1], x1) - max(ab[0], x0), default=None)
+        if best is None:
+            return ""
+        lo, hi = max(lo, best[0]), min(hi, best[1])
+    lo, hi = _mm_up(lo + 1e-3), _mm_down(hi - 1e-3)
+    if hi <= lo:
+        return ""
+    return f", e.g. --region {lo:.3f},{y0:.3f},{hi:.3f},{y1:.3f}"
+
+
+def check_region_on_surface(scenario, plan, *, where: str) -> None:
+    """A named analytic surface exists over its own region only: every probe's pad footprint
+    (the pad's half width around it) must lie on it. Refuses naming the surface's extent."""
+    from palpate.diagrams.station import station_surface
+    from palpate.models.tactile_module import PAD_SIZE
+
+    if scenario.surface.mesh:
+        return
+    surface = station_surface(scenario)
+    half = 0.5 * PAD_SIZE[0]
+    x0, y0, x1, y1 = surface.region
+    off = [tg for tg in plan if not (x0 + half - 1e-9 <= tg.x <= x1 - half + 1e-9 and
+                                     y0 + half - 1e-9 <= tg.y <= y1 - half + 1e-9)]
+    if not off:
+        return
+    from palpate.placement import _mm_down, _mm_up
+
+    tg = off[0]
+    a, b, c, d = _mm_up(x0 + half), _mm_up(y0 + half), _mm_down(x1 - half), _mm_down(y1 - half)
+    sx, sy = x1 - x0, y1 - y0
+    rx0, ry0, rx1, ry1 = scenario.survey.region
+    gx = _mm_up(2 * max(abs(rx0 - 0.5 * (x0 + x1)), abs(rx1 - 0.5 * (x0 + x1))) + 2 * half)
+    gy = _mm_up(2 * max(abs(ry0 - 0.5 * (y0 + y1)), abs(ry1 - 0.5 * (y0 + y1))) + 2 * half)
+    raise input_error(
+        f"{len(off)} of {len(plan)} probes leave the surface {surface.name!r} (x {x0:.3f}.."
+        f"{x1:.3f}, y {y0:.3f}..{y1:.3f} m, {sx:.3f} x {sy:.3f} m), e.g. (line {tg.line}, "
+        f"index {tg.index}) at ({tg.x:.3f}, {tg.y:.3f}) with the pad's {1e3 * half:.0f} mm half "
+        f"width", where=where,
+        fix=f"keep the region within x {a:.3f}..{c:.3f}, y {b:.3f}..{d:.3f} (--region "
+            f"{a:.3f},{b:.3f},{c:.3f},{d:.3f}), or grow the surface to cover it "
+            f"(scenario surface.size: [{max(gx, sx):.3f}, {max(gy, sy):.3f}])")
+
+
+def check_arm_clear(scenario, plan, q0, *, where: str) -> None:
+    """No arm link, finger or module mount box meets a user mesh at the start pose ``q0``, on
+    the moves at the travel height or at a probe's touch (palpate.placement.first_arm_hit)."""
+    from palpate.diagrams.station import station_surface
+    from palpate.placement import first_arm_hit
+
+    if not scenario.surface.mesh:
+        return
+    surface = station_surface(scenario)
+    hit = first_arm_hit(surface, plan, scenario.table.top_z + scenario.survey.safe_height_m,
+                        q0, table_z=scenario.table.top_z)
+    if hit is None:
+        return
+    label, box, depth = hit
+    raise input_error(f"the mesh overlaps the arm: {box} would meet the object "
+                      f"({1e3 * depth:.0f} mm deep with its {1e3 * ARM_CLEARANCE:.0f} mm "
+                      f"clearance) in {label}", where=where, fix=placement_advice(scenario))
+
+
+ARM_CLEARANCE = 0.003
+
+
+def prepare_simulation(scenario, *, place=None, rpy_given: bool = False,
+                       region_given: bool = False, safe_given: bool = False,
+                       where_region: str = "scenario survey.region",
+                       where_scenario: str = "scenario", log=None):
+    """Everything ``palpate simulate`` does before its first simulation step, in order: lay a
+    mesh without a placement on the table (palpate.placement.apply_placement), plan, and check
+    the mesh's placement, the safe height, the reach, a named surface's extent, the start pose
+    (replaced by the travel pose when it is inside the object) and the arm against the object.
+    ``log(line)`` gets each line to print as soon as it is known (before a refusal). Returns
+    the plan; raises InputError with the fix. ``scenario`` is updated."""
+    from pathlib import Path
+
+    from palpate.diagrams.survey import make_plan
+    from palpate.placement import apply_placement
+
+    log = log or (lambda line: None)
+    for line in apply_placement(scenario, place=place, rpy_given=rpy_given,
+                                region_given=region_given, safe_given=safe_given):
+        log(line)
+    plan = make_plan(scenario)
+    for line in mesh_placement(scenario, plan):
+        log(line)
+    check_clearance(scenario, where=where_scenario)
+    check_reach(scenario, plan, where=where_region)
+    check_region_on_surface(scenario, plan, where=where_region)
+    q0, note = start_pose(scenario, plan)
+    if note:
+        log(note)
+        scenario.servo.q0 = [float(v) for v in q0]
+    if scenario.surface.mesh:
+        check_arm_clear(scenario, plan, scenario.servo.q0,
+                        where=f"--surface-mesh {Path(scenario.surface.mesh).name}")
+    return plan
 
 
 #: The measured real-time factor of a simulated survey (README: 5.9-7.7x on 2 cores) used to say
@@ -120,7 +318,8 @@ def surface_top(surface, region, *, n: int = 41) -> float:
 def mesh_placement(scenario, plan) -> list[str]:
     """Where a user mesh lies, as lines to print (frame W, metres): its bounding box, a hint
     when it is larger than a metre (millimetres?), a warning when it dips under the table top,
-    and one naming every probe of ``plan`` that falls off the object onto the table.
+    and one naming every probe of ``plan`` that falls off the object onto the table. Refuses
+    (InputError) a plan none of whose probes lands on the object, naming a region that does.
     Empty for a named analytic surface."""
     from palpate.diagrams.station import station_surface
 
@@ -143,6 +342,20 @@ def mesh_placement(scenario, plan) -> list[str]:
         z = float(np.asarray(surface.height(tg.x, tg.y), float).reshape(-1)[0])
         if not np.isfinite(z) or z <= table + 1e-3:
             off.append(tg)
+    if off and len(off) == len(plan):
+        from palpate.placement import suggest_region
+
+        got = suggest_region(surface, table)
+        if got is not None:
+            (a, b, c, d), safe = got
+            fix = (f"give --region {a:.3f},{b:.3f},{c:.3f},{d:.3f} --safe-height {safe:.3f} "
+                   f"(the largest part of its top the pad reaches), or drop --mesh-xyz to let "
+                   f"palpate place the object")
+        else:
+            fix = placement_advice(scenario)
+        raise input_error(f"none of the {len(plan)} probes lands on the object (bounding box "
+                          f"x {x0:.3f}..{x1:.3f}, y {y0:.3f}..{y1:.3f}, z {z0:.3f}..{z1:.3f} m)",
+                          where="--region (survey.region)", fix=fix)
     if off:
         names = ", ".join(f"(line {tg.line}, index {tg.index}) at ({tg.x:.3f}, {tg.y:.3f})"
                           for tg in off)
