@@ -29,7 +29,6 @@ joint4 -1.7/+1.97 rad).
 from __future__ import annotations
 
 import dataclasses
-import math
 import select
 import termios
 
@@ -40,7 +39,7 @@ import dynamixel_sdk.port_handler as _sdk_port
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from palpate.errors import SafetyStop
-from palpate.hardware import dynamixel_emulator as table
+from palpate.hardware import xm430 as table
 from palpate.hardware.config import HardwareConfig
 from palpate.models import arm as arm_model
 
@@ -48,31 +47,17 @@ from palpate.models import arm as arm_model
 #: a closed descriptor): a named fault of the port, never a traceback.
 PORT_ERRORS = (OSError, termios.error, ValueError)
 
-TICKS_PER_REV = 4096
-CENTER_TICKS = 2048
+TICKS_PER_REV = table.TICKS_PER_REV
+CENTER_TICKS = table.CENTER_TICKS
 JOINT_NAMES = tuple(arm_model.JOINT_NAMES)
 # Joint limits of the OpenMANIPULATOR-X description [rad] (joint1..joint4), from the arm model.
 JOINT_LOWER = np.asarray(arm_model.Q_LOWER, dtype=float)
 JOINT_UPPER = np.asarray(arm_model.Q_UPPER, dtype=float)
 
-_HW_ERROR_NAMES = {
-    table.HW_INPUT_VOLTAGE: "input voltage error",
-    table.HW_OVERHEATING: "overheating",
-    table.HW_ENCODER: "motor encoder error",
-    table.HW_ELECTRICAL_SHOCK: "electrical shock",
-    table.HW_OVERLOAD: "overload",
-}
-
-
-def rad_to_ticks(q) -> np.ndarray:
-    """Joint angles [rad] to Dynamixel position ticks (int64), 4096 per turn, 2048 at q = 0."""
-    return np.rint(np.asarray(q, dtype=float) * TICKS_PER_REV / (2 * math.pi)).astype(
-        np.int64) + CENTER_TICKS
-
-
-def ticks_to_rad(ticks) -> np.ndarray:
-    """Dynamixel position ticks to joint angles [rad]: q = (ticks - 2048) * 2 pi / 4096."""
-    return (np.asarray(ticks, dtype=float) - CENTER_TICKS) * (2 * math.pi / TICKS_PER_REV)
+# The tick conversion of the XM430 (q = (ticks - 2048) * 2 pi / 4096), one definition.
+rad_to_ticks = table.rad_to_ticks
+ticks_to_rad = table.ticks_to_rad
+describe_hardware_error = table.describe_hardware_error
 
 
 def clamp_goals(q, lower=JOINT_LOWER, upper=JOINT_UPPER) -> np.ndarray:
@@ -87,15 +72,6 @@ def limit_ticks(lower=JOINT_LOWER, upper=JOINT_UPPER) -> tuple[np.ndarray, np.nd
     """Servo Min/Max Position Limit registers [ticks] for the joint limits, inside 0..4095."""
     return (np.clip(rad_to_ticks(lower), 0, TICKS_PER_REV - 1),
             np.clip(rad_to_ticks(upper), 0, TICKS_PER_REV - 1))
-
-
-def describe_hardware_error(bits: int) -> str:
-    """The Hardware Error Status bits (address 70) in words, e.g. ``"overload, overheating"``."""
-    names = [name for bit, name in sorted(_HW_ERROR_NAMES.items(), reverse=True) if bits & bit]
-    unknown = bits & ~sum(_HW_ERROR_NAMES)
-    if unknown:
-        names.append(f"unknown bits 0x{unknown:02x}")
-    return ", ".join(names) or "none"
 
 
 class ArmFault(SafetyStop):
@@ -230,7 +206,8 @@ class DynamixelArm:
         c = self.config
         for k, dxl_id in enumerate(self.ids):
             holding = (self._read(dxl_id, table.TORQUE_ENABLE, "configuration") == 1
-                       and self._read(dxl_id, table.OPERATING_MODE, "configuration") == 3
+                       and self._read(dxl_id, table.OPERATING_MODE, "configuration")
+                       == table.POSITION_CONTROL_MODE
                        and self._read(dxl_id, table.MIN_POSITION_LIMIT, "configuration")
                        == lo_ticks[k]
                        and self._read(dxl_id, table.MAX_POSITION_LIMIT, "configuration")
@@ -242,7 +219,7 @@ class DynamixelArm:
                 self._write(dxl_id, table.TORQUE_ENABLE, 0)
                 self._write(dxl_id, table.MIN_POSITION_LIMIT, int(lo_ticks[k]))
                 self._write(dxl_id, table.MAX_POSITION_LIMIT, int(hi_ticks[k]))
-                self._write(dxl_id, table.OPERATING_MODE, 3)  # position control
+                self._write(dxl_id, table.OPERATING_MODE, table.POSITION_CONTROL_MODE)
             # The profiles after the mode: writing the operating mode resets them.
             self._write(dxl_id, table.PROFILE_ACCELERATION, c.profile_acceleration)
             self._write(dxl_id, table.PROFILE_VELOCITY, c.profile_velocity)
@@ -379,7 +356,7 @@ class DynamixelArm:
                                   f"hardware error ({describe_hardware_error(int(b))})",
                                   "the status read")
         current = self._sync_read(table.PRESENT_CURRENT, "the status read", signed=True)
-        return ArmStatus(current_A=current * 2.69e-3, hardware_error=bits)
+        return ArmStatus(current_A=current * table.AMPERE_PER_UNIT, hardware_error=bits)
 
     # -- stopping -------------------------------------------------------------------------------
     def stop(self) -> str:

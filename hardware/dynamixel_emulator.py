@@ -33,67 +33,30 @@ import numpy as np
 
 from palpate.hardware import dynamixel_protocol as dxp
 from palpate.hardware.child_process import ChildServer
-
-# XM430-W350 control table (address, size). ROBOTIS e-Manual, XM430-W350.
-MODEL_NUMBER = (0, 2)
-FIRMWARE_VERSION = (6, 1)
-ID = (7, 1)
-BAUD_RATE = (8, 1)
-RETURN_DELAY_TIME = (9, 1)
-OPERATING_MODE = (11, 1)
-TEMPERATURE_LIMIT = (31, 1)
-MAX_VOLTAGE_LIMIT = (32, 2)
-MIN_VOLTAGE_LIMIT = (34, 2)
-CURRENT_LIMIT = (38, 2)
-VELOCITY_LIMIT = (44, 4)
-MAX_POSITION_LIMIT = (48, 4)
-MIN_POSITION_LIMIT = (52, 4)
-SHUTDOWN = (63, 1)
-TORQUE_ENABLE = (64, 1)
-LED = (65, 1)
-STATUS_RETURN_LEVEL = (68, 1)
-HARDWARE_ERROR_STATUS = (70, 1)
-POSITION_D_GAIN = (80, 2)
-POSITION_I_GAIN = (82, 2)
-POSITION_P_GAIN = (84, 2)
-GOAL_CURRENT = (102, 2)
-PROFILE_ACCELERATION = (108, 4)
-PROFILE_VELOCITY = (112, 4)
-GOAL_POSITION = (116, 4)
-MOVING = (122, 1)
-PRESENT_CURRENT = (126, 2)
-PRESENT_VELOCITY = (128, 4)
-PRESENT_POSITION = (132, 4)
-PRESENT_INPUT_VOLTAGE = (144, 2)
-PRESENT_TEMPERATURE = (146, 1)
-
-XM430_W350_MODEL = 1020
-TABLE_SIZE = 147  # through Present Temperature; reads beyond it are data-range errors
-EEPROM_END = 64  # addresses below are locked while torque is on
-# Read-only areas (model info, hardware error status, everything "present").
-_READ_ONLY = [(0, 7), (70, 71), (120, 147)]
-
-# Hardware Error Status bits.
-HW_INPUT_VOLTAGE = 1 << 0
-HW_OVERHEATING = 1 << 2
-HW_ENCODER = 1 << 3
-HW_ELECTRICAL_SHOCK = 1 << 4
-HW_OVERLOAD = 1 << 5
-
-RPM_PER_UNIT = 0.229
-REV_PER_MIN2_PER_UNIT = 214.577
-TICKS_PER_REV = 4096
+# The XM430-W350 control table and units live in xm430; the names the emulator uses are imported
+# here so a test may read a register as ``dynamixel_emulator.GOAL_POSITION``.
+from palpate.hardware.xm430 import (BAUD_RATE, BAUD_RATES, CENTER_TICKS, CURRENT_LIMIT,
+                                    EEPROM_END, FIRMWARE_VERSION, GOAL_POSITION,
+                                    HARDWARE_ERROR_STATUS, HW_ELECTRICAL_SHOCK, HW_OVERHEATING,
+                                    HW_OVERLOAD, ID, MAX_POSITION_LIMIT, MAX_VOLTAGE_LIMIT,
+                                    MIN_POSITION_LIMIT, MIN_VOLTAGE_LIMIT, MODEL_NUMBER, MOVING,
+                                    OPERATING_MODE, POSITION_CONTROL_MODE, POSITION_P_GAIN,
+                                    PRESENT_CURRENT, PRESENT_INPUT_VOLTAGE, PRESENT_POSITION,
+                                    PRESENT_TEMPERATURE, PRESENT_VELOCITY, PROFILE_ACCELERATION,
+                                    PROFILE_VELOCITY, READ_ONLY, RETURN_DELAY_TIME, SHUTDOWN,
+                                    STATUS_RETURN_LEVEL, TABLE_SIZE, TEMPERATURE_LIMIT,
+                                    TORQUE_ENABLE, VELOCITY_LIMIT, profile_limits_ticks,
+                                    velocity_units)
+from palpate.hardware.xm430 import MODEL as XM430_W350_MODEL
 
 FAULT_KINDS = ("dead", "no_reply", "bad_crc", "corrupt", "noise")
-# Baud Rate register (address 8) values and their bit rates (XM430-W350 e-Manual).
-BAUD_RATES = {0: 9600, 1: 57600, 2: 115200, 3: 1_000_000, 4: 2_000_000, 5: 3_000_000,
-              6: 4_000_000, 7: 4_500_000}
 
 
 class ServoModel:
     """One XM430-W350: its control table and position-mode motion (ticks, 4096 per turn)."""
 
-    def __init__(self, dxl_id: int, *, model_number: int = XM430_W350_MODEL, ticks: int = 2048):
+    def __init__(self, dxl_id: int, *, model_number: int = XM430_W350_MODEL,
+                 ticks: int = CENTER_TICKS):
         self.table = bytearray(TABLE_SIZE)
         self.dxl_id = dxl_id
         self._set(MODEL_NUMBER, model_number)
@@ -101,7 +64,7 @@ class ServoModel:
         self._set(ID, dxl_id)
         self._set(BAUD_RATE, 3)  # 1 Mbit/s
         self._set(RETURN_DELAY_TIME, 250)
-        self._set(OPERATING_MODE, 3)  # position control
+        self._set(OPERATING_MODE, POSITION_CONTROL_MODE)
         self._set(TEMPERATURE_LIMIT, 80)
         self._set(MAX_VOLTAGE_LIMIT, 160)
         self._set(MIN_VOLTAGE_LIMIT, 95)
@@ -139,7 +102,7 @@ class ServoModel:
         end = address + len(data)
         if not data or address < 0 or end > TABLE_SIZE:
             return dxp.ERR_DATA_RANGE
-        if any(address < hi and end > lo for lo, hi in _READ_ONLY):
+        if any(address < hi and end > lo for lo, hi in READ_ONLY):
             return dxp.ERR_ACCESS
         if address < EEPROM_END and self.get(TORQUE_ENABLE):
             return dxp.ERR_ACCESS
@@ -148,8 +111,9 @@ class ServoModel:
         goal_a, goal_n = GOAL_POSITION
         if address < goal_a + goal_n and end > goal_a:
             goal = int.from_bytes(new[goal_a:goal_a + goal_n], "little", signed=True)
-            lo = int.from_bytes(new[52:56], "little", signed=True)
-            hi = int.from_bytes(new[48:52], "little", signed=True)
+            (lo_a, lo_n), (hi_a, hi_n) = MIN_POSITION_LIMIT, MAX_POSITION_LIMIT
+            lo = int.from_bytes(new[lo_a:lo_a + lo_n], "little", signed=True)
+            hi = int.from_bytes(new[hi_a:hi_a + hi_n], "little", signed=True)
             if not lo <= goal <= hi:
                 return dxp.ERR_DATA_LIMIT
         torque_a = TORQUE_ENABLE[0]
@@ -193,11 +157,8 @@ class ServoModel:
     # -- motion ---------------------------------------------------------------------------------
     def limits(self) -> tuple[float, float]:
         """(max velocity [ticks/s], acceleration [ticks/s^2]) of the profile; 0 = unlimited."""
-        v_units = self.get(PROFILE_VELOCITY) or self.get(VELOCITY_LIMIT)
-        v = v_units * RPM_PER_UNIT / 60.0 * TICKS_PER_REV
-        a_units = self.get(PROFILE_ACCELERATION)
-        a = a_units * REV_PER_MIN2_PER_UNIT / 3600.0 * TICKS_PER_REV
-        return v, a
+        return profile_limits_ticks(self.get(PROFILE_VELOCITY) or self.get(VELOCITY_LIMIT),
+                                    self.get(PROFILE_ACCELERATION))
 
     def step(self, dt: float) -> None:
         """Advance the motion by ``dt`` seconds (trapezoidal profile toward the goal)."""
@@ -231,7 +192,7 @@ class ServoModel:
 
     def _publish(self) -> None:
         self._set(PRESENT_POSITION, int(round(self.position)))
-        vel_units = int(round(self.velocity / TICKS_PER_REV * 60.0 / RPM_PER_UNIT))
+        vel_units = velocity_units(self.velocity)
         self._set(PRESENT_VELOCITY, vel_units)
         # Present current: a holding current plus a term growing with speed [2.69 mA units].
         current = (12 + abs(vel_units) // 4) if self.get(TORQUE_ENABLE) else 0
@@ -251,7 +212,7 @@ class BusModel:
 
     def __init__(self, ids, *, model_number: int = XM430_W350_MODEL, ticks=None, seed: int = 0):
         ticks = ticks or {}
-        self.servos = {i: ServoModel(i, model_number=model_number, ticks=ticks.get(i, 2048))
+        self.servos = {i: ServoModel(i, model_number=model_number, ticks=ticks.get(i, CENTER_TICKS))
                        for i in sorted(ids)}
         self.faults: dict[int, _Fault] = {}
         self.rng = np.random.default_rng(seed)

@@ -23,36 +23,15 @@ import math
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-# Register units (ROBOTIS e-Manual): Profile Velocity 0.229 rev/min, Profile Acceleration
-# 214.577 rev/min^2.
-PROFILE_VELOCITY_UNIT_RAD_S = 0.229 * 2.0 * math.pi / 60.0
-PROFILE_ACCELERATION_UNIT_RAD_S2 = 214.577 * 2.0 * math.pi / 3600.0
-CENTRE_TICK = 2048
+from palpate.hardware.xm430 import (CENTER_TICKS, PROFILE_ACCELERATION_UNIT_RAD_S2,
+                                    PROFILE_VELOCITY_UNIT_RAD_S, profile_limits,
+                                    quantise_position)
+from palpate.hardware.xm430 import rad_to_ticks as ticks_from_radians
+from palpate.hardware.xm430 import ticks_to_rad as radians_from_ticks
 
-
-def profile_limits(profile_velocity: int, profile_acceleration: int) -> tuple[float, float]:
-    """(v_max [rad/s], a_max [rad/s^2]) from the register values; 0 means unlimited (inf)."""
-    v = profile_velocity * PROFILE_VELOCITY_UNIT_RAD_S if profile_velocity > 0 else math.inf
-    a = (profile_acceleration * PROFILE_ACCELERATION_UNIT_RAD_S2 if profile_acceleration > 0
-         else math.inf)
-    return v, a
-
-
-def ticks_from_radians(q, ticks_per_turn: int = 4096) -> np.ndarray:
-    """Present Position register value(s) of joint position(s) ``q`` [rad] (nearest tick)."""
-    return np.rint(np.asarray(q, dtype=float) * ticks_per_turn / (2.0 * math.pi)).astype(
-        np.int64) + ticks_per_turn // 2
-
-
-def radians_from_ticks(ticks, ticks_per_turn: int = 4096) -> np.ndarray:
-    """q = (ticks - ticks_per_turn/2) * 2 pi / ticks_per_turn [rad]."""
-    return (np.asarray(ticks, dtype=float) - ticks_per_turn // 2) * (2.0 * math.pi
-                                                                     / ticks_per_turn)
-
-
-def quantise_position(q, ticks_per_turn: int = 4096) -> np.ndarray:
-    """What the encoder reports for the true position ``q`` [rad]: the nearest tick [rad]."""
-    return radians_from_ticks(ticks_from_radians(q, ticks_per_turn), ticks_per_turn)
+# The register units, tick conversion and profile limits are the XM430's facts
+# (:mod:`palpate.hardware.xm430`); re-exported here under the names the simulation uses.
+CENTRE_TICK = CENTER_TICKS
 
 
 class TrapezoidProfile:

@@ -17,6 +17,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from palpate.errors import SafetyStop
 from palpate.hardware import dynamixel_emulator as emu
+from palpate.hardware import xm430
 from palpate.hardware.config import HardwareConfig
 from palpate.hardware.dynamixel_arm import (JOINT_LOWER, JOINT_UPPER, ArmFault, DynamixelArm,
                                             DynamixelArmSystem, clamp_goals,
@@ -66,7 +67,7 @@ def test_clamp_goals_to_the_joint_limits():
 
 
 def test_describe_hardware_error():
-    assert describe_hardware_error(emu.HW_OVERLOAD | emu.HW_INPUT_VOLTAGE) == \
+    assert describe_hardware_error(xm430.HW_OVERLOAD | xm430.HW_INPUT_VOLTAGE) == \
         "overload, input voltage error"
     assert describe_hardware_error(0) == "none"
 
@@ -191,8 +192,8 @@ def test_hardware_error_bit_is_a_fault_and_torque_off_mode(bus):
 
 
 @pytest.mark.parametrize("bits, words", [(emu.HW_OVERHEATING, "overheating"),
-                                         (emu.HW_INPUT_VOLTAGE, "input voltage error"),
-                                         (emu.HW_ENCODER, "motor encoder error")])
+                                         (xm430.HW_INPUT_VOLTAGE, "input voltage error"),
+                                         (xm430.HW_ENCODER, "motor encoder error")])
 def test_preflight_refuses_a_servo_with_a_hardware_error(bus, bits, words):
     bus.set_hardware_error(13, bits)
     arm = make_arm(bus)
