@@ -28,12 +28,11 @@ from __future__ import annotations
 
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
+from palpate.diagrams.contract import (ARM_POSITION_COMMAND, ARM_POSITION_MEASURED,
+                                       SENSOR_PORTS, check_station)
 from palpate.hardware.dynamixel_arm import DynamixelArm, DynamixelArmSystem
 from palpate.hardware.tactile_stream import TactileStream, TactileStreamSystem
 
-CONTRACT_INPUTS = ("arm_position_command",)
-CONTRACT_OUTPUTS = ("arm_position_measured", "imu_accel_S", "imu_gyro_S", "imu_mag_S",
-                    "pressure_kPa")
 # Poll period of the sensor stream [s]: twice per frame at the module's 100 Hz, so a frame is
 # at most 5 ms old when the outputs change.
 _SENSOR_POLL_S = 0.005
@@ -70,14 +69,15 @@ def make_hardware_station(scenario, *, latency_timer_ms: int | None = None) -> D
                 stop_reason=lambda: f"{config.sensor_port}: {sensors.watchdog.reason}"))
         builder.Connect(sensors.GetOutputPort("sensor_fault"),
                         arm_system.GetInputPort("stop_request"))
-        builder.ExportInput(arm_system.GetInputPort("arm_position_command"),
-                            "arm_position_command")
-        builder.ExportOutput(arm_system.GetOutputPort("arm_position_measured"),
-                             "arm_position_measured")
-        for name in CONTRACT_OUTPUTS[1:]:
+        builder.ExportInput(arm_system.GetInputPort(ARM_POSITION_COMMAND),
+                            ARM_POSITION_COMMAND)
+        builder.ExportOutput(arm_system.GetOutputPort(ARM_POSITION_MEASURED),
+                             ARM_POSITION_MEASURED)
+        for name in SENSOR_PORTS:
             builder.ExportOutput(sensors.GetOutputPort(name), name)
         station = builder.Build()
         station.set_name("hardware_station")
+        check_station(station, allow_sim=False)
         return station
     except BaseException:
         arm.stop()

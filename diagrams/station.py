@@ -58,6 +58,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource
 from pydrake.systems.sensors import Accelerometer, Gyroscope
 
+from palpate.diagrams.contract import IMU_PORTS, check_station
 from palpate.diagrams.scenario import Scenario, validate
 from palpate.errors import PalpateError, input_error
 from palpate.models import (FACE_FRAME, JOINT_NAMES, MODULE_JOINTS, MODULE_MODEL_NAME,
@@ -68,10 +69,6 @@ from palpate.systems.sensors import (STREAM_ACCEL, STREAM_GYRO, STREAM_MAG, Baro
                                      BarometerModel, Marg, PadForce, SensorPose,
                                      ThreeAxisModel, earth_field_W)
 from palpate.systems.servo import DynamixelProfile, PresentPosition, profile_limits
-
-CONTRACT_INPUTS = ("arm_position_command",)
-CONTRACT_OUTPUTS = ("arm_position_measured", "imu_accel_S", "imu_gyro_S", "imu_mag_S",
-                    "pressure_kPa")
 
 
 def make_station(scenario: Scenario, hardware: bool = False, meshcat=None, *,
@@ -367,8 +364,7 @@ def _make_sim_station(scenario: Scenario, *, meshcat=None, sensor_stage=None) ->
     builder.Connect(accel.get_measurement_output_port(), marg.GetInputPort("accel_truth"))
     builder.Connect(gyro.get_measurement_output_port(), marg.GetInputPort("gyro_truth"))
     builder.Connect(pose_S.get_output_port(), marg.GetInputPort("X_WS"))
-    sensors = {name: marg.GetOutputPort(name) for name in ("imu_accel_S", "imu_gyro_S",
-                                                           "imu_mag_S")}
+    sensors = {name: marg.GetOutputPort(name) for name in IMU_PORTS}
 
     # The barometer, driven by the pad's compressive contact force.
     force = builder.AddNamedSystem("pad_force", PadForce(bodies=[pad.index()],
@@ -433,6 +429,7 @@ def _make_sim_station(scenario: Scenario, *, meshcat=None, sensor_stage=None) ->
 
     diagram = builder.Build()
     diagram.set_name("station")
+    check_station(diagram, allow_sim=True)
     return diagram
 
 
@@ -467,6 +464,6 @@ def station_surface(scenario: Scenario):
     return surface_from_config(scenario.surface, scenario.survey.region)
 
 
-__all__ = ["CONTRACT_INPUTS", "CONTRACT_OUTPUTS", "frame_poses_from_states", "make_station",
+__all__ = ["frame_poses_from_states", "make_station",
            "mesh_resolution", "obj_text", "station_surface", "surface_from_config"]
 

@@ -26,6 +26,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
+from palpate.diagrams.contract import CONTRACT_OUTPUTS, IMU_PORTS
 from palpate.diagrams.runner import run_until_done
 from palpate.diagrams.scenario import Scenario
 from palpate.diagrams.station import make_station
@@ -192,11 +193,11 @@ def build_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
             builder.Connect(station.GetOutputPort(f"imu_{n}_S"), fix.GetInputPort(f"imu_{n}_C"))
 
         def out(name):
-            if name in ("imu_accel_S", "imu_gyro_S", "imu_mag_S"):
+            if name in IMU_PORTS:
                 return fix.GetOutputPort(name)
             return station.GetOutputPort(name)
     builder.Connect(out("arm_position_measured"), kin.GetInputPort("arm_position_measured"))
-    for name in ("imu_accel_S", "imu_gyro_S", "imu_mag_S"):
+    for name in IMU_PORTS:
         builder.Connect(out(name), fusion.GetInputPort(name))
     builder.Connect(out("pressure_kPa"), detector.GetInputPort("pressure_kPa"))
     builder.Connect(out("imu_gyro_S"), detector.GetInputPort("imu_gyro_S"))
@@ -217,8 +218,7 @@ def build_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
         def rec(name, port):
             loggers[name] = LogVectorOutput(port, builder, LOG_PERIOD_S)
 
-        for name in ("arm_position_measured", "imu_accel_S", "imu_gyro_S", "imu_mag_S",
-                     "pressure_kPa"):
+        for name in CONTRACT_OUTPUTS:
             rec(name, out(name))
         rec("q_NS", fusion.GetOutputPort("q_NS"))
         rec("arm_position_command", controller.GetOutputPort("arm_position_command"))

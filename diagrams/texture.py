@@ -29,8 +29,10 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 
+from palpate.diagrams.contract import (ARM_POSITION_COMMAND, ARM_POSITION_MEASURED, IMU_PORTS,
+                                       PRESSURE, SENSOR_PORTS, SIM_PREFIX, check_station)
 from palpate.diagrams.scenario import Scenario
-from palpate.diagrams.station import CONTRACT_OUTPUTS, make_station
+from palpate.diagrams.station import make_station
 from palpate.systems.slide_plan import SlideController, SlidePlan, SlideSupervisor
 from palpate.systems.texture import (ExcitationParams, Texture, TextureExcitation,
                                      TextureExcitationSystem, TextureField,
@@ -82,18 +84,18 @@ def make_texture_station(scenario: Scenario, *, texture: Texture, x_range: tuple
     builder.Connect(station.GetOutputPort("sim_X_WS_true"), tex.GetInputPort("X_WS"))
     builder.Connect(station.GetOutputPort("sim_pad_compression_N"),
                     tex.GetInputPort("compression_N"))
-    builder.ExportInput(station.GetInputPort("arm_position_command"), "arm_position_command")
-    builder.ExportOutput(station.GetOutputPort("arm_position_measured"), "arm_position_measured")
-    for name in CONTRACT_OUTPUTS:
-        if name != "arm_position_measured":
-            builder.ExportOutput(tex.GetOutputPort(name), name)
+    builder.ExportInput(station.GetInputPort(ARM_POSITION_COMMAND), ARM_POSITION_COMMAND)
+    builder.ExportOutput(station.GetOutputPort(ARM_POSITION_MEASURED), ARM_POSITION_MEASURED)
+    for name in SENSOR_PORTS:
+        builder.ExportOutput(tex.GetOutputPort(name), name)
     for i in range(station.num_output_ports()):
         name = station.get_output_port(i).get_name()
-        if name.startswith("sim_"):
+        if name.startswith(SIM_PREFIX):
             builder.ExportOutput(station.get_output_port(i), name)
-    builder.ExportOutput(tex.GetOutputPort("texture_state"), "sim_texture_state")
+    builder.ExportOutput(tex.GetOutputPort("texture_state"), SIM_PREFIX + "texture_state")
     diagram = builder.Build()
     diagram.set_name("texture_station")
+    check_station(diagram, allow_sim=True)
     return diagram
 
 
@@ -153,10 +155,10 @@ def build_texture_slide(scenario: Scenario, plan: SlidePlan, *, texture: Texture
                     station.GetInputPort("arm_position_command"))
     loggers = {}
     imu_period = 1.0 / scenario.accelerometer.rate_hz
-    for name in ("arm_position_measured", "imu_accel_S", "imu_gyro_S", "imu_mag_S"):
+    for name in (ARM_POSITION_MEASURED, *IMU_PORTS):
         loggers[name] = LogVectorOutput(station.GetOutputPort(name), builder, imu_period)
-    loggers["pressure_kPa"] = LogVectorOutput(station.GetOutputPort("pressure_kPa"), builder,
-                                              1.0 / scenario.barometer.rate_hz)
+    loggers[PRESSURE] = LogVectorOutput(station.GetOutputPort(PRESSURE), builder,
+                                        1.0 / scenario.barometer.rate_hz)
     loggers["arm_position_command"] = LogVectorOutput(ctrl.GetOutputPort("arm_position_command"),
                                                       builder, imu_period)
     loggers["phase"] = LogVectorOutput(ctrl.GetOutputPort("phase"), builder, imu_period)

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from palpate.diagrams.contract import SENSOR_PORTS
 from palpate.errors import input_error
 from palpate.fileio import atomic_write_text
 from palpate.systems.sensor_calibration import (SECTIONS, Calibration, barometer_drift,
@@ -275,8 +276,7 @@ def calibrate_in_simulation(scenario, *, rest_s: float = 5.0, dwell_s: float = 0
     context = simulator.get_mutable_context()
     command = station.GetInputPort("arm_position_command")
     q_meas = station.GetOutputPort("arm_position_measured")
-    ports = [station.GetOutputPort(n) for n in ("imu_accel_S", "imu_gyro_S", "imu_mag_S",
-                                                "pressure_kPa")]
+    ports = [station.GetOutputPort(n) for n in SENSOR_PORTS]
     command.FixValue(context, np.asarray(scenario.servo.q0, dtype=float))
     simulator.Initialize()
     step = 0.01

@@ -14,8 +14,9 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from palpate.diagrams.hardware_station import (CONTRACT_INPUTS, CONTRACT_OUTPUTS,
-                                               close_hardware_station, make_hardware_station)
+from palpate.diagrams.contract import (CONTRACT_INPUTS, CONTRACT_OUTPUTS, station_mismatches,
+                                       station_ports)
+from palpate.diagrams.hardware_station import close_hardware_station, make_hardware_station
 from palpate.diagrams.scenario import Scenario
 from palpate.errors import SafetyStop
 from palpate.hardware import dynamixel_emulator as emu
@@ -79,10 +80,21 @@ def test_station_exports_exactly_the_contract_ports(scenario):
         close_hardware_station(station)
 
 
-def test_contract_matches_the_simulated_station():
-    station_module = pytest.importorskip("palpate.diagrams.station")
-    assert tuple(station_module.CONTRACT_INPUTS) == CONTRACT_INPUTS
-    assert tuple(station_module.CONTRACT_OUTPUTS) == CONTRACT_OUTPUTS
+def test_both_stations_keep_the_one_contract(scenario):
+    # diagrams/contract.py holds the names and sizes once; both stations are checked against
+    # it, and the simulated one's non-sim ports are exactly the hardware one's.
+    from palpate.diagrams.station import make_station
+
+    sim_in, sim_out = station_ports(make_station(Scenario()))
+    assert station_mismatches(sim_in, sim_out, allow_sim=True) == []
+    station = make_hardware_station(scenario, latency_timer_ms=LATENCY_MS)
+    try:
+        hw_in, hw_out = station_ports(station)
+    finally:
+        close_hardware_station(station)
+    assert station_mismatches(hw_in, hw_out, allow_sim=False) == []
+    assert hw_in == sim_in
+    assert hw_out == {n: s for n, s in sim_out.items() if not n.startswith("sim_")}
 
 
 def test_station_runs_in_real_time_against_the_emulators(scenario):

@@ -11,8 +11,8 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from palpate.diagrams.scenario import Scenario, scenario_from_yaml
-from palpate.diagrams.station import (CONTRACT_INPUTS, CONTRACT_OUTPUTS, make_station,
-                                      mesh_resolution, station_surface)
+from palpate.diagrams.contract import CONTRACT_INPUTS, CONTRACT_OUTPUTS
+from palpate.diagrams.station import make_station, mesh_resolution, station_surface
 from palpate.models.surfaces import get_surface
 from palpate.errors import PalpateError
 from palpate.models.tactile_module import P_EF

@@ -106,7 +106,7 @@ def test_slide_controller_follows_the_plan_through_its_context():
 
 @pytest.mark.slow
 def test_textured_station_exports_the_contract_and_a_slide_reads_the_grating():
-    from palpate.diagrams.station import CONTRACT_INPUTS, CONTRACT_OUTPUTS
+    from palpate.diagrams.contract import CONTRACT_INPUTS, CONTRACT_OUTPUTS
     from palpate.diagrams.texture import make_texture_station, run_texture_slide
     from palpate.systems.surface_estimator import estimate_from_arrays
     from palpate.systems.texture_features import stream_spectra
