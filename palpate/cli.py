@@ -3,6 +3,12 @@
 Each module in ``palpate/commands/`` defines ``register(subparsers)``, which adds its parser and
 sets ``func`` (a callable taking the parsed ``argparse.Namespace`` and returning an exit code).
 Modules are discovered, so adding a subcommand is adding a file.
+
+Start-up is lazy: :func:`main` imports only the module of the subcommand on the command line
+(``palpate fuse ...`` never imports Drake or the GP estimator), and ``palpate --help`` imports
+none: it lists each command with the ``help=`` of its ``add_parser`` call, read from the
+module's source (:func:`command_summaries`). A command module keeps its own top-level imports
+light and imports the heavy ones (pydrake, the estimators, matplotlib) in its run function.
 """
 
 from __future__ import annotations
@@ -18,7 +24,41 @@ from palpate import __version__
 from palpate.errors import PalpateError
 
 
-def build_parser() -> argparse.ArgumentParser:
+def command_names() -> list[str]:
+    """The subcommands: the public modules of :mod:`palpate.commands`, sorted."""
+    import palpate.commands as commands
+
+    return sorted(info.name for info in pkgutil.iter_modules(commands.__path__)
+                  if not info.name.startswith("_"))
+
+
+def command_summaries() -> dict[str, str]:
+    """name -> one-line help of every subcommand, without importing the command modules: the
+    literal ``help=`` of the first ``add_parser`` call in the module's source (else the first
+    line of its docstring)."""
+    import ast
+
+    import palpate.commands as commands
+
+    out = {}
+    for name in command_names():
+        path = os.path.join(commands.__path__[0], f"{name}.py")
+        with open(path, encoding="utf-8") as file:
+            tree = ast.parse(file.read(), filename=path)
+        summary = None
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                    and node.func.attr == "add_parser"):
+                summary = next((k.value.value for k in node.keywords
+                                if k.arg == "help" and isinstance(k.value, ast.Constant)), None)
+                break
+        out[name] = summary or (ast.get_docstring(tree) or "").strip().splitlines()[0]
+    return out
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser. ``only``: register just that subcommand fully (importing its module) and
+    list the others by name and help (see the module docstring); None registers every one."""
     parser = argparse.ArgumentParser(
         prog="palpate",
         description="Feel an unknown surface with an OpenMANIPULATOR-X and a soft tactile module.",
@@ -26,14 +66,20 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"palpate {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     subparsers.required = True
-    import palpate.commands as commands
-
-    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
-        if info.name.startswith("_"):
-            continue
-        module = importlib.import_module(f"palpate.commands.{info.name}")
-        module.register(subparsers)
+    names = command_names()
+    summaries = command_summaries() if only is not None else {}
+    for name in names:
+        if only is None or name == only:
+            importlib.import_module(f"palpate.commands.{name}").register(subparsers)
+        else:
+            subparsers.add_parser(name, help=summaries[name])
     return parser
+
+
+def _command_of(argv: list[str]) -> str:
+    """The subcommand named on the command line ("" when none: ``palpate --help``). The
+    top-level options take no value, so it is the first word not starting with ``-``."""
+    return next((word for word in argv if not word.startswith("-")), "")
 
 
 #: Exit status of an unexpected exception (a bug): sysexits' EX_SOFTWARE.
@@ -41,7 +87,9 @@ EXIT_BUG = 70
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = _command_of(argv)
+    parser = build_parser(only=command if command in command_names() else "")
     args = parser.parse_args(argv)
 
     def show(message, category, filename, lineno, file=None, line=None):

@@ -19,11 +19,13 @@ import io
 import math
 import sys
 from pathlib import Path
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from palpate.errors import input_error
 from palpate.fileio import atomic_write_text, check_output_dir
+
+if TYPE_CHECKING:  # numpy is imported where it is used: `palpate fuse --help` stays fast
+    import numpy as np
 
 REQUIRED = ("t", "ax", "ay", "az", "gx", "gy", "gz")
 MAGNETOMETER = ("mx", "my", "mz")
@@ -65,6 +67,8 @@ def read_imu_csv(path: str | Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
 
     Raises :class:`palpate.errors.InputError` naming the file, line and column of any problem.
     """
+    import numpy as np
+
     path = Path(path)
     name = path.name
     try:
@@ -143,6 +147,8 @@ def read_imu_csv(path: str | Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
 
 
 def _check_rate(t: np.ndarray, rate: float, name: str) -> None:
+    import numpy as np
+
     if len(t) < 2:
         return
     file_rate = 1.0 / float(np.median(np.diff(t)))
@@ -164,6 +170,8 @@ def _check_gaps(t: np.ndarray, rate: float, name: str) -> None:
     """Name gaps in ``t`` (samples dropped: the filter's fixed dt then lags the clock) and
     refuse jumps (a gap of more than MAX_JUMP_PERIODS periods). Rows are counted from the
     first sample (row 1)."""
+    import numpy as np
+
     dt = np.diff(t) * rate
     jumps = np.flatnonzero(dt > MAX_JUMP_PERIODS)
     if len(jumps):
@@ -192,6 +200,8 @@ def format_quaternions(t: np.ndarray, q_NS: np.ndarray) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from palpate.systems import madgwick
 
     _check_option("--rate", args.rate, positive=True)
