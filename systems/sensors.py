@@ -317,15 +317,23 @@ class PadForce(LeafSystem):
 class _SampledSensor(LeafSystem):
     """Base: discrete state group ``reading`` (size) refreshed every 1/rate_hz and at
     initialization, exported as the output port ``name`` (no direct feedthrough), and a group
-    ``aux`` = [k, extra...] holding the sample counter and any model state."""
+    ``aux`` = [k, extra...] holding the sample counter and any model state.
+
+    The initialization event takes sample 0 only when none has been taken (k = 0): it is
+    idempotent, so a second ``Initialize()`` (a cloned Context run again) leaves the state and
+    the noise index alone."""
 
     def __init__(self, *, name: str, size: int, rate_hz: float, extra_state: int = 0):
         super().__init__()
         self._reading = self.DeclareDiscreteState(size)
         self._aux = self.DeclareDiscreteState(1 + extra_state)
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate_hz, 0.0, self._update)
-        self.DeclareInitializationDiscreteUpdateEvent(self._update)
+        self.DeclareInitializationDiscreteUpdateEvent(self._initialise)
         self.DeclareStateOutputPort(name, self._reading)
+
+    def _initialise(self, context, discrete_state):
+        if context.get_discrete_state(self._aux).value()[0] == 0:
+            self._update(context, discrete_state)
 
     def _update(self, context, discrete_state):
         aux = context.get_discrete_state(self._aux).value()
@@ -349,6 +357,8 @@ class Marg(LeafSystem):
     hard-iron offset (the magnetometer model's ``offset``), noise, range and LSB. Each reading is
     a discrete state group held between samples at its channel's rate; channels sharing a rate
     share one periodic event (a Python event costs ~50 us here, the whole MARG one per sample).
+    The initialization event samples only the channels that have taken no sample yet, so it is
+    idempotent (a cloned Context initialized again keeps its noise indices).
     """
 
     _CHANNELS = ("accel", "gyro", "mag")
@@ -369,8 +379,7 @@ class Marg(LeafSystem):
         for rate, channels in by_rate.items():
             self.DeclarePeriodicDiscreteUpdateEvent(
                 1.0 / rate, 0.0, lambda ctx, ds, chs=tuple(channels): self._update(ctx, ds, chs))
-        self.DeclareInitializationDiscreteUpdateEvent(
-            lambda ctx, ds: self._update(ctx, ds, self._CHANNELS))
+        self.DeclareInitializationDiscreteUpdateEvent(self._initialise)
         for c, port in zip(self._CHANNELS, ("imu_accel_S", "imu_gyro_S", "imu_mag_S")):
             self.DeclareStateOutputPort(port, self._groups[c])
 
@@ -381,6 +390,12 @@ class Marg(LeafSystem):
             return self._gyro.Eval(context)
         R_WS = self._pose.Eval(context).rotation().matrix()
         return field_in_sensor(R_WS, self.B_W)
+
+    def _initialise(self, context, discrete_state):
+        counts = context.get_discrete_state(self._count).value()
+        fresh = tuple(c for i, c in enumerate(self._CHANNELS) if counts[i] == 0)
+        if fresh:
+            self._update(context, discrete_state, fresh)
 
     def _update(self, context, discrete_state, channels):
         # Read the counters from the values being built: events of other rates at the same time
