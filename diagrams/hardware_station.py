@@ -65,10 +65,11 @@ def make_hardware_station(scenario, *, latency_timer_ms: int | None = None) -> D
         arm_system = builder.AddNamedSystem(
             "dynamixel_arm", DynamixelArmSystem(
                 arm, control_period_s=config.control_period_s,
-                status_period_s=config.status_period_s,
-                stop_reason=lambda: f"{config.sensor_port}: {sensors.watchdog.reason}"))
+                status_period_s=config.status_period_s))
         builder.Connect(sensors.GetOutputPort("sensor_fault"),
                         arm_system.GetInputPort("stop_request"))
+        builder.Connect(sensors.GetOutputPort("sensor_fault_reason"),
+                        arm_system.GetInputPort("stop_reason"))
         builder.ExportInput(arm_system.GetInputPort(ARM_POSITION_COMMAND),
                             ARM_POSITION_COMMAND)
         builder.ExportOutput(arm_system.GetOutputPort(ARM_POSITION_MEASURED),

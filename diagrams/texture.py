@@ -31,6 +31,7 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from palpate.diagrams.contract import (ARM_POSITION_COMMAND, ARM_POSITION_MEASURED, IMU_PORTS,
                                        PRESSURE, SENSOR_PORTS, SIM_PREFIX, check_station)
+from palpate.diagrams.runner import run_until_done
 from palpate.diagrams.scenario import Scenario
 from palpate.diagrams.station import make_station
 from palpate.systems.slide_plan import SlideController, SlidePlan, SlideSupervisor
@@ -175,21 +176,26 @@ def build_texture_slide(scenario: Scenario, plan: SlidePlan, *, texture: Texture
     return TextureSlideDiagram(diagram, station, supervisor, ctrl, loggers, plan, hardware)
 
 
+def slide_time_budget(sd: TextureSlideDiagram) -> float:
+    """Simulated time [s] past which a slide run is cut off: the controller's latest end (a
+    stop at the plan's end, then the lift) plus a second."""
+    return sd.controller.end_time_s + 1.0
+
+
 def slide_result(sd: TextureSlideDiagram, context, wall_s: float) -> TextureRun:
     """The TextureRun of a slide diagram at the end of its simulation (logs copied out)."""
     logs = {}
     for name, logger in sd.loggers.items():
         log = logger.FindLog(context)
         logs[name] = (np.asarray(log.sample_times()).copy(), np.asarray(log.data()).T.copy())
-    plan, supervisor = sd.plan, sd.supervisor
+    plan = sd.plan
+    outcome = sd.controller.outcome(sd.controller.GetMyContextFromRoot(context))
     streams = SlideStreams(
         t_imu=logs["imu_accel_S"][0], accel_S=logs["imu_accel_S"][1],
         gyro_S=logs["imu_gyro_S"][1], mag_S=logs["imu_mag_S"][1],
         t_baro=logs["pressure_kPa"][0], pressure_kPa=logs["pressure_kPa"][1][:, 0],
         window=(plan.window[0] + 0.2, plan.window[1] - 0.1), speed_m_s=plan.speed_m_s)
-    phase = "STOPPED" if supervisor._q_stop is not None else "DONE"
-    return TextureRun(streams=streams, logs=logs, phase=phase, stop_reason=supervisor.stop_reason,
-                      max_excess_kPa=supervisor.max_excess, baseline_kPa=supervisor.baseline_kPa,
+    return TextureRun(streams=streams, logs=logs, **outcome,
                       sim_time_s=float(context.get_time()), wall_time_s=wall_s)
 
 
@@ -208,19 +214,13 @@ def run_texture_slide(scenario: Scenario, plan: SlidePlan, *, texture: Texture |
     sd = build_texture_slide(scenario, plan, texture=texture, params=params,
                              force_limit_N=force_limit_N, hardware=hardware, meshcat=meshcat,
                              x_range=x_range)
-    supervisor = sd.supervisor
     simulator = Simulator(sd.diagram)
     simulator.set_target_realtime_rate(real_time_rate)
     wall0 = time.perf_counter()
     try:
-        simulator.Initialize()
-        t_end = plan.duration_s + 0.5
-        t = 0.0
-        while t < t_end - 1e-9 and supervisor._q_stop is None:
-            t = min(t_end, t + 0.5)
-            simulator.AdvanceTo(t)
-        if supervisor._q_stop is not None:
-            simulator.AdvanceTo(simulator.get_context().get_time() + 1.5)   # the lift
+        # The slide controller ends the run (plan done, or stopped and lifted); the budget
+        # only guards against a controller that never does.
+        run_until_done(simulator, end_time_s=slide_time_budget(sd), step_s=0.5)
     finally:
         if hardware:
             from palpate.diagrams.hardware_station import close_hardware_station

@@ -36,6 +36,7 @@ import numpy as np
 
 import dynamixel_sdk
 import dynamixel_sdk.port_handler as _sdk_port
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from palpate.errors import SafetyStop
@@ -422,49 +423,63 @@ class DynamixelArmSystem(LeafSystem):
 
     Ports: input ``arm_position_command`` (4,) joint1..joint4 goals [rad]; optional input
     ``stop_request`` (1,) (> 0.5 stops the arm and raises SafetyStop, e.g. from the sensor
-    watchdog); output ``arm_position_measured`` (4,) present positions [rad], quantised to 4096
-    ticks per turn, held between updates. Every ``control_period_s`` the goals are written and
-    the positions read; every ``status_period_s`` current and hardware errors are checked.
+    watchdog) and optional abstract input ``stop_reason`` (str, why ``stop_request`` was raised,
+    for the message); output ``arm_position_measured`` (4,) present positions [rad], quantised
+    to 4096 ticks per turn, held between updates. Every ``control_period_s`` the goals are
+    written and the positions read; every ``status_period_s`` current and hardware errors are
+    checked.
+
+    Discrete state (all of it in the Context): ``arm_position_measured`` (4,); the update
+    count (1,); the last status, [current_A (4), hardware_error (4)] (NaN before the first
+    read; :meth:`last_status`). The bus session ``arm`` is the device, not state.
     """
 
     def __init__(self, arm: DynamixelArm, *, control_period_s: float | None = None,
-                 status_period_s: float | None = None, stop_reason=None):
-        """``stop_reason``: an optional callable returning why ``stop_request`` was raised (for
-        the message), e.g. the sensor watchdog's reason."""
+                 status_period_s: float | None = None):
         super().__init__()
-        self._stop_reason = stop_reason
         if arm.q_measured is None:
             raise SafetyStop("DynamixelArmSystem needs an opened DynamixelArm (call open())")
         self.arm = arm
+        n = len(arm.ids)
         period = control_period_s or arm.config.control_period_s
         status = status_period_s or arm.config.status_period_s
         self._status_every = max(1, int(round(status / period)))
-        self._ticks = 0
-        self.last_status: ArmStatus | None = None
-        self.stop_reason: str | None = None
         self.DeclareVectorInputPort("arm_position_command", 4)
         self._stop_port = self.DeclareVectorInputPort("stop_request", 1)
+        self._why_port = self.DeclareAbstractInputPort("stop_reason", AbstractValue.Make(""))
         self._state = self.DeclareDiscreteState(BasicVector(arm.q_measured.copy()))
+        self._count = self.DeclareDiscreteState(1)
+        self._status = self.DeclareDiscreteState(np.full(2 * n, np.nan))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("arm_position_measured", self._state)
+
+    def last_status(self, context) -> ArmStatus | None:
+        """The newest slow-rate status read in this system's ``context`` (None before one)."""
+        v = context.get_discrete_state(self._status).value()
+        if np.isnan(v[0]):
+            return None
+        n = len(v) // 2
+        return ArmStatus(current_A=v[:n].copy(), hardware_error=v[n:].astype(np.int64))
 
     def _update(self, context, discrete_state):
         arm = self.arm
         if self._stop_port.HasValue(context) and self._stop_port.Eval(context)[0] > 0.5:
             action = arm.stop()
-            why = self._stop_reason() if self._stop_reason is not None else ""
-            self.stop_reason = f"the tactile sensor stream failed its watchdog{why and f' ({why})'}"
-            raise SafetyStop(f"{self.stop_reason}; the arm was stopped ({action}). Check the "
-                             "module's cable and power, then resume")
+            why = self._why_port.Eval(context) if self._why_port.HasValue(context) else ""
+            raise SafetyStop(f"the tactile sensor stream failed its watchdog"
+                             f"{why and f' ({why})'}; the arm was stopped ({action}). Check "
+                             "the module's cable and power, then resume")
         command = self.get_input_port(0).Eval(context)
+        count = int(context.get_discrete_state(self._count).value()[0])
         try:
             arm.write_goals(command)
             q = arm.read_positions()
-            if self._ticks % self._status_every == 0:
-                self.last_status = arm.read_status()
-        except BaseException as error:  # KeyboardInterrupt too: stop before it propagates
+            status = arm.read_status() if count % self._status_every == 0 else None
+        except BaseException:  # KeyboardInterrupt too: stop before it propagates
             arm.stop()
-            self.stop_reason = str(error)
             raise
-        self._ticks += 1
-        discrete_state.get_mutable_vector(0).SetFromVector(q)
+        discrete_state.get_mutable_vector(self._state).SetFromVector(q)
+        discrete_state.get_mutable_vector(self._count).SetFromVector([count + 1])
+        if status is not None:
+            discrete_state.get_mutable_vector(self._status).SetFromVector(
+                np.concatenate([status.current_A, status.hardware_error]))

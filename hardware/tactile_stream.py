@@ -41,6 +41,7 @@ import termios
 import time
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from palpate.errors import SafetyStop
@@ -295,8 +296,13 @@ class TactileStreamSystem(LeafSystem):
     ``imu_gyro_S`` (3,) [rad/s], ``imu_mag_S`` (3,) [uT], ``pressure_kPa`` (1,) [kPa];
     ``stream_health`` (6,): frames, dropped, corrupt, NaN frames, age of the newest valid frame
     [s], tripped (0/1); ``sensor_fault`` (1,): 1 once the watchdog tripped (stale for longer
-    than ``timeout_s`` or a NaN reading), latched. Dropped, corrupt and NaN frames never reach
-    the outputs: they hold the last valid reading.
+    than ``timeout_s`` or a NaN reading), latched; ``sensor_fault_reason`` (str, abstract): why
+    it tripped, prefixed by the port ("" while it has not). Dropped, corrupt and NaN frames
+    never reach the outputs: they hold the last valid reading.
+
+    State in the Context: the readings and health (discrete) and the :class:`WatchdogState`
+    (abstract; :meth:`watchdog`), both written by one periodic unrestricted update. The serial
+    port and its frame parser are the device, not state.
     """
 
     def __init__(self, stream: TactileStream, *, timeout_s: float, period_s: float = 0.005,
@@ -306,11 +312,12 @@ class TactileStreamSystem(LeafSystem):
         self._clock = clock
         if first is None:
             first = stream.wait_for_sample(max(1.0, 5 * timeout_s))
-        self.watchdog = WatchdogState(timeout_s=timeout_s, last_valid_wall_s=clock())
         initial = np.concatenate([first.accel_S, first.gyro_S, first.mag_S,
                                   [first.pressure_kPa], np.zeros(len(HEALTH_FIELDS))])
         self._state = self.DeclareDiscreteState(BasicVector(initial))
-        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
+        self._watchdog = self.DeclareAbstractState(AbstractValue.Make(
+            WatchdogState(timeout_s=timeout_s, last_valid_wall_s=clock())))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
         for name, lo, hi in (("imu_accel_S", 0, 3), ("imu_gyro_S", 3, 6), ("imu_mag_S", 6, 9),
                              ("pressure_kPa", 9, 10),
                              ("stream_health", 10, 10 + len(HEALTH_FIELDS))):
@@ -318,6 +325,13 @@ class TactileStreamSystem(LeafSystem):
                                          prerequisites_of_calc={self.xd_ticket()})
         self.DeclareVectorOutputPort("sensor_fault", 1, self._fault,
                                      prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareAbstractOutputPort(
+            "sensor_fault_reason", lambda: AbstractValue.Make(""), self._reason,
+            prerequisites_of_calc={self.xa_ticket()})
+
+    def watchdog(self, context) -> WatchdogState:
+        """The watchdog's state in this system's ``context`` (read only)."""
+        return context.get_abstract_state(self._watchdog).get_value()
 
     def _slice(self, lo: int, hi: int):
         def calc(context, output):
@@ -327,19 +341,25 @@ class TactileStreamSystem(LeafSystem):
     def _fault(self, context, output):
         output.SetAtIndex(0, context.get_discrete_state(self._state).value()[-1])
 
-    def _update(self, context, discrete_state):
+    def _reason(self, context, output):
+        reason = self.watchdog(context).reason
+        output.set_value(f"{self.stream.port}: {reason}" if reason else "")
+
+    def _update(self, context, state):
         x = context.get_discrete_state(self._state).value().copy()
+        watchdog = dataclasses.replace(self.watchdog(context))
         now = self._clock()
         try:
             samples = self.stream.poll()
         except StreamPortError as error:  # a vanished port trips the watchdog, named
-            self.watchdog._trip(str(error).split(": ", 1)[1])
+            watchdog._trip(str(error).split(": ", 1)[1])
             samples = []
-        good = self.watchdog.update(samples, now)
+        good = watchdog.update(samples, now)
         if good:
             s = good[-1]
             x[0:10] = np.concatenate([s.accel_S, s.gyro_S, s.mag_S, [s.pressure_kPa]])
         p = self.stream.parser
-        x[10:] = [p.frames, p.dropped, p.corrupt, self.watchdog.nan_frames,
-                  now - self.watchdog.last_valid_wall_s, float(self.watchdog.tripped)]
-        discrete_state.get_mutable_vector(0).SetFromVector(x)
+        x[10:] = [p.frames, p.dropped, p.corrupt, watchdog.nan_frames,
+                  now - watchdog.last_valid_wall_s, float(watchdog.tripped)]
+        state.get_mutable_discrete_state(self._state).SetFromVector(x)
+        state.get_mutable_abstract_state(self._watchdog).set_value(watchdog)

@@ -156,7 +156,8 @@ def run_hardware_slide(scenario, plan, *, rate: float):
 
     from palpate.arm_session import Pacer
     from palpate.diagrams.hardware_station import close_hardware_station
-    from palpate.diagrams.texture import build_texture_slide, slide_result
+    from palpate.diagrams.runner import run_until_done
+    from palpate.diagrams.texture import build_texture_slide, slide_result, slide_time_budget
 
     sd = build_texture_slide(scenario, plan, texture=None, hardware=True,
                              force_limit_N=scenario.survey.force_limit_N)
@@ -167,19 +168,8 @@ def run_hardware_slide(scenario, plan, *, rate: float):
     pacer = Pacer(rate)
     wall0 = time.perf_counter()
     try:
-        simulator.Initialize()
-        simulator.AdvanceTo(step)
-        pacer.start(context.get_time())
-        t, t_end = context.get_time(), plan.duration_s + 0.5
-        stop_end = None
-        while t < t_end - 1e-9:
-            if sd.supervisor._q_stop is not None:
-                stop_end = t + 1.5 if stop_end is None else stop_end   # the lift, then end
-                if t >= stop_end:
-                    break
-            t = t + step
-            simulator.AdvanceTo(t)
-            pacer.wait(t)
+        # The one runner: the slide controller ends the run (done, or stopped and lifted).
+        run_until_done(simulator, end_time_s=slide_time_budget(sd), step_s=step, pacer=pacer)
     except BaseException:
         arm.stop()  # hold or torque off, whatever raised (KeyboardInterrupt included)
         raise

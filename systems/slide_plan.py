@@ -29,7 +29,7 @@ import dataclasses
 import math
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from palpate.errors import UnreachableError, input_error
 from palpate.models.tactile_module import P_EF
@@ -202,50 +202,78 @@ def downhill(estimate, x_a: float, x_b: float, y0: float) -> tuple[float, float]
     return (x_a, x_b) if za >= zb else (x_b, x_a)
 
 
-class SlideSupervisor:
-    """The plan with its safety limit (pure; times in s, pressures in kPa).
+@dataclasses.dataclass(frozen=True)
+class SafetyState:
+    """The supervisor's state during one slide (held in the controller's Context).
 
-    ``update(t, pressure_kPa)`` returns (q_command (4,), phase index). While the plan is in its
-    MOVE phase (pad in the air) the pressure baseline is the running mean of the readings; from
-    then on an excess over it above ``max_excess_kPa`` latches STOPPED and the command becomes
-    the lifted twin of the slide waypoint nearest in time (straight up, off the surface).
+    ``n_base`` / ``baseline_kPa``: readings averaged into the in-air pressure baseline and
+    their mean; ``max_excess_kPa``: the largest excess over it seen; ``stop_index``: the slide
+    waypoint whose lifted twin is commanded after a stop (-1: not stopped), ``stopped_at`` [s]
+    and ``stop_excess_kPa`` the time and excess of the stop."""
+
+    n_base: int = 0
+    baseline_kPa: float = float("nan")
+    max_excess_kPa: float = 0.0
+    stop_index: int = -1
+    stopped_at: float = float("nan")
+    stop_excess_kPa: float = float("nan")
+
+    @property
+    def stopped(self) -> bool:
+        return self.stop_index >= 0
+
+    def vector(self) -> list[float]:
+        return [float(self.n_base), self.baseline_kPa, self.max_excess_kPa,
+                float(self.stop_index), self.stopped_at, self.stop_excess_kPa]
+
+    @classmethod
+    def from_vector(cls, v) -> "SafetyState":
+        v = [float(x) for x in v]
+        return cls(int(v[0]), v[1], v[2], int(v[3]), v[4], v[5])
+
+
+class SlideSupervisor:
+    """The plan with its safety limit (pure, immutable; times in s, pressures in kPa).
+
+    ``step(t, pressure_kPa, state)`` returns (q_command (4,), phase index, next
+    :class:`SafetyState`). While the plan is in its MOVE phase (pad in the air) the pressure
+    baseline is the running mean of the readings; from then on an excess over it above
+    ``max_excess_kPa`` latches STOPPED and the command becomes the lifted twin of the slide
+    waypoint nearest in time (straight up, off the surface). ``stop_reason(state)`` says why.
     """
 
     def __init__(self, plan: SlidePlan, *, max_excess_kPa: float):
         self.plan = plan
         self.max_excess_kPa = float(max_excess_kPa)
-        self.reset()
 
-    def reset(self) -> None:
-        self.baseline_kPa = float("nan")
-        self._n_base = 0
-        self.stopped_at = float("nan")
-        self.stop_reason = ""
-        self.max_excess = 0.0
-        self._q_stop = None
-
-    def update(self, t: float, pressure_kPa: float) -> tuple[np.ndarray, int]:
+    def step(self, t: float, pressure_kPa: float, state: SafetyState
+             ) -> tuple[np.ndarray, int, SafetyState]:
         plan = self.plan
-        if self._q_stop is not None:
-            return self._q_stop, PHASES.index("STOPPED")
+        if state.stopped:
+            return plan.q_lift[state.stop_index].copy(), PHASES.index("STOPPED"), state
         phase = plan.phase_at(t) if t <= plan.duration_s else PHASES.index("DONE")
         p = float(pressure_kPa)
         if phase == 0 and t < plan.t[1] and math.isfinite(p):
-            self._n_base += 1
-            b = 0.0 if self._n_base == 1 else self.baseline_kPa
-            self.baseline_kPa = b + (p - b) / self._n_base
-        elif math.isfinite(self.baseline_kPa):
-            excess = p - self.baseline_kPa
-            self.max_excess = max(self.max_excess, excess)
+            n = state.n_base + 1
+            b = 0.0 if n == 1 else state.baseline_kPa
+            state = dataclasses.replace(state, n_base=n, baseline_kPa=b + (p - b) / n)
+        elif math.isfinite(state.baseline_kPa):
+            excess = p - state.baseline_kPa
+            state = dataclasses.replace(state, max_excess_kPa=max(state.max_excess_kPa, excess))
             if excess > self.max_excess_kPa:
                 k = plan.t[plan.slide_index]
                 i = int(np.argmin(np.abs(k - t)))
-                self._q_stop = plan.q_lift[i].copy()
-                self.stopped_at = float(t)
-                self.stop_reason = (f"pressure excess {excess:.3f} kPa over the limit "
-                                    f"{self.max_excess_kPa:.3f} kPa at t = {t:.3f} s")
-                return self._q_stop, PHASES.index("STOPPED")
-        return plan.q_at(t), phase
+                state = dataclasses.replace(state, stop_index=i, stopped_at=float(t),
+                                            stop_excess_kPa=float(excess))
+                return plan.q_lift[i].copy(), PHASES.index("STOPPED"), state
+        return plan.q_at(t), phase, state
+
+    def stop_reason(self, state: SafetyState) -> str:
+        """Why the slide stopped ("" if it did not)."""
+        if not state.stopped:
+            return ""
+        return (f"pressure excess {state.stop_excess_kPa:.3f} kPa over the limit "
+                f"{self.max_excess_kPa:.3f} kPa at t = {state.stopped_at:.3f} s")
 
 
 class SlideController(LeafSystem):
@@ -253,37 +281,66 @@ class SlideController(LeafSystem):
 
     Input ``pressure_kPa`` (1,) [kPa] (the contract port). Outputs ``arm_position_command`` (4,)
     [rad] and ``phase`` (1,) (index into PHASES), held as discrete state updated every
-    ``period_s`` (the bus's control period). The supervisor's latch and baseline live in the
-    supervisor object (reset at the simulator's initialization): one controller per run.
+    ``period_s`` (the bus's control period). Discrete state: [q (4), phase, the supervisor's
+    :class:`SafetyState` (6)], so a cloned Context carries the latch and the baseline.
+
+    The controller ends its run (``EventStatus.ReachedTermination``): ``hold_s`` after the plan
+    (DONE), or ``lift_s`` after a safety stop (time for the lift). Its initialization event only
+    sets the first command (no pressure sample is taken there: the update at t = 0 takes it).
     """
 
-    def __init__(self, supervisor: SlideSupervisor, *, period_s: float):
+    def __init__(self, supervisor: SlideSupervisor, *, period_s: float, hold_s: float = 0.5,
+                 lift_s: float = 1.5):
         super().__init__()
         self.supervisor = supervisor
+        self.hold_s, self.lift_s = float(hold_s), float(lift_s)
         self._p = self.DeclareVectorInputPort("pressure_kPa", 1)
         q0 = supervisor.plan.q[0]
-        self._state = self.DeclareDiscreteState(np.concatenate([q0, [0.0]]))
+        self._state = self.DeclareDiscreteState(
+            np.concatenate([q0, [0.0], SafetyState().vector()]))
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
-        self.DeclareInitializationDiscreteUpdateEvent(self._initialise)
         self.DeclareVectorOutputPort("arm_position_command", 4, self._out_q,
                                      prerequisites_of_calc={self.xd_ticket()})
         self.DeclareVectorOutputPort("phase", 1, self._out_phase,
                                      prerequisites_of_calc={self.xd_ticket()})
 
-    def _initialise(self, context, discrete_state):
-        self.supervisor.reset()
-        self._update(context, discrete_state)
+    @property
+    def end_time_s(self) -> float:
+        """Latest time the controller can end its run [s] (a stop at the plan's end + lift)."""
+        return self.supervisor.plan.duration_s + max(self.hold_s, self.lift_s)
+
+    def safety(self, context) -> SafetyState:
+        """The supervisor's state in this system's ``context``."""
+        return SafetyState.from_vector(context.get_discrete_state(self._state).value()[5:])
+
+    def outcome(self, context) -> dict:
+        """phase ("DONE" / "STOPPED"), stop_reason, max_excess_kPa, baseline_kPa of the run."""
+        s = self.safety(context)
+        return {"phase": "STOPPED" if s.stopped else "DONE",
+                "stop_reason": self.supervisor.stop_reason(s),
+                "max_excess_kPa": s.max_excess_kPa, "baseline_kPa": s.baseline_kPa}
 
     def _update(self, context, discrete_state):
-        q, phase = self.supervisor.update(context.get_time(), self._p.Eval(context)[0])
-        discrete_state.get_mutable_vector(self._state).SetFromVector([*q, float(phase)])
+        t = context.get_time()
+        state = self.safety(context)
+        q, phase, state = self.supervisor.step(t, self._p.Eval(context)[0], state)
+        discrete_state.get_mutable_vector(self._state).SetFromVector(
+            [*q, float(phase), *state.vector()])
+        if state.stopped:
+            if t >= state.stopped_at + self.lift_s - 1e-9:
+                return EventStatus.ReachedTermination(self, "slide stopped: " +
+                                                      self.supervisor.stop_reason(state))
+        elif t >= self.supervisor.plan.duration_s + self.hold_s - 1e-9:
+            return EventStatus.ReachedTermination(self, "slide done")
+        return EventStatus.Succeeded()
 
     def _out_q(self, context, output: BasicVector):
         output.SetFromVector(context.get_discrete_state(self._state).value()[:4])
 
     def _out_phase(self, context, output: BasicVector):
-        output.SetFromVector(context.get_discrete_state(self._state).value()[4:])
+        output.SetFromVector(context.get_discrete_state(self._state).value()[4:5])
 
 
-__all__ = ["PHASES", "SlideConfig", "SlideController", "SlidePlan", "SlideSupervisor",
+__all__ = ["PHASES", "SafetyState", "SlideConfig", "SlideController", "SlidePlan",
+           "SlideSupervisor",
            "downhill", "plan_slide"]

@@ -306,7 +306,9 @@ class PadOscillator:
     """Base-excited second-order pad mode (step 5), exactly discretised at ``dt`` [s] with the
     input u [m] and its rate u' (backward difference) held over each step.
 
-    State (x [m], x' [m/s]); :meth:`step` returns (x, x', x'') after the step.
+    State (x [m], x' [m/s]); :meth:`step` returns (x, x', x'') after the step. :meth:`advance`
+    is the same step as a pure function of a given state (the LeafSystem keeps its state in
+    the Context and calls that).
     """
 
     def __init__(self, fn_hz: float, zeta: float, dt: float):
@@ -326,12 +328,18 @@ class PadOscillator:
         self.x = np.array([u0, 0.0])
         self.u_prev = float(u0)
 
-    def step(self, u: float) -> tuple[float, float, float]:
-        ud = (float(u) - self.u_prev) / self.dt
-        x_new = self.Ad @ self.x + self.Bd @ np.array([float(u), ud])
-        self.x, self.u_prev = x_new, float(u)
+    def advance(self, x, u_prev: float, u: float) -> tuple[np.ndarray, float]:
+        """From state ``x`` (x, x') and the previous input ``u_prev``, one step with input
+        ``u``: (the new state (2,), x'' after the step). Pure (self is not changed)."""
+        ud = (float(u) - float(u_prev)) / self.dt
+        x_new = self.Ad @ np.asarray(x, dtype=float) + self.Bd @ np.array([float(u), ud])
         acc = self.wn ** 2 * (u - x_new[0]) + 2 * self.zeta * self.wn * (ud - x_new[1])
-        return float(x_new[0]), float(x_new[1]), float(acc)
+        return x_new, float(acc)
+
+    def step(self, u: float) -> tuple[float, float, float]:
+        x_new, acc = self.advance(self.x, self.u_prev, u)
+        self.x, self.u_prev = x_new, float(u)
+        return float(x_new[0]), float(x_new[1]), acc
 
     def run(self, u: np.ndarray) -> np.ndarray:
         """(N, 3) = (x, x', x'') for the input samples ``u`` (N,), from the current state:
@@ -547,10 +555,9 @@ class TextureExcitationSystem(LeafSystem):
         p_WF = X_WF.translation()
         h = float(m.field.edge_height(p_WF[0], p_WF[1], m.direction)[0])
         u = m.gate(force) * h
-        osc = m.osc
-        osc.x = np.array([s[0], s[1]])
-        osc.u_prev = float(s[2])
-        x, xd, xdd = osc.step(u)
+        # The oscillator's state is this system's discrete state: a pure step from it.
+        x_new, xdd = m.osc.advance(s[0:2], s[2], u)
+        x, xd = float(x_new[0]), float(x_new[1])
         a_S, _ = rock_axis_S(R_WS, m.t_W, p.edge)
         L = p.face_length_m
         dp = m.kPa_per_N * p.k_edge_N_per_m * x

@@ -248,7 +248,7 @@ def test_bad_port_is_a_clear_error():
 
 # -- the LeafSystem ------------------------------------------------------------------------------
 
-def _simulate(arm, command, t_end, stop=None):
+def _simulate(arm, command, t_end, stop=None, with_context=False):
     builder = DiagramBuilder()
     system = builder.AddSystem(DynamixelArmSystem(arm))
     source = builder.AddSystem(ConstantVectorSource(np.asarray(command, dtype=float)))
@@ -265,6 +265,8 @@ def _simulate(arm, command, t_end, stop=None):
         simulator.AdvanceTo(t_end)
     finally:
         q = diagram.GetOutputPort("arm_position_measured").Eval(simulator.get_context())
+    if with_context:
+        return q, system, simulator.get_context()
     return q, system
 
 
@@ -272,9 +274,14 @@ def test_system_tracks_a_command_in_real_time(bus):
     arm = make_arm(bus, profile_velocity=200, profile_acceleration=0)
     arm.open()
     try:
-        q, system = _simulate(arm, [0.3, -0.2, 0.1, 0.25], 0.6)
+        q, system, context = _simulate(arm, [0.3, -0.2, 0.1, 0.25], 0.6, with_context=True)
         np.testing.assert_allclose(q, [0.3, -0.2, 0.1, 0.25], atol=TICK / 2 + 1e-9)
-        assert system.last_status is not None
+        # The status lives in the Context: a fresh one has none, the run's has the emulator's
+        # holding current (12 units of 2.69 mA) and no hardware error.
+        assert system.last_status(system.CreateDefaultContext()) is None
+        status = system.last_status(system.GetMyContextFromRoot(context))
+        np.testing.assert_allclose(status.current_A, 12 * 2.69e-3, rtol=1e-12)
+        np.testing.assert_array_equal(status.hardware_error, 0)
     finally:
         arm.close()
 

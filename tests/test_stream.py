@@ -234,7 +234,10 @@ def test_watchdog_trips_on_a_stale_stream_or_nan(emulated, kind, amount, reason)
         simulator.AdvanceTo(0.35)
         context = simulator.get_context()
         assert system.GetOutputPort("sensor_fault").Eval(context)[0] == 1
-        assert reason in system.watchdog.reason
+        assert reason in system.watchdog(context).reason
+        assert system.GetOutputPort("sensor_fault_reason").Eval(context) == \
+            f"{emulated.port}: {system.watchdog(context).reason}"
+        assert not system.watchdog(system.CreateDefaultContext()).tripped
         # The held outputs stay finite: the NaN never reaches them.
         assert np.all(np.isfinite(system.GetOutputPort("imu_gyro_S").Eval(context)))
         assert np.all(np.abs(gyro_before) < 0.05)
@@ -267,7 +270,7 @@ def test_an_unplugged_port_trips_the_watchdog_naming_the_port(emulated):
         simulator.AdvanceTo(0.1)  # no exception out of the system: its watchdog trips
         context = simulator.get_context()
         assert system.GetOutputPort("sensor_fault").Eval(context)[0] == 1
-        assert "the port failed (OSError" in system.watchdog.reason
-        assert "unplugged" in system.watchdog.reason
+        assert "the port failed (OSError" in system.watchdog(context).reason
+        assert "unplugged" in system.watchdog(context).reason
     finally:
         stream.close()  # never raises on a vanished port

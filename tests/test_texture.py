@@ -14,7 +14,7 @@ from palpate.errors import InputError, UnreachableError
 from palpate.models.surfaces import get_surface
 from palpate.models.tactile_module import P_EF
 from palpate.systems.arm_ik import fk_p_WT
-from palpate.systems.slide_plan import (PHASES, SlideConfig, SlideSupervisor, downhill,
+from palpate.systems.slide_plan import (PHASES, SafetyState, SlideConfig, SlideSupervisor, downhill,
                                         plan_slide)
 from palpate.systems.texture import (TEXTURES, ExcitationParams, PadOscillator, Texture,
                                      TextureExcitation, TextureField, get_texture,
@@ -292,22 +292,27 @@ def test_supervisor_stops_on_excess_pressure_and_lifts():
     est = _Conservative()
     plan = plan_slide(est, x_start=0.17, x_end=0.13, y0=0.0, q_start=Scenario().servo.q0)
     sup = SlideSupervisor(plan, max_excess_kPa=7.5)
-    for t in np.arange(0.0, 1.0, 0.01):
-        q, ph = sup.update(t, 101.3)
+    state = SafetyState()
+    for k, t in enumerate(np.arange(0.0, 1.0, 0.01)):
+        q, ph, state = sup.step(t, 101.3 + (0.1 if k % 2 else -0.1), state)
         assert PHASES[ph] == "MOVE"
-    assert sup.baseline_kPa == pytest.approx(101.3)
+    # Every in-air reading counted once: 100 readings alternating +-0.1 kPa average to 101.3.
+    assert state.n_base == 100
+    assert state.baseline_kPa == pytest.approx(101.3, abs=1e-9)
     t_mid = 0.5 * (plan.window[0] + plan.window[1])
-    q, ph = sup.update(t_mid, 101.3 + 7.0)
-    assert PHASES[ph] == "SLIDE"
+    q, ph, state = sup.step(t_mid, 101.3 + 7.0, state)
+    assert PHASES[ph] == "SLIDE" and sup.stop_reason(state) == ""
     np.testing.assert_allclose(q, plan.q_at(t_mid))
-    q, ph = sup.update(t_mid + 0.01, 101.3 + 8.0)
-    assert PHASES[ph] == "STOPPED" and "8.000 kPa over the limit 7.500" in sup.stop_reason
+    q, ph, state = sup.step(t_mid + 0.01, 101.3 + 8.0, state)
+    assert PHASES[ph] == "STOPPED"
+    assert "8.000 kPa over the limit 7.500" in sup.stop_reason(state)
     p_stop = fk_p_WT(q, P_EF)
     i = int(np.argmin(np.abs(plan.t[plan.slide_index] - t_mid)))
     assert p_stop[2] > plan.p_WF[plan.slide_index[i]][2] + 0.01   # lifted off the surface
-    q2, ph2 = sup.update(t_mid + 1.0, 101.3)                        # latched
-    assert PHASES[ph2] == "STOPPED"
+    q2, ph2, state2 = sup.step(t_mid + 1.0, 101.3, state)           # latched
+    assert PHASES[ph2] == "STOPPED" and state2 == state
     np.testing.assert_allclose(q2, q)
+    assert SafetyState.from_vector(state.vector()) == state
 
 
 def test_slide_config_rejects_bad_values():

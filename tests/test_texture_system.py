@@ -83,6 +83,24 @@ def test_excitation_system_settles_on_a_ridge_to_the_model_pressure():
     assert not np.allclose(system.GetOutputPort("imu_mag_S").Eval(ctx), [15.0, 4.0, -50.0])
 
 
+def test_excitation_system_keeps_the_oscillator_in_its_context():
+    # The model object is not written during a run: a second run from a clone of the start
+    # repeats the first exactly, and the model's own streaming oscillator stays at rest.
+    system, model, _ = _system("B")
+    sim = Simulator(system)
+    _fix(system, sim.get_mutable_context(), x_F=0.127, force=1.0)
+    start = sim.get_context().Clone()
+    sim.AdvanceTo(0.3)
+    first = system.GetOutputPort("texture_state").Eval(sim.get_context()).copy()
+    assert first[1] > 0.2e-3                          # the pad edge rode up the ridge
+    np.testing.assert_array_equal(model.osc.x, [0.0, 0.0])
+    assert model.osc.u_prev == 0.0
+    sim.reset_context(start)
+    sim.AdvanceTo(0.3)
+    np.testing.assert_array_equal(
+        system.GetOutputPort("texture_state").Eval(sim.get_context()), first)
+
+
 def test_slide_controller_follows_the_plan_through_its_context():
     class Est:
         def height_upper(self, x, y):
@@ -102,6 +120,38 @@ def test_slide_controller_follows_the_plan_through_its_context():
     ctrl.GetInputPort("pressure_kPa").FixValue(ctx, [101.3 + 8.0])
     sim.AdvanceTo(t + 0.05)
     assert PHASES[int(ctrl.GetOutputPort("phase").Eval(ctx)[0])] == "STOPPED"
+
+
+def test_slide_controller_keeps_its_latch_and_baseline_in_the_context():
+    class Est:
+        def height_upper(self, x, y):
+            return RAMP.height(x, y) + 0.2e-3
+
+    plan = plan_slide(Est(), x_start=0.17, x_end=0.13, y0=0.0,
+                      config=SlideConfig(speed_m_s=0.02), q_start=Scenario().servo.q0)
+    ctrl = SlideController(SlideSupervisor(plan, max_excess_kPa=7.5), period_s=0.01)
+    sim = Simulator(ctrl)
+    ctx = sim.get_mutable_context()
+    ctrl.GetInputPort("pressure_kPa").FixValue(ctx, [101.3])
+    sim.Initialize()
+    sim.AdvanceTo(0.005)
+    # The reading at t = 0 is counted once (the initialization event takes none).
+    assert ctrl.safety(ctx).n_base == 1
+    fresh = ctx.Clone()
+    t = round(0.5 * (plan.window[0] + plan.window[1]), 2)
+    sim.AdvanceTo(t)
+    ctrl.GetInputPort("pressure_kPa").FixValue(ctx, [101.3 + 8.0])
+    sim.AdvanceTo(t + 0.05)
+    stopped = ctx.Clone()
+    assert ctrl.outcome(stopped)["phase"] == "STOPPED"
+    assert "over the limit 7.500 kPa" in ctrl.outcome(stopped)["stop_reason"]
+    # Another run from the earlier clone is not stopped: nothing of the first run is on self.
+    assert ctrl.outcome(fresh) == {"phase": "DONE", "stop_reason": "", "max_excess_kPa": 0.0,
+                                   "baseline_kPa": 101.3}
+    # The controller ends the run lift_s after the stop.
+    status = sim.AdvanceTo(t + 5.0)
+    assert status.reason() == status.ReturnReason.kReachedTerminationCondition
+    assert ctx.get_time() == pytest.approx(ctrl.safety(ctx).stopped_at + ctrl.lift_s, abs=0.011)
 
 
 @pytest.mark.slow

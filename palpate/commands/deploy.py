@@ -439,8 +439,9 @@ def _finish(out, sd, context, simulator, stream_system, result, wall0, n_contact
             stream_system.GetMyContextFromRoot(context))
         result["stream_health"] = dict(zip(HEALTH_FIELDS, (float(v) for v in health)))
         arm = sd.station.GetSubsystemByName("dynamixel_arm")
-        if arm.last_status is not None:
-            result["present_current_A"] = [float(v) for v in arm.last_status.current_A]
+        arm_status = arm.last_status(arm.GetMyContextFromRoot(context))
+        if arm_status is not None:
+            result["present_current_A"] = [float(v) for v in arm_status.current_A]
         from palpate.survey_outputs import write_streams
 
         logs = survey_logs(sd, context)
