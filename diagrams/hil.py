@@ -36,57 +36,88 @@ TICK_S = 0.01
 """Bridge period [s]: the control period and the IMU's output period (100 Hz)."""
 
 
-def _bridge(conn, scenario_yaml: str, tick_s: float, seed: int, time_scale: float,
-            sensor: str = "emulator"):
-    from pydrake.systems.analysis import Simulator
+class CatchUpPacer:
+    """The bridge's wall clock (the runner's pacer): ``wait(t)`` sleeps until the wall clock
+    reaches ``t / time_scale`` past the start; a bridge that fell behind does not sleep (the
+    physics runs flat out until it caught up) and counts a ``late`` tick when it is more than
+    one tick behind. While behind, :meth:`exchange_due` lets the bridge talk to the emulators
+    once per wall-clock tick only, so catching up costs physics, not pipe round trips."""
 
-    from palpate.diagrams.scenario import scenario_from_yaml
-    from palpate.diagrams.station import make_station
-    from palpate.hardware.dynamixel_arm import rad_to_ticks, ticks_to_rad
-    from palpate.hardware.dynamixel_emulator import EmulatedDynamixelBus
-    from palpate.hardware.module_sim import FirmwareModule
-    from palpate.hardware.tactile_emulator import EmulatedTactileModule
+    def __init__(self, time_scale: float, tick_s: float):
+        self.time_scale, self.tick_s = float(time_scale), float(tick_s)
+        self.late = 0
+        self._wall0, self._sim0 = time.monotonic(), 0.0
+        self._behind = False
+        self._last_exchange = -float("inf")
 
-    # The physics is the real-time part of the loop: raise its priority (and its emulators',
-    # which inherit it) when allowed, so other load on the machine delays it less.
-    try:
-        os.nice(-5)
-    except OSError:
-        pass
-    scenario = scenario_from_yaml(scenario_yaml, where="hardware-in-the-loop scenario")
-    ids = list(scenario.hardware.joint_ids)
-    station = make_station(scenario)
-    simulator = Simulator(station)
-    context = simulator.get_mutable_context()
-    command = station.GetInputPort("arm_position_command")
-    q0 = np.asarray(scenario.servo.q0, dtype=float)
-    command.FixValue(context, q0)
-    simulator.Initialize()
-    ports = {n: station.GetOutputPort(n) for n in ("arm_position_measured", "imu_accel_S",
-                                                   "imu_gyro_S", "imu_mag_S", "pressure_kPa")}
-    q_meas = ports["arm_position_measured"].Eval(context)
-    ticks0 = {i: int(t) for i, t in zip(ids, rad_to_ticks(q_meas))}
-    # The sensor side: the stream emulator, or the module's own firmware (firmware/code.py
-    # under CPython, Adafruit's drivers, register-level chip fakes) fed the same physics.
-    Module = FirmwareModule if sensor == "firmware" else EmulatedTactileModule
-    with EmulatedDynamixelBus(ids, ticks=ticks0, seed=seed) as bus, \
-            Module(seed=seed + 1, noise=HIL_SENSOR_NOISE,
-                   rate_hz=scenario.accelerometer.rate_hz) as module:
-        bus.set_external(True)
-        conn.send((bus.port, module.port))
-        goal = q0.copy()
-        t0 = time.monotonic()
-        steps = 0
-        late = 0
-        while True:
-            if conn.poll():
+    def start(self, t0: float) -> None:
+        self._wall0, self._sim0 = time.monotonic(), float(t0)
+
+    def wait(self, t: float) -> None:
+        wait = (t - self._sim0) / self.time_scale - (time.monotonic() - self._wall0)
+        self._behind = wait < -self.tick_s
+        if wait > 0:
+            time.sleep(wait)
+        elif self._behind:
+            self.late += 1
+
+    def exchange_due(self) -> bool:
+        """Whether the bridge exchanges with the emulators at this tick: always on schedule;
+        when behind, once a wall-clock tick has passed since the last exchange."""
+        now = time.monotonic()
+        if self._behind and now - self._last_exchange < self.tick_s / self.time_scale:
+            return False
+        self._last_exchange = now
+        return True
+
+
+def _bridge_system(bus, module, conn, ids, q0, pacer: CatchUpPacer, tick_s: float):
+    """The LeafSystem between the station and the emulators (built in the bridge process).
+
+    Inputs: the station's contract outputs and its ``sim_X_WF_true``, ``sim_pad_force_N``,
+    ``sim_q_true`` (for :meth:`HardwareInTheLoop.truth`). Output ``arm_position_command``
+    (4,) [rad]: the goals the host wrote over the bus. Every ``tick_s`` (a periodic unrestricted
+    update): answer the parent's requests (fault injection, truth, close: the run then ends by
+    ``EventStatus.ReachedTermination``), write the station's readings into the sensor stream
+    and its measured positions as Present Position, and take the goals of the servos with their
+    torque on (one with its torque off keeps its last goal: the simulated arm holds rather than
+    falls, a simplification). Discrete state: [goal (4), ticks done]."""
+    from pydrake.common.value import AbstractValue
+    from pydrake.math import RigidTransform
+    from pydrake.systems.framework import EventStatus, LeafSystem
+
+    from palpate.diagrams.contract import (ARM_POSITION_COMMAND, ARM_POSITION_MEASURED,
+                                           IMU_ACCEL, IMU_GYRO, IMU_MAG, PRESSURE)
+    from palpate.hardware.xm430 import rad_to_ticks, ticks_to_rad
+
+    class Bridge(LeafSystem):
+        def __init__(self):
+            super().__init__()
+            self.inputs = {n: self.DeclareVectorInputPort(n, k) for n, k in (
+                (ARM_POSITION_MEASURED, 4), (IMU_ACCEL, 3), (IMU_GYRO, 3), (IMU_MAG, 3),
+                (PRESSURE, 1), ("sim_pad_force_N", 3), ("sim_q_true", 4))}
+            self.X_WF = self.DeclareAbstractInputPort(
+                "sim_X_WF_true", AbstractValue.Make(RigidTransform()))
+            self.state = self.DeclareDiscreteState(np.concatenate([q0, [0.0]]))
+            self.DeclarePeriodicUnrestrictedUpdateEvent(tick_s, 0.0, self.tick)
+            self.DeclareVectorOutputPort(
+                ARM_POSITION_COMMAND, 4,
+                lambda c, o: o.SetFromVector(c.get_discrete_state(self.state).value()[:4]),
+                prerequisites_of_calc={self.xd_ticket()})
+
+        def read(self, context, name):
+            return self.inputs[name].Eval(context)
+
+        def requests(self, context, steps: int) -> bool:
+            """Answer the parent's requests; False once it asked to close (or went away)."""
+            while conn.poll():
                 try:
                     command_name, args = conn.recv()
                 except EOFError:  # the host went away: stop, closing both emulators
-                    return
+                    return False
                 if command_name == "close":
                     conn.send(None)
-                    return
+                    return False
                 if command_name == "fault":
                     target, kind, *rest = args
                     if target == "arm" and kind == "hardware_error":
@@ -99,34 +130,91 @@ def _bridge(conn, scenario_yaml: str, tick_s: float, seed: int, time_scale: floa
                 elif command_name == "truth":
                     conn.send({
                         "t": context.get_time(),
-                        "p_WF": station.GetOutputPort("sim_X_WF_true").Eval(context)
-                        .translation().tolist(),
-                        "pad_force_N": station.GetOutputPort("sim_pad_force_N").Eval(context)
-                        .tolist(),
-                        "q_true": station.GetOutputPort("sim_q_true").Eval(context).tolist(),
-                        "steps": steps, "late": late})
+                        "p_WF": self.X_WF.Eval(context).translation().tolist(),
+                        "pad_force_N": self.read(context, "sim_pad_force_N").tolist(),
+                        "q_true": self.read(context, "sim_q_true").tolist(),
+                        "steps": steps, "late": pacer.late})
                 else:
                     conn.send(ValueError(f"unknown command {command_name!r}"))
-            present = rad_to_ticks(ports["arm_position_measured"].Eval(context))
+            return True
+
+        def tick(self, context, state):
+            x = context.get_discrete_state(self.state).value().copy()
+            steps = int(x[4])
+            if not self.requests(context, steps):
+                return EventStatus.ReachedTermination(self, "hardware in the loop closed")
+            if not pacer.exchange_due():
+                x[4] = steps + 1
+                state.get_mutable_discrete_state(self.state).SetFromVector(x)
+                return EventStatus.Succeeded()
+            if steps > 0:  # the physics has advanced a tick since the last reading
+                module.set_reading(accel_S=self.read(context, IMU_ACCEL),
+                                   gyro_S=self.read(context, IMU_GYRO),
+                                   mag_S=self.read(context, IMU_MAG),
+                                   pressure_kPa=float(self.read(context, PRESSURE)[0]))
+            present = rad_to_ticks(self.read(context, ARM_POSITION_MEASURED))
             goals = bus.exchange({i: float(t) for i, t in zip(ids, present)})
             for k, dxl_id in enumerate(ids):
                 goal_ticks, torque = goals[dxl_id]
                 if torque:
-                    goal[k] = float(ticks_to_rad(goal_ticks))
-            command.FixValue(context, goal)
-            now = time_scale * (time.monotonic() - t0)
-            target_t = max(now, context.get_time() + tick_s)
-            simulator.AdvanceTo(target_t)
-            module.set_reading(accel_S=ports["imu_accel_S"].Eval(context),
-                               gyro_S=ports["imu_gyro_S"].Eval(context),
-                               mag_S=ports["imu_mag_S"].Eval(context),
-                               pressure_kPa=float(ports["pressure_kPa"].Eval(context)[0]))
-            steps += 1
-            wait = context.get_time() / time_scale - (time.monotonic() - t0)
-            if wait > 0:
-                time.sleep(wait)
-            elif wait < -tick_s:
-                late += 1
+                    x[k] = float(ticks_to_rad(goal_ticks))
+            x[4] = steps + 1
+            state.get_mutable_discrete_state(self.state).SetFromVector(x)
+            return EventStatus.Succeeded()
+
+    return Bridge()
+
+
+def _bridge(conn, scenario_yaml: str, tick_s: float, seed: int, time_scale: float,
+            sensor: str = "emulator"):
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+
+    from palpate.diagrams.contract import ARM_POSITION_COMMAND, ARM_POSITION_MEASURED
+    from palpate.diagrams.runner import run_until_done
+    from palpate.diagrams.scenario import scenario_from_yaml
+    from palpate.diagrams.station import make_station
+    from palpate.hardware.dynamixel_emulator import EmulatedDynamixelBus
+    from palpate.hardware.module_sim import FirmwareModule
+    from palpate.hardware.tactile_emulator import EmulatedTactileModule
+    from palpate.hardware.xm430 import rad_to_ticks
+
+    # The physics is the real-time part of the loop: raise its priority (and its emulators',
+    # which inherit it) when allowed, so other load on the machine delays it less.
+    try:
+        os.nice(-5)
+    except OSError:
+        pass
+    scenario = scenario_from_yaml(scenario_yaml, where="hardware-in-the-loop scenario")
+    ids = list(scenario.hardware.joint_ids)
+    q0 = np.asarray(scenario.servo.q0, dtype=float)
+    station = make_station(scenario)
+    # The servos start where the simulated arm's encoders read at q0.
+    probe = station.CreateDefaultContext()
+    station.GetInputPort(ARM_POSITION_COMMAND).FixValue(probe, q0)
+    ticks0 = {i: int(t) for i, t in zip(ids, rad_to_ticks(
+        station.GetOutputPort(ARM_POSITION_MEASURED).Eval(probe)))}
+    # The sensor side: the stream emulator, or the module's own firmware (firmware/code.py
+    # under CPython, Adafruit's drivers, register-level chip fakes) fed the same physics.
+    Module = FirmwareModule if sensor == "firmware" else EmulatedTactileModule
+    with EmulatedDynamixelBus(ids, ticks=ticks0, seed=seed) as bus, \
+            Module(seed=seed + 1, noise=HIL_SENSOR_NOISE,
+                   rate_hz=scenario.accelerometer.rate_hz) as module:
+        bus.set_external(True)
+        pacer = CatchUpPacer(time_scale, tick_s)
+        builder = DiagramBuilder()
+        builder.AddNamedSystem("station", station)
+        bridge = builder.AddNamedSystem("bridge", _bridge_system(
+            bus, module, conn, ids, q0, pacer, tick_s))
+        for i in range(bridge.num_input_ports()):
+            name = bridge.get_input_port(i).get_name()
+            builder.Connect(station.GetOutputPort(name), bridge.get_input_port(i))
+        builder.Connect(bridge.GetOutputPort(ARM_POSITION_COMMAND),
+                        station.GetInputPort(ARM_POSITION_COMMAND))
+        simulator = Simulator(builder.Build())
+        conn.send((bus.port, module.port))
+        # The one runner, paced by the wall clock; the bridge ends the run when closed.
+        run_until_done(simulator, end_time_s=float("inf"), step_s=tick_s, pacer=pacer)
 
 
 class HardwareInTheLoop(ChildServer):

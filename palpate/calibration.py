@@ -18,25 +18,29 @@ With the pad in the air:
    magnetometer; the magnetometer's hard and soft iron by ellipsoid fit over the poses, the
    chip-to-S alignment by Wahba's problem between the measured gravity and the up direction
    forward kinematics predicts (thesis 3.3.4 relates the module and the base link by R_WS).
+
+On a station (:func:`calibrate_in_simulation`, :func:`calibrate_on_arm`) the procedure is one
+diagram run through the one runner (:mod:`palpate.diagrams.calibration`: a
+:class:`~palpate.systems.pose_sequence.PoseSequencer` visits the segments of
+:func:`calibration_segments` and ends the run); :func:`calibration_from_records` then fits.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from pathlib import Path
 
 import numpy as np
 
-from palpate.diagrams.contract import SENSOR_PORTS
 from palpate.errors import input_error
 from palpate.fileio import atomic_write_text
 from palpate.systems.sensor_calibration import (SECTIONS, Calibration, barometer_drift,
                                                 chip_alignment, fit_ellipsoid, gyro_bias)
 
 __all__ = ["Calibration", "load_calibration", "save_calibration", "calibration_to_yaml",
-           "calibrate_sensors", "rotation_poses"]
+           "calibrate_sensors", "calibration_from_records", "calibration_segments",
+           "rotation_poses"]
 
 
 def calibration_to_yaml(cal: Calibration) -> str:
@@ -160,10 +164,28 @@ def calibrate_sensors(*, move, record, forward_R_WS, poses=None, rest_s: float =
             [kPa]; frames with a failed read are left out.
         forward_R_WS(q): the pad frame S in W by forward kinematics (3x3) at q.
     """
-    poses = list(poses if poses is not None else rotation_poses())
+    segments = calibration_segments(poses, rest_s=rest_s, dwell_s=dwell_s)
+    records = []
+    for q, seconds in segments:
+        move(q)
+        records.append(record(seconds))
+    return calibration_from_records(segments, records, forward_R_WS=forward_R_WS)
+
+
+def calibration_segments(poses=None, *, rest_s: float = 5.0, dwell_s: float = 0.5
+                         ) -> list[tuple[np.ndarray, float]]:
+    """The procedure's segments in order, ``(q [rad], seconds to record)``: the rest at the first
+    pose, then every pose of the rotation sequence (default :func:`rotation_poses`)."""
+    poses = [np.asarray(q, dtype=float) for q in
+             (poses if poses is not None else rotation_poses())]
+    return [(poses[0], float(rest_s))] + [(q, float(dwell_s)) for q in poses]
+
+
+def calibration_from_records(segments, records, *, forward_R_WS) -> CalibrationRun:
+    """The :class:`Calibration` from the recordings ``records`` (one dict per segment of
+    :func:`calibration_segments`, as ``record(seconds)`` returns them; frame of the chip)."""
+    (_, rest_s), rest = segments[0], records[0]
     messages = []
-    move(poses[0])
-    rest = record(rest_s)
     if len(rest["t"]) < 10:
         raise input_error(f"only {len(rest['t'])} valid frames in {rest_s:g} s at rest",
                           where="the sensor stream",
@@ -172,9 +194,7 @@ def calibrate_sensors(*, move, record, forward_R_WS, poses=None, rest_s: float =
     cal.gyro = gyro_bias(rest["gyro"])
     cal.barometer = barometer_drift(rest["t"], rest["pressure"])
     accel, mag, up = [], [], []
-    for q in poses:
-        move(q)
-        s = record(dwell_s)
+    for (q, _), s in zip(segments[1:], records[1:]):
         if len(s["t"]) == 0:
             messages.append(f"no valid frame at pose {np.round(q, 2).tolist()}; skipped")
             continue
@@ -187,30 +207,6 @@ def calibrate_sensors(*, move, record, forward_R_WS, poses=None, rest_s: float =
                           messages=messages)
 
 
-def stream_recorder(stream, *, clock=time.monotonic, sleep=time.sleep):
-    """``record(seconds)`` over a :class:`~palpate.hardware.tactile_stream.TactileStream`.
-
-    The frames carry S-frame values as the firmware maps them; with no alignment yet they are
-    the chip's axes as mounted (the alignment found here maps them onto S)."""
-
-    def record(seconds: float) -> dict:
-        stream.poll()  # drop what arrived while moving
-        out = {"t": [], "accel": [], "gyro": [], "mag": [], "pressure": []}
-        t0 = clock()
-        while clock() - t0 < seconds:
-            for s in stream.poll():
-                if s.finite():
-                    out["t"].append(s.t_mcu_s)
-                    out["accel"].append(s.accel_S)
-                    out["gyro"].append(s.gyro_S)
-                    out["mag"].append(s.mag_S)
-                    out["pressure"].append(s.pressure_kPa)
-            sleep(0.005)
-        return {k: np.asarray(v, dtype=float) for k, v in out.items()}
-
-    return record
-
-
 SETTLE_RAD = 0.01  # a pose is reached when every joint is within this of its goal [rad]
 SETTLE_S = 0.3  # then held this long before recording (the pad's wobble dies out) [s]
 
@@ -218,95 +214,48 @@ SETTLE_S = 0.3  # then held this long before recording (the pad's wobble dies ou
 def calibrate_on_arm(scenario, *, rest_s: float = 5.0, dwell_s: float = 0.5,
                      move_timeout_s: float = 20.0, rate: float = 1.0) -> CalibrationRun:
     """:func:`calibrate_sensors` on the arm and module of ``scenario.hardware`` (ports, IDs):
-    the servos are checked and configured as for a survey (``DynamixelArm.open``), the poses of
-    :func:`rotation_poses` are visited, and the arm holds its last pose at the end (on a fault:
-    ``hardware.on_fault``). ``rate`` < 1 stretches the waits for hardware in the loop."""
-    from palpate.errors import SafetyStop
-    from palpate.hardware.dynamixel_arm import DynamixelArm
-    from palpate.hardware.tactile_stream import TactileStream
-    from palpate.models import tactile_module as tm
-    from palpate.systems.arm_ik import fk_X_WE
+    the hardware station checks and configures the servos as for a survey, the poses of
+    :func:`rotation_poses` are visited (each goal written at once: the servos' profile does the
+    motion) and the arm holds its last pose at the end (on a fault: ``hardware.on_fault``).
+    ``rate`` < 1 paces the run slower than the wall clock, for hardware in the loop."""
+    from palpate.arm_session import Pacer
 
-    cfg = scenario.hardware
-    stream = TactileStream(cfg.sensor_port, cfg.sensor_baudrate)
-    arm = DynamixelArm(cfg)
-    try:
-        stream.wait_for_sample(max(1.0, 5 * cfg.stream_timeout_s))
-        arm.open()
-
-        def move(q):
-            goal = arm.write_goals(np.asarray(q, dtype=float))
-            deadline = time.monotonic() + move_timeout_s / rate
-            while np.max(np.abs(arm.read_positions() - goal)) > SETTLE_RAD:
-                if time.monotonic() > deadline:
-                    raise SafetyStop(f"the arm did not reach the calibration pose "
-                                     f"{np.round(goal, 3).tolist()} rad within "
-                                     f"{move_timeout_s / rate:g} s; check it is free to move")
-                stream.poll()
-                time.sleep(cfg.control_period_s)
-            time.sleep(SETTLE_S / rate)
-
-        record = stream_recorder(stream)
-        return calibrate_sensors(move=move, record=lambda s: record(s / rate),
-                                 forward_R_WS=lambda q: fk_X_WE(q)[:3, :3] @ tm.R_ES,
-                                 rest_s=rest_s, dwell_s=dwell_s)
-    except BaseException:
-        arm.stop()
-        raise
-    finally:
-        arm.close()
-        stream.close()
+    return _calibrate_through_station(scenario, rest_s=rest_s, dwell_s=dwell_s,
+                                      hardware=True, max_speed=math.inf,
+                                      timeout_s=move_timeout_s, pacer=Pacer(rate),
+                                      q0=None)
 
 
 def calibrate_in_simulation(scenario, *, rest_s: float = 5.0, dwell_s: float = 0.5,
                             surface_clear: bool = True) -> CalibrationRun:
     """:func:`calibrate_sensors` against the simulated station of ``scenario`` (the same
-    procedure and poses as on the arm): the simulated sensors' own errors (the scenario's
-    hard iron, the seeded biases, the pad's sag on its compliant joint) are what it measures.
-    ``surface_clear``: the poses keep the pad high above any surface (checked)."""
-    from pydrake.systems.analysis import Simulator
+    procedure and poses as on the arm, the goals ramped at 1 rad/s): the simulated sensors'
+    own errors (the scenario's hard iron, the seeded biases, the pad's sag on its compliant
+    joint) are what it measures. ``surface_clear``: the poses keep the pad high above any
+    surface (checked)."""
+    return _calibrate_through_station(scenario, rest_s=rest_s, dwell_s=dwell_s,
+                                      hardware=False, max_speed=1.0, timeout_s=5.0,
+                                      pacer=None, q0=scenario.servo.q0)
 
-    from palpate.diagrams.station import make_station
-    from palpate.errors import SafetyStop
+
+def _calibrate_through_station(scenario, *, rest_s, dwell_s, hardware, max_speed, timeout_s,
+                               pacer, q0) -> CalibrationRun:
+    """The procedure as one diagram run (palpate.diagrams.calibration): the station driven
+    through the segments of :func:`calibration_segments`, then the fits."""
+    from palpate.diagrams.calibration import run_calibration_poses
     from palpate.models import tactile_module as tm
     from palpate.systems.arm_ik import fk_X_WE
+    from palpate.systems.pose_sequence import PoseSequence
 
-    station = make_station(scenario)
-    simulator = Simulator(station)
-    context = simulator.get_mutable_context()
-    command = station.GetInputPort("arm_position_command")
-    q_meas = station.GetOutputPort("arm_position_measured")
-    ports = [station.GetOutputPort(n) for n in SENSOR_PORTS]
-    command.FixValue(context, np.asarray(scenario.servo.q0, dtype=float))
-    simulator.Initialize()
-    step = 0.01
-
-    def move(q):
-        q = np.asarray(q, dtype=float)
-        start = np.asarray(q_meas.Eval(context), dtype=float)
-        n = max(1, int(np.ceil(np.max(np.abs(q - start)) / (1.0 * step))))  # <= 1 rad/s
-        for k in range(1, n + 1):
-            command.FixValue(context, start + (q - start) * k / n)
-            simulator.AdvanceTo(context.get_time() + step)
-        deadline = context.get_time() + 5.0
-        while np.max(np.abs(q_meas.Eval(context) - q)) > SETTLE_RAD:
-            if context.get_time() > deadline:
-                raise SafetyStop(f"the simulated arm did not reach {np.round(q, 3).tolist()}")
-            simulator.AdvanceTo(context.get_time() + step)
-        simulator.AdvanceTo(context.get_time() + SETTLE_S)
-
-    def record(seconds):
-        out = {"t": [], "accel": [], "gyro": [], "mag": [], "pressure": []}
-        for _ in range(int(round(seconds / step))):
-            simulator.AdvanceTo(context.get_time() + step)
-            a, w, m, p = (np.asarray(port.Eval(context), dtype=float) for port in ports)
-            out["t"].append(context.get_time())
-            out["accel"].append(a)
-            out["gyro"].append(w)
-            out["mag"].append(m)
-            out["pressure"].append(float(p[0]))
-        return {k: np.asarray(v, dtype=float) for k, v in out.items()}
-
-    return calibrate_sensors(move=move, record=record,
-                             forward_R_WS=lambda q: fk_X_WE(q)[:3, :3] @ tm.R_ES,
-                             rest_s=rest_s, dwell_s=dwell_s)
+    segments = calibration_segments(rest_s=rest_s, dwell_s=dwell_s)
+    sequence = PoseSequence(poses=tuple(q for q, _ in segments),
+                            record_s=tuple(s for _, s in segments),
+                            period_s=scenario.hardware.control_period_s, max_speed=max_speed,
+                            settle_rad=SETTLE_RAD, settle_s=SETTLE_S, timeout_s=timeout_s)
+    # On the arm the first command is the first pose (the servos' profile moves there);
+    # simulated, the ramp starts from where the arm stands.
+    start = segments[0][0] if q0 is None else q0
+    records = run_calibration_poses(scenario, sequence, q0=start, hardware=hardware,
+                                    pacer=pacer)
+    return calibration_from_records(segments, records,
+                                    forward_R_WS=lambda q: fk_X_WE(q)[:3, :3] @ tm.R_ES)
