@@ -15,13 +15,12 @@ returns them (times [s] of the simulation clock, readings as the station outputs
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from palpate.diagrams.contract import (ARM_POSITION_COMMAND, ARM_POSITION_MEASURED, IMU_ACCEL,
                                        IMU_GYRO, IMU_MAG, PRESSURE, SENSOR_PORTS)
-from palpate.diagrams.runner import Pacer, run_until_done
+from palpate.diagrams.runner import Pacer, make_simulator, run_until_done
 from palpate.diagrams.station import make_station
 from palpate.systems.pose_sequence import PoseSequence, PoseSequencer
 
@@ -47,13 +46,11 @@ def run_calibration_poses(scenario, sequence: PoseSequence, *, q0, hardware: boo
                    for name in SENSOR_PORTS}
         loggers["segment"] = LogVectorOutput(sequencer.GetOutputPort("segment"), builder,
                                              log_period_s)
-        simulator = Simulator(builder.Build())
+        simulator = make_simulator(builder.Build())
         # The longest the sequence can take: every ramp, the timeouts, holds and windows.
         budget = sum(sequence.record_s) + len(sequence.poses) * (
             sequence.timeout_s + sequence.settle_s + 2 * np.pi / min(sequence.max_speed, 1e9)
             + 1.0)
-        if pacer is not None:
-            simulator.set_target_realtime_rate(0.0)  # the pacer keeps the wall clock
         done = run_until_done(simulator, end_time_s=budget, step_s=sequence.period_s,
                               pacer=pacer)
     except BaseException:

@@ -167,11 +167,10 @@ def _bridge_system(bus, module, conn, ids, q0, pacer: CatchUpPacer, tick_s: floa
 
 def _bridge(conn, scenario_yaml: str, tick_s: float, seed: int, time_scale: float,
             sensor: str = "emulator"):
-    from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
 
     from palpate.diagrams.contract import ARM_POSITION_COMMAND, ARM_POSITION_MEASURED
-    from palpate.diagrams.runner import run_until_done
+    from palpate.diagrams.runner import make_simulator, run_until_done
     from palpate.diagrams.scenario import scenario_from_yaml
     from palpate.diagrams.station import make_station
     from palpate.hardware.dynamixel_emulator import EmulatedDynamixelBus
@@ -211,7 +210,7 @@ def _bridge(conn, scenario_yaml: str, tick_s: float, seed: int, time_scale: floa
             builder.Connect(station.GetOutputPort(name), bridge.get_input_port(i))
         builder.Connect(bridge.GetOutputPort(ARM_POSITION_COMMAND),
                         station.GetInputPort(ARM_POSITION_COMMAND))
-        simulator = Simulator(builder.Build())
+        simulator = make_simulator(builder.Build())
         conn.send((bus.port, module.port))
         # The one runner, paced by the wall clock; the bridge ends the run when closed.
         run_until_done(simulator, end_time_s=float("inf"), step_s=tick_s, pacer=pacer)

@@ -1,6 +1,8 @@
 """The one loop that runs a survey diagram, in simulation and on the arm alike.
 
-A diagram ends its own run: the probe controller's update returns
+:func:`make_simulator` is the one place a Simulator is built (every run of the product: survey,
+deploy, texture slides, calibration, hardware in the loop). A diagram ends its own run: the
+probe controller's update returns
 ``EventStatus.ReachedTermination`` once the survey is done or stopped (as the ``manipulation``
 package's StopButton does), so :func:`run_until_done` only advances the simulator in steps of
 ``step_s`` until a system terminates it or ``end_time_s`` (a time budget) is reached, with two
@@ -21,6 +23,15 @@ class Pacer(Protocol):
     def start(self, t0: float) -> None: ...
 
     def wait(self, t: float) -> None: ...
+
+
+def make_simulator(diagram, *, real_time_rate: float = 0.0) -> Simulator:
+    """The Simulator of ``diagram`` (the product builds none elsewhere). ``real_time_rate``:
+    Drake's own pacing (0: as fast as possible); a run on the wall clock passes a ``pacer`` to
+    :func:`run_until_done` instead or as well."""
+    simulator = Simulator(diagram)
+    simulator.set_target_realtime_rate(real_time_rate)
+    return simulator
 
 
 def run_until_done(simulator: Simulator, *, end_time_s: float, step_s: float,

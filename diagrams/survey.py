@@ -22,12 +22,11 @@ from typing import Callable
 
 import numpy as np
 from pydrake.math import RigidTransform
-from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from palpate.diagrams.contract import CONTRACT_OUTPUTS, IMU_PORTS
-from palpate.diagrams.runner import run_until_done
+from palpate.diagrams.runner import make_simulator, run_until_done
 from palpate.diagrams.scenario import Scenario
 from palpate.diagrams.station import make_station
 from palpate.errors import input_error
@@ -321,8 +320,7 @@ def run_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
                       calibration=calibration, controller_overrides=controller_overrides)
     if hardware and real_time_rate <= 0.0:
         real_time_rate = 1.0          # the real arm runs on the wall clock
-    simulator = Simulator(sd.diagram)
-    simulator.set_target_realtime_rate(real_time_rate)
+    simulator = make_simulator(sd.diagram, real_time_rate=real_time_rate)
     context = simulator.get_mutable_context()
     ctrl_ctx = sd.controller.GetMyContextFromRoot(context)
     adaptive = sd.controller.controller.adaptive

@@ -23,7 +23,6 @@ import dataclasses
 import time
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
@@ -31,7 +30,7 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from palpate.diagrams.contract import (ARM_POSITION_COMMAND, ARM_POSITION_MEASURED, IMU_PORTS,
                                        PRESSURE, SENSOR_PORTS, SIM_PREFIX, check_station)
-from palpate.diagrams.runner import run_until_done
+from palpate.diagrams.runner import make_simulator, run_until_done
 from palpate.diagrams.scenario import Scenario
 from palpate.diagrams.station import make_station
 from palpate.systems.slide_plan import SlideController, SlidePlan, SlideSupervisor
@@ -214,8 +213,7 @@ def run_texture_slide(scenario: Scenario, plan: SlidePlan, *, texture: Texture |
     sd = build_texture_slide(scenario, plan, texture=texture, params=params,
                              force_limit_N=force_limit_N, hardware=hardware, meshcat=meshcat,
                              x_range=x_range)
-    simulator = Simulator(sd.diagram)
-    simulator.set_target_realtime_rate(real_time_rate)
+    simulator = make_simulator(sd.diagram, real_time_rate=real_time_rate)
     wall0 = time.perf_counter()
     try:
         # The slide controller ends the run (plan done, or stopped and lifted); the budget

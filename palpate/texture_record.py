@@ -152,17 +152,15 @@ def run_hardware_slide(scenario, plan, *, rate: float):
     """One slide of ``plan`` on the hardware station, paced by palpate.arm_session.Pacer;
     returns the TextureRun. Any exception (a fault, Ctrl-C) stops the arm first; the station is
     closed (arm holding) in every case."""
-    from pydrake.systems.analysis import Simulator
-
     from palpate.arm_session import Pacer
     from palpate.diagrams.hardware_station import close_hardware_station
-    from palpate.diagrams.runner import run_until_done
+    from palpate.diagrams.runner import make_simulator, run_until_done
     from palpate.diagrams.texture import build_texture_slide, slide_result, slide_time_budget
 
     sd = build_texture_slide(scenario, plan, texture=None, hardware=True,
                              force_limit_N=scenario.survey.force_limit_N)
     arm = sd.station.GetSubsystemByName("dynamixel_arm").arm
-    simulator = Simulator(sd.diagram)
+    simulator = make_simulator(sd.diagram)
     context = simulator.get_context()
     step = scenario.hardware.control_period_s
     pacer = Pacer(rate)

@@ -337,10 +337,8 @@ def _describe(error: BaseException) -> str:
 def _survey(scenario, remaining, out: Path, result: dict, rate: float,
             calibration=None) -> None:
     """Run the survey of ``remaining`` targets; record into ``out``; fill ``result``."""
-    from pydrake.systems.analysis import Simulator
-
     from palpate.diagrams.hardware_station import close_hardware_station
-    from palpate.diagrams.runner import run_until_done
+    from palpate.diagrams.runner import make_simulator, run_until_done
     from palpate.diagrams.survey import build_survey, survey_time_budget
 
     # The probe controller visits only the probes not yet recorded (a resumed survey).
@@ -350,7 +348,7 @@ def _survey(scenario, remaining, out: Path, result: dict, rate: float,
     stream_system = station.GetSubsystemByName("tactile_stream")
     contacts_log = AppendLog(out / "contacts.csv", header=CONTACT_HEADER, checked=True)
     misses_log = AppendLog(out / "misses.csv", header=MISS_HEADER, checked=True)
-    simulator = Simulator(sd.diagram)
+    simulator = make_simulator(sd.diagram)
     context = simulator.get_mutable_context()
     ctrl_ctx = sd.controller.GetMyContextFromRoot(context)
     n_contacts = n_misses = 0
