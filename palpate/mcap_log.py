@@ -174,10 +174,8 @@ def _transform(parent: str, child: str, t: float, p, R) -> dict:
 
 
 def _rot(axis, angle: float) -> np.ndarray:
-    x, y, z = axis
-    c, s = math.cos(angle), math.sin(angle)
-    k = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]], float)
-    return np.eye(3) + s * k + (1 - c) * (k @ k)
+    """The rotation about the unit ``axis`` by ``angle`` [rad]: :func:`_rot_batch` of one."""
+    return _rot_batch(axis, [float(angle)])[0]
 
 
 def joint_transforms(q) -> list[tuple[str, str, np.ndarray, np.ndarray]]:

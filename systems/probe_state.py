@@ -18,6 +18,7 @@ import numpy as np
 
 from palpate.errors import input_error
 from palpate.systems.probe_motion import PathMove
+from palpate.systems.quaternion import to_rotation_matrix
 
 
 @dataclasses.dataclass(frozen=True)
@@ -337,15 +338,14 @@ def approach_R_WE(yaw: float) -> np.ndarray:
 
 
 def quat_to_R(q) -> np.ndarray:
-    """Rotation matrix of a quaternion w-x-y-z (normalised first; identity for a zero one)."""
-    w, x, y, z = (float(v) for v in q)
-    n = math.sqrt(w * w + x * x + y * y + z * z)
+    """Rotation matrix of a quaternion w-x-y-z (normalised first; identity for a zero or
+    non-finite one, e.g. the filter's output before its first sample):
+    :func:`palpate.systems.quaternion.to_rotation_matrix` otherwise."""
+    q = np.asarray(q, dtype=float)
+    n = float(np.sum(q * q))
     if not np.isfinite(n) or n == 0.0:
         return np.eye(3)
-    w, x, y, z = w / n, x / n, y / n, z / n
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return to_rotation_matrix(q)
 
 
 def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:

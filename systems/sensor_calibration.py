@@ -29,6 +29,8 @@ import dataclasses
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from palpate.systems.quaternion import from_rotation_matrix, to_rotation_matrix
+
 
 @dataclasses.dataclass
 class GyroCalibration:
@@ -134,19 +136,13 @@ def fit_ellipsoid(mag_C) -> MagnetometerCalibration:
 
 
 def rotation_to_quaternion(R) -> list[float]:
-    """(w, x, y, z) of a rotation matrix (w >= 0)."""
-    from pydrake.math import RotationMatrix
-
-    q = RotationMatrix(np.asarray(R, dtype=float)).ToQuaternion()
-    out = np.array([q.w(), q.x(), q.y(), q.z()])
-    return (out if out[0] >= 0 else -out).tolist()
+    """(w, x, y, z) of a rotation matrix (w >= 0): :func:`palpate.systems.quaternion.
+    from_rotation_matrix` as a list (the YAML file's form)."""
+    return from_rotation_matrix(np.asarray(R, dtype=float)).tolist()
 
 
-def quaternion_to_rotation(q) -> np.ndarray:
-    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+#: R (3x3) of a quaternion (w, x, y, z), normalised first: the one conversion, re-exported.
+quaternion_to_rotation = to_rotation_matrix
 
 
 def chip_alignment(up_S_predicted, accel_C) -> AlignmentCalibration:
