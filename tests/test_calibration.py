@@ -243,6 +243,10 @@ def test_the_calibrate_command_recovers_the_injected_errors_over_the_emulators(t
     scenario = Scenario()
     scenario.hardware.profile_velocity = 250  # quick moves between the poses
     scenario.hardware.profile_acceleration = 200
+    # Through the hardware station the bus is read during the recordings too (positions every
+    # 10 ms, status every 100 ms): as the deploy tests, room for a loaded CI host's replies.
+    scenario.hardware.latency_timer_ms = 32
+    scenario.hardware.read_retries = 3
     (tmp_path / "s.yaml").write_text(scenario_to_yaml(scenario))
     errors = {"gyro_bias_C": GYRO_BIAS, "mag_hard_iron_C": HARD_IRON, "mag_soft_iron": SOFT}
     stop = threading.Event()
@@ -258,8 +262,9 @@ def test_the_calibrate_command_recovers_the_injected_errors_over_the_emulators(t
             stop.set()
             feeder.join(2)
         held = bus.read(11, emu.TORQUE_ENABLE)
-    out = capsys.readouterr().out
-    assert rc == 0, out
+    captured = capsys.readouterr()
+    out = captured.out
+    assert rc == 0, captured.err
     assert "calibration:" in out and held == 1  # the arm holds its last pose
     cal = load_calibration(tmp_path / "cal.yaml")
     # Fewer samples on the wall clock (and the feeder's 20 ms lag): wider than the fake clock's.
