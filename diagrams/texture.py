@@ -23,14 +23,16 @@ import dataclasses
 import time
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 
+from palpate.diagrams.contract import (ARM_POSITION_COMMAND, ARM_POSITION_MEASURED, IMU_PORTS,
+                                       PRESSURE, SENSOR_PORTS, SIM_PREFIX, check_station)
+from palpate.diagrams.runner import make_simulator, run_until_done
 from palpate.diagrams.scenario import Scenario
-from palpate.diagrams.station import CONTRACT_OUTPUTS, make_station
+from palpate.diagrams.station import make_station
 from palpate.systems.slide_plan import SlideController, SlidePlan, SlideSupervisor
 from palpate.systems.texture import (ExcitationParams, Texture, TextureExcitation,
                                      TextureExcitationSystem, TextureField,
@@ -82,18 +84,18 @@ def make_texture_station(scenario: Scenario, *, texture: Texture, x_range: tuple
     builder.Connect(station.GetOutputPort("sim_X_WS_true"), tex.GetInputPort("X_WS"))
     builder.Connect(station.GetOutputPort("sim_pad_compression_N"),
                     tex.GetInputPort("compression_N"))
-    builder.ExportInput(station.GetInputPort("arm_position_command"), "arm_position_command")
-    builder.ExportOutput(station.GetOutputPort("arm_position_measured"), "arm_position_measured")
-    for name in CONTRACT_OUTPUTS:
-        if name != "arm_position_measured":
-            builder.ExportOutput(tex.GetOutputPort(name), name)
+    builder.ExportInput(station.GetInputPort(ARM_POSITION_COMMAND), ARM_POSITION_COMMAND)
+    builder.ExportOutput(station.GetOutputPort(ARM_POSITION_MEASURED), ARM_POSITION_MEASURED)
+    for name in SENSOR_PORTS:
+        builder.ExportOutput(tex.GetOutputPort(name), name)
     for i in range(station.num_output_ports()):
         name = station.get_output_port(i).get_name()
-        if name.startswith("sim_"):
+        if name.startswith(SIM_PREFIX):
             builder.ExportOutput(station.get_output_port(i), name)
-    builder.ExportOutput(tex.GetOutputPort("texture_state"), "sim_texture_state")
+    builder.ExportOutput(tex.GetOutputPort("texture_state"), SIM_PREFIX + "texture_state")
     diagram = builder.Build()
     diagram.set_name("texture_station")
+    check_station(diagram, allow_sim=True)
     return diagram
 
 
@@ -153,10 +155,10 @@ def build_texture_slide(scenario: Scenario, plan: SlidePlan, *, texture: Texture
                     station.GetInputPort("arm_position_command"))
     loggers = {}
     imu_period = 1.0 / scenario.accelerometer.rate_hz
-    for name in ("arm_position_measured", "imu_accel_S", "imu_gyro_S", "imu_mag_S"):
+    for name in (ARM_POSITION_MEASURED, *IMU_PORTS):
         loggers[name] = LogVectorOutput(station.GetOutputPort(name), builder, imu_period)
-    loggers["pressure_kPa"] = LogVectorOutput(station.GetOutputPort("pressure_kPa"), builder,
-                                              1.0 / scenario.barometer.rate_hz)
+    loggers[PRESSURE] = LogVectorOutput(station.GetOutputPort(PRESSURE), builder,
+                                        1.0 / scenario.barometer.rate_hz)
     loggers["arm_position_command"] = LogVectorOutput(ctrl.GetOutputPort("arm_position_command"),
                                                       builder, imu_period)
     loggers["phase"] = LogVectorOutput(ctrl.GetOutputPort("phase"), builder, imu_period)
@@ -173,21 +175,26 @@ def build_texture_slide(scenario: Scenario, plan: SlidePlan, *, texture: Texture
     return TextureSlideDiagram(diagram, station, supervisor, ctrl, loggers, plan, hardware)
 
 
+def slide_time_budget(sd: TextureSlideDiagram) -> float:
+    """Simulated time [s] past which a slide run is cut off: the controller's latest end (a
+    stop at the plan's end, then the lift) plus a second."""
+    return sd.controller.end_time_s + 1.0
+
+
 def slide_result(sd: TextureSlideDiagram, context, wall_s: float) -> TextureRun:
     """The TextureRun of a slide diagram at the end of its simulation (logs copied out)."""
     logs = {}
     for name, logger in sd.loggers.items():
         log = logger.FindLog(context)
         logs[name] = (np.asarray(log.sample_times()).copy(), np.asarray(log.data()).T.copy())
-    plan, supervisor = sd.plan, sd.supervisor
+    plan = sd.plan
+    outcome = sd.controller.outcome(sd.controller.GetMyContextFromRoot(context))
     streams = SlideStreams(
         t_imu=logs["imu_accel_S"][0], accel_S=logs["imu_accel_S"][1],
         gyro_S=logs["imu_gyro_S"][1], mag_S=logs["imu_mag_S"][1],
         t_baro=logs["pressure_kPa"][0], pressure_kPa=logs["pressure_kPa"][1][:, 0],
         window=(plan.window[0] + 0.2, plan.window[1] - 0.1), speed_m_s=plan.speed_m_s)
-    phase = "STOPPED" if supervisor._q_stop is not None else "DONE"
-    return TextureRun(streams=streams, logs=logs, phase=phase, stop_reason=supervisor.stop_reason,
-                      max_excess_kPa=supervisor.max_excess, baseline_kPa=supervisor.baseline_kPa,
+    return TextureRun(streams=streams, logs=logs, **outcome,
                       sim_time_s=float(context.get_time()), wall_time_s=wall_s)
 
 
@@ -206,19 +213,12 @@ def run_texture_slide(scenario: Scenario, plan: SlidePlan, *, texture: Texture |
     sd = build_texture_slide(scenario, plan, texture=texture, params=params,
                              force_limit_N=force_limit_N, hardware=hardware, meshcat=meshcat,
                              x_range=x_range)
-    supervisor = sd.supervisor
-    simulator = Simulator(sd.diagram)
-    simulator.set_target_realtime_rate(real_time_rate)
+    simulator = make_simulator(sd.diagram, real_time_rate=real_time_rate)
     wall0 = time.perf_counter()
     try:
-        simulator.Initialize()
-        t_end = plan.duration_s + 0.5
-        t = 0.0
-        while t < t_end - 1e-9 and supervisor._q_stop is None:
-            t = min(t_end, t + 0.5)
-            simulator.AdvanceTo(t)
-        if supervisor._q_stop is not None:
-            simulator.AdvanceTo(simulator.get_context().get_time() + 1.5)   # the lift
+        # The slide controller ends the run (plan done, or stopped and lifted); the budget
+        # only guards against a controller that never does.
+        run_until_done(simulator, end_time_s=slide_time_budget(sd), step_s=0.5)
     finally:
         if hardware:
             from palpate.diagrams.hardware_station import close_hardware_station

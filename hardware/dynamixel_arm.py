@@ -29,7 +29,6 @@ joint4 -1.7/+1.97 rad).
 from __future__ import annotations
 
 import dataclasses
-import math
 import select
 import termios
 
@@ -37,10 +36,11 @@ import numpy as np
 
 import dynamixel_sdk
 import dynamixel_sdk.port_handler as _sdk_port
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from palpate.errors import SafetyStop
-from palpate.hardware import dynamixel_emulator as table
+from palpate.hardware import xm430 as table
 from palpate.hardware.config import HardwareConfig
 from palpate.models import arm as arm_model
 
@@ -48,31 +48,17 @@ from palpate.models import arm as arm_model
 #: a closed descriptor): a named fault of the port, never a traceback.
 PORT_ERRORS = (OSError, termios.error, ValueError)
 
-TICKS_PER_REV = 4096
-CENTER_TICKS = 2048
+TICKS_PER_REV = table.TICKS_PER_REV
+CENTER_TICKS = table.CENTER_TICKS
 JOINT_NAMES = tuple(arm_model.JOINT_NAMES)
 # Joint limits of the OpenMANIPULATOR-X description [rad] (joint1..joint4), from the arm model.
 JOINT_LOWER = np.asarray(arm_model.Q_LOWER, dtype=float)
 JOINT_UPPER = np.asarray(arm_model.Q_UPPER, dtype=float)
 
-_HW_ERROR_NAMES = {
-    table.HW_INPUT_VOLTAGE: "input voltage error",
-    table.HW_OVERHEATING: "overheating",
-    table.HW_ENCODER: "motor encoder error",
-    table.HW_ELECTRICAL_SHOCK: "electrical shock",
-    table.HW_OVERLOAD: "overload",
-}
-
-
-def rad_to_ticks(q) -> np.ndarray:
-    """Joint angles [rad] to Dynamixel position ticks (int64), 4096 per turn, 2048 at q = 0."""
-    return np.rint(np.asarray(q, dtype=float) * TICKS_PER_REV / (2 * math.pi)).astype(
-        np.int64) + CENTER_TICKS
-
-
-def ticks_to_rad(ticks) -> np.ndarray:
-    """Dynamixel position ticks to joint angles [rad]: q = (ticks - 2048) * 2 pi / 4096."""
-    return (np.asarray(ticks, dtype=float) - CENTER_TICKS) * (2 * math.pi / TICKS_PER_REV)
+# The tick conversion of the XM430 (q = (ticks - 2048) * 2 pi / 4096), one definition.
+rad_to_ticks = table.rad_to_ticks
+ticks_to_rad = table.ticks_to_rad
+describe_hardware_error = table.describe_hardware_error
 
 
 def clamp_goals(q, lower=JOINT_LOWER, upper=JOINT_UPPER) -> np.ndarray:
@@ -87,15 +73,6 @@ def limit_ticks(lower=JOINT_LOWER, upper=JOINT_UPPER) -> tuple[np.ndarray, np.nd
     """Servo Min/Max Position Limit registers [ticks] for the joint limits, inside 0..4095."""
     return (np.clip(rad_to_ticks(lower), 0, TICKS_PER_REV - 1),
             np.clip(rad_to_ticks(upper), 0, TICKS_PER_REV - 1))
-
-
-def describe_hardware_error(bits: int) -> str:
-    """The Hardware Error Status bits (address 70) in words, e.g. ``"overload, overheating"``."""
-    names = [name for bit, name in sorted(_HW_ERROR_NAMES.items(), reverse=True) if bits & bit]
-    unknown = bits & ~sum(_HW_ERROR_NAMES)
-    if unknown:
-        names.append(f"unknown bits 0x{unknown:02x}")
-    return ", ".join(names) or "none"
 
 
 class ArmFault(SafetyStop):
@@ -230,7 +207,8 @@ class DynamixelArm:
         c = self.config
         for k, dxl_id in enumerate(self.ids):
             holding = (self._read(dxl_id, table.TORQUE_ENABLE, "configuration") == 1
-                       and self._read(dxl_id, table.OPERATING_MODE, "configuration") == 3
+                       and self._read(dxl_id, table.OPERATING_MODE, "configuration")
+                       == table.POSITION_CONTROL_MODE
                        and self._read(dxl_id, table.MIN_POSITION_LIMIT, "configuration")
                        == lo_ticks[k]
                        and self._read(dxl_id, table.MAX_POSITION_LIMIT, "configuration")
@@ -242,7 +220,7 @@ class DynamixelArm:
                 self._write(dxl_id, table.TORQUE_ENABLE, 0)
                 self._write(dxl_id, table.MIN_POSITION_LIMIT, int(lo_ticks[k]))
                 self._write(dxl_id, table.MAX_POSITION_LIMIT, int(hi_ticks[k]))
-                self._write(dxl_id, table.OPERATING_MODE, 3)  # position control
+                self._write(dxl_id, table.OPERATING_MODE, table.POSITION_CONTROL_MODE)
             # The profiles after the mode: writing the operating mode resets them.
             self._write(dxl_id, table.PROFILE_ACCELERATION, c.profile_acceleration)
             self._write(dxl_id, table.PROFILE_VELOCITY, c.profile_velocity)
@@ -379,7 +357,7 @@ class DynamixelArm:
                                   f"hardware error ({describe_hardware_error(int(b))})",
                                   "the status read")
         current = self._sync_read(table.PRESENT_CURRENT, "the status read", signed=True)
-        return ArmStatus(current_A=current * 2.69e-3, hardware_error=bits)
+        return ArmStatus(current_A=current * table.AMPERE_PER_UNIT, hardware_error=bits)
 
     # -- stopping -------------------------------------------------------------------------------
     def stop(self) -> str:
@@ -445,49 +423,63 @@ class DynamixelArmSystem(LeafSystem):
 
     Ports: input ``arm_position_command`` (4,) joint1..joint4 goals [rad]; optional input
     ``stop_request`` (1,) (> 0.5 stops the arm and raises SafetyStop, e.g. from the sensor
-    watchdog); output ``arm_position_measured`` (4,) present positions [rad], quantised to 4096
-    ticks per turn, held between updates. Every ``control_period_s`` the goals are written and
-    the positions read; every ``status_period_s`` current and hardware errors are checked.
+    watchdog) and optional abstract input ``stop_reason`` (str, why ``stop_request`` was raised,
+    for the message); output ``arm_position_measured`` (4,) present positions [rad], quantised
+    to 4096 ticks per turn, held between updates. Every ``control_period_s`` the goals are
+    written and the positions read; every ``status_period_s`` current and hardware errors are
+    checked.
+
+    Discrete state (all of it in the Context): ``arm_position_measured`` (4,); the update
+    count (1,); the last status, [current_A (4), hardware_error (4)] (NaN before the first
+    read; :meth:`last_status`). The bus session ``arm`` is the device, not state.
     """
 
     def __init__(self, arm: DynamixelArm, *, control_period_s: float | None = None,
-                 status_period_s: float | None = None, stop_reason=None):
-        """``stop_reason``: an optional callable returning why ``stop_request`` was raised (for
-        the message), e.g. the sensor watchdog's reason."""
+                 status_period_s: float | None = None):
         super().__init__()
-        self._stop_reason = stop_reason
         if arm.q_measured is None:
             raise SafetyStop("DynamixelArmSystem needs an opened DynamixelArm (call open())")
         self.arm = arm
+        n = len(arm.ids)
         period = control_period_s or arm.config.control_period_s
         status = status_period_s or arm.config.status_period_s
         self._status_every = max(1, int(round(status / period)))
-        self._ticks = 0
-        self.last_status: ArmStatus | None = None
-        self.stop_reason: str | None = None
         self.DeclareVectorInputPort("arm_position_command", 4)
         self._stop_port = self.DeclareVectorInputPort("stop_request", 1)
+        self._why_port = self.DeclareAbstractInputPort("stop_reason", AbstractValue.Make(""))
         self._state = self.DeclareDiscreteState(BasicVector(arm.q_measured.copy()))
+        self._count = self.DeclareDiscreteState(1)
+        self._status = self.DeclareDiscreteState(np.full(2 * n, np.nan))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("arm_position_measured", self._state)
+
+    def last_status(self, context) -> ArmStatus | None:
+        """The newest slow-rate status read in this system's ``context`` (None before one)."""
+        v = context.get_discrete_state(self._status).value()
+        if np.isnan(v[0]):
+            return None
+        n = len(v) // 2
+        return ArmStatus(current_A=v[:n].copy(), hardware_error=v[n:].astype(np.int64))
 
     def _update(self, context, discrete_state):
         arm = self.arm
         if self._stop_port.HasValue(context) and self._stop_port.Eval(context)[0] > 0.5:
             action = arm.stop()
-            why = self._stop_reason() if self._stop_reason is not None else ""
-            self.stop_reason = f"the tactile sensor stream failed its watchdog{why and f' ({why})'}"
-            raise SafetyStop(f"{self.stop_reason}; the arm was stopped ({action}). Check the "
-                             "module's cable and power, then resume")
+            why = self._why_port.Eval(context) if self._why_port.HasValue(context) else ""
+            raise SafetyStop(f"the tactile sensor stream failed its watchdog"
+                             f"{why and f' ({why})'}; the arm was stopped ({action}). Check "
+                             "the module's cable and power, then resume")
         command = self.get_input_port(0).Eval(context)
+        count = int(context.get_discrete_state(self._count).value()[0])
         try:
             arm.write_goals(command)
             q = arm.read_positions()
-            if self._ticks % self._status_every == 0:
-                self.last_status = arm.read_status()
-        except BaseException as error:  # KeyboardInterrupt too: stop before it propagates
+            status = arm.read_status() if count % self._status_every == 0 else None
+        except BaseException:  # KeyboardInterrupt too: stop before it propagates
             arm.stop()
-            self.stop_reason = str(error)
             raise
-        self._ticks += 1
-        discrete_state.get_mutable_vector(0).SetFromVector(q)
+        discrete_state.get_mutable_vector(self._state).SetFromVector(q)
+        discrete_state.get_mutable_vector(self._count).SetFromVector([count + 1])
+        if status is not None:
+            discrete_state.get_mutable_vector(self._status).SetFromVector(
+                np.concatenate([status.current_A, status.hardware_error]))

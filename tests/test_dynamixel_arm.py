@@ -17,6 +17,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from palpate.errors import SafetyStop
 from palpate.hardware import dynamixel_emulator as emu
+from palpate.hardware import xm430
 from palpate.hardware.config import HardwareConfig
 from palpate.hardware.dynamixel_arm import (JOINT_LOWER, JOINT_UPPER, ArmFault, DynamixelArm,
                                             DynamixelArmSystem, clamp_goals,
@@ -66,7 +67,7 @@ def test_clamp_goals_to_the_joint_limits():
 
 
 def test_describe_hardware_error():
-    assert describe_hardware_error(emu.HW_OVERLOAD | emu.HW_INPUT_VOLTAGE) == \
+    assert describe_hardware_error(xm430.HW_OVERLOAD | xm430.HW_INPUT_VOLTAGE) == \
         "overload, input voltage error"
     assert describe_hardware_error(0) == "none"
 
@@ -191,8 +192,8 @@ def test_hardware_error_bit_is_a_fault_and_torque_off_mode(bus):
 
 
 @pytest.mark.parametrize("bits, words", [(emu.HW_OVERHEATING, "overheating"),
-                                         (emu.HW_INPUT_VOLTAGE, "input voltage error"),
-                                         (emu.HW_ENCODER, "motor encoder error")])
+                                         (xm430.HW_INPUT_VOLTAGE, "input voltage error"),
+                                         (xm430.HW_ENCODER, "motor encoder error")])
 def test_preflight_refuses_a_servo_with_a_hardware_error(bus, bits, words):
     bus.set_hardware_error(13, bits)
     arm = make_arm(bus)
@@ -247,7 +248,7 @@ def test_bad_port_is_a_clear_error():
 
 # -- the LeafSystem ------------------------------------------------------------------------------
 
-def _simulate(arm, command, t_end, stop=None):
+def _simulate(arm, command, t_end, stop=None, with_context=False):
     builder = DiagramBuilder()
     system = builder.AddSystem(DynamixelArmSystem(arm))
     source = builder.AddSystem(ConstantVectorSource(np.asarray(command, dtype=float)))
@@ -264,6 +265,8 @@ def _simulate(arm, command, t_end, stop=None):
         simulator.AdvanceTo(t_end)
     finally:
         q = diagram.GetOutputPort("arm_position_measured").Eval(simulator.get_context())
+    if with_context:
+        return q, system, simulator.get_context()
     return q, system
 
 
@@ -271,9 +274,14 @@ def test_system_tracks_a_command_in_real_time(bus):
     arm = make_arm(bus, profile_velocity=200, profile_acceleration=0)
     arm.open()
     try:
-        q, system = _simulate(arm, [0.3, -0.2, 0.1, 0.25], 0.6)
+        q, system, context = _simulate(arm, [0.3, -0.2, 0.1, 0.25], 0.6, with_context=True)
         np.testing.assert_allclose(q, [0.3, -0.2, 0.1, 0.25], atol=TICK / 2 + 1e-9)
-        assert system.last_status is not None
+        # The status lives in the Context: a fresh one has none, the run's has the emulator's
+        # holding current (12 units of 2.69 mA) and no hardware error.
+        assert system.last_status(system.CreateDefaultContext()) is None
+        status = system.last_status(system.GetMyContextFromRoot(context))
+        np.testing.assert_allclose(status.current_A, 12 * 2.69e-3, rtol=1e-12)
+        np.testing.assert_array_equal(status.hardware_error, 0)
     finally:
         arm.close()
 
