@@ -95,6 +95,10 @@ def read_recording(path: str | Path) -> Recording:
     if pos and len(pos) != 3:
         raise input_error(f"has {', '.join(pos)} but not all of {', '.join(POSITION_COLUMNS)}",
                           where=f"{path} line 1", fix="record the three end-effector coordinates")
+    data = _parse_fast(text, len(header))
+    if data is not None:
+        return Recording(path=path, t=data[:, 0],
+                         columns={h: data[:, j] for j, h in enumerate(header) if j > 0})
     rows = []
     for number, line in enumerate(lines[1:], start=2):
         if not line.strip():
@@ -126,6 +130,30 @@ def read_recording(path: str | Path) -> Recording:
     data = np.asarray(rows)
     return Recording(path=path, t=data[:, 0],
                      columns={h: data[:, j] for j, h in enumerate(header) if j > 0})
+
+
+def _parse_fast(text: str, n_columns: int):
+    """The rows of a well-formed recording (numpy's C parser), or None when anything is off
+    (a cell, a count, a non-finite value, a time that does not increase, too few rows): the
+    line-by-line reader then names the defect."""
+    import warnings
+
+    body = text[text.find("\n") + 1:]
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            flat = np.fromstring(body.replace("\n", ","), sep=",")
+    except (ValueError, DeprecationWarning):
+        return None
+    if flat.size % n_columns:
+        return None
+    data = flat.reshape(-1, n_columns)
+    if body.count("\n") + (not body.endswith("\n")) != data.shape[0]:
+        return None                                 # blank lines or a ragged row
+    if (data.shape[0] < MIN_ROWS or data.shape[1] != n_columns or not np.isfinite(data).all()
+            or np.any(np.diff(data[:, 0]) <= 0)):
+        return None
+    return data
 
 
 def recording_text(t, columns: Mapping[str, np.ndarray]) -> str:

@@ -60,6 +60,11 @@ class FeatureDef:
     pressure_channel: str = "pressure_kPa"
     absolute_levels: bool = False
     assumed_speed_m_s: float = 0.0
+    # Per-group upper band limits [1/m] (the adaptive band: below each group's spatial Nyquist
+    # at the set's fastest slide); a group not listed uses k_max_per_m.
+    group_k_max_per_m: tuple[tuple[str, float], ...] = ()
+    # Upper limit of the baseline's Hz bands [Hz] (0: 0.45 x rate_hz).
+    baseline_f_max_hz: float = 0.0
 
     def groups(self) -> list[tuple[str, list[int]]]:
         """(group name, channel indices): axes x/y/z of one sensor form a group."""
@@ -77,12 +82,17 @@ class FeatureDef:
                 out.append(f"{g}:log10_energy")
         return out
 
-    def edges(self) -> np.ndarray:
-        return np.geomspace(self.k_min_per_m, self.k_max_per_m, self.n_bands + 1)
+    def edges(self, group: str | None = None) -> np.ndarray:
+        """Log-spaced band edges [1/m] of ``group`` (its own upper limit when it has one)."""
+        k_max = dict(self.group_k_max_per_m).get(group, self.k_max_per_m)
+        k_max = min(self.k_max_per_m, k_max)
+        return np.geomspace(self.k_min_per_m, max(k_max, 1.5 * self.k_min_per_m),
+                            self.n_bands + 1)
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
         d["channels"] = list(self.channels)
+        d["group_k_max_per_m"] = dict(self.group_k_max_per_m)
         return d
 
     @classmethod
@@ -90,6 +100,8 @@ class FeatureDef:
         fields = {f.name for f in dataclasses.fields(cls)}
         d = {k: v for k, v in data.items() if k in fields}
         d["channels"] = tuple(d["channels"])
+        d["group_k_max_per_m"] = tuple((str(k), float(v)) for k, v in
+                                       dict(d.get("group_k_max_per_m") or {}).items())
         return cls(**d)
 
 
@@ -117,9 +129,9 @@ def arc_length(t, p_W, smooth_s: float = 0.3) -> np.ndarray:
     dt = float(np.median(np.diff(t)))
     w = max(1, int(round(smooth_s / dt)))
     if w > 1:
-        kernel = np.ones(w) / w
         pad = np.pad(p, ((w // 2, w - 1 - w // 2), (0, 0)), mode="edge")
-        p = np.column_stack([np.convolve(pad[:, j], kernel, mode="valid") for j in range(3)])
+        c = np.vstack([np.zeros((1, 3)), np.cumsum(pad, axis=0)])
+        p = (c[w:] - c[:-w]) / w
     step = np.linalg.norm(np.diff(p, axis=0), axis=1)
     return np.concatenate([[0.0], np.cumsum(step)])
 
@@ -160,35 +172,94 @@ def _spatial_psd(x_s, ds: float, segment_m: float):
 
 
 def _band_energy(k, P, edges) -> np.ndarray:
-    out = np.zeros(len(edges) - 1)
-    for j in range(len(edges) - 1):
-        g = np.linspace(edges[j], edges[j + 1], 33)
-        out[j] = np.trapezoid(np.interp(g, k, P, left=0.0, right=0.0), g)
-    return out
+    """Integral of the piecewise-linear PSD P(k) over each band [edges[j], edges[j+1]]
+    (zero outside k's range)."""
+    k, P = np.asarray(k, float), np.asarray(P, float)
+    cum = np.concatenate([[0.0], np.cumsum(0.5 * (P[1:] + P[:-1]) * np.diff(k))])
+    e = np.asarray(edges, float)
+    i = np.clip(np.searchsorted(k, e) - 1, 0, k.size - 2)
+    frac = np.clip((e - k[i]) / (k[i + 1] - k[i]), 0.0, 1.0)
+    p_e = P[i] + frac * (P[i + 1] - P[i])
+    at = cum[i] + 0.5 * (P[i] + p_e) * frac * (k[i + 1] - k[i])
+    at = np.where(e <= k[0], 0.0, np.where(e >= k[-1], cum[-1], at))
+    return np.diff(at)
+
+
+@dataclasses.dataclass
+class SlideSpectra:
+    """What a recording's features are computed from, once (any band is then cheap).
+
+    spatial: group -> (k [1/m], PSD per 1/m) over the steady slide on a uniform grid of arc
+    length; hz: group -> (f [Hz], PSD per Hz) of the same samples in time (the baseline's);
+    speed_m_s: mean speed over the steady slide; speed_p95_m_s: its 95th percentile (from
+    ds/dt smoothed over 0.1 s); rate_hz: the recording's row rate; group_rate_hz: each group's
+    effective rate [Hz] (a channel held from a slower sensor changes value at its own rate)."""
+
+    spatial: dict
+    hz: dict
+    speed_m_s: float
+    speed_p95_m_s: float
+    rate_hz: float
+    group_rate_hz: dict
+
+    def spatial_nyquist(self) -> dict:
+        """Per group, the highest spatial frequency it resolves [1/m] at the fast end of the
+        slide: 0.45 x its effective rate / the 95th-percentile speed."""
+        return {g: 0.45 * r / self.speed_p95_m_s for g, r in self.group_rate_hz.items()}
+
+
+def effective_rate(x, rate_hz: float) -> float:
+    """The rate [Hz] at which the columns of ``x`` (n, c) change value (a channel held from a
+    slower sensor repeats its value), at most ``rate_hz``; the fastest column of a group."""
+    x = np.asarray(x, float).reshape(len(x), -1)
+    changes = np.count_nonzero(np.diff(x, axis=0), axis=0).max() if len(x) > 1 else 0
+    return float(min(rate_hz, max(1.0, changes) * rate_hz / max(1, len(x) - 1)))
+
+
+def slide_spectra(t, X, s, channels: Sequence[str], *, segment_m: float = 0.025,
+                  trim_s: float = 0.2, hz_segment_s: float = 1.28) -> SlideSpectra:
+    """:class:`SlideSpectra` of one slide: X (n, C) channels (``channels`` order) at uniform
+    times t (n,) [s]; s (n,) arc length [m]. Welch, Hann, 50 % overlap, linear detrend;
+    spatial segments of ``segment_m`` of path, time segments of ``hz_segment_s``."""
+    from scipy.signal import welch
+
+    t, X, s = np.asarray(t, float), np.asarray(X, float), np.asarray(s, float)
+    rate = 1.0 / float(np.median(np.diff(t)))
+    i0, i1 = slide_window(t, s, trim_s=trim_s)
+    tt, ss, XX = t[i0:i1], s[i0:i1], X[i0:i1]
+    speed = float((ss[-1] - ss[0]) / (tt[-1] - tt[0]))
+    w = max(1, int(round(0.1 * rate)))
+    v = np.gradient(ss, tt)
+    if w > 1:
+        c = np.concatenate([[0.0], np.cumsum(v)])
+        v = (c[w:] - c[:-w]) / w
+    p95 = float(max(np.percentile(v, 95), speed))
+    ds = speed / rate
+    grid = np.arange(ss[0], ss[-1], ds)
+    s_mono = ss + 1e-12 * np.arange(ss.size)          # strictly increasing for interpolation
+    Xs = np.column_stack([np.interp(grid, s_mono, XX[:, c]) for c in range(XX.shape[1])])
+    k, P = _spatial_psd(Xs, ds, segment_m)
+    nper = int(max(16, min(round(hz_segment_s * rate), XX.shape[0])))
+    f, Ph = welch(XX, fs=rate, window="hann", nperseg=nper, noverlap=nper // 2,
+                  detrend="linear", axis=0, scaling="density")
+    groups = channel_groups(channels)
+    return SlideSpectra(spatial={g: (k, P[:, ix].sum(axis=1)) for g, ix in groups},
+                        hz={g: (f, Ph[:, ix].sum(axis=1)) for g, ix in groups},
+                        speed_m_s=speed, speed_p95_m_s=p95, rate_hz=rate,
+                        group_rate_hz={g: effective_rate(XX[:, ix], rate) for g, ix in groups})
 
 
 def spatial_spectra(t, X, s, fdef: FeatureDef):
     """Per channel group the spatial PSD over the steady slide: ({group: (k [1/m], P)},
     mean speed [m/s]). X (n, C) channels at times t (n,) [s]; s (n,) arc length [m]."""
-    t, X, s = np.asarray(t, float), np.asarray(X, float), np.asarray(s, float)
-    i0, i1 = slide_window(t, s, trim_s=fdef.trim_s)
-    tt, ss, XX = t[i0:i1], s[i0:i1], X[i0:i1]
-    speed = float((ss[-1] - ss[0]) / (tt[-1] - tt[0]))
-    ds = speed / fdef.rate_hz
-    grid = np.arange(ss[0], ss[-1], ds)
-    s_mono = ss + 1e-12 * np.arange(ss.size)          # strictly increasing for interpolation
-    Xs = np.column_stack([np.interp(grid, s_mono, XX[:, c]) for c in range(XX.shape[1])])
-    k, P = _spatial_psd(Xs, ds, fdef.segment_m)
-    out = {g: (k, P[:, ix].sum(axis=1)) for g, ix in fdef.groups()}
-    return out, speed
+    sp = slide_spectra(t, X, s, fdef.channels, segment_m=fdef.segment_m, trim_s=fdef.trim_s)
+    return sp.spatial, sp.speed_m_s
 
 
-def slide_features(t, X, s, fdef: FeatureDef) -> np.ndarray:
-    """The feature vector of one slide (module docstring, steps 1-4), ``fdef.feature_names()``
-    order. X (n, C) channels in ``fdef.channels`` order at times t (n,) [s]; s (n,) [m]."""
-    spectra, _ = spatial_spectra(t, X, s, fdef)
-    edges = fdef.edges()
-    energy = {g: _band_energy(k, P, edges) for g, (k, P) in spectra.items()}
+def band_features(sp: SlideSpectra, fdef: FeatureDef) -> np.ndarray:
+    """The feature vector of one slide from its spectra (module docstring, step 4),
+    ``fdef.feature_names()`` order."""
+    energy = {g: _band_energy(k, P, fdef.edges(g)) for g, (k, P) in sp.spatial.items()}
     total = {g: max(float(e.sum()), 1e-300) for g, e in energy.items()}
     has_p = fdef.pressure_channel in energy
     feats = []
@@ -201,7 +272,23 @@ def slide_features(t, X, s, fdef: FeatureDef) -> np.ndarray:
     return np.asarray(feats)
 
 
+def slide_features(t, X, s, fdef: FeatureDef) -> np.ndarray:
+    """The feature vector of one slide (module docstring, steps 1-4), ``fdef.feature_names()``
+    order. X (n, C) channels in ``fdef.channels`` order at times t (n,) [s]; s (n,) [m]."""
+    sp = slide_spectra(t, X, s, fdef.channels, segment_m=fdef.segment_m, trim_s=fdef.trim_s)
+    return band_features(sp, fdef)
+
+
 # ---- the baseline: Welch band powers in time frequency -----------------------------------------
+def baseline_features(sp: SlideSpectra, f_max_hz: float, *, n_bands: int = 16,
+                      f_min_hz: float = 1.0) -> np.ndarray:
+    """The issue's baseline features from a slide's Hz spectra: per channel group, log10 of the
+    Welch PSD's energy in ``n_bands`` log-spaced bands from ``f_min_hz`` to ``f_max_hz``."""
+    edges = np.geomspace(f_min_hz, f_max_hz, n_bands + 1)
+    return np.concatenate([np.log10(_band_energy(f, P, edges) + 1e-30)
+                           for f, P in sp.hz.values()])
+
+
 def welch_hz_features(X, rate_hz: float, channels: Sequence[str], *, n_bands: int = 16,
                       f_min_hz: float = 1.0, segment_s: float = 1.28) -> np.ndarray:
     """The issue's baseline features: per channel group, log10 of the Welch PSD's energy in
@@ -231,7 +318,10 @@ class LogisticRegression:
         self.classes_: list[str] = []
         self.mean_ = self.scale_ = self.W_ = self.b_ = None
 
-    def fit(self, X, y) -> "LogisticRegression":
+    def fit(self, X, y, *, init: "LogisticRegression | None" = None) -> "LogisticRegression":
+        """Fit on X (n, d) and labels y; ``init``: a fitted model of the same classes and
+        features to start from (leave-one-out folds converge in a few steps from the full fit;
+        the optimum is the same)."""
         from scipy.optimize import minimize
 
         X = np.asarray(X, float)
@@ -258,7 +348,14 @@ class LogisticRegression:
             gW = G.T @ Z + lam * W
             return f, np.concatenate([gW.ravel(), G.sum(axis=0)])
 
-        res = minimize(loss, np.zeros(C * d + C), jac=True, method="L-BFGS-B",
+        theta0 = np.zeros(C * d + C)
+        if (init is not None and init.W_ is not None and init.classes_ == self.classes_
+                and init.W_.shape == (C, d)):
+            # The same linear function in this fit's z-scores.
+            W0 = init.W_ * (self.scale_ / init.scale_)
+            b0 = init.b_ + init.W_ @ ((self.mean_ - init.mean_) / init.scale_)
+            theta0 = np.concatenate([W0.ravel(), b0])
+        res = minimize(loss, theta0, jac=True, method="L-BFGS-B",
                        options={"maxiter": 2000, "gtol": 1e-9})
         self.W_, self.b_ = res.x[:C * d].reshape(C, d), res.x[C * d:]
         return self
@@ -294,5 +391,6 @@ class LogisticRegression:
         return m
 
 
-__all__ = ["FeatureDef", "LogisticRegression", "arc_length", "channel_groups", "slide_features",
-           "slide_window", "spatial_spectra", "welch_hz_features"]
+__all__ = ["FeatureDef", "LogisticRegression", "SlideSpectra", "arc_length", "band_features",
+           "baseline_features", "channel_groups", "effective_rate", "slide_features",
+           "slide_spectra", "slide_window", "spatial_spectra", "welch_hz_features"]
