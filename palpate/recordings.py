@@ -75,6 +75,13 @@ def read_recording(path: str | Path) -> Recording:
     except (OSError, UnicodeDecodeError) as e:
         raise input_error(f"cannot be read ({e})", where=str(path),
                           fix="give a readable UTF-8 CSV recording") from None
+    first = text.split("\n", 1)[0]
+    header = [h.strip() for h in first.split(",")]
+    if header[0] == TIME_COLUMN and len(set(header)) == len(header) and all(header):
+        data = _parse_fast(text, len(header))
+        if data is not None and _positions_ok(header):
+            return Recording(path=path, t=data[:, 0],
+                             columns={h: data[:, j] for j, h in enumerate(header) if j > 0})
     lines = text.splitlines()
     if not lines or not lines[0].strip():
         raise input_error("is empty", where=f"{path} line 1",
@@ -95,10 +102,6 @@ def read_recording(path: str | Path) -> Recording:
     if pos and len(pos) != 3:
         raise input_error(f"has {', '.join(pos)} but not all of {', '.join(POSITION_COLUMNS)}",
                           where=f"{path} line 1", fix="record the three end-effector coordinates")
-    data = _parse_fast(text, len(header))
-    if data is not None:
-        return Recording(path=path, t=data[:, 0],
-                         columns={h: data[:, j] for j, h in enumerate(header) if j > 0})
     rows = []
     for number, line in enumerate(lines[1:], start=2):
         if not line.strip():
@@ -130,6 +133,10 @@ def read_recording(path: str | Path) -> Recording:
     data = np.asarray(rows)
     return Recording(path=path, t=data[:, 0],
                      columns={h: data[:, j] for j, h in enumerate(header) if j > 0})
+
+
+def _positions_ok(header) -> bool:
+    return sum(c in header for c in POSITION_COLUMNS) in (0, 3)
 
 
 def _parse_fast(text: str, n_columns: int):

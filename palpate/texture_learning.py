@@ -214,7 +214,8 @@ def cv_folds(labels: Sequence[str], groups: Sequence[str], n_folds: int = CV_FOL
 
 class _Baseline:
     """The baseline (Welch Hz band powers + z-scored nearest centroid) with probabilities
-    softmax(-d^2 / 2) over the centroid distances d, for calibration like the logistic model."""
+    softmax(-d^2 / (2 T)) over the centroid distances d, T the training recordings' mean
+    squared distance to their own centroid, for calibration like the logistic model."""
 
     def __init__(self):
         from palpate.systems.texture_features import NearestCentroid
@@ -225,11 +226,14 @@ class _Baseline:
         self.nc.fit(X, y)
         self.classes_, self.mean_ = self.nc.classes_, self.nc.mean_
         self.scale_ = np.where(np.isfinite(self.nc.scale_), self.nc.scale_, 1e300)
+        own = [self.classes_.index(c) for c in y]
+        d2 = self.nc.distances(X)[np.arange(len(own)), own] ** 2
+        self.temperature_ = float(max(np.mean(d2), 1e-12))
         return self
 
     def predict_proba(self, X):
         d2 = self.nc.distances(X) ** 2
-        z = -0.5 * (d2 - d2.min(axis=1, keepdims=True))
+        z = -0.5 * (d2 - d2.min(axis=1, keepdims=True)) / self.temperature_
         p = np.exp(z)
         return p / p.sum(axis=1, keepdims=True)
 
@@ -237,7 +241,7 @@ class _Baseline:
         return self.nc.predict(X)
 
     def to_json(self):
-        return {"kind": BASELINE, **self.nc.to_json()}
+        return {"kind": BASELINE, "temperature": self.temperature_, **self.nc.to_json()}
 
     @classmethod
     def from_json(cls, data):
@@ -245,6 +249,7 @@ class _Baseline:
 
         m = cls()
         m.nc = NearestCentroid.from_json(data)
+        m.temperature_ = float(data["temperature"])
         m.classes_, m.mean_ = m.nc.classes_, m.nc.mean_
         m.scale_ = np.where(np.isfinite(m.nc.scale_), m.nc.scale_, 1e300)
         return m
@@ -304,8 +309,8 @@ def _design(cand, spectra, channels, *, band, assumed_speed_m_s):
 def select_model(spectra, labels, groups, channels, *, band=None, n_bands=None, l2=None,
                  assumed_speed_m_s: float = 0.0, progress: Progress = _no_progress) -> dict:
     """Cross-validate every candidate of :func:`candidate_grid` on the same folds
-    (:func:`cv_folds`); the most accurate wins (ties: the baseline, then the larger penalty,
-    then the fewer features). Returns {"chosen", "fdef", "X", "table", "folds", "oof"}."""
+    (:func:`cv_folds`); the most accurate wins (ties: the spatial model over the baseline, the
+    narrower band, no levels, the larger penalty, the fewer features). Returns {"chosen", "fdef", "X", "table", "folds", "oof"}."""
     labels = list(labels)
     folds = cv_folds(labels, groups)
     cands = candidate_grid(band=band, n_bands=n_bands, l2=l2)
@@ -317,7 +322,10 @@ def select_model(spectra, labels, groups, channels, *, band=None, n_bands=None, 
         classes = sorted(set(labels))
         acc = float(np.mean([classes[i] == y for i, y in zip(P.argmax(axis=1), labels)]))
         table.append({**cand, "cv_accuracy": acc, "features": int(X.shape[1])})
-        key = (acc, cand["kind"] == BASELINE, cand.get("l2", 0.0), -X.shape[1])
+        # Ties: the spatial model (speed-free), the narrower band (room for faster slides at
+        # classify time), no levels (gain-free), the larger penalty, the fewer features.
+        key = (acc, cand["kind"] != BASELINE, -cand.get("band_fraction", 1.0),
+               not cand.get("absolute_levels", False), cand.get("l2", 0.0), -X.shape[1])
         if best is None or key > best[0]:
             best = (key, cand, fdef, X, P, nov)
         progress("model selection", j + 1, len(cands))
@@ -352,14 +360,21 @@ def calibrate_unknown(sel: dict, labels, *, budget: float = UNKNOWN_BUDGET) -> d
     un_conf, un_nov = np.asarray(un_conf), np.asarray(un_nov)
     best = None
     for a in np.linspace(0.0, budget, 9):
-        thr = float(np.quantile(conf, a)) if a > 0 else 0.0
-        lim = float(np.quantile(nov, 1.0 - (budget - a))) if budget - a > 0 else math.inf
-        known = float(np.mean((conf < thr) | (nov > lim)))
-        rejected = float(np.mean((un_conf < thr) | (un_nov > lim))) if un_conf.size else 0.0
-        key = (known <= budget + 1e-12, rejected, -known)
-        if best is None or key > best[0]:
-            best = (key, {"threshold": thr, "novelty_radii": lim, "cv_known_unknown": known,
-                          "held_out_texture_rejected": rejected if un_conf.size else None})
+        thr = float(np.quantile(conf, a, method="lower")) if a > 0 else 0.0
+        lim0 = (float(np.quantile(nov, 1.0 - (budget - a), method="higher"))
+                if budget - a > 0 else math.inf)
+        # A wider novelty limit, as long as it rejects as many held-out textures (to 1 %):
+        # room for the known textures' spread at speeds and forces the set did not hold.
+        for factor in (1.0, 1.25, 1.5, 2.0, 2.5, 3.0):
+            lim = lim0 * factor
+            known = float(np.mean((conf < thr) | (nov > lim)))
+            rejected = (float(np.mean((un_conf < thr) | (un_nov > lim))) if un_conf.size
+                        else 0.0)
+            key = (known <= budget + 1e-12, round(rejected, 2), factor, -a, -known)
+            if best is None or key > best[0]:
+                best = (key, {"threshold": thr, "novelty_radii": lim,
+                              "cv_known_unknown": known,
+                              "held_out_texture_rejected": rejected if un_conf.size else None})
     out = best[1]
     out.update({"budget": budget, "method": "out-of-fold confidence and novelty quantiles; "
                 "each texture held out of training in turn as the unseen one"})

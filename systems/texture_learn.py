@@ -29,6 +29,7 @@ powers of Welch spectra in *time* frequency) with :class:`NearestCentroid`
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 from typing import Mapping, Sequence
@@ -144,15 +145,11 @@ def slide_window(t, s, *, trim_s: float = 0.2) -> tuple[int, int]:
     ref = float(np.percentile(v, 75))
     if not ref > 0:
         raise ValueError("the pad does not move in this recording (speed 0 from x_E, y_E, z_E)")
-    moving = v > 0.5 * ref
-    best, start, best_run = (0, 0), None, 0
-    for i, m in enumerate(np.append(moving, False)):
-        if m and start is None:
-            start = i
-        elif not m and start is not None:
-            if i - start > best_run:
-                best, best_run = (start, i), i - start
-            start = None
+    moving = np.concatenate([[False], v > 0.5 * ref, [False]])
+    edges = np.flatnonzero(np.diff(moving.astype(np.int8)))
+    starts, ends = edges[::2], edges[1::2]
+    j = int(np.argmax(ends - starts))              # the first longest run
+    best = (int(starts[j]), int(ends[j]))
     dt = float(np.median(np.diff(t)))
     k = int(round(trim_s / dt))
     i0, i1 = best[0] + k, best[1] - k
@@ -201,6 +198,13 @@ class SlideSpectra:
     speed_p95_m_s: float
     rate_hz: float
     group_rate_hz: dict
+
+    def cumulative(self) -> dict:
+        """Per group, the running integral of the spatial PSD over k (computed once)."""
+        if "_cum" not in self.__dict__:
+            self.__dict__["_cum"] = {g: _cumulative(k, P) for g, (k, P) in self.spatial.items()}
+            self.__dict__["_cum_hz"] = {g: _cumulative(f, P) for g, (f, P) in self.hz.items()}
+        return self.__dict__["_cum"]
 
     def spatial_nyquist(self) -> dict:
         """Per group, the highest spatial frequency it resolves [1/m] at the fast end of the
@@ -256,10 +260,22 @@ def spatial_spectra(t, X, s, fdef: FeatureDef):
     return sp.spatial, sp.speed_m_s
 
 
+def _cumulative(k, P) -> np.ndarray:
+    return np.concatenate([[0.0], np.cumsum(0.5 * (P[1:] + P[:-1]) * np.diff(k))])
+
+
+def _band_energy_cum(k, cum, edges) -> np.ndarray:
+    """Band energies from the cumulative integral ``cum`` of a PSD over ``k`` (linear between
+    bins: the same as :func:`_band_energy` to the PSD's curvature within a bin)."""
+    return np.diff(np.interp(edges, k, cum))
+
+
 def band_features(sp: SlideSpectra, fdef: FeatureDef) -> np.ndarray:
     """The feature vector of one slide from its spectra (module docstring, step 4),
     ``fdef.feature_names()`` order."""
-    energy = {g: _band_energy(k, P, fdef.edges(g)) for g, (k, P) in sp.spatial.items()}
+    cum = sp.cumulative()
+    energy = {g: _band_energy_cum(k, cum[g], _edges(fdef, g)) for g, (k, _) in
+              sp.spatial.items()}
     total = {g: max(float(e.sum()), 1e-300) for g, e in energy.items()}
     has_p = fdef.pressure_channel in energy
     feats = []
@@ -270,6 +286,18 @@ def band_features(sp: SlideSpectra, fdef: FeatureDef) -> np.ndarray:
         if fdef.absolute_levels:
             feats.append(math.log10(total[g]))
     return np.asarray(feats)
+
+
+@functools.lru_cache(maxsize=256)
+def _geomspace(lo: float, hi: float, n: int) -> np.ndarray:
+    out = np.geomspace(lo, hi, n + 1)
+    out.flags.writeable = False
+    return out
+
+
+def _edges(fdef: FeatureDef, group: str) -> np.ndarray:
+    k_max = min(fdef.k_max_per_m, dict(fdef.group_k_max_per_m).get(group, fdef.k_max_per_m))
+    return _geomspace(fdef.k_min_per_m, max(k_max, 1.5 * fdef.k_min_per_m), fdef.n_bands)
 
 
 def slide_features(t, X, s, fdef: FeatureDef) -> np.ndarray:
@@ -284,9 +312,11 @@ def baseline_features(sp: SlideSpectra, f_max_hz: float, *, n_bands: int = 16,
                       f_min_hz: float = 1.0) -> np.ndarray:
     """The issue's baseline features from a slide's Hz spectra: per channel group, log10 of the
     Welch PSD's energy in ``n_bands`` log-spaced bands from ``f_min_hz`` to ``f_max_hz``."""
-    edges = np.geomspace(f_min_hz, f_max_hz, n_bands + 1)
-    return np.concatenate([np.log10(_band_energy(f, P, edges) + 1e-30)
-                           for f, P in sp.hz.values()])
+    edges = _geomspace(f_min_hz, f_max_hz, n_bands)
+    sp.cumulative()
+    cum = sp.__dict__["_cum_hz"]
+    return np.concatenate([np.log10(_band_energy_cum(f, cum[g], edges) + 1e-30)
+                           for g, (f, _) in sp.hz.items()])
 
 
 def welch_hz_features(X, rate_hz: float, channels: Sequence[str], *, n_bands: int = 16,
