@@ -59,6 +59,14 @@ class Recording:
             raise input_error(f"has no column {', '.join(missing)}", where=str(self.path),
                               fix=f"its columns are {', '.join(self.columns)}; record those "
                                   "channels or train with --channels it has")
+        dt = np.diff(self.t)
+        if abs(rate_hz * float(np.median(dt)) - 1.0) < 1e-9 and np.ptp(dt) < 1e-3 / rate_hz:
+            # Already uniform at that rate: the samples as they are (interpolating between
+            # nearly coincident times would split every step of a held channel in two).
+            X = np.column_stack([self.columns[c] for c in channels])
+            p = (np.column_stack([self.columns[c] for c in POSITION_COLUMNS])
+                 if self.has_positions else None)
+            return self.t.copy(), X, p
         t = np.arange(self.t[0], self.t[-1] + 0.5 / rate_hz, 1.0 / rate_hz)
         t = t[t <= self.t[-1] + 1e-12]
         X = np.column_stack([np.interp(t, self.t, self.columns[c]) for c in channels])

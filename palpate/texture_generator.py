@@ -143,19 +143,20 @@ def ten_textures() -> tuple[TextureSpec, ...]:
     """Ten surfaces in the spirit of a materials set: gratings of close spacings, random
     roughness of several characteristic lengths, and mixtures (pairs chosen to be confusable)."""
     um = 1e-6
+    fine = (Roughness(4 * um, 0.3e-3),)
     return (
-        TextureSpec("grating_2.0", (Grating(2.0e-3, 40 * um, 0.5, 3.0),), (Roughness(4 * um, 0.3e-3),), 0.45),
-        TextureSpec("grating_1.7", (Grating(1.7e-3, 40 * um, 0.5, 3.0),), (Roughness(4 * um, 0.3e-3),), 0.45),
-        TextureSpec("grating_1.0", (Grating(1.0e-3, 25 * um, 0.4, 2.0),), (Roughness(4 * um, 0.3e-3),), 0.5),
-        TextureSpec("grating_0.85", (Grating(0.85e-3, 25 * um, 0.6, 2.0),), (Roughness(4 * um, 0.3e-3),), 0.5),
+        TextureSpec("grating_2.0", (Grating(2.0e-3, 40 * um, 0.5, 3.0),), fine, 0.45),
+        TextureSpec("grating_1.6", (Grating(1.6e-3, 40 * um, 0.5, 3.0),), fine, 0.45),
+        TextureSpec("grating_1.0", (Grating(1.0e-3, 25 * um, 0.4, 2.0),), fine, 0.5),
+        TextureSpec("grating_0.75", (Grating(0.75e-3, 25 * um, 0.6, 2.0),), fine, 0.5),
         TextureSpec("rough_0.2", (), (Roughness(12 * um, 0.2e-3, 0.8),), 0.6),
-        TextureSpec("rough_0.3", (), (Roughness(12 * um, 0.3e-3, 0.8),), 0.6),
+        TextureSpec("rough_0.4", (), (Roughness(15 * um, 0.4e-3, 0.8),), 0.6),
         TextureSpec("rough_1.0", (), (Roughness(20 * um, 1.0e-3, 0.6),), 0.55),
         TextureSpec("rough_1.0_fine", (), (Roughness(20 * um, 1.0e-3, 0.6),
                                            Roughness(5 * um, 0.1e-3, 0.9)), 0.55),
-        TextureSpec("mix_2.0_rough", (Grating(2.0e-3, 20 * um, 0.5, 3.0),),
+        TextureSpec("mix_2.0_rough", (Grating(2.0e-3, 30 * um, 0.5, 3.0),),
                     (Roughness(10 * um, 0.3e-3, 0.8),), 0.5),
-        TextureSpec("mix_1.0_rough", (Grating(1.0e-3, 15 * um, 0.5, 2.0),),
+        TextureSpec("mix_1.0_rough", (Grating(1.0e-3, 20 * um, 0.5, 2.0),),
                     (Roughness(10 * um, 0.3e-3, 0.8),), 0.5),
     )
 

@@ -213,11 +213,15 @@ class SlideSpectra:
 
 
 def effective_rate(x, rate_hz: float) -> float:
-    """The rate [Hz] at which the columns of ``x`` (n, c) change value (a channel held from a
-    slower sensor repeats its value), at most ``rate_hz``; the fastest column of a group."""
+    """The rate [Hz] at which the columns of ``x`` (n, c) are sampled, at most ``rate_hz``: a
+    channel held from a slower sensor repeats each value for rate / its rate rows. The median
+    run between value changes (any column) gives it, robust to a quantised value that happens
+    to repeat."""
     x = np.asarray(x, float).reshape(len(x), -1)
-    changes = np.count_nonzero(np.diff(x, axis=0), axis=0).max() if len(x) > 1 else 0
-    return float(min(rate_hz, max(1.0, changes) * rate_hz / max(1, len(x) - 1)))
+    change = np.flatnonzero(np.any(np.diff(x, axis=0) != 0, axis=1))
+    if change.size < 3:
+        return 1.0
+    return float(rate_hz / max(1.0, float(np.median(np.diff(change)))))
 
 
 def slide_spectra(t, X, s, channels: Sequence[str], *, segment_m: float = 0.025,

@@ -190,8 +190,10 @@ def test_trained_at_one_speed_and_force_classifies_another(sim_sets, tmp_path, c
     files = sorted((sim_sets / "test").rglob("*.csv"))
     res = classify_files(model_path, files)
     truth = [Path(r["file"]).parent.name for r in res]
-    bd = [r["label"] == t for r, t in zip(res, truth) if t in "BCD"]
+    # The best label; `unknown` is calibrated for the training set's own speed and force.
+    bd = [r["best"] == t for r, t in zip(res, truth) if t in "BCD"]
     assert len(bd) == 3 * 2 * 2 * 2 and np.mean(bd) >= 0.95
+    assert all(r["label"] in (r["best"], "unknown") for r in res)
     # Through the command: one line per file with the label and confidence.
     assert main(["texture", "classify", str(model_path), *map(str, files[:2])]) == 0
     out = capsys.readouterr().out.splitlines()[-2:]
@@ -207,7 +209,7 @@ def test_unknown_below_the_threshold(sim_sets, tmp_path):
     files = sorted((sim_sets / "test").rglob("*.csv"))[:6]
     res = classify_files(tmp_path / "m.json", files)
     thr = float(np.median([r["confidence"] for r in res]))
-    for r in classify_files(tmp_path / "m.json", files, threshold=thr):
+    for r in classify_files(tmp_path / "m.json", files, threshold=thr, novelty=math.inf):
         assert (r["label"] == "unknown") == (r["confidence"] < thr)
         assert r["label"] in ("unknown", r["best"])
 
@@ -387,3 +389,106 @@ def test_a_bad_plate_texture_writes_nothing(tmp_path, capsys):
     assert main(["texture", "plates", "--out", str(tmp_path / "p"), "--texture", "B,E"]) == 2
     assert "no texture named 'E'" in capsys.readouterr().err
     assert not (tmp_path / "p").exists()
+
+
+# ---- issue 28: recordings with real-sensor statistics ------------------------------------------
+def _generated(rate, texture=0, trial=0, seed=0, **kw):
+    from palpate.texture_generator import (SensorSpec, TrialSpec, generate_trial, ten_textures,
+                                           trial_rng)
+
+    tex = ten_textures()[texture]
+    return tex, generate_trial(tex, SensorSpec(rate_hz=rate), TrialSpec(**kw),
+                               trial_rng(seed, texture, trial))
+
+
+def test_generated_recordings_have_the_statistics_of_the_sensor():
+    """Rows at the vibration rate, pressure and positions held from their own rates, the slide
+    speed in its range, a grating's line at 1 / spacing in space, and reproducible by seed."""
+    from palpate.systems.texture_learn import arc_length, effective_rate, slide_spectra
+
+    tex, (t, cols, info) = _generated(2200.0)
+    assert 1.0 / np.median(np.diff(t)) == pytest.approx(2200.0, rel=1e-9)
+    assert effective_rate(cols["pressure_kPa"][:, None], 2200.0) == pytest.approx(100, rel=0.05)
+    assert effective_rate(cols["x_E_m"][:, None], 2200.0) == pytest.approx(150, rel=0.05)
+    assert 0.023 <= info["speed_m_s"] <= 0.027 and 0.8 <= info["force_N"] <= 1.25
+    p = np.column_stack([cols[c] for c in ("x_E_m", "y_E_m", "z_E_m")])
+    sp = slide_spectra(t, cols["vibration_V"][:, None], arc_length(t, p), ["vibration_V"])
+    # Within 5 % of the nominal speed (ripple and wander average out over the slide).
+    assert sp.speed_m_s == pytest.approx(info["speed_m_s"], rel=0.05)
+    k, P = sp.spatial["vibration_V"]
+    spacing = tex.gratings[0].spacing_m
+    band = (k > 0.5 / spacing) & (k < 1.6 / spacing)      # around the fundamental
+    assert k[band][np.argmax(P[band])] == pytest.approx(1 / spacing, rel=0.05)
+    _, (t2, cols2, _) = _generated(2200.0)
+    _, (_, cols3, _) = _generated(2200.0, trial=1)
+    assert np.array_equal(cols["vibration_V"], cols2["vibration_V"])
+    assert not np.array_equal(cols["vibration_V"][:1000], cols3["vibration_V"][:1000])
+
+
+@pytest.mark.parametrize("rate", [200.0, 2200.0])
+def test_the_band_follows_the_rate_and_the_speed(tmp_path, rate):
+    """Each channel's upper band limit is 0.45 x its own rate over the fastest slide speed: the
+    vibration's grows with the row rate, the 100 Hz pressure's does not."""
+    from palpate.texture_generator import SensorSpec, ten_textures, write_generated_set
+    from palpate.texture_learning import adaptive_feature_def, set_spectra
+
+    files = write_generated_set(tmp_path, textures=ten_textures()[:2], trials=1,
+                                sensor=SensorSpec(rate_hz=rate))
+    spectra = set_spectra(files, ["vibration_V", "pressure_kPa"])
+    fdef = adaptive_feature_def(spectra, ["vibration_V", "pressure_kPa"])
+    kmax = dict(fdef.group_k_max_per_m)
+    v95 = max(sp.speed_p95_m_s for sp in spectra)
+    assert 0.024 < v95 < 0.032
+    assert kmax["vibration_V"] == pytest.approx(0.45 * rate / v95, rel=0.01)
+    assert kmax["pressure_kPa"] == pytest.approx(0.45 * 100.0 / v95, rel=0.06)
+    assert fdef.edges("vibration_V")[-1] == pytest.approx(kmax["vibration_V"])
+
+
+@pytest.mark.slow
+def test_selection_is_never_worse_than_the_baseline_and_unknown_is_calibrated(tmp_path,
+                                                                                capsys):
+    """Trained on four generated textures: the chosen model's cross-validated accuracy is at
+    least the baseline's on the same folds, the model file says what was chosen; held-out
+    recordings of the known textures are rarely unknown, an unseen texture mostly is."""
+    from palpate.texture_generator import SensorSpec, ten_textures, write_generated_set
+
+    tex = [ten_textures()[i] for i in (0, 1, 4, 5, 6)]   # two close gratings, roughness
+    write_generated_set(tmp_path / "all", textures=tex, trials=12,
+                        sensor=SensorSpec(rate_hz=1000.0), seed=3)
+    for t in tex[:4]:
+        files = sorted((tmp_path / "all" / t.name).glob("*.csv"))
+        (tmp_path / "train" / t.name).mkdir(parents=True)
+        for f in files[:8]:
+            f.rename(tmp_path / "train" / t.name / f.name)
+    model_path = tmp_path / "m.json"
+    assert main(["texture", "train", str(tmp_path / "train"), "--out", str(model_path)]) == 0
+    printed = capsys.readouterr()
+    assert "chosen by 5-fold cross-validation" in printed.out
+    assert "spectra: 32/32 (100 %)" in printed.err            # the progress lines, not a tty
+    model = json.loads(model_path.read_text())
+    sel = model["selection"]
+    assert sel["chosen"]["cv_accuracy"] >= sel["baseline_cv_accuracy"]
+    assert sel["chosen"]["cv_accuracy"] == max(c["cv_accuracy"] for c in sel["candidates"])
+    assert model["unknown"]["cv_known_unknown"] <= 0.05
+    known = [f for f in (tmp_path / "all").rglob("*.csv") if f.parent.name != tex[4].name]
+    unseen = sorted((tmp_path / "all" / tex[4].name).glob("*.csv"))
+    res_k = classify_files(model_path, known)
+    res_u = classify_files(model_path, unseen)
+    assert len(res_k) == 16 and len(res_u) == 12
+    assert sum(r["label"] == "unknown" for r in res_k) <= 1          # <= 6 %
+    assert sum(r["label"] == Path(r["file"]).parent.name for r in res_k) >= 15
+    assert sum(r["label"] == "unknown" for r in res_u) >= 10         # >= 80 %
+
+
+def test_band_options_are_checked(tmp_path, capsys):
+    for lab in ("B", "C"):
+        _line_recording(tmp_path / "set" / lab / "a.csv", speed=0.01, spacing=2e-3)
+    for bad, msg in (("400", "--band: '400'"), ("9:3", "--band: '9:3'"),
+                     ("0:100", "--band: '0:100'")):
+        assert main(["texture", "evaluate", str(tmp_path / "set"), "--band", bad,
+                     "--out", str(tmp_path / "e")]) == 2
+        assert msg in capsys.readouterr().err
+    assert main(["texture", "train", str(tmp_path / "set"), "--bands", "1",
+                 "--out", str(tmp_path / "m.json")]) == 2
+    assert "--bands: 1" in capsys.readouterr().err
+    assert not (tmp_path / "m.json").exists()

@@ -3,9 +3,10 @@
     palpate texture --survey DIR [--texture A|B|C|D|all] [--speed MM_S] [--seed N] [--out DIR]
                     [--scenario FILE] [--y Y_M] [--depth MM]
     palpate texture record --arm-port P --sensor-port P --survey DIR --label NAME [--repeats N]
-    palpate texture train SET_DIR --out MODEL.json [--channels A,B,...]
+    palpate texture train SET_DIR --out MODEL.json [--channels A,B,...] [--band KMIN:KMAX]
     palpate texture classify MODEL.json RECORDING.csv...
-    palpate texture evaluate SET_DIR [--out DIR]
+    palpate texture evaluate SET_DIR [--out DIR] [--band KMIN:KMAX] [--bands N]
+    palpate texture generate --out SET_DIR [--rate HZ] [--trials N] [--seed N]
     palpate texture plates --out DIR
 
 The actions are thin: palpate.texture_record (record), palpate.texture_learning (train,
@@ -108,11 +109,14 @@ def register(subparsers) -> None:
     t.add_argument("--out", required=True, metavar="MODEL.json")
     t.add_argument("--channels", default=None,
                    help="comma-separated channel names (default: every channel of every file)")
-    t.add_argument("--l2", type=float, default=None, help="L2 penalty (default 0.01)")
+    t.add_argument("--l2", type=float, default=None,
+                   help="L2 penalty (default: cross-validated over 0.001-1)")
     t.add_argument("--speed", type=float, default=None, metavar="MM_S",
                    help="slide speed of recordings without x_E_m,y_E_m,z_E_m [mm/s]")
     t.add_argument("--threshold", type=float, default=None,
-                   help="confidence below which classify says unknown (default 0.6)")
+                   help="confidence below which classify says unknown (default: calibrated "
+                        "on the set's cross-validation)")
+    _band_options(t)
     t.set_defaults(func=run_train)
 
     c = actions.add_parser("classify", help="label recordings with a trained model",
@@ -122,9 +126,12 @@ def register(subparsers) -> None:
     c.add_argument("--threshold", type=float, default=None,
                    help="confidence below which the label is unknown (default: the model's)")
     c.add_argument("--novelty", type=float, default=None, metavar="RADII",
-                   help="also unknown when farther than RADII class radii from the predicted "
-                        "class's training recordings (Mahalanobis; e.g. 7); default: reported only")
+                   help="unknown when farther than RADII class radii from the predicted "
+                        "class's training recordings (Mahalanobis; default: the model's "
+                        "calibrated limit)")
     c.set_defaults(func=run_classify)
+    c.add_argument("--no-novelty", action="store_true",
+                   help="label by confidence alone (ignore the model's calibrated novelty limit)")
 
     e = actions.add_parser("evaluate", help="held-out accuracy on a labelled set, vs the "
                                             "Welch + nearest-centroid baseline",
@@ -136,7 +143,28 @@ def register(subparsers) -> None:
                    help="slide speed of recordings without x_E_m,y_E_m,z_E_m [mm/s]")
     e.add_argument("--out", default="out/texture_eval", metavar="DIR",
                    help="where evaluate.json and confusion.png go (default %(default)s)")
+    e.add_argument("--l2", type=float, default=None,
+                   help="L2 penalty (default: cross-validated over 0.001-1)")
+    _band_options(e)
     e.set_defaults(func=run_evaluate)
+
+    g = actions.add_parser("generate", help="write a labelled set of recordings with the "
+                                             "statistics of a real tactile sensor (tests, "
+                                             "benchmarks)",
+                           description="Ten textures (gratings, roughness, mixtures) slid at "
+                                       "20-50 mm/s by a sensor with high-rate vibration, "
+                                       "pressure and positions at lower rates "
+                                       "(palpate.texture_generator).")
+    g.add_argument("--out", required=True, metavar="SET_DIR")
+    g.add_argument("--rate", type=float, default=2200.0, metavar="HZ",
+                   help="vibration (row) rate [Hz], 200-3000 (default %(default)s)")
+    g.add_argument("--trials", type=int, default=10, help="recordings per texture (default 10)")
+    g.add_argument("--seed", type=int, default=0, help="seed of every draw (default 0)")
+    g.add_argument("--speed", default="23:27", metavar="LO:HI",
+                   help="range of the trials' sliding speeds [mm/s] (default %(default)s)")
+    g.add_argument("--vibration-channels", type=int, default=1, choices=(1, 2),
+                   help="vibration sensors (2: a second one with another resonance)")
+    g.set_defaults(func=run_generate)
 
     pl = actions.add_parser("plates", help="printable STL plates of textures A-D",
                             description="STL plates of the thesis's textures (figure 5.120).")
@@ -146,6 +174,61 @@ def register(subparsers) -> None:
                     help="print the textures on this named truth surface (thesis: curved_ramp) "
                          "instead of flat plates")
     pl.set_defaults(func=run_plates)
+
+
+def _band_options(p) -> None:
+    p.add_argument("--band", default=None, metavar="KMIN:KMAX",
+                   help="spatial band of the features [1/m], e.g. 400:39000 (default: from "
+                        "each channel's rate and the slides' speed, up to its Nyquist; the "
+                        "upper limit is still kept below each channel's Nyquist)")
+    p.add_argument("--bands", type=int, default=None, metavar="N",
+                   help="log-spaced feature bands in the band (default 16)")
+
+
+class _Progress:
+    """A progress bar on stderr: redrawn in place on a terminal, plain lines (every 10 %)
+    otherwise."""
+
+    def __init__(self, stream=None):
+        self.stream = stream or sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.last = None
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        pct = int(100 * done / max(total, 1))
+        if self.tty:
+            bar = "#" * (pct // 4)
+            end = "\n" if done >= total else ""
+            self.stream.write(f"\r{stage:>16} [{bar:<25}] {done}/{total}{end}")
+            self.stream.flush()
+        elif (stage, pct // 10) != self.last and (pct % 10 == 0 or done >= total
+                                                  or self.last is None
+                                                  or self.last[0] != stage):
+            self.last = (stage, pct // 10)
+            self.stream.write(f"{stage}: {done}/{total} ({pct} %)\n")
+            self.stream.flush()
+
+
+def _band(args):
+    band = None
+    if args.band is not None:
+        try:
+            lo, hi = (float(v) for v in str(args.band).split(":"))
+        except ValueError:
+            lo = hi = math.nan
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
+            raise input_error(f"{args.band!r}", where="--band",
+                              fix="give KMIN:KMAX in 1/m with 0 < KMIN < KMAX, e.g. 400:39000")
+        band = (lo, hi)
+    if args.bands is not None and not 2 <= args.bands <= 64:
+        raise input_error(f"{args.bands}", where="--bands", fix="give 2 to 64 bands")
+    return band, args.bands
+
+
+def _l2(value):
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise input_error(f"{value}", where="--l2", fix="give a positive penalty, e.g. 0.01")
+    return value
 
 
 # ---- the actions (thin: parse, call the library, print) ------------------------------------------
@@ -183,22 +266,34 @@ def run_record(args) -> int:
 
 
 def run_train(args) -> int:
-    from palpate.texture_learning import DEFAULT_L2, DEFAULT_THRESHOLD, save_model, train_model
+    from palpate.texture_learning import save_model, train_model
 
-    thr = DEFAULT_THRESHOLD if args.threshold is None else args.threshold
-    if not 0.0 <= thr <= 1.0:
-        raise input_error(f"{thr}", where="--threshold", fix="give a probability in [0, 1]")
-    l2 = DEFAULT_L2 if args.l2 is None else args.l2
-    if not (math.isfinite(l2) and l2 > 0):
-        raise input_error(f"{l2}", where="--l2", fix="give a positive penalty, e.g. 0.01")
-    model = train_model(args.set_dir, channels=_channels(args.channels), l2=l2, threshold=thr,
-                        speed_m_s=_speed_m_s(args.speed))
+    if args.threshold is not None and not 0.0 <= args.threshold <= 1.0:
+        raise input_error(f"{args.threshold}", where="--threshold",
+                          fix="give a probability in [0, 1]")
+    band, bands = _band(args)
+    model = train_model(args.set_dir, channels=_channels(args.channels), l2=_l2(args.l2),
+                        threshold=args.threshold, speed_m_s=_speed_m_s(args.speed), band=band,
+                        n_bands=bands, progress=_Progress())
     save_model(model, args.out)
     counts = ", ".join(f"{k} {v}" for k, v in model["counts"].items())
+    sel, unk = model["selection"], model["unknown"]
+    ch = sel["chosen"]
+    what = ("the baseline (Welch Hz bands + nearest centroid)" if ch["kind"] != "logistic" else
+            f"spatial bands to {ch['band_fraction']:g} x Nyquist, levels "
+            f"{'on' if ch['absolute_levels'] else 'off'}, L2 {ch['l2']:g}")
     print(f"trained on {sum(model['counts'].values())} recordings ({counts}); channels "
-          f"{', '.join(model['channels'])} at {model['rate_hz']:g} Hz; speed "
-          f"{model['speed_m_s']['min'] * 1e3:.1f}-{model['speed_m_s']['max'] * 1e3:.1f} mm/s "
-          f"-> {args.out}")
+          f"{', '.join(model['channels'])} at {model['rates_hz']['min']:g}-"
+          f"{model['rates_hz']['max']:g} Hz; speed "
+          f"{model['speed_m_s']['min'] * 1e3:.1f}-{model['speed_m_s']['max'] * 1e3:.1f} mm/s")
+    print(f"chosen by {sel['folds']}-fold cross-validation: {what}: accuracy "
+          f"{ch['cv_accuracy']:.3f} (baseline {sel['baseline_cv_accuracy']:.3f})")
+    rej = unk["held_out_texture_rejected"]
+    print(f"unknown below confidence {unk['threshold']:.3f} or beyond "
+          f"{unk['novelty_radii']:.2f} class radii: known recordings called unknown "
+          f"{unk['cv_known_unknown']:.3f} (cross-validated)"
+          + ("" if rej is None else f", a texture left out of training rejected {rej:.3f}")
+          + f" -> {args.out}")
     return 0
 
 
@@ -211,11 +306,14 @@ def run_classify(args) -> int:
     if args.novelty is not None and not (math.isfinite(args.novelty) and args.novelty > 0):
         raise input_error(f"{args.novelty}", where="--novelty",
                           fix="give a distance in class radii, > 0 (e.g. 7)")
+    novelty = math.inf if args.no_novelty else args.novelty
     for r in classify_files(args.model, args.files, threshold=args.threshold,
-                            novelty=args.novelty):
+                            novelty=novelty, progress=_Progress()):
         novelty = "" if r["novelty"] is None else f"; {r['novelty']:.1f} class radii away"
+        warn = ("; slid too fast for the model's band (its vibration is beyond this rate's "
+                "Nyquist)" if r["beyond_nyquist"] else "")
         print(f"{r['file']}: {r['label']} (confidence {r['confidence']:.3f}; best "
-              f"{r['best']}{novelty})")
+              f"{r['best']}{novelty}{warn})")
     return 0
 
 
@@ -224,17 +322,51 @@ def run_evaluate(args) -> int:
     from palpate.texture_learning import evaluate_set
 
     out = check_output_dir(args.out)
-    res = evaluate_set(args.set_dir, channels=_channels(args.channels),
-                       png=out / "confusion.png", speed_m_s=_speed_m_s(args.speed))
+    band, bands = _band(args)
+    res = evaluate_set(args.set_dir, channels=_channels(args.channels), l2=_l2(args.l2),
+                       png=out / "confusion.png", speed_m_s=_speed_m_s(args.speed), band=band,
+                       n_bands=bands, progress=_Progress())
     atomic_write_text(out / "evaluate.json", json.dumps(res, indent=1) + "\n")
     print(f"held out by {res['grouping']}: {res['folds']} folds, {res['recordings']} recordings, "
           f"labels {', '.join(res['labels'])}")
-    for key, name in (("ours", "spatial features + logistic regression"),
+    ch = res["selection"]["chosen"]
+    print("model chosen by cross-validation: " + (
+        "the baseline itself" if ch["kind"] != "logistic" else
+        f"spatial bands to {ch['band_fraction']:g} x Nyquist, levels "
+        f"{'on' if ch['absolute_levels'] else 'off'}, L2 {ch['l2']:g}"))
+    for key, name in (("ours", "learnt (selected)"),
                       ("baseline", "Welch Hz band powers + nearest centroid")):
         r = res[key]
         recall = ", ".join(f"{k} {v:.2f}" for k, v in r["recall"].items())
         print(f"{name}: accuracy {r['accuracy']:.3f} (recall {recall})")
     print(f"-> {out}/evaluate.json, {out}/confusion.png")
+    return 0
+
+
+def run_generate(args) -> int:
+    from palpate.fileio import check_output_dir
+    from palpate.texture_generator import SensorSpec, TrialSpec, VibrationChannel, \
+        write_generated_set
+
+    if not (math.isfinite(args.rate) and 200.0 <= args.rate <= 3000.0):
+        raise input_error(f"{args.rate}", where="--rate", fix="give 200 to 3000 Hz")
+    if not 1 <= args.trials <= 1000:
+        raise input_error(f"{args.trials}", where="--trials", fix="give 1 to 1000")
+    try:
+        lo, hi = (float(v) for v in str(args.speed).split(":"))
+    except ValueError:
+        lo = hi = math.nan
+    if not (math.isfinite(lo) and math.isfinite(hi) and 5.0 <= lo <= hi <= 100.0):
+        raise input_error(f"{args.speed!r}", where="--speed",
+                          fix="give LO:HI in mm/s with 5 <= LO <= HI <= 100, e.g. 20:50")
+    channels = (VibrationChannel(),) if args.vibration_channels == 1 else (
+        VibrationChannel("vibration_1_V"),
+        VibrationChannel("vibration_2_V", f_n_hz=900.0, zeta=0.5, gain=0.01))
+    check_output_dir(args.out)
+    files = write_generated_set(args.out, trials=args.trials, seed=args.seed,
+                                sensor=SensorSpec(rate_hz=args.rate, vibration=channels),
+                                trial=TrialSpec(speed_m_s=(lo * 1e-3, hi * 1e-3)))
+    print(f"-> {len(files)} recordings in {args.out}/ (10 textures, {args.rate:g} Hz)")
     return 0
 
 
