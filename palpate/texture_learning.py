@@ -54,6 +54,8 @@ K_MIN_PER_M = 80.0
 #: under the issue's 5 % to leave room for the final model's difference from the fold models.
 UNKNOWN_BUDGET = 0.04
 BASELINE = "baseline_nearest_centroid"
+#: Folds of the out-of-fold values the unknown thresholds are calibrated on.
+CALIBRATION_FOLDS = 10
 
 Progress = Callable[[str, int, int], None]
 
@@ -310,7 +312,8 @@ def select_model(spectra, labels, groups, channels, *, band=None, n_bands=None, 
                  assumed_speed_m_s: float = 0.0, progress: Progress = _no_progress) -> dict:
     """Cross-validate every candidate of :func:`candidate_grid` on the same folds
     (:func:`cv_folds`); the most accurate wins (ties: the spatial model over the baseline, the
-    narrower band, no levels, the larger penalty, the fewer features). Returns {"chosen", "fdef", "X", "table", "folds", "oof"}."""
+    narrower band, no levels, the lower log-loss). Returns {"chosen", "fdef", "X", "table",
+    "folds", "oof", "groups"}."""
     labels = list(labels)
     folds = cv_folds(labels, groups)
     cands = candidate_grid(band=band, n_bands=n_bands, l2=l2)
@@ -321,17 +324,21 @@ def select_model(spectra, labels, groups, channels, *, band=None, n_bands=None, 
         P, nov = _oof(cand, X, labels, folds)
         classes = sorted(set(labels))
         acc = float(np.mean([classes[i] == y for i, y in zip(P.argmax(axis=1), labels)]))
-        table.append({**cand, "cv_accuracy": acc, "features": int(X.shape[1])})
+        own = P[np.arange(len(labels)), [classes.index(y) for y in labels]]
+        logloss = float(-np.mean(np.log(np.clip(own, 1e-12, 1.0))))
+        table.append({**cand, "cv_accuracy": acc, "cv_log_loss": logloss,
+                      "features": int(X.shape[1])})
         # Ties: the spatial model (speed-free), the narrower band (room for faster slides at
-        # classify time), no levels (gain-free), the larger penalty, the fewer features.
+        # classify time), no levels (gain-free), then the better cross-validated log-loss
+        # (the better calibrated probabilities).
         key = (acc, cand["kind"] != BASELINE, -cand.get("band_fraction", 1.0),
-               not cand.get("absolute_levels", False), cand.get("l2", 0.0), -X.shape[1])
+               not cand.get("absolute_levels", False), -logloss)
         if best is None or key > best[0]:
             best = (key, cand, fdef, X, P, nov)
         progress("model selection", j + 1, len(cands))
     _, cand, fdef, X, P, nov = best
     return {"chosen": cand, "fdef": fdef, "X": X, "table": table, "folds": folds,
-            "oof": (P, nov)}
+            "oof": (P, nov), "groups": list(groups)}
 
 
 def calibrate_unknown(sel: dict, labels, *, budget: float = UNKNOWN_BUDGET) -> dict:
@@ -342,9 +349,12 @@ def calibrate_unknown(sel: dict, labels, *, budget: float = UNKNOWN_BUDGET) -> d
     on all folds) wins."""
     labels = list(labels)
     classes = sorted(set(labels))
-    P, nov = sel["oof"]
-    conf = P.max(axis=1)
     cand, X = sel["chosen"], sel["X"]
+    # Out-of-fold values from folds as close to the final model's size as is cheap: 10 folds
+    # (the selection's 5-fold models hold a fifth less data, which inflates their distances).
+    groups = sel.get("groups") or [f"{y}/{i}" for i, y in enumerate(labels)]
+    P, nov = _oof(cand, X, labels, cv_folds(labels, groups, n_folds=CALIBRATION_FOLDS))
+    conf = P.max(axis=1)
     # Each texture left out: fitted on the others, its recordings are the "unseen" ones.
     un_conf, un_nov = [], []
     if len(classes) >= 3:
@@ -361,20 +371,14 @@ def calibrate_unknown(sel: dict, labels, *, budget: float = UNKNOWN_BUDGET) -> d
     best = None
     for a in np.linspace(0.0, budget, 9):
         thr = float(np.quantile(conf, a, method="lower")) if a > 0 else 0.0
-        lim0 = (float(np.quantile(nov, 1.0 - (budget - a), method="higher"))
-                if budget - a > 0 else math.inf)
-        # A wider novelty limit, as long as it rejects as many held-out textures (to 1 %):
-        # room for the known textures' spread at speeds and forces the set did not hold.
-        for factor in (1.0, 1.25, 1.5, 2.0, 2.5, 3.0):
-            lim = lim0 * factor
-            known = float(np.mean((conf < thr) | (nov > lim)))
-            rejected = (float(np.mean((un_conf < thr) | (un_nov > lim))) if un_conf.size
-                        else 0.0)
-            key = (known <= budget + 1e-12, round(rejected, 2), factor, -a, -known)
-            if best is None or key > best[0]:
-                best = (key, {"threshold": thr, "novelty_radii": lim,
-                              "cv_known_unknown": known,
-                              "held_out_texture_rejected": rejected if un_conf.size else None})
+        lim0 = _upper_quantile(nov, budget - a)
+        lim = lim0
+        known = float(np.mean((conf < thr) | (nov > lim)))
+        rejected = float(np.mean((un_conf < thr) | (un_nov > lim))) if un_conf.size else 0.0
+        key = (known <= budget + 1e-12, round(rejected, 2), -a, -known)
+        if best is None or key > best[0]:
+            best = (key, {"threshold": thr, "novelty_radii": lim, "cv_known_unknown": known,
+                          "held_out_texture_rejected": rejected if un_conf.size else None})
     out = best[1]
     out.update({"budget": budget, "method": "out-of-fold confidence and novelty quantiles; "
                 "each texture held out of training in turn as the unseen one"})
@@ -391,6 +395,21 @@ def _one_blas_thread():
     from threadpoolctl import threadpool_limits
 
     return threadpool_limits(limits=1)
+
+
+def _upper_quantile(values, tail: float) -> float:
+    """The value above which a fraction ``tail`` of ``values`` lies: the smaller of the
+    empirical quantile and a robust normal one (median + z x 1.4826 MAD), since the empirical
+    tail of a few dozen recordings is their largest outlier."""
+    if tail <= 0:
+        return math.inf
+    from scipy.stats import norm
+
+    v = np.asarray(values, float)
+    emp = float(np.quantile(v, 1.0 - tail, method="higher"))
+    med = float(np.median(v))
+    mad = 1.4826 * float(np.median(np.abs(v - med)))
+    return min(emp, med + float(norm.ppf(1.0 - tail)) * mad) if mad > 0 else emp
 
 
 def train_model(set_dir, *, channels: Sequence[str] | None = None, l2: float | None = None,
@@ -441,22 +460,26 @@ def train_model(set_dir, *, channels: Sequence[str] | None = None, l2: float | N
 
 def novelty_model(clf, X, labels, *, shrinkage: float = NOVELTY_SHRINKAGE) -> dict:
     """Per class, the centroid of its training features in the classifier's z-scored space, and
-    the pooled within-class covariance shrunk toward the identity (``shrinkage``), whose
+    the pooled within-class covariance shrunk toward its diagonal (``shrinkage``), whose
     Mahalanobis distance measures how unlike the training set a recording is; each class's
-    radius is its farthest member's distance (classes of one recording get the median radius of
-    the others). A linear model labels a texture it never saw with confidence; the distance in
+    radius is its members' RMS distance (classes of one recording get the median radius of the
+    others). A linear model labels a texture it never saw with confidence; the distance in
     radii to the predicted class's centroid shows it (``classify --novelty``)."""
     Z = (np.asarray(X, float) - clf.mean_) / clf.scale_
     lab = np.asarray(labels)
     cent = {c: Z[lab == c].mean(axis=0) for c in clf.classes_}
     R = np.vstack([Z[lab == c] - cent[c] for c in clf.classes_])
-    S = (1 - shrinkage) * (R.T @ R) / len(R) + shrinkage * np.eye(Z.shape[1])
+    Sw = (R.T @ R) / len(R)
+    # Shrunk toward its own diagonal (each feature's within-class variance, floored): the
+    # directions that tell the textures apart keep their small within-class spread.
+    diag = np.maximum(np.diag(Sw), 1e-6)
+    S = (1 - shrinkage) * Sw + shrinkage * np.diag(diag)
     Si = np.linalg.inv(S)
 
     rad = {}
     for c in clf.classes_:
         D = Z[lab == c] - cent[c]
-        rad[c] = float(np.sqrt(max(np.einsum("ij,jk,ik->i", D, Si, D).max(), 0.0)))
+        rad[c] = float(np.sqrt(max(np.einsum("ij,jk,ik->i", D, Si, D).mean(), 0.0)))
     positive = [r for r in rad.values() if r > 0]
     fallback = float(np.median(positive)) if positive else 1.0
     return {"shrinkage": float(shrinkage), "inverse_covariance": Si.tolist(),
