@@ -158,13 +158,23 @@ def slide_window(t, s, *, trim_s: float = 0.2) -> tuple[int, int]:
     return i0, i1
 
 
+def _detrend_linear(x):
+    """The least-squares line removed along the last axis (scipy's ``detrend='linear'``,
+    vectorised: the same values to rounding, without a lstsq per segment)."""
+    n = x.shape[-1]
+    u = np.arange(n) - 0.5 * (n - 1)
+    xm = x.mean(axis=-1, keepdims=True)
+    slope = (x @ u)[..., None] / float(u @ u)
+    return x - xm - slope * u
+
+
 def _spatial_psd(x_s, ds: float, segment_m: float):
     from scipy.signal import welch
 
     n = x_s.shape[0]
     nper = int(max(16, min(round(segment_m / ds), n)))
     k, P = welch(x_s, fs=1.0 / ds, window="hann", nperseg=nper, noverlap=nper // 2,
-                 detrend="linear", axis=0, scaling="density")
+                 detrend=_detrend_linear, axis=0, scaling="density")
     return k, P
 
 
@@ -249,7 +259,7 @@ def slide_spectra(t, X, s, channels: Sequence[str], *, segment_m: float = 0.025,
     k, P = _spatial_psd(Xs, ds, segment_m)
     nper = int(max(16, min(round(hz_segment_s * rate), XX.shape[0])))
     f, Ph = welch(XX, fs=rate, window="hann", nperseg=nper, noverlap=nper // 2,
-                  detrend="linear", axis=0, scaling="density")
+                  detrend=_detrend_linear, axis=0, scaling="density")
     groups = channel_groups(channels)
     return SlideSpectra(spatial={g: (k, P[:, ix].sum(axis=1)) for g, ix in groups},
                         hz={g: (f, Ph[:, ix].sum(axis=1)) for g, ix in groups},
