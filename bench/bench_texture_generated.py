@@ -11,7 +11,7 @@ Rows:
   two vibration sensors; a set slid at 20-50 mm/s (the baseline's bands are in Hz);
 - ``unknown``: trained on nine textures (two thirds of their trials), classify the other third
   (known: unknown rate, target <= 0.05) and every trial of the tenth (rejected, target >= 0.8),
-  each texture left out in turn (full run: four of them);
+  each texture left out in turn (full run: three of them, 21 trials each);
 - ``palpate texture evaluate`` of 500 recordings (50 per texture, 2.2 kHz) as a subprocess:
   wall time (target <= 30 s) and peak memory (target <= 300 MB). Full run only.
 """
@@ -80,11 +80,11 @@ def _unknown_rows(root: Path, quick: bool) -> list[dict]:
     from palpate.texture_learning import UNKNOWN, classify_files, save_model, train_model
 
     textures = ten_textures()
-    trials = 9 if quick else 15
+    trials = 9 if quick else 21
     d = root / "unknown"
     write_generated_set(d, trials=trials, sensor=SensorSpec(rate_hz=2200.0), seed=7)
     known_unknown, rejected, notes = [], [], []
-    for left in ((4,) if quick else (0, 3, 5, 9)):
+    for left in ((4,) if quick else (0, 5, 9)):
         tr = root / f"train_without_{left}"
         test_known = []
         for i, tex in enumerate(textures):

@@ -14,7 +14,6 @@ hold session sub-folders (``SET/B/day1/*.csv``): evaluation then holds out whole
 from __future__ import annotations
 
 import dataclasses
-import functools
 import io
 import math
 from pathlib import Path
@@ -148,120 +147,6 @@ def _positions_ok(header) -> bool:
     return sum(c in header for c in POSITION_COLUMNS) in (0, 3)
 
 
-_POW10 = np.array([10.0 ** i for i in range(23)])
-
-
-def _parse_numbers(buf, n_columns, out, pow10):
-    """Parse the rows of a CSV body (bytes as uint8) of decimal numbers into ``out`` (flat);
-    returns the number of rows, or -1 when anything is outside the exact fast path: a cell that
-    is not [sign] digits [. digits] [e [sign] digits] (nan, inf, text, empty), a row of another
-    length, a blank line, more than 15 significant digits or a power of ten beyond 22. In the
-    path, mantissa (an exact integer) times or over an exact power of ten is one correctly
-    rounded IEEE operation: the same double as strtod. Plain Python, compiled by numba."""
-    n = buf.size
-    i = 0
-    k = 0
-    rows = 0
-    col = 0
-    while i < n:
-        c = buf[i]
-        while c == 32 or c == 9:                         # spaces before a cell
-            i += 1
-            if i >= n:
-                return -1
-            c = buf[i]
-        neg = False
-        if c == 45 or c == 43:
-            neg = c == 45
-            i += 1
-            if i >= n:
-                return -1
-            c = buf[i]
-        mant = 0
-        digits = 0
-        exp10 = 0
-        seen = False
-        while 48 <= c <= 57:
-            seen = True
-            if mant > 0 or c != 48:
-                digits += 1
-            mant = mant * 10 + (c - 48)
-            i += 1
-            c = buf[i] if i < n else 10
-        if c == 46:
-            i += 1
-            c = buf[i] if i < n else 10
-            while 48 <= c <= 57:
-                seen = True
-                if mant > 0 or c != 48:
-                    digits += 1
-                mant = mant * 10 + (c - 48)
-                exp10 -= 1
-                i += 1
-                c = buf[i] if i < n else 10
-        if not seen or digits > 15:
-            return -1
-        if c == 101 or c == 69:
-            i += 1
-            c = buf[i] if i < n else 10
-            eneg = False
-            if c == 45 or c == 43:
-                eneg = c == 45
-                i += 1
-                c = buf[i] if i < n else 10
-            e = 0
-            eseen = False
-            while 48 <= c <= 57:
-                eseen = True
-                e = e * 10 + (c - 48)
-                if e > 400:
-                    return -1
-                i += 1
-                c = buf[i] if i < n else 10
-            if not eseen:
-                return -1
-            exp10 += -e if eneg else e
-        if exp10 > 22 or exp10 < -22:
-            return -1
-        v = float(mant)
-        v = v * pow10[exp10] if exp10 >= 0 else v / pow10[-exp10]
-        if k >= out.size:
-            return -1
-        out[k] = -v if neg else v
-        k += 1
-        col += 1
-        while c == 32 or c == 9 or c == 13:              # spaces (and a CR) after a cell
-            i += 1
-            c = buf[i] if i < n else 10
-        if c == 44:
-            i += 1
-        elif c == 10:
-            if col != n_columns:
-                return -1
-            col = 0
-            rows += 1
-            i += 1
-        else:
-            return -1
-    if col != 0:
-        return -1
-    return rows
-
-
-@functools.cache
-def _number_parser():
-    """:func:`_parse_numbers` compiled by numba (cached on disk; in memory when the cache
-    folder is read-only), or None without numba."""
-    try:
-        import numba
-    except ImportError:                                  # pragma: no cover - numba is a dep
-        return None
-    try:
-        return numba.njit(cache=True, nogil=True)(_parse_numbers)
-    except (RuntimeError, OSError):
-        return numba.njit(cache=False, nogil=True)(_parse_numbers)
-
-
 def _parse_fast(text: str, n_columns: int):
     """The rows of a well-formed recording (numpy's C parser), or None when anything is off
     (a cell, a count, a non-finite value, a time that does not increase, too few rows): the
@@ -269,16 +154,6 @@ def _parse_fast(text: str, n_columns: int):
     import warnings
 
     body = text[text.find("\n") + 1:]
-    parse = _number_parser()
-    if parse is not None and body:
-        raw = np.frombuffer(body.encode("ascii", "replace"), dtype=np.uint8)
-        out = np.empty(body.count(",") + body.count("\n") + 1)
-        rows = parse(raw, n_columns, out, _POW10)
-        if rows >= MIN_ROWS and rows * n_columns <= out.size:
-            data = out[:rows * n_columns].reshape(rows, n_columns)
-            if np.all(np.diff(data[:, 0]) > 0):
-                return data
-            return None
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error")

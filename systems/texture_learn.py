@@ -209,12 +209,11 @@ class SlideSpectra:
     rate_hz: float
     group_rate_hz: dict
 
-    def cumulative(self) -> dict:
-        """Per group, the running integral of the spatial PSD over k (computed once)."""
-        if "_cum" not in self.__dict__:
-            self.__dict__["_cum"] = {g: _cumulative(k, P) for g, (k, P) in self.spatial.items()}
-            self.__dict__["_cum_hz"] = {g: _cumulative(f, P) for g, (f, P) in self.hz.items()}
-        return self.__dict__["_cum"]
+    def cumulative(self, which: str = "spatial") -> dict:
+        """Per group, the running integral of the spatial (or ``"hz"``) PSD over k (or f)."""
+        spectra = self.spatial if which == "spatial" else self.hz
+        return {g: _cumulative(np.asarray(k, float), np.asarray(P, float))
+                for g, (k, P) in spectra.items()}
 
     def spatial_nyquist(self) -> dict:
         """Per group, the highest spatial frequency it resolves [1/m] at the fast end of the
@@ -261,8 +260,12 @@ def slide_spectra(t, X, s, channels: Sequence[str], *, segment_m: float = 0.025,
     f, Ph = welch(XX, fs=rate, window="hann", nperseg=nper, noverlap=nper // 2,
                   detrend=_detrend_linear, axis=0, scaling="density")
     groups = channel_groups(channels)
-    return SlideSpectra(spatial={g: (k, P[:, ix].sum(axis=1)) for g, ix in groups},
-                        hz={g: (f, Ph[:, ix].sum(axis=1)) for g, ix in groups},
+    # Kept as float32 (a set's spectra stay in memory; 7 digits are ample for band shares).
+    k, f = k.astype(np.float32), f.astype(np.float32)
+    return SlideSpectra(spatial={g: (k, P[:, ix].sum(axis=1).astype(np.float32))
+                                 for g, ix in groups},
+                        hz={g: (f, Ph[:, ix].sum(axis=1).astype(np.float32))
+                            for g, ix in groups},
                         speed_m_s=speed, speed_p95_m_s=p95, rate_hz=rate,
                         group_rate_hz={g: effective_rate(XX[:, ix], rate) for g, ix in groups})
 
@@ -288,8 +291,8 @@ def band_features(sp: SlideSpectra, fdef: FeatureDef) -> np.ndarray:
     """The feature vector of one slide from its spectra (module docstring, step 4),
     ``fdef.feature_names()`` order."""
     cum = sp.cumulative()
-    energy = {g: _band_energy_cum(k, cum[g], _edges(fdef, g)) for g, (k, _) in
-              sp.spatial.items()}
+    energy = {g: _band_energy_cum(np.asarray(k, float), cum[g], _edges(fdef, g))
+              for g, (k, _) in sp.spatial.items()}
     total = {g: max(float(e.sum()), 1e-300) for g, e in energy.items()}
     has_p = fdef.pressure_channel in energy
     feats = []
@@ -327,10 +330,9 @@ def baseline_features(sp: SlideSpectra, f_max_hz: float, *, n_bands: int = 16,
     """The issue's baseline features from a slide's Hz spectra: per channel group, log10 of the
     Welch PSD's energy in ``n_bands`` log-spaced bands from ``f_min_hz`` to ``f_max_hz``."""
     edges = _geomspace(f_min_hz, f_max_hz, n_bands)
-    sp.cumulative()
-    cum = sp.__dict__["_cum_hz"]
-    return np.concatenate([np.log10(_band_energy_cum(f, cum[g], edges) + 1e-30)
-                           for g, (f, _) in sp.hz.items()])
+    cum = sp.cumulative("hz")
+    return np.concatenate([np.log10(_band_energy_cum(np.asarray(f, float), cum[g], edges)
+                                    + 1e-30) for g, (f, _) in sp.hz.items()])
 
 
 def welch_hz_features(X, rate_hz: float, channels: Sequence[str], *, n_bands: int = 16,
