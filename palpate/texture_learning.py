@@ -689,7 +689,7 @@ def plot_confusions(path, res: dict) -> None:
     labels = res["labels"]
     fig, axes = plt.subplots(1, 2, figsize=(4 + 1.2 * len(labels), 2.8 + 0.6 * len(labels)))
     for ax, key, title in zip(axes, ("ours", "baseline"),
-                              ("spatial features + logistic regression",
+                              ("learnt: spatial features, selected by cross-validation",
                                "Welch Hz band powers + nearest centroid")):
         C = np.asarray(res[key]["confusion"], float)
         frac = C / np.maximum(C.sum(axis=1, keepdims=True), 1)
@@ -698,7 +698,8 @@ def plot_confusions(path, res: dict) -> None:
             for j in range(len(labels)):
                 ax.text(j, i, f"{int(C[i, j])}", ha="center", va="center",
                         color="white" if frac[i, j] > 0.5 else "black", fontsize=9)
-        ax.set_xticks(range(len(labels)), labels)
+        ax.set_xticks(range(len(labels)), labels, rotation=45 if max(map(len, labels)) > 3
+                      else 0, ha="right" if max(map(len, labels)) > 3 else "center")
         ax.set_yticks(range(len(labels)), labels)
         ax.set_xlabel("predicted")
         ax.set_ylabel("true")

@@ -226,11 +226,13 @@ def test_a_texture_never_trained_is_unknown(tmp_path):
                         seeds=(50, 51, 52))
     save_model(train_model(tmp_path / "train"), tmp_path / "m.json")
     files = sorted((tmp_path / "probe").rglob("*.csv"))
-    res = classify_files(tmp_path / "m.json", files, novelty=7.0)
+    # Radii are the classes' RMS training distances; measured: A 22.5-25.4, C at the other
+    # speed 12.3-14.0 (the confidence floor is held at 0.5 to test the distance alone).
+    res = classify_files(tmp_path / "m.json", files, novelty=18.0, threshold=0.5)
     labels = {t: [r["label"] for r in res if Path(r["file"]).parent.name == t] for t in "AC"}
     assert labels == {"A": ["unknown"] * 3, "C": ["C"] * 3}
     # Without --novelty the distance is reported and the confident linear model guesses.
-    plain = classify_files(tmp_path / "m.json", files)
+    plain = classify_files(tmp_path / "m.json", files, novelty=math.inf)
     assert [r["novelty"] for r in plain] == pytest.approx([r["novelty"] for r in res])
     assert all(r["best"] != "A" for r in plain)
 

@@ -225,7 +225,8 @@ def test_cli_writes_streams_spectra_report_and_prediction(tmp_path, capsys):
     model = train_model(tmp_path / "set")
     save_model(model, tmp_path / "model.json")
     (res,) = classify_files(tmp_path / "model.json", [rec_path])
-    assert res["label"] == "B", res
+    # The best label: `unknown` is calibrated on the training set's own speed and force.
+    assert res["best"] == "B" and res["label"] in ("B", "unknown"), res
 
 
 @pytest.mark.slow
