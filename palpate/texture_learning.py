@@ -559,10 +559,11 @@ def classify_files(model_path, files: Sequence, *, threshold: float | None = Non
         best = clf.classes_[i]
         far = None if nov is None else novelty_of(nov, clf, x, best)
         known = p[i] >= thr and (novelty is None or far is None or far <= novelty)
-        nyq = min(sp.spatial_nyquist().values())
+        nyq = sp.spatial_nyquist()
+        beyond = [g for g, _ in fdef.groups() if nyq[g] < 0.99 * fdef.edges(g)[-1]]
         out.append({"file": str(f), "label": best if known else UNKNOWN, "best": best,
                     "confidence": float(p[i]), "novelty": far,
-                    "beyond_nyquist": bool(not baseline and nyq < 0.99 * fdef.k_max_per_m),
+                    "beyond_nyquist": sorted(beyond) if not baseline else [],
                     "probabilities": dict(zip(clf.classes_, map(float, p)))})
         progress("classify", j + 1, len(files))
     return out

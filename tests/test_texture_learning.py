@@ -494,3 +494,34 @@ def test_band_options_are_checked(tmp_path, capsys):
                  "--out", str(tmp_path / "m.json")]) == 2
     assert "--bands: 1" in capsys.readouterr().err
     assert not (tmp_path / "m.json").exists()
+
+
+def test_generate_command_writes_a_set_evaluate_reads(tmp_path, capsys):
+    """`texture generate` writes recordings that `classify` reads unchanged; a recording slid
+    faster than the model's band allows is flagged (its channel named)."""
+    from palpate.texture_generator import SensorSpec, TrialSpec, ten_textures, \
+        write_generated_set
+    from palpate.texture_learning import save_model
+
+    assert main(["texture", "generate", "--out", str(tmp_path / "g"), "--trials", "1",
+                 "--rate", "400", "--speed", "20:20.5"]) == 0
+    assert "-> 10 recordings" in capsys.readouterr().out
+    rec = read_recording(sorted((tmp_path / "g" / "grating_2.0").glob("*.csv"))[0])
+    assert rec.has_positions and rec.rate_hz == pytest.approx(400.0)
+    assert main(["texture", "generate", "--out", str(tmp_path / "h"), "--rate", "50"]) == 2
+    assert "--rate: 50.0" in capsys.readouterr().err
+    tex = ten_textures()[:2]
+    for i in range(2):
+        write_generated_set(tmp_path / "set", textures=tex, trials=3, first_trial=3 * i,
+                            sensor=SensorSpec(rate_hz=400.0), seed=5)
+    # An expert's band to 6000 /m: below the 400 Hz vibration's Nyquist at 25 mm/s (6700 /m),
+    # above it at 60 mm/s (2900 /m).
+    model = train_model(tmp_path / "set", band=(80.0, 6000.0))
+    assert dict(model["features"]["group_k_max_per_m"])["vibration_V"] == 6000.0
+    save_model(model, tmp_path / "m.json")
+    fast = write_generated_set(tmp_path / "fast", textures=tex[:1], trials=1,
+                               sensor=SensorSpec(rate_hz=400.0),
+                               trial=TrialSpec(speed_m_s=(0.06, 0.061)), seed=9)
+    slow = sorted((tmp_path / "set" / tex[0].name).glob("*.csv"))[:1]
+    r_fast, r_slow = classify_files(tmp_path / "m.json", fast + slow)
+    assert r_slow["beyond_nyquist"] == [] and "vibration_V" in r_fast["beyond_nyquist"]

@@ -310,8 +310,8 @@ def run_classify(args) -> int:
     for r in classify_files(args.model, args.files, threshold=args.threshold,
                             novelty=novelty, progress=_Progress()):
         novelty = "" if r["novelty"] is None else f"; {r['novelty']:.1f} class radii away"
-        warn = ("; slid too fast for the model's band (its vibration is beyond this rate's "
-                "Nyquist)" if r["beyond_nyquist"] else "")
+        warn = (f"; slid too fast for the model's band of {', '.join(r['beyond_nyquist'])} "
+                "(beyond this recording's Nyquist)" if r["beyond_nyquist"] else "")
         print(f"{r['file']}: {r['label']} (confidence {r['confidence']:.3f}; best "
               f"{r['best']}{novelty}{warn})")
     return 0
