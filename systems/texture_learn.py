@@ -14,11 +14,17 @@ Features (:func:`slide_features`, defined by a :class:`FeatureDef` that a model 
 3. Welch PSD in spatial frequency k [1/m] (Hann segments of ``segment_m`` of path, linear
    detrend); the axes of one sensor (``ax_S_mps2``, ``ay_S_mps2``, ``az_S_mps2``) are one group
    whose PSDs are summed (independent of how the vibration projects on the axes).
-4. Per group: log10 of each log-spaced band's share of the energy between ``k_min`` and
-   ``k_max`` (the spectrum's shape: free of the gain, which grows with normal force and speed),
+4. Per group: log10 of each log-spaced band's share of the energy between ``k_min`` and the
+   group's own upper limit (``group_k_max_per_m``: below its spatial Nyquist, 0.45 x its
+   effective rate / the slide speed; issue 28) (the spectrum's shape: free of the gain, which
+   grows with normal force and speed),
    and log10 of the group's in-band energy over the pressure group's (normalisation by pressure:
    the IMU's vibration relative to the barometer's, both driven by the same edge motion, so the
    force and speed scale cancel). Without a pressure channel the level feature is left out.
+
+The spectra are taken once per recording (:func:`slide_spectra`, :class:`SlideSpectra`), so
+any band (:func:`band_features`) and the baseline's Hz bands (:func:`baseline_features`) are
+cheap integrals over them.
 
 Classifiers: :class:`LogisticRegression` (multinomial, L2-regularised, z-scored features, fit by
 L-BFGS on the exact gradient) and the baseline of the issue, :func:`welch_hz_features` (log band
