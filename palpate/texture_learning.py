@@ -688,7 +688,10 @@ def plot_confusions(path, res: dict) -> None:
     from palpate.fileio import atomic_write_bytes
 
     labels = res["labels"]
-    fig, axes = plt.subplots(1, 2, figsize=(4 + 1.2 * len(labels), 2.8 + 0.6 * len(labels)))
+    longest = max(map(len, labels))
+    extra = 0.09 * longest if longest > 3 else 0.0      # room for the rotated names
+    fig, axes = plt.subplots(1, 2, figsize=(4 + 1.2 * len(labels),
+                                            2.8 + 0.6 * len(labels) + extra))
     for ax, key, title in zip(axes, ("ours", "baseline"),
                               ("learnt: spatial features, selected by cross-validation",
                                "Welch Hz band powers + nearest centroid")):
