@@ -59,6 +59,14 @@ class Recording:
             raise input_error(f"has no column {', '.join(missing)}", where=str(self.path),
                               fix=f"its columns are {', '.join(self.columns)}; record those "
                                   "channels or train with --channels it has")
+        dt = np.diff(self.t)
+        if abs(rate_hz * float(np.median(dt)) - 1.0) < 1e-9 and np.ptp(dt) < 1e-3 / rate_hz:
+            # Already uniform at that rate: the samples as they are (interpolating between
+            # nearly coincident times would split every step of a held channel in two).
+            X = np.column_stack([self.columns[c] for c in channels])
+            p = (np.column_stack([self.columns[c] for c in POSITION_COLUMNS])
+                 if self.has_positions else None)
+            return self.t.copy(), X, p
         t = np.arange(self.t[0], self.t[-1] + 0.5 / rate_hz, 1.0 / rate_hz)
         t = t[t <= self.t[-1] + 1e-12]
         X = np.column_stack([np.interp(t, self.t, self.columns[c]) for c in channels])
@@ -75,6 +83,13 @@ def read_recording(path: str | Path) -> Recording:
     except (OSError, UnicodeDecodeError) as e:
         raise input_error(f"cannot be read ({e})", where=str(path),
                           fix="give a readable UTF-8 CSV recording") from None
+    first = text.split("\n", 1)[0]
+    header = [h.strip() for h in first.split(",")]
+    if header[0] == TIME_COLUMN and len(set(header)) == len(header) and all(header):
+        data = _parse_fast(text, len(header))
+        if data is not None and _positions_ok(header):
+            return Recording(path=path, t=data[:, 0],
+                             columns={h: data[:, j] for j, h in enumerate(header) if j > 0})
     lines = text.splitlines()
     if not lines or not lines[0].strip():
         raise input_error("is empty", where=f"{path} line 1",
@@ -126,6 +141,34 @@ def read_recording(path: str | Path) -> Recording:
     data = np.asarray(rows)
     return Recording(path=path, t=data[:, 0],
                      columns={h: data[:, j] for j, h in enumerate(header) if j > 0})
+
+
+def _positions_ok(header) -> bool:
+    return sum(c in header for c in POSITION_COLUMNS) in (0, 3)
+
+
+def _parse_fast(text: str, n_columns: int):
+    """The rows of a well-formed recording (numpy's C parser), or None when anything is off
+    (a cell, a count, a non-finite value, a time that does not increase, too few rows): the
+    line-by-line reader then names the defect."""
+    import warnings
+
+    body = text[text.find("\n") + 1:]
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            flat = np.fromstring(body.replace("\n", ","), sep=",")
+    except (ValueError, DeprecationWarning):
+        return None
+    if flat.size % n_columns:
+        return None
+    data = flat.reshape(-1, n_columns)
+    if body.count("\n") + (not body.endswith("\n")) != data.shape[0]:
+        return None                                 # blank lines or a ragged row
+    if (data.shape[0] < MIN_ROWS or data.shape[1] != n_columns or not np.isfinite(data).all()
+            or np.any(np.diff(data[:, 0]) <= 0)):
+        return None
+    return data
 
 
 def recording_text(t, columns: Mapping[str, np.ndarray]) -> str:
