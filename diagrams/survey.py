@@ -34,6 +34,7 @@ from palpate.models import tactile_module as tm
 from palpate.systems.arm_ik import fk_X_WE, solve_probe_ik
 from palpate.systems.contact_detector import ContactDetector, DetectorConfig
 from palpate.systems.kinematics import ArmKinematics
+from palpate.systems.motion_monitor import MonitorConfig, MotionMonitor, ServoModel
 from palpate.systems.servo import profile_limits
 from palpate.systems.probe_controller import (ControllerConfig, ModuleGeometry, ProbeController,
                                               ProbeControllerSystem, ProbeState)
@@ -80,6 +81,20 @@ def controller_config(scenario: Scenario) -> ControllerConfig:
         joint_speed_limit_rad_s=JOINT_PROFILE_SHARE[0] * v_joint,
         joint_accel_limit_rad_s2=JOINT_PROFILE_SHARE[1] * a_joint)
 
+
+def make_monitor(scenario: Scenario) -> MotionMonitor:
+    """The motion monitor with the station's servo model: the XM430 profile the station
+    configures (``scenario.hardware``) run on the controller's commands; the measured joints
+    may trail it by up to 3 control periods (one bus write, one read, one tick)."""
+    v_joint, a_joint = profile_limits(scenario.hardware.profile_velocity,
+                                      scenario.hardware.profile_acceleration)
+    servo = ServoModel(v_joint, a_joint, delay_s=3.0 * scenario.hardware.control_period_s)
+    return MotionMonitor(MONITOR_WITH_SERVO_MODEL, servo)
+
+
+MONITOR_WITH_SERVO_MODEL = MonitorConfig(track_rad=0.04, track_s=0.02)
+"""Tracking limits against the servo model (systems/motion_monitor.py; docs/survey.md: the
+residual of clean surveys over the whole reach stays under 0.01 rad)."""
 
 JOINT_PROFILE_SHARE = (0.8, 0.8)
 """Share of the servos' Profile Velocity and Profile Acceleration the controller's timed paths
@@ -177,7 +192,7 @@ def build_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
         DetectorConfig(), period_s=1.0 / scenario.barometer.rate_hz))
     cfg = dataclasses.replace(controller_config(scenario), **(controller_overrides or {}))
     core = ProbeController(plan, ArmProbeKinematics(), cfg, module_geometry(scenario),
-                           adaptive=adaptive)
+                           adaptive=adaptive, monitor=make_monitor(scenario))
     controller = builder.AddNamedSystem("probe_controller", ProbeControllerSystem(
         core, period_s=scenario.hardware.control_period_s))
     estimator = builder.AddNamedSystem("surface_estimator", SurfaceEstimator(

@@ -13,15 +13,26 @@ and reports a :class:`MotionEvent`:
 - ``"blocked"``: during a descent the measured F stays more than ``stall_m`` above the commanded
   one for ``stall_s`` while the barometer reads under ``contact_kPa``: something holds the arm
   up and it is not the pad (the probe is skipped as a blocked miss);
-- ``"tracking"``: in any moving phase a joint lags its command by more than ``track_rad`` for
-  ``track_s`` with no pressure: a collision in transit (the survey stops).
+- ``"tracking"``: in any moving phase a joint lags where it should be by more than
+  ``track_rad`` for ``track_s`` with no pressure: a collision in transit (the survey stops).
 
-Thresholds (measured on simulated surveys, docs/station.md): descending at 10 mm/s the face
-lags its command by at most 2.2 mm; in transit a joint lags by up to 0.18 rad (the servo
-profile's acceleration limit), so ``stall_m`` 6 mm and ``track_rad`` 0.3 rad leave margin.
+Where a joint should be (issue 23): with a :class:`ServoModel` the monitor runs the station's
+own servo profile (``systems/servo.py``, the XM430's velocity-based profile with the Profile
+Velocity / Acceleration the station configures) on the commands it sees, so the lag the servo
+itself produces (a goal that moves faster than its profile) is expected, not a collision; the
+measured joint is compared with the model's positions over the last ``delay_s`` (the bus's
+command-to-read-back delay).  What is left is the servo's PID tracking error (milliradians)
+and what an obstacle does, so the limits can be tight and a collision is named within tens of
+milliseconds.  Without a model the measured joints are compared with the raw command.
 
-Pure (numpy-free scalars, no Drake): ``state, event = monitor.check(state, ...)``; the state is
-a small frozen dataclass the probe controller keeps in its own (Context-held) state.
+Thresholds (measured on simulated surveys, docs/survey.md): descending at 10 mm/s the face
+lags its command by at most 2.2 mm, so ``stall_m`` 6 mm leaves margin; against the servo model
+a joint's residual stays under 0.01 rad on surveys over the whole reach, ``track_rad`` 0.04 rad
+for ``track_s`` 0.02 s (against the raw command in transit a joint lags by up to 0.36 rad at
+the edge of the reach, so without the model the limits must be 0.3 rad for 0.2 s).
+
+Pure (no Drake): ``state, event = monitor.check(state, ...)``; the state is a small frozen
+dataclass the probe controller keeps in its own (Context-held) state.
 Frames: W base; metres, radians, seconds, kPa.
 """
 
@@ -32,6 +43,7 @@ import math
 from typing import Sequence
 
 from palpate.errors import input_error
+from palpate.systems.servo import TrapezoidProfile
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,11 +68,45 @@ class MonitorConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class ServoModel:
+    """The servos' motion profile as the station configures it (``systems/servo.py``:
+    ``profile_limits`` of Profile Velocity / Acceleration) [rad/s, rad/s^2], and the longest
+    delay from a command to its read-back ``delay_s`` [s] (one bus write and one read)."""
+
+    v_max: float
+    a_max: float
+    delay_s: float = 0.03
+
+    def __post_init__(self):
+        for name in ("v_max", "a_max", "delay_s"):
+            v = getattr(self, name)
+            if not (v > 0):
+                raise input_error(f"{name} is {v!r}", where="servo model",
+                                  fix=f"set {name} > 0 (inf: no limit)")
+
+    def replan(self, plan, t: float, goal: tuple) -> tuple:
+        """The servo's plan after the goal ``goal`` arrives at ``t`` (it re-plans from its
+        present desired position and velocity): (goal, q_start, v_start, t_plan)."""
+        q, v = self.desired(plan, t)
+        return tuple(goal), tuple(q), tuple(v), float(t)
+
+    def desired(self, plan, t: float) -> tuple[list, list]:
+        """(q_d, v_d) of the plan at t [rad, rad/s]."""
+        goal, q0, v0, t0 = plan
+        qv = [TrapezoidProfile(a, b, g, self.v_max, self.a_max).at(t - t0)
+              for a, b, g in zip(q0, v0, goal)]
+        return [q for q, _ in qv], [v for _, v in qv]
+
+
+@dataclasses.dataclass(frozen=True)
 class MonitorState:
-    """Since when each condition has held (NaN: it does not hold now) [s]."""
+    """Since when each condition has held (NaN: it does not hold now) [s]; with a servo
+    model, its plan (goal, q_start, v_start, t_plan) and its recent positions ((t, q), ...)."""
 
     stall_since: float = math.nan
     track_since: float = math.nan
+    plan: tuple | None = None
+    expected: tuple = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,6 +120,7 @@ class MotionEvent:
     z_commanded: float
     joint: int
     lag_rad: float
+    against: str = "its command"
 
     def describe(self) -> str:
         """One sentence for a miss or a stop reason."""
@@ -82,7 +129,7 @@ class MotionEvent:
                     f"{self.z_commanded:.4f} m) with no pressure: blocked (something other than "
                     f"the pad holds the arm up; joint{self.joint + 1} lags "
                     f"{self.lag_rad:.3f} rad)")
-        return (f"collision: joint{self.joint + 1} lags its command by {self.lag_rad:.3f} rad "
+        return (f"collision: joint{self.joint + 1} lags {self.against} by {self.lag_rad:.3f} rad "
                 f"with no pressure (face at z = {self.z_measured:.4f} m, commanded "
                 f"{self.z_commanded:.4f} m)")
 
@@ -94,8 +141,34 @@ MOVING_PHASES = ("MOVE", "ARRIVE", "RETRACT", "DESCEND")
 class MotionMonitor:
     """Stalled descent and joint tracking error as collision events (see the module doc)."""
 
-    def __init__(self, config: MonitorConfig = MonitorConfig()):
+    def __init__(self, config: MonitorConfig = MonitorConfig(), servo: ServoModel | None = None):
         self.cfg = config
+        self.servo = servo
+
+    def _expected(self, s: MonitorState, t: float, q_cmd, q_meas) -> tuple[tuple, tuple]:
+        """The servo model's plan after this tick's command and its positions over the last
+        ``delay_s`` (the first tick: at rest where the arm is, heading for the command)."""
+        m = self.servo
+        goal = tuple(float(v) for v in q_cmd)
+        if s.plan is None:
+            plan = (goal, tuple(float(v) for v in q_meas), (0.0,) * len(goal), float(t))
+        elif goal != s.plan[0]:
+            plan = m.replan(s.plan, t, goal)
+        else:
+            plan = s.plan
+        q, _ = m.desired(plan, t)
+        recent = tuple(e for e in s.expected if t - e[0] <= m.delay_s + 1e-9)
+        return plan, recent + ((float(t), tuple(q)),)
+
+    def residuals(self, expected: tuple, q_meas) -> list[float]:
+        """Per joint, how far the measured position is outside the span of the model's
+        positions over the delay window [rad]."""
+        out = []
+        for j, qm in enumerate(q_meas):
+            vals = [e[1][j] for e in expected]
+            lo, hi = min(vals), max(vals)
+            out.append(max(lo - float(qm), float(qm) - hi, 0.0))
+        return out
 
     def initial_state(self) -> MonitorState:
         return MonitorState()
@@ -110,7 +183,12 @@ class MotionMonitor:
         c = self.cfg
         s = state if state is not None else MonitorState()
         quiet = float(excess_kPa) < c.contact_kPa
-        lags = [abs(float(a) - float(b)) for a, b in zip(q_cmd, q_meas)]
+        plan, expected = s.plan, s.expected
+        if self.servo is not None:
+            plan, expected = self._expected(s, t, q_cmd, q_meas)
+            lags = self.residuals(expected, q_meas)
+        else:
+            lags = [abs(float(a) - float(b)) for a, b in zip(q_cmd, q_meas)]
         joint = max(range(len(lags)), key=lags.__getitem__) if lags else 0
         lag = lags[joint] if lags else 0.0
         stalled = phase == "DESCEND" and quiet and float(z_meas) - float(z_cmd) > c.stall_m
@@ -119,15 +197,17 @@ class MotionMonitor:
             else math.nan
         track_since = (s.track_since if math.isfinite(s.track_since) else t) if lagging \
             else math.nan
-        new = MonitorState(stall_since, track_since)
+        new = MonitorState(stall_since, track_since, plan, expected)
         event = None
+        against = "its command" if self.servo is None else "the servo model"
         if stalled and t - stall_since >= c.stall_s:
-            event = MotionEvent("blocked", t, float(z_meas), float(z_cmd), joint, lag)
+            event = MotionEvent("blocked", t, float(z_meas), float(z_cmd), joint, lag, against)
         elif lagging and t - track_since >= c.track_s:
-            event = MotionEvent("tracking", t, float(z_meas), float(z_cmd), joint, lag)
+            event = MotionEvent("tracking", t, float(z_meas), float(z_cmd), joint, lag, against)
         if event is not None:
-            new = MonitorState()
+            new = MonitorState(plan=plan, expected=expected)
         return new, event
 
 
-__all__ = ["MOVING_PHASES", "MonitorConfig", "MonitorState", "MotionEvent", "MotionMonitor"]
+__all__ = ["MOVING_PHASES", "MonitorConfig", "MonitorState", "MotionEvent", "MotionMonitor",
+           "ServoModel"]

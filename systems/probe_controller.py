@@ -98,10 +98,11 @@ class ProbeController(ProbePlanner):
         stopped = self._force_limit(s, tick)
         if stopped is not None:
             return stopped
-        if s.phase in (Phase.MOVE, Phase.ARRIVE, Phase.RETRACT, Phase.DESCEND):
-            watched = self._watch_motion(s, tick)
-            if watched is not None:
-                return watched
+        # Every tick (a servo model in the monitor must see every command); the monitor
+        # itself only reports in the moving phases.
+        watched = self._watch_motion(s, tick)
+        if watched is not None:
+            return watched
         return self._HANDLERS[s.phase](self, s, tick)
 
     # ---- checks of every tick ----------------------------------------------------------------
@@ -140,21 +141,35 @@ class ProbeController(ProbePlanner):
     def _watch_motion(self, s: ProbeState, k: "_Tick") -> ProbeState | None:
         """The motion monitor (signals the real arm has too): a blocked descent is a miss
         (retract, next probe), a joint tracking error in transit stops the survey; None when
-        nothing happened."""
+        nothing happened.  Runs every tick (its servo model follows every command); the
+        probe's largest residual is kept, and a residual over the tracking limit while the
+        pad is pressed (the monitor's own check needs a quiet barometer) is noted as a safety
+        event of the probe (``ProbeProgress.safety_events``, carried into its record)."""
         if s.q_cmd is None:
             return None
         t = k.u.t
-        R_WE_c, p_WE_c = self.kin.forward(s.q_cmd)
-        z_cmd = float(self.p_WF_nominal(np.asarray(R_WE_c), np.asarray(p_WE_c))[2])
+        z_cmd = float(k.p_F[2])
+        if s.phase == Phase.DESCEND:        # only the stall check needs the commanded height
+            R_WE_c, p_WE_c = self.kin.forward(s.q_cmd)
+            z_cmd = float(self.p_WF_nominal(np.asarray(R_WE_c), np.asarray(p_WE_c))[2])
         s.watchdog.monitor, event = self.monitor.check(
             s.watchdog.monitor, t=t, phase=str(s.phase), q_cmd=_floats(s.q_cmd),
             q_meas=_floats(k.q_meas), z_cmd=z_cmd, z_meas=float(k.p_F[2]),
             excess_kPa=k.excess)
-        if event is None:
-            return None
         i = s.probe.target
         tg = self.target(s, i) if 0 <= i < self.planned(s) else None
+        if self.monitor.servo is not None and s.watchdog.monitor.expected:
+            res = max(self.monitor.residuals(s.watchdog.monitor.expected, _floats(k.q_meas)))
+            s.probe.max_residual_rad = max(s.probe.max_residual_rad, res)
+            if (res > self.monitor.cfg.track_rad and s.phase in (Phase.PRESS, Phase.DWELL)
+                    and not any(e.startswith("pushed") for e in s.probe.safety_events)):
+                s.probe.safety_events = s.probe.safety_events + (
+                    f"pushed: the arm is {res:.3f} rad off the servo model while pressing at "
+                    f"t = {t:.2f} s (something besides the pad is in contact)",)
+        if event is None:
+            return None
         where = f"probe (line {tg.line}, index {tg.index}): " if tg is not None else ""
+        s.probe.safety_events = s.probe.safety_events + (f"{event.kind}: {event.describe()}",)
         if event.kind == "blocked" and s.phase == Phase.DESCEND:
             self._miss(s, t, event.describe(), kind="blocked")
             self._retract(s, t, k.p_F)
@@ -368,7 +383,8 @@ class ProbeController(ProbePlanner):
         s.contacts = s.contacts + (Contact(tg.line, tg.index, point, n, t, settle_s=dt_in),)
         s.probe_log = s.probe_log + (ProbeRecord(
             tg.line, tg.index, p.t_contact, t, p.max_excess_kPa, dt_in,
-            dt_in < c.dwell_max_s, p.approach, p.predicted_z, p.predicted_std),)
+            dt_in < c.dwell_max_s, p.approach, p.predicted_z, p.predicted_std,
+            p.max_residual_rad, p.safety_events),)
         if c.blend:
             return self._start_next_target(s, t, k.p_F, k.q_meas, from_contact=True)
         self._retract(s, t, k.p_F)

@@ -1,12 +1,12 @@
 """Timed straight-line paths of the pad face and the surface prediction of the probe controller
 (issue 15: a probe as fast as the arm and the pad allow).
 
-- :class:`PathMove`: a polyline of the face centre F in W traversed with one trapezoidal speed
-  profile over its whole length (start and end at rest, no stop at the corners: a blended
-  retract + travel + approach).  Its speed and acceleration are capped so that no joint exceeds
-  a share of the XM430's Profile Velocity / Profile Acceleration (:func:`joint_rate_per_metre`):
-  the servos' own profile (``systems/servo.py``) then tracks the commanded motion instead of
-  clipping it.
+- :class:`PathMove`: a polyline of the face centre F in W traversed by one time law over its
+  whole length (start and end at rest): the time-optimal one under per-joint speed and
+  acceleration bounds over the path sampled in joint space (``systems/joint_timing.py``, issue
+  23: a share of the XM430's Profile Velocity / Profile Acceleration, so the servos' own
+  profile follows it anywhere in the reach), or a plain :class:`Trapezoid` along the path
+  (no joint bounds).
 - :func:`predict_surface`: the height the surface estimate (the survey's Gaussian process,
   ``systems/gp_surface.py``, with slope observations) predicts at a target from the contacts so
   far, and its posterior standard deviation.  The hyperparameters are fixed physical priors
@@ -75,20 +75,34 @@ class Trapezoid:
 
 @dataclasses.dataclass(frozen=True)
 class PathMove:
-    """A polyline of F (W, metres) started at ``t0`` [s], timed by one trapezoid."""
+    """A polyline of F (W, metres) started at ``t0`` [s], timed by one time law (a
+    :class:`Trapezoid` or a :class:`~palpate.systems.joint_timing.TimeLaw`: anything with
+    ``duration`` and ``s_at(t)``, the arc length reached t seconds after the start)."""
 
     points: tuple                 # (n+1) points p_WF (3,)
     cum: tuple                    # arc length at each point [m]
-    timing: Trapezoid
+    timing: object
     t0: float
 
     @staticmethod
     def make(points: Sequence, t0: float, v: float, a: float) -> "PathMove":
+        """Timed by one trapezoid of speed ``v`` and acceleration ``a`` along the path."""
+        pts, cum = PathMove._arc(points)
+        return PathMove(pts, cum, Trapezoid(cum[-1], float(v), float(a)), float(t0))
+
+    @staticmethod
+    def timed(points: Sequence, t0: float, law) -> "PathMove":
+        """Timed by ``law`` (its length must be the polyline's)."""
+        pts, cum = PathMove._arc(points)
+        return PathMove(pts, cum, law, float(t0))
+
+    @staticmethod
+    def _arc(points: Sequence) -> tuple[tuple, tuple]:
         pts = tuple(np.asarray(p, float) for p in points)
         cum = [0.0]
         for p, q in zip(pts[:-1], pts[1:]):
             cum.append(cum[-1] + float(np.linalg.norm(q - p)))
-        return PathMove(pts, tuple(cum), Trapezoid(cum[-1], float(v), float(a)), float(t0))
+        return pts, tuple(cum)
 
     @property
     def end_time(self) -> float:

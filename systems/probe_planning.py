@@ -16,8 +16,8 @@ import numpy as np
 
 from palpate.errors import UnreachableError, input_error
 from palpate.systems.motion_monitor import MotionMonitor
-from palpate.systems.probe_motion import (PathMove, fit_predictor, footprint,
-                                          joint_rate_per_metre, predict_under_pad)
+from palpate.systems.joint_timing import sample_polyline, time_optimal
+from palpate.systems.probe_motion import PathMove, fit_predictor, footprint, predict_under_pad
 from palpate.systems.probe_state import (ControllerConfig, Miss, ModuleGeometry, Phase,
                                          ProbeProgress, ProbeState)
 from palpate.systems.survey_plan import ProbeTarget
@@ -101,31 +101,48 @@ class ProbePlanner:
     # ---- helpers -----------------------------------------------------------------------------
     def _begin_move(self, s: ProbeState, t, p_from, waypoints, then: Phase | None,
                     phase: Phase = Phase.MOVE, q_seed=None):
-        """Start a timed polyline of F (W) from ``p_from`` through ``waypoints`` (one trapezoid
-        over its length, capped by the transit limits and the joints' profile limits).  ``MOVE``
-        goes on to ``ARRIVE`` and then ``then``; ``RETRACT`` with ``then`` None goes on to the
-        next target, with ``then`` DESCEND it is a blended lift that becomes ``MOVE``."""
-        c = self.cfg
+        """Start a timed polyline of F (W) from ``p_from`` through ``waypoints``: with joint
+        limits, the time-optimal law over the path sampled in joint space (:meth:`time_law`);
+        else one trapezoid at the transit limits.  ``MOVE`` goes on to ``ARRIVE`` and then
+        ``then``; ``RETRACT`` with ``then`` None goes on to the next target, with ``then``
+        DESCEND it is a blended lift that becomes ``MOVE``."""
         points = [np.asarray(p_from, float)] + [np.asarray(w, float) for w in waypoints]
-        v, a = c.move_speed_m_s, c.move_accel_m_s2
-        if math.isfinite(c.joint_speed_limit_rad_s) or math.isfinite(c.joint_accel_limit_rad_s2):
-            seed = q_seed if q_seed is not None else s.q_cmd
-            try:
-                qs = []
-                for pt in points:
-                    seed = np.asarray(self.kin.solve(pt, seed), float)
-                    qs.append(seed)
-                r = joint_rate_per_metre(qs, points)
-            except UnreachableError:
-                r = 0.0            # the move itself stops with the reason when it gets there
-            if r > 0.0:
-                v = min(v, c.joint_speed_limit_rad_s / r)
-                a = min(a, c.joint_accel_limit_rad_s2 / r)
+        law = self.time_law(points, q_seed if q_seed is not None else s.q_cmd)
         s.phase, s.phase_t0 = phase, t
         m = s.motion
-        m.path = PathMove.make(points, t, v, a)
+        if law is None:
+            m.path = PathMove.make(points, t, self.cfg.move_speed_m_s, self.cfg.move_accel_m_s2)
+        else:
+            m.path = PathMove.timed(points, t, law)
         m.last_p_F = None
         m.seg_from, m.seg_t0, m.then = points[-1], t, then
+
+    def time_law(self, points, q_seed):
+        """The fastest timing of the polyline ``points`` of F (W) with every joint within
+        ``joint_speed_limit_rad_s`` / ``joint_accel_limit_rad_s2`` and F within the transit
+        speed and acceleration (``systems/joint_timing.py`` over IK samples every
+        ``ik_knot_m``, seeded from ``q_seed``); None without joint limits, for a path of no
+        length, or when a sample is unreachable (the move then stops with the reason when it
+        gets there)."""
+        c = self.cfg
+        if not (math.isfinite(c.joint_speed_limit_rad_s)
+                or math.isfinite(c.joint_accel_limit_rad_s2)):
+            return None
+        p, arc, _ = sample_polyline(points, c.ik_knot_m)
+        if len(arc) < 2 or arc[-1] <= 0.0:
+            return None
+        q = np.empty((len(arc), 5))
+        seed = q_seed
+        try:
+            for i, pt in enumerate(p):
+                seed = np.asarray(self.kin.solve(pt, seed), float)
+                q[i, :4] = seed
+        except UnreachableError:
+            return None
+        q[:, 4] = arc
+        v = [c.joint_speed_limit_rad_s] * 4 + [c.move_speed_m_s]
+        a = [c.joint_accel_limit_rad_s2] * 4 + [c.move_accel_m_s2]
+        return time_optimal(q, arc, v, a)
 
     def _retract(self, s: ProbeState, t, p_from):
         """Straight up to the safe height, then the next target."""

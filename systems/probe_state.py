@@ -251,6 +251,8 @@ class ProbeProgress:
     cautious: bool = False               # re-approached from the safe height, no prediction
     predicted_z: float = float("nan")    # the estimate's height at the target [m]
     predicted_std: float = float("nan")  # and its posterior std [m]
+    max_residual_rad: float = 0.0        # largest joint residual vs the servo model [rad]
+    safety_events: tuple = ()            # ("kind: sentence", ...) seen during this probe
 
 
 @dataclasses.dataclass
@@ -398,6 +400,12 @@ class ProbeRecord(NamedTuple):
     approach: str             # "predicted", "neighbours" or "safe height"
     predicted_z: float        # the estimate's height at the target (NaN: none)
     predicted_std: float
+    # Issue 23: the largest joint residual against the servo model during the probe [rad] and
+    # the safety events seen during it ("kind: sentence", ...; empty: none). A contact whose
+    # probe saw one (e.g. a mount or finger pushing the arm while the pad also touches) is not
+    # a clean contact.
+    max_residual_rad: float = 0.0
+    safety_events: tuple = ()
 
 
 def rate_of(history) -> float:
