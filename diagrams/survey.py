@@ -84,17 +84,20 @@ def controller_config(scenario: Scenario) -> ControllerConfig:
 
 def make_monitor(scenario: Scenario) -> MotionMonitor:
     """The motion monitor with the station's servo model: the XM430 profile the station
-    configures (``scenario.hardware``) run on the controller's commands; the measured joints
-    may trail it by up to 3 control periods (one bus write, one read, one tick)."""
+    configures (``scenario.hardware``) run on the commands the servos execute (the last
+    tick's), compared with the positions read back in the same bus cycle."""
     v_joint, a_joint = profile_limits(scenario.hardware.profile_velocity,
                                       scenario.hardware.profile_acceleration)
-    servo = ServoModel(v_joint, a_joint, delay_s=3.0 * scenario.hardware.control_period_s)
+    servo = ServoModel(v_joint, a_joint)
     return MotionMonitor(MONITOR_WITH_SERVO_MODEL, servo)
 
 
-MONITOR_WITH_SERVO_MODEL = MonitorConfig(track_rad=0.04, track_s=0.02)
+MONITOR_WITH_SERVO_MODEL = MonitorConfig(track_rad=0.02, track_s=0.01)
 """Tracking limits against the servo model (systems/motion_monitor.py; docs/survey.md: the
-residual of clean surveys over the whole reach stays under 0.01 rad)."""
+residual of clean surveys stays under 0.0075 rad, at the default region and at the edge of the
+reach): 0.02 rad on two consecutive ticks, so a joint stopped by an obstacle while it turns at
+0.9 rad/s is named within 50 ms of the hit (one read-back tick, 22 ms to fall 0.02 rad behind,
+one tick to confirm)."""
 
 JOINT_PROFILE_SHARE = (0.8, 0.8)
 """Share of the servos' Profile Velocity and Profile Acceleration the controller's timed paths

@@ -114,16 +114,18 @@ def _u_range(coef: np.ndarray, const: np.ndarray, a: np.ndarray) -> tuple[float,
     return lo, hi
 
 
-def _interval_u(d1, d2, a, i: int, x: float, ds: float, forward: bool) -> tuple[float, float]:
+def _interval_u(ends, a, i: int, x: float, ds: float, forward: bool) -> tuple[float, float]:
     """The path accelerations u feasible on the interval [i, i+1] of length ds with the known
     end's x (x_i going forward, x_{i+1} backward): the bounds at the known end are explicit
-    (|d1 u + d2 x| <= a) and at the other end implicit in u (x_other = x +- 2 ds u)."""
+    (|d1 u + d2 x| <= a) and at the other end implicit in u (x_other = x +- 2 ds u).
+    ``ends[i]`` = (d1, d2 at the interval's start, d1, d2 at its end)."""
+    d1a, d2a, d1b, d2b = ends[i]
     if forward:
-        lo1, hi1 = _u_range(d1[i], d2[i] * x, a)
-        lo2, hi2 = _u_range(d1[i + 1] + 2.0 * ds * d2[i + 1], d2[i + 1] * x, a)
+        lo1, hi1 = _u_range(d1a, d2a * x, a)
+        lo2, hi2 = _u_range(d1b + 2.0 * ds * d2b, d2b * x, a)
     else:
-        lo1, hi1 = _u_range(d1[i + 1], d2[i + 1] * x, a)
-        lo2, hi2 = _u_range(d1[i] - 2.0 * ds * d2[i], d2[i] * x, a)
+        lo1, hi1 = _u_range(d1b, d2b * x, a)
+        lo2, hi2 = _u_range(d1a - 2.0 * ds * d2a, d2a * x, a)
     return max(lo1, lo2), min(hi1, hi2)
 
 
@@ -153,11 +155,14 @@ def _accel_limit_x(d1: np.ndarray, d2: np.ndarray, a: np.ndarray) -> float:
 
 
 def time_optimal(q: Sequence, s: Sequence, v_max: Sequence[float], a_max: Sequence[float],
-                 *, sdot_start: float = 0.0, sdot_end: float = 0.0) -> TimeLaw:
+                 *, sdot_start: float = 0.0, sdot_end: float = 0.0,
+                 stops: Sequence[int] = ()) -> TimeLaw:
     """The fastest :class:`TimeLaw` along the sampled path ``q`` (N, n) at arc lengths ``s``
     (N,), strictly increasing, with every coordinate j within ``|qdot_j| <= v_max[j]`` and
     ``|qddot_j| <= a_max[j]`` (``inf``: unbounded), starting and ending at the given path
-    speeds (rest by default).  Raises InputError on a malformed path or non-positive bounds."""
+    speeds (rest by default) and at rest at the sample indices ``stops`` (the corners of a
+    polyline: a kink in the path is a jump of every joint's velocity unless the path stops
+    there).  Raises InputError on a malformed path or non-positive bounds."""
     q = np.asarray(q, float)
     s = np.asarray(s, float).ravel()
     if q.ndim == 1:
@@ -189,6 +194,15 @@ def time_optimal(q: Sequence, s: Sequence, v_max: Sequence[float], a_max: Sequen
     x_max = np.minimum(x_max, vel.min(axis=1))
     for i in range(n_pts):
         x_max[i] = min(x_max[i], _accel_limit_x(d1[i], d2[i], a))
+    # The derivatives at each interval's ends: the sample's (central) ones, except at a stop,
+    # where the path is at rest and each side has its own slope (no curvature term).
+    stop_set = {int(i) for i in stops}
+    for i in stop_set:
+        x_max[i] = 0.0
+    zero = np.zeros(q.shape[1])
+    ends = [((slopes[i], zero) if i in stop_set else (d1[i], d2[i]))
+            + ((slopes[i], zero) if i + 1 in stop_set else (d1[i + 1], d2[i + 1]))
+            for i in range(n_pts - 1)]
     if not np.all(np.isfinite(x_max)):
         raise input_error("the path has no speed bound", where="time_optimal",
                           fix="bound the speed of at least one moving coordinate")
@@ -196,13 +210,13 @@ def time_optimal(q: Sequence, s: Sequence, v_max: Sequence[float], a_max: Sequen
     fwd = np.empty(n_pts)
     fwd[0] = min(sdot_start ** 2, x_max[0])
     for i in range(n_pts - 1):
-        lo, hi = _interval_u(d1, d2, a, i, fwd[i], ds[i], True)
+        lo, hi = _interval_u(ends, a, i, fwd[i], ds[i], True)
         hi = max(hi, lo) if math.isfinite(lo) else hi
         fwd[i + 1] = min(max(fwd[i] + 2.0 * ds[i] * hi, 0.0), x_max[i + 1])
     bwd = np.empty(n_pts)
     bwd[-1] = min(sdot_end ** 2, x_max[-1], fwd[-1])
     for i in range(n_pts - 2, -1, -1):
-        lo, hi = _interval_u(d1, d2, a, i, bwd[i + 1], ds[i], False)
+        lo, hi = _interval_u(ends, a, i, bwd[i + 1], ds[i], False)
         lo = min(lo, hi) if math.isfinite(hi) else lo
         bwd[i] = min(max(bwd[i + 1] - 2.0 * ds[i] * lo, 0.0), x_max[i], fwd[i])
     sdot = np.sqrt(np.maximum(bwd, 0.0))
@@ -215,6 +229,19 @@ def time_optimal(q: Sequence, s: Sequence, v_max: Sequence[float], a_max: Sequen
                               fix="sample the path more finely (both ends at rest)")
         t.append(t[-1] + 2.0 * ds[i] / mean)
     return TimeLaw(tuple(float(x) for x in s), tuple(t), tuple(float(x) for x in sdot))
+
+
+def corner_stops(points: np.ndarray, corners: Sequence[int], max_turn_rad: float = 0.02
+                 ) -> list[int]:
+    """The corners (sample indices) where the polyline turns by more than ``max_turn_rad``:
+    the path must come to rest there (see :func:`time_optimal`)."""
+    out = []
+    for a, b, c in zip(corners[:-2], corners[1:-1], corners[2:]):
+        u, w = points[b] - points[a], points[c] - points[b]
+        cos = float(np.dot(u, w) / (np.linalg.norm(u) * np.linalg.norm(w)))
+        if math.acos(max(-1.0, min(1.0, cos))) > max_turn_rad:
+            out.append(b)
+    return out
 
 
 def sample_polyline(points: Sequence, spacing_m: float, min_per_segment: int = 4
@@ -238,4 +265,4 @@ def sample_polyline(points: Sequence, spacing_m: float, min_per_segment: int = 4
     return np.array(out), np.array(arc), corners
 
 
-__all__ = ["TimeLaw", "path_derivatives", "sample_polyline", "time_optimal"]
+__all__ = ["TimeLaw", "corner_stops", "path_derivatives", "sample_polyline", "time_optimal"]

@@ -27,12 +27,17 @@ milliseconds.  Without a model the measured joints are compared with the raw com
 
 Thresholds (measured on simulated surveys, docs/survey.md): descending at 10 mm/s the face
 lags its command by at most 2.2 mm, so ``stall_m`` 6 mm leaves margin; against the servo model
-a joint's residual stays under 0.01 rad on surveys over the whole reach, ``track_rad`` 0.04 rad
-for ``track_s`` 0.02 s (against the raw command in transit a joint lags by up to 0.36 rad at
-the edge of the reach, so without the model the limits must be 0.3 rad for 0.2 s).
+a joint's residual stays under 0.0075 rad on surveys over the whole reach, so the survey
+(``diagrams/survey.py``) uses ``track_rad`` 0.02 rad for ``track_s`` 0.01 s.  Against the raw
+command a joint lags by up to 0.36 rad in transit at the edge of the reach (the defaults here,
+0.3 rad for 0.2 s, are for a monitor without the model).
 
-Pure (no Drake): ``state, event = monitor.check(state, ...)``; the state is a small frozen
-dataclass the probe controller keeps in its own (Context-held) state.
+The collision latency is the read-back tick, the time to fall ``track_rad`` behind at the
+joint's speed and one tick to confirm: 50 ms for a joint turning at 0.7 rad/s or faster.
+
+Pure logic (the servo profile is ``systems/servo.py``'s TrapezoidProfile):
+``state, event = monitor.check(state, ...)``; the state is a small frozen dataclass the
+probe controller keeps in its own (Context-held) state.
 Frames: W base; metres, radians, seconds, kPa.
 """
 
@@ -70,19 +75,23 @@ class MonitorConfig:
 @dataclasses.dataclass(frozen=True)
 class ServoModel:
     """The servos' motion profile as the station configures it (``systems/servo.py``:
-    ``profile_limits`` of Profile Velocity / Acceleration) [rad/s, rad/s^2], and the longest
-    delay from a command to its read-back ``delay_s`` [s] (one bus write and one read)."""
+    ``profile_limits`` of Profile Velocity / Acceleration) [rad/s, rad/s^2], and the spread
+    ``delay_s`` [s] of the delay from a command to its read-back beyond the one the controller
+    already has (it hands the monitor the command the servos are executing, the one of the last
+    tick, with the positions read back in that bus cycle: 0 in the simulated station; a real
+    bus with jitter may need a control period)."""
 
     v_max: float
     a_max: float
-    delay_s: float = 0.03
+    delay_s: float = 0.0
 
     def __post_init__(self):
         for name in ("v_max", "a_max", "delay_s"):
             v = getattr(self, name)
-            if not (v > 0):
+            if not (v > 0 or (name == "delay_s" and v == 0)):
                 raise input_error(f"{name} is {v!r}", where="servo model",
-                                  fix=f"set {name} > 0 (inf: no limit)")
+                                  fix=f"set {name} > 0 (inf: no limit)" if name != "delay_s"
+                                  else "set delay_s >= 0 [s]")
 
     def replan(self, plan, t: float, goal: tuple) -> tuple:
         """The servo's plan after the goal ``goal`` arrives at ``t`` (it re-plans from its

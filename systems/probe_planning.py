@@ -16,7 +16,7 @@ import numpy as np
 
 from palpate.errors import UnreachableError, input_error
 from palpate.systems.motion_monitor import MotionMonitor
-from palpate.systems.joint_timing import sample_polyline, time_optimal
+from palpate.systems.joint_timing import corner_stops, sample_polyline, time_optimal
 from palpate.systems.probe_motion import PathMove, fit_predictor, footprint, predict_under_pad
 from palpate.systems.probe_state import (ControllerConfig, Miss, ModuleGeometry, Phase,
                                          ProbeProgress, ProbeState)
@@ -128,7 +128,7 @@ class ProbePlanner:
         if not (math.isfinite(c.joint_speed_limit_rad_s)
                 or math.isfinite(c.joint_accel_limit_rad_s2)):
             return None
-        p, arc, _ = sample_polyline(points, c.ik_knot_m)
+        p, arc, corners = sample_polyline(points, c.ik_knot_m)
         if len(arc) < 2 or arc[-1] <= 0.0:
             return None
         q = np.empty((len(arc), 5))
@@ -142,7 +142,7 @@ class ProbePlanner:
         q[:, 4] = arc
         v = [c.joint_speed_limit_rad_s] * 4 + [c.move_speed_m_s]
         a = [c.joint_accel_limit_rad_s2] * 4 + [c.move_accel_m_s2]
-        return time_optimal(q, arc, v, a)
+        return time_optimal(q, arc, v, a, stops=corner_stops(p, corners))
 
     def _retract(self, s: ProbeState, t, p_from):
         """Straight up to the safe height, then the next target."""
