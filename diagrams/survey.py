@@ -196,6 +196,12 @@ def build_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
     cfg = dataclasses.replace(controller_config(scenario), **(controller_overrides or {}))
     core = ProbeController(plan, ArmProbeKinematics(), cfg, module_geometry(scenario),
                            adaptive=adaptive, monitor=make_monitor(scenario))
+    refusals, _ = core.check_plan(scenario.servo.q0)
+    if refusals:
+        raise input_error(refusals[0], where="survey plan (checked before the run)",
+                          fix="the probes' moves must stay on one IK branch"
+                              + (f"; {len(refusals) - 1} more probe(s) likewise"
+                                 if len(refusals) > 1 else ""))
     controller = builder.AddNamedSystem("probe_controller", ProbeControllerSystem(
         core, period_s=scenario.hardware.control_period_s))
     estimator = builder.AddNamedSystem("surface_estimator", SurfaceEstimator(

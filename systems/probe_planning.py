@@ -188,8 +188,15 @@ class ProbePlanner:
         except UnreachableError as e:
             return f"unreachable during motion: {e}"
         if s.q_cmd is not None and np.max(np.abs(q - s.q_cmd)) > self.cfg.max_joint_step_rad:
-            return (f"joint step {np.max(np.abs(q - s.q_cmd)):.3f} rad exceeds "
-                    f"max_joint_step_rad {self.cfg.max_joint_step_rad}")
+            j = int(np.argmax(np.abs(q - s.q_cmd)))
+            i = s.probe.target
+            tg = self.target(s, i) if 0 <= i < self.planned(s) else None
+            where = f" on the way to probe (line {tg.line}, index {tg.index})" if tg else ""
+            return (f"joint step {np.max(np.abs(q - s.q_cmd)):.3f} rad of joint{j + 1} exceeds "
+                    f"max_joint_step_rad {self.cfg.max_joint_step_rad} at p_WF = "
+                    f"{np.round(np.asarray(p_WF, float), 4)} m{where}: the arm would switch "
+                    f"IK branch (a joint limit or the edge of the reach); move survey.region "
+                    f"away from the edge of the reach or change survey.safe_height_m")
         s.q_cmd = q
         return None
 
@@ -237,6 +244,54 @@ class ProbePlanner:
     def _miss(self, s: ProbeState, t, reason: str, kind: str = ""):
         tg = self.target(s, s.probe.target)
         s.misses = s.misses + (Miss(tg.line, tg.index, reason, t, kind),)
+
+    def check_plan(self, q_start, spacing_m: float = 0.005) -> tuple[list[str], list[str]]:
+        """The whole plan checked before the run (issue 23), along every nominal move, not only
+        at the probe points: from ``q_start`` [rad] up to the safe height over the alignment
+        point, then for each target across at the safe height, down to the descent floor and
+        back up, IK every ``spacing_m`` seeded from the last solution.  Returns (refusals,
+        notes): a refusal names a probe whose moves would switch IK branch (a joint jumping by
+        more than ``max_joint_step_rad`` plus what the joint rate of 20 rad/m moves it between
+        samples) and the fix; a note names a probe that is unreachable (it will be a miss)."""
+        c = self.cfg
+        floor = self.floor_z()
+        refusals, notes = [], []
+        q = np.asarray(q_start, float)
+        here = np.array([self.align_xy[0], self.align_xy[1], c.safe_z_m])
+        try:
+            q = np.asarray(self.kin.solve(here, q), float)
+        except UnreachableError as e:
+            return [f"the alignment pose above {np.round(here, 4)} m is unreachable ({e}); "
+                    f"move survey.region into the arm's reach"], notes
+        limit = c.max_joint_step_rad + 20.0 * spacing_m
+        for tg in self.plan:
+            top = np.array([tg.x, tg.y, c.safe_z_m])
+            bottom = np.array([tg.x, tg.y, floor])
+            pts = []
+            for a, b in ((here, top), (top, bottom), (bottom, top)):
+                n = max(1, int(math.ceil(float(np.linalg.norm(b - a)) / spacing_m)))
+                pts += [a + (b - a) * (k / n) for k in range(1, n + 1)]
+            q_try = q
+            try:
+                for p in pts:
+                    q_new = np.asarray(self.kin.solve(p, q_try), float)
+                    step = float(np.max(np.abs(q_new - q_try)))
+                    if step > limit:
+                        j = int(np.argmax(np.abs(q_new - q_try)))
+                        refusals.append(
+                            f"probe (line {tg.line}, index {tg.index}) at ({tg.x:.4f}, "
+                            f"{tg.y:.4f}) m: joint{j + 1} would jump {step:.3f} rad near "
+                            f"p_WF = {np.round(p, 4)} m (an IK branch switch: a joint limit "
+                            f"or the edge of the reach); move survey.region away from there "
+                            f"or change survey.safe_height_m")
+                        break
+                    q_try = q_new
+                else:
+                    q, here = q_try, top
+            except UnreachableError as e:
+                notes.append(f"probe (line {tg.line}, index {tg.index}) is unreachable and "
+                             f"will be a miss: {e}")
+        return refusals, notes
 
     def _check_reachable(self, tg: ProbeTarget, q_near) -> str | None:
         """Solve IK for the transit point and along the whole descent; None if all reachable."""

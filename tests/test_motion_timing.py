@@ -203,3 +203,32 @@ def test_far_survey_has_no_phantom_collision_stop(surface):
     worst = max(r.max_residual_rad for r in result.status.probe_log)
     assert worst < 0.5 * MONITOR_WITH_SERVO_MODEL.track_rad, worst
     assert not any(r.safety_events for r in result.status.probe_log)
+
+
+class _BranchyArm:
+    """A kinematics whose IK switches branch (joint 3 flips sign) for x > 0.16 m: the nearest
+    solution cannot follow, as at a joint limit near the edge of the reach."""
+
+    def solve(self, p_WF, q_near):
+        p = np.asarray(p_WF, float)
+        if p[0] > 0.25:
+            from palpate.errors import UnreachableError
+            raise UnreachableError(f"target {p} beyond reach (x > 0.25 m)")
+        return np.array([p[1], p[0], 0.5 if p[0] <= 0.16 else -0.5, p[2]])
+
+    def forward(self, q):
+        return np.eye(3), np.array([q[1], q[0], q[3]])
+
+
+def test_whole_plan_check_refuses_a_branch_switch_naming_the_probe_and_notes_unreachable():
+    cfg = ControllerConfig(safe_z_m=0.08)
+    ok = ProbeController(plan_lines((0.12, -0.02, 0.15, 0.02), 2, 2), _BranchyArm(), cfg)
+    assert ok.check_plan(np.zeros(4)) == ([], [])
+    bad = ProbeController(plan_lines((0.12, -0.02, 0.20, 0.02), 2, 2), _BranchyArm(), cfg)
+    refusals, _ = bad.check_plan(np.zeros(4))
+    assert refusals and "probe (line 0, index 1)" in refusals[0]
+    assert "joint3 would jump 1.000 rad" in refusals[0] and "survey.region" in refusals[0]
+    far = ProbeController(plan_lines((0.17, -0.02, 0.26, 0.02), 2, 2), _BranchyArm(), cfg)
+    refusals, notes = far.check_plan(np.zeros(4))
+    assert not refusals and len(notes) == 2          # x = 0.26 m: both probes of that column
+    assert all("unreachable and will be a miss" in n for n in notes)
