@@ -14,7 +14,9 @@ and reports a :class:`MotionEvent`:
   one for ``stall_s`` while the barometer reads under ``contact_kPa``: something holds the arm
   up and it is not the pad (the probe is skipped as a blocked miss);
 - ``"tracking"``: in any moving phase a joint lags where it should be by more than
-  ``track_rad`` for ``track_s`` with no pressure: a collision in transit (the survey stops).
+  ``track_rad`` for ``track_s`` with no pressure: a collision in transit (the survey stops);
+  with a servo model, the same during a descent is reported as ``"blocked"`` (it is seen
+  there before the face falls ``stall_m`` behind).
 
 Where a joint should be (issue 23): with a :class:`ServoModel` the monitor runs the station's
 own servo profile (``systems/servo.py``, the XM430's velocity-based profile with the Profile
@@ -212,7 +214,10 @@ class MotionMonitor:
         if stalled and t - stall_since >= c.stall_s:
             event = MotionEvent("blocked", t, float(z_meas), float(z_cmd), joint, lag, against)
         elif lagging and t - track_since >= c.track_s:
-            event = MotionEvent("tracking", t, float(z_meas), float(z_cmd), joint, lag, against)
+            # Against the servo model a descent held up shows in the joints long before the
+            # face is stall_m behind: the same event, a blocked probe, sooner.
+            kind = "blocked" if phase == "DESCEND" and self.servo is not None else "tracking"
+            event = MotionEvent(kind, t, float(z_meas), float(z_cmd), joint, lag, against)
         if event is not None:
             new = MonitorState(plan=plan, expected=expected)
         return new, event

@@ -168,12 +168,19 @@ class ProbeController(ProbePlanner):
                     f"t = {t:.2f} s (something besides the pad is in contact)",)
         if event is None:
             return None
+        leaving = s.phase == Phase.RETRACT and any(
+            e.startswith("blocked") for e in s.probe.safety_events)
+        if leaving:
+            # Lifting off what blocked the descent: the arm was pressed against it (its servos
+            # pushed), so it springs back behind the model; not a new collision.
+            return None
         where = f"probe (line {tg.line}, index {tg.index}): " if tg is not None else ""
         s.probe.safety_events = s.probe.safety_events + (f"{event.kind}: {event.describe()}",)
         if event.kind == "blocked" and s.phase == Phase.DESCEND:
             self._miss(s, t, event.describe(), kind="blocked")
             self._retract(s, t, k.p_F)
             s.q_cmd = np.array(k.q_meas, float)    # stop pushing: hold where the arm is
+            s.watchdog.monitor = self.monitor.initial_state()   # the model restarts here
             return s
         return self._stop(s, t, k.q_meas, f"{where}{event.describe()} in phase {s.phase}")
 
