@@ -82,14 +82,20 @@ def controller_config(scenario: Scenario) -> ControllerConfig:
         joint_accel_limit_rad_s2=JOINT_PROFILE_SHARE[1] * a_joint)
 
 
-def make_monitor(scenario: Scenario) -> MotionMonitor:
+def make_monitor(scenario: Scenario, hardware: bool = False) -> MotionMonitor:
     """The motion monitor with the station's servo model: the XM430 profile the station
     configures (``scenario.hardware``) run on the commands the servos execute (the last
-    tick's), compared with the positions read back in the same bus cycle."""
+    tick's), compared with the positions read back in the same bus cycle.  On the hardware
+    station the read-back may be up to 3 control periods late (bus write, read) and the loop
+    is paced to the wall clock, so a late tick (a loaded host) sees the servos further on than
+    its clock says: the model's window is 3 periods and the limits are
+    :data:`MONITOR_ON_HARDWARE` (still a third of the raw-command monitor's 0.3 rad)."""
     v_joint, a_joint = profile_limits(scenario.hardware.profile_velocity,
                                       scenario.hardware.profile_acceleration)
-    servo = ServoModel(v_joint, a_joint)
-    return MotionMonitor(MONITOR_WITH_SERVO_MODEL, servo)
+    if hardware:
+        return MotionMonitor(MONITOR_ON_HARDWARE, ServoModel(
+            v_joint, a_joint, delay_s=3.0 * scenario.hardware.control_period_s))
+    return MotionMonitor(MONITOR_WITH_SERVO_MODEL, ServoModel(v_joint, a_joint))
 
 
 MONITOR_WITH_SERVO_MODEL = MonitorConfig(track_rad=0.02, track_s=0.01)
@@ -98,6 +104,10 @@ residual of clean surveys stays under 0.0075 rad, at the default region and at t
 reach): 0.02 rad on two consecutive ticks, so a joint stopped by an obstacle while it turns at
 0.9 rad/s is named within 50 ms of the hit (one read-back tick, 22 ms to fall 0.02 rad behind,
 one tick to confirm)."""
+
+MONITOR_ON_HARDWARE = MonitorConfig(track_rad=0.1, track_s=0.1)
+"""Tracking limits against the servo model on the hardware station (wall-clock paced; measured
+in hardware-in-the-loop deploys on a loaded 2-core host: residuals up to 0.04 rad)."""
 
 JOINT_PROFILE_SHARE = (0.8, 0.8)
 """Share of the servos' Profile Velocity and Profile Acceleration the controller's timed paths
@@ -195,7 +205,7 @@ def build_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
         DetectorConfig(), period_s=1.0 / scenario.barometer.rate_hz))
     cfg = dataclasses.replace(controller_config(scenario), **(controller_overrides or {}))
     core = ProbeController(plan, ArmProbeKinematics(), cfg, module_geometry(scenario),
-                           adaptive=adaptive, monitor=make_monitor(scenario))
+                           adaptive=adaptive, monitor=make_monitor(scenario, hardware))
     refusals, _ = core.check_plan(scenario.servo.q0)
     if refusals:
         raise input_error(refusals[0], where="survey plan (checked before the run)",
