@@ -171,7 +171,11 @@ def plot(results: list[dict], path: Path = PNG) -> None:
             cyc = np.nanmedian([r["cycle_s"] for r in rs]) if rs else math.nan
             rec = sum(r["recorded"] for r in rs)
             plan = sum(r["planned"] for r in rs)
-            ax.text(x, y, f"{rec}/{plan}\n{cyc:.2f} s", ha="center", va="center", fontsize=7)
+            # Overlapping regions (near the edge of the reach): the farther one's label below.
+            crowded = any(abs(x - ox) < 2 * HALF_REGION_M and abs(y - oy) < 2 * HALF_REGION_M
+                          and ox < x for (ox, oy) in {(r["x"], r["y"]) for r in here})
+            ty = y - 1.6 * HALF_REGION_M if crowded else y
+            ax.text(x, ty, f"{rec}/{plan}\n{cyc:.2f} s", ha="center", va="center", fontsize=7)
         ax.set_title(f"{h} object: relief base {base * 1000:.0f} mm, travel "
                      f"{(base + TRAVEL_ABOVE_BASE_M) * 1000:.0f} mm", fontsize=9)
         ax.set_xlabel("x_W [m]")
