@@ -95,29 +95,39 @@ class ServoModel:
                                   fix=f"set {name} > 0 (inf: no limit)" if name != "delay_s"
                                   else "set delay_s >= 0 [s]")
 
+    def start(self, q, t: float, goal: tuple) -> tuple:
+        """The plan of a servo at rest at ``q`` given the goal ``goal`` at ``t``."""
+        return self._plan(goal, q, [0.0] * len(goal), t)
+
     def replan(self, plan, t: float, goal: tuple) -> tuple:
         """The servo's plan after the goal ``goal`` arrives at ``t`` (it re-plans from its
-        present desired position and velocity): (goal, q_start, v_start, t_plan)."""
+        present desired position and velocity): (goal, the joints' profiles, t_plan)."""
         q, v = self.desired(plan, t)
-        return tuple(goal), tuple(q), tuple(v), float(t)
+        return self._plan(goal, q, v, t)
+
+    def _plan(self, goal, q, v, t) -> tuple:
+        profiles = tuple(TrapezoidProfile(a, b, g, self.v_max, self.a_max)
+                         for a, b, g in zip(q, v, goal))
+        return tuple(goal), profiles, float(t)
 
     def desired(self, plan, t: float) -> tuple[list, list]:
         """(q_d, v_d) of the plan at t [rad, rad/s]."""
-        goal, q0, v0, t0 = plan
-        qv = [TrapezoidProfile(a, b, g, self.v_max, self.a_max).at(t - t0)
-              for a, b, g in zip(q0, v0, goal)]
+        _, profiles, t0 = plan
+        qv = [p.at(t - t0) for p in profiles]
         return [q for q, _ in qv], [v for _, v in qv]
 
 
 @dataclasses.dataclass(frozen=True)
 class MonitorState:
     """Since when each condition has held (NaN: it does not hold now) [s]; with a servo
-    model, its plan (goal, q_start, v_start, t_plan) and its recent positions ((t, q), ...)."""
+    model, its plan (goal, the joints' profiles, t_plan), its recent positions ((t, q), ...)
+    and the largest joint residual against them this tick [rad]."""
 
     stall_since: float = math.nan
     track_since: float = math.nan
     plan: tuple | None = None
     expected: tuple = ()
+    residual: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,7 +172,7 @@ class MotionMonitor:
         m = self.servo
         goal = tuple(float(v) for v in q_cmd)
         if s.plan is None:
-            plan = (goal, tuple(float(v) for v in q_meas), (0.0,) * len(goal), float(t))
+            plan = m.start([float(v) for v in q_meas], t, goal)
         elif goal != s.plan[0]:
             plan = m.replan(s.plan, t, goal)
         else:
@@ -208,7 +218,8 @@ class MotionMonitor:
             else math.nan
         track_since = (s.track_since if math.isfinite(s.track_since) else t) if lagging \
             else math.nan
-        new = MonitorState(stall_since, track_since, plan, expected)
+        new = MonitorState(stall_since, track_since, plan, expected,
+                           lag if self.servo is not None else 0.0)
         event = None
         against = "its command" if self.servo is None else "the servo model"
         if stalled and t - stall_since >= c.stall_s:
@@ -219,7 +230,7 @@ class MotionMonitor:
             kind = "blocked" if phase == "DESCEND" and self.servo is not None else "tracking"
             event = MotionEvent(kind, t, float(z_meas), float(z_cmd), joint, lag, against)
         if event is not None:
-            new = MonitorState(plan=plan, expected=expected)
+            new = MonitorState(plan=plan, expected=expected, residual=new.residual)
         return new, event
 
 

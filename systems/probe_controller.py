@@ -158,8 +158,8 @@ class ProbeController(ProbePlanner):
             excess_kPa=k.excess)
         i = s.probe.target
         tg = self.target(s, i) if 0 <= i < self.planned(s) else None
-        if self.monitor.servo is not None and s.watchdog.monitor.expected:
-            res = max(self.monitor.residuals(s.watchdog.monitor.expected, _floats(k.q_meas)))
+        if self.monitor.servo is not None:
+            res = s.watchdog.monitor.residual
             s.probe.max_residual_rad = max(s.probe.max_residual_rad, res)
             if (res > self.monitor.cfg.track_rad and s.phase in (Phase.PRESS, Phase.DWELL)
                     and not any(e.startswith("pushed") for e in s.probe.safety_events)):
