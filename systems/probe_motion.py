@@ -122,17 +122,6 @@ class PathMove:
         return self.points[i] + w * (self.points[i + 1] - self.points[i]), i, False
 
 
-def joint_rate_per_metre(q_points: Sequence[np.ndarray], points: Sequence[np.ndarray]) -> float:
-    """The largest joint displacement per metre of face travel over the polyline's segments
-    [rad/m], from the joint positions at its corners (chords: the segments are short)."""
-    worst = 0.0
-    for qa, qb, pa, pb in zip(q_points[:-1], q_points[1:], points[:-1], points[1:]):
-        length = float(np.linalg.norm(np.asarray(pb) - np.asarray(pa)))
-        if length > 1e-9:
-            worst = max(worst, float(np.max(np.abs(np.asarray(qb) - np.asarray(qa)))) / length)
-    return worst
-
-
 PREDICT_HYPER = GPHyper(length_m=0.025, signal_m=0.005, sigma_p_m=3e-4, sigma_n_rad=0.03)
 """Fixed GP priors of the approach prediction: a 25 mm length scale (about the pad's size and twice
 the 5x5 probe spacing), a 5 mm signal about the contacts' mean plane, the recorded points' 0.3 mm
