@@ -16,8 +16,8 @@ import numpy as np
 
 from palpate.errors import UnreachableError, input_error
 from palpate.systems.motion_monitor import MotionMonitor
-from palpate.systems.probe_motion import (PathMove, fit_predictor, footprint,
-                                          joint_rate_per_metre, predict_under_pad)
+from palpate.systems.joint_timing import corner_stops, sample_polyline, time_optimal
+from palpate.systems.probe_motion import PathMove, fit_predictor, footprint, predict_under_pad
 from palpate.systems.probe_state import (ControllerConfig, Miss, ModuleGeometry, Phase,
                                          ProbeProgress, ProbeState)
 from palpate.systems.survey_plan import ProbeTarget
@@ -101,31 +101,48 @@ class ProbePlanner:
     # ---- helpers -----------------------------------------------------------------------------
     def _begin_move(self, s: ProbeState, t, p_from, waypoints, then: Phase | None,
                     phase: Phase = Phase.MOVE, q_seed=None):
-        """Start a timed polyline of F (W) from ``p_from`` through ``waypoints`` (one trapezoid
-        over its length, capped by the transit limits and the joints' profile limits).  ``MOVE``
-        goes on to ``ARRIVE`` and then ``then``; ``RETRACT`` with ``then`` None goes on to the
-        next target, with ``then`` DESCEND it is a blended lift that becomes ``MOVE``."""
-        c = self.cfg
+        """Start a timed polyline of F (W) from ``p_from`` through ``waypoints``: with joint
+        limits, the time-optimal law over the path sampled in joint space (:meth:`time_law`);
+        else one trapezoid at the transit limits.  ``MOVE`` goes on to ``ARRIVE`` and then
+        ``then``; ``RETRACT`` with ``then`` None goes on to the next target, with ``then``
+        DESCEND it is a blended lift that becomes ``MOVE``."""
         points = [np.asarray(p_from, float)] + [np.asarray(w, float) for w in waypoints]
-        v, a = c.move_speed_m_s, c.move_accel_m_s2
-        if math.isfinite(c.joint_speed_limit_rad_s) or math.isfinite(c.joint_accel_limit_rad_s2):
-            seed = q_seed if q_seed is not None else s.q_cmd
-            try:
-                qs = []
-                for pt in points:
-                    seed = np.asarray(self.kin.solve(pt, seed), float)
-                    qs.append(seed)
-                r = joint_rate_per_metre(qs, points)
-            except UnreachableError:
-                r = 0.0            # the move itself stops with the reason when it gets there
-            if r > 0.0:
-                v = min(v, c.joint_speed_limit_rad_s / r)
-                a = min(a, c.joint_accel_limit_rad_s2 / r)
+        law = self.time_law(points, q_seed if q_seed is not None else s.q_cmd)
         s.phase, s.phase_t0 = phase, t
         m = s.motion
-        m.path = PathMove.make(points, t, v, a)
+        if law is None:
+            m.path = PathMove.make(points, t, self.cfg.move_speed_m_s, self.cfg.move_accel_m_s2)
+        else:
+            m.path = PathMove.timed(points, t, law)
         m.last_p_F = None
         m.seg_from, m.seg_t0, m.then = points[-1], t, then
+
+    def time_law(self, points, q_seed):
+        """The fastest timing of the polyline ``points`` of F (W) with every joint within
+        ``joint_speed_limit_rad_s`` / ``joint_accel_limit_rad_s2`` and F within the transit
+        speed and acceleration (``systems/joint_timing.py`` over IK samples every
+        ``ik_knot_m``, seeded from ``q_seed``); None without joint limits, for a path of no
+        length, or when a sample is unreachable (the move then stops with the reason when it
+        gets there)."""
+        c = self.cfg
+        if not (math.isfinite(c.joint_speed_limit_rad_s)
+                or math.isfinite(c.joint_accel_limit_rad_s2)):
+            return None
+        p, arc, corners = sample_polyline(points, c.ik_knot_m)
+        if len(arc) < 2 or arc[-1] <= 0.0:
+            return None
+        q = np.empty((len(arc), 5))
+        seed = q_seed
+        try:
+            for i, pt in enumerate(p):
+                seed = np.asarray(self.kin.solve(pt, seed), float)
+                q[i, :4] = seed
+        except UnreachableError:
+            return None
+        q[:, 4] = arc
+        v = [c.joint_speed_limit_rad_s] * 4 + [c.move_speed_m_s]
+        a = [c.joint_accel_limit_rad_s2] * 4 + [c.move_accel_m_s2]
+        return time_optimal(q, arc, v, a, stops=corner_stops(p, corners))
 
     def _retract(self, s: ProbeState, t, p_from):
         """Straight up to the safe height, then the next target."""
@@ -171,8 +188,15 @@ class ProbePlanner:
         except UnreachableError as e:
             return f"unreachable during motion: {e}"
         if s.q_cmd is not None and np.max(np.abs(q - s.q_cmd)) > self.cfg.max_joint_step_rad:
-            return (f"joint step {np.max(np.abs(q - s.q_cmd)):.3f} rad exceeds "
-                    f"max_joint_step_rad {self.cfg.max_joint_step_rad}")
+            j = int(np.argmax(np.abs(q - s.q_cmd)))
+            i = s.probe.target
+            tg = self.target(s, i) if 0 <= i < self.planned(s) else None
+            where = f" on the way to probe (line {tg.line}, index {tg.index})" if tg else ""
+            return (f"joint step {np.max(np.abs(q - s.q_cmd)):.3f} rad of joint{j + 1} exceeds "
+                    f"max_joint_step_rad {self.cfg.max_joint_step_rad} at p_WF = "
+                    f"{np.round(np.asarray(p_WF, float), 4)} m{where}: the arm would switch "
+                    f"IK branch (a joint limit or the edge of the reach); move survey.region "
+                    f"away from the edge of the reach or change survey.safe_height_m")
         s.q_cmd = q
         return None
 
@@ -220,6 +244,54 @@ class ProbePlanner:
     def _miss(self, s: ProbeState, t, reason: str, kind: str = ""):
         tg = self.target(s, s.probe.target)
         s.misses = s.misses + (Miss(tg.line, tg.index, reason, t, kind),)
+
+    def check_plan(self, q_start, spacing_m: float = 0.005) -> tuple[list[str], list[str]]:
+        """The whole plan checked before the run (issue 23), along every nominal move, not only
+        at the probe points: from ``q_start`` [rad] up to the safe height over the alignment
+        point, then for each target across at the safe height, down to the descent floor and
+        back up, IK every ``spacing_m`` seeded from the last solution.  Returns (refusals,
+        notes): a refusal names a probe whose moves would switch IK branch (a joint jumping by
+        more than ``max_joint_step_rad`` plus what the joint rate of 20 rad/m moves it between
+        samples) and the fix; a note names a probe that is unreachable (it will be a miss)."""
+        c = self.cfg
+        floor = self.floor_z()
+        refusals, notes = [], []
+        q = np.asarray(q_start, float)
+        here = np.array([self.align_xy[0], self.align_xy[1], c.safe_z_m])
+        try:
+            q = np.asarray(self.kin.solve(here, q), float)
+        except UnreachableError as e:
+            return [f"the alignment pose above {np.round(here, 4)} m is unreachable ({e}); "
+                    f"move survey.region into the arm's reach"], notes
+        limit = c.max_joint_step_rad + 20.0 * spacing_m
+        for tg in self.plan:
+            top = np.array([tg.x, tg.y, c.safe_z_m])
+            bottom = np.array([tg.x, tg.y, floor])
+            pts = []
+            for a, b in ((here, top), (top, bottom), (bottom, top)):
+                n = max(1, int(math.ceil(float(np.linalg.norm(b - a)) / spacing_m)))
+                pts += [a + (b - a) * (k / n) for k in range(1, n + 1)]
+            q_try = q
+            try:
+                for p in pts:
+                    q_new = np.asarray(self.kin.solve(p, q_try), float)
+                    step = float(np.max(np.abs(q_new - q_try)))
+                    if step > limit:
+                        j = int(np.argmax(np.abs(q_new - q_try)))
+                        refusals.append(
+                            f"probe (line {tg.line}, index {tg.index}) at ({tg.x:.4f}, "
+                            f"{tg.y:.4f}) m: joint{j + 1} would jump {step:.3f} rad near "
+                            f"p_WF = {np.round(p, 4)} m (an IK branch switch: a joint limit "
+                            f"or the edge of the reach); move survey.region away from there "
+                            f"or change survey.safe_height_m")
+                        break
+                    q_try = q_new
+                else:
+                    q, here = q_try, top
+            except UnreachableError as e:
+                notes.append(f"probe (line {tg.line}, index {tg.index}) is unreachable and "
+                             f"will be a miss: {e}")
+        return refusals, notes
 
     def _check_reachable(self, tg: ProbeTarget, q_near) -> str | None:
         """Solve IK for the transit point and along the whole descent; None if all reachable."""
