@@ -161,6 +161,35 @@ def truth_of_contacts(result, surface, window_s: float = 0.1
     return p_touch, n_touch, n_face
 
 
+def contact_qualities(contacts, misses=(), plan=(), probe_log=()) -> tuple[np.ndarray, list]:
+    """The quality class of every contact of a survey and why
+    (:func:`palpate.systems.contact_quality.classify_contacts`), from what the real arm has
+    too: the contacts (their recorded ``tainted``), the dwell's settle flag (``probe_log``) and
+    where probes found no surface (``misses`` placed by the ``plan``)."""
+    from palpate.systems.contact_quality import DROP_MISS_KINDS, classify_contacts
+    from palpate.systems.surface_estimator import contacts_to_arrays
+
+    p, n, _, _ = contacts_to_arrays(contacts)
+    where = {(t.line, t.index): (t.x, t.y) for t in plan}
+    drops = [where[(m.line, m.index)] for m in misses
+             if m.kind in DROP_MISS_KINDS and (m.line, m.index) in where]
+    settled = {(r.line, r.index): bool(r.settled) for r in probe_log}
+    return classify_contacts(
+        p, n, tainted=[getattr(c, "quality", "ok") == "tainted" for c in contacts],
+        settled=[settled.get((c.line, c.index), True) for c in contacts],
+        drop_xy=np.asarray(drops, float).reshape(-1, 2))
+
+
+def drop_points(result) -> np.ndarray:
+    """(M, 2) x, y in W [m] of the probes of ``result`` that found no surface."""
+    from palpate.systems.contact_quality import DROP_MISS_KINDS
+
+    where = {(t.line, t.index): (t.x, t.y) for t in result.plan}
+    return np.asarray([where[(m.line, m.index)] for m in result.misses
+                       if m.kind in DROP_MISS_KINDS and (m.line, m.index) in where],
+                      float).reshape(-1, 2)
+
+
 def _patches_and_mesh(p, n, lines, idx, estimate, method):
     from palpate.systems.bezier import BezierSurface, fit_bezier_surface
 

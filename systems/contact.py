@@ -23,6 +23,10 @@ class Contact:
         n_W: outward unit surface normal in W, (3,).
         t: simulation or wall time of the record [s] (NaN when unknown).
         settle_s: how long the pad dwelt until it settled [s] (NaN when unknown).
+        quality: how good the contact is, one of
+            :data:`palpate.systems.contact_quality.QUALITIES` ("ok", "edge", "bridged",
+            "tainted"); the probe controller records "tainted" after a safety event of the
+            probe and "ok" otherwise, and the survey's outputs classify the rest.
     """
 
     line: int
@@ -31,6 +35,7 @@ class Contact:
     n_W: np.ndarray
     t: float = float("nan")
     settle_s: float = float("nan")
+    quality: str = "ok"
 
     def __post_init__(self):
         p = np.asarray(self.p_W, dtype=float).reshape(3)

@@ -554,10 +554,12 @@ class GPState:
         X[:self.n], y[:m], L[:m, :m] = self._X[:self.n], self._y[:m], self._L[:m, :m]
         self._X, self._y, self._L = X, y, L
 
-    def add(self, p_W, n_W) -> tuple[float, int]:
+    def add(self, p_W, n_W, extra_var=None) -> tuple[float, int]:
         """Append contacts p_W (k, 3) [m], n_W (k, 3) (W). Returns (d2, dof): the squared
         Mahalanobis distance of their observations from the prediction of the contacts before
-        them, and its degrees of freedom (usable observations; 0 for the first contacts)."""
+        them, and its degrees of freedom (usable observations; 0 for the first contacts).
+        ``extra_var`` (k, 3): variances added to each contact's (height [m^2], slope x, slope y)
+        observations (the contact quality's, :func:`palpate.systems.contact_quality.quality_noise`)."""
         p_W = np.asarray(p_W, float).reshape(-1, 3)
         k = len(p_W)
         if k == 0:
@@ -566,6 +568,8 @@ class GPState:
         Xn = p_W[:, :2]
         K22 = _obs_cov(Xn, Xn, self.hyper)
         K22[np.diag_indices_from(K22)] += _noise_diag(w, used, self.hyper)
+        if extra_var is not None:
+            K22[np.diag_indices_from(K22)] += np.asarray(extra_var, float).reshape(3 * k)
         n0, m0 = self.n, 3 * self.n
         self._reserve(n0 + k)
         d2, dof = 0.0, 0
@@ -607,8 +611,8 @@ def fit_gp_surface(p_W, n_W, *, hyper: GPHyper | None = None,
                    sigma_p_bounds_m=(1e-5, 1.0e-3), sigma_n_bounds_rad=(1e-3, 0.1),
                    conservative_k: float = GPSurface.CONSERVATIVE_K,
                    warm_start: GPHyper | None = None, footprint_m: float | None = None,
-                   max_search_contacts: int = HYPER_SEARCH_MAX, plane: str = "mean"
-                   ) -> GPSurface:
+                   max_search_contacts: int = HYPER_SEARCH_MAX, plane: str = "mean",
+                   extra_var=None) -> GPSurface:
     """Fit the GP to contacts: p_W (N, 3) positions [m] and n_W (N, 3) outward unit normals, in W.
 
     Args:
@@ -620,6 +624,9 @@ def fit_gp_surface(p_W, n_W, *, hyper: GPHyper | None = None,
         max_search_contacts: the search runs on at most this many contacts
             (:func:`spread_subset`); the posterior always uses all of them.
         plane: how the prior-mean plane is taken from the contacts (:func:`plane_mean`).
+        extra_var: (N, 3) variances added to each contact's (height [m^2], slope x, slope y)
+            observations (contact quality); the hyperparameter search then runs on the
+            contacts without any (the ``ok`` ones) when there are at least 4 of them.
     Raises ValueError with fewer than 2 contacts or an unknown ``plane``.
     """
     p_W = np.asarray(p_W, dtype=float).reshape(-1, 3)
@@ -630,12 +637,17 @@ def fit_gp_surface(p_W, n_W, *, hyper: GPHyper | None = None,
     if hyper is None:
         if footprint_m is None:
             footprint_m = warm_start.footprint_m if warm_start is not None else 0.0
+        sel = np.ones(len(p_W), bool)
+        if extra_var is not None:
+            clean = ~np.any(np.asarray(extra_var, float).reshape(-1, 3) > 0, axis=1)
+            if clean.sum() >= 4:
+                sel = clean
         hyper, nll = search_hyperparameters(
-            p_W, n_W, sigma_p_bounds_m=sigma_p_bounds_m, sigma_n_bounds_rad=sigma_n_bounds_rad,
+            p_W[sel], n_W[sel], sigma_p_bounds_m=sigma_p_bounds_m, sigma_n_bounds_rad=sigma_n_bounds_rad,
             warm_start=warm_start, footprint_m=footprint_m, max_contacts=max_search_contacts,
             plane=plane)
     state = GPState(hyper, plane_mean(p_W, n_W, plane), capacity=len(p_W))
-    state.add(p_W, n_W)
+    state.add(p_W, n_W, extra_var)
     return state.surface(conservative_k=conservative_k, nll=nll)
 
 

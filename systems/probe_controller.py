@@ -128,6 +128,8 @@ class ProbeController(ProbePlanner):
         s.max_excess_kPa = max(s.max_excess_kPa, k.excess)
         s.probe.max_excess_kPa = max(s.probe.max_excess_kPa, k.excess)
         if k.excess > c.max_excess_kPa:
+            if "force_limit" not in s.probe.safety:
+                s.probe.safety = s.probe.safety + ("force_limit",)
             if s.phase in (Phase.DESCEND, Phase.PRESS, Phase.DWELL):
                 self._miss(s, t, f"force limit: pressure {k.excess:.2f} kPa over baseline "
                                  f"> max_excess_kPa {c.max_excess_kPa}", kind="force_limit")
@@ -150,6 +152,12 @@ class ProbeController(ProbePlanner):
             s.watchdog.monitor, t=t, phase=str(s.phase), q_cmd=_floats(s.q_cmd),
             q_meas=_floats(k.q_meas), z_cmd=z_cmd, z_meas=float(k.p_F[2]),
             excess_kPa=k.excess)
+        mon = s.watchdog.monitor
+        onset = any(math.isfinite(getattr(mon, f, math.nan)) for f in ("stall_since",
+                                                                          "track_since"))
+        kind = event.kind if event is not None else "monitor" if onset else ""
+        if kind and kind not in s.probe.safety:   # a contact of this probe is tainted
+            s.probe.safety = s.probe.safety + (kind,)
         if event is None:
             return None
         i = s.probe.target
@@ -365,7 +373,11 @@ class ProbeController(ProbePlanner):
         n = n / np.linalg.norm(n)
         R_WS = rotation_between(n_W, n) @ R_WS
         point = self.contact_point(k.R_WE, k.p_WE, R_WS, k.excess)
-        s.contacts = s.contacts + (Contact(tg.line, tg.index, point, n, t, settle_s=dt_in),)
+        # After a safety event of this probe (monitor condition, force limit) the contact is
+        # never recorded as good (issue 23 item 4); the survey outputs classify the rest.
+        quality = "tainted" if p.safety else "ok"
+        s.contacts = s.contacts + (Contact(tg.line, tg.index, point, n, t, settle_s=dt_in,
+                                           quality=quality),)
         s.probe_log = s.probe_log + (ProbeRecord(
             tg.line, tg.index, p.t_contact, t, p.max_excess_kPa, dt_in,
             dt_in < c.dwell_max_s, p.approach, p.predicted_z, p.predicted_std),)

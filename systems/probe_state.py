@@ -251,6 +251,8 @@ class ProbeProgress:
     cautious: bool = False               # re-approached from the safe height, no prediction
     predicted_z: float = float("nan")    # the estimate's height at the target [m]
     predicted_std: float = float("nan")  # and its posterior std [m]
+    safety: tuple = ()                   # safety events (kinds) during this probe: a contact
+    #                                      recorded after one is "tainted" (issue 23 item 4)
 
 
 @dataclasses.dataclass

@@ -64,14 +64,29 @@ def contacts_to_arrays(contacts: Sequence[Contact]):
 
 
 def estimate_from_arrays(p_W, n_W, lines, indices, *, method: str = DEFAULT_METHOD,
-                         warm_start: GPHyper | None = None, plane: str = "mean"
-                         ) -> SurfaceEstimate:
+                         warm_start: GPHyper | None = None, plane: str = "mean",
+                         quality=None) -> SurfaceEstimate:
     """Fit ``method`` to contacts given as arrays (W, metres; outward unit normals).
     ``plane``: the GP's prior-mean plane (gp_surface.plane_mean; "median" for the clustered
-    probes of an adaptive survey)."""
+    probes of an adaptive survey). ``quality`` (N,) of
+    :data:`~palpate.systems.contact_quality.QUALITIES` (None: all ``ok``): ``tainted``
+    contacts are left out; the GP takes ``edge`` and ``bridged`` ones with the extra noise of
+    :func:`~palpate.systems.contact_quality.quality_noise` (the patches take them as they are)."""
     family, guard, rule = parse_method(method)
+    p_W = np.asarray(p_W, float).reshape(-1, 3)
+    n_W = np.asarray(n_W, float).reshape(-1, 3)
+    extra = None
+    if quality is not None:
+        from palpate.systems.contact_quality import quality_noise
+
+        keep, extra = quality_noise(quality)
+        if keep.sum() >= minimum_contacts(method):
+            p_W, n_W, extra = p_W[keep], n_W[keep], extra[keep]
+            lines, indices = np.asarray(lines)[keep], np.asarray(indices)[keep]
+        if not np.any(extra > 0):
+            extra = None
     if family == "gp":
-        return fit_gp_surface(p_W, n_W, warm_start=warm_start, plane=plane)
+        return fit_gp_surface(p_W, n_W, warm_start=warm_start, plane=plane, extra_var=extra)
     return fit_bezier_surface(p_W, n_W, lines, indices, middle=rule, guard=guard)
 
 

@@ -1,0 +1,282 @@
+"""How good each contact is: a quality class from what the hardware measures too (issue 25).
+
+Frames: W (``base_link``, x forward, z up), metres, radians. Pure numpy, no Drake.
+
+Classes (:data:`QUALITIES`), worst first when several apply:
+
+- ``tainted``: recorded during or after a safety event of its probe (a motion-monitor
+  condition, a force-limit abort; :mod:`palpate.systems.motion_monitor`): never used;
+- ``edge``: the pad's footprint is partly off an edge or on a rim: a pad tilt within
+  ``tilt_margin_rad`` of its gimbal's limit (:data:`palpate.models.tactile_module.TILT_LIMIT`,
+  the pad hangs in its stop instead of lying on the surface), a dwell that ended on its timeout
+  (the pad was still moving during the press), or a strongly tilted contact beside a probe that
+  found nothing (the surface drops away next to it);
+- ``bridged``: the face rests on high points instead of lying on the surface: its face plane
+  disagrees with what the other contacts predict there (leave-one-out residual of the
+  normal-aware GP, :func:`palpate.systems.gp_surface.loo_residuals`: slope beyond
+  ``slope_residual_deg`` or height beyond ``height_residual_m``);
+- ``ok``: none of these.
+
+The thresholds were set on simulated surveys of seed 1 and checked on other seeds, surfaces and
+scanned-object edges against the simulator's truth (``bench/bench_quality.py``, docs/surface.md,
+"Contact quality").
+
+:func:`quality_noise` turns the classes into the estimator's extra per-contact variances (edge:
+heights loose and slopes dropped; bridged: the footprint model's spread; tainted: excluded), and
+:func:`support_mask` / :func:`honest_std` say where the estimate is measured and how wrong it may
+be there (docs/surface.md, "Honest uncertainty").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from palpate.errors import input_error
+from palpate.models.tactile_module import PAD_SIZE, TILT_LIMIT
+
+QUALITIES = ("ok", "edge", "bridged", "tainted")
+"""The quality classes, best first."""
+
+#: Miss kinds that mean "the surface is not there" next to a contact (the others are reach,
+#: force or contact-loss events, not geometry).
+DROP_MISS_KINDS = ("no_contact", "blocked")
+
+
+def check_quality(value: str, where: str) -> str:
+    """``value`` if it is one of :data:`QUALITIES`, else an input error naming it."""
+    v = str(value).strip().lower()
+    if v not in QUALITIES:
+        raise input_error(f"quality is {value!r}", where=where,
+                          fix=f"use one of {', '.join(QUALITIES)} (or leave the column out: ok)")
+    return v
+
+
+@dataclasses.dataclass(frozen=True)
+class QualityConfig:
+    """Thresholds of :func:`classify_contacts` (radians, metres, degrees)."""
+
+    # Pad tilt (about either gimbal axis) within this of TILT_LIMIT: the pad is in its stop.
+    tilt_margin_rad: float = 0.1
+    # A contact tilted more than this beside a drop (a miss within drop_radius_factor x the
+    # grid spacing) sits on the edge.
+    drop_tilt_rad: float = 0.35
+    drop_radius_factor: float = 1.5
+    # Leave-one-out residuals against the other contacts' GP: slope [deg], height [m].
+    slope_residual_deg: float = 2.0
+    height_residual_m: float = 2e-3
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not (math.isfinite(v) and v > 0):
+                raise input_error(f"{f.name} is {v!r}", where="contact quality config",
+                                  fix=f"set {f.name} > 0")
+
+
+def pad_tilts(p_W, n_W) -> np.ndarray:
+    """Tilt of the pad about its two gimbal axes [rad], (N, 2), from the contact normals n_W
+    (W): the face untilted points up (+z_W) with its axes along the probe's yaw
+    atan2(y, x) and across it (the approach keeps y_E horizontal)."""
+    p_W = np.asarray(p_W, float).reshape(-1, 3)
+    n_W = np.asarray(n_W, float).reshape(-1, 3)
+    yaw = np.arctan2(p_W[:, 1], p_W[:, 0])
+    c, s = np.cos(yaw), np.sin(yaw)
+    along = c * n_W[:, 0] + s * n_W[:, 1]
+    across = -s * n_W[:, 0] + c * n_W[:, 1]
+    return np.column_stack([np.arctan2(along, n_W[:, 2]), np.arctan2(across, n_W[:, 2])])
+
+
+def grid_spacing(xy) -> float:
+    """Median nearest-neighbour distance of the points xy (N, 2) [m] (0 for fewer than 2)."""
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    if len(xy) < 2:
+        return 0.0
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(xy).query(xy, k=2)
+    return float(np.median(d[:, 1]))
+
+
+def classify_contacts(p_W, n_W, *, tainted=None, settled=None, drop_xy=None,
+                      config: QualityConfig = QualityConfig()) -> tuple[np.ndarray, list[str]]:
+    """The quality class of every contact (p_W (N, 3) [m], n_W (N, 3) outward unit normals, W)
+    and one sentence per contact saying why (empty for ``ok``).
+
+    ``tainted`` (N,) bool: a safety event during the contact's probe; ``settled`` (N,) bool:
+    the dwell settled before its timeout; ``drop_xy`` (M, 2): where probes found no surface
+    (misses of :data:`DROP_MISS_KINDS`), W [m]."""
+    p_W = np.asarray(p_W, float).reshape(-1, 3)
+    n_W = np.asarray(n_W, float).reshape(-1, 3)
+    n = len(p_W)
+    c = config
+    q = np.array(["ok"] * n, dtype=object)
+    why = [""] * n
+    tainted = np.zeros(n, bool) if tainted is None else np.asarray(tainted, bool).reshape(n)
+    settled = np.ones(n, bool) if settled is None else np.asarray(settled, bool).reshape(n)
+    tilt = np.abs(pad_tilts(p_W, n_W)).max(axis=1) if n else np.zeros(0)
+    spacing = grid_spacing(p_W[:, :2])
+    drops = np.zeros((0, 2)) if drop_xy is None else np.asarray(drop_xy, float).reshape(-1, 2)
+    # Bridged first (overwritten by the worse classes below).
+    good = ~tainted
+    if good.sum() >= 4:
+        rz, ang = _loo(p_W[good], n_W[good])
+        for k, i in enumerate(np.flatnonzero(good)):
+            if ang[k] > c.slope_residual_deg or abs(rz[k]) > c.height_residual_m:
+                q[i] = "bridged"
+                why[i] = (f"its face plane disagrees with the other contacts' estimate (slope "
+                          f"{ang[k]:.1f} deg, height {1e3 * rz[k]:+.2f} mm off): the face rests "
+                          "on high points")
+    for i in range(n):
+        near_drop = (len(drops) and spacing > 0 and float(np.min(np.hypot(
+            *(drops - p_W[i, :2]).T))) <= c.drop_radius_factor * spacing)
+        if tilt[i] >= TILT_LIMIT - c.tilt_margin_rad:
+            q[i], why[i] = "edge", (f"pad tilt {math.degrees(tilt[i]):.0f} deg at its limit "
+                                    f"({math.degrees(TILT_LIMIT):.0f} deg): on an edge or rim")
+        elif not settled[i]:
+            q[i], why[i] = "edge", "the pad was still moving when the dwell timed out"
+        elif near_drop and tilt[i] >= c.drop_tilt_rad:
+            q[i], why[i] = "edge", (f"pad tilt {math.degrees(tilt[i]):.0f} deg beside a probe "
+                                    "that found no surface: on an edge")
+        if tainted[i]:
+            q[i], why[i] = "tainted", "recorded during or after a safety event of its probe"
+    return q.astype(str), why
+
+
+def _loo(p_W, n_W) -> tuple[np.ndarray, np.ndarray]:
+    """Leave-one-out height residuals [m] and slope residual angles [deg] of each contact
+    against the GP of all of them (closed form, hyperparameters of the whole fit)."""
+    from palpate.systems.gp_surface import fit_gp_surface, loo_residuals
+
+    gp = fit_gp_surface(p_W, n_W)
+    rz, rg = loo_residuals(gp)
+    return rz, np.degrees(np.arctan(np.linalg.norm(rg, axis=1)))
+
+
+# ---- the estimator's use of the classes ------------------------------------------------------
+
+#: Extra 1-sigma per class on a contact's height [m] and slope [rad] (added in quadrature to
+#: the GP's fitted noise): edge contacts touch a rim millimetres from the recorded point with
+#: a normal of the rim, so their height counts loosely and their slope not at all; bridged ones
+#: rest on high points of relief finer than the footprint: their height is an upper bound
+#: (a spread of the pad's systematic error) and their slope is the plane over those points.
+CLASS_NOISE = {"ok": (0.0, 0.0), "bridged": (0.1e-3, 0.02), "edge": (2.0e-3, 1.0)}
+
+
+def quality_noise(quality) -> tuple[np.ndarray, np.ndarray]:
+    """(keep (N,) bool: not tainted, extra (N, 3) variances [m^2, 1, 1] of (height, slope x,
+    slope y)) for the estimator (:func:`palpate.systems.gp_surface.fit_gp_surface`)."""
+    quality = [check_quality(v, "contact quality") for v in np.asarray(quality).reshape(-1)]
+    keep = np.array([v != "tainted" for v in quality], bool)
+    extra = np.array([[CLASS_NOISE.get(v, (0.0, 0.0))[0] ** 2,
+                       CLASS_NOISE.get(v, (0.0, 0.0))[1] ** 2,
+                       CLASS_NOISE.get(v, (0.0, 0.0))[1] ** 2] for v in quality],
+                     float).reshape(-1, 3)
+    return keep, extra
+
+
+#: Support radius over the contacts' grid spacing: every point of a full grid lies within
+#: spacing / sqrt(2) of a node, so 0.75 x spacing covers a grid and nothing past its border.
+SUPPORT_RADIUS_FACTOR = 0.75
+
+
+def support_mask(x, y, p_W, quality, *, drop_xy=None) -> np.ndarray:
+    """True where the estimate is measured (W, metres): within ``SUPPORT_RADIUS_FACTOR`` x the
+    grid spacing (at least half the pad's side) of an ``ok`` or ``bridged`` contact, and nearer
+    to such a contact than to an ``edge`` contact or a probe that found no surface (past an
+    edge, off the object)."""
+    x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+    q = np.asarray(quality).reshape(-1)
+    p_W = np.asarray(p_W, float).reshape(-1, 3)
+    good = np.isin(q, ("ok", "bridged"))
+    if not good.any():
+        return np.zeros(x.shape, bool)
+    from scipy.spatial import cKDTree
+
+    spacing = grid_spacing(p_W[:, :2])
+    radius = max(SUPPORT_RADIUS_FACTOR * spacing, 0.5 * PAD_SIZE[0])
+    pts = np.stack([x.ravel(), y.ravel()], -1)
+    d_good, _ = cKDTree(p_W[good, :2]).query(pts)
+    bad = [p_W[q == "edge", :2]]
+    if drop_xy is not None:
+        bad.append(np.asarray(drop_xy, float).reshape(-1, 2))
+    bad = np.concatenate(bad)
+    inside = d_good <= radius
+    if len(bad):
+        d_bad, _ = cKDTree(bad).query(pts)
+        inside &= d_good <= d_bad
+    return inside.reshape(x.shape)
+
+
+@dataclasses.dataclass(frozen=True)
+class SystematicModel:
+    """The estimate's error beyond the GP's posterior std, as a 1-sigma [m] added in
+    quadrature (the pad's systematic error and the relief the grid cannot resolve):
+
+    - ``floor_m`` + ``slope_gain_m`` x |slope|: the recorded point moves with the tilt (the
+      face's touch point and the compression along a tilted z_S);
+    - ``curvature_gain`` x |curvature| x (half the pad's side)^2: a rigid face over a surface
+      of curvature k floats up to k h^2 / 2 above it at its edge;
+    - ``loo_gain`` x the local RMS of the leave-one-out height residuals of the nearest
+      ``loo_neighbours`` contacts: how wrong the estimate is, measured, one grid spacing away
+      from its contacts (large where relief is finer than the grid or the pad);
+    - ``unsupported_m`` at least, where the region has no support (:func:`support_mask`).
+
+    Calibrated on the seed-1 surveys and checked on other seeds, surfaces and objects
+    (bench/bench_quality.py, docs/surface.md "Honest uncertainty")."""
+
+    floor_m: float = 0.05e-3
+    slope_gain_m: float = 0.6e-3
+    curvature_gain: float = 0.5
+    loo_gain: float = 2.5
+    loo_neighbours: int = 4
+    unsupported_m: float = 5e-3
+
+
+SYSTEMATIC = SystematicModel()
+
+
+def mean_curvature(estimate, x, y, step_m: float = 0.5 * PAD_SIZE[0]) -> np.ndarray:
+    """|d2z/dx2| + |d2z/dy2| of the estimate's height over a ``step_m`` stencil [1/m], the
+    curvature the pad's footprint averages over (W)."""
+    x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+    h = float(step_m)
+    gxp, _ = estimate.slopes(x + h, y)
+    gxm, _ = estimate.slopes(x - h, y)
+    _, gyp = estimate.slopes(x, y + h)
+    _, gym = estimate.slopes(x, y - h)
+    return np.abs((np.asarray(gxp) - np.asarray(gxm)) / (2 * h)) + np.abs(
+        (np.asarray(gyp) - np.asarray(gym)) / (2 * h))
+
+
+def honest_std(estimate, x, y, *, support=None, model: SystematicModel = SYSTEMATIC
+               ) -> np.ndarray:
+    """The estimate's 1-sigma height error at (x, y) [m] (W): the GP's posterior std and
+    :class:`SystematicModel`'s terms in quadrature; at least ``model.unsupported_m`` where
+    ``support`` is False. ``estimate``: a :class:`~palpate.systems.gp_surface.GPSurface`."""
+    from scipy.spatial import cKDTree
+
+    from palpate.systems.gp_surface import loo_residuals
+
+    x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+    s_gp = np.asarray(estimate.std(x, y), float)
+    h = 0.5 * PAD_SIZE[0]
+    gx, gy = estimate.slopes(x, y)
+    pad = (model.floor_m + model.slope_gain_m * np.hypot(gx, gy)
+           + model.curvature_gain * mean_curvature(estimate, x, y) * h * h)
+    rz, _ = loo_residuals(estimate)
+    k = int(min(model.loo_neighbours, len(rz)))
+    _, near = cKDTree(estimate.X).query(np.stack([x.ravel(), y.ravel()], -1), k=k)
+    near = np.asarray(near).reshape(len(x.ravel()), k)
+    local = np.sqrt(np.mean(rz[near] ** 2, axis=1)).reshape(x.shape)
+    std = np.sqrt(s_gp ** 2 + pad ** 2 + (model.loo_gain * local) ** 2)
+    if support is not None:
+        std = np.where(np.asarray(support, bool), std, np.maximum(std, model.unsupported_m))
+    return std
+
+
+__all__ = ["CLASS_NOISE", "DROP_MISS_KINDS", "QUALITIES", "QualityConfig", "SYSTEMATIC",
+           "SystematicModel", "check_quality", "classify_contacts", "grid_spacing",
+           "honest_std", "mean_curvature", "pad_tilts", "quality_noise", "support_mask"]
