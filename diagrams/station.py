@@ -160,10 +160,11 @@ def mesh_resolution(surface, *, max_cells: int, facet_deg: float, samples: int =
 
 
 def obj_text(vertices: np.ndarray, triangles: np.ndarray) -> str:
-    """A triangle mesh as Wavefront OBJ text (1-based faces), in the vertices' units."""
-    lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in np.asarray(vertices, float)]
-    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in np.asarray(triangles, np.int64)]
-    return "\n".join(lines) + "\n"
+    """A triangle mesh as Wavefront OBJ text (1-based faces), in the vertices' units (the one
+    mesh writer, :func:`palpate.mesh_io.obj_text`)."""
+    from palpate.mesh_io import obj_text as text
+
+    return text(vertices, triangles)
 
 
 def _rigid_props(static: float, dynamic: float) -> ProximityProperties:

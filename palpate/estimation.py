@@ -14,7 +14,7 @@ from palpate.contacts_io import read_contacts
 from palpate.errors import InputError, input_error
 from palpate.fileio import atomic_output_dir, check_output_dir, output_lock
 from palpate.systems.bezier import BezierSurface, fit_bezier_surface
-from palpate.systems.mesh_export import obj_bytes
+from palpate.mesh_io import obj_bytes
 from palpate.systems.surface_estimator import estimate_from_arrays, parse_method
 
 

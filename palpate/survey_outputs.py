@@ -395,7 +395,7 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
     from palpate.mcap_log import write_survey_mcap
     from palpate.replay import (TRUTH_SURFACE_PATH, add_survey_overlays, control_points_of,
                                 frame_region, show_through, write_replay)
-    from palpate.systems.mesh_export import obj_bytes
+    from palpate.mesh_io import obj_bytes
 
     metrics, a = survey_metrics(result, scenario, method=method)
     p, n, lines, idx, p_true, n_true = (a[k] for k in ("p", "n", "lines", "idx", "p_true",

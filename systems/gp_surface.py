@@ -558,8 +558,9 @@ class GPState:
         """Append contacts p_W (k, 3) [m], n_W (k, 3) (W). Returns (d2, dof): the squared
         Mahalanobis distance of their observations from the prediction of the contacts before
         them, and its degrees of freedom (usable observations; 0 for the first contacts).
-        ``extra_var`` (k, 3): variances added to each contact's (height [m^2], slope x, slope y)
-        observations (the contact quality's, :func:`palpate.systems.contact_quality.quality_noise`)."""
+        ``extra_var`` (k, 3): variances added to each contact's (height [m^2], slope x,
+        slope y) observations (the contact quality's,
+        :func:`palpate.systems.contact_quality.quality_noise`)."""
         p_W = np.asarray(p_W, float).reshape(-1, 3)
         k = len(p_W)
         if k == 0:
@@ -643,7 +644,8 @@ def fit_gp_surface(p_W, n_W, *, hyper: GPHyper | None = None,
             if clean.sum() >= 4:
                 sel = clean
         hyper, nll = search_hyperparameters(
-            p_W[sel], n_W[sel], sigma_p_bounds_m=sigma_p_bounds_m, sigma_n_bounds_rad=sigma_n_bounds_rad,
+            p_W[sel], n_W[sel], sigma_p_bounds_m=sigma_p_bounds_m,
+            sigma_n_bounds_rad=sigma_n_bounds_rad,
             warm_start=warm_start, footprint_m=footprint_m, max_contacts=max_search_contacts,
             plane=plane)
     state = GPState(hyper, plane_mean(p_W, n_W, plane), capacity=len(p_W))

@@ -14,7 +14,6 @@ from typing import Sequence
 import numpy as np
 
 from palpate.errors import input_error
-from palpate.fileio import atomic_write_text
 
 Region = tuple[float, float, float, float]
 
@@ -267,12 +266,12 @@ def _resolution_pair(resolution, name: str) -> tuple[int, int]:
 
 def write_obj(path, vertices: np.ndarray, triangles: np.ndarray, comment: str = "") -> Path:
     """Write a triangle mesh as OBJ text (1-based faces, coordinates round-trip exactly),
-    atomically. Units as given."""
+    atomically, through the one mesh writer (:mod:`palpate.mesh_io`). Units as given."""
+    from palpate.fileio import atomic_write_bytes
+    from palpate.mesh_io import obj_bytes
+
     path = Path(path)
-    lines = [f"# {comment}"] if comment else []
-    lines += [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in np.asarray(vertices, float)]
-    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in np.asarray(triangles, np.int64)]
-    atomic_write_text(path, "\n".join(lines) + "\n")
+    atomic_write_bytes(path, obj_bytes(vertices, triangles, comment=comment, digits=17))
     return path
 
 

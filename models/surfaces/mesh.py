@@ -116,20 +116,14 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def write_mesh(path, vertices: np.ndarray, triangles: np.ndarray, comment: str = "") -> Path:
-    """Write a triangle mesh as OBJ (:func:`write_obj`), STL (binary) or PLY (binary) by the
-    path's suffix, atomically; units as given."""
+    """Write a triangle mesh as OBJ (coordinates round-trip exactly), STL (binary) or PLY
+    (ASCII) by the path's suffix, atomically, through the one mesh writer
+    (:mod:`palpate.mesh_io`); units as given."""
+    from palpate import mesh_io
+
     path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix == ".obj":
-        return write_obj(path, vertices, triangles, comment=comment)
-    import trimesh
-
-    from palpate.fileio import atomic_write_bytes
-
-    data = trimesh.Trimesh(np.asarray(vertices, float), np.asarray(triangles, np.int64),
-                           process=False).export(file_type=suffix[1:])
-    atomic_write_bytes(path, data if isinstance(data, bytes) else data.encode())
-    return path
+    options = {"digits": 17} if path.suffix.lower() == ".obj" else {}
+    return mesh_io.write_mesh(path, vertices, triangles, comment=comment, **options)
 
 
 def rotation_rpy(rpy_deg: Sequence[float]) -> np.ndarray:
