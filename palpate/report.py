@@ -250,16 +250,27 @@ def _equal_3d(ax, pts):
     ax.set_box_aspect((1.0, 1.0, 0.5))
 
 
+#: Marker colour of each contact quality class (systems/contact_quality.py) in the figures.
+QUALITY_COLORS = {"ok": "C3", "edge": "C1", "bridged": "C4", "tainted": "k"}
+
+
 def plot_markers(out_dir: Path, p_W: np.ndarray, n_W: np.ndarray, nets: np.ndarray,
-                 title: str = "") -> Path:
-    """Figure 5.8: contacts with their normals, and the calculated control points (green)."""
+                 title: str = "", quality=None) -> Path:
+    """Figure 5.8: contacts with their normals, and the calculated control points (green);
+    with ``quality`` (one class per contact) the contacts drawn per class."""
     plt = _plt()
     p_W = np.asarray(p_W, float).reshape(-1, 3) * 1e3
     n_W = np.asarray(n_W, float).reshape(-1, 3)
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
-    ax.scatter(p_W[:, 0], p_W[:, 1], p_W[:, 2], color="C3", s=25, label="contacts",
-               depthshade=False)
+    q = (np.array(["ok"] * len(p_W)) if quality is None
+         else np.asarray(quality).reshape(-1))
+    for cls, colour in QUALITY_COLORS.items():
+        m = q == cls
+        if m.any():
+            ax.scatter(p_W[m, 0], p_W[m, 1], p_W[m, 2], color=colour, s=25,
+                       marker="o" if cls == "ok" else "X", depthshade=False,
+                       label="contacts" if quality is None else f"contacts: {cls} ({m.sum()})")
     if len(p_W):
         span = max(np.ptp(p_W[:, 0]), np.ptp(p_W[:, 1]), 10.0)
         L = 0.12 * span

@@ -328,7 +328,11 @@ def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
         "median": float(np.median(face)) if len(face) else float("nan"),
         "max": float(np.max(face)) if len(face) else float("nan")}
     region = tuple(scenario.survey.region)
-    estimate = result.estimate
+    quality, why = contact_qualities(contacts, result.misses, result.plan,
+                                     result.status.probe_log)
+    estimate = quality_estimate(result, method=method, quality=quality,
+                                plane="median" if scenario.survey.adaptive.enabled else "mean")
+    cm["quality"] = quality_summary(quality, why, cm["normal_error_deg"].get("per_contact"))
     metrics = {
         "surface_name": (Path(scenario.surface.mesh).name if scenario.surface.mesh
                          else scenario.surface.name),
@@ -378,14 +382,100 @@ def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
                                        else "mean")
             metrics["surface_from_true_contacts"] = report.surface_errors(
                 ref.height, surface.height, region)
+    metrics["uncertainty"] = (uncertainty_metrics(estimate, surface, region, p, quality,
+                                                  drop_points(result))
+                              if estimate is not None and surface is not None else None)
     r_true = metrics["surface_from_true_contacts"]["rmse_mm"]
     # The ratio's denominator is floored at RMSE_FLOOR_MM: on a plane the true contacts give
     # ~0 mm and the ratio would measure nothing but rounding.
     metrics["surface_rmse_ratio_to_true_contacts"] = (
         metrics["surface"]["rmse_mm"] / max(r_true, RMSE_FLOOR_MM)
         if r_true is not None and np.isfinite(r_true) else float("nan"))
-    arrays = {"p": p, "n": n, "lines": lines, "idx": idx, "p_true": p_true, "n_true": n_true}
+    arrays = {"p": p, "n": n, "lines": lines, "idx": idx, "p_true": p_true, "n_true": n_true,
+              "quality": quality, "estimate": estimate}
     return metrics, arrays
+
+
+def quality_estimate(result, *, method: str, quality, plane: str = "mean"):
+    """The survey's estimate with its contacts' quality: the online estimate when every
+    contact is ``ok``, else a fit that leaves ``tainted`` contacts out and takes ``edge`` and
+    ``bridged`` ones as :func:`palpate.systems.contact_quality.quality_noise` says (W)."""
+    from palpate.systems.surface_estimator import contacts_to_arrays, estimate_from_arrays
+
+    quality = np.asarray(quality).reshape(-1)
+    if result.estimate is None or len(quality) < 4 or np.all(quality == "ok"):
+        return result.estimate
+    p, n, lines, idx = contacts_to_arrays(result.contacts)
+    try:
+        return estimate_from_arrays(p, n, lines, idx, method=method, quality=quality,
+                                    plane=plane)
+    except ValueError:        # e.g. no patch left without the tainted contacts
+        return result.estimate
+
+
+def quality_summary(quality, why, normal_error_deg=None) -> dict:
+    """metrics.json's ``contacts.quality``: the count per class, each contact's class and
+    reason and, with the truth's per-contact normal errors [deg], their median per class."""
+    from palpate.systems.contact_quality import QUALITIES
+
+    quality = np.asarray(quality).reshape(-1)
+    out = {"counts": {k: int(np.sum(quality == k)) for k in QUALITIES},
+           "per_contact": [str(v) for v in quality], "reasons": list(why)}
+    if normal_error_deg is not None and len(normal_error_deg) == len(quality):
+        e = np.asarray(normal_error_deg, float)
+        out["normal_error_median_deg"] = {
+            k: (float(np.nanmedian(e[quality == k])) if np.any(quality == k) else None)
+            for k in QUALITIES}
+        hi, lo = e > 5.0, e < 2.0
+        out["flagged_above_5deg"] = float(np.mean(quality[hi] != "ok")) if hi.any() else None
+        out["ok_below_2deg"] = float(np.mean(quality[lo] == "ok")) if lo.any() else None
+    return out
+
+
+def uncertainty_metrics(estimate, surface, region, p_W, quality, drops, n: int = 41) -> dict:
+    """How honest the stated std is (simulation truth, W): over the supported part of the
+    region (:func:`palpate.systems.contact_quality.support_mask`) the fraction of an n x n
+    lattice where the truth lies within mean +- 2 std and +- 3 std (the std of
+    :func:`~palpate.systems.contact_quality.honest_std`, and the GP's own for comparison),
+    and the supported fraction; None entries for an estimate without a std."""
+    from palpate.systems.contact_quality import honest_std, support_mask
+
+    x0, y0, x1, y1 = region
+    X, Y = np.meshgrid(np.linspace(x0, x1, n), np.linspace(y0, y1, n), indexing="ij")
+    sup = support_mask(X, Y, p_W, quality, drop_xy=drops)
+    zt = np.asarray(surface.height(X, Y), float)
+    m = sup & np.isfinite(zt)
+    out = {"supported_fraction": float(m.mean()), "within_2std": None, "within_3std": None,
+           "gp_std_within_2std": None}
+    if not hasattr(estimate, "std") or not m.any():
+        return out
+    err = np.abs(np.asarray(estimate.height(X, Y), float) - zt)[m]
+    std = honest_std(estimate, X, Y, support=sup)[m]
+    out.update(within_2std=float(np.mean(err <= 2 * std)),
+               within_3std=float(np.mean(err <= 3 * std)),
+               gp_std_within_2std=float(np.mean(err <= 2 * np.asarray(
+                   estimate.std(X, Y), float)[m])),
+               supported_rmse_mm=float(1e3 * np.sqrt(np.mean(err ** 2))))
+    return out
+
+
+def mesh_std_support(estimate, vertices, p_W, quality, drops, *, method: str = "gp",
+                     n_W=None):
+    """Per-vertex (std_m, support) of a mesh of the estimate (W, metres): the honest std
+    (:func:`~palpate.systems.contact_quality.honest_std`; a method without a std takes it from
+    the GP on the same contacts and qualities) and 1 where supported, else 0."""
+    from palpate.systems.contact_quality import honest_std, support_mask
+
+    v = np.asarray(vertices, float).reshape(-1, 3)
+    sup = support_mask(v[:, 0], v[:, 1], p_W, quality, drop_xy=drops)
+    source = estimate
+    if not hasattr(source, "std"):
+        from palpate.systems.surface_estimator import estimate_from_arrays
+
+        n0 = np.zeros(len(p_W), int)
+        source = estimate_from_arrays(p_W, n_W, n0, n0, method="gp", quality=quality)
+    std = honest_std(source, v[:, 0], v[:, 1], support=sup)
+    return np.asarray(std, float), sup.astype(float)
 
 
 def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
@@ -395,27 +485,27 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
     from palpate.mcap_log import write_survey_mcap
     from palpate.replay import (TRUTH_SURFACE_PATH, add_survey_overlays, control_points_of,
                                 frame_region, show_through, write_replay)
-    from palpate.mesh_io import obj_bytes
+    from palpate.mesh_io import obj_bytes, ply_bytes
 
     metrics, a = survey_metrics(result, scenario, method=method)
-    p, n, lines, idx, p_true, n_true = (a[k] for k in ("p", "n", "lines", "idx", "p_true",
-                                                       "n_true"))
+    p, n, lines, idx, p_true, n_true, quality = (a[k] for k in (
+        "p", "n", "lines", "idx", "p_true", "n_true", "quality"))
     cm = metrics["contacts"]
     contacts = result.contacts
     region = tuple(scenario.survey.region)
-    estimate = result.estimate
+    estimate = a["estimate"]
 
     # replace: the directory's outputs as a whole (a smaller survey over an earlier one leaves
     # none of the earlier files, e.g. its surface.obj, beside the new contacts).
     with atomic_output_dir(out, replace=True) as tmp:
         # contacts.csv
         rows = ["line,index,x,y,z,nx,ny,nz,t,x_true,y_true,z_true,nx_true,ny_true,nz_true,"
-                "normal_error_deg,settle_s"]
+                "normal_error_deg,settle_s,quality"]
         per = cm["normal_error_deg"].get("per_contact", [float("nan")] * len(contacts))
         for i, c in enumerate(contacts):
             vals = [*c.p_W, *c.n_W, c.t, *p_true[i], *n_true[i], per[i], c.settle_s]
             rows.append(f"{c.line},{c.index}," + ",".join(
-                "nan" if not np.isfinite(v) else f"{v:.9g}" for v in vals))
+                "nan" if not np.isfinite(v) else f"{v:.9g}" for v in vals) + f",{quality[i]}")
         (tmp / "contacts.csv").write_text("\n".join(rows) + "\n", encoding="utf-8")
         write_streams(tmp / "streams", result.logs)
         rep = tmp / "report"
@@ -425,20 +515,27 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
         not_written = {}
         if estimate is None or len(contacts) < 4:
             why = f"{len(contacts)} contacts (a surface needs at least 4 on 2 lines)"
-            not_written.update({"surface.obj": why, "patches.json": why})
+            not_written.update({"surface.obj": why, "surface.ply": why, "patches.json": why})
         else:
             try:
                 patches, mesh = _patches_and_mesh(p, n, lines, idx, estimate, method)
             except Exception as error:      # e.g. every contact on one line: no patch
                 why = f"no surface from these contacts ({type(error).__name__}: {error})"
-                not_written.update({"surface.obj": why, "patches.json": why})
+                not_written.update({"surface.obj": why, "surface.ply": why, "patches.json": why})
             else:
                 nets = patches.nets
                 comment = f"palpate simulate, method {method}, frame W, metres"
                 (tmp / "surface.obj").write_bytes(obj_bytes(mesh[0], mesh[1], comment=comment))
+                std, support = mesh_std_support(estimate, mesh[0], p, quality,
+                                                drop_points(result), n_W=n)
+                (tmp / "surface.ply").write_bytes(ply_bytes(
+                    mesh[0], mesh[1], comment=comment + "; std_m: 1-sigma height error [m], "
+                    "support: 1 measured, 0 not (docs/surface.md)",
+                    properties={"std_m": std, "support": support}))
                 (tmp / "patches.json").write_text(json.dumps(patches.to_json(), indent=1)
                                                   + "\n")
-        not_written.update(_write_figures(rep, result, contacts, nets, p, n, region))
+        not_written.update(_write_figures(rep, result, contacts, nets, p, n, region,
+                                          quality=quality))
         metrics["not_written"] = not_written
         mesh_rgb = _warn_on_error("report/error_maps.png", write_error_maps, rep, estimate,
                                   scenario, p, mesh)
@@ -462,7 +559,7 @@ FIGURES = ("fig5_3_barometer.png", "fig5_4_accelerometer.png", "fig5_5_gyroscope
 """The report's figures (report/), thesis figures 5.3-5.9."""
 
 
-def _write_figures(rep: Path, result, contacts, nets, p, n, region=None) -> dict:
+def _write_figures(rep: Path, result, contacts, nets, p, n, region=None, quality=None) -> dict:
     """Draw every figure that can be drawn; returns {figure: why it was not drawn}."""
     skipped = {}
 
@@ -479,7 +576,8 @@ def _write_figures(rep: Path, result, contacts, nets, p, n, region=None) -> dict
     from palpate import report
 
     none = "no contact was recorded" if not contacts else None
-    attempt(["fig5_8_markers.png"], lambda: report.plot_markers(rep, p, n, nets), none)
+    attempt(["fig5_8_markers.png"], lambda: report.plot_markers(rep, p, n, nets, quality=quality),
+            none)
     attempt(["fig5_9_estimation.png"], lambda: report.plot_patches(rep, nets, p),
             none or (None if len(nets) else "no surface patch (fewer than 4 contacts on 2 "
                                             "lines)"))
