@@ -2,7 +2,9 @@
 outward unit normal, both in frame W), the format ``palpate estimate`` reads and every survey
 writes.
 
-Other columns (``t``, truth columns) are allowed and ignored by :func:`read_contacts`. A last
+Other columns (``t``, truth columns) are allowed and ignored by :func:`read_contacts`; an
+optional ``quality`` column (``ok``, ``edge``, ``bridged``, ``tainted``; docs/surface.md) is read
+with ``quality=True`` (``ok`` where the file has none). A last
 column ``crc`` (``palpate deploy``'s recorded rows, :func:`palpate.fileio.with_crc`) is verified on
 every row: a torn or changed row is refused with its line number.
 """
@@ -38,8 +40,15 @@ class ContactsWarning(UserWarning):
 UNIT_TOL = 1e-3
 
 
-def read_contacts(path: str | Path, *, grid: bool = True):
-    """Parse and check a contacts CSV; returns (p_W, n_W, lines, indices, file_line_numbers).
+#: The optional column of a contact's quality class (palpate.systems.contact_quality); a file
+#: without it (written before issue 25, or by hand) reads as every contact ``ok``.
+QUALITY_COLUMN = "quality"
+
+
+def read_contacts(path: str | Path, *, grid: bool = True, quality: bool = False):
+    """Parse and check a contacts CSV; returns (p_W, n_W, lines, indices, file_line_numbers),
+    and with ``quality=True`` also the quality class of each contact (N,) (column
+    ``quality``; ``ok`` for every contact of a file without it).
 
     ``grid``: the contacts must form survey lines (at least 2 lines of 2 or more points, none
     of a single point), as the thesis patches need. With ``grid=False`` any line structure or
@@ -65,7 +74,8 @@ def read_contacts(path: str | Path, *, grid: bool = True):
         raise input_error(f"{len(rows) - 1} rows, above the limit of {MAX_CONTACTS} contacts",
                           where=name, fix=f"estimate a part of the survey (at most "
                                           f"{MAX_CONTACTS} rows), or thin the contacts")
-    p, n, lines, idx, where = [], [], [], [], []
+    qcol = header.index(QUALITY_COLUMN) if QUALITY_COLUMN in header else None
+    p, n, lines, idx, where, qual = [], [], [], [], [], []
     seen: dict[tuple[int, int], int] = {}
     for number, row in enumerate(rows[1:], start=2):
         if not row or all(not cell.strip() for cell in row):
@@ -114,6 +124,12 @@ def read_contacts(path: str | Path, *, grid: bool = True):
             raise input_error(f"contact line {key[0]}, index {key[1]} also on line {seen[key]}",
                               where=at, fix="keep one row per probe (line, index)")
         seen[key] = number
+        if qcol is not None:
+            from palpate.systems.contact_quality import check_quality
+
+            qual.append(check_quality(row[qcol], f"{at}, column {QUALITY_COLUMN}"))
+        else:
+            qual.append("ok")
         p.append([values["x"], values["y"], values["z"]])
         n.append(normal / length)
         lines.append(key[0])
@@ -137,9 +153,10 @@ def read_contacts(path: str | Path, *, grid: bool = True):
             raise input_error(f"{len(xy)} contact(s) whose (x, y) span no area",
                               where=f"{name} line {len(rows)}",
                               fix="record at least 3 contacts not all on one straight line")
-        return (np.asarray(p, dtype=float).reshape(-1, 3),
-                np.asarray(n, dtype=float).reshape(-1, 3), lines_arr,
-                np.asarray(idx, dtype=int), where)
+        out = (np.asarray(p, dtype=float).reshape(-1, 3),
+               np.asarray(n, dtype=float).reshape(-1, 3), lines_arr,
+               np.asarray(idx, dtype=int), where)
+        return out + (np.asarray(qual, dtype=str),) if quality else out
     counts = {a: int(np.sum(lines_arr == a)) for a in sorted(set(lines))}
     for a, count in counts.items():
         if count == 1:
@@ -150,5 +167,6 @@ def read_contacts(path: str | Path, *, grid: bool = True):
         raise input_error(f"{len(counts)} survey line(s) of 2 or more points; need 2",
                           where=f"{name} line {len(rows)}",
                           fix="record at least 2 lines of 2 points each")
-    return (np.asarray(p, dtype=float).reshape(-1, 3), np.asarray(n, dtype=float).reshape(-1, 3),
-            lines_arr, np.asarray(idx, dtype=int), where)
+    out = (np.asarray(p, dtype=float).reshape(-1, 3), np.asarray(n, dtype=float).reshape(-1, 3),
+           lines_arr, np.asarray(idx, dtype=int), where)
+    return out + (np.asarray(qual, dtype=str),) if quality else out

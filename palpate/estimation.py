@@ -14,7 +14,8 @@ from palpate.contacts_io import read_contacts
 from palpate.errors import InputError, input_error
 from palpate.fileio import atomic_output_dir, check_output_dir, output_lock
 from palpate.systems.bezier import BezierSurface, fit_bezier_surface
-from palpate.mesh_io import obj_bytes
+from palpate.mesh_io import obj_bytes, ply_bytes
+from palpate.systems.contact_quality import QUALITIES, classify_contacts
 from palpate.systems.surface_estimator import estimate_from_arrays, parse_method
 
 
@@ -43,20 +44,21 @@ def _read_for(contacts, method: str):
     survey lines; the GP takes scattered contacts too, with a median plane when they do not
     form lines (an adaptive survey's probes cluster on relief: docs/adaptive.md)."""
     if parse_method(method)[0] == "thesis":
-        return read_contacts(contacts), "mean"
+        return read_contacts(contacts, quality=True), "mean"
     try:
         with warnings.catch_warnings(record=True) as seen:   # warn once, from the read kept
             warnings.simplefilter("always")
-            result = read_contacts(contacts)
+            result = read_contacts(contacts, quality=True)
     except InputError:
-        return read_contacts(contacts, grid=False), "median"
+        return read_contacts(contacts, grid=False, quality=True), "median"
     for w in seen:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     return result, "mean"
 
 
 def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration=None) -> dict:
-    (p, n, lines, idx, _), plane = _read_for(contacts, method)
+    (p, n, lines, idx, _, recorded), plane = _read_for(contacts, method)
+    quality = file_quality(p, n, recorded)
     cal = None
     if pad_calibration is not None:
         from palpate.pad_calibration import apply_pad_calibration, read_pad_calibration
@@ -82,7 +84,8 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
                           f"{MAX_MESH_VERTICES:,}", where="--mesh-samples",
                           fix=f"give at most {most} samples per patch side for this survey")
     t0 = time.perf_counter()
-    estimate = estimate_from_arrays(p, n, lines, idx, method=method, plane=plane)
+    estimate = estimate_from_arrays(p, n, lines, idx, method=method, plane=plane,
+                                    quality=None if np.all(quality == "ok") else quality)
     fit_s = time.perf_counter() - t0
     patches = estimate if isinstance(estimate, BezierSurface) else fit_bezier_surface(
         p, n, lines, idx, middle="highest", guard=True)
@@ -108,6 +111,7 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
         "skipped_patches": [vars(s) for s in patches.skipped],
         "control_point_rules": patches.rule_counts,
         "pad_calibration": None if cal is None else dict(vars(cal), file=str(pad_calibration)),
+        "quality": {k: int(np.sum(quality == k)) for k in QUALITIES},
     }
     if family == "gp":
         summary["gp"] = estimate.to_json()
@@ -120,9 +124,32 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
     comment = f"{tool}, method {method}, frame W, metres"
     with atomic_output_dir(out) as tmp:
         (tmp / "surface.obj").write_bytes(obj_bytes(vertices, triangles, comment=comment))
+        std, support = mesh_std_support(estimate, vertices, p, quality, None, n_W=n)
+        (tmp / "surface.ply").write_bytes(ply_bytes(
+            vertices, triangles, comment=comment + "; std_m: 1-sigma height error [m], "
+            "support: 1 measured, 0 not (docs/surface.md)",
+            properties={"std_m": std, "support": support}))
         (tmp / "patches.json").write_text(json.dumps(patches.to_json(), indent=1) + "\n")
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def file_quality(p_W, n_W, recorded) -> np.ndarray:
+    """The quality of a file's contacts (W, metres): the worse of the recorded class (column
+    ``quality``) and what the contacts themselves say (pad tilt, the face plane against the
+    others' estimate: :func:`palpate.systems.contact_quality.classify_contacts`; no misses or
+    settle flags in a contacts file)."""
+    recorded = np.asarray(recorded).reshape(-1)
+    found, _ = classify_contacts(p_W, n_W, tainted=recorded == "tainted")
+    rank = {q: i for i, q in enumerate(QUALITIES)}
+    return np.array([a if rank[a] >= rank[b] else b for a, b in zip(recorded, found)], str)
+
+
+def mesh_std_support(estimate, vertices, p_W, quality, drops, *, n_W=None):
+    """Per-vertex (std_m, support) of the estimate's mesh (palpate.survey_outputs)."""
+    from palpate.survey_outputs import mesh_std_support as per_vertex
+
+    return per_vertex(estimate, vertices, p_W, quality, drops, n_W=n_W)
 
 
 def write_std_map(*, contacts, out, method: str) -> Path:
