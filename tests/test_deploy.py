@@ -156,11 +156,11 @@ def _grid(lines, points):
             for a in range(lines) for i in range(points)]
 
 
-# line,index,x,y,z,nx,ny,nz,t,settle_s (the crc column is added by the log)
-CONTACT_ROWS = ["0,0,0.100000,0.000000,0.020000,0.000000,0.000000,1.000000,3.000,0.200",
-                "0,1,0.200000,0.000000,0.020000,0.000000,0.000000,1.000000,5.000,0.210",
-                "1,0,0.100000,0.020000,0.021000,0.000000,0.000000,1.000000,7.000,0.200",
-                "1,1,0.200000,0.020000,0.021000,0.000000,0.000000,1.000000,9.000,0.230"]
+# line,index,x,y,z,nx,ny,nz,t,settle_s,quality (the crc column is added by the log)
+CONTACT_ROWS = ["0,0,0.100000,0.000000,0.020000,0.000000,0.000000,1.000000,3.000,0.200,ok",
+                "0,1,0.200000,0.000000,0.020000,0.000000,0.000000,1.000000,5.000,0.210,ok",
+                "1,0,0.100000,0.020000,0.021000,0.000000,0.000000,1.000000,7.000,0.200,ok",
+                "1,1,0.200000,0.020000,0.021000,0.000000,0.000000,1.000000,9.000,0.230,ok"]
 
 
 def test_read_recorded_counts_contacts_and_misses(tmp_path):
@@ -171,6 +171,19 @@ def test_read_recorded_counts_contacts_and_misses(tmp_path):
     rows, done = read_recorded(tmp_path, _grid(2, 2))
     assert len(rows) == 2 and done == {(0, 0), (0, 1), (1, 0)}
     assert rows[0][:3] == ("0", "0", "0.100000")  # the check column is not a data cell
+
+
+def test_a_directory_recorded_before_the_quality_column_resumes_in_its_own_layout(tmp_path):
+    from palpate.commands.deploy import LEGACY_CONTACT_HEADER, contact_header
+    from palpate.contacts_io import read_contacts
+
+    assert contact_header(tmp_path) == "line,index,x,y,z,nx,ny,nz,t,settle_s,quality,crc"
+    _log(tmp_path / "contacts.csv", LEGACY_CONTACT_HEADER,
+         [r.rsplit(",", 1)[0] for r in CONTACT_ROWS])
+    assert contact_header(tmp_path) == LEGACY_CONTACT_HEADER
+    rows, done = read_recorded(tmp_path, _grid(2, 2))
+    assert len(rows) == 4 and done == {(0, 0), (0, 1), (1, 0), (1, 1)}
+    assert list(read_contacts(tmp_path / "contacts.csv", quality=True)[5]) == ["ok"] * 4
 
 
 def test_a_torn_last_row_is_cut_kept_aside_and_its_probe_redone(tmp_path):

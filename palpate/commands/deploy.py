@@ -50,7 +50,21 @@ from palpate.fileio import (AppendLog, atomic_output_dir, atomic_write_text, che
 
 # Every row ends with a CRC-32 check column (palpate.fileio.with_crc): resume tells a whole row
 # from one torn by a crash; `palpate estimate` verifies it too.
-CONTACT_HEADER = "line,index,x,y,z,nx,ny,nz,t,settle_s,crc"
+CONTACT_HEADER = "line,index,x,y,z,nx,ny,nz,t,settle_s,quality,crc"
+# Before issue 25 the rows had no quality (read as "ok"); a directory begun then is resumed in
+# its own layout.
+LEGACY_CONTACT_HEADER = "line,index,x,y,z,nx,ny,nz,t,settle_s,crc"
+
+
+def contact_header(out: Path) -> str:
+    """The contacts.csv header of ``out``: the legacy one when an existing file has it."""
+    path = Path(out) / "contacts.csv"
+    try:
+        with open(path, "rb") as f:
+            first = f.readline().rstrip(b"\r\n").decode("utf-8", "replace")
+    except OSError:
+        return CONTACT_HEADER
+    return LEGACY_CONTACT_HEADER if first == LEGACY_CONTACT_HEADER else CONTACT_HEADER
 MISS_HEADER = "line,index,reason,t,crc"
 CHUNK_S = 0.1  # simulated time between checks for new contacts [s]
 
@@ -160,7 +174,7 @@ def read_recorded(out: Path, plan=None, *, cut: bool = False
 
     rows, done = [], {}
     planned = None if plan is None else {(tg.line, tg.index): tg for tg in plan}
-    for name, header in (("contacts.csv", CONTACT_HEADER), ("misses.csv", MISS_HEADER)):
+    for name, header in (("contacts.csv", contact_header(out)), ("misses.csv", MISS_HEADER)):
         path = out / name
         if not path.exists():
             continue
@@ -213,10 +227,13 @@ def _check_near_target(cells, target, where: str) -> None:
                           fix="remove the row, or resume the directory it came from")
 
 
-def _contact_row(c) -> str:
+def _contact_row(c, legacy: bool = False) -> str:
+    """One recorded row; its quality is the controller's (``tainted`` after a safety event of
+    the probe, else ``ok``; ``palpate estimate`` classifies the rest at the end)."""
     p, n = np.asarray(c.p_W, float), np.asarray(c.n_W, float)
-    return (f"{c.line},{c.index},{p[0]:.6f},{p[1]:.6f},{p[2]:.6f},"
-            f"{n[0]:.6f},{n[1]:.6f},{n[2]:.6f},{c.t:.3f},{c.settle_s:.3f}")
+    row = (f"{c.line},{c.index},{p[0]:.6f},{p[1]:.6f},{p[2]:.6f},"
+           f"{n[0]:.6f},{n[1]:.6f},{n[2]:.6f},{c.t:.3f},{c.settle_s:.3f}")
+    return row if legacy else f"{row},{getattr(c, 'quality', 'ok')}"
 
 
 def _miss_row(m) -> str:
@@ -348,7 +365,8 @@ def _survey(scenario, remaining, out: Path, result: dict, rate: float,
     station = sd.station
     arm = station.GetSubsystemByName("dynamixel_arm").arm
     stream_system = station.GetSubsystemByName("tactile_stream")
-    contacts_log = AppendLog(out / "contacts.csv", header=CONTACT_HEADER, checked=True)
+    header = contact_header(out)
+    contacts_log = AppendLog(out / "contacts.csv", header=header, checked=True)
     misses_log = AppendLog(out / "misses.csv", header=MISS_HEADER, checked=True)
     simulator = Simulator(sd.diagram)
     context = simulator.get_mutable_context()
@@ -365,7 +383,7 @@ def _survey(scenario, remaining, out: Path, result: dict, rate: float,
         nonlocal n_contacts, n_misses
         s = sd.controller.probe_state(ctrl_ctx)
         for c in s.contacts[n_contacts:]:
-            contacts_log.write_line(_contact_row(c))
+            contacts_log.write_line(_contact_row(c, legacy=header == LEGACY_CONTACT_HEADER))
             print(f"contact line {c.line} index {c.index}: p_W = "
                   f"{np.round(c.p_W, 4).tolist()} m, n_W = {np.round(c.n_W, 3).tolist()}")
         for m in s.misses[n_misses:]:
