@@ -25,6 +25,9 @@ from pydrake.math import RigidTransform
 from palpate.fileio import atomic_write_text
 
 CONTACT_RGBA = Rgba(0.85, 0.15, 0.1, 1.0)
+#: Contact colour per quality class (systems/contact_quality.py), as fig 5.8 draws them.
+QUALITY_RGBA = {"ok": Rgba(0.84, 0.15, 0.16, 1.0), "edge": Rgba(1.0, 0.5, 0.05, 1.0),
+                "bridged": Rgba(0.58, 0.40, 0.74, 1.0), "tainted": Rgba(0.1, 0.1, 0.1, 1.0)}
 NORMAL_RGBA = Rgba(0.1, 0.3, 0.9, 1.0)
 CONTROL_RGBA = Rgba(0.1, 0.7, 0.2, 1.0)
 PATCH_RGBA = Rgba(0.95, 0.6, 0.2, 0.75)
@@ -64,15 +67,19 @@ def add_survey_overlays(meshcat: Meshcat, *, p_W: np.ndarray, n_W: np.ndarray,
                         control_points: np.ndarray | None = None,
                         mesh: tuple[np.ndarray, np.ndarray] | None = None,
                         normal_length_m: float = 0.015, contact_radius_m: float = 0.0015,
-                        mesh_rgb: np.ndarray | None = None) -> None:
+                        mesh_rgb: np.ndarray | None = None, quality=None) -> None:
     """Draw contacts, normals, control points and the estimated surface mesh (all W, metres);
-    ``mesh_rgb`` (V, 3) sRGB in [0, 1]: colour the mesh per vertex instead of orange."""
+    ``mesh_rgb`` (V, 3) sRGB in [0, 1]: colour the mesh per vertex instead of orange;
+    ``quality`` (one class per contact): each contact under ``/survey/contacts/<class>/`` in
+    its class's colour (:data:`QUALITY_RGBA`), so the replay's tree shows or hides a class."""
     p_W = np.asarray(p_W, float).reshape(-1, 3)
     n_W = np.asarray(n_W, float).reshape(-1, 3)
     meshcat.Delete("/survey")
     for k, p in enumerate(p_W):
-        path = f"/survey/contacts/{k}"
-        meshcat.SetObject(path, Sphere(contact_radius_m), CONTACT_RGBA)
+        cls = None if quality is None else str(np.asarray(quality).reshape(-1)[k])
+        path = f"/survey/contacts/{k}" if cls is None else f"/survey/contacts/{cls}/{k}"
+        meshcat.SetObject(path, Sphere(contact_radius_m),
+                          CONTACT_RGBA if cls is None else QUALITY_RGBA.get(cls, CONTACT_RGBA))
         meshcat.SetTransform(path, RigidTransform(p))
     if len(p_W):
         meshcat.SetLineSegments("/survey/normals", p_W.T, (p_W + normal_length_m * n_W).T,

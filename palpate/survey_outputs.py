@@ -544,7 +544,7 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
         report.write_metrics(rep / "metrics.json", metrics)
         if meshcat is not None:
             add_survey_overlays(meshcat, p_W=p, n_W=n, control_points=control_points_of(nets),
-                                mesh=mesh, mesh_rgb=mesh_rgb)
+                                mesh=mesh, mesh_rgb=mesh_rgb, quality=quality)
             if mesh_rgb is not None:   # let the error colours show through the truth surface
                 show_through(meshcat, TRUTH_SURFACE_PATH)
             z = float(np.nanmean(p[:, 2])) if len(p) else scenario.table.top_z

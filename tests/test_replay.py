@@ -52,6 +52,19 @@ def test_meshcat_is_local_and_html_self_contained(tmp_path):
     assert "src=\"http" not in html and "src='http" not in html
 
 
+def test_contacts_are_drawn_per_quality_class():
+    from palpate.replay import QUALITY_RGBA
+
+    meshcat = make_meshcat()
+    p, n, net, mesh = synthetic_scene()
+    quality = (["ok", "edge", "bridged", "tainted"] * len(p))[:len(p)]
+    add_survey_overlays(meshcat, p_W=p, n_W=n, quality=quality)
+    for k, cls in enumerate(quality):
+        assert meshcat.HasPath(f"/survey/contacts/{cls}/{k}")
+        assert not meshcat.HasPath(f"/survey/contacts/{k}")
+    assert set(QUALITY_RGBA) == {"ok", "edge", "bridged", "tainted"}
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (tools/ensure_chromium.sh)")
 def test_replay_renders_in_headless_chromium(tmp_path):
