@@ -157,7 +157,10 @@ class SurfaceEstimator(LeafSystem):
         # The cache value is updated in place from its previous content: the previous contacts'
         # factor is the start of the new one (the value is a function of the contact history).
         memo = value.get_mutable_value()
-        contacts = tuple(self._contacts_port.Eval(context))
+        # A tainted contact (recorded after a safety event of its probe) never enters the
+        # estimate, online either (the predictive approach and the adaptive planner use it).
+        contacts = tuple(c for c in self._contacts_port.Eval(context)
+                         if getattr(c, "quality", "ok") != "tainted")
         key = tuple(_contact_key(c) for c in contacts)
         if key == memo.key:
             return
