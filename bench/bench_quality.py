@@ -79,7 +79,9 @@ def run(quick: bool) -> list[dict]:
                          "value": float("nan") if v is None else 100.0 * v, "unit": "%",
                          "target": f">= {100 * target:.0f}",
                          "passed": bool(v is not None and v >= target),
-                         "note": f"supported {100 * u.get('supported_fraction', 0):.0f} %, GP "
+                         "note": f"supported {100 * u.get('supported_fraction', 0):.0f} %, "
+                                 f"RMSE {u.get('supported_rmse_mm', float('nan')):.2f} mm, "
+                                 f"mean std {u.get('mean_std_mm', float('nan')):.2f} mm, GP "
                                  f"std alone {100 * (u.get('gp_std_within_2std') or 0):.0f} % "
                                  f"within 2 std; contacts: {counts}"})
     for (n_all, n_hit), label, target in (((tot[0], tot[1]), "> 5 deg flagged not ok", 0.9),

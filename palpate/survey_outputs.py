@@ -455,7 +455,8 @@ def uncertainty_metrics(estimate, surface, region, p_W, quality, drops, n: int =
                within_3std=float(np.mean(err <= 3 * std)),
                gp_std_within_2std=float(np.mean(err <= 2 * np.asarray(
                    estimate.std(X, Y), float)[m])),
-               supported_rmse_mm=float(1e3 * np.sqrt(np.mean(err ** 2))))
+               supported_rmse_mm=float(1e3 * np.sqrt(np.mean(err ** 2))),
+               mean_std_mm=float(1e3 * np.mean(std)))
     return out
 
 

@@ -162,7 +162,7 @@ def _loo(p_W, n_W) -> tuple[np.ndarray, np.ndarray]:
 #: a normal of the rim, so their height counts loosely and their slope not at all; bridged ones
 #: rest on high points of relief finer than the footprint: their height is an upper bound
 #: (a spread of the pad's systematic error) and their slope is the plane over those points.
-CLASS_NOISE = {"ok": (0.0, 0.0), "bridged": (0.1e-3, 0.02), "edge": (2.0e-3, 1.0)}
+CLASS_NOISE = {"ok": (0.0, 0.0), "bridged": (0.05e-3, 0.01), "edge": (2.0e-3, 1.0)}
 
 
 def quality_noise(quality) -> tuple[np.ndarray, np.ndarray]:
@@ -221,7 +221,8 @@ class SystematicModel:
       of curvature k floats up to k h^2 / 2 above it at its edge;
     - ``loo_gain`` x the local RMS of the leave-one-out height residuals of the nearest
       ``loo_neighbours`` contacts: how wrong the estimate is, measured, one grid spacing away
-      from its contacts (large where relief is finer than the grid or the pad);
+      from its contacts (large where relief is finer than the grid or the pad), and
+      ``slope_loo_gain`` x their slope residuals over half a grid spacing;
     - ``unsupported_m`` at least, where the region has no support (:func:`support_mask`).
 
     Calibrated on the seed-1 surveys and checked on other seeds, surfaces and objects
@@ -230,8 +231,9 @@ class SystematicModel:
     floor_m: float = 0.05e-3
     slope_gain_m: float = 0.6e-3
     curvature_gain: float = 0.5
-    loo_gain: float = 2.5
+    loo_gain: float = 3.0
     loo_neighbours: int = 4
+    slope_loo_gain: float = 3.0
     unsupported_m: float = 5e-3
 
 
@@ -266,12 +268,17 @@ def honest_std(estimate, x, y, *, support=None, model: SystematicModel = SYSTEMA
     gx, gy = estimate.slopes(x, y)
     pad = (model.floor_m + model.slope_gain_m * np.hypot(gx, gy)
            + model.curvature_gain * mean_curvature(estimate, x, y) * h * h)
-    rz, _ = loo_residuals(estimate)
+    rz, rg = loo_residuals(estimate)
     k = int(min(model.loo_neighbours, len(rz)))
     _, near = cKDTree(estimate.X).query(np.stack([x.ravel(), y.ravel()], -1), k=k)
     near = np.asarray(near).reshape(len(x.ravel()), k)
     local = np.sqrt(np.mean(rz[near] ** 2, axis=1)).reshape(x.shape)
-    std = np.sqrt(s_gp ** 2 + pad ** 2 + (model.loo_gain * local) ** 2)
+    # The slopes' residuals over half a grid spacing: the height the others' slopes miss.
+    g2 = np.einsum("nk,nk->n", rg, rg)
+    local_g = np.sqrt(np.mean(g2[near], axis=1)).reshape(x.shape) * 0.5 * grid_spacing(
+        estimate.X)
+    std = np.sqrt(s_gp ** 2 + pad ** 2 + (model.loo_gain * local) ** 2
+                  + (model.slope_loo_gain * local_g) ** 2)
     if support is not None:
         std = np.where(np.asarray(support, bool), std, np.maximum(std, model.unsupported_m))
     return std

@@ -60,6 +60,9 @@ LOW_NOISE_P_M = 2e-4
 #: evaluation; the hyperparameters are a few numbers that 64 well-spread contacts pin down
 #: (bench/bench_surface.py measures the accuracy with and without the subset).
 HYPER_SEARCH_MAX = 64
+#: Contacts whose extra height noise (contact quality) is above this [m] are left out of the
+#: hyperparameter search (edge contacts: their offset is not the surface's relief).
+SEARCH_MAX_EXTRA_M = 1e-3
 #: Rows of query points evaluated at once (bounds the memory of a query to O(rows x n)).
 QUERY_CHUNK = 2048
 
@@ -626,8 +629,9 @@ def fit_gp_surface(p_W, n_W, *, hyper: GPHyper | None = None,
             (:func:`spread_subset`); the posterior always uses all of them.
         plane: how the prior-mean plane is taken from the contacts (:func:`plane_mean`).
         extra_var: (N, 3) variances added to each contact's (height [m^2], slope x, slope y)
-            observations (contact quality); the hyperparameter search then runs on the
-            contacts without any (the ``ok`` ones) when there are at least 4 of them.
+            observations (contact quality); the hyperparameter search then leaves out the
+            contacts with more than ``SEARCH_MAX_EXTRA_M`` of extra height noise (edge
+            contacts) when at least 4 others remain.
     Raises ValueError with fewer than 2 contacts or an unknown ``plane``.
     """
     p_W = np.asarray(p_W, dtype=float).reshape(-1, 3)
@@ -640,7 +644,7 @@ def fit_gp_surface(p_W, n_W, *, hyper: GPHyper | None = None,
             footprint_m = warm_start.footprint_m if warm_start is not None else 0.0
         sel = np.ones(len(p_W), bool)
         if extra_var is not None:
-            clean = ~np.any(np.asarray(extra_var, float).reshape(-1, 3) > 0, axis=1)
+            clean = np.asarray(extra_var, float).reshape(-1, 3)[:, 0] < SEARCH_MAX_EXTRA_M ** 2
             if clean.sum() >= 4:
                 sel = clean
         hyper, nll = search_hyperparameters(
