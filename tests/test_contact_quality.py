@@ -83,23 +83,31 @@ def test_a_tilted_contact_beside_a_probe_that_found_nothing_is_edge():
 
 
 def test_tainted_contacts_are_left_out_and_edge_ones_do_not_pull_the_estimate():
+    from palpate.systems.gp_surface import GPHyper, fit_gp_surface
+
     p, n, lines, idx = plane_grid(5)
     bad = p.copy()
     bad[12, 2] += 0.005                    # 5 mm too high: a collision lifted the arm
     bad[7, 2] -= 0.004                     # 4 mm too low, on an edge
     q = np.array(["ok"] * len(p), object)
     q[12], q[7] = "tainted", "edge"
-    est = estimate_from_arrays(bad, n, lines, idx, method="gp", quality=q.astype(str))
-    naive = estimate_from_arrays(bad, n, lines, idx, method="gp")
+    q = q.astype(str)
+    assert len(estimate_from_arrays(bad, n, lines, idx, method="gp", quality=q)) == len(p) - 1
+    # Fixed hyperparameters (0.1 mm position noise, the sensor's order) so that the naive fit
+    # cannot explain the offsets as noise: it follows them.
+    hyper = GPHyper(length_m=0.03, signal_m=0.005, sigma_p_m=1e-4, sigma_n_rad=0.01)
+    keep, extra = quality_noise(q)
+    est = fit_gp_surface(bad[keep], n[keep], hyper=hyper, extra_var=extra[keep])
+    naive = fit_gp_surface(bad, n, hyper=hyper)
     z_true = p[[12, 7], 2]
     err = np.abs(est.height(p[[12, 7], 0], p[[12, 7], 1]) - z_true)
     err_naive = np.abs(naive.height(p[[12, 7], 0], p[[12, 7], 1]) - z_true)
-    # the tainted one is gone (what is left at its place is the edge neighbour's pull, under
-    # a twentieth of its 5 mm); the edge one weighs as a 2 mm-sigma height against exact
-    # neighbours: under a quarter of its 4 mm offset.
-    assert err[0] < 0.25e-3 < err_naive[0]
-    assert err[1] < 1e-3 < err_naive[1]
-    keep, extra = quality_noise(q.astype(str))
+    # The tainted one is gone and the edge one weighs as a 2 mm-sigma height against exact
+    # neighbours (0.1 mm): both under a hundredth of their offsets (measured 2 and 5 um),
+    # where the naive fit keeps about a tenth of each (0.8 and 0.5 mm; the neighbours' heights
+    # and slopes hold the rest).
+    assert err[0] < 0.05e-3 and err_naive[0] > 0.3e-3
+    assert err[1] < 0.05e-3 and err_naive[1] > 0.3e-3
     assert not keep[12] and keep.sum() == len(p) - 1 and extra[7, 0] > 0 and extra[0].max() == 0
 
 

@@ -107,8 +107,8 @@ def test_simulate_2x2_end_to_end(tmp_path):
     with open(out / "contacts.csv") as f:
         header = next(csv.reader(f))
     assert header[:8] == ["line", "index", "x", "y", "z", "nx", "ny", "nz"]
-    assert {"x_true", "nz_true", "normal_error_deg"} <= set(header)
-    for name in ("surface.obj", "patches.json", "replay.html", "streams/README.md",
+    assert {"x_true", "nz_true", "normal_error_deg", "quality"} <= set(header)
+    for name in ("surface.obj", "surface.ply", "patches.json", "replay.html", "streams/README.md",
                  "streams/arm.csv", "streams/imu.csv", "streams/barometer.csv",
                  "streams/fusion.csv", "streams/truth.csv"):
         assert (out / name).stat().st_size > 100, name
