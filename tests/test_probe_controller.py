@@ -444,3 +444,19 @@ def test_rate_of_is_the_least_squares_slope():
     hist = tuple((0.02 * i, 1.0 + 3.0 * 0.02 * i) for i in range(10))
     assert rate_of(hist) == pytest.approx(3.0)
     assert rate_of(((0.0, 1.0),)) == 0.0
+
+
+def test_a_contact_after_a_monitor_condition_of_its_probe_is_tainted():
+    """Issue 23 item 4: a probe during which the motion monitor saw its condition hold (here a
+    stall threshold below the face's ordinary lag behind its command in a descent, and a
+    duration no descent reaches, so no event ends the probe) records its contact as tainted;
+    with the default monitor the same survey's contacts are ok."""
+    from palpate.systems.motion_monitor import MonitorConfig, MotionMonitor
+
+    twitchy = MotionMonitor(MonitorConfig(stall_m=1e-5, stall_s=1e3))
+    tainted, _ = run(ProbeController(PLAN[:2], CartesianArm(), CFG, GEO, monitor=twitchy),
+                     World(lag_s=0.05))
+    clean, _ = run(ProbeController(PLAN[:2], CartesianArm(), CFG, GEO), World(lag_s=0.05))
+    assert tainted.phase == clean.phase == "DONE"
+    assert [c.quality for c in tainted.contacts] == ["tainted", "tainted"]
+    assert [c.quality for c in clean.contacts] == ["ok", "ok"]
