@@ -150,8 +150,11 @@ def _loo(p_W, n_W) -> tuple[np.ndarray, np.ndarray]:
     against the GP of all of them (closed form, hyperparameters of the whole fit)."""
     from palpate.systems.gp_surface import fit_gp_surface, loo_residuals
 
-    gp = fit_gp_surface(p_W, n_W)
-    rz, rg = loo_residuals(gp)
+    try:
+        gp = fit_gp_surface(p_W, n_W)
+        rz, rg = loo_residuals(gp)
+    except (ValueError, np.linalg.LinAlgError):   # degenerate contacts: no residual evidence
+        return np.zeros(len(p_W)), np.zeros(len(p_W))
     return rz, np.degrees(np.arctan(np.linalg.norm(rg, axis=1)))
 
 
