@@ -411,17 +411,28 @@ def _z_label(factor: float) -> str:
             else f"z_W [mm] (drawn {factor:.1f}x taller than x, y)")
 
 
+#: Marker colour of each contact quality class (systems/contact_quality.py) in the figures.
+QUALITY_COLORS = {"ok": "C3", "edge": "C1", "bridged": "C4", "tainted": "k"}
+
+
 def plot_markers(out_dir: Path, p_W: np.ndarray, n_W: np.ndarray, nets: np.ndarray,
-                 title: str = "") -> Path:
+                 title: str = "", quality=None) -> Path:
     """Figure 5.8: contacts with their normals, and the calculated control points (green), all
-    W, at true scale (x, y and z in one scale, so a normal's tilt is the one drawn)."""
+    W, at true scale (x, y and z in one scale, so a normal's tilt is the one drawn); with
+    ``quality`` (one class per contact) the contacts drawn per class."""
     plt = _plt()
     p_W = np.asarray(p_W, float).reshape(-1, 3) * 1e3
     n_W = np.asarray(n_W, float).reshape(-1, 3)
     fig = plt.figure(figsize=(7.5, 6))
     ax = fig.add_subplot(projection="3d")
-    ax.scatter(p_W[:, 0], p_W[:, 1], p_W[:, 2], color="C3", s=25, label="contacts",
-               depthshade=False)
+    q = (np.array(["ok"] * len(p_W)) if quality is None
+         else np.asarray(quality).reshape(-1))
+    for cls, colour in QUALITY_COLORS.items():
+        m = q == cls
+        if m.any():
+            ax.scatter(p_W[m, 0], p_W[m, 1], p_W[m, 2], color=colour, s=25,
+                       marker="o" if cls == "ok" else "X", depthshade=False,
+                       label="contacts" if quality is None else f"contacts: {cls} ({m.sum()})")
     pts = [p_W]
     L = 0.0
     if len(p_W):

@@ -129,6 +129,7 @@ class ProbeController(ProbePlanner):
         s.max_excess_kPa = max(s.max_excess_kPa, k.excess)
         s.probe.max_excess_kPa = max(s.probe.max_excess_kPa, k.excess)
         if k.excess > c.max_excess_kPa:
+            self._taint(s, "force_limit")
             if s.phase in (Phase.DESCEND, Phase.PRESS, Phase.DWELL):
                 self._miss(s, t, f"force limit: pressure {k.excess:.2f} kPa over baseline "
                                  f"> max_excess_kPa {c.max_excess_kPa}", kind="force_limit")
@@ -137,6 +138,13 @@ class ProbeController(ProbePlanner):
                 return self._stop(s, t, k.q_meas, f"unexpected contact: pressure "
                                   f"{k.excess:.2f} kPa over baseline in phase {s.phase}")
         return None
+
+    @staticmethod
+    def _taint(s: ProbeState, kind: str) -> None:
+        """Note a safety event ``kind`` of the current probe: a contact it records is then
+        ``tainted`` (issue 23 item 4, issue 25)."""
+        if kind not in s.probe.safety:
+            s.probe.safety = s.probe.safety + (kind,)
 
     def _watch_motion(self, s: ProbeState, k: "_Tick") -> ProbeState | None:
         """The motion monitor (signals the real arm has too): a blocked descent is a miss
@@ -166,7 +174,12 @@ class ProbeController(ProbePlanner):
                 s.probe.safety_events = s.probe.safety_events + (
                     f"pushed: the arm is {res:.3f} rad off the servo model while pressing at "
                     f"t = {t:.2f} s (something besides the pad is in contact)",)
+                self._taint(s, "pushed")
         if event is None:
+            mon = s.watchdog.monitor
+            if any(math.isfinite(getattr(mon, f, math.nan)) for f in ("stall_since",
+                                                                       "track_since")):
+                self._taint(s, "monitor")   # a condition began: this probe's contact is tainted
             return None
         leaving = s.phase == Phase.RETRACT and any(
             e.startswith("blocked") for e in s.probe.safety_events)
@@ -174,6 +187,7 @@ class ProbeController(ProbePlanner):
             # Lifting off what blocked the descent: the arm was pressed against it (its servos
             # pushed), so it springs back behind the model; not a new collision.
             return None
+        self._taint(s, event.kind)
         where = f"probe (line {tg.line}, index {tg.index}): " if tg is not None else ""
         s.probe.safety_events = s.probe.safety_events + (f"{event.kind}: {event.describe()}",)
         if event.kind == "blocked" and s.phase == Phase.DESCEND:
@@ -387,7 +401,11 @@ class ProbeController(ProbePlanner):
         n = n / np.linalg.norm(n)
         R_WS = rotation_between(n_W, n) @ R_WS
         point = self.contact_point(k.R_WE, k.p_WE, R_WS, k.excess)
-        s.contacts = s.contacts + (Contact(tg.line, tg.index, point, n, t, settle_s=dt_in),)
+        # After a safety event of this probe (monitor condition, force limit) the contact is
+        # never recorded as good (issue 23 item 4); the survey outputs classify the rest.
+        quality = "tainted" if p.safety else "ok"
+        s.contacts = s.contacts + (Contact(tg.line, tg.index, point, n, t, settle_s=dt_in,
+                                           quality=quality),)
         s.probe_log = s.probe_log + (ProbeRecord(
             tg.line, tg.index, p.t_contact, t, p.max_excess_kPa, dt_in,
             dt_in < c.dwell_max_s, p.approach, p.predicted_z, p.predicted_std,

@@ -254,6 +254,8 @@ class ProbeProgress:
     predicted_std: float = float("nan")  # and its posterior std [m]
     max_residual_rad: float = 0.0        # largest joint residual vs the servo model [rad]
     safety_events: tuple = ()            # ("kind: sentence", ...) seen during this probe
+    safety: tuple = ()                   # safety events (kinds) during this probe: a contact
+    #                                      recorded after one is "tainted" (issue 23 item 4)
 
 
 @dataclasses.dataclass
