@@ -181,11 +181,19 @@ class DynamixelArm:
     # -- session --------------------------------------------------------------------------------
     def connect(self) -> None:
         """Open the port at the configured baud rate (no packet is sent)."""
+        from palpate.fileio import acquire_port, release_port
+
         _sdk_port.LATENCY_TIMER = self.latency_timer_ms
+        if self.port is not None:
+            self.close()
+        # One palpate process per bus: "PORT is in use by palpate (pid N)" before any packet.
+        acquire_port(self.port_name, what="the Dynamixel bus")
         self.port = dynamixel_sdk.PortHandler(self.port_name)
         try:
             opened = self.port.openPort()
         except Exception as error:  # pyserial raises SerialException (an OSError) or ValueError
+            self.port = None
+            release_port(self.port_name)
             raise SafetyStop(f"cannot open the Dynamixel port {self.port_name}: {error}; check "
                              "--arm-port and that the U2D2 is plugged in") from error
         if not opened or not self.port.setBaudRate(self.config.arm_baudrate):
@@ -428,6 +436,9 @@ class DynamixelArm:
         except Exception as error:  # a vanished port: nothing more to say to it
             self.port_error = self.port_error or f"{type(error).__name__}: {error}"
         self.port = None
+        from palpate.fileio import release_port
+
+        release_port(self.port_name)
 
     def __enter__(self) -> "DynamixelArm":
         self.open()

@@ -204,12 +204,19 @@ class TactileStream:
     def __init__(self, port: str, baudrate: int = 115_200):
         import serial
 
+        from palpate.fileio import acquire_port, release_port
+
+        self.port = port
+        self._held = False
+        # One palpate process per stream: "PORT is in use by palpate (pid N)".
+        acquire_port(port, what="the tactile module's stream")
         try:
             self.serial = serial.Serial(port=port, baudrate=baudrate, timeout=0)
         except (serial.SerialException, OSError, ValueError) as error:
+            release_port(port)
             raise SafetyStop(f"cannot open the tactile module's port {port}: {error}; check "
                              "--sensor-port and that the module is plugged in") from error
-        self.port = port
+        self._held = True
         try:
             self.serial.reset_input_buffer()
         except (OSError, termios.error, ValueError) as error:
@@ -244,10 +251,15 @@ class TactileStream:
 
     def close(self) -> None:
         """Close the port; never raises (a vanished port has nothing more to say)."""
+        from palpate.fileio import release_port
+
         try:
             self.serial.close()
         except Exception:
             pass
+        if self._held:
+            self._held = False
+            release_port(self.port)
 
 
 class StreamPortError(SafetyStop):

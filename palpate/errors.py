@@ -33,3 +33,21 @@ def input_error(what: str, *, where: str, fix: str) -> InputError:
     fix="write the normal's z component in metres")``.
     """
     return InputError(f"{where}: {what}; {fix}")
+
+
+class StopSignal(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised in the main thread by the handler ``palpate.cli`` installs, so
+    a stop request unwinds exactly like Ctrl-C: the arm stopped as ``hardware.on_fault`` says,
+    the recorded data and status written, locks and temporary directories released. The
+    process then exits with ``128 + signum`` (143, 129) and a sentence."""
+
+    def __init__(self, signum: int):
+        import signal
+
+        self.signum = int(signum)
+        self.name = signal.Signals(self.signum).name
+        super().__init__(self.name)
+
+    @property
+    def exit_status(self) -> int:
+        return 128 + self.signum

@@ -12,7 +12,7 @@ import numpy as np
 
 from palpate.contacts_io import read_contacts
 from palpate.errors import InputError, input_error
-from palpate.fileio import atomic_output_dir, check_output_dir, output_lock
+from palpate.fileio import atomic_output_dir, check_output_dir, check_written_by, output_lock
 from palpate.systems.bezier import BezierSurface, fit_bezier_surface
 from palpate.systems.mesh_export import obj_bytes
 from palpate.systems.surface_estimator import estimate_from_arrays, parse_method
@@ -25,6 +25,7 @@ def estimate_file(*, contacts, out, method: str, mesh_samples: int = 9,
     file of ``palpate calibrate pad`` whose model moves the contacts to their touch points
     first (palpate.pad_calibration.apply_pad_calibration)."""
     check_output_dir(out)
+    check_written_by(out, tool)  # `palpate estimate` never over a survey's own outputs
     with output_lock(out, tool=tool):
         return _estimate_file(contacts=contacts, out=out, method=method,
                               mesh_samples=mesh_samples, tool=tool,
@@ -118,7 +119,7 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
         summary["conservative"] = (f"height_upper = height + {estimate.conservative_offset_m:g} "
                                    "m (docs/surface.md)")
     comment = f"{tool}, method {method}, frame W, metres"
-    with atomic_output_dir(out) as tmp:
+    with atomic_output_dir(out, command=tool) as tmp:
         (tmp / "surface.obj").write_bytes(obj_bytes(vertices, triangles, comment=comment))
         (tmp / "patches.json").write_text(json.dumps(patches.to_json(), indent=1) + "\n")
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -87,6 +87,13 @@ def check_module(port: str, *, seconds: float = 3.0, baudrate: int = 115_200,
     """Listen to ``port`` for ``seconds`` and diagnose the module's stream (module docstring)."""
     import serial
 
+    from palpate.fileio import hold_port
+
+    with hold_port(port, what="the tactile module's stream"):  # never beside a running deploy
+        return _check(serial, port, seconds, baudrate, expected_rate_hz, clock, sleep)
+
+
+def _check(serial, port, seconds, baudrate, expected_rate_hz, clock, sleep) -> ModuleCheck:
     report = ModuleCheck(port=port, seconds=float(seconds))
     try:
         link = serial.Serial(port=port, baudrate=baudrate, timeout=0)

@@ -15,16 +15,21 @@ from pathlib import Path
 import numpy as np
 
 
+TOOL = "palpate simulate"
+"""The command recorded in a simulated survey directory's manifest."""
+
+
 def simulate_survey(*, scenario, out, method: str, meshcat=None, progress=None,
                     calibration=None):
     """Run the survey diagram of ``scenario`` against the simulated station and write every
     output into ``out`` (atomically). Returns ``(result, metrics)``. ``calibration``: a sensor
     calibration (:mod:`palpate.calibration`) applied to the IMU ports."""
     from palpate.diagrams.survey import run_survey
-    from palpate.fileio import check_output_dir, output_lock
+    from palpate.fileio import check_output_dir, check_written_by, output_lock
 
     check_output_dir(out)  # before the survey runs, not after it (nothing would be saved)
-    with output_lock(out, tool="palpate simulate"):
+    check_written_by(out, TOOL)  # never over a deploy's recorded data (or another command's)
+    with output_lock(out, tool=TOOL):
         result = run_survey(scenario, meshcat=meshcat, method=method, progress=progress,
                             calibration=calibration)
         metrics = write_outputs(result, scenario, out, method=method, meshcat=meshcat)
@@ -378,7 +383,7 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
 
     # replace: the directory's outputs as a whole (a smaller survey over an earlier one leaves
     # none of the earlier files, e.g. its surface.obj, beside the new contacts).
-    with atomic_output_dir(out, replace=True) as tmp:
+    with atomic_output_dir(out, replace=True, command=TOOL) as tmp:
         # contacts.csv
         rows = ["line,index,x,y,z,nx,ny,nz,t,x_true,y_true,z_true,nx_true,ny_true,nz_true,"
                 "normal_error_deg,settle_s"]

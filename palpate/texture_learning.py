@@ -173,11 +173,13 @@ def load_model(path):
     path = Path(path)
     try:
         model = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(model, dict):  # `[]`, a number: a JSON file, not a model
+            raise ValueError(f"it holds a JSON {type(model).__name__}, not a model object")
         if model.get("format") != MODEL_FORMAT:
             raise ValueError(f"format is {model.get('format')!r}, not {MODEL_FORMAT!r}")
         return model, FeatureDef.from_json(model["features"]), \
             LogisticRegression.from_json(model["classifier"])
-    except (OSError, ValueError, KeyError, TypeError) as e:
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, IndexError) as e:
         raise input_error(f"is not a texture model ({e})", where=str(path),
                           fix="give a file written by palpate texture train") from None
 

@@ -80,6 +80,10 @@ def run_sensors(args) -> int:
     if not (math.isfinite(args.real_time_rate) and 0 < args.real_time_rate <= 1):
         raise input_error(f"--real-time-rate is {args.real_time_rate}", where="--real-time-rate",
                           fix="give a rate in (0, 1]; 1 on the real arm")
+    from palpate.fileio import check_output_file
+
+    # Before the 25 poses: a calibration that cannot be saved is not recorded.
+    check_output_file(args.out, inputs=[args.scenario], suffix=".yaml")
     scenario = load_scenario(args.scenario)
     if args.simulated:
         from palpate.calibration import calibrate_in_simulation
@@ -122,7 +126,10 @@ def run_pad(args) -> int:
     if args.sphere is None and args.surface is None:
         raise input_error("no reference sphere", where="palpate calibrate pad",
                           fix="give --sphere X,Y,Z,R (metres, frame W) or --surface sphere_cap")
+    from palpate.fileio import check_output_file
+
     out = args.out or "out/pad_calibration.yaml"
+    check_output_file(out, inputs=[args.contacts], suffix=".yaml")  # never over its input
     cal = calibrate_pad_file(args.contacts, out, sphere=args.sphere, surface=args.surface)
     print(f"pad calibration from {cal.contacts} contacts on {cal.reference}: tilt arm "
           f"{1e3 * cal.tilt_arm_m:.2f} mm (residual {1e3 * cal.offset_residual_m:.2f} mm), face "

@@ -43,10 +43,13 @@ from pathlib import Path
 import numpy as np
 
 from palpate.adaptive_options import add_adaptive_options, apply_adaptive_options
-from palpate.errors import PalpateError, SafetyStop, UnreachableError, input_error
+from palpate.errors import PalpateError, SafetyStop, StopSignal, UnreachableError, input_error
 from palpate.arm_session import Pacer, device_preflight, lift_clear, lift_path  # noqa: F401
-from palpate.fileio import (AppendLog, atomic_output_dir, atomic_write_text, check_output_dir,
-                            output_lock)
+from palpate.fileio import (AppendLog, atomic_output_dir, atomic_write_text, check_not_an_input,
+                            check_output_dir, check_written_by, hold_port, output_lock,
+                            write_manifest)
+
+TOOL = "palpate deploy"
 
 # Every row ends with a CRC-32 check column (palpate.fileio.with_crc): resume tells a whole row
 # from one torn by a crash; `palpate estimate` verifies it too.
@@ -246,6 +249,9 @@ def run(args: argparse.Namespace) -> int:
         calibration = load_calibration(args.calibration)
     if not resuming:
         check_output_dir(out)
+    check_not_an_input(out, [args.scenario, getattr(args, "calibration", None)],
+                       where="--resume" if resuming else "--out")
+    check_written_by(out, TOOL, where="--resume" if resuming else "--out")
     plan = make_plan(scenario)
     check_plan(scenario, plan)
     from palpate.preflight import check_survey_size
@@ -255,17 +261,22 @@ def run(args: argparse.Namespace) -> int:
                              where="--grid" if args.grid else "scenario survey.lines/points")
     if size:
         print(f"deploy: {size}")
+    ports = (scenario.hardware.arm_port, scenario.hardware.sensor_port)
     if args.dry_run:
         _, done = read_recorded(out, plan) if resuming else ([], set())
         remaining = [tg for tg in plan if (tg.line, tg.index) not in done]
-        _print_preflight(scenario, plan, device_preflight(scenario), resuming, done, remaining)
+        with hold_port(*ports, what="the device"):  # never beside a running deploy
+            report = device_preflight(scenario)
+        _print_preflight(scenario, plan, report, resuming, done, remaining)
         for tg in remaining:
             print(f"  line {tg.line} index {tg.index}: ({tg.x:.4f}, {tg.y:.4f}) m")
         return 0
     if not resuming and (out / "contacts.csv").exists():
         raise input_error(f"{out / 'contacts.csv'} already exists", where="--out",
                           fix=f"choose a new --out, or continue it with --resume {out}")
-    with output_lock(out, tool="palpate deploy"):
+    # Both devices for the whole run (preflight, lift-off, survey: no gap for another process),
+    # then the directory: one palpate process per port, one writer per directory.
+    with hold_port(*ports, what="the device"), output_lock(out, tool=TOOL):
         return _run_locked(args, scenario, plan, out, resuming, calibration)
 
 
@@ -287,12 +298,21 @@ def _run_locked(args, scenario, plan, out: Path, resuming: bool, calibration=Non
     _print_preflight(scenario, plan, report, resuming, done, remaining)
     if not resuming:
         atomic_write_text(out / "scenario.yaml", scenario_to_yaml(scenario))
+    # What wrote the directory (before the first recorded row): no other command replaces it.
+    write_manifest(out, TOOL, ["scenario.yaml", "contacts.csv", "misses.csv", "deploy.json"])
     status = {"started": time.strftime("%Y-%m-%dT%H:%M:%S"), "resumed": resuming,
               "preflight": report, "probes_planned": len(plan), "probes_before": len(done),
               "calibration": str(Path(args.calibration).resolve()) if calibration else None,
               "method": args.method}
-    resume = (f"palpate deploy --resume {out} --arm-port {scenario.hardware.arm_port} "
-              f"--sensor-port {scenario.hardware.sensor_port}")
+    if scenario.survey.adaptive.enabled:
+        # An adaptive survey cannot be resumed (its planner would have to be replayed over the
+        # recorded contacts): the message does not offer what would be refused.
+        resume = (f"palpate estimate {out}/contacts.csv reads what was recorded; an adaptive "
+                  "survey cannot be resumed, start a new one with another --out to continue")
+    else:
+        resume = ("continue with: "
+                  f"palpate deploy --resume {out} --arm-port {scenario.hardware.arm_port} "
+                  f"--sensor-port {scenario.hardware.sensor_port}")
     try:
         if remaining:
             status["lift_off_steps"] = lift_clear(scenario, rate=args.real_time_rate)
@@ -310,12 +330,17 @@ def _run_locked(args, scenario, plan, out: Path, resuming: bool, calibration=Non
         n = _safe(lambda: len(read_recorded(out)[0]))()
         kept = (f"{n} contacts recorded so far are safe in {out}/contacts.csv" if n is not None
                 else f"the contacts recorded so far are in {out}/contacts.csv")
+        action = status.get("arm_action", "stopped")
+        if isinstance(error, StopSignal):
+            # The cli prints it: "palpate deploy: stopped by SIGTERM; ..." and exits 128+N.
+            error.done = f"the arm was stopped ({action}); {kept}; {resume}"
+            raise
         if isinstance(error, KeyboardInterrupt):
-            print(f"palpate deploy: interrupted; the arm was stopped; {kept}; continue with: "
+            print(f"palpate deploy: interrupted; the arm was stopped ({action}); {kept}; "
                   f"{resume}")
             raise
         raise SafetyStop(f"{_describe(error).rstrip('.')}. {kept}; after fixing the cause, "
-                         f"continue with: {resume}") from error
+                         f"{resume}") from error
     finally:
         _safe(atomic_write_text)(out / "deploy.json",
                                  json.dumps(status, indent=2, default=str) + "\n")
@@ -329,6 +354,8 @@ def _describe(error: BaseException) -> str:
     """The error as a sentence: PalpateErrors are already one; others get their type named."""
     if isinstance(error, PalpateError):
         return str(error)
+    if isinstance(error, StopSignal):
+        return f"stopped by {error.name}"
     if isinstance(error, KeyboardInterrupt):
         return "interrupted (Ctrl-C)"
     return f"unexpected {type(error).__name__}: {error}"

@@ -36,6 +36,10 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from palpate.fileio import claim_output_dir
+
+    claim_output_dir(args.out, command="palpate estimate",
+                     inputs=[args.contacts, args.pad_calibration])
     summary = estimate_file(contacts=args.contacts, out=args.out, method=args.method,
                             mesh_samples=args.mesh_samples,
                             pad_calibration=args.pad_calibration)

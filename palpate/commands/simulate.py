@@ -180,7 +180,7 @@ class ProgressBar:
 
 def run(args: argparse.Namespace) -> int:
     from palpate.diagrams.survey import make_plan
-    from palpate.fileio import check_output_dir
+    from palpate.fileio import claim_output_dir
     from palpate.preflight import (check_clearance, check_reach, check_survey_size,
                                    mesh_placement, start_pose)
     from palpate.replay import make_meshcat
@@ -188,7 +188,10 @@ def run(args: argparse.Namespace) -> int:
     from palpate.systems.surface_estimator import DEFAULT_METHOD
 
     scenario = scenario_from_args(args)
-    check_output_dir(args.out)  # before the survey: a run that cannot be saved is not started
+    # Before the survey: a run that cannot be saved is not started, and a directory another
+    # command wrote (a deploy's recorded contacts above all) or one of the inputs is refused.
+    claim_output_dir(args.out, command="palpate simulate",
+                     inputs=[args.scenario, args.surface_mesh, getattr(args, "calibration", None)])
     calibration = None
     if getattr(args, "calibration", None):
         from palpate.calibration import load_calibration

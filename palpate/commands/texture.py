@@ -47,6 +47,7 @@ import numpy as np
 from palpate.errors import input_error
 
 DEFAULT_OUT = "out/texture"
+TOOL = "palpate texture"
 from palpate.texture_record import PAD_MARGIN_M, SPEED_RANGE_MM_S  # noqa: E402,F401
 
 
@@ -168,10 +169,12 @@ def _speed_m_s(value) -> float:
 
 
 def run_record(args) -> int:
-    from palpate.fileio import check_output_dir
+    from palpate.fileio import claim_output_dir
     from palpate.texture_record import RecordOptions, record_slides
 
-    check_output_dir(args.out)   # before the arm moves
+    # Before the arm moves: writable, not the survey read, not another command's directory.
+    claim_output_dir(args.out, command="palpate texture record",
+                     inputs=[args.survey, args.scenario])
     files = record_slides(RecordOptions(
         survey=Path(args.survey), arm_port=args.arm_port, sensor_port=args.sensor_port,
         label=args.label, out=Path(args.out), repeats=args.repeats, session=args.session,
@@ -191,6 +194,10 @@ def run_train(args) -> int:
     l2 = DEFAULT_L2 if args.l2 is None else args.l2
     if not (math.isfinite(l2) and l2 > 0):
         raise input_error(f"{l2}", where="--l2", fix="give a positive penalty, e.g. 0.01")
+    from palpate.fileio import check_output_file
+
+    # Before training: never over a recording of the set (or the set itself), never a folder.
+    check_output_file(args.out, inputs=[args.set_dir], suffix=".json")
     model = train_model(args.set_dir, channels=_channels(args.channels), l2=l2, threshold=thr,
                         speed_m_s=_speed_m_s(args.speed))
     save_model(model, args.out)
@@ -220,10 +227,10 @@ def run_classify(args) -> int:
 
 
 def run_evaluate(args) -> int:
-    from palpate.fileio import atomic_write_text, check_output_dir
+    from palpate.fileio import atomic_write_text, claim_output_dir
     from palpate.texture_learning import evaluate_set
 
-    out = check_output_dir(args.out)
+    out = claim_output_dir(args.out, command="palpate texture evaluate", inputs=[args.set_dir])
     res = evaluate_set(args.set_dir, channels=_channels(args.channels),
                        png=out / "confusion.png", speed_m_s=_speed_m_s(args.speed))
     atomic_write_text(out / "evaluate.json", json.dumps(res, indent=1) + "\n")
@@ -239,13 +246,13 @@ def run_evaluate(args) -> int:
 
 
 def run_plates(args) -> int:
-    from palpate.fileio import check_output_dir
+    from palpate.fileio import claim_output_dir
     from palpate.plates import write_plates
     from palpate.systems.texture import TEXTURE_NAMES
 
     name = str(args.texture).strip().upper()
     names = list(TEXTURE_NAMES) if name == "ALL" else [n.strip() for n in name.split(",")]
-    check_output_dir(args.out)
+    claim_output_dir(args.out, command="palpate texture plates")
     files = write_plates(args.out, names=names, surface=args.surface)
     print("-> " + ", ".join(str(f) for f in files) + f", {args.out}/plates.json")
     return 0
@@ -343,10 +350,12 @@ def run(args: argparse.Namespace) -> int:
     from palpate.systems.texture import TEXTURES
     from palpate.systems.texture_features import stream_spectra, texture_features, train_classifier
 
-    from palpate.fileio import check_output_dir
+    from palpate.fileio import claim_output_dir
 
     textures = check_args(args)
-    check_output_dir(args.out)   # before the slides run, not after (nothing would be saved)
+    # Before the slides run, not after (nothing would be saved); never into the survey read
+    # (its report/ and streams/ would be replaced) nor another command's directory.
+    claim_output_dir(args.out, command=TOOL, inputs=[args.survey, args.scenario])
     scenario, estimate, _, region = load_survey(args)
     plan = plan_from_survey(args, scenario, estimate, region)
     surface = station_surface(scenario)
@@ -446,7 +455,7 @@ def write_outputs(out, plan, results: dict, clf, scenario) -> dict:
                "surface": scenario.surface.name, "classifier": clf.to_json(),
                "spatial_band_edges_per_m": edges.tolist(), "runs": {}}
     correct = []
-    with atomic_output_dir(out) as tmp:
+    with atomic_output_dir(out, command=TOOL) as tmp:
         (tmp / "streams").mkdir()
         (tmp / "streams" / "README.md").write_text(STREAMS_README, encoding="utf-8")
         (tmp / "spectra").mkdir()
