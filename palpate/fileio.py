@@ -479,6 +479,8 @@ def output_lock(directory: str | os.PathLike, *, tool: str) -> Iterator[Path]:
 def _writable(directory: Path) -> str | None:
     """None when a file can be made in ``directory`` (made and removed again: ``os.access``
     says yes to root in an immutable or read-only place), else why not."""
+    if not os.access(directory, os.W_OK | os.X_OK):
+        return "permission denied"
     try:
         fd, name = tempfile.mkstemp(prefix=".palpate-probe.", dir=directory)
     except OSError as error:

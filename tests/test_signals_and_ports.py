@@ -1,0 +1,114 @@
+"""Issue 24: a deploy stopped by SIGTERM, SIGHUP or SIGINT leaves the arm limp (``on_fault:
+torque_off``), its status and streams written and its locks released; while it runs, its ports
+are its own (arm scan, module check, a dry run on its directory are refused naming its pid).
+
+Against the project's emulators on pseudo-terminals (hardware/dynamixel_emulator.py,
+hardware/tactile_emulator.py); the torque is read back over dynamixel-sdk after the deploy has
+exited, as a user's own tool would."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from palpate.cli import main
+from palpate.diagrams.scenario import Scenario, scenario_to_yaml
+from palpate.hardware import dynamixel_emulator as emu
+from palpate.hardware.tactile_emulator import EmulatedTactileModule
+
+IDS = (11, 12, 13, 14)
+
+
+def _torque_over_sdk(port: str, baud: int) -> list[int]:
+    """TORQUE_ENABLE of every servo, read with dynamixel-sdk (protocol 2.0) on ``port``."""
+    import dynamixel_sdk
+
+    handler = dynamixel_sdk.PortHandler(port)
+    assert handler.openPort() and handler.setBaudRate(baud)
+    packet = dynamixel_sdk.PacketHandler(2.0)
+    try:
+        values = []
+        for dxl_id in IDS:
+            for _ in range(5):
+                value, comm, err = packet.read1ByteTxRx(handler, dxl_id, emu.TORQUE_ENABLE[0])
+                if comm == dynamixel_sdk.COMM_SUCCESS:
+                    break
+            assert comm == dynamixel_sdk.COMM_SUCCESS, packet.getTxRxResult(comm)
+            values.append(int(value))
+        return values
+    finally:
+        handler.closePort()
+
+
+@pytest.mark.slow
+@pytest.mark.realtime
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT],
+                         ids=["SIGTERM", "SIGHUP", "SIGINT"])
+def test_a_signal_mid_survey_turns_the_torque_off_and_writes_everything(tmp_path, signum,
+                                                                          monkeypatch, capsys):
+    scenario = Scenario()
+    scenario.survey.lines, scenario.survey.points = 2, 2
+    scenario.hardware.on_fault = "torque_off"
+    scenario.hardware.latency_timer_ms = 32  # a loaded host delays the emulator's replies
+    scenario.hardware.read_retries = 3
+    (tmp_path / "scenario.yaml").write_text(scenario_to_yaml(scenario))
+    out = tmp_path / "deploy"
+    locks = tmp_path / "locks"
+    monkeypatch.setenv("PALPATE_PORT_LOCKS", str(locks))  # this process and the deploy agree
+    env = dict(os.environ, PYTHONUNBUFFERED="1", PALPATE_PORT_LOCKS=str(locks))
+    with emu.EmulatedDynamixelBus(list(IDS), seed=3) as bus, \
+            EmulatedTactileModule(seed=4) as module:
+        argv = [sys.executable, "-m", "palpate", "deploy", "--arm-port", bus.port,
+                "--sensor-port", module.port, "--scenario", str(tmp_path / "scenario.yaml"),
+                "--out", str(out)]
+        proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
+        try:
+            deadline = time.monotonic() + 120
+            while not all(bus.read(i, emu.TORQUE_ENABLE) == 1 for i in IDS):
+                assert proc.poll() is None, proc.communicate()
+                assert time.monotonic() < deadline, "the deploy never turned the torque on"
+                time.sleep(0.2)
+            time.sleep(1.0)  # the survey is moving
+            assert proc.poll() is None
+            # While it runs, its devices are its own: refused before a packet is sent.
+            held = f"is in use by palpate (pid {proc.pid})"
+            if signum == signal.SIGTERM:  # once is enough (the same lock for every signal)
+                assert main(["arm", "scan", "--arm-port", bus.port, "--baud", "1000000"]) == 2
+                assert f"{bus.port} {held}" in capsys.readouterr().err
+                assert main(["module", "check", "--sensor-port", module.port, "--seconds", "0.5",
+                             "--plot", str(tmp_path / "m.png")]) == 2
+                assert f"{module.port} {held}" in capsys.readouterr().err
+                assert main(["deploy", "--arm-port", bus.port, "--sensor-port", module.port,
+                             "--resume", str(out), "--dry-run"]) == 2
+                assert held in capsys.readouterr().err
+            proc.send_signal(signum)
+            stdout, stderr = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+        assert proc.returncode == (130 if signum == signal.SIGINT else 128 + signum), stderr
+        text = stdout + stderr
+        assert "Traceback" not in text
+        if signum == signal.SIGINT:
+            assert "interrupted; the arm was stopped (torque off)" in text, text
+        else:
+            name = signal.Signals(signum).name
+            assert f"palpate deploy: stopped by {name}; the arm was stopped (torque off)" in \
+                stderr, stderr
+        assert f"continue with: palpate deploy --resume {out}" in text
+        assert _torque_over_sdk(bus.port, scenario.hardware.arm_baudrate) == [0, 0, 0, 0]
+    status = json.loads((out / "deploy.json").read_text())
+    assert status["result"] == "stopped" and status["arm_action"] == "torque off"
+    assert (out / "streams" / "arm.csv").is_file() and (out / "survey.mcap").is_file()
+    assert not (out / ".palpate.lock").exists()
+    assert not [p for p in out.iterdir() if p.name.startswith(".palpate-tmp")]
+    manifest = json.loads((out / ".palpate-outputs").read_text())
+    assert manifest["command"] == "palpate deploy"
