@@ -127,6 +127,33 @@ def lift_clear(scenario, *, rate: float = 1.0) -> int:
         arm.close()
 
 
+def stop_arm(scenario) -> str:
+    """Stop the arm as ``hardware.on_fault`` says over a fresh connection; never raises. For a
+    stop (a fault, a signal) that arrives while no session has the bus open, e.g. between the
+    lift-off and the survey, or while the estimate is written: the servos may hold with their
+    torque on. Returns what was done."""
+    from palpate.hardware.dynamixel_arm import DynamixelArm
+
+    arm = None
+    try:
+        arm = DynamixelArm(scenario.hardware)
+        arm.connect()
+        if scenario.hardware.on_fault == "hold":
+            try:
+                arm.q_measured = arm.read_positions()
+            except Exception:
+                pass
+        return arm.stop()
+    except BaseException as error:  # the stop path itself never raises
+        return f"the stop could not be sent ({type(error).__name__}: {error})"
+    finally:
+        if arm is not None:
+            try:
+                arm.close()
+            except BaseException:
+                pass
+
+
 class Pacer:
     """Real-time pacing that never races to catch up (pure; clock and sleep injectable).
 
@@ -164,4 +191,4 @@ class Pacer:
 
 
 __all__ = ["LIFT_MARGIN_M", "LIFT_SPEED_MPS", "Pacer", "STREAM_CHECK_S", "device_preflight",
-           "lift_clear", "lift_path"]
+           "lift_clear", "lift_path", "stop_arm"]

@@ -48,10 +48,13 @@ def _torque_over_sdk(port: str, baud: int) -> list[int]:
 
 @pytest.mark.slow
 @pytest.mark.realtime
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT],
-                         ids=["SIGTERM", "SIGHUP", "SIGINT"])
-def test_a_signal_mid_survey_turns_the_torque_off_and_writes_everything(tmp_path, signum,
-                                                                          monkeypatch, capsys):
+@pytest.mark.parametrize("signum, phase", [
+    (signal.SIGTERM, "survey"), (signal.SIGHUP, "survey"), (signal.SIGINT, "survey"),
+    (signal.SIGTERM, "start")], ids=["SIGTERM", "SIGHUP", "SIGINT", "SIGTERM-before-survey"])
+def test_a_signal_turns_the_torque_off_and_writes_everything(tmp_path, signum, phase,
+                                                             monkeypatch, capsys):
+    """``start``: the moment the torque comes on (the lift-off, the survey diagram being
+    built: no session holds the bus); ``survey``: the survey loop is commanding the servos."""
     scenario = Scenario()
     scenario.survey.lines, scenario.survey.points = 2, 2
     scenario.hardware.on_fault = "torque_off"
@@ -75,11 +78,22 @@ def test_a_signal_mid_survey_turns_the_torque_off_and_writes_everything(tmp_path
                 assert proc.poll() is None, proc.communicate()
                 assert time.monotonic() < deadline, "the deploy never turned the torque on"
                 time.sleep(0.2)
-            time.sleep(1.0)  # the survey is moving
+            if phase == "survey":  # the survey loop sends goals every control period: 2 s of
+                busy = 0            # steady traffic (the servos' configuration is one burst)
+                while busy < 4:
+                    n0 = bus.stats()["requests"]
+                    time.sleep(0.5)
+                    busy = busy + 1 if bus.stats()["requests"] - n0 > 20 else 0
+                    assert proc.poll() is None, proc.communicate()
+                    assert time.monotonic() < deadline, "the survey never started"
             assert proc.poll() is None
             # While it runs, its devices are its own: refused before a packet is sent.
             held = f"is in use by palpate (pid {proc.pid})"
-            if signum == signal.SIGTERM:  # once is enough (the same lock for every signal)
+            if phase == "survey" and signum == signal.SIGTERM:  # once: the same lock for all
+                from palpate.fileio import port_holder
+
+                assert proc.poll() is None
+                assert port_holder(bus.port) == port_holder(module.port) == proc.pid
                 assert main(["arm", "scan", "--arm-port", bus.port, "--baud", "1000000"]) == 2
                 assert f"{bus.port} {held}" in capsys.readouterr().err
                 assert main(["module", "check", "--sensor-port", module.port, "--seconds", "0.5",
@@ -107,7 +121,9 @@ def test_a_signal_mid_survey_turns_the_torque_off_and_writes_everything(tmp_path
         assert _torque_over_sdk(bus.port, scenario.hardware.arm_baudrate) == [0, 0, 0, 0]
     status = json.loads((out / "deploy.json").read_text())
     assert status["result"] == "stopped" and status["arm_action"] == "torque off"
-    assert (out / "streams" / "arm.csv").is_file() and (out / "survey.mcap").is_file()
+    if phase == "survey":
+        assert "streams_error" not in status and "mcap_error" not in status, status
+        assert (out / "streams" / "arm.csv").is_file() and (out / "survey.mcap").is_file()
     assert not (out / ".palpate.lock").exists()
     assert not [p for p in out.iterdir() if p.name.startswith(".palpate-tmp")]
     manifest = json.loads((out / ".palpate-outputs").read_text())

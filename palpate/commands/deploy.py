@@ -44,7 +44,8 @@ import numpy as np
 
 from palpate.adaptive_options import add_adaptive_options, apply_adaptive_options
 from palpate.errors import PalpateError, SafetyStop, StopSignal, UnreachableError, input_error
-from palpate.arm_session import Pacer, device_preflight, lift_clear, lift_path  # noqa: F401
+from palpate.arm_session import (Pacer, device_preflight, lift_clear, lift_path,  # noqa: F401
+                                 stop_arm)
 from palpate.fileio import (AppendLog, atomic_output_dir, atomic_write_text, check_not_an_input,
                             check_output_dir, check_written_by, hold_port, output_lock,
                             write_manifest)
@@ -327,6 +328,10 @@ def _run_locked(args, scenario, plan, out: Path, resuming: bool, calibration=Non
         # the error arose; the status says why and the message how to continue.
         status["result"] = "stopped"
         status.setdefault("stop_reason", _describe(error))
+        if "arm_action" not in status:
+            # Stopped outside the survey's own session (between the lift-off and the survey,
+            # or while the estimate was written): the servos may hold with their torque on.
+            status["arm_action"] = stop_arm(scenario)
         n = _safe(lambda: len(read_recorded(out)[0]))()
         kept = (f"{n} contacts recorded so far are safe in {out}/contacts.csv" if n is not None
                 else f"the contacts recorded so far are in {out}/contacts.csv")
