@@ -192,7 +192,15 @@ def run_hardware_slide(scenario, plan, *, rate: float):
 
 def record_slides(opts: RecordOptions, *, log=print) -> list[Path]:
     """``palpate texture record`` (module docstring): ``opts.repeats`` slides over the survey's
-    estimate, each written to ``out/<label>/[<session>/]slide_NNN.csv`` as it ends."""
+    estimate, each written to ``out/<label>/[<session>/]slide_NNN.csv`` as it ends. Both
+    devices are held for the whole run (one palpate process per port: palpate.fileio)."""
+    from palpate.fileio import hold_port
+
+    with hold_port(opts.arm_port, opts.sensor_port, what="the device"):
+        return _record_slides(opts, log=log)
+
+
+def _record_slides(opts: RecordOptions, *, log=print) -> list[Path]:
     from palpate.arm_session import device_preflight, lift_clear
     from palpate.texture_learning import recording_from_logs
     from palpate.recordings import write_recording
