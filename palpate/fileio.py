@@ -228,28 +228,29 @@ def _commit(tmp: Path, target: Path, *, replace: bool, command: str | None) -> N
             encoding="utf-8")
         names = sorted(set(names) | {MANIFEST_NAME})
     aside = Path(tempfile.mkdtemp(prefix=_TMP_PREFIX + "old.", dir=target))
-    moved_aside, moved_in = [], []
-    try:
-        for name in names:
-            dest = target / name
-            if dest.exists() or dest.is_symlink():
-                os.replace(dest, aside / name)
-                moved_aside.append(name)
-            os.replace(tmp / name, dest)
-            moved_in.append(name)
-    except BaseException:
-        for name in reversed(moved_in):  # all or nothing: the previous outputs come back
+    try:  # the finally: removed whatever ends the commit (a signal is raised only once)
+        moved_aside, moved_in = [], []
+        try:
+            for name in names:
+                dest = target / name
+                if dest.exists() or dest.is_symlink():
+                    os.replace(dest, aside / name)
+                    moved_aside.append(name)
+                os.replace(tmp / name, dest)
+                moved_in.append(name)
+        except BaseException:
+            for name in reversed(moved_in):  # all or nothing: the previous outputs come back
+                with contextlib.suppress(OSError):
+                    os.replace(target / name, tmp / name)
+            for name in reversed(moved_aside):
+                with contextlib.suppress(OSError):
+                    os.replace(aside / name, target / name)
+            raise
+        for name in stale:
             with contextlib.suppress(OSError):
-                os.replace(target / name, tmp / name)
-        for name in reversed(moved_aside):
-            with contextlib.suppress(OSError):
-                os.replace(aside / name, target / name)
+                os.replace(target / name, aside / f"stale.{name}")
+    finally:
         shutil.rmtree(aside, ignore_errors=True)
-        raise
-    for name in stale:
-        with contextlib.suppress(OSError):
-            os.replace(target / name, aside / f"stale.{name}")
-    shutil.rmtree(aside, ignore_errors=True)
 
 
 class AppendLog:

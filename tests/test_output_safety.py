@@ -14,10 +14,8 @@ import contextlib
 import errno
 import json
 import os
-import shutil
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import pytest
@@ -366,49 +364,76 @@ def test_each_case_of_the_issue_is_a_sentence_before_any_work(tmp_path, argv, me
 
 # -- signals -----------------------------------------------------------------------------------
 
+WRITER = """
+import sys, time
+from palpate import cli
+from palpate.fileio import atomic_output_dir
+
+out, n = sys.argv[1], int(sys.argv[2])
+
+def rounds(args):
+    print("ready", flush=True)
+    for version in (1, 2, 3):  # three complete outputs in turn, each all or nothing
+        with atomic_output_dir(out, replace=True, command="palpate simulate") as tmp:
+            (tmp / "streams").mkdir()
+            for k in range(n):
+                (tmp / "streams" / f"{k}.csv").write_text(f"{version}" * 2000)
+            (tmp / "contacts.csv").write_text(f"{version}")
+            time.sleep(0.15)
+    return 0
+
+import palpate.commands.estimate as command
+command.run = rounds  # registered by name when the parser is built
+sys.exit(cli.main(["estimate", "x.csv"]))
+"""
+
+
+def _version_of(out: Path, n: int) -> int | None:
+    """The version a directory holds when it is one complete output, else None."""
+    files = snapshot(out)
+    files.pop(MANIFEST_NAME, None)
+    versions = {data[:1].decode() for data in files.values()}
+    complete = set(files) == {"contacts.csv", *(f"streams/{k}.csv" for k in range(n))}
+    return int(versions.pop()) if complete and len(versions) == 1 else None
+
+
 @pytest.mark.realtime
-@pytest.mark.parametrize("signame, status", [("SIGTERM", 143), ("SIGHUP", 129)])
-def test_a_signal_while_outputs_are_written_removes_the_temporary_directory(tmp_path, signame,
-                                                                             status):
-    """A command stopped by SIGTERM/SIGHUP unwinds like Ctrl-C: exit 128+N with a sentence, the
-    previous outputs intact, no hidden temporary directory left (issue: a 1.7 MB
-    ``.simTERM.*/`` beside --out forever)."""
-    out = tmp_path / "out"
+@settings(max_examples=8, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(signame=st.sampled_from(["SIGTERM", "SIGHUP"]), delay=st.floats(0.0, 0.6),
+       n=st.integers(1, 40))
+def test_a_signal_at_any_moment_of_writing_leaves_one_whole_output_and_no_temporary(
+        tmp_path, signame, delay, n):
+    """A command stopped by SIGTERM/SIGHUP at any moment of writing its outputs unwinds like
+    Ctrl-C: exit 128+N with a sentence, the directory holding one whole output (the old one or a
+    new one, never a mix), no hidden temporary directory left (issue: a 1.7 MB ``.simTERM.*/``
+    beside --out forever)."""
+    import signal
+    import time
+
+    out = fresh(tmp_path) / "out"
     with atomic_output_dir(out, command="palpate simulate") as tmp:
-        (tmp / "contacts.csv").write_text("old\n")
-    script = textwrap.dedent(f"""
-        import os, signal, sys, time
-        from pathlib import Path
-        from palpate import cli
-        from palpate.fileio import atomic_output_dir
-
-        def slow_writer(args):
-            with atomic_output_dir({str(out)!r}, command="palpate simulate") as tmp:
-                (tmp / "contacts.csv").write_text("new, half written")
-                (tmp / "streams").mkdir()
-                print("writing", flush=True)
-                for k in range(600):
-                    (tmp / "streams" / f"{{k}}.csv").write_text("x" * 1000)
-                    time.sleep(0.05)
-            return 0
-
-        import palpate.commands.estimate as command
-        command.run = slow_writer  # registered by name when the parser is built
-        sys.exit(cli.main(["estimate", "x.csv"]))
-    """)
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+        (tmp / "streams").mkdir()
+        for k in range(n):
+            (tmp / "streams" / f"{k}.csv").write_text("0" * 2000)
+        (tmp / "contacts.csv").write_text("0")
+    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(out), str(n)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        assert proc.stdout.readline().strip() == "writing"
-        import signal
-
+        assert proc.stdout.readline().strip() == "ready"
+        time.sleep(delay)
         proc.send_signal(getattr(signal, signame))
         _, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == status, err
-    assert f"stopped by {signame}" in err and "Traceback" not in err, err
-    assert (out / "contacts.csv").read_text() == "old\n"
-    assert sorted(p.name for p in out.iterdir()) == [MANIFEST_NAME, "contacts.csv"]
-    shutil.rmtree(out)
+            proc.communicate()
+    status = 128 + getattr(signal, signame)
+    # 0, or killed by the default action once main had returned: it finished first.
+    assert proc.returncode in (status, 0, -status + 128), err
+    if proc.returncode == status:
+        assert f"stopped by {signame}" in err and "Traceback" not in err, err
+        assert _version_of(out, n) in (0, 1, 2, 3), snapshot(out).keys()
+    else:
+        assert _version_of(out, n) == 3, snapshot(out).keys()
+    assert not [p for p in out.rglob(".*") if p.name != MANIFEST_NAME]

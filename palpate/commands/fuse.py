@@ -213,6 +213,9 @@ def run(args: argparse.Namespace) -> int:
         if out.is_dir():
             raise input_error(f"{out} is a directory", where="--out",
                               fix="give a file name for t,qw,qx,qy,qz")
+        from palpate.fileio import check_output_file
+
+        check_output_file(out, where="--out", suffix=".csv")  # a tty, another command's file
     t, cols = read_imu_csv(args.imu_csv)
     _check_rate(t, args.rate, name)
     w_S = np.column_stack([cols["gx"], cols["gy"], cols["gz"]])
