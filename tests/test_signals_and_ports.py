@@ -50,7 +50,8 @@ def _torque_over_sdk(port: str, baud: int) -> list[int]:
 @pytest.mark.realtime
 @pytest.mark.parametrize("signum, phase", [
     (signal.SIGTERM, "survey"), (signal.SIGHUP, "survey"), (signal.SIGINT, "survey"),
-    (signal.SIGTERM, "start")], ids=["SIGTERM", "SIGHUP", "SIGINT", "SIGTERM-before-survey"])
+    (signal.SIGTERM, "start"), (signal.SIGINT, "adaptive")],
+    ids=["SIGTERM", "SIGHUP", "SIGINT", "SIGTERM-before-survey", "SIGINT-adaptive"])
 def test_a_signal_turns_the_torque_off_and_writes_everything(tmp_path, signum, phase,
                                                              monkeypatch, capsys):
     """``start``: the moment the torque comes on (the lift-off, the survey diagram being
@@ -60,6 +61,10 @@ def test_a_signal_turns_the_torque_off_and_writes_everything(tmp_path, signum, p
     scenario.hardware.on_fault = "torque_off"
     scenario.hardware.latency_timer_ms = 32  # a loaded host delays the emulator's replies
     scenario.hardware.read_retries = 3
+    if phase == "adaptive":  # its stop message must not offer a --resume that is refused
+        scenario.survey.adaptive.enabled = True
+        scenario.survey.adaptive.budget = 6
+        scenario.survey.adaptive.seed_grid = [2, 2]
     (tmp_path / "scenario.yaml").write_text(scenario_to_yaml(scenario))
     out = tmp_path / "deploy"
     locks = tmp_path / "locks"
@@ -78,8 +83,10 @@ def test_a_signal_turns_the_torque_off_and_writes_everything(tmp_path, signum, p
                 assert proc.poll() is None, proc.communicate()
                 assert time.monotonic() < deadline, "the deploy never turned the torque on"
                 time.sleep(0.2)
-            if phase == "survey":  # the survey loop sends goals every control period: 2 s of
-                busy = 0            # steady traffic (the servos' configuration is one burst)
+            if phase in ("survey", "adaptive"):
+                # The survey loop sends goals every control period: 2 s of steady traffic
+                # (the servos' configuration is one burst).
+                busy = 0
                 while busy < 4:
                     n0 = bus.stats()["requests"]
                     time.sleep(0.5)
@@ -117,11 +124,18 @@ def test_a_signal_turns_the_torque_off_and_writes_everything(tmp_path, signum, p
             name = signal.Signals(signum).name
             assert f"palpate deploy: stopped by {name}; the arm was stopped (torque off)" in \
                 stderr, stderr
-        assert f"continue with: palpate deploy --resume {out}" in text
+        if phase == "adaptive":
+            assert "--resume" not in text and "an adaptive survey cannot be resumed" in text
+            assert f"palpate estimate {out}/contacts.csv reads what was recorded" in text
+            assert main(["deploy", "--arm-port", bus.port, "--sensor-port", module.port,
+                         "--resume", str(out)]) == 2  # indeed refused
+            assert "resuming an adaptive survey is not supported" in capsys.readouterr().err
+        else:
+            assert f"continue with: palpate deploy --resume {out}" in text
         assert _torque_over_sdk(bus.port, scenario.hardware.arm_baudrate) == [0, 0, 0, 0]
     status = json.loads((out / "deploy.json").read_text())
     assert status["result"] == "stopped" and status["arm_action"] == "torque off"
-    if phase == "survey":
+    if phase in ("survey", "adaptive"):
         assert "streams_error" not in status and "mcap_error" not in status, status
         assert (out / "streams" / "arm.csv").is_file() and (out / "survey.mcap").is_file()
     assert not (out / ".palpate.lock").exists()
