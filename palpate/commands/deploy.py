@@ -248,8 +248,7 @@ def run(args: argparse.Namespace) -> int:
         from palpate.calibration import load_calibration
 
         calibration = load_calibration(args.calibration)
-    if not resuming:
-        check_output_dir(out)
+    check_output_dir(out, where="--resume" if resuming else "--out")  # before any device
     check_not_an_input(out, [args.scenario, getattr(args, "calibration", None)],
                        where="--resume" if resuming else "--out")
     check_written_by(out, TOOL, where="--resume" if resuming else "--out")
