@@ -712,6 +712,8 @@ def acquire_port(port: str, *, what: str = "the port") -> str:
     if key in _HELD_PORTS:
         _HELD_PORTS[key][1] += 1
         return key
+    if not _is_serial_device(key):
+        return key  # a missing path (its open fails, named) or /dev/null: nothing to share
     try:
         path = _port_lock_file(key)
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
@@ -735,6 +737,18 @@ def acquire_port(port: str, *, what: str = "the port") -> str:
     os.pwrite(fd, f"{os.getpid()} {_tool_name()}\n".encode("utf-8"), 0)
     _HELD_PORTS[key] = [fd, 1]
     return key
+
+
+def _is_serial_device(path: str) -> bool:
+    """A character device that can be a serial port (not /dev/null and its kin)."""
+    import stat
+
+    if path in ("/dev/null", "/dev/zero", "/dev/full", "/dev/random", "/dev/urandom"):
+        return False
+    try:
+        return stat.S_ISCHR(os.stat(path).st_mode)
+    except OSError:
+        return False
 
 
 def release_port(port: str) -> None:
