@@ -142,3 +142,38 @@ def test_a_signal_turns_the_torque_off_and_writes_everything(tmp_path, signum, p
     assert not [p for p in out.iterdir() if p.name.startswith(".palpate-tmp")]
     manifest = json.loads((out / ".palpate-outputs").read_text())
     assert manifest["command"] == "palpate deploy"
+
+
+def test_a_port_held_by_another_process_is_refused_naming_it_and_freed_by_its_death(
+        tmp_path, monkeypatch):
+    """The lock is the kernel's (flock): refused while the holder lives, with its pid; free the
+    moment it dies, however (kill -9); re-entrant within one process."""
+    from palpate.errors import SafetyStop
+    from palpate.fileio import acquire_port, hold_port, port_holder, release_port
+
+    monkeypatch.setenv("PALPATE_PORT_LOCKS", str(tmp_path / "locks"))
+    master, slave = os.openpty()
+    port = os.ttyname(slave)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from palpate.fileio import acquire_port; "
+         f"acquire_port({port!r}); print('held', flush=True); time.sleep(60)"],
+        env=dict(os.environ), stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        assert port_holder(port) == holder.pid
+        with pytest.raises(SafetyStop, match=rf"{port} is in use by palpate \(pid {holder.pid}\)"):
+            acquire_port(port, what="the Dynamixel bus")
+        holder.send_signal(signal.SIGKILL)
+        holder.wait()
+        assert port_holder(port) is None
+        with hold_port(port), hold_port(port):  # nested in one process: one lock
+            assert port_holder(port) == os.getpid()
+        assert port_holder(port) is None
+        acquire_port(port)
+        release_port(port)
+        assert acquire_port("/dev/null") == "/dev/null" and port_holder("/dev/null") is None
+    finally:
+        if holder.poll() is None:
+            holder.kill()
+        os.close(master)
+        os.close(slave)
