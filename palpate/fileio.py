@@ -73,7 +73,10 @@ def output_error(error: OSError, path, *, kept: bool = True):
     tail = "; the previous outputs there are unchanged" if kept else ""
     fix = ("free space on that disk or give an --out on another one" if error.errno in
            (errno.ENOSPC, errno.EDQUOT, errno.EFBIG) else "give a place you can write to")
-    return input_error(f"{what} writing {path}{tail}", where=str(path), fix=fix)
+    import re
+
+    public = re.sub(r"/\.palpate-tmp\.[^/]+", "", str(path))  # the output, not its temporary
+    return input_error(f"{what}{tail}", where=public, fix=fix)
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
