@@ -167,7 +167,8 @@ def test_estimate_on_any_input(tmp_path, data, method, mesh_samples):
                        "--out", str(out)])
     assert_sentence_or_success(rc, err)
     if rc == 0:
-        assert sorted(tree(out)) == ["patches.json", "summary.json", "surface.obj"]
+        assert sorted(tree(out)) == [".palpate-outputs", "patches.json", "summary.json",
+                                     "surface.obj"]  # the manifest: what wrote them
         # The thesis patches need 2 lines of 2; the GP takes 3 scattered contacts spanning an area.
         least = 4 if method.startswith("thesis") else 3
         assert json.loads((out / "summary.json").read_text())["contacts"] >= least
