@@ -12,7 +12,7 @@ import numpy as np
 
 from palpate.contacts_io import read_contacts
 from palpate.errors import InputError, input_error
-from palpate.fileio import atomic_output_dir, check_output_dir, output_lock
+from palpate.fileio import atomic_output_dir, check_output_dir, check_written_by, output_lock
 from palpate.systems.bezier import BezierSurface, fit_bezier_surface
 from palpate.mesh_io import obj_bytes, ply_bytes
 from palpate.systems.contact_quality import QUALITIES, classify_contacts
@@ -26,6 +26,7 @@ def estimate_file(*, contacts, out, method: str, mesh_samples: int = 9,
     file of ``palpate calibrate pad`` whose model moves the contacts to their touch points
     first (palpate.pad_calibration.apply_pad_calibration)."""
     check_output_dir(out)
+    check_written_by(out, tool)  # `palpate estimate` never over a survey's own outputs
     with output_lock(out, tool=tool):
         return _estimate_file(contacts=contacts, out=out, method=method,
                               mesh_samples=mesh_samples, tool=tool,
@@ -122,7 +123,7 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
         summary["conservative"] = (f"height_upper = height + {estimate.conservative_offset_m:g} "
                                    "m (docs/surface.md)")
     comment = f"{tool}, method {method}, frame W, metres"
-    with atomic_output_dir(out) as tmp:
+    with atomic_output_dir(out, command=tool) as tmp:
         (tmp / "surface.obj").write_bytes(obj_bytes(vertices, triangles, comment=comment))
         std, support = mesh_std_support(estimate, vertices, p, quality, None, n_W=n)
         (tmp / "surface.ply").write_bytes(ply_bytes(

@@ -48,6 +48,7 @@ import numpy as np
 from palpate.errors import input_error
 
 DEFAULT_OUT = "out/texture"
+TOOL = "palpate texture"
 from palpate.texture_record import PAD_MARGIN_M, SPEED_RANGE_MM_S  # noqa: E402,F401
 
 
@@ -254,10 +255,12 @@ def _speed_m_s(value) -> float:
 
 
 def run_record(args) -> int:
-    from palpate.fileio import check_output_dir
+    from palpate.fileio import claim_output_dir
     from palpate.texture_record import RecordOptions, record_slides
 
-    check_output_dir(args.out)   # before the arm moves
+    # Before the arm moves: writable, not the survey read, not another command's directory.
+    claim_output_dir(args.out, command="palpate texture record",
+                     inputs=[args.survey, args.scenario])
     files = record_slides(RecordOptions(
         survey=Path(args.survey), arm_port=args.arm_port, sensor_port=args.sensor_port,
         label=args.label, out=Path(args.out), repeats=args.repeats, session=args.session,
@@ -275,6 +278,10 @@ def run_train(args) -> int:
         raise input_error(f"{args.threshold}", where="--threshold",
                           fix="give a probability in [0, 1]")
     band, bands = _band(args)
+    from palpate.fileio import check_output_file
+
+    # Before training: never over a recording of the set (or the set itself), never a folder.
+    check_output_file(args.out, inputs=[args.set_dir], suffix=".json")
     model = train_model(args.set_dir, channels=_channels(args.channels), l2=_l2(args.l2),
                         threshold=args.threshold, speed_m_s=_speed_m_s(args.speed), band=band,
                         n_bands=bands, progress=_Progress())
@@ -321,10 +328,10 @@ def run_classify(args) -> int:
 
 
 def run_evaluate(args) -> int:
-    from palpate.fileio import atomic_write_text, check_output_dir
+    from palpate.fileio import atomic_write_text, claim_output_dir
     from palpate.texture_learning import evaluate_set
 
-    out = check_output_dir(args.out)
+    out = claim_output_dir(args.out, command="palpate texture evaluate", inputs=[args.set_dir])
     band, bands = _band(args)
     res = evaluate_set(args.set_dir, channels=_channels(args.channels), l2=_l2(args.l2),
                        png=out / "confusion.png", speed_m_s=_speed_m_s(args.speed), band=band,
@@ -374,13 +381,13 @@ def run_generate(args) -> int:
 
 
 def run_plates(args) -> int:
-    from palpate.fileio import check_output_dir
+    from palpate.fileio import claim_output_dir
     from palpate.plates import write_plates
     from palpate.systems.texture import TEXTURE_NAMES
 
     name = str(args.texture).strip().upper()
     names = list(TEXTURE_NAMES) if name == "ALL" else [n.strip() for n in name.split(",")]
-    check_output_dir(args.out)
+    claim_output_dir(args.out, command="palpate texture plates")
     files = write_plates(args.out, names=names, surface=args.surface)
     print("-> " + ", ".join(str(f) for f in files) + f", {args.out}/plates.json")
     return 0
@@ -478,10 +485,12 @@ def run(args: argparse.Namespace) -> int:
     from palpate.systems.texture import TEXTURES
     from palpate.systems.texture_features import stream_spectra, texture_features, train_classifier
 
-    from palpate.fileio import check_output_dir
+    from palpate.fileio import claim_output_dir
 
     textures = check_args(args)
-    check_output_dir(args.out)   # before the slides run, not after (nothing would be saved)
+    # Before the slides run, not after (nothing would be saved); never into the survey read
+    # (its report/ and streams/ would be replaced) nor another command's directory.
+    claim_output_dir(args.out, command=TOOL, inputs=[args.survey, args.scenario])
     scenario, estimate, _, region = load_survey(args)
     plan = plan_from_survey(args, scenario, estimate, region)
     surface = station_surface(scenario)
@@ -581,7 +590,7 @@ def write_outputs(out, plan, results: dict, clf, scenario) -> dict:
                "surface": scenario.surface.name, "classifier": clf.to_json(),
                "spatial_band_edges_per_m": edges.tolist(), "runs": {}}
     correct = []
-    with atomic_output_dir(out) as tmp:
+    with atomic_output_dir(out, command=TOOL) as tmp:
         (tmp / "streams").mkdir()
         (tmp / "streams" / "README.md").write_text(STREAMS_README, encoding="utf-8")
         (tmp / "spectra").mkdir()
