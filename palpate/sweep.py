@@ -22,6 +22,7 @@ Frames and units of the metrics: those of ``report/metrics.json`` (palpate.surve
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import hashlib
@@ -37,7 +38,7 @@ import typing
 from pathlib import Path
 from typing import Callable
 
-from palpate.errors import input_error
+from palpate.errors import InputError, input_error
 from palpate.fileio import atomic_write_bytes, atomic_write_text, read_user_text
 
 RESULTS_CSV = "results.csv"
@@ -328,9 +329,10 @@ def apply_overrides(scenario, overrides: dict, *, where: str):
 
 
 def expand(spec: SweepSpec, base_dir: str | os.PathLike = ".", *,
-           where: str = "sweep spec") -> list[Group]:
+           where: str = "sweep spec", preflight: bool = True) -> list[Group]:
     """Every case of the spec, grouped by simulation, in spec order (surface, grid, seed, vary,
-    method). Builds and checks each group's scenario here, before anything runs."""
+    method). Builds and checks each group's scenario here, before anything runs, and with
+    ``preflight`` each survey as ``palpate simulate`` would (:func:`check_plans`)."""
     from palpate.diagrams.scenario import load_scenario, scenario_to_yaml
     from palpate.systems.survey_plan import parse_grid
 
@@ -390,7 +392,50 @@ def expand(spec: SweepSpec, base_dir: str | os.PathLike = ".", *,
     if len(set(ids)) != len(ids):
         raise input_error("two cases have the same row", where=where,
                           fix="list each surface, grid, seed and varied value once")
+    if preflight:
+        check_plans(groups, spec.methods, where=where)
     return groups
+
+
+def check_plans(groups: list[Group], methods, *, where: str = "sweep spec") -> None:
+    """Check every group's survey as ``palpate simulate`` checks its own before it runs (the
+    survey's size against the GP's limit, the travel height over the surface, every target in
+    reach; frame W, metres): raise InputError naming the first case that simulate would refuse,
+    before anything is submitted. Groups that differ only in the seed share one check (the plan
+    and the surface do not depend on it)."""
+    from palpate.diagrams.survey import make_plan
+    from palpate.estimation import MAX_GP_CONTACTS
+    from palpate.preflight import check_clearance, check_reach, check_survey_size
+    from palpate.systems.surface_estimator import DEFAULT_METHOD, parse_method
+
+    checked: set[str] = set()
+    with tempfile.TemporaryDirectory(prefix="palpate-sweep-check-") as tmp:
+        for g in groups:
+            row = g.cases[0].row
+            key = _digest({k: v for k, v in row.items() if k not in ("seed", "method")})
+            if key in checked:
+                continue
+            checked.add(key)
+            name = (f"case {g.cases[0].id} (surface {row['surface']}, grid {row['grid']}, "
+                    f"seed {row['seed']})")
+            try:
+                scenario = _group_scenario(g, Path(tmp))
+                budget = row.get("adaptive_budget", 0)
+                # The survey itself runs the default estimator (run_group), then each method.
+                for m in dict.fromkeys([DEFAULT_METHOD, *methods]):
+                    if budget and parse_method(m)[0] == "gp" and budget > MAX_GP_CONTACTS:
+                        raise input_error(f"an adaptive budget of {budget} probes is above the "
+                                          f"GP estimator's limit of {MAX_GP_CONTACTS} contacts",
+                                          where="adaptive_budgets",
+                                          fix=f"give budgets of at most {MAX_GP_CONTACTS}")
+                    if not budget:
+                        check_survey_size(scenario, m, where="grids")
+                plan = make_plan(scenario)
+                check_clearance(scenario, where="overrides")
+                check_reach(scenario, plan, where="overrides / the scenario's survey.region")
+            except InputError as exc:
+                raise InputError(f"{where}: {name} would be refused by palpate simulate: {exc}"
+                                 ) from None
 
 
 def _case_scenario(base, s: SurfaceSpec, mesh_path, lines, points, seed, overrides, *, where,
@@ -620,9 +665,87 @@ class SweepSummary:
     failed: int              # of those, recorded as errors
     simulations: int         # surveys simulated now
     wall_time_s: float
-    workers: int
+    workers: int             # distinct workers that were part of the cluster during the run
     plots: list
     records: list            # every kept record of the spec's cases, in spec order
+    workers_lost: list = dataclasses.field(default_factory=list)     # addresses that left
+    workers_refused: list = dataclasses.field(default_factory=list)  # joined late, unfit
+    dashboard: str = ""      # the Dask dashboard's address while the sweep ran ("": none)
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepProgress:
+    """Where a running sweep is: cases finished of those to run, surveys running on a worker
+    and waiting for one, wall time since the start and the estimated time to the end."""
+
+    to_run: int              # cases this run
+    done: int                # finished (ok or error)
+    failed: int
+    running: int             # surveys executing on a worker now
+    queued: int              # surveys not started yet
+    elapsed_s: float
+    eta_s: float | None      # None until a survey has finished
+    workers: int             # workers in the cluster now
+
+    def line(self) -> str:
+        eta = "--" if self.eta_s is None else _clock(self.eta_s)
+        return (f"{self.done}/{self.to_run} cases done ({self.failed} failed); surveys: "
+                f"{self.running} running, {self.queued} queued; {self.workers} worker"
+                f"{'s' if self.workers != 1 else ''}; elapsed {_clock(self.elapsed_s)}, "
+                f"ETA {eta}")
+
+
+def _clock(seconds: float) -> str:
+    s = int(round(max(seconds, 0.0)))
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}" if s >= 3600 else \
+        f"{s // 60}:{s % 60:02d}"
+
+
+class ProgressPrinter:
+    """Prints a sweep's progress to ``stream``: on a terminal one live line (rewritten in
+    place; the finished cases' lines scroll above it), otherwise plain lines (each finished
+    case's, and the counts when they change, at most every ``every_s`` seconds)."""
+
+    def __init__(self, stream, *, tty: bool | None = None, every_s: float = 30.0,
+                 cases: bool = True):
+        self.stream = stream
+        self.tty = stream.isatty() if tty is None else bool(tty)
+        self.every_s = every_s
+        self.cases = cases
+        self._shown = ""
+        self._last_plain = (None, -1e9)
+
+    def message(self, text: str) -> None:
+        """A line of its own (a finished case, a note)."""
+        if not self.cases and text.startswith("["):
+            return
+        if self.tty:
+            self.stream.write("\r\x1b[2K" + text + "\n" + self._shown)
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+
+    def status(self, p: SweepProgress) -> None:
+        text = p.line()
+        if self.tty:
+            if text != self._shown:
+                self.stream.write("\r\x1b[2K" + text)
+                self.stream.flush()
+                self._shown = text
+            return
+        counts = (p.done, p.running, p.queued, p.workers)
+        last, t = self._last_plain
+        first = last is None
+        if first or p.done != last[0] or (counts != last and p.elapsed_s - t >= self.every_s):
+            self.stream.write("progress: " + text + "\n")
+            self.stream.flush()
+            self._last_plain = (counts, p.elapsed_s)
+
+    def close(self) -> None:
+        if self.tty and self._shown:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._shown = ""
 
 
 def _load_record(path: Path) -> dict | None:
@@ -656,6 +779,8 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, base_dir: str | os.Pat
               workers: int | None = None, scheduler: str | None = None,
               runner: Callable[[Group], list[dict]] = run_group,
               progress: Callable[[str], None] | None = None,
+              status: Callable[[SweepProgress], None] | None = None,
+              dashboard: str | None = None, poll_s: float = 1.0,
               where: str = "sweep spec") -> SweepSummary:
     """Run every unfinished case of ``spec`` and write ``out``: ``cases/<id>.json`` per case as
     it finishes, ``results.csv`` (one row per case), ``summary_*.png``.
@@ -663,10 +788,29 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, base_dir: str | os.Pat
     ``workers``: processes of a local Dask cluster (default: the machine's cores; 0 runs the
     groups one by one in this process, no Dask). ``scheduler``: the address of an existing
     Dask scheduler (``tcp://host:8786``) instead. Finished cases (status ok) are skipped; failed
-    ones run again.
+    ones run again. ``progress`` gets a line per finished case and notes; ``status`` a
+    :class:`SweepProgress` about every ``poll_s`` seconds. ``dashboard``: the address of the
+    local cluster's Dask dashboard (e.g. ``127.0.0.1:8787``; needs bokeh, ``palpate[dashboard]``);
+    None: no dashboard.
+
+    Before anything is written or submitted: every case's survey is checked as ``palpate
+    simulate`` checks its own (:func:`check_plans`), ``out`` is checked and locked (one sweep
+    per directory: a second is refused naming the first's process), and every worker is asked
+    to import palpate and give its version (:func:`check_workers`).
     """
+    from palpate.fileio import check_output_dir, output_lock
+
     out = Path(out)
     groups = expand(spec, base_dir, where=where)
+    check_output_dir(out)
+    with output_lock(out, tool="palpate sweep"):
+        return _run_locked(spec, out, groups, workers=workers, scheduler=scheduler,
+                           runner=runner, progress=progress, status=status,
+                           dashboard=dashboard, poll_s=poll_s)
+
+
+def _run_locked(spec, out: Path, groups, *, workers, scheduler, runner, progress, status,
+                dashboard, poll_s) -> SweepSummary:
     order = [c.id for g in groups for c in g.cases]
     kept = {}
     for p in sorted((out / CASES_DIR).glob("*.json")):
@@ -680,70 +824,249 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, base_dir: str | os.Pat
     rerun = {c.id for g in todo for c in g.cases}
     t0 = time.perf_counter()
     client = cluster = None
-    if todo and not (workers == 0 and scheduler is None):
-        client, cluster = _connect(workers, scheduler)   # before anything is written
-    (out / CASES_DIR).mkdir(parents=True, exist_ok=True)
-    table = ResultsTable(out / RESULTS_CSV, [kept[cid] for cid in sorted(
-        kept, key=lambda i: order.index(i) if i in order else len(order)) if cid not in rerun])
+    in_process = workers == 0 and scheduler is None
+    if todo and not in_process:
+        client, cluster = _connect(workers, scheduler, dashboard)  # before anything is written
     say = progress or (lambda s: None)
-    say(f"{len(order)} cases ({len(groups)} surveys x {len(spec.methods)} methods): "
-        f"{skipped} already finished, {len(rerun)} to run")
-    ran = failed = 0
-    n_workers = 0
+    tell = status or (lambda p: None)
+    board = ""
+    try:
+        if client is not None:
+            board = _dashboard_link(client, cluster)
+            if board:
+                say(f"Dask dashboard: {board}")
+            for note in check_workers(client):
+                say(note)
+        (out / CASES_DIR).mkdir(parents=True, exist_ok=True)
+        table = ResultsTable(out / RESULTS_CSV, [kept[cid] for cid in sorted(
+            kept, key=lambda i: order.index(i) if i in order else len(order))
+            if cid not in rerun])
+        say(f"{len(order)} cases ({len(groups)} surveys x {len(spec.methods)} methods): "
+            f"{skipped} already finished, {len(rerun)} to run")
+        state = {"ran": 0, "failed": 0, "groups_done": 0}
 
-    def finish(records: list[dict]) -> None:
-        nonlocal ran, failed
-        for r in records:
-            r = _clean(r)
-            _keep(out, r)
-            table.add(r)
-            ran += 1
-            failed += r["status"] != "ok"
-            tail = (f"error: {r['error'].splitlines()[0] if r['error'] else ''}"
-                    if r["status"] != "ok" else
-                    f"RMSE {_fmt(r['metrics']['surface']['rmse_mm'])} mm, normal error median "
-                    f"{_fmt(r['metrics']['contacts']['normal_error_deg']['median'])} deg")
-            say(f"[{ran}/{len(rerun)}] {r['id']} {r['row']['surface']} {r['row']['grid']} "
-                f"seed {r['row']['seed']} {r['row']['method']}: {r['status']}, "
-                f"{r['case_wall_time_s']:.1f} s; {tail}")
+        def finish(records: list[dict]) -> None:
+            state["groups_done"] += 1
+            for r in records:
+                r = _clean(r)
+                _keep(out, r)
+                table.add(r)
+                state["ran"] += 1
+                state["failed"] += r["status"] != "ok"
+                tail = (f"error: {r['error'].splitlines()[0] if r['error'] else ''}"
+                        if r["status"] != "ok" else
+                        f"RMSE {_fmt(r['metrics']['surface']['rmse_mm'])} mm, normal error "
+                        f"median {_fmt(r['metrics']['contacts']['normal_error_deg']['median'])}"
+                        " deg")
+                say(f"[{state['ran']}/{len(rerun)}] {r['id']} {r['row']['surface']} "
+                    f"{r['row']['grid']} seed {r['row']['seed']} {r['row']['method']}: "
+                    f"{r['status']}, {r['case_wall_time_s']:.1f} s; {tail}")
 
-    if todo and workers == 0 and scheduler is None:
-        n_workers = 1
-        for g in todo:
-            finish(runner(g))
-    elif todo:
-        from distributed import as_completed
+        def report(running: int, n_workers: int) -> None:
+            elapsed = time.perf_counter() - t0
+            gd = state["groups_done"]
+            left = len(todo) - gd
+            eta = None
+            if gd:
+                # Surveys run side by side: the rate so far, over the workers busy now.
+                eta = elapsed / gd * left
+            tell(SweepProgress(to_run=len(rerun), done=state["ran"], failed=state["failed"],
+                               running=running, queued=max(left - running, 0),
+                               elapsed_s=elapsed, eta_s=eta, workers=n_workers))
 
-        try:
-            n_workers = len(client.scheduler_info().get("workers", {}))
-            if n_workers == 0:
-                say("the scheduler has no workers yet: the cases wait for one (dask worker)")
-            futures = {client.submit(runner, g, key=f"palpate-sweep-{g.sim_id}",
-                                     retries=spec.retries, pure=False): g for g in todo}
-            for fut in as_completed(futures):
-                g = futures[fut]
-                try:
-                    records = fut.result()
-                except Exception as exc:      # the worker died too often (KilledWorker), ...
-                    records = [_error_record(c, exc, float("nan"), "") for c in g.cases]
-                finish(records)
-        finally:
+        seen: dict[str, float] = {}
+        lost: list[str] = []
+        refused: list[str] = []
+        if todo and in_process:
+            seen["this process"] = 0.0
+            for g in todo:
+                report(1, 1)
+                finish(runner(g))
+            report(0, 1)
+        elif todo:
+            _run_on_cluster(client, spec, todo, runner, finish, report, say, seen, lost,
+                            refused, poll_s=poll_s, t0=t0)
+    finally:
+        if client is not None:
             client.close()
-            if cluster is not None:
-                cluster.close()
+        if cluster is not None:
+            cluster.close()
     wall = time.perf_counter() - t0
     table.finish(order)
     records = [r for r in (_load_record(out / CASES_DIR / f"{cid}.json") for cid in order)
                if r is not None]
     plots = plot_summary(out, records)
-    return SweepSummary(out=out, cases=len(order), skipped=skipped, ran=ran, failed=failed,
-                        simulations=len(todo), wall_time_s=wall, workers=n_workers, plots=plots,
-                        records=records)
+    return SweepSummary(out=out, cases=len(order), skipped=skipped, ran=state["ran"],
+                        failed=state["failed"], simulations=len(todo), wall_time_s=wall,
+                        workers=len(seen), plots=plots, records=records, workers_lost=lost,
+                        workers_refused=refused, dashboard=board)
 
 
-def _connect(workers: int | None, scheduler: str | None):
+def _run_on_cluster(client, spec, todo, runner, finish, report, say, seen, lost, refused, *,
+                    poll_s: float, t0: float) -> None:
+    """Submit the groups, collect them as they finish; every ``poll_s``: the workers (new ones
+    checked, unfit ones retired; the ones gone are lost) and the progress."""
+    from distributed import as_completed
+
+    def current() -> set[str]:
+        return set(client.scheduler_info().get("workers", {}))
+
+    now = current()
+    for w in sorted(now):
+        seen[w] = time.perf_counter() - t0
+    if not now:
+        say("the scheduler has no workers yet: the cases wait for one (dask worker)")
+    futures = {client.submit(runner, g, key=f"palpate-sweep-{g.sim_id}",
+                             retries=spec.retries, pure=False): g for g in todo}
+    keys = {f.key for f in futures}
+    pending = as_completed(futures)
+    last_poll = -1e9
+    while not pending.is_empty():
+        batch = pending.next_batch(block=False)
+        for fut in batch:
+            g = futures[fut]
+            try:
+                records = fut.result()
+            except Exception as exc:      # the worker died too often (KilledWorker), ...
+                records = [_error_record(c, exc, float("nan"), "") for c in g.cases]
+            finish(records)
+        t = time.perf_counter()
+        if batch or t - last_poll >= poll_s:
+            last_poll = t
+            try:
+                now = current()
+            except Exception:             # the scheduler is busy: look again next time
+                continue
+            for w in sorted(now - set(seen)):
+                seen[w] = t - t0
+                bad = _worker_problems(client, [w])
+                if bad:
+                    refused.append(w)
+                    say(f"worker {w} joined but {bad[w]}: retired from this sweep's cluster")
+                    with contextlib.suppress(Exception):
+                        client.retire_workers(workers=[w], close_workers=True)
+            for w in sorted(set(seen) - now - set(lost) - set(refused)):
+                lost.append(w)
+                say(f"worker {w} left the cluster (lost) {_clock(t - t0)} into the sweep; "
+                    "its survey is rescheduled on another worker")
+            running = _running(client, keys)
+            report(running, len(now))
+        if not batch:
+            time.sleep(min(0.2, poll_s))
+    report(0, len(now))
+
+
+def _running(client, keys: set) -> int:
+    """Surveys executing on a worker now (the workers' call stacks; 0 if they do not answer)."""
+    try:
+        stacks = client.call_stack()
+    except Exception:
+        return 0
+    return sum(1 for per_worker in stacks.values() for k in per_worker if k in keys)
+
+
+# The probe the workers run: built from source in a module of its own that is not importable
+# anywhere, so cloudpickle sends it by value and a worker without palpate can still run it.
+_PROBE_SOURCE = '''
+def palpate_worker_probe():
+    import sys
+    try:
+        import palpate
+        import palpate.sweep
+        import pydrake
+    except BaseException as exc:
+        return {"ok": False, "error": type(exc).__name__ + ": " + str(exc),
+                "python": sys.executable}
+    return {"ok": True, "version": getattr(palpate, "__version__", "?"),
+            "code": palpate.sweep.code_fingerprint(), "python": sys.executable}
+'''
+
+
+def _probe_function():
+    namespace = {"__name__": "palpate_worker_probe_module"}
+    exec(compile(_PROBE_SOURCE, "<palpate worker probe>", "exec"), namespace)
+    return namespace["palpate_worker_probe"]
+
+
+def code_fingerprint() -> str:
+    """SHA-256 (16 hex digits) of palpate's Python sources as installed here: two processes with
+    the same fingerprint run the same code."""
+    import importlib.util
+
+    h = hashlib.sha256()
+    for pkg in ("palpate", "palpate.commands", "palpate.systems", "palpate.diagrams",
+                "palpate.hardware", "palpate.models", "palpate.models.surfaces"):
+        found = importlib.util.find_spec(pkg)
+        for folder in (found.submodule_search_locations or []) if found else []:
+            for f in sorted(Path(folder).glob("*.py")):
+                h.update(f"{pkg}/{f.name}".encode())
+                h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _worker_problems(client, addresses=None, notes: list | None = None) -> dict[str, str]:
+    """Ask the workers (all, or ``addresses``) to import palpate: {address: what is wrong} for
+    each that cannot, or runs another version of palpate than this process. A worker of the
+    same version whose sources differ from this process's (an edited checkout) is fit, with a
+    sentence in ``notes``."""
+    import palpate
+
+    answers = client.run(_probe_function(), workers=addresses, on_error="return")
+    mine = code_fingerprint()
+    bad = {}
+    for addr, a in sorted(answers.items()):
+        if isinstance(a, BaseException) or not isinstance(a, dict):
+            bad[addr] = f"could not run palpate's check ({type(a).__name__}: {a})"
+        elif not a.get("ok"):
+            bad[addr] = f"cannot import palpate ({a.get('error')}; Python {a.get('python')})"
+        elif a.get("version") != palpate.__version__:
+            bad[addr] = (f"runs palpate {a.get('version')}, this process {palpate.__version__} "
+                         f"(Python {a.get('python')})")
+        elif a.get("code") != mine and notes is not None:
+            notes.append(f"worker {addr}: palpate {a.get('version')} from other sources than "
+                         f"this process's (code {a.get('code')}, here {mine}): its cases may "
+                         "differ in the last digits or more")
+    return bad
+
+
+def check_workers(client) -> list[str]:
+    """Refuse (InputError naming each worker's address) a cluster with a worker that cannot
+    import palpate or runs another version, before any case is submitted. Returns notes on
+    fit workers whose palpate sources differ from this process's."""
+    notes: list[str] = []
+    bad = _worker_problems(client, notes=notes)
+    if bad:
+        listed = "; ".join(f"{addr} {why}" for addr, why in bad.items())
+        raise input_error(f"{len(bad)} Dask worker{'s' if len(bad) > 1 else ''} cannot run "
+                          f"the cases: {listed}", where="--scheduler",
+                          fix="install this palpate on those workers (pip install -e . in a "
+                              "checkout of the same commit) or stop them, then run the sweep "
+                              "again")
+    return notes
+
+
+def _dashboard_link(client, cluster) -> str:
+    """The dashboard's address when one runs (the local cluster's when asked for; an existing
+    scheduler's when it serves bokeh's), else ""."""
+    if cluster is not None:
+        return client.dashboard_link if getattr(cluster, "_palpate_dashboard", False) else ""
+
+    def has_dashboard(dask_scheduler=None):
+        import sys as _sys
+
+        return "distributed.dashboard.scheduler" in _sys.modules
+
+    try:
+        ok = client.run_on_scheduler(has_dashboard)   # a nested function: sent by value
+    except Exception:
+        return ""
+    return client.dashboard_link if ok else ""
+
+
+def _connect(workers: int | None, scheduler: str | None, dashboard: str | None = None):
     """A Dask client of the scheduler at ``scheduler``, or of a new LocalCluster of ``workers``
-    single-threaded processes (default: one per core) on 127.0.0.1 with no dashboard."""
+    single-threaded processes (default: one per core) on 127.0.0.1, with the dashboard at
+    ``dashboard`` (needs bokeh) or none (its HTTP server on a free port: no port warning)."""
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
@@ -754,11 +1077,38 @@ def _connect(workers: int | None, scheduler: str | None):
                               where="--scheduler",
                               fix="start one with 'dask scheduler' and give its tcp:// "
                                   "address, or drop --scheduler for a local cluster") from None
+    if dashboard is not None:
+        check_dashboard_available()
     n = workers if workers is not None else (os.cpu_count() or 1)
-    # A survey is one Python thread: one thread per worker process.
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address=None)
+    # A survey is one Python thread: one thread per worker process. The scheduler's HTTP
+    # server always starts (health routes); without a dashboard it takes a free port, so Dask
+    # never warns that 8787 is taken by another cluster.
+    import warnings
+
+    with warnings.catch_warnings():
+        # Asked-for port taken: Dask takes another and says so; the link printed is the real one.
+        warnings.filterwarnings("ignore", message="Port .* is already in use")
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               host="127.0.0.1",
+                               dashboard_address=dashboard or "127.0.0.1:0",
+                               scheduler_kwargs={"dashboard": dashboard is not None})
+    cluster._palpate_dashboard = dashboard is not None
     return Client(cluster), cluster
+
+
+def check_dashboard_available() -> None:
+    """Refuse a dashboard without bokeh >= 3.1 (Dask's dashboard needs it) with the fix."""
+    try:
+        import bokeh
+    except ImportError:
+        raise input_error("the Dask dashboard needs bokeh, which is not installed",
+                          where="--dashboard",
+                          fix="pip install 'palpate[dashboard]' (bokeh >= 3.1), or drop "
+                              "--dashboard") from None
+    major, minor = (int(x) for x in bokeh.__version__.split(".")[:2])
+    if (major, minor) < (3, 1):
+        raise input_error(f"the Dask dashboard needs bokeh >= 3.1, found {bokeh.__version__}",
+                          where="--dashboard", fix="pip install 'palpate[dashboard]'")
 
 
 def _fmt(v) -> str:
@@ -860,5 +1210,6 @@ def comparable(record: dict) -> dict:
 
 
 __all__ = ["Case", "Group", "SurfaceSpec", "SweepSpec", "SweepSummary", "apply_overrides",
-           "comparable", "expand", "load_spec", "plot_summary", "read_results", "run_group",
-           "run_sweep", "spec_from_yaml", "table_row", "validate_spec"]
+           "ProgressPrinter", "SweepProgress", "check_plans", "check_workers",
+           "code_fingerprint", "comparable", "expand", "load_spec", "plot_summary",
+           "read_results", "run_group", "run_sweep", "spec_from_yaml", "table_row", "validate_spec"]

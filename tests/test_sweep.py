@@ -3,6 +3,7 @@ cluster of 2 workers checked against the same cases run one by one in this proce
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import os
@@ -16,16 +17,16 @@ from palpate.sweep import (comparable, expand, read_results, run_group, run_swee
                            spec_from_yaml)
 
 # The cheapest surveys: 2x2, a lower travel height and shorter dwell and moves (about 17 s
-# simulated each). Two surveys that run and one whose region is out of reach (its preflight
-# raises: the case is recorded as an error and the sweep goes on).
+# simulated each). Two surveys that run and one that the slow test's runner makes fail in its
+# worker (the case is recorded as an error and the sweep goes on).
 SPEC = """
 overrides: {survey.safe_height_m: 0.05, survey.dwell_s: 0.3, survey.move_s: 0.5}
 surfaces:
   - name: convex_peak
   - name: tilted_plane
   - name: flat
-    label: out_of_reach
-    overrides: {survey.region: [0.40, -0.01, 0.42, 0.01]}
+    label: fails
+    overrides: {survey.region: [0.20, -0.01, 0.22, 0.01]}
 grids: [2x2]
 seeds: [0]
 methods: [gp, thesis-m2]
@@ -75,7 +76,7 @@ def test_cases_have_stable_ids_and_methods_share_a_survey():
     swapped = expand(spec_from_yaml(SPEC.replace("[gp, thesis-m2]", "[thesis-m2, gp]")), ".")
     assert set(ids) == {c.id for g in swapped for c in g.cases}
     g = groups[2]
-    assert g.cases[0].row["overrides"]["survey.region"] == [0.40, -0.01, 0.42, 0.01]
+    assert g.cases[0].row["overrides"]["survey.region"] == [0.20, -0.01, 0.22, 0.01]
     assert g.cases[0].row["overrides"]["survey.dwell_s"] == 0.3
 
 
@@ -139,10 +140,13 @@ def test_the_mesh_copy_outlives_the_scoring(tmp_path, monkeypatch):
 
 # ---- a small sweep on 2 workers (slow) -----------------------------------------------------------
 def _dies_once(group, *, marker: str):
-    """A runner whose worker process dies the first time it gets the out-of-reach group."""
-    if group.cases[0].row["surface"] == "out_of_reach" and not os.path.exists(marker):
-        Path(marker).touch()
-        os._exit(1)
+    """A runner whose worker process dies the first time it gets the group labelled "fails",
+    and whose survey then raises there (a failure only a worker sees)."""
+    if group.cases[0].row["surface"] == "fails":
+        if not os.path.exists(marker):
+            Path(marker).touch()
+            os._exit(1)
+        group = dataclasses.replace(group, scenario_yaml="survey: {lines: 'many'}\n")
     return run_group(group)
 
 
@@ -157,7 +161,10 @@ def test_sweep_on_two_workers_matches_cases_run_one_by_one(tmp_path):
     s = run_sweep(spec, tmp_path / "cluster", workers=2, progress=lines.append,
                   runner=functools.partial(_dies_once, marker=str(marker)))
     assert marker.exists()                  # a worker died with a case, and it was retried
-    assert (s.cases, s.skipped, s.ran, s.failed, s.simulations, s.workers) == (6, 0, 6, 2, 3, 2)
+    # The worker that died is reported lost; its nanny started a new one (a third address).
+    assert (s.cases, s.skipped, s.ran, s.failed, s.simulations) == (6, 0, 6, 2, 3)
+    assert len(s.workers_lost) == 1 and s.workers == 3, (s.workers_lost, s.workers)
+    assert any(f"worker {s.workers_lost[0]} left the cluster (lost)" in x for x in lines)
     rows = read_results(tmp_path / "cluster" / "results.csv")
     assert len(rows) == 6
     by_id = {r["id"]: r for r in rows}
@@ -178,17 +185,17 @@ def test_sweep_on_two_workers_matches_cases_run_one_by_one(tmp_path):
         assert a["metrics.surface.rmse_mm"] != b["metrics.surface.rmse_mm"]
     # The failing case: recorded with its error and traceback; the others went on.
     bad = [r for r in rows if r["status"] == "error"]
-    assert {r["surface"] for r in bad} == {"out_of_reach"}
+    assert {r["surface"] for r in bad} == {"fails"}
     for r in bad:
-        assert "out of the arm's reach" in r["error"] and "Traceback" in r["traceback"]
-        assert "check_reach" in r["traceback"]
+        assert "survey.lines" in r["error"] and "Traceback" in r["traceback"]
+        assert "_group_scenario" in r["traceback"]
     png = tmp_path / "cluster" / "summary_errors.png"
     assert s.plots == ["summary_errors.png"] and png.stat().st_size > 10_000
 
     # The same cases one by one in this process: identical metrics, except the timings.
     groups = expand(spec, ".")
     for g in groups:
-        for rec in run_group(g):
+        for rec in _dies_once(g, marker=str(marker)):
             kept = json.loads((tmp_path / "cluster" / "cases" / f"{rec['id']}.json").read_text())
             fresh = json.loads(json.dumps(rec))
             if rec["status"] == "ok":
@@ -200,7 +207,8 @@ def test_sweep_on_two_workers_matches_cases_run_one_by_one(tmp_path):
 
     # A rerun skips the finished cases (no survey is simulated) and runs the failed ones again.
     stamps = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "cluster" / "cases").glob("*")}
-    s2 = run_sweep(spec, tmp_path / "cluster", workers=0)
+    s2 = run_sweep(spec, tmp_path / "cluster", workers=0,
+                   runner=functools.partial(_dies_once, marker=str(marker)))
     assert (s2.skipped, s2.ran, s2.failed, s2.simulations) == (4, 2, 2, 1)
     for r in ok:
         assert (tmp_path / "cluster" / "cases" / f"{r['id']}.json").stat().st_mtime_ns == \
@@ -211,18 +219,31 @@ def test_sweep_on_two_workers_matches_cases_run_one_by_one(tmp_path):
         {r["id"]: r["metrics.surface.rmse_mm"] for r in rows}
 
 
-def test_command_records_a_failing_case_and_refuses_a_bad_spec(tmp_path, capsys):
+def test_command_refuses_a_plan_simulate_refuses_and_a_bad_spec(tmp_path, capsys):
+    """A case that palpate simulate would refuse (out of reach, a grid above the GP's limit)
+    refuses the whole sweep before anything is written or submitted, naming the case."""
     from palpate.cli import main as cli_main
 
     spec = tmp_path / "spec.yaml"
-    spec.write_text("surfaces: [{name: flat, overrides: {survey.region: [0.4, 0, 0.42, 0.01]}}]\n"
-                    "grids: [2x2]\n")
     out = tmp_path / "out"
-    # The only case is out of reach: recorded (exit status 1), no survey simulated.
-    assert cli_main(["sweep", str(spec), "--out", str(out), "--workers", "0", "--quiet"]) == 1
-    (row,) = read_results(out / "results.csv")
-    assert row["status"] == "error" and "out of the arm's reach" in row["error"]
-    assert "1 cases, 0 already finished, 1 run" in capsys.readouterr().out
+    for text, expected in (
+            ("surfaces: [{name: flat, overrides: {survey.region: [0.4, 0, 0.42, 0.01]}}]\n"
+             "grids: [2x2]\n", "out of the arm's reach"),
+            ("surfaces: [convex_peak]\ngrids: [3x3, 100x100]\n",
+             "a 100x100 grid is 10000 probes, above the GP estimator's limit of 500"),
+            ("surfaces: [convex_peak]\ngrids: []\nadaptive_budgets: [600]\n",
+             "an adaptive budget of 600 probes is above the GP estimator's limit")):
+        spec.write_text(text)
+        assert cli_main(["sweep", str(spec), "--out", str(out), "--workers", "0"]) == 2
+        err = capsys.readouterr().err
+        assert expected in err and "would be refused by palpate simulate" in err, err
+        assert "Traceback" not in err and str(spec) in err
+        assert not out.exists()
+    # The refusal names the case: its id, surface, grid and seed.
+    spec.write_text("surfaces: [convex_peak]\ngrids: [3x3, 100x100]\nseeds: [4]\n")
+    with pytest.raises(InputError, match=r"case [0-9a-f]{12} \(surface convex_peak, grid "
+                                         r"100x100, seed 4\)"):
+        expand(spec_from_yaml(spec.read_text()), ".")
     bad = tmp_path / "bad.yaml"
     bad.write_text("grids: [3x3]\nmethod: [gp]\n")
     assert cli_main(["sweep", str(bad), "--out", str(tmp_path / "none")]) == 2
