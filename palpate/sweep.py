@@ -835,7 +835,8 @@ def _run_locked(spec, out: Path, groups, *, workers, scheduler, runner, progress
             board = _dashboard_link(client, cluster)
             if board:
                 say(f"Dask dashboard: {board}")
-            for note in check_workers(client):
+            for note in check_workers(client, where="--scheduler" if cluster is None
+                                      else "the local Dask cluster"):
                 say(note)
         (out / CASES_DIR).mkdir(parents=True, exist_ok=True)
         table = ResultsTable(out / RESULTS_CSV, [kept[cid] for cid in sorted(
@@ -1029,7 +1030,7 @@ def _worker_problems(client, addresses=None, notes: list | None = None) -> dict[
     return bad
 
 
-def check_workers(client) -> list[str]:
+def check_workers(client, *, where: str = "--scheduler") -> list[str]:
     """Refuse (InputError naming each worker's address) a cluster with a worker that cannot
     import palpate or runs another version, before any case is submitted. Returns notes on
     fit workers whose palpate sources differ from this process's."""
@@ -1038,7 +1039,7 @@ def check_workers(client) -> list[str]:
     if bad:
         listed = "; ".join(f"{addr} {why}" for addr, why in bad.items())
         raise input_error(f"{len(bad)} Dask worker{'s' if len(bad) > 1 else ''} cannot run "
-                          f"the cases: {listed}", where="--scheduler",
+                          f"the cases: {listed}", where=where,
                           fix="install this palpate on those workers (pip install -e . in a "
                               "checkout of the same commit) or stop them, then run the sweep "
                               "again")

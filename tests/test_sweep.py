@@ -267,3 +267,161 @@ def test_adaptive_budgets_are_surveys_of_their_own(tmp_path):
     assert m["probes"]["contacts"] == 5 and m["adaptive"]["stop"] == "budget"
     with pytest.raises(InputError, match="'grids' is empty"):
         spec_from_yaml("grids: []\n")
+
+
+# ---- one writer per --out, the workers, the progress and the dashboard ---------------------------
+def _error_runner(group):
+    """A runner that simulates nothing: every case an error record (the bookkeeping only)."""
+    from palpate.sweep import _error_record
+
+    return [_error_record(c, RuntimeError("not simulated"), 0.01, "test") for c in group.cases]
+
+
+def test_progress_counts_cases_surveys_and_the_time_left(tmp_path):
+    from palpate.sweep import SweepProgress
+
+    spec = spec_from_yaml(SPEC)
+    seen: list[SweepProgress] = []
+    s = run_sweep(spec, tmp_path / "o", workers=0, runner=_error_runner, status=seen.append)
+    assert (s.ran, s.failed, s.workers, s.workers_lost) == (6, 6, 1, [])
+    first, last = seen[0], seen[-1]
+    assert (first.done, first.running, first.queued, first.eta_s) == (0, 1, 2, None)
+    assert (last.done, last.failed, last.running, last.queued) == (6, 6, 0, 0)
+    assert last.eta_s == 0.0 and last.elapsed_s >= first.elapsed_s
+    mid = seen[1]                  # one survey of three done: the ETA is twice the time so far
+    assert mid.done == 2 and mid.eta_s == pytest.approx(2 * mid.elapsed_s, rel=1e-9)
+    assert "6/6 cases done (6 failed); surveys: 0 running, 0 queued" in last.line()
+
+
+def test_progress_printer_rewrites_one_line_on_a_terminal_and_prints_lines_otherwise():
+    import io
+
+    from palpate.sweep import ProgressPrinter, SweepProgress
+
+    def p(done, running, queued, t):
+        return SweepProgress(to_run=4, done=done, failed=0, running=running, queued=queued,
+                             elapsed_s=t, eta_s=None if not done else t, workers=2)
+
+    tty = io.StringIO()
+    pr = ProgressPrinter(tty, tty=True)
+    pr.status(p(0, 2, 2, 1.0))
+    pr.message("[1/4] case one")
+    pr.status(p(1, 2, 1, 65.0))
+    pr.close()
+    text = tty.getvalue()
+    assert text.count("\n") == 2 and "\r\x1b[2K[1/4] case one\n" in text
+    assert text.endswith("1/4 cases done (0 failed); surveys: 2 running, 1 queued; 2 workers; "
+                         "elapsed 1:05, ETA 1:05\n")
+    plain = io.StringIO()
+    pr = ProgressPrinter(plain, tty=False, every_s=30.0)
+    for args in ((0, 2, 2, 1.0), (0, 2, 2, 2.0), (0, 1, 3, 10.0), (1, 2, 1, 12.0),
+                 (1, 1, 2, 50.0)):
+        pr.status(p(*args))
+    lines = plain.getvalue().splitlines()
+    assert "\r" not in plain.getvalue()
+    # The first status, each case done, and a change of counts after 30 s: three lines.
+    assert [x.split(";")[0] for x in lines] == ["progress: 0/4 cases done (0 failed)",
+                                                "progress: 1/4 cases done (0 failed)",
+                                                "progress: 1/4 cases done (0 failed)"]
+
+
+def test_a_second_sweep_on_the_same_out_is_refused(tmp_path, capsys):
+    import subprocess
+    import time
+
+    from palpate.cli import main as cli_main
+
+    spec = tmp_path / "spec.yaml"
+    spec.write_text("overrides: {survey.safe_height_m: 0.05, survey.dwell_s: 0.3}\n"
+                    "surfaces: [convex_peak]\ngrids: [2x2]\n")
+    out = tmp_path / "out"
+    first = subprocess.Popen([sys.executable, "-m", "palpate", "sweep", str(spec), "--out",
+                              str(out), "--workers", "0", "--quiet"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / ".palpate.lock").exists():
+            assert first.poll() is None and time.monotonic() < deadline
+            time.sleep(0.1)
+        assert cli_main(["sweep", str(spec), "--out", str(out), "--workers", "0"]) == 2
+        err = capsys.readouterr().err
+        assert f"is being written by process {first.pid} (palpate sweep)" in err, err
+        assert "choose another --out" in err
+    finally:
+        first.terminate()
+        first.wait(timeout=60)
+
+
+@pytest.mark.slow
+def test_workers_without_palpate_or_of_another_version_are_refused_by_address(tmp_path):
+    """A worker on which palpate cannot be imported (a preload hides it), and one that reports
+    another version, beside a good one: refused before any case is submitted, each named by
+    its address; the good worker is not named and nothing is written."""
+    import subprocess
+
+    from distributed import Client, LocalCluster
+
+    hide = tmp_path / "hide_palpate.py"
+    hide.write_text("import sys\nsys.modules['palpate'] = None   # import palpate: ImportError\n")
+    other = tmp_path / "other_version.py"
+    other.write_text("import palpate\npalpate.__version__ = '0.0.1'\n")
+    with LocalCluster(n_workers=1, threads_per_worker=1, host="127.0.0.1",
+                      dashboard_address="127.0.0.1:0",
+                      scheduler_kwargs={"dashboard": False}) as cluster:
+        procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker",
+                                   cluster.scheduler_address, "--nthreads", "1",
+                                   "--no-dashboard", "--host", "127.0.0.1", "--preload",
+                                   str(script)],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                 for script in (hide, other)]
+        try:
+            with Client(cluster.scheduler_address) as c:
+                good = set(c.scheduler_info()["workers"])
+                c.wait_for_workers(3, timeout=120)
+                bad = set(c.scheduler_info()["workers"]) - good
+            out = tmp_path / "out"
+            with pytest.raises(InputError) as e:
+                run_sweep(spec_from_yaml(SPEC), out, scheduler=cluster.scheduler_address)
+            msg = str(e.value)
+            assert "2 Dask workers cannot run the cases" in msg
+            assert all(addr in msg for addr in bad) and not any(addr in msg for addr in good)
+            assert "cannot import palpate (ModuleNotFoundError" in msg
+            assert "runs palpate 0.0.1, this process 0.1.0" in msg
+            assert not out.exists()
+        finally:
+            for p in procs:
+                p.terminate()
+                p.wait(timeout=60)
+
+
+@pytest.mark.slow
+def test_no_port_warning_without_a_dashboard_and_a_sentence_without_bokeh(tmp_path):
+    import socket
+    import warnings
+
+    from palpate.sweep import _connect, _dashboard_link, check_dashboard_available
+
+    holder = socket.socket()
+    try:
+        holder.bind(("127.0.0.1", 8787))       # what another cluster's dashboard would hold
+        holder.listen(1)
+    except OSError:
+        pass                                   # taken already: the same condition
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            client, cluster = _connect(1, None)
+            try:
+                assert _dashboard_link(client, cluster) == ""
+            finally:
+                client.close()
+                cluster.close()
+        assert not [w for w in caught if "already in use" in str(w.message)]
+    finally:
+        holder.close()
+    try:
+        import bokeh  # noqa: F401
+    except ImportError:
+        with pytest.raises(InputError, match=r"--dashboard: the Dask dashboard needs bokeh.*"
+                                             r"pip install 'palpate\[dashboard\]'"):
+            check_dashboard_available()
