@@ -33,3 +33,46 @@ def input_error(what: str, *, where: str, fix: str) -> InputError:
     fix="write the normal's z component in metres")``.
     """
     return InputError(f"{where}: {what}; {fix}")
+
+
+def _shown(value) -> str:
+    try:
+        return f"{float(value):g}"
+    except (TypeError, ValueError):
+        return repr(value)
+
+
+def require_finite(value, *, field: str, where: str, unit: str = "", fix: str = "") -> float:
+    """``value`` as a float, or an :class:`InputError` naming ``field``, the value and the fix
+    when it is not a number or not finite (NaN, inf: no physical quantity)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = None
+    if v is None or v != v or v in (float("inf"), float("-inf")):
+        raise input_error(f"{field} is {_shown(value)}, not a finite number", where=where,
+                          fix=fix or f"give {field} as a finite number"
+                                     + (f" in {unit}" if unit else ""))
+    return v
+
+
+def require_in_range(value, lo: float | None, hi: float | None, *, field: str, where: str,
+                     unit: str = "", why: str = "", fix: str = "") -> float:
+    """``value`` as a finite float within [lo, hi] (None: unbounded on that side), or an
+    :class:`InputError` naming ``field``, the value, the bounds and ``why`` they are the bounds
+    (a sentence such as "the arm reaches 0.38 m"), and the fix."""
+    u = f" {unit}" if unit else ""
+    if lo is not None and hi is not None:
+        span = f"from {lo:g} to {hi:g}{u}"
+    elif lo is not None:
+        span = f"of at least {lo:g}{u}"
+    else:
+        span = f"of at most {hi:g}{u}"
+    v = require_finite(value, field=field, where=where, unit=unit,
+                       fix=fix or f"give {field} a finite value {span}")
+    side = (f"below {lo:g}{u}" if lo is not None and v < lo else
+            f"above {hi:g}{u}" if hi is not None and v > hi else "")
+    if side:
+        raise input_error(f"{field} is {_shown(value)}{u}, {side}" + (f" ({why})" if why else ""),
+                          where=where, fix=fix or f"give {field} a value {span}")
+    return v

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
-from palpate.errors import input_error
+from palpate.errors import input_error, require_in_range
 from palpate.fileio import read_user_text
 from palpate.fileio import atomic_write_text
 from palpate.systems.pad_model import tilt_offset_touch_points
@@ -51,6 +51,24 @@ class PadCalibration:
     offset_residual_m: float = 0.0
     contacts: int = 0
     reference: str = ""
+
+
+#: The pad's measured scatter on a true sphere (docs/surface.md, "Pad calibration": 5x5
+#: sphere_cap surveys): the face offsets' std 0.10 mm, the touch-point residual 1.3-1.5 mm.
+SPHERE_FACE_OFFSET_STD_M = 0.10e-3
+SPHERE_RESIDUAL_M = 1.5e-3
+#: A survey whose contacts scatter more than this many times the pad's own scatter about the
+#: reference sphere is not a survey of that sphere (another object, a wrong centre or radius).
+SPHERE_FIT_FACTOR = 10.0
+#: The tilt arm's physical range [m]: 0 (a rigid pad) up to the pad's half-width-scale 5 cm.
+MAX_TILT_ARM_M = 0.05
+#: The largest face offset a pad calibration may apply [m]: the polyurethane layer is a few mm
+#: thick, so a recorded face plane 1 cm off the surface is a wrong file, not a pad.
+MAX_FACE_OFFSET_M = 0.01
+#: A reference ball's radius [m] (a 10 mm ball to a 2 m sphere) and how far its centre may lie
+#: from the arm's base (the arm reaches 0.38 m; a ball's centre below the table is fine).
+SPHERE_RADIUS_RANGE_M = (0.005, 2.0)
+MAX_SPHERE_CENTRE_M = 3.0
 
 
 def fit_pad_on_sphere(p_W, n_W, centre_W, radius_m: float) -> PadCalibration:
@@ -80,6 +98,49 @@ def fit_pad_on_sphere(p_W, n_W, centre_W, radius_m: float) -> PadCalibration:
                           reference=f"sphere {C[0]:.6f} {C[1]:.6f} {C[2]:.6f} {radius_m:.6f}")
 
 
+def check_sphere_fit(cal: PadCalibration, *, where: str = "pad calibration") -> None:
+    """Refuse a fit whose contacts do not lie on the reference sphere: the face offsets or the
+    touch-point residual scatter more than SPHERE_FIT_FACTOR times the pad's own scatter on a
+    true sphere, or the fitted arm or offset is outside the pad's physical range."""
+    std_max = SPHERE_FIT_FACTOR * SPHERE_FACE_OFFSET_STD_M
+    res_max = SPHERE_FIT_FACTOR * SPHERE_RESIDUAL_M / 3.0      # 5 mm
+    fix = ("survey the reference sphere itself (simulation: palpate simulate --surface "
+           "sphere_cap), and give its true centre and radius")
+    if not cal.face_offset_std_m <= std_max:
+        raise input_error(f"the contacts do not lie on the {cal.reference}: their face offsets "
+                          f"scatter by {cal.face_offset_std_m * 1e3:.2f} mm (std; on a true "
+                          f"sphere the pad scatters by {SPHERE_FACE_OFFSET_STD_M * 1e3:.2f} mm, "
+                          f"refused above {std_max * 1e3:.1f} mm)", where=where, fix=fix)
+    if not cal.offset_residual_m <= res_max:
+        raise input_error(f"the contacts do not lie on the {cal.reference}: the touch points "
+                          f"miss the tilt model by {cal.offset_residual_m * 1e3:.1f} mm (RMS; on "
+                          f"a true sphere {SPHERE_RESIDUAL_M * 1e3:.1f} mm, refused above "
+                          f"{res_max * 1e3:.0f} mm)", where=where, fix=fix)
+    if not 0.0 <= cal.tilt_arm_m < MAX_TILT_ARM_M:
+        raise input_error(f"the fitted tilt arm is {cal.tilt_arm_m * 1e3:.1f} mm, outside the "
+                          f"pad's [0, {MAX_TILT_ARM_M * 1e3:.0f}) mm", where=where, fix=fix)
+    if not abs(cal.face_offset_m) <= MAX_FACE_OFFSET_M:
+        raise input_error(f"the fitted face offset is {cal.face_offset_m * 1e3:.1f} mm, beyond "
+                          f"+-{MAX_FACE_OFFSET_M * 1e3:.0f} mm (the pad is a few mm thick)",
+                          where=where, fix=fix)
+
+
+def parse_sphere(text: str, *, where: str = "--sphere") -> tuple[np.ndarray, float]:
+    """``"X,Y,Z,R"`` (metres, frame W) as (centre_W, radius); InputError naming the number."""
+    fix = "give X,Y,Z,R in metres, e.g. 0.15,0,-0.09,0.12"
+    parts = str(text).split(",")
+    if len(parts) != 4:
+        raise input_error(f"--sphere is {text!r}, not 4 numbers", where=where, fix=fix)
+    centre = [require_in_range(v.strip(), -MAX_SPHERE_CENTRE_M, MAX_SPHERE_CENTRE_M,
+                               field=f"the centre's {axis}", where=where, unit="m",
+                               why="a reference ball sits within the arm's 0.38 m reach")
+              for v, axis in zip(parts[:3], "xyz")]
+    lo, hi = SPHERE_RADIUS_RANGE_M
+    radius = require_in_range(parts[3].strip(), lo, hi, field="the radius", where=where,
+                              unit="m", why="a reference ball or sphere")
+    return np.array(centre), radius
+
+
 def apply_pad_calibration(p_W, n_W, cal: PadCalibration) -> np.ndarray:
     """Contact points moved to the calibrated touch points (W, metres), (N, 3): along the face
     plane by the tilt arm, then by -face_offset along the normal."""
@@ -97,16 +158,30 @@ def read_pad_calibration(path) -> PadCalibration:
     """Read a pad calibration YAML; InputError naming the file on a bad file."""
     path = Path(path)
     text = read_user_text(path, fix="pass a file written by palpate calibrate pad")
+    from pydrake.common.yaml import yaml_load
+
+    fix = "pass a file written by palpate calibrate pad"
     try:
+        raw = yaml_load(data=text) if text.strip() else None
+        if not isinstance(raw, dict):
+            raise ValueError("it is not a mapping of keys")
         cal = yaml_load_typed(schema=PadCalibration, data=text)
     except Exception as error:                        # yaml_load_typed's errors are RuntimeError
         raise input_error(f"not a pad calibration ({str(error).splitlines()[0]})",
-                          where=str(path), fix="pass a file written by palpate calibrate pad"
-                          ) from None
-    if not all(np.isfinite([cal.tilt_arm_m, cal.face_offset_m])) or not (
-            0.0 <= cal.tilt_arm_m < 0.05):
-        raise input_error(f"tilt_arm_m is {cal.tilt_arm_m}, face_offset_m {cal.face_offset_m}",
-                          where=str(path), fix="give a finite arm in [0, 0.05) m and offset")
+                          where=str(path), fix=fix) from None
+    for key in ("tilt_arm_m", "face_offset_m"):       # what apply_pad_calibration uses
+        if key not in raw:
+            raise input_error(f"the key {key} is missing", where=str(path),
+                              fix=f"{fix} (it writes tilt_arm_m and face_offset_m)")
+    require_in_range(cal.tilt_arm_m, 0.0, MAX_TILT_ARM_M, field="tilt_arm_m", where=str(path),
+                     unit="m", why="the pad's tilt-spring arm", fix=fix)
+    require_in_range(cal.face_offset_m, -MAX_FACE_OFFSET_M, MAX_FACE_OFFSET_M,
+                     field="face_offset_m", where=str(path), unit="m",
+                     why="the pad is a few mm thick: a larger offset moves the surface by it",
+                     fix=fix)
+    for key in ("face_offset_std_m", "offset_residual_m"):
+        require_in_range(getattr(cal, key), 0.0, None, field=key, where=str(path), unit="m",
+                         fix=fix)
     return cal
 
 
@@ -138,15 +213,8 @@ def calibrate_pad_file(contacts, out, *, sphere: str | None = None,
 
         centre, radius = sphere_of_surface(surfaces.get_surface(surface))
     else:
-        try:
-            x, y, z, radius = (float(v) for v in sphere.split(","))
-        except ValueError:
-            raise input_error(f"--sphere is {sphere!r}", where="--sphere",
-                              fix="give X,Y,Z,R in metres, e.g. 0.15,0,-0.09,0.12") from None
-        if not radius > 0:
-            raise input_error(f"the radius is {radius}", where="--sphere",
-                              fix="give a positive radius")
-        centre = (x, y, z)
+        centre, radius = parse_sphere(sphere)
     cal = fit_pad_on_sphere(p, n, centre, radius)
+    check_sphere_fit(cal, where=f"{contacts} on --{'surface' if surface else 'sphere'}")
     write_pad_calibration(out, cal)
     return cal
