@@ -370,6 +370,17 @@ def fuse(w_S, a_S, m_S=None, *, rate_hz: float, beta: float = 0.1, zeta: float =
     return FusionResult(q_NS=out[:, :4], w_bias_S=out[:, 4:])
 
 
+def correction_step_rad(beta: float, rate_hz: float) -> float:
+    """The most one sample's gradient correction turns the estimate [rad].
+
+    The step adds ``beta dt s/|s|`` to the unit quaternion (a unit direction), so after
+    normalisation the estimate turns by ``2 atan(beta dt)`` whatever the error: the filter
+    cannot settle closer than that, and near the truth it overshoots by up to that angle on
+    every sample (a two-sample oscillation; above ``beta dt = 1``, 90 deg, the estimate flips).
+    """
+    return 2.0 * math.atan(float(beta) / float(rate_hz))
+
+
 def first_valid_estimate(rows: np.ndarray, *, use_mag: bool) -> tuple[np.ndarray, int]:
     """Initial ``q_NS`` from the first valid sample of (N, 9) rows, and that sample's index."""
     def valid(v):

@@ -31,6 +31,14 @@ UNITS = {"t": "s", "ax": "m/s^2", "ay": "m/s^2", "az": "m/s^2", "gx": "rad/s", "
          "gz": "rad/s", "mx": "uT", "my": "uT", "mz": "uT"}
 # Relative mismatch between --rate and the file's time stamps that is refused.
 RATE_TOLERANCE = 0.05
+#: Most turn one sample's correction may give the estimate (madgwick.correction_step_rad)
+#: before fuse warns [deg]: at rest the estimate jitters by up to this much on every sample.
+#: The bundled BROAD excerpt at the default beta 0.1 and 285.7 Hz: 0.04 deg.
+WARN_STEP_DEG = 5.0
+#: Above this step [deg] (beta dt > 1) the estimate flips every sample: refused.
+MAX_STEP_DEG = 90.0
+#: Share of samples with no usable accelerometer (zero, NaN or inf) above which fuse warns.
+WARN_INVALID_ACCEL = 0.1
 
 
 def register(subparsers) -> None:
@@ -182,6 +190,57 @@ def _check_gaps(t: np.ndarray, rate: float, name: str) -> None:
               "1/rate per sample, so its orientation lags across each gap", file=sys.stderr)
 
 
+def _check_beta(beta: float, rate: float) -> None:
+    """Refuse a gain whose per-sample correction flips the estimate; warn when it makes the
+    estimate jitter by more than WARN_STEP_DEG at rest (madgwick.correction_step_rad)."""
+    from palpate.systems.madgwick import correction_step_rad
+
+    step = math.degrees(correction_step_rad(beta, rate))
+    bdt = beta / rate
+    if step >= MAX_STEP_DEG:
+        raise input_error(f"--beta {beta:g} at {rate:g} Hz is beta*dt = {bdt:.3g}: each sample's "
+                          f"correction turns the estimate by up to {step:.0f} deg, so it flips "
+                          "every sample", where="--beta",
+                          fix=f"give --beta below {rate:g} (beta*dt < 1); the usual 0.01-0.5 rad/s "
+                              "keeps the jitter under a degree")
+    if step > WARN_STEP_DEG:
+        print(f"palpate fuse: warning: --beta {beta:g} at {rate:g} Hz (beta*dt = {bdt:.3g}) lets "
+              f"each sample's correction turn the estimate by up to {step:.1f} deg: it jitters "
+              f"by that much even at rest; give --beta below "
+              f"{rate * math.tan(math.radians(WARN_STEP_DEG) / 2):.3g} for under "
+              f"{WARN_STEP_DEG:g} deg", file=sys.stderr)
+
+
+def _check_accelerometer(cols: dict, name: str) -> None:
+    """Refuse a file whose accelerometer is zero or not finite in every row (the filter has no
+    gravity to correct against: it would print the identity throughout); warn when more than
+    WARN_INVALID_ACCEL of the rows are."""
+    a = np.column_stack([cols["ax"], cols["ay"], cols["az"]])
+    with np.errstate(over="ignore", invalid="ignore"):
+        n2 = np.einsum("ij,ij->i", a, a)
+    bad = ~(np.isfinite(n2) & (n2 > 0.0))
+    if bad.all():
+        what = "zero" if np.all(a == 0.0) else "zero or not a finite number"
+        raise input_error(f"the accelerometer (ax, ay, az) is {what} in every one of the "
+                          f"{len(a)} rows", where=f"{name} columns ax,ay,az",
+                          fix="check the file's accelerometer columns (m/s^2): without gravity "
+                              "the filter has no reference and would report the identity")
+    if bad.mean() > WARN_INVALID_ACCEL:
+        first = int(np.flatnonzero(bad)[0]) + 1
+        print(f"palpate fuse: warning: {name}: the accelerometer is zero or not finite in "
+              f"{int(bad.sum())} of {len(a)} rows (first: sample {first}); the filter skips "
+              "their gravity correction and integrates the gyroscope alone there",
+              file=sys.stderr)
+    if "mx" in cols:
+        m = np.column_stack([cols["mx"], cols["my"], cols["mz"]])
+        with np.errstate(over="ignore", invalid="ignore"):
+            m2 = np.einsum("ij,ij->i", m, m)
+        if not (np.isfinite(m2) & (m2 > 0.0)).any():
+            print(f"palpate fuse: warning: {name}: the magnetometer (mx, my, mz) is zero or not "
+                  "finite in every row: the fusion is 6-axis (no heading reference)",
+                  file=sys.stderr)
+
+
 def format_quaternions(t: np.ndarray, q_NS: np.ndarray) -> str:
     """CSV text ``t,qw,qx,qy,qz`` (12 significant digits), one row per sample."""
     out = io.StringIO()
@@ -215,6 +274,8 @@ def run(args: argparse.Namespace) -> int:
                               fix="give a file name for t,qw,qx,qy,qz")
     t, cols = read_imu_csv(args.imu_csv)
     _check_rate(t, args.rate, name)
+    _check_beta(args.beta, args.rate)
+    _check_accelerometer(cols, name)
     w_S = np.column_stack([cols["gx"], cols["gy"], cols["gz"]])
     a_S = np.column_stack([cols["ax"], cols["ay"], cols["az"]])
     m_S = np.column_stack([cols["mx"], cols["my"], cols["mz"]]) if "mx" in cols else None
