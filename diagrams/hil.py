@@ -129,6 +129,23 @@ def _bridge(conn, scenario_yaml: str, tick_s: float, seed: int, time_scale: floa
                 late += 1
 
 
+#: Slowest pacing of a run against the wall clock (``--real-time-rate``): hardware in the loop on
+#: a loaded machine needs a few times slower than real time; at 0.01 a one-minute survey already
+#: takes 100 minutes of wall clock, and 1e-9 would never end.
+MIN_REAL_TIME_RATE = 0.01
+
+
+def check_real_time_rate(rate: float, *, where: str = "--real-time-rate") -> float:
+    """``rate`` if it is within [MIN_REAL_TIME_RATE, 1], else an InputError with the fix."""
+    from palpate.errors import require_in_range
+
+    return require_in_range(rate, MIN_REAL_TIME_RATE, 1.0, field="--real-time-rate",
+                            where=where, why=f"1 on the real arm; below {MIN_REAL_TIME_RATE:g} a "
+                            "one-minute survey would take over 100 minutes",
+                            fix=f"give a rate from {MIN_REAL_TIME_RATE:g} to 1 (1 on the real "
+                                "arm; lower only for hardware in the loop on a slow machine)")
+
+
 class HardwareInTheLoop(ChildServer):
     """Emulated arm and sensor ports driven by the simulated station of ``scenario``.
 

@@ -67,6 +67,12 @@ class Recording:
         return t, X, p
 
 
+#: Largest magnitude a recording's value may have: SI readings of the module (m/s^2, rad/s, uT,
+#: kPa, m) and clocks (epoch seconds 1.8e9) stay far below it, and the features square the
+#: values (1e308 gave a model of 4,538 NaNs).
+MAX_ABS_VALUE = 1e12
+
+
 def read_recording(path: str | Path) -> Recording:
     """Read one recording CSV; every defect is an InputError naming file, line and column."""
     path = Path(path)
@@ -114,6 +120,12 @@ def read_recording(path: str | Path) -> Recording:
                 raise input_error(f"{header[j]} is {cell.strip()!r}, not a finite number",
                                   where=f"{path} line {number} column {j + 1}",
                                   fix=f"write {header[j]} as a number (remove or repair the row)")
+            if abs(v) > MAX_ABS_VALUE:
+                raise input_error(f"{header[j]} is {cell.strip()}, beyond +-{MAX_ABS_VALUE:g} "
+                                  "(no sensor or clock of a recording reads that; its square "
+                                  "overflows the features)",
+                                  where=f"{path} line {number} column {j + 1} ({header[j]})",
+                                  fix=f"repair or remove the row; write {header[j]} in SI units")
             row.append(v)
         if rows and row[0] <= rows[-1][0]:
             raise input_error(f"t_s = {row[0]:g} s does not increase (previous {rows[-1][0]:g})",

@@ -21,7 +21,7 @@ from typing import Sequence
 
 import numpy as np
 
-from palpate.errors import input_error
+from palpate.errors import InputError, input_error
 from palpate.fileio import atomic_write_text
 from palpate.recordings import (POSITION_COLUMNS, Recording, common_channels, list_set,
                                 read_recording, write_recording)
@@ -160,7 +160,24 @@ def _has_sessions(items) -> bool:
     return any("/" not in i.group for i in items)
 
 
+def check_model_numbers(model, *, where: str, key: str = "") -> None:
+    """Refuse (InputError naming the key) a model holding a non-finite number: JSON readers
+    accept NaN and Infinity, and a classifier with one such weight says "unknown (confidence
+    nan)" for every recording."""
+    if isinstance(model, dict):
+        for k, v in model.items():
+            check_model_numbers(v, where=where, key=f"{key}.{k}" if key else str(k))
+    elif isinstance(model, list):
+        for i, v in enumerate(model):
+            check_model_numbers(v, where=where, key=f"{key}[{i}]")
+    elif isinstance(model, float) and not np.isfinite(model):
+        raise input_error(f"{key or 'the model'} is {model}, not a finite number", where=where,
+                          fix="train the model again (palpate texture train) on recordings "
+                              "with finite values")
+
+
 def save_model(model: dict, path) -> None:
+    check_model_numbers(model, where=f"the model for {path}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(model, indent=1) + "\n")
@@ -173,10 +190,15 @@ def load_model(path):
     path = Path(path)
     try:
         model = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(model, dict):
+            raise ValueError(f"it holds {type(model).__name__} {str(model)[:40]}, not a model")
+        check_model_numbers(model, where=str(path))
         if model.get("format") != MODEL_FORMAT:
             raise ValueError(f"format is {model.get('format')!r}, not {MODEL_FORMAT!r}")
         return model, FeatureDef.from_json(model["features"]), \
             LogisticRegression.from_json(model["classifier"])
+    except InputError:
+        raise
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise input_error(f"is not a texture model ({e})", where=str(path),
                           fix="give a file written by palpate texture train") from None

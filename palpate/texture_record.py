@@ -112,9 +112,9 @@ def _check(opts: RecordOptions) -> None:
                           fix="use letters, digits, '_', '-' or '.', e.g. --session day1")
     if not 1 <= opts.repeats <= 100:
         raise input_error(f"{opts.repeats}", where="--repeats", fix="record 1 to 100 slides")
-    if not (math.isfinite(opts.real_time_rate) and 0.0 < opts.real_time_rate <= 1.0):
-        raise input_error(f"--real-time-rate is {opts.real_time_rate}", where="--real-time-rate",
-                          fix="give a rate in (0, 1]; 1 on the real arm")
+    from palpate.diagrams.hil import check_real_time_rate
+
+    check_real_time_rate(opts.real_time_rate)
     check_slide_options(opts.speed_mm_s, opts.depth_mm)
 
 

@@ -77,9 +77,9 @@ def run_sensors(args) -> int:
     for name, value in (("--rest", args.rest), ("--dwell", args.dwell)):
         if not (math.isfinite(value) and 0.1 <= value <= 120):
             raise input_error(f"{name} is {value}", where=name, fix="give 0.1 to 120 seconds")
-    if not (math.isfinite(args.real_time_rate) and 0 < args.real_time_rate <= 1):
-        raise input_error(f"--real-time-rate is {args.real_time_rate}", where="--real-time-rate",
-                          fix="give a rate in (0, 1]; 1 on the real arm")
+    from palpate.diagrams.hil import check_real_time_rate
+
+    check_real_time_rate(args.real_time_rate)
     scenario = load_scenario(args.scenario)
     if args.simulated:
         from palpate.calibration import calibrate_in_simulation

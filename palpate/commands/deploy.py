@@ -229,9 +229,9 @@ def _miss_row(m) -> str:
 def run(args: argparse.Namespace) -> int:
     from palpate.diagrams.survey import make_plan
 
-    if not (math.isfinite(args.real_time_rate) and 0.0 < args.real_time_rate <= 1.0):
-        raise input_error(f"--real-time-rate is {args.real_time_rate}", where="--real-time-rate",
-                          fix="give a rate in (0, 1]; 1 on the real arm")
+    from palpate.diagrams.hil import check_real_time_rate
+
+    check_real_time_rate(args.real_time_rate)
     if args.method is not None:
         from palpate.systems.surface_estimator import METHODS
 
