@@ -366,8 +366,12 @@ def _check_tree(data, schema, key: str, where: str) -> None:
     label = key or "the scenario"
     fields = _fields(schema)
     if fields:
+        if data is None and not key:
+            return                      # an empty file: the defaults
         if data is None:
-            return
+            raise input_error(f"'{key}' is empty (null)", where=where,
+                              fix=f"give {key}'s keys below it, indented, or remove the "
+                                  f"'{key}:' line to keep its defaults")
         if not isinstance(data, dict):
             raise input_error(f"{label} is {data!r}, not a mapping", where=where,
                               fix=f"write {label} as 'name: value' lines")
@@ -406,6 +410,14 @@ def _check_tree(data, schema, key: str, where: str) -> None:
     if not ok:
         raise input_error(f"'{key}' is {data!r}, not a {_type_name(schema)}", where=where,
                           fix=f"give '{key}' a value of type {_type_name(schema)}")
+
+
+#: A mesh's unit scale: micrometres to kilometres per stored unit (beyond, the product is not a
+#: unit conversion and the placed mesh is meaningless or overflows).
+MESH_SCALE_RANGE = (1e-6, 1e3)
+#: How far from the arm's base (W origin) a surface may be placed [m]: the arm reaches 0.38 m,
+#: so beyond this nothing is probed (and 1e308 loses every vertex's precision).
+MAX_PLACEMENT_M = 10.0
 
 
 def _require(cond: bool, key: str, value, fix: str, where: str) -> None:
@@ -515,8 +527,16 @@ def validate(scenario: Scenario, *, where: str = "scenario") -> Scenario:
       where)
     r(len(s.surface.mesh_rpy_deg) == 3, "surface.mesh_rpy_deg", s.surface.mesh_rpy_deg,
       "give 3 angles roll, pitch, yaw [deg]", where)
-    r(s.surface.mesh_scale > 0, "surface.mesh_scale", s.surface.mesh_scale,
-      "use a positive scale", where)
+    r(MESH_SCALE_RANGE[0] <= s.surface.mesh_scale <= MESH_SCALE_RANGE[1], "surface.mesh_scale",
+      s.surface.mesh_scale, f"use a scale from {MESH_SCALE_RANGE[0]:g} to {MESH_SCALE_RANGE[1]:g}: "
+      "it converts the mesh's units to metres (0.001 for millimetres, 0.0254 for inches, 1 "
+      "for metres)", where)
+    r(all(abs(c) <= MAX_PLACEMENT_M for c in s.surface.mesh_xyz), "surface.mesh_xyz",
+      s.surface.mesh_xyz, f"place the mesh origin within +-{MAX_PLACEMENT_M:g} m of the arm's "
+      "base (the arm reaches 0.38 m)", where)
+    r(all(abs(c) <= MAX_PLACEMENT_M for c in s.surface.centre), "surface.centre",
+      s.surface.centre, f"give a centre within +-{MAX_PLACEMENT_M:g} m of the arm's base (the "
+      "arm reaches 0.38 m)", where)
     r(s.surface.mesh_cells >= 2, "surface.mesh_cells", s.surface.mesh_cells,
       "use at least 2 cells per side", where)
     r(s.surface.mesh_facet_deg > 0, "surface.mesh_facet_deg", s.surface.mesh_facet_deg,
@@ -587,6 +607,18 @@ def validate(scenario: Scenario, *, where: str = "scenario") -> Scenario:
       a.acquisition, "use detail, ivr, curvature or std", where)
     r(s.visualization.publish_period_s > 0, "visualization.publish_period_s",
       s.visualization.publish_period_s, "use a positive period [s]", where)
+    saturation = (b.max_kPa - b.baseline_kPa) / b.kPa_per_N
+    r(v.force_limit_N <= saturation, "survey.force_limit_N", v.force_limit_N,
+      f"use at most {saturation:.3g} N: the barometer saturates there (barometer.max_kPa "
+      f"{b.max_kPa:g} kPa over the baseline {b.baseline_kPa:g} kPa at {b.kPa_per_N:g} kPa/N), so "
+      "a larger limit is never seen and the pad is pressed on", where)
+    k_pad = s.module.compression_stiffness_N_per_m
+    fastest = FORCE_STEP_FRACTION * v.force_limit_N * b.rate_hz / k_pad
+    r(v.descent_speed_mps <= fastest, "survey.descent_speed_mps", v.descent_speed_mps,
+      f"use at most {fastest:.3g} m/s: faster, the pad's force gains more than "
+      f"{FORCE_STEP_FRACTION:g} x survey.force_limit_N ({v.force_limit_N:g} N) within one "
+      f"barometer period (1/{b.rate_hz:g} s) on the {k_pad:g} N/m pad, at any plant.time_step",
+      where)
     longest = max_time_step(s)
     r(s.plant.time_step <= longest + 1e-9, "plant.time_step", s.plant.time_step,
       f"use at most {max(longest, 0.0):.4g} s: at a longer step the pad's force runs past "

@@ -80,6 +80,38 @@ MESH_SUFFIXES = (".obj", ".stl", ".ply")
 """File types a mesh surface is read from: Wavefront OBJ (our reader), STL and PLY (trimesh)."""
 
 
+def _check_stl_layout(path: Path) -> None:
+    """Refuse an STL that is neither binary (an 80-byte header, a uint32 triangle count N, then
+    N 50-byte records: exactly 84 + 50 N bytes) nor ASCII text starting with ``solid``, with a
+    sentence naming what the bytes say (trimesh would otherwise guess an encoding)."""
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(84)
+    except OSError:
+        return                                  # read_mesh names the OSError itself
+    if head.lstrip()[:5].lower() == b"solid":
+        try:
+            path.read_bytes().decode("ascii")
+            return                              # ASCII STL: trimesh parses it
+        except UnicodeDecodeError as error:
+            if size >= 84 and size == 84 + 50 * int.from_bytes(head[80:84], "little"):
+                return                          # a binary STL whose header says "solid"
+            raise input_error(f"starts like an ASCII STL ('solid') but byte {error.start} is "
+                              "not ASCII text, and its size fits no binary STL", where=str(path),
+                              fix="export the mesh again as ASCII or binary STL") from None
+    if size < 84:
+        raise input_error(f"is {size} bytes: too short for a binary STL (84-byte header) and "
+                          "not ASCII STL text", where=str(path),
+                          fix="export the mesh again as a binary or ASCII STL")
+    n = int.from_bytes(head[80:84], "little")
+    if size != 84 + 50 * n:
+        raise input_error(f"is not a whole binary STL: its header counts {n} triangles, i.e. "
+                          f"{84 + 50 * n} bytes, but the file has {size} (truncated or corrupt), "
+                          "and it is not ASCII STL text", where=str(path),
+                          fix="export the mesh again as a binary or ASCII STL")
+
+
 def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     """Vertices (N, 3) and triangles (M, 3) of an OBJ, STL (ASCII or binary) or PLY file, units
     as stored. OBJ goes through :func:`read_obj`; STL and PLY through trimesh (vertices merged
@@ -92,6 +124,8 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
         raise input_error(f"{path.name!r} is not a mesh file this reader knows "
                           f"({suffix or 'no suffix'})", where=str(path),
                           fix="give a .obj, .stl or .ply triangle mesh")
+    if suffix == ".stl":
+        _check_stl_layout(path)
     try:
         import trimesh
 
