@@ -66,8 +66,10 @@ def require_in_range(value, lo: float | None, hi: float | None, *, field: str, w
         span = f"from {lo:g} to {hi:g}{u}"
     elif lo is not None:
         span = f"of at least {lo:g}{u}"
-    else:
+    elif hi is not None:
         span = f"of at most {hi:g}{u}"
+    else:
+        span = f"(any finite number{u})"
     v = require_finite(value, field=field, where=where, unit=unit,
                        fix=fix or f"give {field} a finite value {span}")
     side = (f"below {lo:g}{u}" if lo is not None and v < lo else

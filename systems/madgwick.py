@@ -371,14 +371,16 @@ def fuse(w_S, a_S, m_S=None, *, rate_hz: float, beta: float = 0.1, zeta: float =
 
 
 def correction_step_rad(beta: float, rate_hz: float) -> float:
-    """The most one sample's gradient correction turns the estimate [rad].
+    """The most one sample's gradient correction can turn the estimate [rad].
 
-    The step adds ``beta dt s/|s|`` to the unit quaternion (a unit direction), so after
-    normalisation the estimate turns by ``2 atan(beta dt)`` whatever the error: the filter
-    cannot settle closer than that, and near the truth it overshoots by up to that angle on
-    every sample (a two-sample oscillation; above ``beta dt = 1``, 90 deg, the estimate flips).
+    The step adds ``d = beta dt`` times a unit direction ``u`` to the unit quaternion; after
+    normalisation ``q + d u`` lies at most ``asin(d)`` from ``q`` on the unit sphere (when ``u``
+    leans back against ``q`` by ``cos = -d``), i.e. a rotation of ``2 asin(d)``: the filter cannot
+    settle closer than that and near the truth it overshoots by up to that angle on every
+    sample (a two-sample oscillation). From ``d = 1`` on the step can cancel ``q`` outright: a
+    turn of up to 180 deg, the estimate flips.
     """
-    return 2.0 * math.atan(float(beta) / float(rate_hz))
+    return 2.0 * math.asin(min(float(beta) / float(rate_hz), 1.0))
 
 
 def first_valid_estimate(rows: np.ndarray, *, use_mag: bool) -> tuple[np.ndarray, int]:

@@ -35,7 +35,8 @@ RATE_TOLERANCE = 0.05
 #: before fuse warns [deg]: at rest the estimate jitters by up to this much on every sample.
 #: The bundled BROAD excerpt at the default beta 0.1 and 285.7 Hz: 0.04 deg.
 WARN_STEP_DEG = 5.0
-#: Above this step [deg] (beta dt > 1) the estimate flips every sample: refused.
+#: From this step [deg] on (beta dt >= 0.71) the estimate can turn by a quarter turn or more on
+#: every sample, up to flipping (180 deg at beta dt >= 1): refused.
 MAX_STEP_DEG = 90.0
 #: Share of samples with no usable accelerometer (zero, NaN or inf) above which fuse warns.
 WARN_INVALID_ACCEL = 0.1
@@ -197,17 +198,18 @@ def _check_beta(beta: float, rate: float) -> None:
 
     step = math.degrees(correction_step_rad(beta, rate))
     bdt = beta / rate
+    limit = rate * math.sin(math.radians(MAX_STEP_DEG) / 2)
     if step >= MAX_STEP_DEG:
         raise input_error(f"--beta {beta:g} at {rate:g} Hz is beta*dt = {bdt:.3g}: each sample's "
-                          f"correction turns the estimate by up to {step:.0f} deg, so it flips "
-                          "every sample", where="--beta",
-                          fix=f"give --beta below {rate:g} (beta*dt < 1); the usual 0.01-0.5 rad/s "
-                              "keeps the jitter under a degree")
+                          f"correction can turn the estimate by up to {step:.0f} deg, so it "
+                          "jumps or flips every sample", where="--beta",
+                          fix=f"give --beta below {limit:.4g}; the usual 0.01-0.5 rad/s keeps "
+                              "the jitter under a degree")
     if step > WARN_STEP_DEG:
         print(f"palpate fuse: warning: --beta {beta:g} at {rate:g} Hz (beta*dt = {bdt:.3g}) lets "
               f"each sample's correction turn the estimate by up to {step:.1f} deg: it jitters "
               f"by that much even at rest; give --beta below "
-              f"{rate * math.tan(math.radians(WARN_STEP_DEG) / 2):.3g} for under "
+              f"{rate * math.sin(math.radians(WARN_STEP_DEG) / 2):.3g} for under "
               f"{WARN_STEP_DEG:g} deg", file=sys.stderr)
 
 
