@@ -891,7 +891,7 @@ def _run_locked(spec, out: Path, groups, *, workers, scheduler, runner, progress
         if client is not None:
             client.close()
         if cluster is not None:
-            cluster.close()
+            _close_quietly(cluster)
     wall = time.perf_counter() - t0
     table.finish(order)
     records = [r for r in (_load_record(out / CASES_DIR / f"{cid}.json") for cid in order)
@@ -901,6 +901,21 @@ def _run_locked(spec, out: Path, groups, *, workers, scheduler, runner, progress
                         failed=state["failed"], simulations=len(todo), wall_time_s=wall,
                         workers=len(seen), plots=plots, records=records, workers_lost=lost,
                         workers_refused=refused, dashboard=board)
+
+
+def _close_quietly(cluster) -> None:
+    """Stop the local cluster. Its nannies warn "Worker process still alive after 4.0 seconds,
+    killing" when a worker is slow to exit on a loaded machine: at the end of a sweep that is
+    the intended stop, not news, so their warnings are held back while it closes."""
+    import logging
+
+    log = logging.getLogger("distributed.nanny")
+    level = log.level
+    log.setLevel(logging.ERROR)
+    try:
+        cluster.close()
+    finally:
+        log.setLevel(level)
 
 
 def _run_on_cluster(client, spec, todo, runner, finish, report, say, seen, lost, refused, *,
