@@ -425,3 +425,50 @@ def test_no_port_warning_without_a_dashboard_and_a_sentence_without_bokeh(tmp_pa
         with pytest.raises(InputError, match=r"--dashboard: the Dask dashboard needs bokeh.*"
                                              r"pip install 'palpate\[dashboard\]'"):
             check_dashboard_available()
+
+
+def _slow_error_runner(group):
+    import time
+
+    time.sleep(4.0)
+    return _error_runner(group)
+
+
+@pytest.mark.slow
+def test_a_worker_without_palpate_that_joins_mid_sweep_is_retired_and_reported(tmp_path):
+    """Workers that join after the start are checked when they join: one that cannot import
+    palpate is retired from the cluster and named at the end; the cases still all finish."""
+    import subprocess
+
+    import cloudpickle
+    from distributed import LocalCluster
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    hide = tmp_path / "hide_palpate.py"
+    hide.write_text("import sys\nsys.modules['palpate'] = None\n")
+    procs = []
+    lines = []
+    with LocalCluster(n_workers=1, threads_per_worker=1, host="127.0.0.1",
+                      dashboard_address="127.0.0.1:0",
+                      scheduler_kwargs={"dashboard": False}) as cluster:
+        def say(line):
+            lines.append(line)
+            if "cases (" in line and not procs:      # after the start's worker check
+                procs.append(subprocess.Popen(
+                    [sys.executable, "-m", "distributed.cli.dask_worker",
+                     cluster.scheduler_address, "--nthreads", "1", "--no-dashboard", "--host",
+                     "127.0.0.1", "--preload", str(hide)],
+                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        try:
+            s = run_sweep(spec_from_yaml(SPEC), tmp_path / "out",
+                          scheduler=cluster.scheduler_address, runner=_slow_error_runner,
+                          progress=say, poll_s=0.5)
+        finally:
+            for p in procs:
+                p.terminate()
+                p.wait(timeout=60)
+    assert s.ran == 6 and len(s.workers_refused) == 1, (s.workers_refused, lines)
+    (bad,) = s.workers_refused
+    assert any(f"worker {bad} joined but cannot import palpate" in x and "retired" in x
+               for x in lines), lines
+    assert s.workers == 2 and bad not in s.workers_lost
