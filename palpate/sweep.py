@@ -351,6 +351,7 @@ def expand(spec: SweepSpec, base_dir: str | os.PathLike = ".", *,
     vary_keys = sorted(spec.vary)
     vary_values = [[json.loads(v) for v in spec.vary[k]] for k in vary_keys]
     groups = []
+    scenarios = []
     for i, s in enumerate(spec.surfaces):
         mesh_path = None
         mesh_sha = ""
@@ -385,6 +386,7 @@ def expand(spec: SweepSpec, base_dir: str | os.PathLike = ".", *,
                     sim_id = _digest(sim_row)
                     cases = tuple(Case(_digest({**sim_row, "method": m}), sim_id,
                                        {**sim_row, "method": m}) for m in spec.methods)
+                    scenarios.append(scenario)
                     groups.append(Group(sim_id, cases, scenario_to_yaml(scenario),
                                         mesh_path.name if mesh_path else "",
                                         mesh_path.read_bytes() if mesh_path else b""))
@@ -393,16 +395,18 @@ def expand(spec: SweepSpec, base_dir: str | os.PathLike = ".", *,
         raise input_error("two cases have the same row", where=where,
                           fix="list each surface, grid, seed and varied value once")
     if preflight:
-        check_plans(groups, spec.methods, where=where)
+        check_plans(groups, spec.methods, where=where, scenarios=scenarios)
     return groups
 
 
-def check_plans(groups: list[Group], methods, *, where: str = "sweep spec") -> None:
+def check_plans(groups: list[Group], methods, *, where: str = "sweep spec",
+                scenarios: list | None = None) -> None:
     """Check every group's survey as ``palpate simulate`` checks its own before it runs (the
     survey's size against the GP's limit, the travel height over the surface, every target in
     reach; frame W, metres): raise InputError naming the first case that simulate would refuse,
     before anything is submitted. Groups that differ only in the seed share one check (the plan
-    and the surface do not depend on it)."""
+    and the surface do not depend on it). ``scenarios``: the groups' scenarios when at hand
+    (else rebuilt from each group's YAML)."""
     from palpate.diagrams.survey import make_plan
     from palpate.estimation import MAX_GP_CONTACTS
     from palpate.preflight import check_clearance, check_reach, check_survey_size
@@ -410,7 +414,7 @@ def check_plans(groups: list[Group], methods, *, where: str = "sweep spec") -> N
 
     checked: set[str] = set()
     with tempfile.TemporaryDirectory(prefix="palpate-sweep-check-") as tmp:
-        for g in groups:
+        for k, g in enumerate(groups):
             row = g.cases[0].row
             key = _digest({k: v for k, v in row.items() if k not in ("seed", "method")})
             if key in checked:
@@ -419,7 +423,8 @@ def check_plans(groups: list[Group], methods, *, where: str = "sweep spec") -> N
             name = (f"case {g.cases[0].id} (surface {row['surface']}, grid {row['grid']}, "
                     f"seed {row['seed']})")
             try:
-                scenario = _group_scenario(g, Path(tmp))
+                # expand's own scenario (its mesh at the user's path), else the group's YAML.
+                scenario = scenarios[k] if scenarios else _group_scenario(g, Path(tmp))
                 budget = row.get("adaptive_budget", 0)
                 # The survey itself runs the default estimator (run_group), then each method.
                 for m in dict.fromkeys([DEFAULT_METHOD, *methods]):
