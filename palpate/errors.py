@@ -36,10 +36,10 @@ def input_error(what: str, *, where: str, fix: str) -> InputError:
 
 
 def _shown(value) -> str:
-    try:
-        return f"{float(value):g}"
-    except (TypeError, ValueError):
-        return repr(value)
+    """A value as the user gave it: text as typed, a number as Python writes it (2.0, 1e+308)."""
+    if isinstance(value, str):
+        return value.strip() or repr(value)
+    return repr(value)
 
 
 def require_finite(value, *, field: str, where: str, unit: str = "", fix: str = "") -> float:

@@ -122,8 +122,8 @@ def _contacts_of(surface_name, tmp_path, *, noise_m=0.0, seed=0):
 @pytest.mark.parametrize("sphere, words", [
     ("nan,0,0,0.1", ["the centre's x is nan, not a finite number"]),
     ("0,0,0,inf", ["the radius is inf, not a finite number"]),
-    ("0,0,0,1e308", ["the radius is 1e+308 m, above 2 m"]),
-    ("1e308,0,0,0.1", ["the centre's x is 1e+308 m, above 3 m"]),
+    ("0,0,0,1e308", ["the radius is 1e308 m, above 2 m"]),
+    ("1e308,0,0,0.1", ["the centre's x is 1e308 m, above 3 m"]),
     ("0,0,0,-0.1", ["the radius is -0.1 m, below 0.005 m"]),
     ("0,0,0", ["not 4 numbers"]),
 ])
@@ -156,7 +156,7 @@ def test_a_survey_of_another_surface_is_refused_as_a_sphere_calibration(tmp_path
     ("tilt_arm_m: 0.006\n", ["the key face_offset_m is missing"]),
     ("tilt_arm_m: .nan\nface_offset_m: 0\n", ["tilt_arm_m is nan, not a finite number"]),
     ("tilt_arm_m: 0.006\nface_offset_m: 0\nface_offset_std_m: -1\n",
-     ["face_offset_std_m is -1 m, below 0 m"]),
+     ["face_offset_std_m is -1.0 m, below 0 m"]),
     ("[]\n", ["not a pad calibration"]),
 ])
 def test_estimate_refuses_a_pad_calibration_of_no_physical_sense(tmp_path, text, words):
