@@ -11,6 +11,8 @@ import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from palpate.errors import InputError
 from palpate.sweep import (comparable, expand, read_results, run_group, run_sweep,
@@ -472,3 +474,43 @@ def test_a_worker_without_palpate_that_joins_mid_sweep_is_retired_and_reported(t
     assert any(f"worker {bad} joined but cannot import palpate" in x and "retired" in x
                for x in lines), lines
     assert s.workers == 2 and bad not in s.workers_lost
+
+
+def test_dashboard_options_are_refused_with_the_fix_when_they_cannot_run(tmp_path, capsys):
+    from palpate.cli import main as cli_main
+
+    spec = tmp_path / "spec.yaml"
+    spec.write_text("surfaces: [convex_peak]\ngrids: [2x2]\n")
+    out = tmp_path / "out"
+    assert cli_main(["sweep", str(spec), "--out", str(out), "--workers", "0",
+                     "--dashboard"]) == 2
+    assert "served by the sweep's own local cluster only" in capsys.readouterr().err
+    try:
+        import bokeh  # noqa: F401
+    except ImportError:
+        assert cli_main(["sweep", str(spec), "--out", str(out), "--dashboard-address",
+                         "127.0.0.1:0"]) == 2
+        assert "pip install 'palpate[dashboard]'" in capsys.readouterr().err
+    assert not out.exists()
+
+
+@settings(max_examples=25, deadline=None)
+@given(lines=st.integers(-1, 40), points=st.integers(-1, 40))
+def test_any_grid_is_a_survey_simulate_accepts_or_a_sentence_naming_the_case(lines, points):
+    """Whatever the grid: the spec is refused by its key, a case is refused as palpate simulate
+    would refuse it (named), or every survey is within the GP's limit."""
+    from palpate.estimation import MAX_GP_CONTACTS
+
+    text = ("overrides: {survey.safe_height_m: 0.05}\nsurfaces: [convex_peak]\n"
+            f"grids: [{lines}x{points}]\n")
+    try:
+        groups = expand(spec_from_yaml(text), ".")
+    except InputError as e:
+        msg = str(e)
+        assert "grids[0]" in msg or ("would be refused by palpate simulate" in msg
+                                     and f"grid {lines}x{points}" in msg), msg
+        assert lines * points > MAX_GP_CONTACTS or min(lines, points) < 2 or "reach" in msg
+        return
+    (g,) = groups
+    assert 2 <= lines and 2 <= points and lines * points <= MAX_GP_CONTACTS
+    assert g.cases[0].row["grid"] == f"{lines}x{points}"

@@ -1,6 +1,6 @@
 """``palpate sweep``: many simulated surveys from one spec, in parallel on Dask.
 
-    palpate sweep SPEC.yaml [--out DIR] [--workers N | --scheduler ADDRESS] [--dashboard [ADDR]]
+    palpate sweep SPEC.yaml [--out DIR] [--workers N | --scheduler ADDRESS] [--dashboard]
 
 The spec (docs/sweep.md, palpate/sweep.py) names surfaces, grids, seeds, estimators and
 scenario overrides; every combination is a case. Every case's survey is checked as ``palpate
@@ -37,10 +37,11 @@ def register(subparsers) -> None:
     g.add_argument("--scheduler", default=None,
                    help="address of an existing Dask scheduler, e.g. tcp://10.0.0.5:8786 (its "
                         "dashboard's link is printed when it serves one)")
-    p.add_argument("--dashboard", nargs="?", const=DEFAULT_DASHBOARD, default=None,
-                   metavar="HOST:PORT",
-                   help="serve the local cluster's Dask dashboard (default address "
-                        f"{DEFAULT_DASHBOARD}; needs pip install 'palpate[dashboard]')")
+    p.add_argument("--dashboard", action="store_true",
+                   help=f"serve the local cluster's Dask dashboard at {DEFAULT_DASHBOARD} and "
+                        "print its link (needs pip install 'palpate[dashboard]')")
+    p.add_argument("--dashboard-address", default=None, metavar="HOST:PORT",
+                   help="the dashboard's address instead (implies --dashboard)")
     p.add_argument("--quiet", action="store_true",
                    help="no line per finished case and no progress lines (a terminal keeps "
                         "its live progress line)")
@@ -53,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 0:
         raise input_error(f"{args.workers} is negative", where="--workers",
                           fix="give a number of worker processes >= 1 (0: in this process)")
-    if args.dashboard is not None:
+    dashboard = args.dashboard_address or (DEFAULT_DASHBOARD if args.dashboard else None)
+    if dashboard is not None:
         if args.scheduler is not None or args.workers == 0:
             raise input_error("a dashboard is served by the sweep's own local cluster only",
                               where="--dashboard",
@@ -67,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
         s = run_sweep(spec, args.out, base_dir=base_dir, workers=args.workers,
                       scheduler=args.scheduler, progress=printer.message,
                       status=printer.status if show_status else None,
-                      dashboard=args.dashboard, where=args.spec)
+                      dashboard=dashboard, where=args.spec)
     finally:
         printer.close()
     rate = (s.ran / (s.wall_time_s / 60.0)) if s.ran and s.wall_time_s > 0 else 0.0
