@@ -10,10 +10,14 @@ The library under ``palpate sweep`` and the sweep-shaped benchmarks:
   simulated once and its contacts re-estimated with each method, the cheap axis;
 - :func:`run_group` runs one group in a worker (preflight, one survey, the report's metrics per
   method; an exception becomes an error record, the sweep goes on);
+- :func:`check_plans` checks every group's survey as ``palpate simulate`` checks its own (size,
+  travel height, reach), :func:`check_workers` that every worker imports palpate of this
+  version; both refuse before anything is submitted;
 - :func:`run_sweep` submits the groups to a ``dask.distributed`` cluster (a ``LocalCluster`` of
-  N single-threaded worker processes, or an existing scheduler's address), keeps every finished
-  case as ``cases/<id>.json`` as it finishes (a rerun skips them), appends its row to
-  ``results.csv`` and draws the summary plots.
+  N single-threaded worker processes, or an existing scheduler's address) while holding
+  ``--out``'s lock, keeps every finished case as ``cases/<id>.json`` as it finishes (a rerun
+  skips them), appends its row to ``results.csv``, reports progress (:class:`SweepProgress`,
+  printed by :class:`ProgressPrinter`) and the workers lost, and draws the summary plots.
 
 A case's metrics depend only on its row (the scenario is rebuilt from it in the worker and every
 random source takes the case's seed), not on the worker or the order; the wall times differ.
@@ -837,7 +841,7 @@ def _run_locked(spec, out: Path, groups, *, workers, scheduler, runner, progress
     board = ""
     try:
         if client is not None:
-            board = _dashboard_link(client, cluster)
+            board = _dashboard_link(client, cluster, asked=dashboard is not None)
             if board:
                 say(f"Dask dashboard: {board}")
             for note in check_workers(client, where="--scheduler" if cluster is None
@@ -1066,11 +1070,11 @@ def check_workers(client, *, where: str = "--scheduler") -> list[str]:
     return notes
 
 
-def _dashboard_link(client, cluster) -> str:
-    """The dashboard's address when one runs (the local cluster's when asked for; an existing
-    scheduler's when it serves bokeh's), else ""."""
+def _dashboard_link(client, cluster, *, asked: bool = False) -> str:
+    """The dashboard's address when one runs (the local cluster's when ``asked`` for; an
+    existing scheduler's when it serves bokeh's), else ""."""
     if cluster is not None:
-        return client.dashboard_link if getattr(cluster, "_palpate_dashboard", False) else ""
+        return client.dashboard_link if asked else ""
 
     def has_dashboard(dask_scheduler=None):
         import sys as _sys
@@ -1113,7 +1117,6 @@ def _connect(workers: int | None, scheduler: str | None, dashboard: str | None =
                                host="127.0.0.1",
                                dashboard_address=dashboard or "127.0.0.1:0",
                                scheduler_kwargs={"dashboard": dashboard is not None})
-    cluster._palpate_dashboard = dashboard is not None
     return Client(cluster), cluster
 
 

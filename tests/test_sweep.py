@@ -474,6 +474,7 @@ def test_a_worker_without_palpate_that_joins_mid_sweep_is_retired_and_reported(t
     assert any(f"worker {bad} joined but cannot import palpate" in x and "retired" in x
                for x in lines), lines
     assert s.workers == 2 and bad not in s.workers_lost
+    assert s.dashboard == ""            # this scheduler serves no bokeh dashboard
 
 
 def test_dashboard_options_are_refused_with_the_fix_when_they_cannot_run(tmp_path, capsys):
