@@ -429,10 +429,13 @@ def test_no_port_warning_without_a_dashboard_and_a_sentence_without_bokeh(tmp_pa
             check_dashboard_available()
 
 
-def _slow_error_runner(group):
+def _waiting_error_runner(group, *, marker: str):
+    """_error_runner once ``marker`` exists (the test makes it when the late worker was seen)."""
     import time
 
-    time.sleep(4.0)
+    deadline = time.monotonic() + 300
+    while not os.path.exists(marker) and time.monotonic() < deadline:
+        time.sleep(0.2)
     return _error_runner(group)
 
 
@@ -461,10 +464,16 @@ def test_a_worker_without_palpate_that_joins_mid_sweep_is_retired_and_reported(t
                      cluster.scheduler_address, "--nthreads", "1", "--no-dashboard", "--host",
                      "127.0.0.1", "--preload", str(hide)],
                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        marker = tmp_path / "seen"
+
+        def status(p):
+            if p.workers >= 2:                     # the late worker was seen (and checked)
+                marker.touch()
         try:
             s = run_sweep(spec_from_yaml(SPEC), tmp_path / "out",
-                          scheduler=cluster.scheduler_address, runner=_slow_error_runner,
-                          progress=say, poll_s=0.5)
+                          scheduler=cluster.scheduler_address, progress=say, status=status,
+                          runner=functools.partial(_waiting_error_runner, marker=str(marker)),
+                          poll_s=0.5)
         finally:
             for p in procs:
                 p.terminate()
