@@ -3,6 +3,7 @@ cluster of 2 workers checked against the same cases run one by one in this proce
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import os
@@ -10,22 +11,24 @@ import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from palpate.errors import InputError
 from palpate.sweep import (comparable, expand, read_results, run_group, run_sweep,
                            spec_from_yaml)
 
 # The cheapest surveys: 2x2, a lower travel height and shorter dwell and moves (about 17 s
-# simulated each). Two surveys that run and one whose region is out of reach (its preflight
-# raises: the case is recorded as an error and the sweep goes on).
+# simulated each). Two surveys that run and one that the slow test's runner makes fail in its
+# worker (the case is recorded as an error and the sweep goes on).
 SPEC = """
 overrides: {survey.safe_height_m: 0.05, survey.dwell_s: 0.3, survey.move_s: 0.5}
 surfaces:
   - name: convex_peak
   - name: tilted_plane
   - name: flat
-    label: out_of_reach
-    overrides: {survey.region: [0.40, -0.01, 0.42, 0.01]}
+    label: fails
+    overrides: {survey.region: [0.20, -0.01, 0.22, 0.01]}
 grids: [2x2]
 seeds: [0]
 methods: [gp, thesis-m2]
@@ -75,7 +78,7 @@ def test_cases_have_stable_ids_and_methods_share_a_survey():
     swapped = expand(spec_from_yaml(SPEC.replace("[gp, thesis-m2]", "[thesis-m2, gp]")), ".")
     assert set(ids) == {c.id for g in swapped for c in g.cases}
     g = groups[2]
-    assert g.cases[0].row["overrides"]["survey.region"] == [0.40, -0.01, 0.42, 0.01]
+    assert g.cases[0].row["overrides"]["survey.region"] == [0.20, -0.01, 0.22, 0.01]
     assert g.cases[0].row["overrides"]["survey.dwell_s"] == 0.3
 
 
@@ -139,10 +142,13 @@ def test_the_mesh_copy_outlives_the_scoring(tmp_path, monkeypatch):
 
 # ---- a small sweep on 2 workers (slow) -----------------------------------------------------------
 def _dies_once(group, *, marker: str):
-    """A runner whose worker process dies the first time it gets the out-of-reach group."""
-    if group.cases[0].row["surface"] == "out_of_reach" and not os.path.exists(marker):
-        Path(marker).touch()
-        os._exit(1)
+    """A runner whose worker process dies the first time it gets the group labelled "fails",
+    and whose survey then raises there (a failure only a worker sees)."""
+    if group.cases[0].row["surface"] == "fails":
+        if not os.path.exists(marker):
+            Path(marker).touch()
+            os._exit(1)
+        group = dataclasses.replace(group, scenario_yaml="survey: {lines: 'many'}\n")
     return run_group(group)
 
 
@@ -157,7 +163,10 @@ def test_sweep_on_two_workers_matches_cases_run_one_by_one(tmp_path):
     s = run_sweep(spec, tmp_path / "cluster", workers=2, progress=lines.append,
                   runner=functools.partial(_dies_once, marker=str(marker)))
     assert marker.exists()                  # a worker died with a case, and it was retried
-    assert (s.cases, s.skipped, s.ran, s.failed, s.simulations, s.workers) == (6, 0, 6, 2, 3, 2)
+    # The worker that died is reported lost; its nanny started a new one (a third address).
+    assert (s.cases, s.skipped, s.ran, s.failed, s.simulations) == (6, 0, 6, 2, 3)
+    assert len(s.workers_lost) == 1 and s.workers == 3, (s.workers_lost, s.workers)
+    assert any(f"worker {s.workers_lost[0]} left the cluster (lost)" in x for x in lines)
     rows = read_results(tmp_path / "cluster" / "results.csv")
     assert len(rows) == 6
     by_id = {r["id"]: r for r in rows}
@@ -178,17 +187,17 @@ def test_sweep_on_two_workers_matches_cases_run_one_by_one(tmp_path):
         assert a["metrics.surface.rmse_mm"] != b["metrics.surface.rmse_mm"]
     # The failing case: recorded with its error and traceback; the others went on.
     bad = [r for r in rows if r["status"] == "error"]
-    assert {r["surface"] for r in bad} == {"out_of_reach"}
+    assert {r["surface"] for r in bad} == {"fails"}
     for r in bad:
-        assert "out of the arm's reach" in r["error"] and "Traceback" in r["traceback"]
-        assert "check_reach" in r["traceback"]
+        assert "survey.lines" in r["error"] and "Traceback" in r["traceback"]
+        assert "_group_scenario" in r["traceback"]
     png = tmp_path / "cluster" / "summary_errors.png"
     assert s.plots == ["summary_errors.png"] and png.stat().st_size > 10_000
 
     # The same cases one by one in this process: identical metrics, except the timings.
     groups = expand(spec, ".")
     for g in groups:
-        for rec in run_group(g):
+        for rec in _dies_once(g, marker=str(marker)):
             kept = json.loads((tmp_path / "cluster" / "cases" / f"{rec['id']}.json").read_text())
             fresh = json.loads(json.dumps(rec))
             if rec["status"] == "ok":
@@ -200,7 +209,8 @@ def test_sweep_on_two_workers_matches_cases_run_one_by_one(tmp_path):
 
     # A rerun skips the finished cases (no survey is simulated) and runs the failed ones again.
     stamps = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "cluster" / "cases").glob("*")}
-    s2 = run_sweep(spec, tmp_path / "cluster", workers=0)
+    s2 = run_sweep(spec, tmp_path / "cluster", workers=0,
+                   runner=functools.partial(_dies_once, marker=str(marker)))
     assert (s2.skipped, s2.ran, s2.failed, s2.simulations) == (4, 2, 2, 1)
     for r in ok:
         assert (tmp_path / "cluster" / "cases" / f"{r['id']}.json").stat().st_mtime_ns == \
@@ -211,18 +221,31 @@ def test_sweep_on_two_workers_matches_cases_run_one_by_one(tmp_path):
         {r["id"]: r["metrics.surface.rmse_mm"] for r in rows}
 
 
-def test_command_records_a_failing_case_and_refuses_a_bad_spec(tmp_path, capsys):
+def test_command_refuses_a_plan_simulate_refuses_and_a_bad_spec(tmp_path, capsys):
+    """A case that palpate simulate would refuse (out of reach, a grid above the GP's limit)
+    refuses the whole sweep before anything is written or submitted, naming the case."""
     from palpate.cli import main as cli_main
 
     spec = tmp_path / "spec.yaml"
-    spec.write_text("surfaces: [{name: flat, overrides: {survey.region: [0.4, 0, 0.42, 0.01]}}]\n"
-                    "grids: [2x2]\n")
     out = tmp_path / "out"
-    # The only case is out of reach: recorded (exit status 1), no survey simulated.
-    assert cli_main(["sweep", str(spec), "--out", str(out), "--workers", "0", "--quiet"]) == 1
-    (row,) = read_results(out / "results.csv")
-    assert row["status"] == "error" and "out of the arm's reach" in row["error"]
-    assert "1 cases, 0 already finished, 1 run" in capsys.readouterr().out
+    for text, expected in (
+            ("surfaces: [{name: flat, overrides: {survey.region: [0.4, 0, 0.42, 0.01]}}]\n"
+             "grids: [2x2]\n", "out of the arm's reach"),
+            ("surfaces: [convex_peak]\ngrids: [3x3, 100x100]\n",
+             "a 100x100 grid is 10000 probes, above the GP estimator's limit of 500"),
+            ("surfaces: [convex_peak]\ngrids: []\nadaptive_budgets: [600]\n",
+             "an adaptive budget of 600 probes is above the GP estimator's limit")):
+        spec.write_text(text)
+        assert cli_main(["sweep", str(spec), "--out", str(out), "--workers", "0"]) == 2
+        err = capsys.readouterr().err
+        assert expected in err and "would be refused by palpate simulate" in err, err
+        assert "Traceback" not in err and str(spec) in err
+        assert not out.exists()
+    # The refusal names the case: its id, surface, grid and seed.
+    spec.write_text("surfaces: [convex_peak]\ngrids: [3x3, 100x100]\nseeds: [4]\n")
+    with pytest.raises(InputError, match=r"case [0-9a-f]{12} \(surface convex_peak, grid "
+                                         r"100x100, seed 4\)"):
+        expand(spec_from_yaml(spec.read_text()), ".")
     bad = tmp_path / "bad.yaml"
     bad.write_text("grids: [3x3]\nmethod: [gp]\n")
     assert cli_main(["sweep", str(bad), "--out", str(tmp_path / "none")]) == 2
@@ -246,3 +269,258 @@ def test_adaptive_budgets_are_surveys_of_their_own(tmp_path):
     assert m["probes"]["contacts"] == 5 and m["adaptive"]["stop"] == "budget"
     with pytest.raises(InputError, match="'grids' is empty"):
         spec_from_yaml("grids: []\n")
+
+
+# ---- one writer per --out, the workers, the progress and the dashboard ---------------------------
+def _error_runner(group):
+    """A runner that simulates nothing: every case an error record (the bookkeeping only)."""
+    from palpate.sweep import _error_record
+
+    return [_error_record(c, RuntimeError("not simulated"), 0.01, "test") for c in group.cases]
+
+
+def test_progress_counts_cases_surveys_and_the_time_left(tmp_path):
+    from palpate.sweep import SweepProgress
+
+    spec = spec_from_yaml(SPEC)
+    seen: list[SweepProgress] = []
+    s = run_sweep(spec, tmp_path / "o", workers=0, runner=_error_runner, status=seen.append)
+    assert (s.ran, s.failed, s.workers, s.workers_lost) == (6, 6, 1, [])
+    first, last = seen[0], seen[-1]
+    assert (first.done, first.running, first.queued, first.eta_s) == (0, 1, 2, None)
+    assert (last.done, last.failed, last.running, last.queued) == (6, 6, 0, 0)
+    assert last.eta_s == 0.0 and last.elapsed_s >= first.elapsed_s
+    mid = seen[1]                  # one survey of three done: the ETA is twice the time so far
+    assert mid.done == 2 and mid.eta_s == pytest.approx(2 * mid.elapsed_s, rel=1e-9)
+    assert "6/6 cases done (6 failed); surveys: 0 running, 0 queued" in last.line()
+
+
+def test_progress_printer_rewrites_one_line_on_a_terminal_and_prints_lines_otherwise():
+    import io
+
+    from palpate.sweep import ProgressPrinter, SweepProgress
+
+    def p(done, running, queued, t):
+        return SweepProgress(to_run=4, done=done, failed=0, running=running, queued=queued,
+                             elapsed_s=t, eta_s=None if not done else t, workers=2)
+
+    tty = io.StringIO()
+    pr = ProgressPrinter(tty, tty=True)
+    pr.status(p(0, 2, 2, 1.0))
+    pr.message("[1/4] case one")
+    pr.status(p(1, 2, 1, 65.0))
+    pr.close()
+    text = tty.getvalue()
+    assert text.count("\n") == 2 and "\r\x1b[2K[1/4] case one\n" in text
+    assert text.endswith("1/4 cases done (0 failed); surveys: 2 running, 1 queued; 2 workers; "
+                         "elapsed 1:05, ETA 1:05\n")
+    plain = io.StringIO()
+    pr = ProgressPrinter(plain, tty=False, every_s=30.0)
+    for args in ((0, 2, 2, 1.0), (0, 2, 2, 2.0), (0, 1, 3, 10.0), (1, 2, 1, 12.0),
+                 (1, 1, 2, 50.0)):
+        pr.status(p(*args))
+    lines = plain.getvalue().splitlines()
+    assert "\r" not in plain.getvalue()
+    # The first status, each case done, and a change of counts after 30 s: three lines.
+    assert [x.split(";")[0] for x in lines] == ["progress: 0/4 cases done (0 failed)",
+                                                "progress: 1/4 cases done (0 failed)",
+                                                "progress: 1/4 cases done (0 failed)"]
+
+
+def test_a_second_sweep_on_the_same_out_is_refused(tmp_path, capsys):
+    import subprocess
+    import time
+
+    from palpate.cli import main as cli_main
+
+    spec = tmp_path / "spec.yaml"
+    spec.write_text("overrides: {survey.safe_height_m: 0.05, survey.dwell_s: 0.3}\n"
+                    "surfaces: [convex_peak]\ngrids: [2x2]\n")
+    out = tmp_path / "out"
+    first = subprocess.Popen([sys.executable, "-m", "palpate", "sweep", str(spec), "--out",
+                              str(out), "--workers", "0", "--quiet"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / ".palpate.lock").exists():
+            assert first.poll() is None and time.monotonic() < deadline
+            time.sleep(0.1)
+        assert cli_main(["sweep", str(spec), "--out", str(out), "--workers", "0"]) == 2
+        err = capsys.readouterr().err
+        assert f"is being written by process {first.pid} (palpate sweep)" in err, err
+        assert "choose another --out" in err
+    finally:
+        first.terminate()
+        first.wait(timeout=60)
+
+
+@pytest.mark.slow
+def test_workers_without_palpate_or_of_another_version_are_refused_by_address(tmp_path):
+    """A worker on which palpate cannot be imported (a preload hides it), and one that reports
+    another version, beside a good one: refused before any case is submitted, each named by
+    its address; the good worker is not named and nothing is written."""
+    import subprocess
+
+    from distributed import Client, LocalCluster
+
+    hide = tmp_path / "hide_palpate.py"
+    hide.write_text("import sys\nsys.modules['palpate'] = None   # import palpate: ImportError\n")
+    other = tmp_path / "other_version.py"
+    other.write_text("import palpate\npalpate.__version__ = '0.0.1'\n")
+    with LocalCluster(n_workers=1, threads_per_worker=1, host="127.0.0.1",
+                      dashboard_address="127.0.0.1:0",
+                      scheduler_kwargs={"dashboard": False}) as cluster:
+        procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker",
+                                   cluster.scheduler_address, "--nthreads", "1",
+                                   "--no-dashboard", "--host", "127.0.0.1", "--preload",
+                                   str(script)],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                 for script in (hide, other)]
+        try:
+            with Client(cluster.scheduler_address) as c:
+                good = set(c.scheduler_info()["workers"])
+                c.wait_for_workers(3, timeout=120)
+                bad = set(c.scheduler_info()["workers"]) - good
+            out = tmp_path / "out"
+            with pytest.raises(InputError) as e:
+                run_sweep(spec_from_yaml(SPEC), out, scheduler=cluster.scheduler_address)
+            msg = str(e.value)
+            assert "2 Dask workers cannot run the cases" in msg
+            assert all(addr in msg for addr in bad) and not any(addr in msg for addr in good)
+            assert "cannot import palpate (ModuleNotFoundError" in msg
+            assert "runs palpate 0.0.1, this process 0.1.0" in msg
+            assert not out.exists()
+        finally:
+            for p in procs:
+                p.terminate()
+                p.wait(timeout=60)
+
+
+@pytest.mark.slow
+def test_no_port_warning_without_a_dashboard_and_a_sentence_without_bokeh(tmp_path):
+    import socket
+    import warnings
+
+    from palpate.sweep import _connect, _dashboard_link, check_dashboard_available
+
+    holder = socket.socket()
+    try:
+        holder.bind(("127.0.0.1", 8787))       # what another cluster's dashboard would hold
+        holder.listen(1)
+    except OSError:
+        pass                                   # taken already: the same condition
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            client, cluster = _connect(1, None)
+            try:
+                assert _dashboard_link(client, cluster) == ""
+            finally:
+                client.close()
+                cluster.close()
+        assert not [w for w in caught if "already in use" in str(w.message)]
+    finally:
+        holder.close()
+    try:
+        import bokeh  # noqa: F401
+    except ImportError:
+        with pytest.raises(InputError, match=r"--dashboard: the Dask dashboard needs bokeh.*"
+                                             r"pip install 'palpate\[dashboard\]'"):
+            check_dashboard_available()
+
+
+def _waiting_error_runner(group, *, marker: str):
+    """_error_runner once ``marker`` exists (the test makes it when the late worker was seen)."""
+    import time
+
+    deadline = time.monotonic() + 300
+    while not os.path.exists(marker) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    return _error_runner(group)
+
+
+@pytest.mark.slow
+def test_a_worker_without_palpate_that_joins_mid_sweep_is_retired_and_reported(tmp_path):
+    """Workers that join after the start are checked when they join: one that cannot import
+    palpate is retired from the cluster and named at the end; the cases still all finish."""
+    import subprocess
+
+    import cloudpickle
+    from distributed import LocalCluster
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    hide = tmp_path / "hide_palpate.py"
+    hide.write_text("import sys\nsys.modules['palpate'] = None\n")
+    procs = []
+    lines = []
+    with LocalCluster(n_workers=1, threads_per_worker=1, host="127.0.0.1",
+                      dashboard_address="127.0.0.1:0",
+                      scheduler_kwargs={"dashboard": False}) as cluster:
+        def say(line):
+            lines.append(line)
+            if "cases (" in line and not procs:      # after the start's worker check
+                procs.append(subprocess.Popen(
+                    [sys.executable, "-m", "distributed.cli.dask_worker",
+                     cluster.scheduler_address, "--nthreads", "1", "--no-dashboard", "--host",
+                     "127.0.0.1", "--preload", str(hide)],
+                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        marker = tmp_path / "seen"
+
+        def status(p):
+            if p.workers >= 2:                     # the late worker was seen (and checked)
+                marker.touch()
+        try:
+            s = run_sweep(spec_from_yaml(SPEC), tmp_path / "out",
+                          scheduler=cluster.scheduler_address, progress=say, status=status,
+                          runner=functools.partial(_waiting_error_runner, marker=str(marker)),
+                          poll_s=0.5)
+        finally:
+            for p in procs:
+                p.terminate()
+                p.wait(timeout=60)
+    assert s.ran == 6 and len(s.workers_refused) == 1, (s.workers_refused, lines)
+    (bad,) = s.workers_refused
+    assert any(f"worker {bad} joined but cannot import palpate" in x and "retired" in x
+               for x in lines), lines
+    assert s.workers == 2 and bad not in s.workers_lost
+    assert s.dashboard == ""            # this scheduler serves no bokeh dashboard
+
+
+def test_dashboard_options_are_refused_with_the_fix_when_they_cannot_run(tmp_path, capsys):
+    from palpate.cli import main as cli_main
+
+    spec = tmp_path / "spec.yaml"
+    spec.write_text("surfaces: [convex_peak]\ngrids: [2x2]\n")
+    out = tmp_path / "out"
+    assert cli_main(["sweep", str(spec), "--out", str(out), "--workers", "0",
+                     "--dashboard"]) == 2
+    assert "served by the sweep's own local cluster only" in capsys.readouterr().err
+    try:
+        import bokeh  # noqa: F401
+    except ImportError:
+        assert cli_main(["sweep", str(spec), "--out", str(out), "--dashboard-address",
+                         "127.0.0.1:0"]) == 2
+        assert "pip install 'palpate[dashboard]'" in capsys.readouterr().err
+    assert not out.exists()
+
+
+@settings(max_examples=25, deadline=None)
+@given(lines=st.integers(-1, 40), points=st.integers(-1, 40))
+def test_any_grid_is_a_survey_simulate_accepts_or_a_sentence_naming_the_case(lines, points):
+    """Whatever the grid: the spec is refused by its key, a case is refused as palpate simulate
+    would refuse it (named), or every survey is within the GP's limit."""
+    from palpate.estimation import MAX_GP_CONTACTS
+
+    text = ("overrides: {survey.safe_height_m: 0.05}\nsurfaces: [convex_peak]\n"
+            f"grids: [{lines}x{points}]\n")
+    try:
+        groups = expand(spec_from_yaml(text), ".")
+    except InputError as e:
+        msg = str(e)
+        assert "grids[0]" in msg or ("would be refused by palpate simulate" in msg
+                                     and f"grid {lines}x{points}" in msg), msg
+        assert lines * points > MAX_GP_CONTACTS or min(lines, points) < 2 or "reach" in msg
+        return
+    (g,) = groups
+    assert 2 <= lines and 2 <= points and lines * points <= MAX_GP_CONTACTS
+    assert g.cases[0].row["grid"] == f"{lines}x{points}"
