@@ -178,7 +178,7 @@ def _parse_fast(text: str, n_columns: int):
     if body.count("\n") + (not body.endswith("\n")) != data.shape[0]:
         return None                                 # blank lines or a ragged row
     if (data.shape[0] < MIN_ROWS or data.shape[1] != n_columns or not np.isfinite(data).all()
-            or np.any(np.diff(data[:, 0]) <= 0)):
+            or np.abs(data).max() > MAX_ABS_VALUE or np.any(np.diff(data[:, 0]) <= 0)):
         return None
     return data
 
