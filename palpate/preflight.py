@@ -81,6 +81,11 @@ def placement_advice(scenario) -> str:
 
     top = float(_surface(s.mesh, rpy, s.mesh_scale, (0.0, 0.0, 0.0)).bounds[5]) - \
         float(_surface(s.mesh, rpy, s.mesh_scale, (0.0, 0.0, 0.0)).bounds[2])
+    if top <= zmax - table - clear:
+        return (f"as turned (--mesh-rpy {_fmt_list(rpy)}) no spot on the table has the pad's "
+                f"whole face on a reachable top with the arm clear of the object; {drop}give "
+                f"--mesh-rpy {_fmt_list(p.rpy_deg)} (or no placement options: palpate lays it "
+                f"on a resting face where it can be surveyed)")
     return (f"as turned (--mesh-rpy {_fmt_list(rpy)}) it stands {top:.3f} m tall, above the "
             f"{zmax - table - clear:.3f} m the pad can survey at any x (facing down, it "
             f"reaches down to the table from travel heights up to {zmax - table:.3f} m, and "

@@ -410,16 +410,12 @@ def test_survey_of_a_can_with_a_rim_and_a_tab_records_every_probe_on_top(tmp_pat
         assert lid - 0.002 <= z <= top + 0.002, (c, top)
 
 
-@pytest.mark.slow
-def test_a_slot_the_fingers_do_not_fit_gives_blocked_misses_naming_the_finger(tmp_path, capsys):
-    """The pad fits in the slot, the gripper's fingers do not: through the command line, every
-    probe is a 'blocked' miss at the height where the fingers land on the rim (24 mm above the
-    pad face), with the geometry pair from the contact results; the outputs are still written
-    and the exit status says the survey is incomplete."""
-    import json
-
+def test_a_slot_the_fingers_do_not_fit_is_refused_before_running_naming_the_finger(tmp_path,
+                                                                                    capsys):
+    """The pad fits in the slot, the gripper's fingers do not: the command line refuses the
+    survey before any simulation step (issue 26), naming the finger and the probe, and writes
+    nothing."""
     from palpate.cli import main
-    from palpate.commands.simulate import EXIT_INCOMPLETE
 
     V, T = shapes.slot()
     path = write_mesh(tmp_path / "slot.ply", V, T)
@@ -427,9 +423,33 @@ def test_a_slot_the_fingers_do_not_fit_gives_blocked_misses_naming_the_finger(tm
     rc = main(["simulate", "--surface-mesh", str(path), "--mesh-xyz", "0,0,0", "--grid", "3x3",
                "--region", "0.13,-0.002,0.16,0.002", "--out", str(out), "--no-progress"])
     err = capsys.readouterr().err
-    assert rc == EXIT_INCOMPLETE, err
-    assert "bounding box in W x 0.0850..0.2050" in err and "Traceback" not in err
-    assert "survey incomplete: 0 of 9 probes recorded" in err
+    assert rc == 2, err
+    assert "the mesh overlaps the arm" in err and "finger" in err and "probe (line 0" in err
+    assert "Traceback" not in err and not out.exists()
+
+
+@pytest.mark.slow
+def test_a_slot_the_fingers_do_not_fit_gives_blocked_misses_naming_the_finger(tmp_path):
+    """Below the command line's pre-run check (as if the check had missed it): in the
+    simulation every probe is a 'blocked' miss at the height where the fingers land on the rim
+    (24 mm above the pad face), with the geometry pair from the contact results; the outputs are
+    still written (issue 11, issue 23: a real collision is caught)."""
+    import json
+
+    from palpate.diagrams.survey import make_plan
+    from palpate.preflight import check_clearance, start_pose
+    from palpate.survey_outputs import simulate_survey
+
+    V, T = shapes.slot()
+    path = write_mesh(tmp_path / "slot.ply", V, T)
+    sc = _scenario(path, region=(0.13, -0.002, 0.16, 0.002), mesh_xyz=[0.0, 0.0, 0.0])
+    check_clearance(sc, where="test")
+    q0, _ = start_pose(sc, make_plan(sc))
+    sc.servo.q0 = [float(v) for v in q0]
+    from palpate.replay import make_meshcat
+
+    out = tmp_path / "out"
+    simulate_survey(scenario=sc, out=out, method="gp", meshcat=make_meshcat(serve=False))
     metrics = json.loads((out / "report" / "metrics.json").read_text())
     misses = metrics["probes"]["miss_list"]
     assert len(misses) == 9 and metrics["probes"]["contacts"] == 0
@@ -441,7 +461,6 @@ def test_a_slot_the_fingers_do_not_fit_gives_blocked_misses_naming_the_finger(tm
         # the slot's floor (0.015 m).
         assert 0.055 - 0.024 - 0.003 <= z <= 0.055 - 0.024 + 0.001
         assert any("finger" in pair and "surface" in pair for pair in m["geometry_pairs"])
-        assert f"miss (line {m['line']}, index {m['index']}): the pad stopped at" in err
     for name in ("contacts.csv", "streams/arm.csv", "replay.html"):
         assert (out / name).is_file(), name
     assert "fig5_9_estimation.png" in metrics["not_written"]

@@ -49,7 +49,9 @@ def test_every_data_folder_is_a_listed_package():
         assert _source_dir(package).is_dir(), package
     for top in ("palpate.data", "palpate.models"):
         for folder in _source_dir(top).rglob("*"):
-            if folder.is_dir() and folder.name != "__pycache__" and any(
+            hidden = any(part.startswith(".")     # tool caches (.ruff_cache): not data
+                         for part in folder.relative_to(_source_dir(top)).parts)
+            if folder.is_dir() and folder.name != "__pycache__" and not hidden and any(
                     f.is_file() for f in folder.iterdir()):
                 name = top + "." + ".".join(folder.relative_to(_source_dir(top)).parts)
                 assert name in listed, f"{name} holds files but is not in packages"

@@ -195,7 +195,7 @@ def test_texture_train_refuses_a_recording_of_huge_numbers(tmp_path):
     root = _texture_set(tmp_path, bad_value="1e308")
     header = (root / "B" / "r1.csv").read_text().splitlines()[0].split(",")
     out = tmp_path / "model.json"
-    rc, _, err = call(["texture", "train", str(root), "--out", str(out)])
+    rc, _, err = call(["texture", "train", str(root), "--out", str(out), "--speed", "10"])
     _refused(rc, err, "r1.csv line 6 column 2", f"({header[1]})", "1e308")
     assert not out.exists()
 

@@ -225,6 +225,8 @@ def _check_accelerometer(cols: dict, name: str) -> None:
     """Refuse a file whose accelerometer is zero or not finite in every row (the filter has no
     gravity to correct against: it would print the identity throughout); warn when more than
     WARN_INVALID_ACCEL of the rows are."""
+    import numpy as np
+
     a = np.column_stack([cols["ax"], cols["ay"], cols["az"]])
     with np.errstate(over="ignore", invalid="ignore"):
         n2 = np.einsum("ij,ij->i", a, a)
