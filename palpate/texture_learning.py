@@ -377,7 +377,11 @@ def calibrate_unknown(sel: dict, labels, *, budget: float = UNKNOWN_BUDGET) -> d
         rejected = float(np.mean((un_conf < thr) | (un_nov > lim))) if un_conf.size else 0.0
         key = (known <= budget + 1e-12, round(rejected, 2), -a, -known)
         if best is None or key > best[0]:
-            best = (key, {"threshold": thr, "novelty_radii": lim, "cv_known_unknown": known,
+            # No novelty ceiling is stored as null (JSON has no inf; classify reads None as
+            # "no limit").
+            best = (key, {"threshold": thr,
+                          "novelty_radii": float(lim) if math.isfinite(lim) else None,
+                          "cv_known_unknown": known,
                           "held_out_texture_rejected": rejected if un_conf.size else None})
     out = best[1]
     out.update({"budget": budget, "method": "out-of-fold confidence and novelty quantiles; "

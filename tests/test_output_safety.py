@@ -341,7 +341,7 @@ CASES = [
     (["module", "check", "--sensor-port", "/dev/null", "--plot", "/proc/palpate/m.png"],
      "is not writable"),
     (["texture", "classify", "{tmp}/list.json", "{set}/B/one_recording.csv"],
-     "holds a JSON list, not a model"),
+     "holds list [], not a model"),
     (["simulate", "--grid", "2x2", "--out", "/proc/palpate/sim"], "is not writable"),
     (["sweep", "{tmp}/spec.yaml", "--out", "{tmp}/spec.yaml"], "is an existing file"),
 ]

@@ -299,8 +299,9 @@ def run_train(args) -> int:
     print(f"chosen by {sel['folds']}-fold cross-validation: {what}: accuracy "
           f"{ch['cv_accuracy']:.3f} (baseline {sel['baseline_cv_accuracy']:.3f})")
     rej = unk["held_out_texture_rejected"]
-    print(f"unknown below confidence {unk['threshold']:.3f} or beyond "
-          f"{unk['novelty_radii']:.2f} class radii: known recordings called unknown "
+    far = ("" if unk["novelty_radii"] is None
+           else f" or beyond {unk['novelty_radii']:.2f} class radii")
+    print(f"unknown below confidence {unk['threshold']:.3f}{far}: known recordings called unknown "
           f"{unk['cv_known_unknown']:.3f} (cross-validated)"
           + ("" if rej is None else f", a texture left out of training rejected {rej:.3f}")
           + f" -> {args.out}")
