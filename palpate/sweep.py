@@ -968,8 +968,7 @@ def _run_on_cluster(client, spec, todo, runner, finish, report, say, seen, lost,
                 if bad:
                     refused.append(w)
                     say(f"worker {w} joined but {bad[w]}: retired from this sweep's cluster")
-                    with contextlib.suppress(Exception):
-                        client.retire_workers(workers=[w], close_workers=True)
+                    _retire_soon(client, w)
             for w in sorted(set(seen) - now - set(lost) - set(refused)):
                 lost.append(w)
                 say(f"worker {w} left the cluster (lost) {_clock(t - t0)} into the sweep; "
@@ -979,6 +978,16 @@ def _run_on_cluster(client, spec, todo, runner, finish, report, say, seen, lost,
         if not batch:
             time.sleep(min(0.2, poll_s))
     report(0, len(now))
+
+
+def _retire_soon(client, address: str) -> None:
+    """Ask the scheduler to retire and close the worker at ``address`` without waiting for it
+    (a retirement waits for the worker's own tasks, which this loop must go on collecting)."""
+    async def retire():
+        with contextlib.suppress(Exception):
+            await client.scheduler.retire_workers(workers=[address], close_workers=True)
+
+    client.loop.add_callback(retire)
 
 
 def _running(client, keys: set) -> int:
