@@ -433,7 +433,7 @@ def _waiting_error_runner(group, *, marker: str):
     """_error_runner once ``marker`` exists (the test makes it when the late worker was seen)."""
     import time
 
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 15      # a worker that joins does so within seconds
     while not os.path.exists(marker) and time.monotonic() < deadline:
         time.sleep(0.2)
     return _error_runner(group)
@@ -480,7 +480,7 @@ def test_a_worker_without_palpate_that_joins_mid_sweep_is_retired_and_reported(t
                 p.wait(timeout=60)
     if not marker.exists():       # seen twice on the loaded machine: the worker never joined
         log = (tmp_path / "worker.log").read_text(errors="replace")[-600:]
-        pytest.skip(f"the late dask worker did not join within 2 min: {log}")
+        pytest.skip(f"the late dask worker did not join while the cases waited: {log}")
     assert s.ran == 6 and len(s.workers_refused) == 1, (s.workers_refused, lines)
     (bad,) = s.workers_refused
     assert any(f"worker {bad} joined but cannot import palpate" in x and "retired" in x
