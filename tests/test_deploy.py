@@ -299,7 +299,12 @@ def _contacts(out: Path) -> np.ndarray:
     from palpate.fileio import read_checked_rows
 
     checked = read_checked_rows(out / "contacts.csv", header=CONTACT_HEADER)
-    return np.array([[float(v) for v in cells] for _, cells in checked.rows])
+    q = CONTACT_HEADER.split(",").index("quality")
+    rows = []
+    for _, cells in checked.rows:
+        assert cells[q] in ("ok", "edge", "bridged", "tainted"), cells   # issue 25's classes
+        rows.append([float(v) for j, v in enumerate(cells) if j != q])
+    return np.array(rows)
 
 
 @pytest.mark.slow

@@ -90,7 +90,8 @@ def test_deploy_scout_finds_the_top_sets_the_safe_height_and_keeps_its_contacts(
     text = capsys.readouterr()
     assert rc == 0, text.err
     surface = surface_from_config(scenario.surface)
-    scout = [[float(v) for v in c] for _, c in
+    q = CONTACT_HEADER.split(",").index("quality")      # issue 25's class: not a number
+    scout = [[float(v) for j, v in enumerate(c) if j != q] for _, c in
              read_checked_rows(out / "scout" / "contacts.csv", header=CONTACT_HEADER).rows]
     # On a loaded machine a touch can overshoot to the force limit (a miss that met the object).
     assert len(scout) >= 4 and (out / "scout" / "streams" / "arm.csv").is_file()
