@@ -174,17 +174,33 @@ class DynamixelArm:
             raise SafetyStop(f"cannot open the Dynamixel port {self.port_name}: {error}; check "
                              "--arm-port and that the U2D2 is plugged in") from error
         if not opened or not self.port.setBaudRate(self.config.arm_baudrate):
+            self.close()                    # the port and this process's hold on it
             raise SafetyStop(f"cannot open the Dynamixel port {self.port_name} at "
                              f"{self.config.arm_baudrate} bit/s; check --arm-port and arm_baudrate")
 
     def open(self) -> np.ndarray:
-        """Connect, check and configure every servo, turn the torque on; returns q [rad]."""
+        """Connect, check and configure every servo, turn the torque on; returns q [rad]. On
+        any failure nothing stays open: a preflight fault closes the port (and its hold), one
+        after the configuration first stops the arm as ``on_fault`` says (``with arm:`` never
+        reaches ``__exit__`` when ``open`` raises)."""
         self.connect()
-        self.preflight()
-        self._configure()
-        self.q_measured = self.read_positions()
-        self.last_goal = self.q_measured.copy()
-        self.write_goals(self.q_measured)
+        try:
+            self.preflight()
+        except BaseException:
+            self.close()
+            raise
+        try:
+            self._configure()
+            self.q_measured = self.read_positions()
+            self.last_goal = self.q_measured.copy()
+            self.write_goals(self.q_measured)
+        except BaseException:
+            try:
+                self.stop()
+            except Exception:       # the fault that got us here is the one to report
+                pass
+            self.close()
+            raise
         self.stopped = False
         return self.q_measured.copy()
 
