@@ -42,7 +42,7 @@ def test_adaptive_options_are_checked_before_anything_runs(argv, where, tmp_path
 
 
 def test_scenario_adaptive_keys_are_validated():
-    from palpate.diagrams.scenario import validate
+    from palpate.diagrams.scenario_check import validate
 
     sc = _scenario()
     sc.survey.adaptive.seed_grid = [2]

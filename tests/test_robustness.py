@@ -320,8 +320,8 @@ def test_meaningless_scenario_numbers_are_a_sentence(tmp_path, text, message):
 def test_every_accepted_time_step_keeps_the_force_within_the_limit_by_construction():
     """max_time_step: the force gained over one step plus one barometer period while
     descending stays within a quarter of the limit; the bundled scenarios are inside it."""
-    from palpate.diagrams.scenario import FORCE_STEP_FRACTION, Scenario, load_scenario, \
-        max_time_step
+    from palpate.diagrams.scenario import Scenario, load_scenario
+    from palpate.diagrams.scenario_check import FORCE_STEP_FRACTION, max_time_step
     from palpate.diagrams.scenario import default_scenario_path
 
     s = Scenario()
@@ -504,7 +504,8 @@ def test_at_the_longest_accepted_step_the_force_limit_holds_and_outputs_replace_
     """A 2x2 simulated survey at max_time_step (17.5 ms by default; 0.5 s gave 5.2 N): the
     largest pad force stays within survey.force_limit_N. The output directory held an earlier
     run's outputs: the ones this run does not write are gone, a user's file is kept."""
-    from palpate.diagrams.scenario import Scenario, max_time_step
+    from palpate.diagrams.scenario import Scenario
+    from palpate.diagrams.scenario_check import max_time_step
 
     s = Scenario()
     step = max_time_step(s)

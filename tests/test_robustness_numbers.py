@@ -350,7 +350,8 @@ def test_an_accepted_scenario_keeps_the_force_within_the_limit_and_the_barometer
     """Whatever force limit, descent speed and time step: accepted only if the limit lies within
     the barometer's range and the force gained over one step plus one barometer period stays
     within FORCE_STEP_FRACTION of the limit; otherwise a sentence naming a key."""
-    from palpate.diagrams.scenario import FORCE_STEP_FRACTION, Scenario, validate
+    from palpate.diagrams.scenario import Scenario
+    from palpate.diagrams.scenario_check import FORCE_STEP_FRACTION, validate
 
     s = Scenario()
     s.survey.force_limit_N, s.survey.descent_speed_mps, s.plant.time_step = force, speed, step
