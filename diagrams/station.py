@@ -59,7 +59,8 @@ from pydrake.systems.primitives import ConstantVectorSource
 from pydrake.systems.sensors import Accelerometer, Gyroscope
 
 from palpate.diagrams.contract import IMU_PORTS, check_station
-from palpate.diagrams.scenario import Scenario, validate
+from palpate.diagrams.scenario import Scenario
+from palpate.diagrams.scenario_check import validate
 from palpate.errors import PalpateError, input_error
 from palpate.models import (FACE_FRAME, JOINT_NAMES, MODULE_JOINTS, MODULE_MODEL_NAME,
                             PAD_BODY, PAD_COLLISION, Q_LOWER, Q_UPPER, SENSOR_FRAME, add_arm,
