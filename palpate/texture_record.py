@@ -119,7 +119,8 @@ def _check(opts: RecordOptions) -> None:
 
 
 def _scenario(opts: RecordOptions):
-    from palpate.diagrams.scenario import load_scenario, validate
+    from palpate.diagrams.scenario import load_scenario
+    from palpate.diagrams.scenario_check import validate
 
     own = opts.survey / "scenario.yaml"
     source = opts.scenario or (str(own) if own.is_file() else None)

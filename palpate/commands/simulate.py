@@ -104,7 +104,8 @@ def register(subparsers) -> None:
 # ---- option handling ---------------------------------------------------------------------------
 def scenario_from_args(args: argparse.Namespace):
     """The scenario with the command-line options applied, checked (raises InputError)."""
-    from palpate.diagrams.scenario import load_scenario, validate
+    from palpate.diagrams.scenario import load_scenario
+    from palpate.diagrams.scenario_check import validate
     from palpate.models.surfaces import MESH_SUFFIXES, SURFACES
     from palpate.systems.survey_plan import parse_grid, parse_region
 

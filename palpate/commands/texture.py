@@ -431,7 +431,8 @@ def check_args(args: argparse.Namespace) -> list[str]:
 def load_survey(args: argparse.Namespace):
     """(scenario, estimate, contacts arrays, region) from the survey directory and options."""
     from palpate.contacts_io import read_contacts
-    from palpate.diagrams.scenario import load_scenario, validate
+    from palpate.diagrams.scenario import load_scenario
+    from palpate.diagrams.scenario_check import validate
     from palpate.models.surfaces import SURFACES
     from palpate.systems.surface_estimator import estimate_from_arrays
 
