@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from palpate.models.surfaces import ycb_dir
-from palpate.models.surfaces.mesh import write_mesh
+from palpate.models.surfaces.mesh_files import write_mesh
 
 SOUP = str(ycb_dir() / "005_tomato_soup_can.obj")
 

@@ -265,7 +265,7 @@ def _binary_stl(triangles: np.ndarray) -> bytes:
 
 
 def test_a_corrupt_binary_stl_is_named_by_its_layout(tmp_path):
-    from palpate.models.surfaces.mesh import read_mesh
+    from palpate.models.surfaces.mesh_files import read_mesh
 
     tri = np.array([[[0, 0, 0], [0.05, 0, 0], [0, 0.05, 0.01]],
                     [[0.05, 0, 0], [0.05, 0.05, 0.01], [0, 0.05, 0.01]]], float)

@@ -32,9 +32,9 @@ from palpate.models.surfaces.analytic import (AnalyticSurface, ConcaveDip, Conve
 from palpate.models.surfaces.base import (DEFAULT_BASE, DEFAULT_CENTRE, DEFAULT_SIZE,
                                           MIN_THICKNESS, PAD_FIT_RADIUS, Region, Surface,
                                           normal_from_gradient, write_obj)
-from palpate.models.surfaces.mesh import (MESH_SUFFIXES, MeshSurface, VerticalRayCaster,
-                                          mesh_surface, read_mesh, read_obj, rotation_rpy,
-                                          write_mesh)
+from palpate.models.surfaces.height_field import VerticalRayCaster
+from palpate.models.surfaces.mesh import MeshSurface, mesh_surface, rotation_rpy
+from palpate.models.surfaces.mesh_files import MESH_SUFFIXES, read_mesh, read_obj, write_mesh
 from palpate.models.surfaces.registry import (ANALYTIC_SURFACES, SURFACES, THESIS_SURFACES,
                                               YCB_SURFACES, SurfaceEntry, accepted_keys,
                                               get_surface, summary_table)

@@ -1,4 +1,6 @@
-"""Scanned or user meshes as truth surfaces: OBJ reading, placement in W, vertical ray casting.
+"""Scanned or user meshes as truth surfaces: placement in W, the physical checks of a placed
+mesh and the probe-able window of its top surface. Reading and writing the files is
+``mesh_files.py``; the height field (vertical ray casting) is ``height_field.py``.
 
 Frame W, metres (the table top at z = 0); see :class:`MeshSurface`.
 """
@@ -13,151 +15,9 @@ import numpy as np
 
 from palpate.errors import input_error
 from palpate.models.surfaces.base import (DEFAULT_CENTRE, DEFAULT_SIZE, PAD_FIT_RADIUS, Region,
-                                          Surface, _as_arrays, _pair, _scalar, write_obj)
-
-
-def read_obj(path) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (N, 3) and triangles (M, 3) of a Wavefront OBJ file, units as stored.
-
-    Reads ``v`` and ``f`` statements (``f 1/2/3 ...`` index forms, negative relative indices,
-    polygons split into fans); everything else (normals, texture coordinates, materials, groups)
-    is ignored. Raises :class:`InputError` naming the file and line for anything unreadable.
-    """
-    path = Path(path)
-    where = str(path)
-    try:
-        text = path.read_text(encoding="utf-8", errors="replace")
-    except OSError as error:
-        raise input_error(f"cannot read the mesh file ({error.strerror or error})", where=where,
-                          fix="give the path of a readable Wavefront .obj file") from None
-    vertices: list[list[float]] = []
-    faces: list[list[int]] = []
-    for number, line in enumerate(text.splitlines(), start=1):
-        fields = line.split()
-        if not fields:
-            continue
-        if fields[0] == "v":
-            try:
-                xyz = [float(t) for t in fields[1:4]]
-            except ValueError:
-                xyz = []
-            if len(xyz) != 3 or not all(math.isfinite(c) for c in xyz):
-                raise input_error(f"vertex {' '.join(fields[1:4])!r} is not three numbers",
-                                  where=f"{where} line {number}",
-                                  fix="write vertices as 'v x y z'")
-            vertices.append(xyz)
-        elif fields[0] == "f":
-            ids = []
-            for token in fields[1:]:
-                head = token.split("/")[0]
-                try:
-                    k = int(head)
-                except ValueError:
-                    k = 0
-                if k == 0:
-                    raise input_error(f"face index {token!r} is not a vertex number",
-                                      where=f"{where} line {number}",
-                                      fix="write faces as 'f i j k' with 1-based vertex numbers")
-                k = k - 1 if k > 0 else len(vertices) + k
-                if not 0 <= k < len(vertices):
-                    raise input_error(
-                        f"face index {token!r} names no vertex defined so far "
-                        f"({len(vertices)} vertices)", where=f"{where} line {number}",
-                        fix="define vertices before the faces that use them")
-                ids.append(k)
-            if len(ids) < 3:
-                raise input_error("a face has fewer than 3 vertices",
-                                  where=f"{where} line {number}",
-                                  fix="give each face at least 3 vertex numbers")
-            faces.extend([ids[0], ids[i], ids[i + 1]] for i in range(1, len(ids) - 1))
-    if not faces:
-        raise input_error("the file has no faces", where=where,
-                          fix="give a triangle mesh in Wavefront .obj format ('v' and 'f' lines)")
-    return np.asarray(vertices, float), np.asarray(faces, np.int64)
-
-
-MESH_SUFFIXES = (".obj", ".stl", ".ply")
-"""File types a mesh surface is read from: Wavefront OBJ (our reader), STL and PLY (trimesh)."""
-
-
-def _check_stl_layout(path: Path) -> None:
-    """Refuse an STL that is neither binary (an 80-byte header, a uint32 triangle count N, then
-    N 50-byte records: exactly 84 + 50 N bytes) nor ASCII text starting with ``solid``, with a
-    sentence naming what the bytes say (trimesh would otherwise guess an encoding)."""
-    try:
-        size = path.stat().st_size
-        with open(path, "rb") as f:
-            head = f.read(84)
-    except OSError:
-        return                                  # read_mesh names the OSError itself
-    if head.lstrip()[:5].lower() == b"solid":
-        try:
-            path.read_bytes().decode("ascii")
-            return                              # ASCII STL: trimesh parses it
-        except UnicodeDecodeError as error:
-            if size >= 84 and size == 84 + 50 * int.from_bytes(head[80:84], "little"):
-                return                          # a binary STL whose header says "solid"
-            raise input_error(f"starts like an ASCII STL ('solid') but byte {error.start} is "
-                              "not ASCII text, and its size fits no binary STL", where=str(path),
-                              fix="export the mesh again as ASCII or binary STL") from None
-    if size < 84:
-        raise input_error(f"is {size} bytes: too short for a binary STL (84-byte header) and "
-                          "not ASCII STL text", where=str(path),
-                          fix="export the mesh again as a binary or ASCII STL")
-    n = int.from_bytes(head[80:84], "little")
-    if size != 84 + 50 * n:
-        raise input_error(f"is not a whole binary STL: its header counts {n} triangles, i.e. "
-                          f"{84 + 50 * n} bytes, but the file has {size} (truncated or corrupt), "
-                          "and it is not ASCII STL text", where=str(path),
-                          fix="export the mesh again as a binary or ASCII STL")
-
-
-def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (N, 3) and triangles (M, 3) of an OBJ, STL (ASCII or binary) or PLY file, units
-    as stored. OBJ goes through :func:`read_obj`; STL and PLY through trimesh (vertices merged
-    as stored, no repair). Raises :class:`InputError` naming the file for anything unreadable."""
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix == ".obj":
-        return read_obj(path)
-    if suffix not in MESH_SUFFIXES:
-        raise input_error(f"{path.name!r} is not a mesh file this reader knows "
-                          f"({suffix or 'no suffix'})", where=str(path),
-                          fix="give a .obj, .stl or .ply triangle mesh")
-    if suffix == ".stl":
-        _check_stl_layout(path)
-    try:
-        import trimesh
-
-        mesh = trimesh.load(str(path), file_type=suffix[1:], force="mesh", process=False)
-        vertices = np.asarray(mesh.vertices, float)
-        faces = np.asarray(mesh.faces, np.int64)
-    except OSError as error:
-        raise input_error(f"cannot read the mesh file ({error.strerror or error})",
-                          where=str(path),
-                          fix=f"give the path of a readable {suffix} file") from None
-    except Exception as error:   # trimesh raises plain exceptions on malformed files
-        raise input_error(f"cannot parse the mesh ({type(error).__name__}: {error})",
-                          where=str(path),
-                          fix=f"give a valid {suffix[1:].upper()} triangle mesh") from None
-    if faces.ndim != 2 or len(faces) == 0 or faces.shape[1] != 3:
-        raise input_error("the file has no triangles", where=str(path),
-                          fix=f"give a {suffix[1:].upper()} file with triangle faces")
-    if not np.all(np.isfinite(vertices)):
-        raise input_error("the file has non-finite vertex coordinates", where=str(path),
-                          fix="remove NaN or infinite vertices")
-    return vertices, faces
-
-
-def write_mesh(path, vertices: np.ndarray, triangles: np.ndarray, comment: str = "") -> Path:
-    """Write a triangle mesh as OBJ (coordinates round-trip exactly), STL (binary) or PLY
-    (ASCII) by the path's suffix, atomically, through the one mesh writer
-    (:mod:`palpate.mesh_io`); units as given."""
-    from palpate import mesh_io
-
-    path = Path(path)
-    options = {"digits": 17} if path.suffix.lower() == ".obj" else {}
-    return mesh_io.write_mesh(path, vertices, triangles, comment=comment, **options)
+                                          Surface, _pair, _scalar, write_obj)
+from palpate.models.surfaces.height_field import VerticalRayCaster, largest_rectangle
+from palpate.models.surfaces.mesh_files import read_mesh_cached
 
 
 def rotation_rpy(rpy_deg: Sequence[float]) -> np.ndarray:
@@ -168,137 +28,6 @@ def rotation_rpy(rpy_deg: Sequence[float]) -> np.ndarray:
     Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
     Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
     return Rz @ Ry @ Rx
-
-
-class VerticalRayCaster:
-    """Top hits of vertical rays (downward, from z = +inf) on a triangle mesh in W.
-
-    The triangles' footprints are binned into a uniform grid over their xy bounding box (cell
-    half the median footprint size); a query tests only the triangles of its cell with a
-    2-D barycentric point-in-triangle test (edges inclusive to 1e-12) and keeps the highest
-    hit. Vertical triangles (|n_z| < 1e-12 |n|) are never hit. Vectorised in chunks.
-    """
-
-    def __init__(self, vertices: np.ndarray, triangles: np.ndarray):
-        self.vertices = np.asarray(vertices, float)
-        self.triangles = np.asarray(triangles, np.int64)
-        p0, p1, p2 = (self.vertices[self.triangles[:, k]] for k in range(3))
-        n = np.cross(p1 - p0, p2 - p0)
-        norm = np.linalg.norm(n, axis=1)
-        usable = np.abs(n[:, 2]) > 1e-12 * np.maximum(norm, 1e-300)
-        self._ids = np.flatnonzero(usable)
-        p0, p1, p2, n = p0[usable], p1[usable], p2[usable], n[usable]
-        self._p0 = p0[:, :2]
-        self._e1 = (p1 - p0)[:, :2]
-        self._e2 = (p2 - p0)[:, :2]
-        self._det = self._e1[:, 0] * self._e2[:, 1] - self._e1[:, 1] * self._e2[:, 0]
-        # Plane z = a x + b y + c of each triangle.
-        self._a = -n[:, 0] / n[:, 2]
-        self._b = -n[:, 1] / n[:, 2]
-        self._c = p0[:, 2] - self._a * p0[:, 0] - self._b * p0[:, 1]
-        lo = np.minimum(np.minimum(p0, p1), p2)[:, :2]
-        hi = np.maximum(np.maximum(p0, p1), p2)[:, :2]
-        self._origin = lo.min(axis=0)
-        extent = hi.max(axis=0) - self._origin
-        size = 0.5 * float(np.median(np.max(hi - lo, axis=1))) if len(lo) else 1.0
-        size = max(size, float(np.max(extent)) / 2048, 1e-9)
-        self._cell = size
-        self._shape = np.maximum(np.ceil(extent / size).astype(int), 1)
-        i0 = np.clip(((lo - self._origin) // size).astype(int), 0, self._shape - 1)
-        i1 = np.clip(((hi - self._origin) // size).astype(int), 0, self._shape - 1)
-        nx_, ny_ = i1[:, 0] - i0[:, 0] + 1, i1[:, 1] - i0[:, 1] + 1
-        count = nx_ * ny_
-        tri = np.repeat(np.arange(len(lo)), count)
-        offset = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
-        cx = i0[tri, 0] + offset % nx_[tri]
-        cy = i0[tri, 1] + offset // nx_[tri]
-        cell = cx * self._shape[1] + cy
-        order = np.argsort(cell, kind="stable")
-        self._cell_tris = tri[order]
-        self._starts = np.searchsorted(cell[order], np.arange(self._shape[0] * self._shape[1] + 1))
-
-    def cast(self, x, y, chunk: int = 4000) -> tuple[np.ndarray, np.ndarray]:
-        """Highest hit under each (x, y): (z [m], triangle index into ``triangles`` or -1).
-
-        Misses give z = NaN and index -1. Shapes follow the broadcast inputs.
-        """
-        x, y = _as_arrays(x, y)
-        shape = x.shape
-        xf, yf = x.ravel(), y.ravel()
-        z = np.full(xf.size, np.nan)
-        tri = np.full(xf.size, -1, np.int64)
-        for s in range(0, xf.size, chunk):
-            qx, qy = xf[s:s + chunk], yf[s:s + chunk]
-            zi, ti = self._cast_chunk(qx, qy)
-            z[s:s + chunk] = zi
-            tri[s:s + chunk] = ti
-        return z.reshape(shape), tri.reshape(shape)
-
-    def _cast_chunk(self, qx, qy):
-        nq = qx.size
-        z = np.full(nq, np.nan)
-        out = np.full(nq, -1, np.int64)
-        gx = np.floor((qx - self._origin[0]) / self._cell).astype(np.int64)
-        gy = np.floor((qy - self._origin[1]) / self._cell).astype(np.int64)
-        ok = (gx >= 0) & (gx < self._shape[0]) & (gy >= 0) & (gy < self._shape[1]) & (
-            np.isfinite(qx) & np.isfinite(qy))
-        q = np.flatnonzero(ok)
-        if q.size == 0:
-            return z, out
-        cell = gx[q] * self._shape[1] + gy[q]
-        start = self._starts[cell]
-        count = self._starts[cell + 1] - start
-        pq = np.repeat(q, count)
-        pos = np.repeat(start - (np.cumsum(count) - count), count) + np.arange(count.sum())
-        t = self._cell_tris[pos]
-        dx = qx[pq] - self._p0[t, 0]
-        dy = qy[pq] - self._p0[t, 1]
-        det = self._det[t]
-        l1 = (dx * self._e2[t, 1] - dy * self._e2[t, 0]) / det
-        l2 = (self._e1[t, 0] * dy - self._e1[t, 1] * dx) / det
-        tol = 1e-12
-        inside = (l1 >= -tol) & (l2 >= -tol) & (l1 + l2 <= 1 + tol)
-        pq, t = pq[inside], t[inside]
-        if pq.size == 0:
-            return z, out
-        zh = self._a[t] * qx[pq] + self._b[t] * qy[pq] + self._c[t]
-        order = np.lexsort((zh, pq))
-        pq, t, zh = pq[order], t[order], zh[order]
-        last = np.flatnonzero(np.r_[pq[1:] != pq[:-1], True])
-        z[pq[last]] = zh[last]
-        out[pq[last]] = self._ids[t[last]]
-        return z, out
-
-    def plane(self, tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(dz/dx, dz/dy) of the given triangles' planes; NaN for index -1."""
-        tri = np.asarray(tri, np.int64)
-        lookup = np.full(len(self.triangles), -1, np.int64)
-        lookup[self._ids] = np.arange(self._ids.size)
-        k = np.where(tri >= 0, lookup[np.maximum(tri, 0)], -1)
-        a = np.where(k >= 0, self._a[np.maximum(k, 0)], np.nan)
-        b = np.where(k >= 0, self._b[np.maximum(k, 0)], np.nan)
-        return a, b
-
-
-def _largest_rectangle(good: np.ndarray) -> tuple[int, int, int, int]:
-    """(r0, c0, r1, c1) inclusive of the largest all-True axis-aligned block of a 2-D mask."""
-    rows, cols = good.shape
-    heights = np.zeros(cols, int)
-    best = (0, (0, 0, -1, -1))
-    for r in range(rows):
-        heights = np.where(good[r], heights + 1, 0)
-        stack: list[int] = []
-        for c in range(cols + 1):
-            h = heights[c] if c < cols else 0
-            while stack and heights[stack[-1]] >= h:
-                top = stack.pop()
-                height = heights[top]
-                left = stack[-1] + 1 if stack else 0
-                area = height * (c - left)
-                if area > best[0]:
-                    best = (area, (r - height + 1, left, r, c - 1))
-            stack.append(c)
-    return best[1]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -399,7 +128,7 @@ class MeshSurface(Surface):
         self.smoothing = _scalar(smoothing, "smoothing", self.name, 0.0, exclusive=True)
         self.max_size = _pair(max_size, "max_size", self.name, positive=True)
         self.step_tolerance = _scalar(step_tolerance, "step_tolerance", self.name, 0.0)
-        vertices_O, triangles = _read_obj_cached(self.path)
+        vertices_O, triangles = read_mesh_cached(self.path)
         R_WO = rotation_rpy(rpy)
         p = (self.scale * vertices_O) @ R_WO.T
         lo, hi = p.min(axis=0), p.max(axis=0)
@@ -523,7 +252,7 @@ class MeshSurface(Surface):
         ys = np.arange(y0, y1 + 0.5 * self.spacing, self.spacing)
         X, Y = np.meshgrid(xs, ys)
         good, _, _ = self._good_samples(X, Y)
-        r0, c0, r1, c1 = _largest_rectangle(good)
+        r0, c0, r1, c1 = largest_rectangle(good)
         window = None
         if r1 >= r0:
             lo = np.array([xs[c0] + self.margin, ys[r0] + self.margin])
@@ -601,26 +330,6 @@ def _quad(value, key: str, name: str) -> tuple[float, float, float, float]:
         raise input_error(f"{key} is {value!r}", where=f"surface {name!r}, {key}",
                           fix=f"give {key} as [x0, y0, x1, y1] in metres, frame W")
     return t
-
-
-_OBJ_CACHE: dict[tuple[str, int, int], tuple[np.ndarray, np.ndarray]] = {}
-
-
-def _read_obj_cached(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`read_mesh`, remembered per (resolved path, size, mtime) for this process."""
-    try:
-        stat = path.stat()
-        key = (str(path.resolve()), stat.st_size, stat.st_mtime_ns)
-    except OSError:
-        return read_mesh(path)  # raises the InputError naming the file
-    if key not in _OBJ_CACHE:
-        if len(_OBJ_CACHE) >= 8:
-            _OBJ_CACHE.pop(next(iter(_OBJ_CACHE)))
-        _OBJ_CACHE[key] = read_mesh(path)
-    vertices, triangles = _OBJ_CACHE[key]
-    return vertices.copy(), triangles.copy()
-
-
 
 
 def mesh_surface(*, path, rpy_deg=(0.0, 0.0, 0.0), scale=1.0, centre=DEFAULT_CENTRE,

@@ -5,7 +5,7 @@ true top surface is known: a bowl (concave top), a saddle, a can standing uprigh
 rim and a pull tab, a mushroom whose cap overhangs its stem, an open wavy sheet (not a closed
 solid). Each function returns ``(vertices (N, 3) [m], triangles (M, 3))`` already placed in W:
 give them to :class:`palpate.models.surfaces.MeshSurface` (or write them with
-:func:`palpate.models.surfaces.mesh.write_mesh`) at ``xyz = (0, 0, 0)``.
+:func:`palpate.models.surfaces.mesh_files.write_mesh`) at ``xyz = (0, 0, 0)``.
 
 Every relief here changes over more than the pad's 24 mm, except the can's rim (3 mm wide)
 and tab, which are there to be smaller than the pad.
