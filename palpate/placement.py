@@ -475,7 +475,7 @@ def _pad_on(hit: np.ndarray) -> np.ndarray:
 def _region_on(surface, safe_z, table_z, *, margin=REACH_MARGIN_M):
     """(region, area) of the largest rectangle of the object's gentle top that the face reaches
     from ``safe_z`` down (None, 0 if none), frame W."""
-    from palpate.models.surfaces.mesh import _largest_rectangle
+    from palpate.models.surfaces.height_field import largest_rectangle
 
     radii = reach_radii(table_z + FLOOR_CLEARANCE_M, safe_z)
     if radii is None:
@@ -490,7 +490,7 @@ def _region_on(surface, safe_z, table_z, *, margin=REACH_MARGIN_M):
     ok = good & _pad_on(hit) & (r >= radii[0] + margin) & (r <= radii[1] - margin)
     if not ok.any():
         return None, 0.0
-    r0, c0, r1, c1 = _largest_rectangle(ok)
+    r0, c0, r1, c1 = largest_rectangle(ok)
     if r1 < r0:
         return None, 0.0
     m = 0.001
@@ -585,9 +585,9 @@ def place_object(mesh, *, scale: float = 1.0, rpy_deg=None, place=None, table_z:
         orientations = [(rpy_of(R), "in the orientation given (--mesh-rpy), lowered onto the "
                                     "table")]
     else:
-        from palpate.models.surfaces.mesh import _read_obj_cached
+        from palpate.models.surfaces.mesh_files import read_mesh_cached
 
-        V, _ = _read_obj_cached(Path(path))
+        V, _ = read_mesh_cached(Path(path))
         poses = stable_orientations(scale * V)
         orientations = []
         for k, p in enumerate(poses):
