@@ -224,7 +224,7 @@ MIN_REAL_TIME_RATE = 0.01
 
 def check_real_time_rate(rate: float, *, where: str = "--real-time-rate") -> float:
     """``rate`` if it is within [MIN_REAL_TIME_RATE, 1], else an InputError with the fix."""
-    from palpate.errors import require_in_range
+    from palpate.checks import require_in_range
 
     return require_in_range(rate, MIN_REAL_TIME_RATE, 1.0, field="--real-time-rate",
                             where=where, why=f"1 on the real arm; below {MIN_REAL_TIME_RATE:g} a "

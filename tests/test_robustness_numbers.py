@@ -15,7 +15,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from palpate.errors import InputError, require_finite, require_in_range
+from palpate.checks import require_finite, require_in_range
+from palpate.errors import InputError
 from test_robustness import call
 
 SETTINGS = settings(max_examples=80, deadline=None,
