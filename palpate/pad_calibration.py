@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
-from palpate.errors import input_error, require_in_range
+from palpate.checks import require_in_range
+from palpate.errors import input_error
 from palpate.fileio import read_user_text
 from palpate.fileio import atomic_write_text
 from palpate.systems.pad_model import tilt_offset_touch_points
