@@ -47,16 +47,21 @@ def parse_grid(text: str, *, where: str = "--grid", minimum: int = 2) -> tuple[i
 
 def parse_region(text: str, *, where: str = "--region") -> tuple[float, float, float, float]:
     """Parse ``"X0,Y0,X1,Y1"`` in metres (frame W); requires X0 < X1 and Y0 < Y1."""
+    return as_region(str(text).split(","), what=repr(text), where=where,
+                     fix="write X0,Y0,X1,Y1 in metres, e.g. 0.12,-0.04,0.20,0.04")
+
+
+def as_region(values, *, what: str, where: str, fix: str) -> tuple[float, float, float, float]:
+    """``values`` as a region (x0, y0, x1, y1) in W [m]: four finite numbers with x0 < x1 and
+    y0 < y1, or an InputError naming ``what`` was given and the ``fix``."""
     try:
-        values = tuple(float(v) for v in str(text).split(","))
-    except ValueError:
-        raise input_error(f"{text!r} is not four numbers", where=where,
-                          fix="write X0,Y0,X1,Y1 in metres, e.g. 0.12,-0.04,0.20,0.04") from None
-    if len(values) != 4 or not all(np.isfinite(values)):
-        raise input_error(f"{text!r} is not four finite numbers", where=where,
-                          fix="write X0,Y0,X1,Y1 in metres, e.g. 0.12,-0.04,0.20,0.04")
-    check_region(values, where=where)
-    return values
+        region = tuple(float(v) for v in values)
+    except (TypeError, ValueError):
+        raise input_error(f"{what} is not four numbers", where=where, fix=fix) from None
+    if len(region) != 4 or not all(np.isfinite(region)):
+        raise input_error(f"{what} is not four finite numbers", where=where, fix=fix)
+    check_region(region, where=where)
+    return region
 
 
 def check_region(region, *, where: str) -> None:
