@@ -49,11 +49,12 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from palpate.checks import check_nonnegative
 from palpate.errors import UnreachableError, input_error
 from palpate.systems.contact import Contact
 from palpate.systems.gp_surface import (PLANE_MEANS, GPHyper, GPSurface, fit_gp_surface,
                                          loo_residuals, posterior_height_cov)
-from palpate.systems.survey_plan import ProbeTarget, check_region
+from palpate.systems.survey_plan import ProbeTarget, as_region
 
 ACQUISITIONS = ("std", "curvature", "detail", "ivr")
 """Acquisition functions :func:`acquisition` knows."""
@@ -105,15 +106,8 @@ class PlannerConfig:
 
     def __post_init__(self):
         where = "adaptive planner"
-        try:
-            region = tuple(float(v) for v in self.region)
-        except (TypeError, ValueError):
-            raise input_error(f"region {self.region!r} is not four numbers", where=where,
-                              fix="give (x0, y0, x1, y1) in metres") from None
-        if len(region) != 4 or not all(np.isfinite(region)):
-            raise input_error(f"region {self.region!r} is not four finite numbers", where=where,
-                              fix="give (x0, y0, x1, y1) in metres")
-        check_region(region, where=where)
+        region = as_region(self.region, what=f"region {self.region!r}", where=where,
+                           fix="give (x0, y0, x1, y1) in metres")
         object.__setattr__(self, "region", region)
         if isinstance(self.budget, bool) or not isinstance(self.budget, (int, np.integer)) \
                 or self.budget < 1:
@@ -132,11 +126,8 @@ class PlannerConfig:
             raise input_error(f"seed_grid {self.seed_grid!r} has fewer than 1 line or point",
                               where=where, fix="give at least (1, 1); (3, 3) is the default")
         object.__setattr__(self, "seed_grid", (lines, points))
-        for name in ("min_spacing_m", "travel_weight", "curvature_weight",
-                     "curvature_floor_per_m", "check_z", "detail_floor"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0):
-                raise input_error(f"{name} is {v!r}", where=where, fix=f"set {name} >= 0")
+        check_nonnegative(self, ("min_spacing_m", "travel_weight", "curvature_weight",
+                                 "curvature_floor_per_m", "check_z", "detail_floor"), where=where)
         if not isinstance(self.min_adaptive_probes, (int, np.integer)) \
                 or self.min_adaptive_probes < 0:
             raise input_error(f"min_adaptive_probes {self.min_adaptive_probes!r} is below 0",
