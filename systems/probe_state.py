@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from palpate.checks import check_nonnegative, check_positive
 from palpate.errors import input_error
 from palpate.systems.probe_motion import PathMove
 from palpate.systems.quaternion import to_rotation_matrix
@@ -131,21 +132,16 @@ class ControllerConfig:
 
     def __post_init__(self):
         where = "probe controller config"
-        for name in ("move_speed_m_s", "descent_speed_m_s", "arrive_tol_m", "arrive_timeout_s",
-                     "dwell_max_s", "settle_gyro_rad_s", "settle_deg", "settle_window_s",
-                     "max_excess_kPa", "stale_s", "max_joint_step_rad", "max_below_m",
-                     "joint_speed_rad_s", "press_kPa", "press_speed_m_s", "move_accel_m_s2",
-                     "joint_speed_limit_rad_s", "joint_accel_limit_rad_s2", "press_speed_max_m_s",
-                     "press_slow_kPa", "settle_kPa_s", "predict_max_std_m", "predict_margin_m"):
-            v = getattr(self, name)
-            if not (v > 0 and not math.isnan(v)):
-                raise input_error(f"{name} is {v!r}", where=where, fix=f"set {name} > 0")
-        for name in ("calibrate_s", "dwell_min_s", "table_clearance_m", "lift_m",
-                     "approach_vertical_m",
-                     "travel_clearance_m", "predict_k_std"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0):
-                raise input_error(f"{name} is {v!r}", where=where, fix=f"set {name} >= 0")
+        check_positive(self, (
+            "move_speed_m_s", "descent_speed_m_s", "arrive_tol_m", "arrive_timeout_s",
+            "dwell_max_s", "settle_gyro_rad_s", "settle_deg", "settle_window_s", "max_excess_kPa",
+            "stale_s", "max_joint_step_rad", "max_below_m", "joint_speed_rad_s", "press_kPa",
+            "press_speed_m_s", "move_accel_m_s2", "joint_speed_limit_rad_s",
+            "joint_accel_limit_rad_s2", "press_speed_max_m_s", "press_slow_kPa", "settle_kPa_s",
+            "predict_max_std_m", "predict_margin_m"), where=where, allow_inf=True)
+        check_nonnegative(self, ("calibrate_s", "dwell_min_s", "table_clearance_m", "lift_m",
+                                 "approach_vertical_m", "travel_clearance_m", "predict_k_std"),
+                          where=where)
         if self.normal_mode not in ("aligned", "tilt"):
             raise input_error(f"normal_mode is {self.normal_mode!r}", where=where,
                               fix='use "aligned" or "tilt"')
