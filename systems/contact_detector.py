@@ -28,6 +28,7 @@ import dataclasses
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
+from palpate.checks import check_nonnegative, check_positive
 from palpate.errors import input_error
 
 
@@ -55,11 +56,8 @@ class DetectorConfig:
 
     def __post_init__(self):
         where = "contact detector config"
-        for name in ("on_kPa", "off_kPa", "baseline_tau_s", "still_gyro_rad_s"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise input_error(f"{name} is {value!r}, not a positive number", where=where,
-                                  fix=f"set {name} > 0")
+        check_positive(self, ("on_kPa", "off_kPa", "baseline_tau_s", "still_gyro_rad_s"),
+                       where=where)
         if not self.off_kPa < self.on_kPa:
             raise input_error(f"off_kPa ({self.off_kPa}) is not below on_kPa ({self.on_kPa})",
                               where=where, fix="set off_kPa < on_kPa to get hysteresis")
@@ -67,9 +65,7 @@ class DetectorConfig:
             if int(getattr(self, name)) < 1:
                 raise input_error(f"{name} is {getattr(self, name)!r}", where=where,
                                   fix=f"set {name} >= 1")
-        if not (np.isfinite(self.settle_s) and self.settle_s >= 0):
-            raise input_error(f"settle_s is {self.settle_s!r}", where=where,
-                              fix="set settle_s >= 0")
+        check_nonnegative(self, ("settle_s",), where=where)
 
 
 @dataclasses.dataclass(frozen=True)
