@@ -34,6 +34,7 @@ import math
 
 import numpy as np
 
+from palpate.checks import check_positive
 from palpate.errors import input_error
 from palpate.models.tactile_module import PAD_SIZE, TILT_LIMIT
 
@@ -69,11 +70,7 @@ class QualityConfig:
     height_residual_m: float = 2e-3
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if not (math.isfinite(v) and v > 0):
-                raise input_error(f"{f.name} is {v!r}", where="contact quality config",
-                                  fix=f"set {f.name} > 0")
+        check_positive(self, where="contact quality config")
 
 
 def pad_tilts(p_W, n_W) -> np.ndarray:
