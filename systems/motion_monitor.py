@@ -49,6 +49,7 @@ import dataclasses
 import math
 from typing import Sequence
 
+from palpate.checks import check_positive
 from palpate.errors import input_error
 from palpate.systems.servo import TrapezoidProfile
 
@@ -67,11 +68,7 @@ class MonitorConfig:
     contact_kPa: float = 0.5
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if not (math.isfinite(v) and v > 0):
-                raise input_error(f"{f.name} is {v!r}", where="motion monitor config",
-                                  fix=f"set {f.name} > 0")
+        check_positive(self, where="motion monitor config")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,12 +85,10 @@ class ServoModel:
     delay_s: float = 0.0
 
     def __post_init__(self):
-        for name in ("v_max", "a_max", "delay_s"):
-            v = getattr(self, name)
-            if not (v > 0 or (name == "delay_s" and v == 0)):
-                raise input_error(f"{name} is {v!r}", where="servo model",
-                                  fix=f"set {name} > 0 (inf: no limit)" if name != "delay_s"
-                                  else "set delay_s >= 0 [s]")
+        check_positive(self, ("v_max", "a_max"), where="servo model", allow_inf=True)
+        if not self.delay_s >= 0:
+            raise input_error(f"delay_s is {self.delay_s!r}", where="servo model",
+                              fix="set delay_s >= 0 [s]")
 
     def start(self, q, t: float, goal: tuple) -> tuple:
         """The plan of a servo at rest at ``q`` given the goal ``goal`` at ``t``."""
