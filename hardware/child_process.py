@@ -2,11 +2,25 @@
 
 The child runs ``target(conn, *args)`` in a fresh (spawned) interpreter, first sends one hello
 value (e.g. the pty path it serves), then answers each ``(command, args)`` with a result, or an
-exception object which :meth:`ChildServer.call` raises here. A separate process, not a thread:
-dynamixel-sdk busy-waits, and a child keeps the emulated device's timing off the host's GIL.
+exception object which :meth:`ChildServer.call` raises here (the child reads them with
+:func:`next_command`). A separate process, not a thread: dynamixel-sdk busy-waits, and a child
+keeps the emulated device's timing off the host's GIL.
 """
 
 import multiprocessing
+
+
+def next_command(conn):
+    """The child's side: the next ``(command, args)`` from the parent, or None when the child
+    is to end: the parent has gone (EOF) or asked to "close" (acknowledged here)."""
+    try:
+        command, args = conn.recv()
+    except EOFError:
+        return None
+    if command == "close":
+        conn.send(None)
+        return None
+    return command, args
 
 
 class ChildServer:

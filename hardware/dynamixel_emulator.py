@@ -32,7 +32,7 @@ import tty
 import numpy as np
 
 from palpate.hardware import dynamixel_protocol as dxp
-from palpate.hardware.child_process import ChildServer
+from palpate.hardware.child_process import ChildServer, next_command
 # The XM430-W350 control table and units live in xm430; the names the emulator uses are imported
 # here so a test may read a register as ``dynamixel_emulator.GOAL_POSITION``.
 from palpate.hardware.xm430 import (BAUD_RATE, BAUD_RATES, CENTER_TICKS, CURRENT_LIMIT,
@@ -377,13 +377,10 @@ def _serve(conn, ids, model_number, ticks, seed, step_s, check_baud=False, bauds
                     if reply:
                         _write_all(master, reply)
             if conn in ready:
-                try:
-                    command, args = conn.recv()
-                except EOFError:
+                received = next_command(conn)
+                if received is None:
                     return
-                if command == "close":
-                    conn.send(None)
-                    return
+                command, args = received
                 if command == "reset":
                     bus = fresh()
                     conn.send(None)

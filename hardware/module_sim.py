@@ -50,7 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
-from palpate.hardware.child_process import ChildServer
+from palpate.hardware.child_process import ChildServer, next_command
 # The chips and the wire are in chip_fakes; re-exported here, where the tests and the firmware
 # sandbox have always found them.
 from palpate.hardware.chip_fakes import (ACCEL_MG_PER_LSB, G_WHO_AM_I, GYRO_MDPS_PER_LSB,  # noqa: F401
@@ -453,13 +453,10 @@ def _serve(conn, settings: dict, noise: float, seed: int, chip_errors: dict | No
     restore: dict[str, float] = {}
 
     def on_command():
-        try:
-            command, args = conn.recv()
-        except EOFError:
-            raise StopFirmware() from None
-        if command == "close":
-            conn.send(None)
+        received = next_command(conn)
+        if received is None:
             raise StopFirmware()
+        command, args = received
         if command == "reading":  # one-way: hardware in the loop sends 100 per second
             module.set_reading(**args[0])
             return

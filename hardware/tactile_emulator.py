@@ -23,7 +23,7 @@ import tty
 import numpy as np
 
 from palpate.hardware import tactile_stream as ts
-from palpate.hardware.child_process import ChildServer
+from palpate.hardware.child_process import ChildServer, next_command
 
 _DIP = math.radians(73.0)
 DEFAULT_READING = {
@@ -56,13 +56,10 @@ def _serve(conn, rate_hz: float, seed: int, noise: float):
             timeout = max(0.0, next_t - time.monotonic())
             ready, _, _ = select.select([conn], [], [], timeout)
             if ready:
-                try:
-                    command, args = conn.recv()
-                except EOFError:
+                received = next_command(conn)
+                if received is None:
                     return
-                if command == "close":
-                    conn.send(None)
-                    return
+                command, args = received
                 if command == "reading":  # one-way (no reply): hardware in the loop sends 100/s
                     for key, value in args[0].items():
                         reading[key] = np.array(value, dtype=float)
