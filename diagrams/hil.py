@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from palpate.hardware.child_process import ChildServer
+from palpate.hardware.child_process import ChildServer, next_command
 
 HIL_SENSOR_NOISE = 0.25
 """Extra sensor noise of the stream [fraction of the emulator's default]: the simulation adds the
@@ -111,13 +111,10 @@ def _bridge_system(bus, module, conn, ids, q0, pacer: CatchUpPacer, tick_s: floa
         def requests(self, context, steps: int) -> bool:
             """Answer the parent's requests; False once it asked to close (or went away)."""
             while conn.poll():
-                try:
-                    command_name, args = conn.recv()
-                except EOFError:  # the host went away: stop, closing both emulators
+                received = next_command(conn)  # None: the host closed or went away
+                if received is None:
                     return False
-                if command_name == "close":
-                    conn.send(None)
-                    return False
+                command_name, args = received
                 if command_name == "fault":
                     target, kind, *rest = args
                     if target == "arm" and kind == "hardware_error":
