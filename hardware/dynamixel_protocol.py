@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 
 from palpate.hardware.crc import crc16_table, crc16_update
+from palpate.hardware.framing import seek_marker
 
 HEADER = b"\xff\xff\xfd\x00"
 BROADCAST_ID = 0xFE
@@ -138,16 +139,8 @@ class PacketParser:
         out: list[Packet] = []
         buf = self._buf
         while True:
-            start = buf.find(HEADER[:3])
-            if start < 0:
-                # Keep a possible partial header (up to two bytes) for the next feed.
-                keep = 2 if buf.endswith(b"\xff\xff") else (1 if buf.endswith(b"\xff") else 0)
-                self.discarded += len(buf) - keep
-                del buf[: len(buf) - keep]
-                break
-            if start:
-                self.discarded += start
-                del buf[:start]
+            # At the next header (or a partial one, at most two bytes: wait for more).
+            self.discarded += seek_marker(buf, HEADER[:3])
             if len(buf) < 7:
                 break
             length = buf[5] | (buf[6] << 8)

@@ -46,6 +46,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from palpate.errors import SafetyStop
 from palpate.hardware.crc import crc16_table, crc16_update
+from palpate.hardware.framing import seek_marker
 
 SYNC = b"\xa5\x5a"
 FRAME_SIZE = 31
@@ -167,15 +168,7 @@ class FrameParser:
         buf = self._buf
         out: list[TactileSample] = []
         while True:
-            start = buf.find(SYNC)
-            if start < 0:
-                keep = 1 if buf.endswith(SYNC[:1]) else 0
-                self.discarded += len(buf) - keep
-                del buf[: len(buf) - keep]
-                break
-            if start:
-                self.discarded += start
-                del buf[:start]
+            self.discarded += seek_marker(buf, SYNC)  # at a sync pair, or at most its 1st byte
             if len(buf) < FRAME_SIZE:
                 break
             body = bytes(buf[2:FRAME_SIZE - 2])

@@ -100,3 +100,17 @@ def test_status_packet_layout():
 def test_encode_rejects_an_id_out_of_range():
     with pytest.raises(ValueError, match="300"):
         dxp.encode(300, dxp.PING)
+
+
+def test_seek_marker_keeps_only_what_may_start_a_marker():
+    from palpate.hardware.framing import seek_marker
+
+    marker = b"\xff\xff\xfd"
+    buf = bytearray(b"\x01\x02\xff\xff\xfd\x00")
+    assert seek_marker(buf, marker) == 2 and buf == bytearray(b"\xff\xff\xfd\x00")
+    buf = bytearray(b"\x01\xff\xff")        # a partial header at the end waits for more
+    assert seek_marker(buf, marker) == 1 and buf == bytearray(b"\xff\xff")
+    buf = bytearray(b"\x01\xff\x02\xff")
+    assert seek_marker(buf, marker) == 3 and buf == bytearray(b"\xff")
+    buf = bytearray(b"\x01\x02\xfd")         # nothing of a header: all dropped
+    assert seek_marker(buf, marker) == 3 and buf == bytearray()
