@@ -89,11 +89,50 @@ def estimate_all(p, n, lines, idx, qx, qy, methods=METHODS):
     return out
 
 
-def accuracy(quick: bool):
-    """Per (surface, grid, noise, method): mean RMSE, max |error| and fraction below truth."""
+def _surface_names(quick: bool) -> list[str]:
+    """The scored surfaces (three of them when ``quick``)."""
     names = [s for s in SURFACE_NAMES if s in truth_surfaces.SURFACES]
     if quick:
         names = [s for s in ("convex_peak", "waves", "ycb_mustard_bottle") if s in names]
+    return names
+
+
+def _scoring_grid(surf):
+    """(qx, qy, truth z) on the 40 x 40 scoring grid of ``surf``'s region less 2 % at each
+    edge (W, metres)."""
+    x0, y0, x1, y1 = surf.region
+    mx, my = 0.02 * (x1 - x0), 0.02 * (y1 - y0)
+    qx, qy = np.meshgrid(np.linspace(x0 + mx, x1 - mx, 40), np.linspace(y0 + my, y1 - my, 40))
+    return qx, qy, surf.height(qx, qy)
+
+
+def _exact_contacts(surf, lines: int, points: int):
+    """(p (N, 3), n (N, 3), line, index) of a lines x points survey's exact contacts."""
+    P, N = surf.probe_grid(lines, points)
+    L, I = np.meshgrid(np.arange(lines), np.arange(points), indexing="ij")
+    return P.reshape(-1, 3), N.reshape(-1, 3), L.ravel(), I.ravel()
+
+
+def _contacts(p0, n0, seed):
+    """The exact contacts (``seed`` None) or their noisy copy of that seed."""
+    return (p0, n0) if seed is None else noisy_contacts(p0, n0,
+                                                        np.random.default_rng(1000 * seed + 7))
+
+
+def _common_region(zt, est) -> np.ndarray:
+    """Where the truth and every estimate but the literal thesis variants are defined (a
+    literal patch with a wild control point covers a distorted xy area; it is scored on its
+    part of the common region)."""
+    common = np.isfinite(zt)
+    for m, z in est.items():
+        if not m.startswith("thesis-literal"):
+            common &= np.isfinite(z)
+    return common
+
+
+def accuracy(quick: bool):
+    """Per (surface, grid, noise, method): mean RMSE, max |error| and fraction below truth."""
+    names = _surface_names(quick)
     grids = ((5, 5), (9, 9)) if quick else GRIDS
     seeds = 2 if quick else SEEDS
     table = {}
@@ -101,31 +140,16 @@ def accuracy(quick: bool):
     raw_below = defaultdict(list)
     for name in names:
         surf = truth_surfaces.get_surface(name)
-        x0, y0, x1, y1 = surf.region
-        mx, my = 0.02 * (x1 - x0), 0.02 * (y1 - y0)
-        qx, qy = np.meshgrid(np.linspace(x0 + mx, x1 - mx, 40), np.linspace(y0 + my, y1 - my, 40))
-        zt = surf.height(qx, qy)
+        qx, qy, zt = _scoring_grid(surf)
         for lines, points in grids:
-            P, N = surf.probe_grid(lines, points)
-            p0, n0 = P.reshape(-1, 3), N.reshape(-1, 3)
-            L, I = np.meshgrid(np.arange(lines), np.arange(points), indexing="ij")
-            L, I = L.ravel(), I.ravel()
+            p0, n0, L, I = _exact_contacts(surf, lines, points)
             for noise in ("none", "0.5mm/3deg"):
                 runs = [None] if noise == "none" else list(range(seeds))
                 acc = defaultdict(list)
                 for seed in runs:
-                    if seed is None:
-                        p, n = p0, n0
-                    else:
-                        p, n = noisy_contacts(p0, n0, np.random.default_rng(1000 * seed + 7))
+                    p, n = _contacts(p0, n0, seed)
                     est = estimate_all(p, n, L, I, qx, qy)
-                    # Common region: where the truth and every method but the literal thesis
-                    # variants are defined (a literal patch with a wild control point covers a
-                    # distorted xy area; it is scored on its part of the common region).
-                    common = np.isfinite(zt)
-                    for m, z in est.items():
-                        if not m.startswith("thesis-literal"):
-                            common &= np.isfinite(z)
+                    common = _common_region(zt, est)
                     for m, z in est.items():
                         if m == "gp_std":
                             continue
@@ -410,33 +434,21 @@ def format_per_surface(table, names, grids, markdown=True):
 def thesis_vs_linear(quick: bool) -> list[tuple]:
     """Target 1 alone (no GP, minutes instead of the full run): per guarded mid rule, the worst
     RMSE ratio to griddata linear over (surface, grid, noise), scored like :func:`accuracy`."""
-    names = [s for s in SURFACE_NAMES if s in truth_surfaces.SURFACES]
-    if quick:
-        names = [s for s in ("convex_peak", "waves", "ycb_mustard_bottle") if s in names]
+    names = _surface_names(quick)
     seeds = 2 if quick else SEEDS
     guarded = [m for m in THESIS if "literal" not in m]
     worst = {m: (0.0, "") for m in guarded}
     for name in names:
         surf = truth_surfaces.get_surface(name)
-        x0, y0, x1, y1 = surf.region
-        mx, my = 0.02 * (x1 - x0), 0.02 * (y1 - y0)
-        qx, qy = np.meshgrid(np.linspace(x0 + mx, x1 - mx, 40), np.linspace(y0 + my, y1 - my, 40))
-        zt = surf.height(qx, qy)
+        qx, qy, zt = _scoring_grid(surf)
         for lines, points in (((5, 5), (9, 9)) if quick else GRIDS):
-            P, N = surf.probe_grid(lines, points)
-            p0, n0 = P.reshape(-1, 3), N.reshape(-1, 3)
-            L, I = np.meshgrid(np.arange(lines), np.arange(points), indexing="ij")
+            p0, n0, L, I = _exact_contacts(surf, lines, points)
             for noise in ("none", "0.5mm/3deg"):
                 acc = defaultdict(list)
                 for seed in ([None] if noise == "none" else range(seeds)):
-                    p, n = (p0, n0) if seed is None else noisy_contacts(
-                        p0, n0, np.random.default_rng(1000 * seed + 7))
-                    est = estimate_all(p, n, L.ravel(), I.ravel(), qx, qy,
-                                       methods=THESIS + BASELINES)
-                    common = np.isfinite(zt)
-                    for m, z in est.items():
-                        if not m.startswith("thesis-literal"):
-                            common &= np.isfinite(z)
+                    p, n = _contacts(p0, n0, seed)
+                    est = estimate_all(p, n, L, I, qx, qy, methods=THESIS + BASELINES)
+                    common = _common_region(zt, est)
                     for m, z in est.items():
                         ok = common & np.isfinite(z)
                         acc[m].append(np.sqrt(np.mean((z[ok] - zt[ok]) ** 2)))
@@ -462,17 +474,12 @@ def _conservative_cases(names, seeds):
     cases = []
     for name in names:
         surf = truth_surfaces.get_surface(name)
-        x0, y0, x1, y1 = surf.region
-        mx, my = 0.02 * (x1 - x0), 0.02 * (y1 - y0)
-        qx, qy = np.meshgrid(np.linspace(x0 + mx, x1 - mx, 40), np.linspace(y0 + my, y1 - my, 40))
-        zt = surf.height(qx, qy)
+        qx, qy, zt = _scoring_grid(surf)
         ok = np.isfinite(zt)
         for lines, points in GRIDS:
-            P, N = surf.probe_grid(lines, points)
-            p0, n0 = P.reshape(-1, 3), N.reshape(-1, 3)
+            p0, n0, _, _ = _exact_contacts(surf, lines, points)
             for seed in (None,) + tuple(seeds):
-                p, n = (p0, n0) if seed is None else noisy_contacts(
-                    p0, n0, np.random.default_rng(1000 * seed + 7))
+                p, n = _contacts(p0, n0, seed)
                 gp = fit_gp_surface(p, n)
                 z, s = gp.height_and_std(qx, qy)
                 cases.append((f"{lines}x{points}", "none" if seed is None else "noisy",
