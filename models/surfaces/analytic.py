@@ -418,7 +418,35 @@ class Flat(AnalyticSurface):
 
 
 
-class CornerBump(AnalyticSurface):
+class _TiltedWithFeature(AnalyticSurface):
+    """A plane tilted by ``tilt`` = (t_u, t_v) with one feature placed at (u_f, v_f) = ``at``
+    times the half sizes: g = t_u u + t_v v + f(u - u_f, v - v_f), f and its partial
+    derivatives given by :meth:`feature`. Everything but one part of the region is a plane
+    (the adaptive-probing benchmarks)."""
+
+    def __init__(self, *, at, tilt, **placement):
+        super().__init__(**placement)
+        self.at = _pair(at, "at", self.name)
+        self.tilt = _pair(tilt, "tilt", self.name)
+
+    @abc.abstractmethod
+    def feature(self, du, dv):
+        """(f, df/du, df/dv) at (du, dv) from the feature's place [m]."""
+
+    @abc.abstractmethod
+    def feature_parameters(self) -> dict:
+        """The feature's own shape keywords (``at`` and ``tilt`` are added)."""
+
+    def relief(self, u, v):
+        f, fu, fv = self.feature(u - self.at[0] * self._half[0], v - self.at[1] * self._half[1])
+        tu, tv = self.tilt
+        return tu * u + tv * v + f, tu + fu, tv + fv
+
+    def shape_parameters(self):
+        return {**self.feature_parameters(), "at": list(self.at), "tilt": list(self.tilt)}
+
+
+class CornerBump(_TiltedWithFeature):
     """A gently tilted plane with one round bump near a corner: detail in one part of the region.
 
     g = t_u u + t_v v + A exp(-((u - u_b)^2 + (v - v_b)^2) / 2 s^2), with the tilt (t_u, t_v) =
@@ -431,26 +459,19 @@ class CornerBump(AnalyticSurface):
 
     def __init__(self, *, amplitude=0.005, width=0.010, at=(0.5, 0.5), tilt=(0.05, 0.02),
                  **placement):
-        super().__init__(**placement)
+        super().__init__(at=at, tilt=tilt, **placement)
         self.amplitude = _scalar(amplitude, "amplitude", self.name, 0.0, exclusive=True)
         self.width = _scalar(width, "width", self.name, 0.0, exclusive=True)
-        self.at = _pair(at, "at", self.name)
-        self.tilt = _pair(tilt, "tilt", self.name)
 
-    def relief(self, u, v):
-        du = u - self.at[0] * self._half[0]
-        dv = v - self.at[1] * self._half[1]
+    def feature(self, du, dv):
         e, eu, ev = _gauss(du, dv, self.width, self.width)
-        tu, tv = self.tilt
-        return (tu * u + tv * v + self.amplitude * e, tu + self.amplitude * eu,
-                tv + self.amplitude * ev)
+        return self.amplitude * e, self.amplitude * eu, self.amplitude * ev
 
-    def shape_parameters(self):
-        return {"amplitude": self.amplitude, "width": self.width, "at": list(self.at),
-                "tilt": list(self.tilt)}
+    def feature_parameters(self):
+        return {"amplitude": self.amplitude, "width": self.width}
 
 
-class CornerStep(AnalyticSurface):
+class CornerStep(_TiltedWithFeature):
     """A tilted plane with a raised, rounded plateau over one quadrant: an edge in one part of
     the region. g = t_u u + t_v v + H s((u - u_e) / w) s((v - v_e) / w), s the logistic
     function, H = ``height`` (3 mm), w = ``edge_width`` (3 mm; edges about 4 w wide), the
@@ -460,21 +481,17 @@ class CornerStep(AnalyticSurface):
 
     def __init__(self, *, height=0.003, edge_width=0.003, at=(0.3, 0.3), tilt=(0.05, 0.02),
                  **placement):
-        super().__init__(**placement)
+        super().__init__(at=at, tilt=tilt, **placement)
         self.height_m = _scalar(height, "height", self.name, 0.0, exclusive=True)
         self.edge_width = _scalar(edge_width, "edge_width", self.name, 0.0, exclusive=True)
-        self.at = _pair(at, "at", self.name)
-        self.tilt = _pair(tilt, "tilt", self.name)
 
-    def relief(self, u, v):
+    def feature(self, du, dv):
         w = self.edge_width
-        su = 0.5 * (1.0 + np.tanh(0.5 * (u - self.at[0] * self._half[0]) / w))
-        sv = 0.5 * (1.0 + np.tanh(0.5 * (v - self.at[1] * self._half[1]) / w))
+        su = 0.5 * (1.0 + np.tanh(0.5 * du / w))
+        sv = 0.5 * (1.0 + np.tanh(0.5 * dv / w))
         dsu, dsv = su * (1.0 - su) / w, sv * (1.0 - sv) / w
-        tu, tv = self.tilt
         H = self.height_m
-        return tu * u + tv * v + H * su * sv, tu + H * dsu * sv, tv + H * su * dsv
+        return H * su * sv, H * dsu * sv, H * su * dsv
 
-    def shape_parameters(self):
-        return {"height": self.height_m, "edge_width": self.edge_width, "at": list(self.at),
-                "tilt": list(self.tilt)}
+    def feature_parameters(self):
+        return {"height": self.height_m, "edge_width": self.edge_width}
