@@ -134,8 +134,9 @@ class Surface(abc.ABC):
         return np.meshgrid(xs, ys)
 
     def probe_grid(self, lines: int, points: int, margin: float = 0.0,
-                   pad_radius: float = 0.0):
-        """Exact contacts of a survey of ``lines`` lines (along y) of ``points`` points (along x).
+                   pad_radius: float = 0.0, region: Region | None = None):
+        """Exact contacts of a survey of ``lines`` lines (along y) of ``points`` points (along x)
+        over ``region`` (x0, y0, x1, y1) in W [m] (None: the surface's probed region).
 
         Returns ``(p_W, n_W)``, each of shape (lines, points, 3): line i at
         y = y0 + margin + i * (sy - 2 margin) / (lines - 1), points evenly spaced along x,
@@ -148,7 +149,7 @@ class Surface(abc.ABC):
             raise input_error(
                 f"a survey of {lines} lines x {points} points is empty",
                 where=f"{self.name} probe_grid", fix="ask for at least 1 line of 1 point")
-        x0, y0, x1, y1 = self.region
+        x0, y0, x1, y1 = self.region if region is None else region
         xs = np.linspace(x0 + margin, x1 - margin, points) if points > 1 else np.array(
             [0.5 * (x0 + x1)])
         ys = np.linspace(y0 + margin, y1 - margin, lines) if lines > 1 else np.array(
