@@ -171,13 +171,9 @@ def test_textured_station_exports_the_contract_and_a_slide_reads_the_grating():
     assert set(CONTRACT_OUTPUTS) <= outs and "sim_texture_state" in outs
     assert all(n in CONTRACT_OUTPUTS or n.startswith("sim_") for n in outs)
 
-    xs, ys = np.meshgrid(np.linspace(0.125, 0.175, 3), np.linspace(-0.025, 0.025, 3),
-                         indexing="ij")
-    x, y = xs.ravel(), ys.ravel()
-    p = np.column_stack([x, y, RAMP.height(x, y)])
-    n = np.atleast_2d(RAMP.normal(x, y))
-    n = n if n.shape == p.shape else n.T
-    est = estimate_from_arrays(p, n, np.repeat(np.arange(3), 3), np.tile(np.arange(3), 3))
+    P, N = RAMP.probe_grid(3, 3, region=(0.125, -0.025, 0.175, 0.025))
+    lines, idx = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")
+    est = estimate_from_arrays(P.reshape(-1, 3), N.reshape(-1, 3), lines.ravel(), idx.ravel())
     plan = plan_slide(est, x_start=0.165, x_end=0.14, y0=0.0,
                       config=SlideConfig(speed_m_s=0.02, move_s=1.0, descend_s=1.0,
                                          settle_s=0.3, lift_s=0.5), q_start=sc.servo.q0)
