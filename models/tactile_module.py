@@ -35,6 +35,7 @@ import numpy as np
 from palpate.models.arm import (END_EFFECTOR_FRAME, ARM_MODEL_NAME, MODELS_DIR, PACKAGE_NAME,
                                 _box_xml, _f, _inertial_xml, _v, box_inertia, package_map,
                                 write_or_check_model_file)
+from palpate.systems.rotations import rot_y
 
 MODULE_URDF_FILE = "tactile_module.urdf"
 MODULE_URL = f"package://{PACKAGE_NAME}/{MODULE_URDF_FILE}"
@@ -91,12 +92,6 @@ MODULE_EFFORT_LIMIT = 100.0
 """Actuator effort limit of each compliant joint [N m or N]: far above any spring force."""
 MODULE_VELOCITY_LIMIT = 100.0
 """Velocity limit of each compliant joint [rad/s or m/s] (not a physical limit)."""
-
-
-def rot_y(theta: float) -> np.ndarray:
-    """RotY(theta): rotation matrix about y by ``theta`` [rad]."""
-    c, s = math.cos(theta), math.sin(theta)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 R_ES = rot_y(-math.pi / 2.0)

@@ -29,6 +29,7 @@ from palpate.errors import UnreachableError, input_error
 from palpate.models.arm import (JOINT_NAMES, P_BASE_JOINT1, P_LINK2_JOINT2, P_LINK3_JOINT3,
                                 P_LINK4_JOINT4, P_LINK5_E, Q_LOWER, Q_UPPER)
 from palpate.models.tactile_module import P_EF, P_ES, X_EF_nominal, X_ES_nominal
+from palpate.systems.rotations import rot_y, rot_z
 
 PITCH_DOWN = math.pi / 2.0
 """End-effector pitch q2 + q3 + q4 [rad] that points x_E straight down (x_E = -z_W)."""
@@ -44,18 +45,6 @@ _L2 = P_LINK4_JOINT4[0]  # joint3 -> joint4 (along x of link4)
 _LE = P_LINK5_E[0]  # joint4 -> E (along x of link5)
 _LO = tuple(float(v) for v in Q_LOWER)
 _HI = tuple(float(v) for v in Q_UPPER)
-
-
-def rot_z(a: float) -> np.ndarray:
-    """RotZ(a)."""
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def rot_y(a: float) -> np.ndarray:
-    """RotY(a)."""
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 def _wrap(a: float) -> float:
@@ -319,7 +308,7 @@ def aligned_normal_W(R_WN, R_NS) -> np.ndarray:
 
 
 __all__ = [
-    "PITCH_DOWN", "P_ES", "P_EF", "IkCandidate", "as_joint_vector", "rot_y", "rot_z",
+    "PITCH_DOWN", "P_ES", "P_EF", "IkCandidate", "as_joint_vector",
     "fk_X_WE", "fk_X_WS", "fk_X_WF", "fk_p_WT", "pitch_of", "ik_candidates", "ik_solutions",
     "solve_probe_ik", "reachable_x_intervals", "align_world_from_filter", "apply_alignment",
     "aligned_normal_W",

@@ -17,6 +17,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from palpate.models import arm as arm_mod
 from palpate.models import tactile_module as tm
+from palpate.systems.rotations import rot_y
 from palpate.models import add_arm, add_tactile_module, make_arm_plant
 
 # ROBOTIS reference poses of end_effector in base_link [m] (see docs/arm.md for the source).
@@ -69,7 +70,7 @@ def test_fk_end_effector_matches_robotis_reference(kin_plant, q, p_ref):
     np.testing.assert_allclose(X_WE.translation(), p_ref, atol=1e-6, rtol=0)
     # The pitch of E is the sum of the three y joints (all axes parallel).
     theta = sum(q[1:])
-    np.testing.assert_allclose(X_WE.rotation().matrix(), tm.rot_y(theta), atol=1e-12)
+    np.testing.assert_allclose(X_WE.rotation().matrix(), rot_y(theta), atol=1e-12)
 
 
 def test_instances_joints_limits_and_actuators(station_like):
@@ -120,7 +121,7 @@ def test_sensor_and_face_frames(kin_plant):
     F = plant.GetFrameByName("pad_face", module)
     X_ES = plant.CalcRelativeTransform(ctx, E, S)
     np.testing.assert_allclose(X_ES.translation(), (0.020, 0.0, 0.0), atol=1e-12)
-    np.testing.assert_allclose(X_ES.rotation().matrix(), tm.rot_y(-math.pi / 2), atol=1e-12)
+    np.testing.assert_allclose(X_ES.rotation().matrix(), rot_y(-math.pi / 2), atol=1e-12)
     np.testing.assert_allclose(X_ES.GetAsMatrix4(), tm.X_ES_nominal(), atol=1e-12)
     # z_S = -x_E: out of the face, back toward the arm.
     np.testing.assert_allclose(X_ES.rotation().matrix()[:, 2], (-1.0, 0.0, 0.0), atol=1e-12)

@@ -18,16 +18,13 @@ from palpate.models.surfaces.base import (DEFAULT_CENTRE, DEFAULT_SIZE, PAD_FIT_
                                           Surface, _pair, _scalar, write_obj)
 from palpate.models.surfaces.height_field import VerticalRayCaster, largest_rectangle
 from palpate.models.surfaces.mesh_files import read_mesh_cached
+from palpate.systems.rotations import rpy_matrix
 
 
 def rotation_rpy(rpy_deg: Sequence[float]) -> np.ndarray:
-    """R = Rz(yaw) Ry(pitch) Rx(roll) for fixed-axis roll, pitch, yaw in degrees (Drake's RPY)."""
-    r, p, y = np.radians(np.asarray(rpy_deg, float))
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    return Rz @ Ry @ Rx
+    """R = Rz(yaw) Ry(pitch) Rx(roll) for fixed-axis roll, pitch, yaw in degrees (Drake's RPY):
+    :func:`palpate.systems.rotations.rpy_matrix` of the angles in radians."""
+    return rpy_matrix(np.radians(np.asarray(rpy_deg, float)))
 
 
 # ----------------------------------------------------------------------------------------------
