@@ -20,6 +20,7 @@ from palpate.checks import check_nonnegative, check_positive
 from palpate.errors import input_error
 from palpate.systems.probe_motion import PathMove
 from palpate.systems.quaternion import to_rotation_matrix
+from palpate.systems.rotations import rotation_between
 
 
 @dataclasses.dataclass(frozen=True)
@@ -346,21 +347,6 @@ def quat_to_R(q) -> np.ndarray:
     if not np.isfinite(n) or n == 0.0:
         return np.eye(3)
     return to_rotation_matrix(q)
-
-
-def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotation taking unit vector a to unit vector b (Rodrigues)."""
-    a = np.asarray(a, float) / np.linalg.norm(a)
-    b = np.asarray(b, float) / np.linalg.norm(b)
-    v, c = np.cross(a, b), float(np.dot(a, b))
-    if c < -1.0 + 1e-12:
-        axis = np.cross(a, [1.0, 0.0, 0.0])
-        if np.linalg.norm(axis) < 1e-6:
-            axis = np.cross(a, [0.0, 1.0, 0.0])
-        axis /= np.linalg.norm(axis)
-        return 2.0 * np.outer(axis, axis) - np.eye(3)
-    K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-    return np.eye(3) + K + K @ K / (1.0 + c)
 
 
 def R_WS_from_tilt(R_WS_fk: np.ndarray, up_S: np.ndarray) -> np.ndarray:
