@@ -52,6 +52,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from palpate.systems.rotations import rotation_between
 from palpate.systems.sensors import quantise_int16
 # Steps 1-4 (the textures and their profile on a surface) live in texture_geometry; the names
 # are re-exported here, where the model's users have always found them.
@@ -371,15 +372,7 @@ def R_WS_on_surface(n_W) -> np.ndarray:
     """The pad's orientation R_WS lying flat on a surface of outward normal ``n_W`` ((3,) or
     (N, 3)) with the end effector pointing down at zero yaw (x_S = x_W, y_S = y_W, z_S = z_W
     when flat): the smallest rotation taking z_W to n_W (Rodrigues)."""
-    n = np.asarray(n_W, float)
-    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
-    v = np.stack([-n[..., 1], n[..., 0], np.zeros(n.shape[:-1])], axis=-1)   # z x n
-    c = n[..., 2]
-    K = np.zeros(n.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2] = -v[..., 2], v[..., 1]
-    K[..., 1, 0], K[..., 1, 2] = v[..., 2], -v[..., 0]
-    K[..., 2, 0], K[..., 2, 1] = -v[..., 1], v[..., 0]
-    return np.eye(3) + K + (K @ K) / (1.0 + c)[..., None, None]
+    return rotation_between([0.0, 0.0, 1.0], n_W)
 
 
 def synthetic_slide(texture: Texture, surface, scenario, *, speed_m_s: float, seed: int,
