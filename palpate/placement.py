@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from palpate.errors import InputError, input_error
+from palpate.systems.rotations import rot_y, rot_z, rotation_between, rpy_matrix
 
 CLEARANCE_M = 0.01
 """Least clearance of the pad face over the object's highest point in transit [m]
@@ -136,14 +137,11 @@ def max_reach_height(table_z: float = 0.0) -> float:
 # ---- stable resting poses ----
 def _rotation_to_down(n: np.ndarray) -> np.ndarray:
     """The smallest rotation taking the unit vector ``n`` to -z."""
-    n = n / np.linalg.norm(n)
     t = np.array([0.0, 0.0, -1.0])
-    v = np.cross(n, t)
-    c = float(np.dot(n, t))
-    if np.linalg.norm(v) < 1e-12:
-        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + K + K @ K / (1.0 + c)
+    u = n / np.linalg.norm(n)
+    if np.linalg.norm(np.cross(u, t)) < 1e-12:
+        return np.eye(3) if float(np.dot(u, t)) > 0 else np.diag([1.0, -1.0, -1.0])
+    return rotation_between(n, t)
 
 
 def rpy_of(R: np.ndarray) -> tuple[float, float, float]:
@@ -256,23 +254,6 @@ def stable_orientations(vertices: np.ndarray, *, max_poses: int = MAX_POSES) -> 
 
 
 # ---- the arm's boxes against the object ----
-def _rot_z(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-
-
-def _rot_y(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
-
-
-def _rpy_matrix(rpy):
-    r, p, y = rpy
-    c, s = math.cos(r), math.sin(r)
-    Rx = np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
-    return _rot_z(y) @ _rot_y(p) @ Rx
-
-
 def _box_points(size, spacing: float = 0.008) -> np.ndarray:
     """Points on the surface of a box of ``size`` centred at the origin, at most ``spacing``
     apart along each edge [m]."""
@@ -294,7 +275,7 @@ def _arm_boxes() -> tuple:
 
     out = []
     for name, (size, xyz, rpy) in arm.LINK_BOXES.items():
-        P = _box_points(size) @ _rpy_matrix(rpy).T + np.asarray(xyz)
+        P = _box_points(size) @ rpy_matrix(rpy).T + np.asarray(xyz)
         out.append((name, name, P))
     fx = arm.P_LINK5_FINGERS_X + arm.FINGER_SIZE[0] / 2.0
     fy = arm.GRIPPER_HOLD_HALF_WIDTH + arm.FINGER_SIZE[1] / 2.0
@@ -319,13 +300,13 @@ def link_frames(q) -> dict[str, np.ndarray]:
         return T
 
     frames = {"link1": np.eye(4)}
-    T = frames["link1"] @ X(_rot_z(q1), arm.P_BASE_JOINT1)
+    T = frames["link1"] @ X(rot_z(q1), arm.P_BASE_JOINT1)
     frames["link2"] = T
-    T = T @ X(_rot_y(q2), arm.P_LINK2_JOINT2)
+    T = T @ X(rot_y(q2), arm.P_LINK2_JOINT2)
     frames["link3"] = T
-    T = T @ X(_rot_y(q3), arm.P_LINK3_JOINT3)
+    T = T @ X(rot_y(q3), arm.P_LINK3_JOINT3)
     frames["link4"] = T
-    T = T @ X(_rot_y(q4), arm.P_LINK4_JOINT4)
+    T = T @ X(rot_y(q4), arm.P_LINK4_JOINT4)
     frames["link5"] = T
     frames["E"] = T @ X(np.eye(3), arm.P_LINK5_E)
     return frames
@@ -581,7 +562,7 @@ def place_object(mesh, *, scale: float = 1.0, rpy_deg=None, place=None, table_z:
     path = str(Path(mesh))
     yaw = float(place[2]) if place is not None and len(place) > 2 else 0.0
     if rpy_deg is not None:
-        R = _rot_z(math.radians(yaw)) @ rotation_rpy(rpy_deg)
+        R = rot_z(math.radians(yaw)) @ rotation_rpy(rpy_deg)
         orientations = [(rpy_of(R), "in the orientation given (--mesh-rpy), lowered onto the "
                                     "table")]
     else:
@@ -591,7 +572,7 @@ def place_object(mesh, *, scale: float = 1.0, rpy_deg=None, place=None, table_z:
         poses = stable_orientations(scale * V)
         orientations = []
         for k, p in enumerate(poses):
-            R = _rot_z(math.radians(yaw)) @ p["R"]
+            R = rot_z(math.radians(yaw)) @ p["R"]
             rpy = tuple(round(a, 2) for a in rpy_of(R))
             orientations.append((rpy, f"resting on a stable face (pose {k + 1} of {len(poses)} "
                                       f"by height of the centre of mass, tipping margin "
