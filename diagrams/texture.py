@@ -53,8 +53,7 @@ class PoseVector(LeafSystem):
         output.SetFromVector(np.concatenate([X.translation(), X.rotation().matrix().ravel()]))
 
 
-_RAW_TO_MODEL = (("imu_accel_S", "accel_in"), ("imu_gyro_S", "gyro_in"),
-                 ("imu_mag_S", "mag_in"), ("pressure_kPa", "pressure_in"))
+_RAW_TO_MODEL = tuple(zip(SENSOR_PORTS, ("accel_in", "gyro_in", "mag_in", "pressure_in")))
 
 
 def make_texture_station(scenario: Scenario, *, texture: Texture, x_range: tuple[float, float],
@@ -150,17 +149,17 @@ def build_texture_slide(scenario: Scenario, plan: SlidePlan, *, texture: Texture
     supervisor = SlideSupervisor(plan, max_excess_kPa=force_limit_N * scenario.barometer.kPa_per_N)
     ctrl = builder.AddNamedSystem("slide_controller", SlideController(
         supervisor, period_s=scenario.hardware.control_period_s))
-    builder.Connect(station.GetOutputPort("pressure_kPa"), ctrl.GetInputPort("pressure_kPa"))
-    builder.Connect(ctrl.GetOutputPort("arm_position_command"),
-                    station.GetInputPort("arm_position_command"))
+    builder.Connect(station.GetOutputPort(PRESSURE), ctrl.GetInputPort(PRESSURE))
+    builder.Connect(ctrl.GetOutputPort(ARM_POSITION_COMMAND),
+                    station.GetInputPort(ARM_POSITION_COMMAND))
     loggers = {}
     imu_period = 1.0 / scenario.accelerometer.rate_hz
     for name in (ARM_POSITION_MEASURED, *IMU_PORTS):
         loggers[name] = LogVectorOutput(station.GetOutputPort(name), builder, imu_period)
     loggers[PRESSURE] = LogVectorOutput(station.GetOutputPort(PRESSURE), builder,
                                         1.0 / scenario.barometer.rate_hz)
-    loggers["arm_position_command"] = LogVectorOutput(ctrl.GetOutputPort("arm_position_command"),
-                                                      builder, imu_period)
+    loggers[ARM_POSITION_COMMAND] = LogVectorOutput(ctrl.GetOutputPort(ARM_POSITION_COMMAND),
+                                                    builder, imu_period)
     loggers["phase"] = LogVectorOutput(ctrl.GetOutputPort("phase"), builder, imu_period)
     names = {station.get_output_port(i).get_name() for i in range(station.num_output_ports())}
     for name in ("sim_pad_compression_N", "sim_texture_state", "sim_pad_force_N"):
