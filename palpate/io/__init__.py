@@ -1,0 +1,3 @@
+"""User files and formats (contacts, recorded rows, IMU CSV, meshes, MCAP, the replay): read and
+written here, over the base (palpate.errors, palpate.fileio); never imports palpate.app
+(docs/ARCHITECTURE.md)."""
