@@ -2,7 +2,7 @@
 survey's normal error with the calibration applied.
 
 The station gets a strong hard iron (15, -10, 8) uT (a magnet in the mount) on top of its seeded
-gyroscope bias; ``palpate.calibration.calibrate_in_simulation`` measures both with the arm's
+gyroscope bias; ``palpate.app.calibration.calibrate_in_simulation`` measures both with the arm's
 rotation sequence (pad in the air), then the same survey runs without and with
 ``--calibration`` (``run_survey(calibration=...)``). ``quick``: the default surface at 3x3, a
 3 s rest; full: three surfaces at 5x5, a 5 s rest. Run: ``python -m bench --only calibration``.
@@ -28,8 +28,8 @@ def _scenario(name: str, grid: int):
 
 
 def run(quick: bool) -> list[dict]:
-    from palpate.calibration import calibrate_in_simulation
-    from palpate.survey_outputs import survey_metrics
+    from palpate.app.calibration import calibrate_in_simulation
+    from palpate.app.survey import survey_metrics
     from palpate.diagrams.survey import run_survey
     from palpate.systems.sensors import STREAM_GYRO, ThreeAxisModel
     from palpate.systems.surface_estimator import DEFAULT_METHOD

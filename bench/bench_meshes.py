@@ -3,7 +3,7 @@
 Meshes (``palpate.models.surfaces.shapes`` and ``data/ycb/``): a bowl (concave top), a saddle,
 a cap overhanging its stem, an open sheet, the bowl written in millimetres as PLY (read with
 ``mesh_scale`` 0.001), and the YCB 010 potted meat can standing upright (8 cm; its start pose
-comes from the travel height). Each is surveyed 3x3 through ``palpate.survey_outputs``'s
+comes from the travel height). Each is surveyed 3x3 through ``palpate.app.survey``'s
 ``simulate_survey`` path (run_survey, then the metrics).
 
 Targets: every probe recorded; contact height within 2 mm of the true surface (ray cast at
@@ -52,8 +52,8 @@ def _one(name, builder, region, suffix, scale, safe, folder: Path) -> dict:
     from palpate.diagrams.station import station_surface
     from palpate.diagrams.survey import make_plan, run_survey
     from palpate.models.surfaces import write_mesh
-    from palpate.preflight import start_pose
-    from palpate.survey_outputs import survey_metrics
+    from palpate.app.preflight import start_pose
+    from palpate.app.survey import survey_metrics
 
     V, T = builder()
     path = write_mesh(folder / f"mesh{suffix}", V, T)
@@ -74,8 +74,8 @@ def _one(name, builder, region, suffix, scale, safe, folder: Path) -> dict:
     dz = p[:, 2] - np.asarray(surface.height(p[:, 0], p[:, 1]), float) if len(p) else [np.nan]
     # Truth normal: the mesh's own where the pad touched, its facets smoothed by a 6 mm plane
     # fit (a 2 mm facet of a curved mesh is itself up to curvature x cell / 2 off).
-    from palpate.report import angle_between_deg
-    from palpate.survey_outputs import truth_of_contacts
+    from palpate.app.report import angle_between_deg
+    from palpate.app.survey import truth_of_contacts
 
     p_true, _, _ = truth_of_contacts(result, surface)
     n_true = np.asarray(surface.pad_normal(p_true[:, 0], p_true[:, 1]), float).reshape(-1, 3)

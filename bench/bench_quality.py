@@ -4,7 +4,7 @@
 Surveys (3x3, seed 2: held out from the seed-1 5x5 surveys the thresholds and the systematic
 model were set on): the 8 benchmark surfaces, and the YCB cracker box (``data/ycb``) lying on
 its side with the region over its rounded edge. Per survey, from ``report/metrics.json``'s
-``contacts.quality`` and ``uncertainty`` (palpate.survey_outputs):
+``contacts.quality`` and ``uncertainty`` (palpate.app.survey):
 
 - the share of contacts with a normal error over 5 deg (against the true normal where the pad
   touched) flagged not ``ok``, and of those under 2 deg flagged ``ok`` (targets >= 90 % over
@@ -30,7 +30,7 @@ def _scenario(name: str, grid: int, seed: int):
     from palpate.diagrams.scenario import load_scenario
     from palpate.diagrams.survey import make_plan
     from palpate.models.surfaces import ycb_dir
-    from palpate.preflight import start_pose
+    from palpate.app.preflight import start_pose
 
     sc = load_scenario(None)
     sc.seed = seed
@@ -50,7 +50,7 @@ def _scenario(name: str, grid: int, seed: int):
 def one(name: str, grid: int = 3, seed: int = 2) -> dict:
     """The quality and uncertainty figures of one simulated survey."""
     from palpate.diagrams.survey import run_survey
-    from palpate.survey_outputs import survey_metrics
+    from palpate.app.survey import survey_metrics
 
     sc = _scenario(name, grid, seed)
     metrics, _ = survey_metrics(run_survey(sc), sc, method="gp")

@@ -250,7 +250,7 @@ def incremental_speed(p, n, quick: bool) -> list[dict]:
     import tempfile
     from pathlib import Path
 
-    from palpate.estimation import estimate_file
+    from palpate.app.estimate import estimate_file
 
     rows = []
     reps = 20 if quick else 100

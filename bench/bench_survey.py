@@ -1,7 +1,7 @@
 """Benchmark of the whole simulated survey (issue 5 targets).
 
 For each benchmark surface, a full survey (5x5; ``quick``: 3x3 of the default surface), run as
-a sweep (``palpate.sweep``: one case per surface, in this process) against the simulated
+a sweep (``palpate.app.sweep.run``: one case per surface, in this process) against the simulated
 station, then the report's metrics:
 normal error against the truth normal at the true contact [deg], the largest contact force on
 the pad [N], the surface RMSE against the same estimator given the survey's *true* contacts
@@ -26,12 +26,12 @@ SURFACES = ("convex_peak", "concave_dip", "waves", "many_bumps", "curved_ramp", 
 
 
 def _sweep(names, grid: int, seed: int = 0) -> list[dict]:
-    """The surveys through the sweep library (palpate.sweep): one case per surface, default
+    """The surveys through the sweep library (palpate.app.sweep.run): one case per surface, default
     scenario and estimator, run one by one in this process (the real-time factors stay those of
     a lone survey); the report's metrics of each, in order."""
     import tempfile
 
-    from palpate.sweep import SurfaceSpec, SweepSpec, run_sweep, validate_spec
+    from palpate.app.sweep.run import SurfaceSpec, SweepSpec, run_sweep, validate_spec
     from palpate.systems.surface_estimator import DEFAULT_METHOD
 
     spec = validate_spec(SweepSpec(surfaces=[SurfaceSpec(name=n) for n in names],
@@ -65,7 +65,7 @@ def _within(now: float, before: float, rel: float = 0.10, floor: float = 0.0) ->
 
 
 def _one(name: str, grid: int, seed: int = 0, overrides: dict | None = None) -> dict:
-    from palpate.survey_outputs import survey_metrics
+    from palpate.app.survey import survey_metrics
     from palpate.diagrams.scenario import Scenario
     from palpate.diagrams.survey import run_survey
     from palpate.systems.surface_estimator import DEFAULT_METHOD

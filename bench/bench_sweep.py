@@ -1,7 +1,7 @@
 """Sweep throughput (issue 19): cases per minute of ``palpate sweep`` with 1 and 2 workers.
 
 The same small sweep runs twice from scratch, on a local Dask cluster of 1 and then 2 worker
-processes (``palpate.sweep.run_sweep``; the wall time includes starting and stopping the
+processes (``palpate.app.sweep.run.run_sweep``; the wall time includes starting and stopping the
 cluster). Cases: 2x2 surveys with a lower travel height and shorter dwell and moves (as
 tests/test_sweep.py), 2 methods per survey (the second re-estimates the same contacts);
 ``quick``: 2 surfaces, else 4. The two runs' metrics must agree (a case's result depends only on
@@ -25,7 +25,7 @@ OVERRIDES = {"survey.safe_height_m": 0.05, "survey.dwell_s": 0.3, "survey.move_s
 def _spec(names):
     import json
 
-    from palpate.sweep import SurfaceSpec, SweepSpec, validate_spec
+    from palpate.app.sweep.run import SurfaceSpec, SweepSpec, validate_spec
 
     return validate_spec(SweepSpec(
         surfaces=[SurfaceSpec(name=n) for n in names], grids=["2x2"], seeds=[0],
@@ -33,7 +33,7 @@ def _spec(names):
 
 
 def run(quick: bool) -> list[dict]:
-    from palpate.sweep import comparable, run_sweep
+    from palpate.app.sweep.run import comparable, run_sweep
 
     names = SURFACES[:2] if quick else SURFACES
     spec = _spec(names)

@@ -6,7 +6,7 @@ Each placement is a 40 x 40 mm survey region (3x3 probes, 20 mm apart) with the 
 above the table, travel height 45 mm above the base), placed from the nearest to the farthest
 reachable x and off-axis out to |y| = 0.085 m; the surfaces are a plane tilted 10 deg towards
 the arm and one tilted away, the concave dip and the convex peak.  Every case runs through the
-sweep library (``palpate.sweep``, one case per placement and surface, in this process).
+sweep library (``palpate.app.sweep.run``, one case per placement and surface, in this process).
 
 Per placement: probes recorded of those planned, false stops (a safety stop or a blocked miss
 while the simulation saw nothing but the pad touch the object), the median probe cycle [s], the
@@ -60,7 +60,7 @@ def label(height: str, surface: str, centre) -> str:
 
 
 def _spec(todo):
-    from palpate.sweep import SurfaceSpec, SweepSpec, validate_spec
+    from palpate.app.sweep.run import SurfaceSpec, SweepSpec, validate_spec
     from palpate.systems.surface_estimator import DEFAULT_METHOD
 
     surfaces = []
@@ -101,7 +101,7 @@ def classify(metrics: dict) -> dict:
 def run_cases(todo) -> list[dict]:
     import tempfile
 
-    from palpate.sweep import run_sweep
+    from palpate.app.sweep.run import run_sweep
 
     with tempfile.TemporaryDirectory(prefix="bench-workspace-") as out:
         summary = run_sweep(_spec(todo), out, workers=0)

@@ -8,7 +8,7 @@ Wiring (contract port names only, so ``hardware=True`` runs unchanged)::
 Loggers at ``log_period_s``: the station's ``imu_accel_S``, ``imu_gyro_S``, ``imu_mag_S``,
 ``pressure_kPa`` and the sequencer's ``segment``. :func:`run_calibration_poses` runs it through
 the one runner (:mod:`palpate.diagrams.runner`; the sequencer ends the run) and returns one
-recording per segment, as ``record(seconds)`` of :func:`palpate.calibration.calibrate_sensors`
+recording per segment, as ``record(seconds)`` of :func:`palpate.app.calibration.calibrate_sensors`
 returns them (times [s] of the simulation clock, readings as the station outputs them).
 """
 

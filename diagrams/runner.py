@@ -18,7 +18,7 @@ from pydrake.systems.analysis import Simulator, SimulatorStatus
 
 
 class Pacer(Protocol):
-    """Keeps simulated time in step with the wall clock (``palpate.arm_session.Pacer``)."""
+    """Keeps simulated time in step with the wall clock (``palpate.app.arm_session.Pacer``)."""
 
     def start(self, t0: float) -> None: ...
 

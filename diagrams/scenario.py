@@ -68,7 +68,7 @@ class SurfaceConfig:
     # placed exactly by mesh_scale, mesh_rpy_deg and mesh_xyz (a mesh in base-frame metres
     # stays where it is); only with `centre` given is it laid on the table centred there.
     # `palpate simulate` lays a mesh with neither mesh_xyz nor centre on the table itself, where
-    # the arm reaches its top (palpate/placement.py), and prints the keys it chose.
+    # the arm reaches its top (palpate/app/placement.py), and prints the keys it chose.
     mesh: str = ""
     # Uniform scale of the mesh's coordinates to metres (e.g. 0.001 for a mesh in mm).
     mesh_scale: float = 1.0

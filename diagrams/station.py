@@ -107,7 +107,7 @@ def surface_from_config(cfg, region=None):
     a mesh in base-frame metres stays where it is). Only with ``cfg.centre`` given is it laid
     on the table with its bounding box centred there (an explicit opt-in). ``region`` (x0, y0,
     x1, y1) [m], the survey's, is then its metrics window (not checked: probes that fall off
-    the object are warned about by ``palpate.preflight.mesh_placement``, not refused)."""
+    the object are warned about by ``palpate.app.preflight.mesh_placement``, not refused)."""
     from palpate.models import surfaces
 
     if cfg.mesh:
@@ -158,8 +158,8 @@ def mesh_resolution(surface, *, max_cells: int, facet_deg: float, samples: int =
 
 def obj_text(vertices: np.ndarray, triangles: np.ndarray) -> str:
     """A triangle mesh as Wavefront OBJ text (1-based faces), in the vertices' units (the one
-    mesh writer, :func:`palpate.mesh_io.obj_text`)."""
-    from palpate.mesh_io import obj_text as text
+    mesh writer, :func:`palpate.io.meshes.obj_text`)."""
+    from palpate.io.meshes import obj_text as text
 
     return text(vertices, triangles)
 

@@ -36,7 +36,7 @@ _LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 def load_survey_estimate(survey, *, where: str = "--survey"):
     """(estimate, region (x0, y0, x1, y1) [m, W]) from ``survey/contacts.csv``."""
-    from palpate.contacts_io import read_contacts
+    from palpate.io.contacts import read_contacts
     from palpate.systems.surface_estimator import estimate_from_arrays
 
     survey = Path(survey)
@@ -152,7 +152,7 @@ def run_hardware_slide(scenario, plan, *, rate: float):
     """One slide of ``plan`` on the hardware station, paced by palpate.arm_session.Pacer;
     returns the TextureRun. Any exception (a fault, Ctrl-C) stops the arm first; the station is
     closed (arm holding) in every case."""
-    from palpate.arm_session import Pacer
+    from palpate.app.arm_session import Pacer
     from palpate.diagrams.hardware_station import close_hardware_station
     from palpate.diagrams.runner import make_simulator, run_until_done
     from palpate.diagrams.texture import build_texture_slide, slide_result, slide_time_budget
@@ -189,7 +189,7 @@ def record_slides(opts: RecordOptions, *, log=print) -> list[Path]:
 
 
 def _record_slides(opts: RecordOptions, *, log=print) -> list[Path]:
-    from palpate.arm_session import device_preflight, lift_clear
+    from palpate.app.arm_session import device_preflight, lift_clear
     from palpate.texture_learning import recording_from_logs
     from palpate.recordings import write_recording
 

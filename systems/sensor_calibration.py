@@ -1,7 +1,7 @@
 """Sensor calibration of the tactile module: the estimators, the correction, and its LeafSystem.
 
 A :class:`Calibration` has one section per concern (each a dataclass; the YAML file of
-:mod:`palpate.calibration` has the same sections; a later section, e.g. the pad's, is added by
+:mod:`palpate.app.calibration` has the same sections; a later section, e.g. the pad's, is added by
 registering it in :data:`SECTIONS`):
 
 - ``gyro``: the gyroscope bias b_g [rad/s] in the chip frame C, the mean reading at rest.

@@ -116,7 +116,7 @@ def texture_height(texture: Texture, s, y) -> np.ndarray:
     ridges of width ``duty * spacing`` centred at s = n * spacing, edges rounded by a Gaussian of
     std ``edge_round_m``; bumps: Gaussian bumps of height ``depth_m`` and std ``bump_sigma_m`` at
     :func:`bump_layout`'s centres (summed where they overlap). The same parameters drive the
-    excitation model (:class:`TextureField`) and the printable plates (palpate.plates)."""
+    excitation model (:class:`TextureField`) and the printable plates (palpate.app.plates)."""
     s = np.asarray(s, float)
     y = np.broadcast_to(np.asarray(y, float), s.shape)
     if texture.kind == "grating":

@@ -63,8 +63,8 @@ the millimetre metrics (a force in N and a fraction: far below any physical chan
 def run_default_survey() -> dict:
     """Run the default scenario as ``palpate simulate`` does (default grid, seed, method; its
     placement and checks), writing into a temporary directory; returns the pinned values."""
-    from palpate.preflight import check_survey_size, prepare_simulation
-    from palpate.survey_outputs import simulate_survey
+    from palpate.app.preflight import check_survey_size, prepare_simulation
+    from palpate.app.survey import simulate_survey
     from palpate.diagrams.scenario import load_scenario, validate
     from palpate.systems.surface_estimator import DEFAULT_METHOD
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from palpate.cli import main
-from palpate.contacts_io import read_contacts
+from palpate.io.contacts import read_contacts
 from palpate.diagrams.scenario import load_scenario
 from palpate.errors import InputError
 

@@ -7,7 +7,7 @@ import os
 
 import pytest
 
-from palpate.arm_scan import (EXPECTED_BAUD, ArmScan, FoundServo, advise, latency_timer_ms,
+from palpate.app.arm_scan import (EXPECTED_BAUD, ArmScan, FoundServo, advise, latency_timer_ms,
                               scan_arm)
 from palpate.cli import main
 from palpate.hardware import dynamixel_emulator as emu

@@ -1,6 +1,6 @@
 """Calibration: known miscalibrations injected into the module's chip fakes (gyroscope bias,
 magnetometer hard and soft iron, a chip turned in the pad, barometer drift), read through the
-unchanged firmware and recovered by palpate.calibration's procedure; the YAML file and its
+unchanged firmware and recovered by palpate.app.calibration's procedure; the YAML file and its
 errors; the correction in the survey diagram."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from palpate.calibration import (calibrate_sensors, calibration_to_yaml, load_calibration,
+from palpate.app.calibration import (calibrate_sensors, calibration_to_yaml, load_calibration,
                                  save_calibration)
 from palpate.hardware import dynamixel_emulator as emu
 from palpate.hardware import module_sim as ms
@@ -185,7 +185,7 @@ def test_the_survey_diagram_applies_the_correction():
 
 
 def test_the_rotation_sequence_is_safe():
-    from palpate.calibration import rotation_poses
+    from palpate.app.calibration import rotation_poses
     from palpate.models import arm
     from palpate.systems.kinematics import ArmSelfCollision
 

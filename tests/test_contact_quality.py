@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from palpate.cli import main
-from palpate.contacts_io import read_contacts
+from palpate.io.contacts import read_contacts
 from palpate.errors import InputError
 from palpate.models.tactile_module import TILT_LIMIT
 from palpate.systems.contact_quality import (classify_contacts, honest_std, pad_tilts,

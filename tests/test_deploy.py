@@ -175,7 +175,7 @@ def test_read_recorded_counts_contacts_and_misses(tmp_path):
 
 def test_a_directory_recorded_before_the_quality_column_resumes_in_its_own_layout(tmp_path):
     from palpate.commands.deploy import LEGACY_CONTACT_HEADER, contact_header
-    from palpate.contacts_io import read_contacts
+    from palpate.io.contacts import read_contacts
 
     assert contact_header(tmp_path) == "line,index,x,y,z,nx,ny,nz,t,settle_s,quality,crc"
     _log(tmp_path / "contacts.csv", LEGACY_CONTACT_HEADER,

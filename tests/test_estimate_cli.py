@@ -7,7 +7,7 @@ import pytest
 
 from palpate.cli import main
 from palpate.errors import InputError
-from palpate.contacts_io import read_contacts
+from palpate.io.contacts import read_contacts
 
 HEADER = "line,index,x,y,z,nx,ny,nz,t"
 

@@ -10,7 +10,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from palpate.mcap_log import TOPICS, joint_transforms, msgdef, write_survey_mcap
+from palpate.io.mcap import TOPICS, joint_transforms, msgdef, write_survey_mcap
 from palpate.systems.arm_ik import fk_X_WE
 from palpate.systems.contact import Contact
 
@@ -159,8 +159,8 @@ def to_matrix(tf) -> np.ndarray:
 def test_deploy_log_carries_the_estimate_coloured_by_its_std(tmp_path):
     """On the real arm: the Marker holds the GP fitted to every contact in contacts.csv, its
     colours on the std scale (lightest where the std is largest, between the probes)."""
-    from palpate import report
-    from palpate.mcap_log import write_deploy_mcap
+    from palpate.app import report
+    from palpate.io.mcap import write_deploy_mcap
 
     def z(x, y):                                   # a bowl-shaped cap, 1-2 mm of relief
         return 0.03 - 5.0 * ((x - 0.15) ** 2 + y ** 2)
@@ -182,7 +182,7 @@ def test_deploy_log_carries_the_estimate_coloured_by_its_std(tmp_path):
     assert len(pts) == len(rgb) > 0 and len(pts) % 3 == 0
     np.testing.assert_allclose(pts[:, 2], z(pts[:, 0], pts[:, 1]), atol=5e-4)
     # The colours are the GP's std on the scale of std_map.png (magma: dark small, light large).
-    from palpate.contacts_io import read_contacts
+    from palpate.io.contacts import read_contacts
     from palpate.systems.surface_estimator import estimate_from_arrays
 
     p, n, lines, idx, _ = read_contacts(tmp_path / "contacts.csv")
@@ -201,7 +201,7 @@ def test_orientation_unknown_until_the_alignment(tmp_path):
     """The alignment R_WN exists from the end of the CALIBRATE phase (the phase log): /imu has
     covariance[0] = -1 and identity before it, the aligned R_WS after; /tf's pad is nominal
     before it."""
-    from palpate.mcap_log import alignment_time
+    from palpate.io.mcap import alignment_time
     from palpate.models import tactile_module as tm
     from palpate.systems.probe_state import Phase
 

@@ -125,7 +125,7 @@ def test_a_mesh_in_base_frame_metres_stays_where_it_is(tmp_path):
 
 def test_placement_notes_hint_millimetres_and_name_the_probes_off_the_object(tmp_path):
     from palpate.diagrams.survey import make_plan
-    from palpate.preflight import mesh_placement
+    from palpate.app.preflight import mesh_placement
 
     V, T = shapes.bowl()
     mm = write_mesh(tmp_path / "bowl_mm.ply", V * 1000.0, T)
@@ -148,7 +148,7 @@ def test_placement_notes_hint_millimetres_and_name_the_probes_off_the_object(tmp
 def test_start_pose_inside_a_tall_object_moves_to_the_travel_height(tmp_path):
     from palpate.diagrams.survey import make_plan
     from palpate.models.tactile_module import P_EF
-    from palpate.preflight import start_pose
+    from palpate.app.preflight import start_pose
     from palpate.systems.arm_ik import fk_X_WE
 
     V, T = shapes.can(centre=(0.14, 0.0), height=0.08)       # the default pad is at 0.069 m
@@ -277,7 +277,7 @@ def test_incomplete_surveys_write_every_output_that_can_be(tmp_path, case):
     import json
 
     from palpate.diagrams.scenario import load_scenario
-    from palpate.survey_outputs import write_outputs
+    from palpate.app.survey import write_outputs
     from palpate.systems.contact import Contact
     from palpate.systems.probe_controller import Miss
 
@@ -317,8 +317,8 @@ def test_incomplete_surveys_write_every_output_that_can_be(tmp_path, case):
 def _survey(tmp_path, V, T, region, *, suffix=".obj", scale=1.0, safe=None, name="object"):
     from palpate.diagrams.scenario import load_scenario
     from palpate.diagrams.survey import make_plan
-    from palpate.preflight import check_clearance, start_pose
-    from palpate.survey_outputs import simulate_survey
+    from palpate.app.preflight import check_clearance, start_pose
+    from palpate.app.survey import simulate_survey
 
     path = write_mesh(tmp_path / f"{name}{suffix}", V, T)
     sc = load_scenario(None)
@@ -341,8 +341,8 @@ def mesh_normal_errors_deg(sc, result) -> np.ndarray:
     6 mm (``Surface.pad_normal``): a 2 mm facet of a curved mesh is itself up to curvature x
     cell / 2 off the surface it samples (0.9 deg on the open sheet's crest)."""
     from palpate.diagrams.station import station_surface
-    from palpate.report import angle_between_deg
-    from palpate.survey_outputs import truth_of_contacts
+    from palpate.app.report import angle_between_deg
+    from palpate.app.survey import truth_of_contacts
 
     surface = station_surface(sc)
     p_true, _, _ = truth_of_contacts(result, surface)
@@ -437,8 +437,8 @@ def test_a_slot_the_fingers_do_not_fit_gives_blocked_misses_naming_the_finger(tm
     import json
 
     from palpate.diagrams.survey import make_plan
-    from palpate.preflight import check_clearance, start_pose
-    from palpate.survey_outputs import simulate_survey
+    from palpate.app.preflight import check_clearance, start_pose
+    from palpate.app.survey import simulate_survey
 
     V, T = shapes.slot()
     path = write_mesh(tmp_path / "slot.ply", V, T)
@@ -446,7 +446,7 @@ def test_a_slot_the_fingers_do_not_fit_gives_blocked_misses_naming_the_finger(tm
     check_clearance(sc, where="test")
     q0, _ = start_pose(sc, make_plan(sc))
     sc.servo.q0 = [float(v) for v in q0]
-    from palpate.replay import make_meshcat
+    from palpate.io.replay import make_meshcat
 
     out = tmp_path / "out"
     simulate_survey(scenario=sc, out=out, method="gp", meshcat=make_meshcat(serve=False))
@@ -486,7 +486,7 @@ def test_survey_of_the_ycb_potted_meat_can_standing_upright(tmp_path):
 
 # ---- the command line ----------------------------------------------------------------------------
 def test_replay_meshcat_is_not_announced_without_the_flag(capfd):
-    from palpate.replay import make_meshcat
+    from palpate.io.replay import make_meshcat
 
     meshcat = make_meshcat(serve=False)
     assert meshcat.port() not in range(7000, 7100)       # not Drake's served range

@@ -14,7 +14,7 @@ import pytest
 from palpate.cli import main
 from palpate.hardware import module_sim as ms
 from palpate.hardware import tactile_stream as ts
-from palpate.module_check import check_module
+from palpate.app.module_check import check_module
 
 READING = {"accel_S": [0.2, -0.1, 9.78], "gyro_S": [0.004, -0.002, 0.001],
            "mag_S": [18.0, 2.0, -47.0], "pressure_kPa": 100.8}

@@ -6,7 +6,7 @@ import pytest
 from palpate.cli import main
 from palpate.errors import InputError
 from palpate.models import surfaces
-from palpate.pad_calibration import (PadCalibration, apply_pad_calibration, fit_pad_on_sphere,
+from palpate.app.pad_calibration import (PadCalibration, apply_pad_calibration, fit_pad_on_sphere,
                                      read_pad_calibration, sphere_of_surface,
                                      write_pad_calibration)
 

@@ -8,7 +8,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from palpate.replay import (add_survey_overlays, control_points_of, frame_region, make_meshcat,
+from palpate.io.replay import (add_survey_overlays, control_points_of, frame_region, make_meshcat,
                             write_replay)
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -53,7 +53,7 @@ def test_meshcat_is_local_and_html_self_contained(tmp_path):
 
 
 def test_contacts_are_drawn_per_quality_class():
-    from palpate.replay import QUALITY_RGBA
+    from palpate.io.replay import QUALITY_RGBA
 
     meshcat = make_meshcat()
     p, n, net, mesh = synthetic_scene()
@@ -170,7 +170,7 @@ def test_replay_shows_robotis_arm_meshes_and_error_colours(tmp_path):
     from palpate.diagrams.station import make_station
     from palpate.models import arm as arm_mod
     from palpate.models.surfaces import read_obj
-    from palpate.replay import add_colored_mesh
+    from palpate.io.replay import add_colored_mesh
 
     meshcat = make_meshcat()
     s = scenario_from_yaml("{}")
@@ -212,7 +212,7 @@ def test_default_camera_frames_the_region_and_the_arm(region):
     region's corners and the forearm's point over it are in view, and a small region spans at
     least 1.5x the frame it did from the old fixed camera (0.4 m from the region's centre;
     issue 29: the patch filled about a tenth of the frame)."""
-    from palpate.replay import CAMERA_DIRECTION, CAMERA_FOV_DEG, region_view
+    from palpate.io.replay import CAMERA_DIRECTION, CAMERA_FOV_DEG, region_view
 
     z = 0.035
     x0, y0, x1, y1 = region

@@ -384,8 +384,8 @@ def test_horizontal_or_inward_normals_are_warned_naming_the_rows(tmp_path):
 
 
 def test_size_limits_are_named_up_front(tmp_path):
-    from palpate.contacts_io import MAX_CONTACTS
-    from palpate.estimation import MAX_GP_CONTACTS
+    from palpate.io.contacts import MAX_CONTACTS
+    from palpate.app.estimate import MAX_GP_CONTACTS
 
     rows = [f"{a},{i},{0.1 + 1e-4 * i:.5f},{0.001 * a:.4f},0.02,0,0,1"
             for a in range(30) for i in range(30)]
@@ -406,7 +406,7 @@ def test_size_limits_are_named_up_front(tmp_path):
 
 def test_a_large_grid_says_how_long_it_will_take_or_is_refused(tmp_path):
     from palpate.diagrams.scenario import Scenario
-    from palpate.preflight import check_survey_size
+    from palpate.app.preflight import check_survey_size
 
     s = Scenario()
     s.survey.lines, s.survey.points = 100, 100
@@ -435,7 +435,7 @@ def test_simulate_refuses_a_bad_out_before_the_survey(tmp_path):
 ])
 def test_mesh_vertices_in_mm_or_degenerate_are_a_sentence(vertices, message):
     from palpate.errors import InputError
-    from palpate.preflight import check_surface_vertices
+    from palpate.app.preflight import check_surface_vertices
 
     with pytest.raises(InputError, match=re.escape(message)):
         check_surface_vertices(vertices, where="surface.mesh")

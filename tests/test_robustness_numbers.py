@@ -136,7 +136,7 @@ def test_calibrate_pad_refuses_a_sphere_of_no_physical_size(tmp_path, sphere, wo
 
 
 def test_a_survey_of_another_surface_is_refused_as_a_sphere_calibration(tmp_path):
-    from palpate.pad_calibration import SPHERE_FACE_OFFSET_STD_M
+    from palpate.app.pad_calibration import SPHERE_FACE_OFFSET_STD_M
 
     out = tmp_path / "pad.yaml"
     rc, _, err = call(["calibrate", "pad", _contacts_of("convex_peak", tmp_path), "--surface",
@@ -305,7 +305,7 @@ def test_require_in_range_returns_a_value_in_range_or_names_the_field(value, lo,
 @SETTINGS
 @given(numbers=st.lists(ANY_FLOAT, min_size=4, max_size=4))
 def test_parse_sphere_gives_a_ball_within_reach_or_a_sentence(numbers):
-    from palpate.pad_calibration import (MAX_SPHERE_CENTRE_M, SPHERE_RADIUS_RANGE_M,
+    from palpate.app.pad_calibration import (MAX_SPHERE_CENTRE_M, SPHERE_RADIUS_RANGE_M,
                                          parse_sphere)
 
     try:
@@ -322,7 +322,7 @@ def test_parse_sphere_gives_a_ball_within_reach_or_a_sentence(numbers):
                                                "face_offset_std_m", "offset_residual_m"]),
                               st.one_of(ANY_FLOAT, st.none()), max_size=4))
 def test_read_pad_calibration_gives_the_pad_s_range_or_a_sentence(tmp_path, values):
-    from palpate.pad_calibration import (MAX_FACE_OFFSET_M, MAX_TILT_ARM_M,
+    from palpate.app.pad_calibration import (MAX_FACE_OFFSET_M, MAX_TILT_ARM_M,
                                          read_pad_calibration)
 
     def y(v):

@@ -15,8 +15,8 @@ from palpate.diagrams.scenario import Scenario, load_scenario, scenario_to_yaml
 
 def test_scout_points_are_the_centre_and_corners_reached_from_the_highest_height():
     from palpate.models.tactile_module import P_EF
-    from palpate.placement import max_reach_height
-    from palpate.scout import scout_height, scout_targets
+    from palpate.app.placement import max_reach_height
+    from palpate.app.scout import scout_height, scout_targets
     from palpate.systems.arm_ik import solve_probe_ik
 
     sc = Scenario()
@@ -39,7 +39,7 @@ def test_scout_points_are_the_centre_and_corners_reached_from_the_highest_height
 
 def test_scout_sets_the_safe_height_over_the_top_found_and_refuses_a_region_off_the_object():
     from palpate.errors import InputError
-    from palpate.scout import SCOUT_MARGIN_M, conclude, scout_targets
+    from palpate.app.scout import SCOUT_MARGIN_M, conclude, scout_targets
 
     sc = Scenario()
     rows = [(0, t.index, t.x, t.y, z) for t, z in zip(scout_targets(sc.survey.region),

@@ -10,7 +10,7 @@ from palpate.systems.bezier import BezierSurface
 from palpate.systems.contact import Contact
 from palpate.systems.gp_surface import (GPHyper, GPState, GPTracker, RefitPolicy,
                                         fit_gp_surface, plane_mean)
-from palpate.mesh_io import obj_bytes, ply_bytes, read_stl, stl_bytes, write_mesh
+from palpate.io.meshes import obj_bytes, ply_bytes, read_stl, stl_bytes, write_mesh
 from palpate.systems.surface_estimator import (DEFAULT_METHOD, METHODS, SurfaceEstimator,
                                                estimate_surface, parse_method)
 

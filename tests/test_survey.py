@@ -87,7 +87,7 @@ def test_simulate_2x2_end_to_end(tmp_path):
     import csv
     import json
 
-    from palpate.contacts_io import read_contacts
+    from palpate.io.contacts import read_contacts
 
     out = tmp_path / "sim"
     assert cli_main(["simulate", "--grid", "2x2", "--out", str(out), "--no-progress"]) == 0
@@ -153,7 +153,7 @@ def test_survey_over_a_surface_5mm_higher_than_predicted_stays_under_the_force_l
     scenario's 3 N limit, and the predicted approaches met the surface in their slow descent."""
     from palpate.diagrams.scenario import Scenario
     from palpate.diagrams.survey import run_survey
-    from palpate.survey_outputs import probe_timing
+    from palpate.app.survey import probe_timing
 
     scenario = Scenario()
     scenario.survey.lines = scenario.survey.points = 4

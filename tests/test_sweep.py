@@ -1,4 +1,4 @@
-"""palpate sweep (palpate/sweep.py): the spec, the cases, and a small sweep on a local Dask
+"""palpate sweep (palpate/app/sweep/run.py): the spec, the cases, and a small sweep on a local Dask
 cluster of 2 workers checked against the same cases run one by one in this process."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from palpate.errors import InputError
-from palpate.sweep import (comparable, expand, read_results, run_group, run_sweep,
+from palpate.app.sweep.run import (comparable, expand, read_results, run_group, run_sweep,
                            spec_from_yaml)
 
 # The cheapest surveys: 2x2, a lower travel height and shorter dwell and moves (about 17 s
@@ -102,7 +102,7 @@ def test_vary_sweeps_scenario_keys_and_sets_them_in_the_scenario():
 
 def test_a_user_mesh_travels_with_its_case(tmp_path):
     from palpate.models.surfaces import ycb_dir
-    from palpate.sweep import _group_scenario
+    from palpate.app.sweep.run import _group_scenario
 
     mesh = tmp_path / "can.obj"
     mesh.write_bytes((ycb_dir() / "005_tomato_soup_can.obj").read_bytes())
@@ -122,7 +122,7 @@ def test_a_user_mesh_travels_with_its_case(tmp_path):
 def test_the_mesh_copy_outlives_the_scoring(tmp_path, monkeypatch):
     """The truth metrics of a mesh case read the worker's copy of the mesh after the survey."""
     import palpate.diagrams.survey as survey
-    import palpate.survey_outputs as outputs
+    import palpate.app.survey as outputs
     from palpate.models.surfaces import ycb_dir
 
     (tmp_path / "can.obj").write_bytes((ycb_dir() / "005_tomato_soup_can.obj").read_bytes())
@@ -274,13 +274,13 @@ def test_adaptive_budgets_are_surveys_of_their_own(tmp_path):
 # ---- one writer per --out, the workers, the progress and the dashboard ---------------------------
 def _error_runner(group):
     """A runner that simulates nothing: every case an error record (the bookkeeping only)."""
-    from palpate.sweep import _error_record
+    from palpate.app.sweep.run import _error_record
 
     return [_error_record(c, RuntimeError("not simulated"), 0.01, "test") for c in group.cases]
 
 
 def test_progress_counts_cases_surveys_and_the_time_left(tmp_path):
-    from palpate.sweep import SweepProgress
+    from palpate.app.sweep.run import SweepProgress
 
     spec = spec_from_yaml(SPEC)
     seen: list[SweepProgress] = []
@@ -298,7 +298,7 @@ def test_progress_counts_cases_surveys_and_the_time_left(tmp_path):
 def test_progress_printer_rewrites_one_line_on_a_terminal_and_prints_lines_otherwise():
     import io
 
-    from palpate.sweep import ProgressPrinter, SweepProgress
+    from palpate.app.sweep.run import ProgressPrinter, SweepProgress
 
     def p(done, running, queued, t):
         return SweepProgress(to_run=4, done=done, failed=0, running=running, queued=queued,
@@ -401,7 +401,7 @@ def test_no_port_warning_without_a_dashboard_and_a_sentence_without_bokeh(tmp_pa
     import socket
     import warnings
 
-    from palpate.sweep import _connect, _dashboard_link, check_dashboard_available
+    from palpate.app.sweep.run import _connect, _dashboard_link, check_dashboard_available
 
     holder = socket.socket()
     try:
@@ -512,7 +512,7 @@ def test_dashboard_options_are_refused_with_the_fix_when_they_cannot_run(tmp_pat
 def test_any_grid_is_a_survey_simulate_accepts_or_a_sentence_naming_the_case(lines, points):
     """Whatever the grid: the spec is refused by its key, a case is refused as palpate simulate
     would refuse it (named), or every survey is within the GP's limit."""
-    from palpate.estimation import MAX_GP_CONTACTS
+    from palpate.app.estimate import MAX_GP_CONTACTS
 
     text = ("overrides: {survey.safe_height_m: 0.05}\nsurfaces: [convex_peak]\n"
             f"grids: [{lines}x{points}]\n")

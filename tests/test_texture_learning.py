@@ -305,7 +305,7 @@ def _closed_and_volume(tri):
 
 
 def test_plates_are_closed_solids_with_the_texture_parameters(tmp_path, capsys):
-    from palpate.plates import PlateSpec, height_field, read_stl
+    from palpate.app.plates import PlateSpec, height_field, read_stl
 
     assert main(["texture", "plates", "--out", str(tmp_path), "--texture", "B,D"]) == 0
     meta = json.loads((tmp_path / "plates.json").read_text())
@@ -330,7 +330,7 @@ def test_plates_are_closed_solids_with_the_texture_parameters(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_plate_A_holds_its_bumps(tmp_path):
-    from palpate.plates import PlateSpec, height_field, plate_mesh
+    from palpate.app.plates import PlateSpec, height_field, plate_mesh
 
     spec = PlateSpec(length_m=0.012, width_m=0.010)
     tex = TEXTURES["A"]
@@ -366,7 +366,7 @@ def test_recordings_without_positions_train_at_a_given_speed(tmp_path, capsys):
 
 def test_textures_printed_on_the_thesis_ramp(tmp_path, capsys):
     from palpate.models.surfaces import get_surface
-    from palpate.plates import read_stl
+    from palpate.app.plates import read_stl
 
     assert main(["texture", "plates", "--out", str(tmp_path), "--texture", "C",
                  "--surface", "curved_ramp"]) == 0

@@ -152,8 +152,8 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
 def write_mesh(path, vertices: np.ndarray, triangles: np.ndarray, comment: str = "") -> Path:
     """Write a triangle mesh as OBJ (coordinates round-trip exactly), STL (binary) or PLY
     (ASCII) by the path's suffix, atomically, through the one mesh writer
-    (:mod:`palpate.mesh_io`); units as given."""
-    from palpate import mesh_io
+    (:mod:`palpate.io.meshes`); units as given."""
+    from palpate.io import meshes as mesh_io
 
     path = Path(path)
     options = {"digits": 17} if path.suffix.lower() == ".obj" else {}

@@ -218,7 +218,7 @@ def calibrate_on_arm(scenario, *, rest_s: float = 5.0, dwell_s: float = 0.5,
     :func:`rotation_poses` are visited (each goal written at once: the servos' profile does the
     motion) and the arm holds its last pose at the end (on a fault: ``hardware.on_fault``).
     ``rate`` < 1 paces the run slower than the wall clock, for hardware in the loop."""
-    from palpate.arm_session import Pacer
+    from palpate.app.arm_session import Pacer
 
     return _calibrate_through_station(scenario, rest_s=rest_s, dwell_s=dwell_s,
                                       hardware=True, max_speed=math.inf,

@@ -10,11 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
-from palpate.contacts_io import read_contacts
+from palpate.io.contacts import read_contacts
 from palpate.errors import InputError, input_error
 from palpate.fileio import atomic_output_dir, check_output_dir, check_written_by, output_lock
 from palpate.systems.bezier import BezierSurface, fit_bezier_surface
-from palpate.mesh_io import obj_bytes, ply_bytes
+from palpate.io.meshes import obj_bytes, ply_bytes
 from palpate.systems.contact_quality import QUALITIES, classify_contacts
 from palpate.systems.surface_estimator import estimate_from_arrays, parse_method
 
@@ -24,7 +24,7 @@ def estimate_file(*, contacts, out, method: str, mesh_samples: int = 9,
     """Read ``contacts`` (CSV), estimate with ``method``, write ``surface.obj``, ``patches.json``
     and ``summary.json`` into ``out`` atomically. Returns the summary. ``pad_calibration``: a
     file of ``palpate calibrate pad`` whose model moves the contacts to their touch points
-    first (palpate.pad_calibration.apply_pad_calibration)."""
+    first (palpate.app.pad_calibration.apply_pad_calibration)."""
     check_output_dir(out)
     check_written_by(out, tool)  # `palpate estimate` never over a survey's own outputs
     with output_lock(out, tool=tool):
@@ -62,7 +62,7 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
     quality = file_quality(p, n, recorded)
     cal = None
     if pad_calibration is not None:
-        from palpate.pad_calibration import apply_pad_calibration, read_pad_calibration
+        from palpate.app.pad_calibration import apply_pad_calibration, read_pad_calibration
 
         cal = read_pad_calibration(pad_calibration)
         p = apply_pad_calibration(p, n, cal)
@@ -147,17 +147,17 @@ def file_quality(p_W, n_W, recorded) -> np.ndarray:
 
 
 def mesh_std_support(estimate, vertices, p_W, quality, drops, *, n_W=None):
-    """Per-vertex (std_m, support) of the estimate's mesh (palpate.survey_outputs)."""
-    from palpate.survey_outputs import mesh_std_support as per_vertex
+    """Per-vertex (std_m, support) of the estimate's mesh (palpate.app.survey)."""
+    from palpate.app.survey import mesh_std_support as per_vertex
 
     return per_vertex(estimate, vertices, p_W, quality, drops, n_W=n_W)
 
 
 def write_std_map(*, contacts, out, method: str) -> Path:
     """``out/report/std_map.png``: the estimate's std over the contacts' x-y bounding box in W
-    with the probe points (:func:`palpate.report.plot_error_maps` without a truth, as on the
+    with the probe points (:func:`palpate.app.report.plot_error_maps` without a truth, as on the
     real arm); for a method without std the figure says so. Returns the path."""
-    from palpate import report
+    from palpate.app import report
 
     p, n, lines, idx, _ = read_contacts(contacts)
     estimate = estimate_from_arrays(p, n, lines, idx, method=method)

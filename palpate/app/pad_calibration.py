@@ -202,7 +202,7 @@ def calibrate_pad_file(contacts, out, *, sphere: str | None = None,
     """The library under ``palpate calibrate pad``: read the contacts CSV of a sphere survey,
     fit on the sphere ``sphere`` ("X,Y,Z,R", metres in W) or of the named truth ``surface``,
     write the YAML calibration to ``out`` atomically and return it."""
-    from palpate.contacts_io import read_contacts
+    from palpate.io.contacts import read_contacts
 
     if (sphere is None) == (surface is None):
         raise input_error("give exactly one reference", where="--sphere / --surface",

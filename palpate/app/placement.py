@@ -32,7 +32,7 @@ from palpate.errors import InputError, input_error
 
 CLEARANCE_M = 0.01
 """Least clearance of the pad face over the object's highest point in transit [m]
-(as palpate.preflight.CLEARANCE_M)."""
+(as palpate.app.preflight.CLEARANCE_M)."""
 FLOOR_CLEARANCE_M = 0.003
 """The controller's descent floor above the table [m] (ProbePlanner: table_clearance_m)."""
 AUTO_MAX_SLOPE_DEG = 20.0

@@ -24,7 +24,7 @@ def check_clearance(scenario, *, where: str) -> None:
     rounded up to the millimetre; when no height both clears the object and lets the pad reach
     down, the advice is how to lay the object instead."""
     from palpate.diagrams.station import station_surface
-    from palpate.placement import _mm_up, max_reach_height
+    from palpate.app.placement import _mm_up, max_reach_height
 
     top = surface_top(station_surface(scenario), tuple(scenario.survey.region))
     table = scenario.table.top_z
@@ -47,8 +47,8 @@ def placement_advice(scenario) -> str:
     """The placement to give instead of the scenario's, as advice a user can follow: keep the
     orientation and let palpate lay the object where the arm reaches it, or, when that
     orientation is too tall for the pad to reach down from above it, the resting face palpate
-    would choose (palpate.placement.place_object)."""
-    from palpate.placement import CLEARANCE_M as clear, max_reach_height, place_object
+    would choose (palpate.app.placement.place_object)."""
+    from palpate.app.placement import CLEARANCE_M as clear, max_reach_height, place_object
 
     s = scenario.surface
     table = scenario.table.top_z
@@ -77,7 +77,7 @@ def placement_advice(scenario) -> str:
                 f"(objects up to {zmax - table - clear:.3f} m tall); scale it (--mesh-scale) "
                 f"or survey a smaller object")
     zmax = max_reach_height(table)
-    from palpate.placement import _surface
+    from palpate.app.placement import _surface
 
     top = float(_surface(s.mesh, rpy, s.mesh_scale, (0.0, 0.0, 0.0)).bounds[5]) - \
         float(_surface(s.mesh, rpy, s.mesh_scale, (0.0, 0.0, 0.0)).bounds[2])
@@ -129,7 +129,7 @@ def reach_advice(scenario, tg, z: float) -> str:
     """What to do about a probe ``tg`` out of reach at height ``z`` [m, W]: the x the face
     reaches there (rounded inward) and a region cut to it; a lower travel height or a lower
     object when nothing reaches down from ``z``."""
-    from palpate.placement import _mm_down, _mm_up, max_reach_height
+    from palpate.app.placement import _mm_down, _mm_up, max_reach_height
     from palpate.systems.arm_ik import reachable_x_intervals
 
     top = scenario.table.top_z
@@ -151,7 +151,7 @@ def reach_advice(scenario, tg, z: float) -> str:
 def _clipped_region(region, z: float) -> str:
     """", e.g. --region ..." : the region cut to the x the face reaches at height z over all
     its y (corners and the x axis; an annulus), rounded inward to the mm; "" if none."""
-    from palpate.placement import _mm_down, _mm_up
+    from palpate.app.placement import _mm_down, _mm_up
     from palpate.systems.arm_ik import reachable_x_intervals
 
     x0, y0, x1, y1 = (float(v) for v in region)
@@ -183,7 +183,7 @@ def check_region_on_surface(scenario, plan, *, where: str) -> None:
                                      y0 + half - 1e-9 <= tg.y <= y1 - half + 1e-9)]
     if not off:
         return
-    from palpate.placement import _mm_down, _mm_up
+    from palpate.app.placement import _mm_down, _mm_up
 
     tg = off[0]
     a, b, c, d = _mm_up(x0 + half), _mm_up(y0 + half), _mm_down(x1 - half), _mm_down(y1 - half)
@@ -203,9 +203,9 @@ def check_region_on_surface(scenario, plan, *, where: str) -> None:
 
 def check_arm_clear(scenario, plan, q0, *, where: str) -> None:
     """No arm link, finger or module mount box meets a user mesh at the start pose ``q0``, on
-    the moves at the travel height or at a probe's touch (palpate.placement.first_arm_hit)."""
+    the moves at the travel height or at a probe's touch (palpate.app.placement.first_arm_hit)."""
     from palpate.diagrams.station import station_surface
-    from palpate.placement import first_arm_hit
+    from palpate.app.placement import first_arm_hit
 
     if not scenario.surface.mesh:
         return
@@ -228,7 +228,7 @@ def prepare_simulation(scenario, *, place=None, rpy_given: bool = False,
                        where_region: str = "scenario survey.region",
                        where_scenario: str = "scenario", log=None):
     """Everything ``palpate simulate`` does before its first simulation step, in order: lay a
-    mesh without a placement on the table (palpate.placement.apply_placement), plan, and check
+    mesh without a placement on the table (palpate.app.placement.apply_placement), plan, and check
     the mesh's placement, the safe height, the reach, a named surface's extent, the start pose
     (replaced by the travel pose when it is inside the object) and the arm against the object.
     ``log(line)`` gets each line to print as soon as it is known (before a refusal). Returns
@@ -236,7 +236,7 @@ def prepare_simulation(scenario, *, place=None, rpy_given: bool = False,
     from pathlib import Path
 
     from palpate.diagrams.survey import make_plan
-    from palpate.placement import apply_placement
+    from palpate.app.placement import apply_placement
 
     log = log or (lambda line: None)
     for line in apply_placement(scenario, place=place, rpy_given=rpy_given,
@@ -268,10 +268,10 @@ LARGE_SURVEY_PROBES = 100
 def check_survey_size(scenario, method: str, *, where: str, hardware: bool = False
                       ) -> str | None:
     """Refuse a survey the estimator cannot take (the GP: more than
-    ``palpate.estimation.MAX_GP_CONTACTS`` probes; it refits per contact during the survey) and
+    ``palpate.app.estimate.MAX_GP_CONTACTS`` probes; it refits per contact during the survey) and
     return, for a large one, a sentence saying how long it will take (None when small)."""
     from palpate.diagrams.survey import survey_time_budget
-    from palpate.estimation import MAX_GP_CONTACTS
+    from palpate.app.estimate import MAX_GP_CONTACTS
     from palpate.systems.surface_estimator import parse_method
 
     v = scenario.survey
@@ -348,7 +348,7 @@ def mesh_placement(scenario, plan) -> list[str]:
         if not np.isfinite(z) or z <= table + 1e-3:
             off.append(tg)
     if off and len(off) == len(plan):
-        from palpate.placement import suggest_region
+        from palpate.app.placement import suggest_region
 
         got = suggest_region(surface, table)
         if got is not None:

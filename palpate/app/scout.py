@@ -34,12 +34,12 @@ def scout_targets(region):
 
 def scout_height(scenario, targets) -> float:
     """The highest travel height above the table [m] (5 mm steps down from the arm's highest,
-    palpate.placement.max_reach_height) from which the face, pointing down, reaches every target
+    palpate.app.placement.max_reach_height) from which the face, pointing down, reaches every target
     down to the controller's floor. Raises InputError if none does."""
     import math
 
     from palpate.models.arm import P_BASE_JOINT1
-    from palpate.placement import FLOOR_CLEARANCE_M, max_reach_height, reach_radii
+    from palpate.app.placement import FLOOR_CLEARANCE_M, max_reach_height, reach_radii
 
     table = scenario.table.top_z
     floor = table + FLOOR_CLEARANCE_M
@@ -73,7 +73,7 @@ def conclude(scenario, contacts, misses) -> dict:
     (line, index, reason). Raises InputError naming the scouting point where the object is
     not (no contact down to the floor, or a touch of the table) with a smaller region to give;
     another miss (force limit, blocked) touched the object at a height not recorded."""
-    from palpate.placement import CLEARANCE_M, _mm_down, _mm_up
+    from palpate.app.placement import CLEARANCE_M, _mm_down, _mm_up
 
     table = scenario.table.top_z
     region = [float(v) for v in scenario.survey.region]

@@ -23,7 +23,7 @@ def simulate_survey(*, scenario, out, method: str, meshcat=None, progress=None,
                     calibration=None):
     """Run the survey diagram of ``scenario`` against the simulated station and write every
     output into ``out`` (atomically). Returns ``(result, metrics)``. ``calibration``: a sensor
-    calibration (:mod:`palpate.calibration`) applied to the IMU ports."""
+    calibration (:mod:`palpate.app.calibration`) applied to the IMU ports."""
     from palpate.diagrams.survey import run_survey
     from palpate.fileio import check_output_dir, check_written_by, output_lock
 
@@ -213,7 +213,7 @@ def probe_errors(estimate, surface, p_W, n_W) -> dict:
     """Per probe, at its recorded (x, y) (W): the raw pad-normal error against the surface's
     normal there, the estimated surface's normal error there, and the estimate's height error
     there (estimate - truth) [deg, deg, mm], with their medians / maxima / mean."""
-    from palpate import report
+    from palpate.app import report
 
     x, y = p_W[:, 0], p_W[:, 1]
     n_true = np.asarray(surface.normal(x, y), float).reshape(-1, 3)
@@ -318,7 +318,7 @@ def _adaptive_metrics(result, scenario) -> dict | None:
 def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
     """Metrics of a survey against the simulation truth (report/metrics.json), and the arrays
     they came from (p, n, lines, idx, p_true, n_true)."""
-    from palpate import report
+    from palpate.app import report
     from palpate.diagrams.station import station_surface
     from palpate.systems.surface_estimator import contacts_to_arrays, estimate_from_arrays
 
@@ -489,13 +489,13 @@ def mesh_std_support(estimate, vertices, p_W, quality, drops, *, method: str = "
 
 def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
     """Write every output of a survey into ``out`` atomically; returns the metrics."""
-    from palpate import report
+    from palpate.app import report
     from palpate.diagrams.station import station_surface
     from palpate.fileio import atomic_output_dir
-    from palpate.mcap_log import write_survey_mcap
-    from palpate.replay import (TRUTH_SURFACE_PATH, add_survey_overlays, control_points_of,
+    from palpate.io.mcap import write_survey_mcap
+    from palpate.io.replay import (TRUTH_SURFACE_PATH, add_survey_overlays, control_points_of,
                                 frame_region, show_through, write_replay)
-    from palpate.mesh_io import obj_bytes, ply_bytes
+    from palpate.io.meshes import obj_bytes, ply_bytes
 
     metrics, a = survey_metrics(result, scenario, method=method)
     p, n, lines, idx, p_true, n_true, quality = (a[k] for k in (
@@ -592,7 +592,7 @@ def _write_figures(rep: Path, result, contacts, nets, p, n, region=None, *, trut
             skipped.update({name: f"drawing failed ({type(error).__name__}: {error})"
                             for name in names})
 
-    from palpate import report
+    from palpate.app import report
 
     none = "no contact was recorded" if not contacts else None
     attempt(["fig5_8_markers.png"], lambda: report.plot_markers(rep, p, n, nets, quality=quality),
@@ -624,7 +624,7 @@ def line_probes(result, line: int) -> np.ndarray:
 
 
 def _line_figures(rep: Path, result, contacts) -> None:
-    from palpate import report
+    from palpate.app import report
     from palpate.systems.probe_controller import quat_to_R
     from palpate.systems.probe_state import Phase
 
@@ -677,10 +677,10 @@ def _warn_on_error(what: str, fn, *args, **kwargs):
 
 def write_error_maps(rep: Path, estimate, scenario, p_W, mesh):
     """``report/error_maps.png`` (height error, normal error, std over the survey region, with
-    the probe points; :func:`palpate.report.plot_error_maps`) against the scenario's truth
+    the probe points; :func:`palpate.app.report.plot_error_maps`) against the scenario's truth
     surface, or ``std_map.png`` when it has none. Returns the estimate mesh's vertex colours on
     the height-error scale of the figure (sRGB, (V, 3)) for the replay, or None."""
-    from palpate import report
+    from palpate.app import report
     from palpate.diagrams.station import station_surface
 
     if estimate is None:

@@ -8,7 +8,7 @@ One broadcast PING per standard bit rate (1 Mbit/s first, then 57600, the factor
 the others), so every ID 0-252 is covered with one packet per rate. Prints each servo (ID, rate,
 model, firmware), the U2D2's latency timer, and what to change so that IDs 11-15 answer at
 1 Mbit/s as ``palpate deploy`` expects. Exit status 0: ready; 2: something to fix (each
-printed). The library is :mod:`palpate.arm_scan`.
+printed). The library is :mod:`palpate.app.arm_scan`.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ def register(subparsers) -> None:
 
 
 def run_scan(args) -> int:
-    from palpate.arm_scan import STANDARD_BAUDS, format_scan, scan_arm
+    from palpate.app.arm_scan import STANDARD_BAUDS, format_scan, scan_arm
 
     bauds = tuple(args.baud) if args.baud else STANDARD_BAUDS
     for b in bauds:

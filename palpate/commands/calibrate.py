@@ -11,7 +11,7 @@ barometer's baseline and drift at rest (``--rest`` seconds), then a sequence of 
 turn the pad through space for the magnetometer's hard and soft iron (ellipsoid fit) and the
 chip's alignment in the pad (gravity against forward kinematics, thesis 3.3.4). Writes the
 calibration YAML that ``palpate deploy`` and ``palpate simulate`` read with ``--calibration``.
-The library is :mod:`palpate.calibration`; targets other than ``sensors`` register in
+The library is :mod:`palpate.app.calibration`; targets other than ``sensors`` register in
 :data:`TARGETS`.
 
 ``pad`` fits the pad's measurement model (docs/surface.md, "The pad measurement model") on a
@@ -19,7 +19,7 @@ survey of a reference sphere: in simulation ``palpate simulate --surface sphere_
 ``--surface sphere_cap`` here; on the arm a calibration ball whose centre and radius in the base
 frame W (metres) are given with ``--sphere``. It writes the YAML (tilt arm, face offset and their
 residuals) that ``palpate estimate --pad-calibration FILE`` applies (library:
-:mod:`palpate.pad_calibration`).
+:mod:`palpate.app.pad_calibration`).
 """
 
 from __future__ import annotations
@@ -106,7 +106,7 @@ def register(subparsers) -> None:
 
 
 def run_sensors(args) -> int:
-    from palpate.calibration import calibrate_on_arm, save_calibration
+    from palpate.app.calibration import calibrate_on_arm, save_calibration
     from palpate.diagrams.scenario import load_scenario
 
     for option in ("contacts", "sphere", "surface"):
@@ -127,7 +127,7 @@ def run_sensors(args) -> int:
     check_output_file(args.out, inputs=[args.scenario], suffix=".yaml")
     scenario = load_scenario(args.scenario)
     if args.simulated:
-        from palpate.calibration import calibrate_in_simulation
+        from palpate.app.calibration import calibrate_in_simulation
 
         result = calibrate_in_simulation(scenario, rest_s=args.rest, dwell_s=args.dwell)
     else:
@@ -158,7 +158,7 @@ def run_sensors(args) -> int:
 
 
 def run_pad(args) -> int:
-    from palpate.pad_calibration import calibrate_pad_file
+    from palpate.app.pad_calibration import calibrate_pad_file
 
     if args.contacts is None:
         raise input_error("no contacts file", where="palpate calibrate pad",

@@ -18,7 +18,7 @@ Usage::
    soon as the controller records it, so a crash, a fault or a power loss loses nothing already
    collected.
    With ``--scout``, before the grid: the region's centre and corners are touched from the
-   highest travel height that reaches all of them (``palpate.scout``), with the same detector
+   highest travel height that reaches all of them (``palpate.app.scout``), with the same detector
    and safeties; the object's top found sets the safe height (written to ``scenario.yaml``), a
    scouting point that finds nothing or touches the table refuses the grid with a smaller
    region, and the scouting contacts stay in ``DIR/scout/`` (contacts.csv, misses.csv, streams).
@@ -31,7 +31,7 @@ Usage::
    ``summary.json`` exactly as ``palpate estimate DIR/contacts.csv`` writes them, ``streams/``
    (the recorded signals of this run as CSV, the format of ``palpate simulate``, with its
    README), ``survey.mcap`` (the same signals, the contacts and the estimate as ROS 2 messages,
-   ``palpate.mcap_log``), ``report/std_map.png`` (the estimate's std with the probe points) and
+   ``palpate.io.mcap``), ``report/std_map.png`` (the estimate's std with the probe points) and
    ``deploy.json`` (run status, counts, stream health, preflight). There is no ground truth on
    the real arm, so no truth columns, no error maps and no error metrics.
 """
@@ -47,9 +47,9 @@ from pathlib import Path
 
 import numpy as np
 
-from palpate.adaptive_options import add_adaptive_options, apply_adaptive_options
+from palpate.cli_options import add_adaptive_options, apply_adaptive_options
 from palpate.errors import PalpateError, SafetyStop, StopSignal, UnreachableError, input_error
-from palpate.arm_session import (Pacer, device_preflight, lift_clear, lift_path,  # noqa: F401
+from palpate.app.arm_session import (Pacer, device_preflight, lift_clear, lift_path,  # noqa: F401
                                  stop_arm)
 from palpate.fileio import (AppendLog, atomic_output_dir, atomic_write_text, check_not_an_input,
                             check_output_dir, check_written_by, hold_port, output_lock,
@@ -182,7 +182,7 @@ def check_plan(scenario, plan) -> None:
             try:
                 q = kin.solve(np.array([tg.x, tg.y, z]), q)
             except UnreachableError as error:
-                from palpate.preflight import _why, reach_advice
+                from palpate.app.preflight import _why, reach_advice
 
                 raise UnreachableError(
                     f"probe line {tg.line}, index {tg.index} at ({tg.x:.4f}, {tg.y:.4f}) m, "
@@ -290,7 +290,7 @@ def run(args: argparse.Namespace) -> int:
     scenario, out, resuming = load_configuration(args)
     calibration = None
     if getattr(args, "calibration", None):
-        from palpate.calibration import load_calibration
+        from palpate.app.calibration import load_calibration
 
         calibration = load_calibration(args.calibration)
     check_output_dir(out, where="--resume" if resuming else "--out")  # before any device
@@ -299,7 +299,7 @@ def run(args: argparse.Namespace) -> int:
     check_written_by(out, TOOL, where="--resume" if resuming else "--out")
     plan = make_plan(scenario)
     check_plan(scenario, plan)
-    from palpate.preflight import check_survey_size
+    from palpate.app.preflight import check_survey_size
     from palpate.systems.surface_estimator import DEFAULT_METHOD
 
     size = check_survey_size(scenario, args.method or DEFAULT_METHOD, hardware=True,
@@ -308,7 +308,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"deploy: {size}")
     scout = None
     if getattr(args, "scout", False):
-        from palpate.scout import scout_scenario
+        from palpate.app.scout import scout_scenario
 
         if scenario.survey.adaptive.enabled:
             raise input_error("--scout with an adaptive survey", where="--scout",
@@ -420,11 +420,11 @@ def _run_locked(args, scenario, plan, out: Path, resuming: bool, calibration=Non
 
 
 def _scout(scenario, scout, plan, out: Path, rate: float, calibration=None) -> dict:
-    """Touch the scouting points (``scout`` = (scenario, targets) of palpate.scout), record
+    """Touch the scouting points (``scout`` = (scenario, targets) of palpate.app.scout), record
     them in ``out/scout/`` like a survey, then set the survey's safe height from the top found
     and check the object covers the region and the grid is reachable (raises otherwise)."""
     from palpate.fileio import read_checked_rows
-    from palpate.scout import conclude
+    from palpate.app.scout import conclude
 
     sc, targets = scout
     result: dict = {"travel_height_m": sc.survey.safe_height_m}
@@ -564,7 +564,7 @@ def _finish(out, sd, context, simulator, stream_system, result, wall0, n_contact
         arm_status = arm.last_status(arm.GetMyContextFromRoot(context))
         if arm_status is not None:
             result["present_current_A"] = [float(v) for v in arm_status.current_A]
-        from palpate.survey_outputs import write_streams
+        from palpate.app.survey import write_streams
 
         logs = survey_logs(sd, context)
         with atomic_output_dir(out / "streams") as tmp:
@@ -582,7 +582,7 @@ def _write_mcap(out: Path, recorded, result: dict) -> None:
     if recorded is None:
         return
     try:
-        from palpate.mcap_log import write_deploy_mcap
+        from palpate.io.mcap import write_deploy_mcap
 
         logs, contacts, R_WN = recorded
         result["mcap_messages"] = write_deploy_mcap(out, logs, contacts, R_WN=R_WN,
@@ -593,7 +593,7 @@ def _write_mcap(out: Path, recorded, result: dict) -> None:
 
 def _write_estimate(out: Path, method: str | None) -> None:
     """surface.obj, patches.json, summary.json from all contacts, as `palpate estimate` does."""
-    from palpate.estimation import estimate_file, write_std_map
+    from palpate.app.estimate import estimate_file, write_std_map
     from palpate.systems.surface_estimator import DEFAULT_METHOD
 
     rows, _ = read_recorded(out)

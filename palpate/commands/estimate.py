@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import argparse
 
-from palpate.estimation import estimate_file
+from palpate.app.estimate import estimate_file
 from palpate.systems.surface_estimator import DEFAULT_METHOD, METHODS
 
 

@@ -9,7 +9,7 @@ Listens for a few seconds with the module at rest and prints the frame rate, dro
 corrupt (CRC) frames, the ranges, the live readings in SI units (pad frame S), a PNG of the
 recording, and a sentence per problem (wrong port, no frames, text from the console port, wrong
 baud rate, a chip reporting failures, implausible readings). Exit status 0: all well; 2:
-problems found (each printed). The library is :mod:`palpate.module_check`.
+problems found (each printed). The library is :mod:`palpate.app.module_check`.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def register(subparsers) -> None:
 
 
 def run_check(args) -> int:
-    from palpate.module_check import check_module, format_check, plot_check
+    from palpate.app.module_check import check_module, format_check, plot_check
 
     if not (math.isfinite(args.seconds) and 0.2 <= args.seconds <= 600):
         raise input_error(f"--seconds is {args.seconds}", where="--seconds",

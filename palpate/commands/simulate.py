@@ -19,7 +19,7 @@ all at once into DIR (nothing half-written on an error):
   points, patches), recorded on a free localhost port without serving anyone; ``--meshcat``
   also serves the live view (its URL is printed).
 
-A mesh (OBJ, STL or PLY) with no placement is laid on the table by palpate.placement: on a
+A mesh (OBJ, STL or PLY) with no placement is laid on the table by palpate.app.placement: on a
 stable face (or as ``--mesh-rpy`` turns it, lowered onto the table), where the arm reaches most
 of its top (or at ``--place X,Y[,YAW]``); the region, the safe height and the start pose follow
 from it unless given, and what was chosen is printed as a scenario snippet. ``--mesh-xyz``
@@ -45,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from palpate.adaptive_options import add_adaptive_options, apply_adaptive_options
+from palpate.cli_options import add_adaptive_options, apply_adaptive_options
 from palpate.clock import process_wall_time_s
 from palpate.errors import input_error
 
@@ -215,9 +215,9 @@ class ProgressBar:
 
 def run(args: argparse.Namespace) -> int:
     from palpate.fileio import claim_output_dir
-    from palpate.preflight import check_survey_size, prepare_simulation
-    from palpate.replay import make_meshcat
-    from palpate.survey_outputs import simulate_survey
+    from palpate.app.preflight import check_survey_size, prepare_simulation
+    from palpate.io.replay import make_meshcat
+    from palpate.app.survey import simulate_survey
     from palpate.systems.surface_estimator import DEFAULT_METHOD
 
     scenario = scenario_from_args(args)
@@ -227,7 +227,7 @@ def run(args: argparse.Namespace) -> int:
                      inputs=[args.scenario, args.surface_mesh, getattr(args, "calibration", None)])
     calibration = None
     if getattr(args, "calibration", None):
-        from palpate.calibration import load_calibration
+        from palpate.app.calibration import load_calibration
 
         calibration = load_calibration(args.calibration)
     plan = prepare_simulation(

@@ -383,7 +383,7 @@ def run_generate(args) -> int:
 
 def run_plates(args) -> int:
     from palpate.fileio import claim_output_dir
-    from palpate.plates import write_plates
+    from palpate.app.plates import write_plates
     from palpate.systems.texture import TEXTURE_NAMES
 
     name = str(args.texture).strip().upper()
@@ -430,7 +430,7 @@ def check_args(args: argparse.Namespace) -> list[str]:
 
 def load_survey(args: argparse.Namespace):
     """(scenario, estimate, contacts arrays, region) from the survey directory and options."""
-    from palpate.contacts_io import read_contacts
+    from palpate.io.contacts import read_contacts
     from palpate.diagrams.scenario import load_scenario, validate
     from palpate.models.surfaces import SURFACES
     from palpate.systems.surface_estimator import estimate_from_arrays

@@ -24,7 +24,7 @@ from palpate.fileio import CRC_COLUMN, row_is_whole
 
 COLUMNS = ("line", "index", "x", "y", "z", "nx", "ny", "nz")
 #: Most rows read (about 20 MB of text; the thesis patches estimate 10,000 in 0.1 s; the GP's own,
-#: lower limit is palpate.estimation.MAX_GP_CONTACTS).
+#: lower limit is palpate.app.estimate.MAX_GP_CONTACTS).
 MAX_CONTACTS = 200_000
 #: Largest |x|, |y|, |z| of a contact [m]: far beyond the arm's reach, so a unit mistake.
 MAX_COORDINATE_M = 10.0

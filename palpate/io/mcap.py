@@ -403,8 +403,8 @@ def write_deploy_mcap(out, logs: dict, contacts, *, R_WN=None, method: str | Non
     estimate (``method``, default that of ``palpate estimate``) fitted to every contact recorded
     in ``out/contacts.csv`` (a resumed survey's earlier runs included), coloured by the GP's
     std on the scale of ``report/std_map.png`` (no truth on the real arm). Returns the counts."""
-    from palpate import report
-    from palpate.contacts_io import read_contacts
+    from palpate.app import report
+    from palpate.io.contacts import read_contacts
     from palpate.systems.surface_estimator import DEFAULT_METHOD, estimate_from_arrays
 
     mesh = rgb = None

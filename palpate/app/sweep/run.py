@@ -21,7 +21,7 @@ The library under ``palpate sweep`` and the sweep-shaped benchmarks:
 
 A case's metrics depend only on its row (the scenario is rebuilt from it in the worker and every
 random source takes the case's seed), not on the worker or the order; the wall times differ.
-Frames and units of the metrics: those of ``report/metrics.json`` (palpate.survey_outputs).
+Frames and units of the metrics: those of ``report/metrics.json`` (palpate.app.survey).
 """
 
 from __future__ import annotations
@@ -412,8 +412,8 @@ def check_plans(groups: list[Group], methods, *, where: str = "sweep spec",
     and the surface do not depend on it). ``scenarios``: the groups' scenarios when at hand
     (else rebuilt from each group's YAML)."""
     from palpate.diagrams.survey import make_plan
-    from palpate.estimation import MAX_GP_CONTACTS
-    from palpate.preflight import check_clearance, check_reach, check_survey_size
+    from palpate.app.estimate import MAX_GP_CONTACTS
+    from palpate.app.preflight import check_clearance, check_reach, check_survey_size
     from palpate.systems.surface_estimator import DEFAULT_METHOD, parse_method
 
     checked: set[str] = set()
@@ -526,8 +526,8 @@ def _run_group(group: Group) -> list[dict]:
 
 def _run_group_in(group: Group, tmp: Path) -> list[dict]:
     from palpate.diagrams.survey import make_plan, run_survey
-    from palpate.preflight import check_clearance, check_reach
-    from palpate.survey_outputs import survey_metrics
+    from palpate.app.preflight import check_clearance, check_reach
+    from palpate.app.survey import survey_metrics
     from palpate.systems.surface_estimator import DEFAULT_METHOD
 
     worker = f"{socket.gethostname()}:{os.getpid()}"
@@ -1006,13 +1006,13 @@ def palpate_worker_probe():
     import sys
     try:
         import palpate
-        import palpate.sweep
+        import palpate.app.sweep.run
         import pydrake
     except BaseException as exc:
         return {"ok": False, "error": type(exc).__name__ + ": " + str(exc),
                 "python": sys.executable}
     return {"ok": True, "version": getattr(palpate, "__version__", "?"),
-            "code": palpate.sweep.code_fingerprint(), "python": sys.executable}
+            "code": palpate.app.sweep.run.code_fingerprint(), "python": sys.executable}
 '''
 
 
@@ -1028,8 +1028,9 @@ def code_fingerprint() -> str:
     import importlib.util
 
     h = hashlib.sha256()
-    for pkg in ("palpate", "palpate.commands", "palpate.systems", "palpate.diagrams",
-                "palpate.hardware", "palpate.models", "palpate.models.surfaces"):
+    for pkg in ("palpate", "palpate.commands", "palpate.app", "palpate.app.sweep", "palpate.io",
+                "palpate.systems", "palpate.diagrams", "palpate.hardware", "palpate.models",
+                "palpate.models.surfaces"):
         found = importlib.util.find_spec(pkg)
         for folder in (found.submodule_search_locations or []) if found else []:
             for f in sorted(Path(folder).glob("*.py")):
