@@ -31,7 +31,8 @@ def _sweep(names, grid: int, seed: int = 0) -> list[dict]:
     a lone survey); the report's metrics of each, in order."""
     import tempfile
 
-    from palpate.app.sweep.run import SurfaceSpec, SweepSpec, run_sweep, validate_spec
+    from palpate.app.sweep.run import run_sweep
+    from palpate.app.sweep.spec import SurfaceSpec, SweepSpec, validate_spec
     from palpate.systems.surface_estimator import DEFAULT_METHOD
 
     spec = validate_spec(SweepSpec(surfaces=[SurfaceSpec(name=n) for n in names],

@@ -25,7 +25,7 @@ OVERRIDES = {"survey.safe_height_m": 0.05, "survey.dwell_s": 0.3, "survey.move_s
 def _spec(names):
     import json
 
-    from palpate.app.sweep.run import SurfaceSpec, SweepSpec, validate_spec
+    from palpate.app.sweep.spec import SurfaceSpec, SweepSpec, validate_spec
 
     return validate_spec(SweepSpec(
         surfaces=[SurfaceSpec(name=n) for n in names], grids=["2x2"], seeds=[0],
@@ -33,7 +33,8 @@ def _spec(names):
 
 
 def run(quick: bool) -> list[dict]:
-    from palpate.app.sweep.run import comparable, run_sweep
+    from palpate.app.sweep.run import run_sweep
+    from palpate.app.sweep.table import comparable
 
     names = SURFACES[:2] if quick else SURFACES
     spec = _spec(names)

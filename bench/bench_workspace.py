@@ -60,7 +60,7 @@ def label(height: str, surface: str, centre) -> str:
 
 
 def _spec(todo):
-    from palpate.app.sweep.run import SurfaceSpec, SweepSpec, validate_spec
+    from palpate.app.sweep.spec import SurfaceSpec, SweepSpec, validate_spec
     from palpate.systems.surface_estimator import DEFAULT_METHOD
 
     surfaces = []

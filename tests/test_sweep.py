@@ -1,4 +1,4 @@
-"""palpate sweep (palpate/app/sweep/run.py): the spec, the cases, and a small sweep on a local Dask
+"""palpate sweep (palpate/app/sweep/): the spec, the cases, and a small sweep on a local Dask
 cluster of 2 workers checked against the same cases run one by one in this process."""
 
 from __future__ import annotations
@@ -15,8 +15,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from palpate.errors import InputError
-from palpate.app.sweep.run import (comparable, expand, read_results, run_group, run_sweep,
-                           spec_from_yaml)
+from palpate.app.sweep.cases import expand
+from palpate.app.sweep.run import run_sweep
+from palpate.app.sweep.spec import spec_from_yaml
+from palpate.app.sweep.table import comparable, read_results
+from palpate.app.sweep.worker import run_group
 
 # The cheapest surveys: 2x2, a lower travel height and shorter dwell and moves (about 17 s
 # simulated each). Two surveys that run and one that the slow test's runner makes fail in its
@@ -102,7 +105,7 @@ def test_vary_sweeps_scenario_keys_and_sets_them_in_the_scenario():
 
 def test_a_user_mesh_travels_with_its_case(tmp_path):
     from palpate.models.surfaces import ycb_dir
-    from palpate.app.sweep.run import _group_scenario
+    from palpate.app.sweep.cases import group_scenario
 
     mesh = tmp_path / "can.obj"
     mesh.write_bytes((ycb_dir() / "005_tomato_soup_can.obj").read_bytes())
@@ -112,7 +115,7 @@ def test_a_user_mesh_travels_with_its_case(tmp_path):
     assert g.cases[0].row["surface"] == "can" and len(g.cases[0].row["mesh_sha256"]) == 16
     # A worker on another machine gets its own copy of the mesh, not the driver's path.
     mesh.unlink()
-    scenario = _group_scenario(g, tmp_path / "worker")
+    scenario = group_scenario(g, tmp_path / "worker")
     copy = Path(scenario.surface.mesh)
     assert copy.name == "can.obj" and copy.is_relative_to(tmp_path / "worker")
     assert copy.read_bytes() == g.mesh_bytes
@@ -190,7 +193,7 @@ def test_sweep_on_two_workers_matches_cases_run_one_by_one(tmp_path):
     assert {r["surface"] for r in bad} == {"fails"}
     for r in bad:
         assert "survey.lines" in r["error"] and "Traceback" in r["traceback"]
-        assert "_group_scenario" in r["traceback"]
+        assert "group_scenario" in r["traceback"]
     png = tmp_path / "cluster" / "summary_errors.png"
     assert s.plots == ["summary_errors.png"] and png.stat().st_size > 10_000
 
@@ -274,13 +277,13 @@ def test_adaptive_budgets_are_surveys_of_their_own(tmp_path):
 # ---- one writer per --out, the workers, the progress and the dashboard ---------------------------
 def _error_runner(group):
     """A runner that simulates nothing: every case an error record (the bookkeeping only)."""
-    from palpate.app.sweep.run import _error_record
+    from palpate.app.sweep.worker import error_record
 
-    return [_error_record(c, RuntimeError("not simulated"), 0.01, "test") for c in group.cases]
+    return [error_record(c, RuntimeError("not simulated"), 0.01, "test") for c in group.cases]
 
 
 def test_progress_counts_cases_surveys_and_the_time_left(tmp_path):
-    from palpate.app.sweep.run import SweepProgress
+    from palpate.app.sweep.progress import SweepProgress
 
     spec = spec_from_yaml(SPEC)
     seen: list[SweepProgress] = []
@@ -298,7 +301,7 @@ def test_progress_counts_cases_surveys_and_the_time_left(tmp_path):
 def test_progress_printer_rewrites_one_line_on_a_terminal_and_prints_lines_otherwise():
     import io
 
-    from palpate.app.sweep.run import ProgressPrinter, SweepProgress
+    from palpate.app.sweep.progress import ProgressPrinter, SweepProgress
 
     def p(done, running, queued, t):
         return SweepProgress(to_run=4, done=done, failed=0, running=running, queued=queued,
@@ -401,7 +404,7 @@ def test_no_port_warning_without_a_dashboard_and_a_sentence_without_bokeh(tmp_pa
     import socket
     import warnings
 
-    from palpate.app.sweep.run import _connect, _dashboard_link, check_dashboard_available
+    from palpate.app.sweep.cluster import check_dashboard_available, connect, dashboard_link
 
     holder = socket.socket()
     try:
@@ -412,9 +415,9 @@ def test_no_port_warning_without_a_dashboard_and_a_sentence_without_bokeh(tmp_pa
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            client, cluster = _connect(1, None)
+            client, cluster = connect(1, None)
             try:
-                assert _dashboard_link(client, cluster) == ""
+                assert dashboard_link(client, cluster) == ""
             finally:
                 client.close()
                 cluster.close()

@@ -2,7 +2,7 @@
 
     palpate sweep SPEC.yaml [--out DIR] [--workers N | --scheduler ADDRESS] [--dashboard]
 
-The spec (docs/sweep.md, palpate/app/sweep/run.py) names surfaces, grids, seeds, estimators and
+The spec (docs/sweep.md, palpate/app/sweep/) names surfaces, grids, seeds, estimators and
 scenario overrides; every combination is a case. Every case's survey is checked as ``palpate
 simulate`` checks its own, DIR is locked (one sweep per directory) and every worker is asked for
 palpate and its version before any case is submitted. Cases run on a local Dask cluster of N
@@ -49,8 +49,10 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from palpate.app.sweep.run import (ProgressPrinter, check_dashboard_available, load_spec,
-                                       run_sweep)
+    from palpate.app.sweep.cluster import check_dashboard_available
+    from palpate.app.sweep.progress import ProgressPrinter
+    from palpate.app.sweep.run import run_sweep
+    from palpate.app.sweep.spec import load_spec
 
     if args.workers is not None and args.workers < 0:
         raise input_error(f"{args.workers} is negative", where="--workers",
