@@ -158,7 +158,7 @@ class DynamixelArm:
     # -- session --------------------------------------------------------------------------------
     def connect(self) -> None:
         """Open the port at the configured baud rate (no packet is sent)."""
-        from palpate.fileio import acquire_port, release_port
+        from palpate.ports import acquire_port, release_port
 
         _sdk_port.LATENCY_TIMER = self.latency_timer_ms
         if self.port is not None:
@@ -430,7 +430,7 @@ class DynamixelArm:
         except Exception as error:  # a vanished port: nothing more to say to it
             self.port_error = self.port_error or f"{type(error).__name__}: {error}"
         self.port = None
-        from palpate.fileio import release_port
+        from palpate.ports import release_port
 
         release_port(self.port_name)
 

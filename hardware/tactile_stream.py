@@ -205,7 +205,7 @@ class TactileStream:
     def __init__(self, port: str, baudrate: int = 115_200):
         import serial
 
-        from palpate.fileio import acquire_port, release_port
+        from palpate.ports import acquire_port, release_port
 
         self.port = port
         self._held = False
@@ -252,7 +252,7 @@ class TactileStream:
 
     def close(self) -> None:
         """Close the port; never raises (a vanished port has nothing more to say)."""
-        from palpate.fileio import release_port
+        from palpate.ports import release_port
 
         try:
             self.serial.close()

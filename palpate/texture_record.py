@@ -182,7 +182,7 @@ def record_slides(opts: RecordOptions, *, log=print) -> list[Path]:
     """``palpate texture record`` (module docstring): ``opts.repeats`` slides over the survey's
     estimate, each written to ``out/<label>/[<session>/]slide_NNN.csv`` as it ends. Both
     devices are held for the whole run (one palpate process per port: palpate.fileio)."""
-    from palpate.fileio import hold_port
+    from palpate.ports import hold_port
 
     with hold_port(opts.arm_port, opts.sensor_port, what="the device"):
         return _record_slides(opts, log=log)

@@ -19,13 +19,13 @@ def no_port_left_held():
     """Every command releases the device ports it took (issue 24's one-process-per-port locks):
     a hold left behind in this process would make the next command here take the port as its
     own, unguarded. A test that leaves one fails, naming the ports."""
-    from palpate import fileio
+    from palpate import ports
 
     yield
-    leaked = sorted(fileio._HELD_PORTS)
+    leaked = sorted(ports._HELD_PORTS)
     if leaked:
         for key in leaked:                  # the next test starts clean
-            fd, _ = fileio._HELD_PORTS.pop(key)
+            fd, _ = ports._HELD_PORTS.pop(key)
             try:
                 import os
 

@@ -108,7 +108,7 @@ def test_a_second_writer_or_a_bad_out_is_refused_before_the_devices_are_touched(
     import subprocess
     import sys
 
-    from palpate.fileio import LOCK_NAME
+    from palpate.outputs import LOCK_NAME
 
     bus, _ = devices
     requests = bus.stats()["requests"]
@@ -141,7 +141,7 @@ def test_bad_options_are_named_before_anything_runs(ports, capsys, tmp_path):
 
 
 def _log(path, header, rows):
-    from palpate.fileio import AppendLog
+    from palpate.io.append_log import AppendLog
 
     with AppendLog(path, header=header, checked=True) as log:
         for row in rows:
@@ -188,7 +188,7 @@ def test_a_directory_recorded_before_the_quality_column_resumes_in_its_own_layou
 
 def test_a_torn_last_row_is_cut_kept_aside_and_its_probe_redone(tmp_path):
     from palpate.commands.deploy import CONTACT_HEADER
-    from palpate.fileio import with_crc
+    from palpate.io.append_log import with_crc
 
     path = tmp_path / "contacts.csv"
     _log(path, CONTACT_HEADER, CONTACT_ROWS[:2])
@@ -211,7 +211,7 @@ def test_a_torn_last_row_is_cut_kept_aside_and_its_probe_redone(tmp_path):
 def test_damaged_foreign_or_duplicate_rows_are_refused_with_the_row_named(tmp_path):
     from palpate.commands.deploy import CONTACT_HEADER
     from palpate.errors import InputError
-    from palpate.fileio import with_crc
+    from palpate.io.append_log import with_crc
 
     path = tmp_path / "contacts.csv"
     _log(path, CONTACT_HEADER, CONTACT_ROWS[:3])
@@ -296,7 +296,7 @@ def _contacts(out: Path) -> np.ndarray:
     """The recorded contacts (line, index, x, y, z, nx, ny, nz, t), every row's check column
     verified."""
     from palpate.commands.deploy import CONTACT_HEADER
-    from palpate.fileio import read_checked_rows
+    from palpate.io.append_log import read_checked_rows
 
     checked = read_checked_rows(out / "contacts.csv", header=CONTACT_HEADER)
     q = CONTACT_HEADER.split(",").index("quality")
@@ -511,7 +511,7 @@ def test_kill_9_at_random_moments_always_resumes_to_every_probe_exactly_once(tmp
     import sys
 
     from palpate.commands.deploy import CONTACT_HEADER, MISS_HEADER
-    from palpate.fileio import read_checked_rows
+    from palpate.io.append_log import read_checked_rows
     from palpate.diagrams.hil import HardwareInTheLoop
 
     scenario = _hil_scenario(tmp_path / "scenario.yaml")

@@ -5,7 +5,8 @@ import stat
 
 import pytest
 
-from palpate.fileio import AppendLog, atomic_output_dir, atomic_write_text
+from palpate.fileio import atomic_output_dir, atomic_write_text
+from palpate.io.append_log import AppendLog
 
 
 def test_atomic_write_replaces_whole_and_has_ordinary_permissions(tmp_path):
@@ -62,7 +63,7 @@ def test_one_writer_per_directory_and_stale_locks_are_taken_over(tmp_path):
     import subprocess
 
     from palpate.errors import InputError
-    from palpate.fileio import LOCK_NAME, output_lock
+    from palpate.outputs import LOCK_NAME, output_lock
 
     out = tmp_path / "out"
     with output_lock(out, tool="palpate simulate") as lock:
@@ -93,7 +94,7 @@ def test_two_concurrent_estimates_into_one_directory_one_is_refused(tmp_path):
     import sys
 
     from palpate.cli import main
-    from palpate.fileio import LOCK_NAME
+    from palpate.outputs import LOCK_NAME
 
     csv = tmp_path / "c.csv"
     csv.write_text("line,index,x,y,z,nx,ny,nz\n0,0,0.1,0,0.02,0,0,1\n0,1,0.2,0,0.02,0,0,1\n"
@@ -113,7 +114,7 @@ def test_two_concurrent_estimates_into_one_directory_one_is_refused(tmp_path):
 @pytest.mark.parametrize("kind", ["file", "dangling", "below_file", "read_only"])
 def test_output_paths_are_checked_before_anything_runs(tmp_path, kind):
     from palpate.errors import InputError
-    from palpate.fileio import check_output_dir
+    from palpate.outputs import check_output_dir
 
     target = tmp_path / "out"
     if kind == "file":

@@ -24,8 +24,8 @@ from hypothesis import strategies as st
 
 from palpate.cli import EXIT_BUG
 from palpate.errors import InputError
-from palpate.fileio import (MANIFEST_NAME, atomic_output_dir, atomic_write_text,
-                            check_not_an_input, claim_output_dir, read_manifest)
+from palpate.fileio import MANIFEST_NAME, atomic_output_dir, atomic_write_text, read_manifest
+from palpate.outputs import check_not_an_input, claim_output_dir
 
 SETTINGS = settings(max_examples=40, deadline=None,
                     suppress_health_check=[HealthCheck.function_scoped_fixture,

@@ -230,7 +230,7 @@ def test_deploy_resume_on_any_recorded_directory_loses_nothing(tmp_path, scenari
     survey starts); the recorded rows are never lost: a cut torn tail is kept in .torn."""
     tmp_path = fresh(tmp_path)
     from palpate.commands.deploy import CONTACT_HEADER
-    from palpate.fileio import with_crc
+    from palpate.io.append_log import with_crc
 
     out = tmp_path / "run"
     out.mkdir()

@@ -71,7 +71,7 @@ def test_deploy_scout_finds_the_top_sets_the_safe_height_and_keeps_its_contacts(
     from palpate.commands.deploy import CONTACT_HEADER
     from palpate.diagrams.hil import HardwareInTheLoop
     from palpate.diagrams.station import surface_from_config
-    from palpate.fileio import read_checked_rows
+    from palpate.io.append_log import read_checked_rows
 
     rate = 0.5                                    # as tests/test_deploy.py: a shared machine
     scenario = Scenario()

@@ -97,7 +97,7 @@ def test_a_signal_turns_the_torque_off_and_writes_everything(tmp_path, signum, p
             # While it runs, its devices are its own: refused before a packet is sent.
             held = f"is in use by palpate (pid {proc.pid})"
             if phase == "survey" and signum == signal.SIGTERM:  # once: the same lock for all
-                from palpate.fileio import port_holder
+                from palpate.ports import port_holder
 
                 assert proc.poll() is None
                 assert port_holder(bus.port) == port_holder(module.port) == proc.pid
@@ -149,13 +149,13 @@ def test_a_port_held_by_another_process_is_refused_naming_it_and_freed_by_its_de
     """The lock is the kernel's (flock): refused while the holder lives, with its pid; free the
     moment it dies, however (kill -9); re-entrant within one process."""
     from palpate.errors import SafetyStop
-    from palpate.fileio import acquire_port, hold_port, port_holder, release_port
+    from palpate.ports import acquire_port, hold_port, port_holder, release_port
 
     monkeypatch.setenv("PALPATE_PORT_LOCKS", str(tmp_path / "locks"))
     master, slave = os.openpty()
     port = os.ttyname(slave)
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from palpate.fileio import acquire_port; "
+        [sys.executable, "-c", "import sys, time; from palpate.ports import acquire_port; "
          f"acquire_port({port!r}); print('held', flush=True); time.sleep(60)"],
         env=dict(os.environ), stdout=subprocess.PIPE, text=True)
     try:

@@ -79,7 +79,7 @@ def scan_arm(port: str, *, bauds=STANDARD_BAUDS, sysfs: Path = SYSFS_USB_SERIAL)
     """Broadcast-ping every rate in ``bauds`` on ``port``; the servos found and the advice."""
     import dynamixel_sdk
 
-    from palpate.fileio import hold_port
+    from palpate.ports import hold_port
 
     with hold_port(port, what="the Dynamixel bus"):  # never beside a running deploy
         return _scan(dynamixel_sdk, port, bauds, sysfs)

@@ -12,7 +12,8 @@ import numpy as np
 
 from palpate.io.contacts import read_contacts
 from palpate.errors import InputError, input_error
-from palpate.fileio import atomic_output_dir, check_output_dir, check_written_by, output_lock
+from palpate.fileio import atomic_output_dir
+from palpate.outputs import check_output_dir, check_written_by, output_lock
 from palpate.systems.bezier import BezierSurface, fit_bezier_surface
 from palpate.io.meshes import obj_bytes, ply_bytes
 from palpate.systems.contact_quality import QUALITIES, classify_contacts

@@ -87,7 +87,7 @@ def check_module(port: str, *, seconds: float = 3.0, baudrate: int = 115_200,
     """Listen to ``port`` for ``seconds`` and diagnose the module's stream (module docstring)."""
     import serial
 
-    from palpate.fileio import hold_port
+    from palpate.ports import hold_port
 
     with hold_port(port, what="the tactile module's stream"):  # never beside a running deploy
         return _check(serial, port, seconds, baudrate, expected_rate_hz, clock, sleep)

@@ -25,7 +25,7 @@ def simulate_survey(*, scenario, out, method: str, meshcat=None, progress=None,
     output into ``out`` (atomically). Returns ``(result, metrics)``. ``calibration``: a sensor
     calibration (:mod:`palpate.app.calibration`) applied to the IMU ports."""
     from palpate.diagrams.survey import run_survey
-    from palpate.fileio import check_output_dir, check_written_by, output_lock
+    from palpate.outputs import check_output_dir, check_written_by, output_lock
 
     check_output_dir(out)  # before the survey runs, not after it (nothing would be saved)
     check_written_by(out, TOOL)  # never over a deploy's recorded data (or another command's)

@@ -121,7 +121,7 @@ def run_sensors(args) -> int:
     from palpate.diagrams.hil import check_real_time_rate
 
     check_real_time_rate(args.real_time_rate)
-    from palpate.fileio import check_output_file
+    from palpate.outputs import check_output_file
 
     # Before the 25 poses: a calibration that cannot be saved is not recorded.
     check_output_file(args.out, inputs=[args.scenario], suffix=".yaml")
@@ -167,7 +167,7 @@ def run_pad(args) -> int:
     if args.sphere is None and args.surface is None:
         raise input_error("no reference sphere", where="palpate calibrate pad",
                           fix="give --sphere X,Y,Z,R (metres, frame W) or --surface sphere_cap")
-    from palpate.fileio import check_output_file
+    from palpate.outputs import check_output_file
 
     out = args.out or "out/pad_calibration.yaml"
     check_output_file(out, inputs=[args.contacts], suffix=".yaml")  # never over its input

@@ -51,14 +51,15 @@ from palpate.cli_options import add_adaptive_options, apply_adaptive_options
 from palpate.errors import PalpateError, SafetyStop, StopSignal, UnreachableError, input_error
 from palpate.app.arm_session import (Pacer, device_preflight, lift_clear, lift_path,  # noqa: F401
                                  stop_arm)
-from palpate.fileio import (AppendLog, atomic_output_dir, atomic_write_text, check_not_an_input,
-                            check_output_dir, check_written_by, hold_port, output_lock,
-                            write_manifest)
+from palpate.fileio import atomic_output_dir, atomic_write_text, write_manifest
+from palpate.io.append_log import AppendLog
+from palpate.ports import hold_port
+from palpate.outputs import check_not_an_input, check_output_dir, check_written_by, output_lock
 
 TOOL = "palpate deploy"
 
-# Every row ends with a CRC-32 check column (palpate.fileio.with_crc): resume tells a whole row
-# from one torn by a crash; `palpate estimate` verifies it too.
+# Every row ends with a CRC-32 check column (palpate.io.append_log.with_crc): resume tells a
+# whole row from one torn by a crash; `palpate estimate` verifies it too.
 CONTACT_HEADER = "line,index,x,y,z,nx,ny,nz,t,settle_s,quality,crc"
 # Before issue 25 the rows had no quality (read as "ok"); a directory begun then is resumed in
 # its own layout.
@@ -196,13 +197,13 @@ def read_recorded(out: Path, plan=None, *, cut: bool = False
                   ) -> tuple[list[tuple], set[tuple[int, int]]]:
     """Rows of DIR/contacts.csv and the (line, index) of every probe done (contacts, misses).
 
-    Every row is verified by its check column (``palpate.fileio.read_checked_rows``). A torn
+    Every row is verified by its check column (``palpate.io.append_log.read_checked_rows``). A torn
     last row (a crash while it was written) is not counted: with ``cut`` the file is cut back to
     its last whole row (the torn bytes kept in ``NAME.torn``) so the probe is done again. With
     ``plan``, a row of a probe not in the plan (a foreign row) or a probe recorded twice is
     refused with the row named.
     """
-    from palpate.fileio import cut_torn_tail, read_checked_rows
+    from palpate.io.append_log import cut_torn_tail, read_checked_rows
 
     rows, done = [], {}
     planned = None if plan is None else {(tg.line, tg.index): tg for tg in plan}
@@ -423,7 +424,7 @@ def _scout(scenario, scout, plan, out: Path, rate: float, calibration=None) -> d
     """Touch the scouting points (``scout`` = (scenario, targets) of palpate.app.scout), record
     them in ``out/scout/`` like a survey, then set the survey's safe height from the top found
     and check the object covers the region and the grid is reachable (raises otherwise)."""
-    from palpate.fileio import read_checked_rows
+    from palpate.io.append_log import read_checked_rows
     from palpate.app.scout import conclude
 
     sc, targets = scout

@@ -36,7 +36,7 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from palpate.fileio import claim_output_dir
+    from palpate.outputs import claim_output_dir
 
     claim_output_dir(args.out, command="palpate estimate",
                      inputs=[args.contacts, args.pad_calibration])

@@ -22,7 +22,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from palpate.errors import input_error
-from palpate.fileio import atomic_write_text, check_output_dir
+from palpate.fileio import atomic_write_text
+from palpate.outputs import check_output_dir
 
 if TYPE_CHECKING:  # numpy is imported where it is used: `palpate fuse --help` stays fast
     import numpy as np
@@ -286,7 +287,7 @@ def run(args: argparse.Namespace) -> int:
         if out.is_dir():
             raise input_error(f"{out} is a directory", where="--out",
                               fix="give a file name for t,qw,qx,qy,qz")
-        from palpate.fileio import check_output_file
+        from palpate.outputs import check_output_file
 
         check_output_file(out, where="--out", suffix=".csv")  # a tty, another command's file
     t, cols = read_imu_csv(args.imu_csv)

@@ -44,7 +44,7 @@ def run_check(args) -> int:
     if not (math.isfinite(args.seconds) and 0.2 <= args.seconds <= 600):
         raise input_error(f"--seconds is {args.seconds}", where="--seconds",
                           fix="listen for 0.2 to 600 s (3 is plenty)")
-    from palpate.fileio import check_output_file
+    from palpate.outputs import check_output_file
 
     check_output_file(args.plot, where="--plot", suffix=".png")  # before listening: a dir, a tty
     report = check_module(args.sensor_port, seconds=args.seconds, baudrate=args.baud)

@@ -214,7 +214,7 @@ class ProgressBar:
 
 
 def run(args: argparse.Namespace) -> int:
-    from palpate.fileio import claim_output_dir
+    from palpate.outputs import claim_output_dir
     from palpate.app.preflight import check_survey_size, prepare_simulation
     from palpate.io.replay import make_meshcat
     from palpate.app.survey import simulate_survey

@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 0:
         raise input_error(f"{args.workers} is negative", where="--workers",
                           fix="give a number of worker processes >= 1 (0: in this process)")
-    from palpate.fileio import claim_output_dir
+    from palpate.outputs import claim_output_dir
 
     # Before any case runs: writable, not the spec, not another command's (a deploy's) directory.
     claim_output_dir(args.out, command="palpate sweep", inputs=[args.spec])

@@ -255,7 +255,7 @@ def _speed_m_s(value) -> float:
 
 
 def run_record(args) -> int:
-    from palpate.fileio import claim_output_dir
+    from palpate.outputs import claim_output_dir
     from palpate.texture_record import RecordOptions, record_slides
 
     # Before the arm moves: writable, not the survey read, not another command's directory.
@@ -278,7 +278,7 @@ def run_train(args) -> int:
         raise input_error(f"{args.threshold}", where="--threshold",
                           fix="give a probability in [0, 1]")
     band, bands = _band(args)
-    from palpate.fileio import check_output_file
+    from palpate.outputs import check_output_file
 
     # Before training: never over a recording of the set (or the set itself), never a folder.
     check_output_file(args.out, inputs=[args.set_dir], suffix=".json")
@@ -329,7 +329,8 @@ def run_classify(args) -> int:
 
 
 def run_evaluate(args) -> int:
-    from palpate.fileio import atomic_write_text, claim_output_dir
+    from palpate.fileio import atomic_write_text
+    from palpate.outputs import claim_output_dir
     from palpate.texture_learning import evaluate_set
 
     out = claim_output_dir(args.out, command="palpate texture evaluate", inputs=[args.set_dir])
@@ -355,7 +356,7 @@ def run_evaluate(args) -> int:
 
 
 def run_generate(args) -> int:
-    from palpate.fileio import check_output_dir
+    from palpate.outputs import check_output_dir
     from palpate.texture_generator import SensorSpec, TrialSpec, VibrationChannel, \
         write_generated_set
 
@@ -382,7 +383,7 @@ def run_generate(args) -> int:
 
 
 def run_plates(args) -> int:
-    from palpate.fileio import claim_output_dir
+    from palpate.outputs import claim_output_dir
     from palpate.app.plates import write_plates
     from palpate.systems.texture import TEXTURE_NAMES
 
@@ -486,7 +487,7 @@ def run(args: argparse.Namespace) -> int:
     from palpate.systems.texture import TEXTURES
     from palpate.systems.texture_features import stream_spectra, texture_features, train_classifier
 
-    from palpate.fileio import claim_output_dir
+    from palpate.outputs import claim_output_dir
 
     textures = check_args(args)
     # Before the slides run, not after (nothing would be saved); never into the survey read

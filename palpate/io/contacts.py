@@ -5,8 +5,8 @@ writes.
 Other columns (``t``, truth columns) are allowed and ignored by :func:`read_contacts`; an
 optional ``quality`` column (``ok``, ``edge``, ``bridged``, ``tainted``; docs/surface.md) is read
 with ``quality=True`` (``ok`` where the file has none). A last
-column ``crc`` (``palpate deploy``'s recorded rows, :func:`palpate.fileio.with_crc`) is verified on
-every row: a torn or changed row is refused with its line number.
+column ``crc`` (``palpate deploy``'s recorded rows, :func:`palpate.io.append_log.with_crc`) is
+verified on every row: a torn or changed row is refused with its line number.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 
 from palpate.errors import input_error
 from palpate.fileio import read_user_text
-from palpate.fileio import CRC_COLUMN, row_is_whole
+from palpate.io.append_log import CRC_COLUMN, row_is_whole
 
 COLUMNS = ("line", "index", "x", "y", "z", "nx", "ny", "nz")
 #: Most rows read (about 20 MB of text; the thesis patches estimate 10,000 in 0.1 s; the GP's own,

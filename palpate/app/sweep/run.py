@@ -117,7 +117,7 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, base_dir: str | os.Pat
     per directory: a second is refused naming the first's process), and every worker is asked
     to import palpate and give its version (:func:`check_workers`).
     """
-    from palpate.fileio import check_output_dir, output_lock
+    from palpate.outputs import check_output_dir, output_lock
 
     out = Path(out)
     groups = expand(spec, base_dir, where=where)

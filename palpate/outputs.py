@@ -1,0 +1,280 @@
+"""An output place checked and held before anything runs (base layer: the standard library and
+palpate.errors/palpate.fileio only).
+
+- :func:`output_lock`: one writer per output directory (stale locks of dead processes taken
+  over); :func:`check_output_dir` / :func:`check_output_file`: an output path checked before
+  anything runs (really writable: a file is made and removed there, so an immutable or read-only
+  place is found as root too);
+- :func:`check_written_by`, :func:`claim_output_dir`: the manifest ``DIR/.palpate-outputs``
+  (palpate.fileio) says which command wrote a directory; a directory another kind of command
+  wrote (a deploy's recorded data above all) is refused, and so is an output that is, contains or
+  lies inside one of the command's inputs."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterator
+
+from palpate.fileio import read_manifest, resolved
+
+
+
+# -- one writer per output directory --------------------------------------------------------
+
+LOCK_NAME = ".palpate.lock"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+@contextlib.contextmanager
+def output_lock(directory: str | os.PathLike, *, tool: str) -> Iterator[Path]:
+    """Hold ``DIRECTORY/.palpate.lock`` (the pid and the tool) while writing into it.
+
+    A second writer is refused with :class:`palpate.errors.InputError` naming the holder; a lock
+    left by a process that no longer exists (a kill -9, a power loss) is taken over.
+    """
+    from palpate.errors import input_error
+
+    directory = Path(directory)
+    created = []  # the folders made for the lock: removed again if the run wrote nothing
+    probe = directory
+    while not probe.exists() and probe != probe.parent:
+        created.append(probe)
+        probe = probe.parent
+    directory.mkdir(parents=True, exist_ok=True)
+    lock = directory / LOCK_NAME
+    for _ in range(3):
+        holder: list[str] = []
+        try:
+            fd = os.open(lock, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            try:
+                holder = lock.read_text(encoding="utf-8", errors="replace").split()
+                pid = int(holder[0])
+            except (OSError, ValueError, IndexError):
+                pid = None
+            if pid is None:
+                # Being written this instant by its creator, or damaged: look again once.
+                import time
+
+                time.sleep(0.05)
+                try:
+                    holder = lock.read_text(encoding="utf-8", errors="replace").split()
+                    pid = int(holder[0])
+                except (OSError, ValueError, IndexError):
+                    pid = -1
+            if pid == os.getpid():  # this process holds it already (a library call inside a
+                yield lock            # command that locked the directory): nested, not taken
+                return
+            if pid > 0 and _pid_alive(pid):
+                what = " ".join(holder[1:]) if pid > 0 else "another run"
+                raise input_error(f"{directory} is being written by process {pid} ({what})",
+                                  where="--out",
+                                  fix="wait for that run to end or choose another --out") from None
+            with contextlib.suppress(FileNotFoundError):  # stale: its process is gone
+                os.unlink(lock)
+            continue
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(f"{os.getpid()} {tool}\n")
+        break
+    else:
+        raise input_error(f"cannot take the lock {lock}", where="--out",
+                          fix="remove the file if no palpate run is using the directory")
+    try:
+        yield lock
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(lock)
+        for folder in created:
+            try:
+                folder.rmdir()  # only when empty: nothing was written
+            except OSError:
+                break
+
+
+def _writable(directory: Path) -> str | None:
+    """None when a file can be made in ``directory`` (made and removed again: ``os.access``
+    says yes to root in an immutable or read-only place), else why not."""
+    if not os.access(directory, os.W_OK | os.X_OK):
+        return "permission denied"
+    try:
+        fd, name = tempfile.mkstemp(prefix=".palpate-probe.", dir=directory)
+    except OSError as error:
+        return error.strerror or str(error)
+    os.close(fd)
+    with contextlib.suppress(OSError):
+        os.unlink(name)
+    return None
+
+
+def _existing_ancestor(p: Path, where: str) -> Path:
+    from palpate.errors import input_error
+
+    probe = p
+    while not probe.exists():
+        if probe.is_symlink():
+            raise input_error(f"{probe} is a dangling link", where=where,
+                              fix="give a directory that can be created")
+        probe = probe.parent
+    if not probe.is_dir():
+        raise input_error(f"{probe} is a file, so {p} cannot be created below it", where=where,
+                          fix="give a directory that is not below a file")
+    why = _writable(probe)
+    if why is not None:
+        raise input_error(f"{probe} is not writable ({why})", where=where,
+                          fix="give a directory you can write to")
+    return probe
+
+
+def check_output_dir(path: str | os.PathLike, *, where: str = "--out") -> Path:
+    """Refuse, before anything runs, an output directory that cannot be written: an existing
+    file, a dangling link, a path below a file, a read-only or immutable directory."""
+    from palpate.errors import input_error
+
+    p = Path(path).expanduser()
+    if p.is_symlink() and not p.exists():
+        raise input_error(f"{p} is a link to {os.readlink(p)}, which does not exist", where=where,
+                          fix="create the link's target or give another directory")
+    if p.exists() and not p.is_dir():
+        raise input_error(f"{p} is an existing file, not a directory", where=where,
+                          fix="give a directory (it is created if needed)")
+    _existing_ancestor(p, where)
+    return p
+
+
+def check_output_file(path: str | os.PathLike, *, where: str = "--out", inputs=(),
+                      suffix: str | None = None) -> Path:
+    """Refuse, before anything runs, an output file that cannot be written or must not be: a
+    directory, a device or a terminal, a place that is not writable, one of the command's
+    ``inputs`` (or a file inside an input directory), a file another palpate command recorded
+    (its directory's manifest lists it, e.g. a deploy's contacts.csv). Returns the path."""
+    from palpate.errors import input_error
+
+    p = Path(path).expanduser()
+    if str(path) == "" or p.name in ("", ".", ".."):
+        raise input_error(f"{str(path)!r} is not a file name", where=where,
+                          fix="give a file name" + (f" ending in {suffix}" if suffix else ""))
+    if p.is_symlink() and not p.exists():
+        raise input_error(f"{p} is a link to {os.readlink(p)}, which does not exist", where=where,
+                          fix="create the link's target or give another file")
+    real = resolved(p)
+    if real.is_dir():
+        raise input_error(f"{p} is a directory", where=where,
+                          fix="give a file name" + (f" ending in {suffix}" if suffix else "")
+                              + f", e.g. {p / ('out' + (suffix or ''))}")
+    if real.exists() and not real.is_file():
+        raise input_error(f"{p} is not a regular file (a device, a terminal or a pipe)",
+                          where=where, fix="give the name of a file to write")
+    check_not_an_input(real, inputs, where=where)
+    owner = read_manifest(real.parent) or {}
+    recorded = _recorded_by(real.parent)
+    if real.exists() and (real.name in owner.get("outputs", []) and owner.get("command")
+                          or (recorded and real.name in RECORDED_FILES)):
+        raise input_error(f"{p} is an output of `{owner.get('command') or recorded}` in "
+                          f"{real.parent}; writing there would replace it", where=where,
+                          fix="give a file outside that output directory")
+    if real.exists():
+        if not os.access(real, os.W_OK):
+            raise input_error(f"{p} is not writable", where=where,
+                              fix="give a file you can write to")
+    _existing_ancestor(real.parent, where)
+    return p
+
+
+def _inside(a: Path, b: Path) -> bool:
+    """True when ``a`` is ``b`` or lies below it."""
+    return a == b or b in a.parents
+
+
+def check_not_an_input(out: str | os.PathLike, inputs, *, where: str = "--out") -> None:
+    """Refuse an output path that is one of ``inputs``, lies inside an input directory or
+    contains an input: writing it would replace what is being read."""
+    from palpate.errors import input_error
+
+    o = resolved(out)
+    for given in inputs:
+        if given is None or str(given) == "":
+            continue
+        i = resolved(given)
+        if o == i or (i.is_dir() and _inside(o, i)):
+            raise input_error(f"{out} is {'' if o == i else 'inside '}the input {given}",
+                              where=where, fix="write to another place; the input would be "
+                                               "replaced by what is computed from it")
+        if _inside(i, o) and o.exists():
+            raise input_error(f"{out} contains the input {given}", where=where,
+                              fix="write to another directory; the input would be replaced "
+                                  "by what is computed from it")
+
+
+#: Files that hold measurements: never replaced by a command other than the one that recorded
+#: them.
+RECORDED_FILES = ("contacts.csv", "misses.csv", "deploy.json", "scenario.yaml", "survey.mcap")
+
+#: What a directory without a manifest (written before manifests existed) holds, recognized by
+#: its files: the first match names the command that wrote it.
+_SIGNATURES = (("palpate deploy", ("deploy.json",)),
+               ("palpate deploy", ("scenario.yaml", "contacts.csv")),
+               ("palpate simulate", ("report/metrics.json",)),
+               ("palpate texture", ("report/texture.json",)),
+               ("palpate sweep", ("results.csv", "spec.yaml")),
+               ("palpate estimate", ("summary.json", "patches.json")))
+
+
+def _recorded_by(directory: Path) -> str | None:
+    """The command a directory's files say wrote it (manifest first, then the signatures)."""
+    manifest = read_manifest(directory)
+    if manifest is not None and manifest.get("command"):
+        return manifest["command"]
+    for command, files in _SIGNATURES:
+        if all((directory / f).exists() for f in files):
+            return command
+    return None
+
+
+#: Commands whose outputs another command may write over (the same kind of output). A deploy's
+#: directory takes its own estimate (``palpate deploy`` writes surface.obj through estimate).
+COMPATIBLE = {"palpate deploy": {"palpate deploy"}}
+
+
+def check_written_by(directory: str | os.PathLike, command: str, *,
+                     where: str = "--out") -> None:
+    """Refuse ``directory`` when another kind of command wrote it (its manifest, or for an
+    older directory its files): a simulate over a deploy would replace the arm's recorded
+    contacts."""
+    from palpate.errors import input_error
+
+    d = resolved(directory)
+    if not d.is_dir():
+        return
+    owner = _recorded_by(d)
+    if owner is None or owner == command or command in COMPATIBLE.get(owner, ()):
+        return
+    manifest = read_manifest(d) or {}
+    when = f", {manifest['time']}" if manifest.get("time") else ""
+    precious = " (data recorded on the arm)" if owner == "palpate deploy" else ""
+    raise input_error(f"{directory} holds the outputs of `{owner}`{when}{precious}; `{command}` "
+                      "would replace them", where=where,
+                      fix="give a new or empty directory for this command's outputs")
+
+
+def claim_output_dir(path: str | os.PathLike, *, command: str, inputs=(),
+                     where: str = "--out") -> Path:
+    """Every check of an output directory before anything runs: writable
+    (:func:`check_output_dir`), not an input nor inside or around one
+    (:func:`check_not_an_input`), not written by another kind of command
+    (:func:`check_written_by`). Returns the path."""
+    p = check_output_dir(path, where=where)
+    check_not_an_input(p, inputs, where=where)
+    check_written_by(p, command, where=where)
+    return p
