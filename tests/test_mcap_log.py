@@ -159,7 +159,7 @@ def to_matrix(tf) -> np.ndarray:
 def test_deploy_log_carries_the_estimate_coloured_by_its_std(tmp_path):
     """On the real arm: the Marker holds the GP fitted to every contact in contacts.csv, its
     colours on the std scale (lightest where the std is largest, between the probes)."""
-    from palpate.app import report
+    from palpate.app import error_maps
     from palpate.io.mcap import write_deploy_mcap
 
     def z(x, y):                                   # a bowl-shaped cap, 1-2 mm of relief
@@ -190,8 +190,8 @@ def test_deploy_log_carries_the_estimate_coloured_by_its_std(tmp_path):
     std = gp.std(pts[:, 0], pts[:, 1])
     assert np.ptp(std) > 0.2 * std.max()              # a map with something to show
     region = (*p[:, :2].min(axis=0), *p[:, :2].max(axis=0))
-    scale = report.map_scales(report.error_fields(gp, region))["std_m"]
-    np.testing.assert_allclose(rgb, report.colors_for(std, scale), atol=1e-6)
+    scale = error_maps.map_scales(error_maps.error_fields(gp, region))["std_m"]
+    np.testing.assert_allclose(rgb, error_maps.colors_for(std, scale), atol=1e-6)
     assert scale[0] == "magma"
     order = np.argsort(std)
     assert rgb[order[-1]].sum() > rgb[order[0]].sum() + 0.5

@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 from palpate.app import report
+from palpate.app import error_maps
+from palpate.app import surface_figures
 
 
 def rot_y(a):
@@ -92,8 +94,8 @@ def test_plots_written(tmp_path):
     nets = P[None]                                     # one patch
     p_W = P[::2, ::2].reshape(-1, 3)
     n_W = np.tile([0, 0, 1.0], (len(p_W), 1))
-    paths.append(report.plot_markers(tmp_path, p_W, n_W, nets))
-    paths.append(report.plot_patches(tmp_path, nets, p_W))
+    paths.append(surface_figures.plot_markers(tmp_path, p_W, n_W, nets))
+    paths.append(surface_figures.plot_patches(tmp_path, nets, p_W))
     assert [p.name for p in paths] == [
         "fig5_3_barometer.png", "fig5_4_accelerometer.png", "fig5_5_gyroscope.png",
         "fig5_6_translation.png", "fig5_7_orientation.png", "fig5_8_markers.png",
@@ -157,7 +159,7 @@ def peak_estimates():
 
 def test_error_fields_against_known_truth(peak_estimates):
     surface, region, p, est = peak_estimates
-    f = report.error_fields(est["gp"], region, surface=surface, n=31)
+    f = error_maps.error_fields(est["gp"], region, surface=surface, n=31)
     X, Y = np.meshgrid(f["xs"], f["ys"], indexing="ij")
     np.testing.assert_allclose(f["height_error_m"],
                                est["gp"].height(X, Y) - surface.height(X, Y), atol=1e-15)
@@ -167,17 +169,17 @@ def test_error_fields_against_known_truth(peak_estimates):
         height = staticmethod(surface.height)
         normal_at = staticmethod(surface.normal)
 
-    g = report.error_fields(Exact(), region, surface=surface, n=11)
+    g = error_maps.error_fields(Exact(), region, surface=surface, n=11)
     assert np.nanmax(np.abs(g["height_error_m"])) == 0.0
     assert np.nanmax(g["normal_error_deg"]) < 1e-5
     # GP std, in metres: the estimate's own std on the grid, and it grows away from the
     # contacts (20 mm beyond the probed region it exceeds every value at the contacts).
     np.testing.assert_allclose(f["std_m"], est["gp"].std(X, Y), atol=1e-15)
     wide = (region[0] - 0.02, region[1] - 0.02, region[2] + 0.02, region[3] + 0.02)
-    w = report.error_fields(est["gp"], wide, n=11)
+    w = error_maps.error_fields(est["gp"], wide, n=11)
     assert w["std_m"][0, 0] > 2 * np.max(est["gp"].std(p[:, 0], p[:, 1]))
     # Without std (the thesis patches) and without truth (the real arm).
-    h = report.error_fields(est["thesis-highest"], region)
+    h = error_maps.error_fields(est["thesis-highest"], region)
     assert h["std_m"] is None and h["height_error_m"] is None
 
 
@@ -205,8 +207,8 @@ def figure_pixels(fig, dpi=100):
                                                  ("thesis-highest", False, 1)])
 def test_error_map_images(tmp_path, peak_estimates, method, truth, panels):
     surface, region, p, est = peak_estimates
-    fields = report.error_fields(est[method], region, surface=surface if truth else None)
-    fig = report.error_maps_figure(fields, p)
+    fields = error_maps.error_fields(est[method], region, surface=surface if truth else None)
+    fig = error_maps.error_maps_figure(fields, p)
     axes = [ax for ax in fig.axes if ax.get_label() != "<colorbar>"]
     bars = [ax for ax in fig.axes if ax.get_label() == "<colorbar>"]
     assert len(axes) == panels
@@ -237,7 +239,7 @@ def test_error_map_images(tmp_path, peak_estimates, method, truth, panels):
             data = ax.images[0].get_array()
             assert np.isfinite(data).mean() > 0.8
     report._plt().close(fig)
-    path = report.plot_error_maps(tmp_path, est[method], region, p,
+    path = error_maps.plot_error_maps(tmp_path, est[method], region, p,
                                   surface=surface if truth else None)
     assert path.name == ("error_maps.png" if truth else "std_map.png")
     data = path.read_bytes()
@@ -247,9 +249,9 @@ def test_error_map_images(tmp_path, peak_estimates, method, truth, panels):
 def test_colors_follow_the_figure_scale():
     fields = {"height_error_m": np.array([[-0.002, 0.0, 0.001]]), "normal_error_deg": None,
               "std_m": None}
-    scale = report.map_scales(fields)["height_error_m"]
+    scale = error_maps.map_scales(fields)["height_error_m"]
     assert scale[1:3] == (-2.0, 2.0)
-    rgb = report.colors_for([-0.002, 0.0, 0.002, np.nan], scale)
+    rgb = error_maps.colors_for([-0.002, 0.0, 0.002, np.nan], scale)
     assert rgb[0, 2] > rgb[0, 0] and rgb[2, 0] > rgb[2, 2]     # blue below, red above truth
     assert np.all(rgb[1] > 0.9)                                  # white at zero error
     np.testing.assert_allclose(rgb[3], 0.6)                      # grey where undefined
@@ -305,20 +307,21 @@ def test_markers_at_true_scale_and_estimate_states_exaggeration():
     fig = plt.figure()
     ax = fig.add_subplot(projection="3d")
     pts = np.array([[0.0, 0.0, 0.0], [50.0, 40.0, 10.0]])
-    assert report._frame_3d(ax, pts) == 1.0
+    assert surface_figures._frame_3d(ax, pts) == 1.0
     (x0, x1), (y0, y1), (z0, z1) = ax.get_xlim(), ax.get_ylim(), ax.get_zlim()
     box = ax.get_box_aspect()
     # One scale on x, y and z: the box's sides are in the ratio of the axes' spans.
     assert box[2] / box[0] == pytest.approx((z1 - z0) / (x1 - x0), rel=1e-6)
     assert x0 < 0.0 and x1 > 50.0 and y0 < 0.0 and y1 > 40.0   # border points inside
-    factor = report._frame_3d(ax, pts, exaggerate_to=0.5)
-    assert factor > 1.5 and f"{factor:.1f}x" in report._z_label(factor)
+    factor = surface_figures._frame_3d(ax, pts, exaggerate_to=0.5)
+    assert factor > 1.5 and f"{factor:.1f}x" in surface_figures._z_label(factor)
     plt.close(fig)
 
 
 def test_estimate_figure_of_the_reported_estimate_with_truth(tmp_path, peak_estimates):
     surface, region, p, est = peak_estimates
-    path = report.plot_estimate(tmp_path, est["gp"], region, p, truth=surface, rmse_mm=0.37)
+    path = surface_figures.plot_estimate(tmp_path, est["gp"], region, p, truth=surface,
+                                         rmse_mm=0.37)
     assert path.name == "fig5_9_estimation.png" and path.stat().st_size > 20_000
 
 
@@ -328,8 +331,8 @@ def test_error_maps_fill_any_region_with_readable_ticks(peak_estimates, region):
     """Narrow (20 x 60 mm), wide (120 x 40 mm) and square regions: each panel keeps the
     region's aspect and fills most of its axes box, and no two x tick labels overlap."""
     surface, _, p, est = peak_estimates
-    fields = report.error_fields(est["gp"], region, surface=surface, n=21)
-    fig = report.error_maps_figure(fields, p)
+    fields = error_maps.error_fields(est["gp"], region, surface=surface, n=21)
+    fig = error_maps.error_maps_figure(fields, p)
     fig.canvas.draw()
     renderer = fig.canvas.get_renderer()
     axes = [ax for ax in fig.axes if ax.get_label() != "<colorbar>"]

@@ -156,13 +156,13 @@ def mesh_std_support(estimate, vertices, p_W, quality, drops, *, n_W=None):
 
 def write_std_map(*, contacts, out, method: str) -> Path:
     """``out/report/std_map.png``: the estimate's std over the contacts' x-y bounding box in W
-    with the probe points (:func:`palpate.app.report.plot_error_maps` without a truth, as on the
+    with the probe points (:func:`palpate.app.error_maps.plot_error_maps` without a truth, as on the
     real arm); for a method without std the figure says so. Returns the path."""
-    from palpate.app import report
+    from palpate.app import error_maps
 
     p, n, lines, idx, _ = read_contacts(contacts)
     estimate = estimate_from_arrays(p, n, lines, idx, method=method)
     region = (*p[:, :2].min(axis=0), *p[:, :2].max(axis=0))
     folder = Path(out) / "report"
     folder.mkdir(parents=True, exist_ok=True)
-    return report.plot_error_maps(folder, estimate, region, p)
+    return error_maps.plot_error_maps(folder, estimate, region, p)

@@ -592,20 +592,21 @@ def _write_figures(rep: Path, result, contacts, nets, p, n, region=None, *, trut
             skipped.update({name: f"drawing failed ({type(error).__name__}: {error})"
                             for name in names})
 
-    from palpate.app import report
+    from palpate.app import surface_figures
 
     none = "no contact was recorded" if not contacts else None
-    attempt(["fig5_8_markers.png"], lambda: report.plot_markers(rep, p, n, nets, quality=quality),
+    attempt(["fig5_8_markers.png"],
+            lambda: surface_figures.plot_markers(rep, p, n, nets, quality=quality),
             none)
     estimate = result.estimate if estimate is None else estimate
-    attempt(["fig5_9_estimation.png"], lambda: report.plot_estimate(
+    attempt(["fig5_9_estimation.png"], lambda: surface_figures.plot_estimate(
         rep, estimate, region, p, truth=truth, rmse_mm=rmse_mm),
             none or (None if estimate is not None and region is not None
                      else "no surface estimate (fewer than 4 contacts on 2 lines)"))
     attempt(list(FIGURES[:5]), lambda: _line_figures(rep, result, contacts), none)
     added = getattr(result.status.record, "added", ())
     if added or getattr(result.status.record, "adaptive_log", ()):
-        attempt(["probe_order.png"], lambda: report.plot_probe_order(
+        attempt(["probe_order.png"], lambda: surface_figures.plot_probe_order(
             rep, result.estimate, p, region, seeds=len(result.plan) - len(added),
             title=f"adaptive survey: probe order ({len(p)} contacts)"))
     return skipped
@@ -677,10 +678,10 @@ def _warn_on_error(what: str, fn, *args, **kwargs):
 
 def write_error_maps(rep: Path, estimate, scenario, p_W, mesh):
     """``report/error_maps.png`` (height error, normal error, std over the survey region, with
-    the probe points; :func:`palpate.app.report.plot_error_maps`) against the scenario's truth
+    the probe points; :func:`palpate.app.error_maps.plot_error_maps`) against the scenario's truth
     surface, or ``std_map.png`` when it has none. Returns the estimate mesh's vertex colours on
     the height-error scale of the figure (sRGB, (V, 3)) for the replay, or None."""
-    from palpate.app import report
+    from palpate.app import error_maps
     from palpate.diagrams.station import station_surface
 
     if estimate is None:
@@ -690,10 +691,10 @@ def write_error_maps(rep: Path, estimate, scenario, p_W, mesh):
     except Exception:      # a surface without analytic truth: the std map alone
         surface = None
     region = tuple(scenario.survey.region)
-    fields = report.error_fields(estimate, region, surface=surface)
-    report.plot_error_maps(rep, estimate, region, p_W, fields=fields)
+    fields = error_maps.error_fields(estimate, region, surface=surface)
+    error_maps.plot_error_maps(rep, estimate, region, p_W, fields=fields)
     if mesh is None or surface is None:
         return None
     v = np.asarray(mesh[0], float)
     err = v[:, 2] - np.asarray(surface.height(v[:, 0], v[:, 1]), float).reshape(-1)
-    return report.colors_for(err, report.map_scales(fields)["height_error_m"])
+    return error_maps.colors_for(err, error_maps.map_scales(fields)["height_error_m"])

@@ -403,7 +403,7 @@ def write_deploy_mcap(out, logs: dict, contacts, *, R_WN=None, method: str | Non
     estimate (``method``, default that of ``palpate estimate``) fitted to every contact recorded
     in ``out/contacts.csv`` (a resumed survey's earlier runs included), coloured by the GP's
     std on the scale of ``report/std_map.png`` (no truth on the real arm). Returns the counts."""
-    from palpate.app import report
+    from palpate.app import error_maps
     from palpate.io.contacts import read_contacts
     from palpate.systems.surface_estimator import DEFAULT_METHOD, estimate_from_arrays
 
@@ -419,9 +419,10 @@ def write_deploy_mcap(out, logs: dict, contacts, *, R_WN=None, method: str | Non
                 mesh = estimate.mesh(side) if hasattr(estimate, "std") else estimate.mesh(9)
                 if hasattr(estimate, "std"):
                     region = (*p[:, :2].min(axis=0), *p[:, :2].max(axis=0))
-                    scale = report.map_scales(report.error_fields(estimate, region))["std_m"]
+                    fields = error_maps.error_fields(estimate, region)
+                    scale = error_maps.map_scales(fields)["std_m"]
                     v = mesh[0]
-                    rgb = report.colors_for(estimate.std(v[:, 0], v[:, 1]), scale)
+                    rgb = error_maps.colors_for(estimate.std(v[:, 0], v[:, 1]), scale)
         except Exception:  # the log matters more than its estimate
             mesh = rgb = None
     return write_survey_mcap(Path(out) / "survey.mcap", logs, contacts, mesh=mesh,
