@@ -29,7 +29,7 @@ def _scenario(name: str, grid: int):
 
 def run(quick: bool) -> list[dict]:
     from palpate.app.calibration import calibrate_in_simulation
-    from palpate.app.survey import survey_metrics
+    from palpate.app.survey_metrics import survey_metrics
     from palpate.diagrams.survey import run_survey
     from palpate.systems.sensors import STREAM_GYRO, ThreeAxisModel
     from palpate.systems.surface_estimator import DEFAULT_METHOD

@@ -53,7 +53,7 @@ def _one(name, builder, region, suffix, scale, safe, folder: Path) -> dict:
     from palpate.diagrams.survey import make_plan, run_survey
     from palpate.models.surfaces import write_mesh
     from palpate.app.preflight import start_pose
-    from palpate.app.survey import survey_metrics
+    from palpate.app.survey_metrics import survey_metrics
 
     V, T = builder()
     path = write_mesh(folder / f"mesh{suffix}", V, T)
@@ -75,7 +75,7 @@ def _one(name, builder, region, suffix, scale, safe, folder: Path) -> dict:
     # Truth normal: the mesh's own where the pad touched, its facets smoothed by a 6 mm plane
     # fit (a 2 mm facet of a curved mesh is itself up to curvature x cell / 2 off).
     from palpate.app.report import angle_between_deg
-    from palpate.app.survey import truth_of_contacts
+    from palpate.app.survey_metrics import truth_of_contacts
 
     p_true, _, _ = truth_of_contacts(result, surface)
     n_true = np.asarray(surface.pad_normal(p_true[:, 0], p_true[:, 1]), float).reshape(-1, 3)

@@ -50,7 +50,7 @@ def _scenario(name: str, grid: int, seed: int):
 def one(name: str, grid: int = 3, seed: int = 2) -> dict:
     """The quality and uncertainty figures of one simulated survey."""
     from palpate.diagrams.survey import run_survey
-    from palpate.app.survey import survey_metrics
+    from palpate.app.survey_metrics import survey_metrics
 
     sc = _scenario(name, grid, seed)
     metrics, _ = survey_metrics(run_survey(sc), sc, method="gp")

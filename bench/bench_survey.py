@@ -66,7 +66,7 @@ def _within(now: float, before: float, rel: float = 0.10, floor: float = 0.0) ->
 
 
 def _one(name: str, grid: int, seed: int = 0, overrides: dict | None = None) -> dict:
-    from palpate.app.survey import survey_metrics
+    from palpate.app.survey_metrics import survey_metrics
     from palpate.diagrams.scenario import Scenario
     from palpate.diagrams.survey import run_survey
     from palpate.systems.surface_estimator import DEFAULT_METHOD

@@ -342,7 +342,7 @@ def mesh_normal_errors_deg(sc, result) -> np.ndarray:
     cell / 2 off the surface it samples (0.9 deg on the open sheet's crest)."""
     from palpate.diagrams.station import station_surface
     from palpate.app.report import angle_between_deg
-    from palpate.app.survey import truth_of_contacts
+    from palpate.app.survey_metrics import truth_of_contacts
 
     surface = station_surface(sc)
     p_true, _, _ = truth_of_contacts(result, surface)

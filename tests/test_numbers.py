@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from palpate.app.survey import RMSE_FLOOR_MM
+from palpate.app.survey_metrics import RMSE_FLOOR_MM
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text(encoding="utf-8")

@@ -116,7 +116,7 @@ def test_probe_errors_separate_the_pad_normal_from_the_estimate():
     # 0.3 mm lift shows as the bias.
     from types import SimpleNamespace
 
-    from palpate.app.survey import probe_errors
+    from palpate.app.survey_metrics import probe_errors
 
     f = lambda x, y: 0.01 + 0.1 * x       # noqa: E731
     nrm = np.array([-0.1, 0.0, 1.0]) / np.linalg.norm([-0.1, 0.0, 1.0])

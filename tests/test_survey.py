@@ -153,7 +153,7 @@ def test_survey_over_a_surface_5mm_higher_than_predicted_stays_under_the_force_l
     scenario's 3 N limit, and the predicted approaches met the surface in their slow descent."""
     from palpate.diagrams.scenario import Scenario
     from palpate.diagrams.survey import run_survey
-    from palpate.app.survey import probe_timing
+    from palpate.app.survey_metrics import probe_timing
 
     scenario = Scenario()
     scenario.survey.lines = scenario.survey.points = 4

@@ -125,7 +125,7 @@ def test_a_user_mesh_travels_with_its_case(tmp_path):
 def test_the_mesh_copy_outlives_the_scoring(tmp_path, monkeypatch):
     """The truth metrics of a mesh case read the worker's copy of the mesh after the survey."""
     import palpate.diagrams.survey as survey
-    import palpate.app.survey as outputs
+    import palpate.app.survey_metrics as outputs
     from palpate.models.surfaces import ycb_dir
 
     (tmp_path / "can.obj").write_bytes((ycb_dir() / "005_tomato_soup_can.obj").read_bytes())

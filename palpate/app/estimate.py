@@ -149,7 +149,7 @@ def file_quality(p_W, n_W, recorded) -> np.ndarray:
 
 def mesh_std_support(estimate, vertices, p_W, quality, drops, *, n_W=None):
     """Per-vertex (std_m, support) of the estimate's mesh (palpate.app.survey)."""
-    from palpate.app.survey import mesh_std_support as per_vertex
+    from palpate.app.survey_metrics import mesh_std_support as per_vertex
 
     return per_vertex(estimate, vertices, p_W, quality, drops, n_W=n_W)
 

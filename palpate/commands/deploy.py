@@ -565,7 +565,7 @@ def _finish(out, sd, context, simulator, stream_system, result, wall0, n_contact
         arm_status = arm.last_status(arm.GetMyContextFromRoot(context))
         if arm_status is not None:
             result["present_current_A"] = [float(v) for v in arm_status.current_A]
-        from palpate.app.survey import write_streams
+        from palpate.io.streams import write_streams
 
         logs = survey_logs(sd, context)
         with atomic_output_dir(out / "streams") as tmp:

@@ -50,7 +50,7 @@ def _run_group(group: Group) -> list[dict]:
 def _run_group_in(group: Group, tmp: Path) -> list[dict]:
     from palpate.diagrams.survey import make_plan, run_survey
     from palpate.app.preflight import check_clearance, check_reach
-    from palpate.app.survey import survey_metrics
+    from palpate.app.survey_metrics import survey_metrics
     from palpate.systems.surface_estimator import DEFAULT_METHOD
 
     worker = f"{socket.gethostname()}:{os.getpid()}"
