@@ -1,6 +1,6 @@
 """Mesh files: reading OBJ (our reader), STL and PLY (trimesh) as vertices and triangles, units
 as stored, with an InputError naming the file and line of anything unreadable; writing through
-the one mesh writer (:mod:`palpate.mesh_io`); a per-process cache of what was read.
+the one mesh writer (:mod:`palpate.io.meshes`); a per-process cache of what was read.
 """
 
 from __future__ import annotations
@@ -149,8 +149,8 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
 def write_mesh(path, vertices: np.ndarray, triangles: np.ndarray, comment: str = "") -> Path:
     """Write a triangle mesh as OBJ (coordinates round-trip exactly), STL (binary) or PLY
     (ASCII) by the path's suffix, atomically, through the one mesh writer
-    (:mod:`palpate.mesh_io`); units as given."""
-    from palpate import mesh_io
+    (:mod:`palpate.io.meshes`); units as given."""
+    from palpate.io import meshes as mesh_io
 
     path = Path(path)
     options = {"digits": 17} if path.suffix.lower() == ".obj" else {}
