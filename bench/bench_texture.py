@@ -14,7 +14,7 @@ Rows:
   with the same classifier, the slide's force, and its real-time factor.
 
 - the learnt classifier of issue 18 (spatial features from the measured slide speed, fused
-  channels, L2 logistic regression; palpate.texture_learning) against the issue's baseline
+  channels, L2 logistic regression; palpate.app.texture.learning) against the issue's baseline
   (Welch band powers in Hz + nearest centroid) on the same recordings: trained at one speed and
   force, tested at others; one session (speed and force) held out; one recording held out;
   and the rough-print stress case.
@@ -161,15 +161,15 @@ def run(quick: bool) -> list[dict]:
 
 
 def learnt_rows(quick: bool) -> list[dict]:
-    """Ours (palpate.texture_learning) vs the Welch Hz + nearest-centroid baseline."""
+    """Ours (palpate.app.texture.learning) vs the Welch Hz + nearest-centroid baseline."""
     import tempfile
     from pathlib import Path
 
-    from palpate.recordings import list_set, read_recording
+    from palpate.io.recordings import list_set, read_recording
     from palpate.systems.texture import ExcitationParams
     from palpate.systems.texture_features import NearestCentroid, accuracy
     from palpate.systems.texture_learn import LogisticRegression
-    from palpate.texture_learning import (default_feature_def, evaluate_set, recording_features,
+    from palpate.app.texture.learning import (default_feature_def, evaluate_set, recording_features,
                                           write_synthetic_set)
 
     rows = []

@@ -1,6 +1,6 @@
 """Texture learning on recordings with real-sensor statistics (issue 28).
 
-Every set is written by palpate.texture_generator (ten textures: gratings, roughness of several
+Every set is written by palpate.app.texture.generator (ten textures: gratings, roughness of several
 characteristic lengths, mixtures; vibration at 200 Hz to 3 kHz, pressure at 100 Hz, positions at
 150 Hz; 23-27 mm/s with ripple and wander; per-trial force and gain) and read back through the
 CSV path, as ``palpate texture evaluate`` reads a converted public set.
@@ -32,7 +32,7 @@ LOAD = "machine shared by eight engineers and loaded while measured: timings pro
 
 
 def _set(root: Path, name: str, *, rate: float, trials: int, seed: int, **kw) -> Path:
-    from palpate.texture_generator import SensorSpec, TrialSpec, write_generated_set
+    from palpate.app.texture.generator import SensorSpec, TrialSpec, write_generated_set
 
     out = root / name
     sensor = SensorSpec(rate_hz=rate, **({"vibration": kw["vibration"]}
@@ -43,8 +43,8 @@ def _set(root: Path, name: str, *, rate: float, trials: int, seed: int, **kw) ->
 
 
 def _accuracy_rows(root: Path, quick: bool) -> list[dict]:
-    from palpate.texture_generator import VibrationChannel
-    from palpate.texture_learning import evaluate_set
+    from palpate.app.texture.generator import VibrationChannel
+    from palpate.app.texture.learning import evaluate_set
 
     trials = 10 if quick else 20
     cases = [("2200Hz", dict(rate=2200.0))] if quick else [
@@ -76,8 +76,8 @@ def _accuracy_rows(root: Path, quick: bool) -> list[dict]:
 
 
 def _unknown_rows(root: Path, quick: bool) -> list[dict]:
-    from palpate.texture_generator import SensorSpec, ten_textures, write_generated_set
-    from palpate.texture_learning import UNKNOWN, classify_files, save_model, train_model
+    from palpate.app.texture.generator import SensorSpec, ten_textures, write_generated_set
+    from palpate.app.texture.learning import UNKNOWN, classify_files, save_model, train_model
 
     textures = ten_textures()
     trials = 9 if quick else 21

@@ -208,7 +208,7 @@ def run_texture_slide(scenario: Scenario, plan: SlidePlan, *, texture: Texture |
     ``hardware=True``: the same slide over ``make_station(scenario, hardware=True)`` (the arm and
     the tactile module at ``scenario.hardware``'s ports; pass ``real_time_rate=1.0``); the
     station is closed (arm holding) when the run ends or fails. ``palpate texture record`` runs
-    the hardware slide with the safeties of ``palpate deploy`` instead (palpate.texture_record).
+    the hardware slide with the safeties of ``palpate deploy`` instead (palpate.app.texture.record).
     """
     sd = build_texture_slide(scenario, plan, texture=texture, params=params,
                              force_limit_N=force_limit_N, hardware=hardware, meshcat=meshcat,

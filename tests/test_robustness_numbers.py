@@ -171,7 +171,7 @@ def test_estimate_refuses_a_pad_calibration_of_no_physical_sense(tmp_path, text,
 
 # ---- texture train / classify --------------------------------------------------------------------
 def _texture_set(tmp_path, bad_value=None):
-    from palpate.recordings import write_recording
+    from palpate.io.recordings import write_recording
 
     root = tmp_path / "set"
     rng = np.random.default_rng(0)
@@ -201,7 +201,7 @@ def test_texture_train_refuses_a_recording_of_huge_numbers(tmp_path):
 
 
 def test_texture_classify_refuses_a_model_with_non_finite_weights(tmp_path):
-    from palpate.texture_learning import check_model_numbers, save_model
+    from palpate.app.texture.learning import check_model_numbers, save_model
 
     model = {"format": "palpate-texture-model", "classifier": {"W": [[0.5, float("nan")]]}}
     path = tmp_path / "model.json"
@@ -370,7 +370,7 @@ def test_an_accepted_scenario_keeps_the_force_within_the_limit_and_the_barometer
 @given(cell=st.one_of(ANY_FLOAT.map(repr), st.sampled_from(["1e308", "-1e13", "1e12", "nan",
                                                                "inf", "x", ""])))
 def test_a_recording_value_is_a_reading_or_a_sentence_naming_line_and_column(tmp_path, cell):
-    from palpate.recordings import MAX_ABS_VALUE, read_recording
+    from palpate.io.recordings import MAX_ABS_VALUE, read_recording
 
     rows = ["t_s,accel_z"] + [f"{k / 100:.2f},{0.1 * k}" for k in range(20)]
     rows[4] = f"0.03,{cell}"
@@ -394,7 +394,7 @@ JSON_TREE = st.recursive(st.one_of(ANY_FLOAT, st.integers(), st.text(max_size=3)
 @SETTINGS
 @given(tree=JSON_TREE)
 def test_a_model_is_refused_exactly_when_it_holds_a_non_finite_number(tree):
-    from palpate.texture_learning import check_model_numbers
+    from palpate.app.texture.learning import check_model_numbers
 
     def bad(x):
         if isinstance(x, float):

@@ -12,11 +12,11 @@ import pytest
 
 from palpate.cli import main
 from palpate.errors import InputError
-from palpate.recordings import list_set, read_recording, write_recording
+from palpate.io.recordings import list_set, read_recording, write_recording
 from palpate.systems.texture import TEXTURES
 from palpate.systems.texture_learn import (FeatureDef, LogisticRegression, arc_length,
                                            channel_groups, slide_features, spatial_spectra)
-from palpate.texture_learning import (classify_files, evaluate_set, load_model,
+from palpate.app.texture.learning import (classify_files, evaluate_set, load_model,
                                       recording_features, train_model, write_synthetic_set)
 
 
@@ -203,7 +203,7 @@ def test_trained_at_one_speed_and_force_classifies_another(sim_sets, tmp_path, c
 @pytest.mark.slow
 def test_unknown_below_the_threshold(sim_sets, tmp_path):
     model = train_model(sim_sets / "train")
-    from palpate.texture_learning import save_model
+    from palpate.app.texture.learning import save_model
 
     save_model(model, tmp_path / "m.json")
     files = sorted((sim_sets / "test").rglob("*.csv"))[:6]
@@ -219,7 +219,7 @@ def test_a_texture_never_trained_is_unknown(tmp_path):
     """A linear model labels a texture it never saw with confidence; the novelty check (the
     Mahalanobis distance to the predicted class's training centroid, in class radii) says
     unknown instead, while a trained texture at another speed stays known."""
-    from palpate.texture_learning import save_model
+    from palpate.app.texture.learning import save_model
 
     write_synthetic_set(tmp_path / "train", textures=("B", "C", "D"), seeds=range(4))
     write_synthetic_set(tmp_path / "probe", textures=("A", "C"), speeds_m_s=(0.015,),
@@ -395,7 +395,7 @@ def test_a_bad_plate_texture_writes_nothing(tmp_path, capsys):
 
 # ---- issue 28: recordings with real-sensor statistics ------------------------------------------
 def _generated(rate, texture=0, trial=0, seed=0, **kw):
-    from palpate.texture_generator import (SensorSpec, TrialSpec, generate_trial, ten_textures,
+    from palpate.app.texture.generator import (SensorSpec, TrialSpec, generate_trial, ten_textures,
                                            trial_rng)
 
     tex = ten_textures()[texture]
@@ -431,8 +431,8 @@ def test_generated_recordings_have_the_statistics_of_the_sensor():
 def test_the_band_follows_the_rate_and_the_speed(tmp_path, rate):
     """Each channel's upper band limit is 0.45 x its own rate over the fastest slide speed: the
     vibration's grows with the row rate, the 100 Hz pressure's does not."""
-    from palpate.texture_generator import SensorSpec, ten_textures, write_generated_set
-    from palpate.texture_learning import adaptive_feature_def, set_spectra
+    from palpate.app.texture.generator import SensorSpec, ten_textures, write_generated_set
+    from palpate.app.texture.learning import adaptive_feature_def, set_spectra
 
     files = write_generated_set(tmp_path, textures=ten_textures()[:2], trials=1,
                                 sensor=SensorSpec(rate_hz=rate))
@@ -452,7 +452,7 @@ def test_selection_is_never_worse_than_the_baseline_and_unknown_is_calibrated(tm
     """Trained on four generated textures: the chosen model's cross-validated accuracy is at
     least the baseline's on the same folds, the model file says what was chosen; held-out
     recordings of the known textures are rarely unknown, an unseen texture mostly is."""
-    from palpate.texture_generator import SensorSpec, ten_textures, write_generated_set
+    from palpate.app.texture.generator import SensorSpec, ten_textures, write_generated_set
 
     tex = [ten_textures()[i] for i in (0, 1, 4, 5, 6)]   # two close gratings, roughness
     write_generated_set(tmp_path / "all", textures=tex, trials=12,
@@ -499,9 +499,9 @@ def test_band_options_are_checked(tmp_path, capsys):
 def test_generate_command_writes_a_set_evaluate_reads(tmp_path, capsys):
     """`texture generate` writes recordings that `classify` reads unchanged; a recording slid
     faster than the model's band allows is flagged (its channel named)."""
-    from palpate.texture_generator import SensorSpec, TrialSpec, ten_textures, \
+    from palpate.app.texture.generator import SensorSpec, TrialSpec, ten_textures, \
         write_generated_set
-    from palpate.texture_learning import save_model
+    from palpate.app.texture.learning import save_model
 
     assert main(["texture", "generate", "--out", str(tmp_path / "g"), "--trials", "1",
                  "--rate", "400", "--speed", "20:20.5"]) == 0

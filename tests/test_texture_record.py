@@ -14,7 +14,7 @@ from palpate.diagrams.scenario import Scenario, scenario_to_yaml
 from palpate.hardware import dynamixel_emulator as emu
 from palpate.hardware.tactile_emulator import EmulatedTactileModule
 from palpate.models.surfaces import get_surface
-from palpate.recordings import POSITION_COLUMNS, read_recording
+from palpate.io.recordings import POSITION_COLUMNS, read_recording
 
 pytestmark = pytest.mark.realtime
 
@@ -82,7 +82,7 @@ def test_dry_run_preflights_the_devices_and_moves_nothing(tmp_path, capsys):
 @pytest.mark.slow
 def test_record_train_classify_evaluate_hardware_in_the_loop(tmp_path, capsys):
     from palpate.diagrams.hil import HardwareInTheLoop
-    from palpate.texture_learning import write_synthetic_set
+    from palpate.app.texture.learning import write_synthetic_set
 
     sc = _scenario()
     survey = _survey(tmp_path, sc)

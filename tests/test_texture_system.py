@@ -263,9 +263,9 @@ def test_cli_writes_streams_spectra_report_and_prediction(tmp_path, capsys):
     assert (out / "report" / "B_spectra.png").stat().st_size > 10000
     # The slide as a recording of the full simulated station: a model trained on the pure
     # excitation core at another speed (12 mm/s) and force names it.
-    from palpate.recordings import read_recording
-    from palpate.texture_learning import classify_files, save_model, train_model
-    from palpate.texture_learning import write_synthetic_set
+    from palpate.io.recordings import read_recording
+    from palpate.app.texture.learning import classify_files, save_model, train_model
+    from palpate.app.texture.learning import write_synthetic_set
 
     rec_path = out / "recordings" / "B" / "sim_s3.csv"
     rec = read_recording(rec_path)

@@ -9,8 +9,8 @@
     palpate texture generate --out SET_DIR [--rate HZ] [--trials N] [--seed N]
     palpate texture plates --out DIR
 
-The actions are thin: palpate.texture_record (record), palpate.texture_learning (train,
-classify, evaluate), palpate.plates (plates); recordings are palpate.recordings' CSV format.
+The actions are thin: palpate.app.texture.record (record), palpate.app.texture.learning (train,
+classify, evaluate), palpate.plates (plates); recordings are palpate.io.recordings' CSV format.
 Without an action (the simulated slide):
 
 Reads the survey's ``DIR/contacts.csv`` (and ``DIR/report/metrics.json`` for the surface's name
@@ -23,7 +23,7 @@ core, noise seeds 1000-1002, at the run's speed) before the run. Writes, all at 
 
 - ``streams/<T>/imu.csv``, ``barometer.csv``, ``arm.csv``, ``truth.csv`` (see
   ``streams/README.md``);
-- ``recordings/<T>/sim_s<seed>.csv``: the slide as a recording (palpate.recordings), so a
+- ``recordings/<T>/sim_s<seed>.csv``: the slide as a recording (palpate.io.recordings), so a
   simulated set trains like a recorded one;
 - ``spectra/<T>.csv``: per stream, frequency [Hz], spatial frequency [1/m] and Welch PSD;
 - ``report/texture.json``: the plan, the safety outcome, dominant frequencies, spatial
@@ -49,7 +49,7 @@ from palpate.errors import input_error
 
 DEFAULT_OUT = "out/texture"
 TOOL = "palpate texture"
-from palpate.texture_record import PAD_MARGIN_M, SPEED_RANGE_MM_S  # noqa: E402,F401
+from palpate.app.texture.record import PAD_MARGIN_M, SPEED_RANGE_MM_S  # noqa: E402,F401
 
 
 def register(subparsers) -> None:
@@ -158,7 +158,7 @@ def register(subparsers) -> None:
                            description="Ten textures (gratings, roughness, mixtures) slid at "
                                        "20-50 mm/s by a sensor with high-rate vibration, "
                                        "pressure and positions at lower rates "
-                                       "(palpate.texture_generator).")
+                                       "(palpate.app.texture.generator).")
     g.add_argument("--out", required=True, metavar="SET_DIR")
     g.add_argument("--rate", type=float, default=2200.0, metavar="HZ",
                    help="vibration (row) rate [Hz], 200-3000 (default %(default)s)")
@@ -256,7 +256,7 @@ def _speed_m_s(value) -> float:
 
 def run_record(args) -> int:
     from palpate.fileio import claim_output_dir
-    from palpate.texture_record import RecordOptions, record_slides
+    from palpate.app.texture.record import RecordOptions, record_slides
 
     # Before the arm moves: writable, not the survey read, not another command's directory.
     claim_output_dir(args.out, command="palpate texture record",
@@ -272,7 +272,7 @@ def run_record(args) -> int:
 
 
 def run_train(args) -> int:
-    from palpate.texture_learning import save_model, train_model
+    from palpate.app.texture.learning import save_model, train_model
 
     if args.threshold is not None and not 0.0 <= args.threshold <= 1.0:
         raise input_error(f"{args.threshold}", where="--threshold",
@@ -309,7 +309,7 @@ def run_train(args) -> int:
 
 
 def run_classify(args) -> int:
-    from palpate.texture_learning import classify_files
+    from palpate.app.texture.learning import classify_files
 
     if args.threshold is not None and not 0.0 <= args.threshold <= 1.0:
         raise input_error(f"{args.threshold}", where="--threshold",
@@ -330,7 +330,7 @@ def run_classify(args) -> int:
 
 def run_evaluate(args) -> int:
     from palpate.fileio import atomic_write_text, claim_output_dir
-    from palpate.texture_learning import evaluate_set
+    from palpate.app.texture.learning import evaluate_set
 
     out = claim_output_dir(args.out, command="palpate texture evaluate", inputs=[args.set_dir])
     band, bands = _band(args)
@@ -356,7 +356,7 @@ def run_evaluate(args) -> int:
 
 def run_generate(args) -> int:
     from palpate.fileio import check_output_dir
-    from palpate.texture_generator import SensorSpec, TrialSpec, VibrationChannel, \
+    from palpate.app.texture.generator import SensorSpec, TrialSpec, VibrationChannel, \
         write_generated_set
 
     if not (math.isfinite(args.rate) and 200.0 <= args.rate <= 3000.0):
@@ -472,7 +472,7 @@ def load_survey(args: argparse.Namespace):
 
 def plan_from_survey(args, scenario, estimate, region):
     """The slide plan along x over the surveyed region (shrunk by the pad margin), downhill."""
-    from palpate.texture_record import plan_over_survey
+    from palpate.app.texture.record import plan_over_survey
 
     return plan_over_survey(estimate, region, speed_mm_s=args.speed, depth_mm=args.depth,
                             y=args.y, force_limit_N=scenario.survey.force_limit_N,
@@ -581,10 +581,10 @@ def write_outputs(out, plan, results: dict, clf, scenario) -> dict:
     """Everything into ``out`` atomically; returns the summary written to texture.json."""
     from palpate.fileio import atomic_output_dir
     from palpate.systems.texture import TEXTURES
-    from palpate.recordings import recording_text
+    from palpate.io.recordings import recording_text
     from palpate.systems.texture_features import band_energies, spatial_edges
-    from palpate.texture_learning import recording_from_logs
-    from palpate.texture_record import recording_window
+    from palpate.app.texture.learning import recording_from_logs
+    from palpate.app.texture.record import recording_window
 
     edges = spatial_edges()
     summary = {"plan": plan.to_json(), "seed": scenario.seed,
@@ -600,7 +600,7 @@ def write_outputs(out, plan, results: dict, clf, scenario) -> dict:
         for name, e in results.items():
             r = e["run"]
             _write_streams(tmp / "streams" / name, r.logs)
-            # The slide as a recording (palpate.recordings): a labelled set of one.
+            # The slide as a recording (palpate.io.recordings): a labelled set of one.
             t_rec, cols = recording_from_logs(r.logs, recording_window(plan))
             (tmp / "recordings" / name).mkdir(parents=True)
             (tmp / "recordings" / name / f"sim_s{scenario.seed}.csv").write_text(

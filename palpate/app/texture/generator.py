@@ -7,7 +7,7 @@ lower rate (held in the rows), every trial has its own contact force and gain, a
 adds noise, mains hum, an offset and quantisation. A textured surface is a *spatial* spectrum:
 gratings (with harmonics and a spacing that wanders), random roughness with a characteristic
 length, and mixtures of both. This module makes such recordings, in palpate's recording CSV
-format (palpate.recordings), so ``palpate texture evaluate`` reads them unchanged.
+format (palpate.io.recordings), so ``palpate texture evaluate`` reads them unchanged.
 
 The physics is written from sensor mechanics, not from the learnt model's features (which are
 band shares of Welch spectra in spatial frequency; palpate.systems.texture_learn):
@@ -45,7 +45,7 @@ from typing import Sequence
 
 import numpy as np
 
-from palpate.recordings import POSITION_COLUMNS, write_recording
+from palpate.io.recordings import POSITION_COLUMNS, write_recording
 
 PROFILE_DX_M = 5e-6
 
@@ -316,7 +316,7 @@ def write_generated_set(out, *, textures: Sequence[TextureSpec] | None = None, t
                         seed: int = 0, first_trial: int = 0,
                         session: str | None = None) -> list[Path]:
     """Write ``trials`` recordings per texture as ``out/<texture>/[<session>/]trial_NNN.csv``
-    (palpate.recordings format); trial k of texture i is seeded by (seed, i, k), k from
+    (palpate.io.recordings format); trial k of texture i is seeded by (seed, i, k), k from
     ``first_trial``. Returns the files."""
     textures = ten_textures() if textures is None else tuple(textures)
     files = []

@@ -1,4 +1,4 @@
-"""Train, classify and evaluate textures from recordings (palpate.recordings), and write them.
+"""Train, classify and evaluate textures from recordings (palpate.io.recordings), and write them.
 
 - :func:`set_spectra`: each recording's spectra (palpate.systems.texture_learn.SlideSpectra),
   read one file at a time (the samples are dropped once the spectra are taken);
@@ -33,7 +33,7 @@ import numpy as np
 
 from palpate.errors import InputError, input_error
 from palpate.fileio import atomic_write_text
-from palpate.recordings import (POSITION_COLUMNS, TIME_COLUMN, Recording, list_set,
+from palpate.io.recordings import (POSITION_COLUMNS, TIME_COLUMN, Recording, list_set,
                                 read_recording, write_recording)
 
 MODEL_FORMAT = "palpate-texture-model/1"
@@ -178,7 +178,7 @@ def default_feature_def(recordings: Sequence[Recording], channels: Sequence[str]
                         assumed_speed_m_s: float = 0.0):
     """The adaptive FeatureDef (full band, no levels) for recordings already read: ``channels``
     (default: every channel all recordings have)."""
-    from palpate.recordings import common_channels
+    from palpate.io.recordings import common_channels
 
     have = common_channels(recordings)
     if channels:

@@ -190,8 +190,8 @@ def record_slides(opts: RecordOptions, *, log=print) -> list[Path]:
 
 def _record_slides(opts: RecordOptions, *, log=print) -> list[Path]:
     from palpate.arm_session import device_preflight, lift_clear
-    from palpate.texture_learning import recording_from_logs
-    from palpate.recordings import write_recording
+    from palpate.app.texture.learning import recording_from_logs
+    from palpate.io.recordings import write_recording
 
     _check(opts)
     estimate, region = load_survey_estimate(opts.survey)

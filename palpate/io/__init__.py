@@ -1,0 +1,1 @@
+"""File formats: what palpate reads from and writes for the user."""
