@@ -169,8 +169,9 @@ def learnt_rows(quick: bool) -> list[dict]:
     from palpate.systems.texture import ExcitationParams
     from palpate.systems.texture_features import NearestCentroid, accuracy
     from palpate.systems.texture_learn import LogisticRegression
-    from palpate.app.texture.learning import (default_feature_def, evaluate_set, recording_features,
-                                          write_synthetic_set)
+    from palpate.app.texture.learning import (default_feature_def, evaluate_set,
+                                              recording_features)
+    from palpate.app.texture.simulated import write_synthetic_set
 
     rows = []
     n_train, n_test = (3, 2) if quick else (6, 6)

@@ -77,7 +77,8 @@ def _accuracy_rows(root: Path, quick: bool) -> list[dict]:
 
 def _unknown_rows(root: Path, quick: bool) -> list[dict]:
     from palpate.app.texture.generator import SensorSpec, ten_textures, write_generated_set
-    from palpate.app.texture.learning import UNKNOWN, classify_files, save_model, train_model
+    from palpate.app.texture.learning import UNKNOWN, classify_files, train_model
+    from palpate.app.texture.model import save_model
 
     textures = ten_textures()
     trials = 9 if quick else 21

@@ -448,7 +448,7 @@ def test_mesh_vertices_in_mm_or_degenerate_are_a_sentence(vertices, message):
 def test_texture_without_metrics_says_what_it_assumed(tmp_path):
     from argparse import Namespace
 
-    from palpate.commands.texture import load_survey
+    from palpate.app.texture.slide import load_survey
 
     survey = tmp_path / "survey"
     survey.mkdir()

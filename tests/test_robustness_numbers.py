@@ -201,7 +201,7 @@ def test_texture_train_refuses_a_recording_of_huge_numbers(tmp_path):
 
 
 def test_texture_classify_refuses_a_model_with_non_finite_weights(tmp_path):
-    from palpate.app.texture.learning import check_model_numbers, save_model
+    from palpate.app.texture.model import check_model_numbers, save_model
 
     model = {"format": "palpate-texture-model", "classifier": {"W": [[0.5, float("nan")]]}}
     path = tmp_path / "model.json"
@@ -394,7 +394,7 @@ JSON_TREE = st.recursive(st.one_of(ANY_FLOAT, st.integers(), st.text(max_size=3)
 @SETTINGS
 @given(tree=JSON_TREE)
 def test_a_model_is_refused_exactly_when_it_holds_a_non_finite_number(tree):
-    from palpate.app.texture.learning import check_model_numbers
+    from palpate.app.texture.model import check_model_numbers
 
     def bad(x):
         if isinstance(x, float):

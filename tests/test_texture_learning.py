@@ -16,8 +16,10 @@ from palpate.io.recordings import list_set, read_recording, write_recording
 from palpate.systems.texture import TEXTURES
 from palpate.systems.texture_learn import (FeatureDef, LogisticRegression, arc_length,
                                            channel_groups, slide_features, spatial_spectra)
-from palpate.app.texture.learning import (classify_files, evaluate_set, load_model,
-                                      recording_features, train_model, write_synthetic_set)
+from palpate.app.texture.learning import (classify_files, evaluate_set, recording_features,
+                                          train_model)
+from palpate.app.texture.model import load_model
+from palpate.app.texture.simulated import write_synthetic_set
 
 
 def _line_recording(path, *, speed, spacing, rate=100.0, n_s=6.0, ripple=0.0, seed=0,
@@ -203,7 +205,7 @@ def test_trained_at_one_speed_and_force_classifies_another(sim_sets, tmp_path, c
 @pytest.mark.slow
 def test_unknown_below_the_threshold(sim_sets, tmp_path):
     model = train_model(sim_sets / "train")
-    from palpate.app.texture.learning import save_model
+    from palpate.app.texture.model import save_model
 
     save_model(model, tmp_path / "m.json")
     files = sorted((sim_sets / "test").rglob("*.csv"))[:6]
@@ -219,7 +221,7 @@ def test_a_texture_never_trained_is_unknown(tmp_path):
     """A linear model labels a texture it never saw with confidence; the novelty check (the
     Mahalanobis distance to the predicted class's training centroid, in class radii) says
     unknown instead, while a trained texture at another speed stays known."""
-    from palpate.app.texture.learning import save_model
+    from palpate.app.texture.model import save_model
 
     write_synthetic_set(tmp_path / "train", textures=("B", "C", "D"), seeds=range(4))
     write_synthetic_set(tmp_path / "probe", textures=("A", "C"), speeds_m_s=(0.015,),
@@ -501,7 +503,7 @@ def test_generate_command_writes_a_set_evaluate_reads(tmp_path, capsys):
     faster than the model's band allows is flagged (its channel named)."""
     from palpate.app.texture.generator import SensorSpec, TrialSpec, ten_textures, \
         write_generated_set
-    from palpate.app.texture.learning import save_model
+    from palpate.app.texture.model import save_model
 
     assert main(["texture", "generate", "--out", str(tmp_path / "g"), "--trials", "1",
                  "--rate", "400", "--speed", "20:20.5"]) == 0

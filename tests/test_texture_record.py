@@ -82,7 +82,7 @@ def test_dry_run_preflights_the_devices_and_moves_nothing(tmp_path, capsys):
 @pytest.mark.slow
 def test_record_train_classify_evaluate_hardware_in_the_loop(tmp_path, capsys):
     from palpate.diagrams.hil import HardwareInTheLoop
-    from palpate.app.texture.learning import write_synthetic_set
+    from palpate.app.texture.simulated import write_synthetic_set
 
     sc = _scenario()
     survey = _survey(tmp_path, sc)

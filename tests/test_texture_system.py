@@ -264,8 +264,9 @@ def test_cli_writes_streams_spectra_report_and_prediction(tmp_path, capsys):
     # The slide as a recording of the full simulated station: a model trained on the pure
     # excitation core at another speed (12 mm/s) and force names it.
     from palpate.io.recordings import read_recording
-    from palpate.app.texture.learning import classify_files, save_model, train_model
-    from palpate.app.texture.learning import write_synthetic_set
+    from palpate.app.texture.learning import classify_files, train_model
+    from palpate.app.texture.model import save_model
+    from palpate.app.texture.simulated import write_synthetic_set
 
     rec_path = out / "recordings" / "B" / "sim_s3.csv"
     rec = read_recording(rec_path)
@@ -281,7 +282,7 @@ def test_cli_writes_streams_spectra_report_and_prediction(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_comparison_figures_per_sensor(tmp_path):
-    from palpate.commands.texture import plot_comparison
+    from palpate.app.texture.plots import plot_comparison
     from palpate.systems.texture import synthetic_slide
     from palpate.systems.texture_features import stream_spectra
 

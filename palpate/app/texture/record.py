@@ -190,7 +190,7 @@ def record_slides(opts: RecordOptions, *, log=print) -> list[Path]:
 
 def _record_slides(opts: RecordOptions, *, log=print) -> list[Path]:
     from palpate.arm_session import device_preflight, lift_clear
-    from palpate.app.texture.learning import recording_from_logs
+    from palpate.app.texture.simulated import recording_from_logs
     from palpate.io.recordings import write_recording
 
     _check(opts)
