@@ -159,8 +159,8 @@ def mesh_resolution(surface, *, max_cells: int, facet_deg: float, samples: int =
 
 def obj_text(vertices: np.ndarray, triangles: np.ndarray) -> str:
     """A triangle mesh as Wavefront OBJ text (1-based faces), in the vertices' units (the one
-    mesh writer, :func:`palpate.io.meshes.obj_text`)."""
-    from palpate.io.meshes import obj_text as text
+    mesh writer, :func:`palpate.mesh_io.obj_text`)."""
+    from palpate.mesh_io import obj_text as text
 
     return text(vertices, triangles)
 

@@ -15,7 +15,7 @@ from palpate.errors import InputError, input_error
 from palpate.fileio import atomic_output_dir
 from palpate.outputs import check_output_dir, check_written_by, output_lock
 from palpate.systems.bezier import BezierSurface, fit_bezier_surface
-from palpate.io.meshes import obj_bytes, ply_bytes
+from palpate.mesh_io import obj_bytes, ply_bytes
 from palpate.systems.contact_quality import QUALITIES, classify_contacts
 from palpate.systems.surface_estimator import estimate_from_arrays, parse_method
 

@@ -47,7 +47,7 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
     from palpate.io.mcap import write_survey_mcap
     from palpate.io.replay import (TRUTH_SURFACE_PATH, add_survey_overlays, control_points_of,
                                 frame_region, show_through, write_replay)
-    from palpate.io.meshes import obj_bytes, ply_bytes
+    from palpate.mesh_io import obj_bytes, ply_bytes
 
     metrics, a = survey_metrics(result, scenario, method=method)
     p, n, lines, idx, p_true, n_true, quality = (a[k] for k in (

@@ -1,4 +1,4 @@
-"""Train, classify and evaluate textures from recordings (palpate.recordings), and write them.
+"""Train, classify and evaluate textures from recordings (palpate.io.recordings).
 
 - :func:`set_spectra`: each recording's spectra (palpate.systems.texture_learn.SlideSpectra),
   read one file at a time (the samples are dropped once the spectra are taken);
@@ -10,37 +10,32 @@
 - :func:`calibrate_unknown`: the confidence and novelty thresholds of ``unknown`` from the
   out-of-fold predictions, chosen so that a texture held out of training is rejected as often
   as possible while at most ``UNKNOWN_BUDGET`` of the known recordings are;
-- :func:`train_model` / :func:`save_model` / :func:`load_model`: MODEL.json holds what the model
-  was trained on, what was chosen and why, the feature definition and the weights;
+- :func:`train_model`: the model (palpate.app.texture.model: what it was trained on, what was
+  chosen and why, the feature definition, the weights);
 - :func:`classify_files`: label and confidence per file, ``unknown`` below the calibrated
   thresholds;
 - :func:`evaluate_set`: leave-one-recording-out (or one session out when the set has session
   folders) accuracy and per-class recall of the selected model and of the baseline (Welch band
-  powers in Hz + nearest centroid) on the same folds, and the confusion matrices' PNG;
-- :func:`recording_from_streams` / :func:`write_synthetic_set`: simulated slides (the texture
-  excitation core) as recordings, so simulated and real sets train the same way.
+  powers in Hz + nearest centroid) on the same folds, and the confusion matrices' PNG.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 
-from palpate.errors import InputError, input_error
-from palpate.fileio import atomic_write_text
-from palpate.recordings import (POSITION_COLUMNS, TIME_COLUMN, Recording, list_set,
-                                read_recording, write_recording)
+from palpate.app.texture.model import (BASELINE, MODEL_FORMAT, UNKNOWN, BaselineClassifier,
+                                       load_model, novelty_batch, novelty_model, novelty_of)
+from palpate.errors import input_error
+from palpate.io.recordings import (POSITION_COLUMNS, TIME_COLUMN, Recording, list_set,
+                                   read_recording)
 
-MODEL_FORMAT = "palpate-texture-model/1"
 DEFAULT_THRESHOLD = 0.6
 DEFAULT_L2 = 1e-2
-NOVELTY_SHRINKAGE = 0.5
-UNKNOWN = "unknown"
 #: The grid of the model selection: L2 penalties, fractions of the set's spatial Nyquist for
 #: the upper band limit, and whether each group's absolute level is a feature.
 L2_GRID = (1e-3, 1e-2, 1e-1, 1.0)
@@ -53,7 +48,6 @@ K_MIN_PER_M = 80.0
 #: Fraction of known recordings that calibrated thresholds may call unknown (out of fold), kept
 #: under the issue's 5 % to leave room for the final model's difference from the fold models.
 UNKNOWN_BUDGET = 0.04
-BASELINE = "baseline_nearest_centroid"
 #: Folds of the out-of-fold values the unknown thresholds are calibrated on.
 CALIBRATION_FOLDS = 10
 
@@ -178,7 +172,7 @@ def default_feature_def(recordings: Sequence[Recording], channels: Sequence[str]
                         assumed_speed_m_s: float = 0.0):
     """The adaptive FeatureDef (full band, no levels) for recordings already read: ``channels``
     (default: every channel all recordings have)."""
-    from palpate.recordings import common_channels
+    from palpate.io.recordings import common_channels
 
     have = common_channels(recordings)
     if channels:
@@ -214,53 +208,11 @@ def cv_folds(labels: Sequence[str], groups: Sequence[str], n_folds: int = CV_FOL
     return fold
 
 
-class _Baseline:
-    """The baseline (Welch Hz band powers + z-scored nearest centroid) with probabilities
-    softmax(-d^2 / (2 T)) over the centroid distances d, T the training recordings' mean
-    squared distance to their own centroid, for calibration like the logistic model."""
-
-    def __init__(self):
-        from palpate.systems.texture_features import NearestCentroid
-
-        self.nc = NearestCentroid()
-
-    def fit(self, X, y, **_):
-        self.nc.fit(X, y)
-        self.classes_, self.mean_ = self.nc.classes_, self.nc.mean_
-        self.scale_ = np.where(np.isfinite(self.nc.scale_), self.nc.scale_, 1e300)
-        own = [self.classes_.index(c) for c in y]
-        d2 = self.nc.distances(X)[np.arange(len(own)), own] ** 2
-        self.temperature_ = float(max(np.mean(d2), 1e-12))
-        return self
-
-    def predict_proba(self, X):
-        d2 = self.nc.distances(X) ** 2
-        z = -0.5 * (d2 - d2.min(axis=1, keepdims=True)) / self.temperature_
-        p = np.exp(z)
-        return p / p.sum(axis=1, keepdims=True)
-
-    def predict(self, X):
-        return self.nc.predict(X)
-
-    def to_json(self):
-        return {"kind": BASELINE, "temperature": self.temperature_, **self.nc.to_json()}
-
-    @classmethod
-    def from_json(cls, data):
-        from palpate.systems.texture_features import NearestCentroid
-
-        m = cls()
-        m.nc = NearestCentroid.from_json(data)
-        m.temperature_ = float(data["temperature"])
-        m.classes_, m.mean_ = m.nc.classes_, m.nc.mean_
-        m.scale_ = np.where(np.isfinite(m.nc.scale_), m.nc.scale_, 1e300)
-        return m
-
 
 def _make(cand: dict):
     from palpate.systems.texture_learn import LogisticRegression
 
-    return _Baseline() if cand["kind"] == BASELINE else LogisticRegression(cand["l2"])
+    return BaselineClassifier() if cand["kind"] == BASELINE else LogisticRegression(cand["l2"])
 
 
 def _oof(cand: dict, X, labels, folds):
@@ -462,100 +414,10 @@ def train_model(set_dir, *, channels: Sequence[str] | None = None, l2: float | N
             "classifier": clf.to_json(), "trained_on": str(set_dir)}
 
 
-def novelty_model(clf, X, labels, *, shrinkage: float = NOVELTY_SHRINKAGE) -> dict:
-    """Per class, the centroid of its training features in the classifier's z-scored space, and
-    the pooled within-class covariance shrunk toward its diagonal (``shrinkage``), whose
-    Mahalanobis distance measures how unlike the training set a recording is; each class's
-    radius is its members' RMS distance (classes of one recording get the median radius of the
-    others). A linear model labels a texture it never saw with confidence; the distance in
-    radii to the predicted class's centroid shows it (``classify --novelty``)."""
-    Z = (np.asarray(X, float) - clf.mean_) / clf.scale_
-    lab = np.asarray(labels)
-    cent = {c: Z[lab == c].mean(axis=0) for c in clf.classes_}
-    R = np.vstack([Z[lab == c] - cent[c] for c in clf.classes_])
-    Sw = (R.T @ R) / len(R)
-    # Shrunk toward its own diagonal (each feature's within-class variance, floored): the
-    # directions that tell the textures apart keep their small within-class spread.
-    diag = np.maximum(np.diag(Sw), 1e-6)
-    S = (1 - shrinkage) * Sw + shrinkage * np.diag(diag)
-    Si = np.linalg.inv(S)
-
-    rad = {}
-    for c in clf.classes_:
-        D = Z[lab == c] - cent[c]
-        rad[c] = float(np.sqrt(max(np.einsum("ij,jk,ik->i", D, Si, D).mean(), 0.0)))
-    positive = [r for r in rad.values() if r > 0]
-    fallback = float(np.median(positive)) if positive else 1.0
-    return {"shrinkage": float(shrinkage), "inverse_covariance": Si.tolist(),
-            "centroids": {c: cent[c].tolist() for c in clf.classes_},
-            "radius": {c: (r if r > 0 else fallback) for c, r in rad.items()}}
-
-
-def novelty_batch(nov: dict, clf, X, labels) -> np.ndarray:
-    """:func:`novelty_of` of every row of X (n, d) to its label's centroid (n,) [radii]."""
-    Z = (np.atleast_2d(np.asarray(X, float)) - clf.mean_) / clf.scale_
-    D = Z - np.asarray([nov["centroids"][c] for c in labels], float)
-    Si = np.asarray(nov["inverse_covariance"], float)
-    r = np.asarray([nov["radius"][c] for c in labels], float)
-    return np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", D, Si, D), 0.0)) / r
-
-
-def novelty_of(nov: dict, clf, x, label: str) -> float:
-    """Mahalanobis distance of features ``x`` to ``label``'s training centroid, in radii."""
-    z = (np.asarray(x, float) - clf.mean_) / clf.scale_
-    d = z - np.asarray(nov["centroids"][label])
-    Si = np.asarray(nov["inverse_covariance"])
-    return float(np.sqrt(max(d @ Si @ d, 0.0)) / nov["radius"][label])
-
 
 def _has_sessions(items) -> bool:
     return any("/" not in i.group for i in items)
 
-
-def check_model_numbers(model, *, where: str, key: str = "") -> None:
-    """Refuse (InputError naming the key) a model holding a non-finite number: JSON readers
-    accept NaN and Infinity, and a classifier with one such weight says "unknown (confidence
-    nan)" for every recording."""
-    if isinstance(model, dict):
-        for k, v in model.items():
-            check_model_numbers(v, where=where, key=f"{key}.{k}" if key else str(k))
-    elif isinstance(model, list):
-        for i, v in enumerate(model):
-            check_model_numbers(v, where=where, key=f"{key}[{i}]")
-    elif isinstance(model, float) and not np.isfinite(model):
-        raise input_error(f"{key or 'the model'} is {model}, not a finite number", where=where,
-                          fix="train the model again (palpate texture train) on recordings "
-                              "with finite values")
-
-
-def save_model(model: dict, path) -> None:
-    check_model_numbers(model, where=f"the model for {path}")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(path, json.dumps(model, indent=1) + "\n")
-
-
-def load_model(path):
-    """(model dict, FeatureDef, classifier) from MODEL.json; InputError if broken."""
-    from palpate.systems.texture_learn import FeatureDef, LogisticRegression
-
-    path = Path(path)
-    try:
-        model = json.loads(path.read_text(encoding="utf-8"))
-        if not isinstance(model, dict):  # `[]`, a number: a JSON file, not a model
-            raise ValueError(f"it holds {type(model).__name__} {str(model)[:40]}, not a model")
-        check_model_numbers(model, where=str(path))
-        if model.get("format") != MODEL_FORMAT:
-            raise ValueError(f"format is {model.get('format')!r}, not {MODEL_FORMAT!r}")
-        data = model["classifier"]
-        clf = (_Baseline.from_json(data) if data.get("kind") == BASELINE
-               else LogisticRegression.from_json(data))
-        return model, FeatureDef.from_json(model["features"]), clf
-    except InputError:
-        raise
-    except (OSError, ValueError, KeyError, TypeError, AttributeError, IndexError) as e:
-        raise input_error(f"is not a texture model ({e})", where=str(path),
-                          fix="give a file written by palpate texture train") from None
 
 
 def classify_files(model_path, files: Sequence, *, threshold: float | None = None,
@@ -697,135 +559,13 @@ def _evaluate(items, chans, *, l2, png, speed_m_s, band, n_bands, progress) -> d
            "files": [str(i.path) for i in items],
            "speed_m_s": [sp.speed_m_s for sp in spectra]}
     if png is not None:
+        from palpate.app.texture.plots import plot_confusions
+
         plot_confusions(png, res)
     return res
 
 
-def plot_confusions(path, res: dict) -> None:
-    """Ours and the baseline's confusion matrices side by side (rows true, columns predicted),
-    atomically written to ``path``."""
-    import io
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from palpate.fileio import atomic_write_bytes
-
-    labels = res["labels"]
-    longest = max(map(len, labels))
-    extra = 0.09 * longest if longest > 3 else 0.0      # room for the rotated names
-    fig, axes = plt.subplots(1, 2, figsize=(4 + 1.2 * len(labels),
-                                            2.8 + 0.6 * len(labels) + extra))
-    for ax, key, title in zip(axes, ("ours", "baseline"),
-                              ("learnt: spatial features, selected by cross-validation",
-                               "Welch Hz band powers + nearest centroid")):
-        C = np.asarray(res[key]["confusion"], float)
-        frac = C / np.maximum(C.sum(axis=1, keepdims=True), 1)
-        ax.imshow(frac, cmap="Blues", vmin=0, vmax=1)
-        for i in range(len(labels)):
-            for j in range(len(labels)):
-                ax.text(j, i, f"{int(C[i, j])}", ha="center", va="center",
-                        color="white" if frac[i, j] > 0.5 else "black", fontsize=9)
-        ax.set_xticks(range(len(labels)), labels, rotation=45 if max(map(len, labels)) > 3
-                      else 0, ha="right" if max(map(len, labels)) > 3 else "center")
-        ax.set_yticks(range(len(labels)), labels)
-        ax.set_xlabel("predicted")
-        ax.set_ylabel("true")
-        ax.set_title(f"{title}\naccuracy {res[key]['accuracy']:.3f}", fontsize=9)
-    fig.suptitle(f"held out by {res['grouping']} ({res['folds']} folds, "
-                 f"{res['recordings']} recordings)", fontsize=9)
-    fig.tight_layout(rect=(0, 0, 1, 0.94))
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(path, buf.getvalue())
-
-
-# ---- simulated slides as recordings ------------------------------------------------------------
-IMU_COLUMNS = ("ax_S_mps2", "ay_S_mps2", "az_S_mps2", "gx_S_radps", "gy_S_radps", "gz_S_radps",
-               "mx_S_uT", "my_S_uT", "mz_S_uT")
-
-
-def recording_columns(t_imu, accel_S, gyro_S, mag_S, t_baro, pressure_kPa, p_WE) -> dict:
-    """Recording columns at the IMU's times: the IMU axes, the pressure held from its own
-    (slower) samples, and the end-effector position p_WE (n, 3) [m] in W."""
-    t_imu, t_baro = np.asarray(t_imu, float), np.asarray(t_baro, float)
-    idx = np.clip(np.searchsorted(t_baro, t_imu + 1e-9, side="right") - 1, 0, len(t_baro) - 1)
-    cols = {}
-    for j, name in enumerate(IMU_COLUMNS):
-        src = (accel_S, gyro_S, mag_S)[j // 3]
-        cols[name] = np.asarray(src, float)[:, j % 3]
-    cols["pressure_kPa"] = np.asarray(pressure_kPa, float)[idx]
-    p = np.asarray(p_WE, float)
-    for j, name in enumerate(POSITION_COLUMNS):
-        cols[name] = p[:, j]
-    return cols
-
-
-def recording_from_streams(streams, *, window: tuple[float, float] | None = None):
-    """(t, columns) of a SlideStreams (palpate.systems.texture_features) with p_WE, cropped to
-    ``window`` [s] (default: the whole stream) and started at t = 0."""
-    if streams.p_WE is None:
-        raise ValueError("the streams hold no end-effector positions")
-    cols = recording_columns(streams.t_imu, streams.accel_S, streams.gyro_S, streams.mag_S,
-                             streams.t_baro, streams.pressure_kPa, streams.p_WE)
-    t = np.asarray(streams.t_imu, float)
-    keep = np.ones(t.size, bool) if window is None else (t >= window[0]) & (t <= window[1])
-    return t[keep] - t[keep][0], {k: v[keep] for k, v in cols.items()}
-
-
-def recording_from_logs(logs: dict, window: tuple[float, float]):
-    """(t, columns) of a slide's logs (palpate.diagrams.texture.run_texture_slide: simulated or
-    hardware station) inside ``window`` [s]; p_WE by forward kinematics of the measured joints."""
-    from palpate.systems.arm_ik import fk_X_WE
-
-    t, a = logs["imu_accel_S"]
-    tq, q = logs["arm_position_measured"]
-    qi = np.column_stack([np.interp(t, tq, q[:, j]) for j in range(q.shape[1])])
-    p = np.stack([np.asarray(fk_X_WE(qq))[:3, 3] for qq in qi])
-    tb, pb = logs["pressure_kPa"]
-    cols = recording_columns(t, a, logs["imu_gyro_S"][1], logs["imu_mag_S"][1], tb, pb[:, 0], p)
-    keep = (t >= window[0]) & (t <= window[1])
-    return t[keep] - t[keep][0], {k: v[keep] for k, v in cols.items()}
-
-
-def write_synthetic_set(out, *, textures: Sequence[str] = ("A", "B", "C", "D"),
-                        speeds_m_s: Sequence[float] = (0.01,), forces_N: Sequence[float] = (1.0,),
-                        seeds: Sequence[int] = (0, 1, 2), session: str | None = None,
-                        surface_name: str = "curved_ramp", x_start: float = 0.17,
-                        x_end: float = 0.13, y0: float = 0.0, scenario=None,
-                        params=None) -> list[Path]:
-    """Simulated slides (palpate.systems.texture.synthetic_slide over the truth surface, with the
-    station's sensor models) as recordings ``out/<texture>/[<session>/]v<mm/s>_f<N>_s<seed>.csv``
-    for every texture, speed, force and seed (``params``: the excitation model's
-    ExcitationParams, default its defaults). Returns the files."""
-    from palpate.diagrams.scenario import Scenario
-    from palpate.models.surfaces import get_surface
-    from palpate.systems.texture import TEXTURES, ExcitationParams, synthetic_slide
-
-    scenario = Scenario() if scenario is None else scenario
-    surface = get_surface(surface_name)
-    files = []
-    for name in textures:
-        for v in speeds_m_s:
-            for fN in forces_N:
-                for seed in seeds:
-                    st = synthetic_slide(TEXTURES[name], surface, scenario, speed_m_s=float(v),
-                                         seed=int(seed), x_start=x_start, x_end=x_end, y0=y0,
-                                         force_N=float(fN),
-                                         params=params or ExcitationParams())
-                    t, cols = recording_from_streams(st)
-                    folder = Path(out) / name / (session or "")
-                    files.append(write_recording(
-                        folder / f"v{v * 1e3:g}_f{fN:g}_s{seed}.csv", t, cols))
-    return files
-
-
-__all__ = ["DEFAULT_THRESHOLD", "Features", "IMU_COLUMNS", "MODEL_FORMAT", "UNKNOWN",
-           "classify_files", "default_feature_def", "evaluate_features", "evaluate_set",
-           "load_model", "novelty_model", "novelty_of", "plot_confusions", "recording_columns",
-           "recording_features", "recording_from_logs", "recording_from_streams", "save_model",
-           "train_model", "write_synthetic_set"]
+__all__ = ["DEFAULT_THRESHOLD", "Features", "MODEL_FORMAT", "UNKNOWN", "adaptive_feature_def",
+           "calibrate_unknown", "classify_files", "default_feature_def", "evaluate_features",
+           "evaluate_set", "recording_features", "recording_spectra", "select_model",
+           "set_channels", "set_spectra", "train_model"]

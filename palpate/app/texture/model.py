@@ -1,0 +1,167 @@
+"""The texture model file and what it holds beyond the classifier (issue 18, 28).
+
+- :class:`BaselineClassifier`: the issue's baseline (Welch Hz band powers + z-scored nearest
+  centroid) with probabilities, so it can be selected and calibrated like the learnt model;
+- :func:`novelty_model` / :func:`novelty_batch` / :func:`novelty_of`: how far a recording lies
+  from the training recordings of a class, in class radii (the novelty of ``unknown``);
+- :func:`save_model` / :func:`load_model` / :func:`check_model_numbers`: MODEL.json, refused
+  when broken or holding a non-finite number.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from palpate.errors import InputError, input_error
+from palpate.fileio import atomic_write_text
+
+MODEL_FORMAT = "palpate-texture-model/1"
+NOVELTY_SHRINKAGE = 0.5
+UNKNOWN = "unknown"
+BASELINE = "baseline_nearest_centroid"
+
+
+class BaselineClassifier:
+    """The baseline (Welch Hz band powers + z-scored nearest centroid) with probabilities
+    softmax(-d^2 / (2 T)) over the centroid distances d, T the training recordings' mean
+    squared distance to their own centroid, for calibration like the logistic model."""
+
+    def __init__(self):
+        from palpate.systems.texture_features import NearestCentroid
+
+        self.nc = NearestCentroid()
+
+    def fit(self, X, y, **_):
+        self.nc.fit(X, y)
+        self.classes_, self.mean_ = self.nc.classes_, self.nc.mean_
+        self.scale_ = np.where(np.isfinite(self.nc.scale_), self.nc.scale_, 1e300)
+        own = [self.classes_.index(c) for c in y]
+        d2 = self.nc.distances(X)[np.arange(len(own)), own] ** 2
+        self.temperature_ = float(max(np.mean(d2), 1e-12))
+        return self
+
+    def predict_proba(self, X):
+        d2 = self.nc.distances(X) ** 2
+        z = -0.5 * (d2 - d2.min(axis=1, keepdims=True)) / self.temperature_
+        p = np.exp(z)
+        return p / p.sum(axis=1, keepdims=True)
+
+    def predict(self, X):
+        return self.nc.predict(X)
+
+    def to_json(self):
+        return {"kind": BASELINE, "temperature": self.temperature_, **self.nc.to_json()}
+
+    @classmethod
+    def from_json(cls, data):
+        from palpate.systems.texture_features import NearestCentroid
+
+        m = cls()
+        m.nc = NearestCentroid.from_json(data)
+        m.temperature_ = float(data["temperature"])
+        m.classes_, m.mean_ = m.nc.classes_, m.nc.mean_
+        m.scale_ = np.where(np.isfinite(m.nc.scale_), m.nc.scale_, 1e300)
+        return m
+
+
+
+def novelty_model(clf, X, labels, *, shrinkage: float = NOVELTY_SHRINKAGE) -> dict:
+    """Per class, the centroid of its training features in the classifier's z-scored space, and
+    the pooled within-class covariance shrunk toward its diagonal (``shrinkage``), whose
+    Mahalanobis distance measures how unlike the training set a recording is; each class's
+    radius is its members' RMS distance (classes of one recording get the median radius of the
+    others). A linear model labels a texture it never saw with confidence; the distance in
+    radii to the predicted class's centroid shows it (``classify --novelty``)."""
+    Z = (np.asarray(X, float) - clf.mean_) / clf.scale_
+    lab = np.asarray(labels)
+    cent = {c: Z[lab == c].mean(axis=0) for c in clf.classes_}
+    R = np.vstack([Z[lab == c] - cent[c] for c in clf.classes_])
+    Sw = (R.T @ R) / len(R)
+    # Shrunk toward its own diagonal (each feature's within-class variance, floored): the
+    # directions that tell the textures apart keep their small within-class spread.
+    diag = np.maximum(np.diag(Sw), 1e-6)
+    S = (1 - shrinkage) * Sw + shrinkage * np.diag(diag)
+    Si = np.linalg.inv(S)
+
+    rad = {}
+    for c in clf.classes_:
+        D = Z[lab == c] - cent[c]
+        rad[c] = float(np.sqrt(max(np.einsum("ij,jk,ik->i", D, Si, D).mean(), 0.0)))
+    positive = [r for r in rad.values() if r > 0]
+    fallback = float(np.median(positive)) if positive else 1.0
+    return {"shrinkage": float(shrinkage), "inverse_covariance": Si.tolist(),
+            "centroids": {c: cent[c].tolist() for c in clf.classes_},
+            "radius": {c: (r if r > 0 else fallback) for c, r in rad.items()}}
+
+
+def novelty_batch(nov: dict, clf, X, labels) -> np.ndarray:
+    """:func:`novelty_of` of every row of X (n, d) to its label's centroid (n,) [radii]."""
+    Z = (np.atleast_2d(np.asarray(X, float)) - clf.mean_) / clf.scale_
+    D = Z - np.asarray([nov["centroids"][c] for c in labels], float)
+    Si = np.asarray(nov["inverse_covariance"], float)
+    r = np.asarray([nov["radius"][c] for c in labels], float)
+    return np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", D, Si, D), 0.0)) / r
+
+
+def novelty_of(nov: dict, clf, x, label: str) -> float:
+    """Mahalanobis distance of features ``x`` to ``label``'s training centroid, in radii."""
+    z = (np.asarray(x, float) - clf.mean_) / clf.scale_
+    d = z - np.asarray(nov["centroids"][label])
+    Si = np.asarray(nov["inverse_covariance"])
+    return float(np.sqrt(max(d @ Si @ d, 0.0)) / nov["radius"][label])
+
+
+
+def check_model_numbers(model, *, where: str, key: str = "") -> None:
+    """Refuse (InputError naming the key) a model holding a non-finite number: JSON readers
+    accept NaN and Infinity, and a classifier with one such weight says "unknown (confidence
+    nan)" for every recording."""
+    if isinstance(model, dict):
+        for k, v in model.items():
+            check_model_numbers(v, where=where, key=f"{key}.{k}" if key else str(k))
+    elif isinstance(model, list):
+        for i, v in enumerate(model):
+            check_model_numbers(v, where=where, key=f"{key}[{i}]")
+    elif isinstance(model, float) and not np.isfinite(model):
+        raise input_error(f"{key or 'the model'} is {model}, not a finite number", where=where,
+                          fix="train the model again (palpate texture train) on recordings "
+                              "with finite values")
+
+
+def save_model(model: dict, path) -> None:
+    check_model_numbers(model, where=f"the model for {path}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps(model, indent=1) + "\n")
+
+
+def load_model(path):
+    """(model dict, FeatureDef, classifier) from MODEL.json; InputError if broken."""
+    from palpate.systems.texture_learn import FeatureDef, LogisticRegression
+
+    path = Path(path)
+    try:
+        model = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(model, dict):  # `[]`, a number: a JSON file, not a model
+            raise ValueError(f"it holds {type(model).__name__} {str(model)[:40]}, not a model")
+        check_model_numbers(model, where=str(path))
+        if model.get("format") != MODEL_FORMAT:
+            raise ValueError(f"format is {model.get('format')!r}, not {MODEL_FORMAT!r}")
+        data = model["classifier"]
+        clf = (BaselineClassifier.from_json(data) if data.get("kind") == BASELINE
+               else LogisticRegression.from_json(data))
+        return model, FeatureDef.from_json(model["features"]), clf
+    except InputError:
+        raise
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, IndexError) as e:
+        raise input_error(f"is not a texture model ({e})", where=str(path),
+                          fix="give a file written by palpate texture train") from None
+
+
+
+__all__ = ["BASELINE", "BaselineClassifier", "MODEL_FORMAT", "NOVELTY_SHRINKAGE", "UNKNOWN",
+           "check_model_numbers", "load_model", "novelty_batch", "novelty_model", "novelty_of",
+           "save_model"]
