@@ -6,7 +6,7 @@
   the surface, on the estimate's conservative mode (palpate.systems.slide_plan);
 - :func:`record_slides`: ``palpate texture record``. The slide diagram
   (palpate.diagrams.texture) over ``make_station(hardware=True)`` with every safety of
-  ``palpate deploy`` (palpate.arm_session): the device preflight before any motion, every
+  ``palpate deploy`` (palpate.app.arm_session): the device preflight before any motion, every
   waypoint reachable pointing down (the plan's IK) from the arm's *measured* pose, the lift-off
   of a pad left on the surface, pacing that never races, the force limit through the barometer
   (the slide supervisor lifts straight up and latches), and on any fault or Ctrl-C the arm is
@@ -150,7 +150,7 @@ def _next_files(folder: Path, n: int) -> list[Path]:
 
 
 def run_hardware_slide(scenario, plan, *, rate: float):
-    """One slide of ``plan`` on the hardware station, paced by palpate.arm_session.Pacer;
+    """One slide of ``plan`` on the hardware station, paced by palpate.app.arm_session.Pacer;
     returns the TextureRun. Any exception (a fault, Ctrl-C) stops the arm first; the station is
     closed (arm holding) in every case."""
     from palpate.app.arm_session import Pacer
