@@ -27,8 +27,11 @@ band shares of Welch spectra in spatial frequency; palpate.systems.texture_learn
    the same resonance. It is simulated at 4x the channel's rate and decimated with an
    anti-alias filter, then gets a per-trial gain (log-normal), the force's gain F^0.5, white
    noise, mains hum, an offset and an ADC's quantisation.
-5. Pressure: the contact force (per trial, with a slow wander) over the patch plus the texture
-   seen through a wider footprint, at its own rate, noisy, quantised, held in the rows.
+   The touch-down rings the resonance and the breakaway makes a burst of friction noise (a
+   non-stationary onset); the offset drifts (thermal) at a rate drawn per trial.
+5. Pressure: the contact force (per trial, with a slow wander, ramped in at the touch-down)
+   over the patch plus the texture seen through a wider footprint, at its own rate, with a
+   drift, noisy, quantised, held in the rows.
 6. Positions p_WE [m] of the end effector in W at their own rate, with noise and quantisation,
    held in the rows.
 
@@ -88,7 +91,7 @@ class VibrationChannel:
     """A vibration sensor: column ``name``, resonance ``f_n_hz`` [Hz] with damping ``zeta``,
     ``gain`` [unit per m/s^2], white noise ``noise`` [unit RMS], ``lsb`` [unit], mains hum of
     ``hum`` [unit] at ``hum_hz``, friction noise ``friction`` [m/s^2 RMS per N at 25 mm/s
-    and mu = 1]."""
+    and mu = 1], offset drift ``drift`` [unit/s RMS over trials] (thermal)."""
 
     name: str = "vibration_V"
     f_n_hz: float = 350.0
@@ -99,6 +102,7 @@ class VibrationChannel:
     hum: float = 1.5e-3
     hum_hz: float = 50.0
     friction: float = 0.05
+    drift: float = 0.02
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,7 +110,8 @@ class SensorSpec:
     """The rig: the row rate (the vibration channels' rate) ``rate_hz`` [Hz], the vibration
     channels, the pressure channel's rate [Hz], gain [kPa/N], texture gain [kPa/m], noise
     [kPa RMS] and LSB [kPa], the positions' rate [Hz], noise [m RMS] and LSB [m], the contact
-    patch width at 1 N ``patch_m`` [m] and the pressure footprint's width [m]."""
+    patch width at 1 N ``patch_m`` [m], the pressure footprint's width [m] and the barometer's
+    drift [kPa/s RMS over trials]."""
 
     rate_hz: float = 2200.0
     vibration: tuple[VibrationChannel, ...] = (VibrationChannel(),)
@@ -120,6 +125,7 @@ class SensorSpec:
     position_lsb_m: float = 1e-5
     patch_m: float = 20e-6
     footprint_m: float = 3e-3
+    pressure_drift_kpa_s: float = 0.01
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,7 +133,11 @@ class TrialSpec:
     """How trials vary: nominal speed range [m/s] (uniform per trial), relative speed ripple
     (sinusoid of 0.3-1.2 Hz) and wander (OU, relative RMS), normal force range [N] (log-uniform
     per trial) with a relative slow wander, the per-trial gain's log-normal sigma, the slide's
-    path length [m] and the rest before and after [s]."""
+    path length [m] and the rest before and after [s]; the non-stationary onset: the touch-down
+    (in the first rest, the force ramps up over 0.15 s from a random instant) rings the
+    resonance with ``onset`` [m/s^2 per N, up to, uniform per trial], and the breakaway
+    (static to sliding friction) multiplies the friction noise by 1 + ``breakaway`` decaying
+    over 0.15 s from the slide's start."""
 
     speed_m_s: tuple[float, float] = (0.023, 0.027)
     speed_ripple: float = 0.05
@@ -137,6 +147,8 @@ class TrialSpec:
     gain_sigma: float = 0.15
     path_m: float = 0.12
     rest_s: float = 0.4
+    onset: float = 2.0
+    breakaway: float = 3.0
 
 
 def ten_textures() -> tuple[TextureSpec, ...]:
@@ -158,6 +170,25 @@ def ten_textures() -> tuple[TextureSpec, ...]:
                     (Roughness(10 * um, 0.3e-3, 0.8),), 0.5),
         TextureSpec("mix_1.0_rough", (Grating(1.0e-3, 20 * um, 0.5, 2.0),),
                     (Roughness(10 * um, 0.3e-3, 0.8),), 0.5),
+    )
+
+
+def fabric_textures() -> tuple[TextureSpec, ...]:
+    """Another material family, for held-out checks (nothing was tuned on it): woven fabrics
+    (two interleaved thread gratings and fibre fuzz), felt, sandpapers (grain-sized roughness),
+    corrugated card and silk, with their own friction coefficients."""
+    um = 1e-6
+    fuzz = Roughness(6 * um, 0.08e-3, 0.7)
+    return (
+        TextureSpec("denim", (Grating(0.8e-3, 30 * um, 0.55, 2.5, 0.04),
+                              Grating(0.4e-3, 12 * um, 0.5, 1.5, 0.04)), (fuzz,), 0.7),
+        TextureSpec("canvas", (Grating(1.3e-3, 35 * um, 0.5, 1.5, 0.05),), (fuzz,), 0.6),
+        TextureSpec("felt", (), (Roughness(25 * um, 0.6e-3, 0.4), fuzz), 0.8),
+        TextureSpec("sandpaper_p80", (), (Roughness(40 * um, 0.2e-3, 0.9),), 0.9),
+        TextureSpec("corrugated_card", (Grating(3.5e-3, 60 * um, 0.5, 1.0, 0.01),),
+                    (Roughness(5 * um, 0.05e-3, 0.8),), 0.5),
+        TextureSpec("silk", (Grating(0.25e-3, 5 * um, 0.5, 1.0, 0.03),),
+                    (Roughness(2 * um, 0.05e-3, 0.8),), 0.3),
     )
 
 
@@ -268,20 +299,30 @@ def generate_trial(tex: TextureSpec, sensor: SensorSpec, trial: TrialSpec, rng):
     x_prof, h = surface_profile(tex, float(x_int[-1]) + 1e-3, rng)
     width = sensor.patch_m * force0 ** (1.0 / 3.0)
     h_patch = gaussian_lowpass(h, PROFILE_DX_M, width)
-    u = np.interp(x_int, x_prof, h_patch)
+    # Contact: the pad touches down in the first rest and the force ramps in over 0.15 s.
+    t_touch = trial.rest_s * rng.uniform(0.2, 0.6)
+    contact = np.clip((t_int - t_touch) / 0.15, 0.0, 1.0)
+    u = np.interp(x_int, x_prof, h_patch) * contact
     moving = np.gradient(x_int) > 0
+    t_start = float(t_int[np.argmax(moving)])
+    burst = 1.0 + trial.breakaway * np.exp(-np.maximum(t_int - t_start, 0.0) / 0.15) * moving
     cols = {}
     for ch in sensor.vibration:
         acc = _base_excited_acceleration(u, fs_int, ch.f_n_hz, ch.zeta)
-        # Friction noise: white force ~ mu F v through the same resonance (a band-pass).
+        # Friction noise: white force ~ mu F v through the same resonance (a band-pass), louder
+        # at the breakaway.
         fric = (tex.mu * force0 * np.gradient(x_int) * fs_int / 0.025 * ch.friction
-                * rng.standard_normal(t_int.size))
+                * rng.standard_normal(t_int.size)) * burst
         acc = acc + _resonance(fric, fs_int, ch.f_n_hz, ch.zeta) * moving
+        # The touch-down rings the resonance (a decaying sine from t_touch).
+        wn, tau = 2 * np.pi * ch.f_n_hz, np.maximum(t_int - t_touch, 0.0)
+        ring = np.exp(-ch.zeta * wn * tau) * np.sin(wn * math.sqrt(1 - ch.zeta ** 2) * tau)
+        acc = acc + rng.uniform(0.0, trial.onset) * force0 * ring * (t_int >= t_touch)
         y = resample_poly(acc, 1, over)[:n]          # anti-aliased to the channel's rate
         gain = ch.gain * math.exp(trial.gain_sigma * rng.standard_normal()) * force0 ** 0.5
         y = gain * y + ch.noise * rng.standard_normal(n)
         y += ch.hum * np.sin(2 * np.pi * ch.hum_hz * t + rng.uniform(0, 2 * np.pi))
-        y += rng.normal(0.0, 0.05)                   # offset
+        y += rng.normal(0.0, 0.05) + ch.drift * rng.standard_normal() * t   # offset, drift
         cols[ch.name] = _quantise(y, ch.lsb)
     # Pressure at its own rate: the force (slow wander) and the texture under the footprint.
     tp = np.arange(0.0, t[-1], 1.0 / sensor.pressure_rate_hz)
@@ -289,8 +330,10 @@ def generate_trial(tex: TextureSpec, sensor: SensorSpec, trial: TrialSpec, rng):
     h_foot = gaussian_lowpass(h, PROFILE_DX_M, sensor.footprint_m)
     wander = 1 + trial.force_wander * np.sin(2 * np.pi * rng.uniform(0.1, 0.4) * tp
                                               + rng.uniform(0, 2 * np.pi))
-    p = (101.3 + sensor.pressure_kpa_per_n * force0 * wander
-         + sensor.pressure_kpa_per_m * np.interp(xp, x_prof, h_foot)
+    on = np.interp(tp, t_int, contact)
+    p = (101.3 + sensor.pressure_kpa_per_n * force0 * wander * on
+         + sensor.pressure_kpa_per_m * np.interp(xp, x_prof, h_foot) * on
+         + sensor.pressure_drift_kpa_s * rng.standard_normal() * tp
          + sensor.pressure_noise_kpa * rng.standard_normal(tp.size))
     cols["pressure_kPa"] = _hold(t, tp, _quantise(p, sensor.pressure_lsb_kpa))
     # Positions p_WE at their own rate: a straight path at a random heading in the plane.
@@ -329,5 +372,5 @@ def write_generated_set(out, *, textures: Sequence[TextureSpec] | None = None, t
 
 
 __all__ = ["Grating", "PROFILE_DX_M", "Roughness", "SensorSpec", "TextureSpec", "TrialSpec",
-           "VibrationChannel", "gaussian_lowpass", "generate_trial", "slide_motion",
-           "surface_profile", "ten_textures", "trial_rng", "write_generated_set"]
+           "VibrationChannel", "fabric_textures", "gaussian_lowpass", "generate_trial",
+           "slide_motion", "surface_profile", "ten_textures", "trial_rng", "write_generated_set"]
