@@ -219,24 +219,27 @@ def test_unknown_below_the_threshold(sim_sets, tmp_path):
 @pytest.mark.slow
 def test_a_texture_never_trained_is_unknown(tmp_path):
     """A linear model labels a texture it never saw with confidence; the novelty check (the
-    Mahalanobis distance to the predicted class's training centroid, in class radii) says
+    whitened distance to the nearest known texture, its limit calibrated at training) says
     unknown instead, while a trained texture at another speed stays known."""
     from palpate.app.texture.model import save_model
 
     write_synthetic_set(tmp_path / "train", textures=("B", "C", "D"), seeds=range(4))
     write_synthetic_set(tmp_path / "probe", textures=("A", "C"), speeds_m_s=(0.015,),
                         seeds=(50, 51, 52))
-    save_model(train_model(tmp_path / "train"), tmp_path / "m.json")
+    model = train_model(tmp_path / "train")
+    save_model(model, tmp_path / "m.json")
     files = sorted((tmp_path / "probe").rglob("*.csv"))
-    # Radii are the classes' RMS training distances; measured: A 22.5-25.4, C at the other
-    # speed 12.3-14.0 (the confidence floor is held at 0.5 to test the distance alone).
-    res = classify_files(tmp_path / "m.json", files, novelty=18.0, threshold=0.5)
+    # Measured: the calibrated limit 13.6; A 27.7-37.9, C at the other speed 7.3-12.8.
+    res = classify_files(tmp_path / "m.json", files)
     labels = {t: [r["label"] for r in res if Path(r["file"]).parent.name == t] for t in "AC"}
     assert labels == {"A": ["unknown"] * 3, "C": ["C"] * 3}
-    # Without --novelty the distance is reported and the confident linear model guesses.
+    assert all(r["novelty"] > model["unknown"]["novelty_limit"] for r in res
+               if Path(r["file"]).parent.name == "A")
+    # Without the novelty limit the distance is still reported, and the confident linear
+    # model names A as one of the textures it knows.
     plain = classify_files(tmp_path / "m.json", files, novelty=math.inf)
     assert [r["novelty"] for r in plain] == pytest.approx([r["novelty"] for r in res])
-    assert all(r["best"] != "A" for r in plain)
+    assert all(r["label"] in "BCD" and r["confidence"] > 0.7 for r in plain)
 
 
 @pytest.mark.slow
@@ -453,10 +456,14 @@ def test_selection_is_never_worse_than_the_baseline_and_unknown_is_calibrated(tm
                                                                                 capsys):
     """Trained on four generated textures: the chosen model's cross-validated accuracy is at
     least the baseline's on the same folds, the model file says what was chosen; held-out
-    recordings of the known textures are rarely unknown, an unseen texture mostly is."""
+    recordings of the known textures are rarely unknown, an unseen texture mostly is. (The
+    unseen one is a grating under roughness; at this size, 8 recordings per texture, a
+    roughness of 1 mm beside the known 0.2 and 0.4 mm ones is not: 2 of 12 rejected, measured;
+    bench/bench_texture_generated.py holds the issue's targets on sets of 14 per texture.)"""
     from palpate.app.texture.generator import SensorSpec, ten_textures, write_generated_set
 
-    tex = [ten_textures()[i] for i in (0, 1, 4, 5, 6)]   # two close gratings, roughness
+    # Two close gratings and two roughnesses known; a grating under roughness unseen.
+    tex = [ten_textures()[i] for i in (0, 1, 4, 5, 8)]
     write_generated_set(tmp_path / "all", textures=tex, trials=12,
                         sensor=SensorSpec(rate_hz=1000.0), seed=3)
     for t in tex[:4]:

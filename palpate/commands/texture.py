@@ -97,7 +97,7 @@ def register(subparsers) -> None:
     t.add_argument("set_dir", metavar="SET_DIR")
     t.add_argument("--out", required=True, metavar="MODEL.json")
     t.add_argument("--threshold", type=float, default=None,
-                   help="confidence floor of a known label (default: calibrated)")
+                   help="confidence floor of a known label (default: none; novelty decides)")
     _band_options(t)
     t.set_defaults(func=_call("train"))
 

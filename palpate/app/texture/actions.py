@@ -103,16 +103,17 @@ def train(opts) -> list[str]:
     sel, unk = model["selection"], model["unknown"]
     ch = sel["chosen"]
     rej = unk["held_out_texture_rejected"]
-    far = ("" if unk["novelty_radii"] is None
-           else f" or beyond {unk['novelty_radii']:.2f} class radii")
+    lim, thr = unk["novelty_limit"], unk["threshold"]
+    far = " or ".join(([] if lim is None else [f"novelty beyond {lim:.2f}"])
+                      + ([f"confidence below {thr:.3f}"] if thr > 0 else [])) or "never"
     return [f"trained on {sum(model['counts'].values())} recordings ({counts}); channels "
             f"{', '.join(model['channels'])} at {model['rates_hz']['min']:g}-"
             f"{model['rates_hz']['max']:g} Hz; speed {model['speed_m_s']['min'] * 1e3:.1f}-"
             f"{model['speed_m_s']['max'] * 1e3:.1f} mm/s",
             f"chosen by {sel['folds']}-fold cross-validation: {_chosen(ch)}: accuracy "
             f"{ch['cv_accuracy']:.3f} (baseline {sel['baseline_cv_accuracy']:.3f})",
-            f"unknown below confidence {unk['threshold']:.3f}{far}: known recordings called "
-            f"unknown {unk['cv_known_unknown']:.3f} (cross-validated)"
+            f"unknown at {far} (distance to the nearest known texture): known recordings "
+            f"called unknown {unk['cv_known_unknown']:.3f} (cross-validated)"
             + ("" if rej is None else f", a texture left out of training rejected {rej:.3f}")
             + f" -> {opts.out}"]
 
@@ -124,12 +125,13 @@ def classify(opts) -> list[str]:
     threshold = _threshold(opts.threshold)
     if opts.novelty is not None and not (math.isfinite(opts.novelty) and opts.novelty > 0):
         raise input_error(f"{opts.novelty}", where="--novelty",
-                          fix="give a distance in class radii, > 0 (e.g. 7)")
+                          fix="give a distance > 0 (the model's own limit is its "
+                              "unknown.novelty_limit)")
     novelty = math.inf if opts.no_novelty else opts.novelty
     lines = []
     for r in classify_files(opts.model, opts.files, threshold=threshold, novelty=novelty,
                             progress=ProgressBar()):
-        far = "" if r["novelty"] is None else f"; {r['novelty']:.1f} class radii away"
+        far = "" if r["novelty"] is None else f"; novelty {r['novelty']:.1f}"
         warn = (f"; slid too fast for the model's band of {', '.join(r['beyond_nyquist'])} "
                 "(beyond this recording's Nyquist)" if r["beyond_nyquist"] else "")
         lines.append(f"{r['file']}: {r['label']} (confidence {r['confidence']:.3f}; best "

@@ -7,9 +7,9 @@
 - :func:`select_model`: cross-validated choice of band, levels and L2 penalty over a small
   grid, with the Welch + nearest-centroid baseline as one candidate (so the chosen model is
   never worse than the baseline on the training set's own cross-validation);
-- :func:`calibrate_unknown`: the confidence and novelty thresholds of ``unknown`` from the
-  out-of-fold predictions, chosen so that a texture held out of training is rejected as often
-  as possible while at most ``UNKNOWN_BUDGET`` of the known recordings are;
+- :func:`calibrate_unknown`: the novelty limit of ``unknown`` (distance to the nearest known
+  texture) from the out-of-fold novelty of the known recordings, so that about
+  ``UNKNOWN_BUDGET`` of new recordings of known textures are called unknown;
 - :func:`train_model`: the model (palpate.app.texture.model: what it was trained on, what was
   chosen and why, the feature definition, the weights);
 - :func:`classify_files`: label and confidence per file, ``unknown`` below the calibrated
@@ -47,7 +47,7 @@ CV_FOLDS = 5
 K_MIN_PER_M = 80.0
 #: Fraction of known recordings that calibrated thresholds may call unknown (out of fold), kept
 #: under the issue's 5 % to leave room for the final model's difference from the fold models.
-UNKNOWN_BUDGET = 0.04
+UNKNOWN_BUDGET = 0.03
 #: Folds of the out-of-fold values the unknown thresholds are calibrated on.
 CALIBRATION_FOLDS = 10
 
@@ -215,8 +215,9 @@ def _make(cand: dict):
     return BaselineClassifier() if cand["kind"] == BASELINE else LogisticRegression(cand["l2"])
 
 
-def _oof(cand: dict, X, labels, folds):
-    """Out-of-fold probabilities (n, classes) and novelty (in class radii) of a candidate."""
+def _oof(cand: dict, X, labels, folds, *, novelty: bool = False):
+    """Out-of-fold probabilities (n, classes) of a candidate and, with ``novelty``, each
+    recording's novelty under its fold's model (:func:`novelty_batch`; else zeros)."""
     labels = list(labels)
     classes = sorted(set(labels))
     P = np.zeros((len(labels), len(classes)))
@@ -227,11 +228,10 @@ def _oof(cand: dict, X, labels, folds):
         if len(set(ytr)) < 2:
             continue
         m = _make(cand).fit(X[tr], ytr)
-        p = m.predict_proba(X[te])
         cols = [classes.index(c) for c in m.classes_]
-        P[np.ix_(te, cols)] = p
-        nov[te] = novelty_batch(novelty_model(m, X[tr], ytr), m, X[te],
-                                [m.classes_[j] for j in p.argmax(axis=1)])
+        P[np.ix_(te, cols)] = m.predict_proba(X[te])
+        if novelty:
+            nov[te] = novelty_batch(novelty_model(m, X[tr], ytr), m, X[te])
     return P, nov
 
 
@@ -294,51 +294,41 @@ def select_model(spectra, labels, groups, channels, *, band=None, n_bands=None, 
 
 
 def calibrate_unknown(sel: dict, labels, *, budget: float = UNKNOWN_BUDGET) -> dict:
-    """Thresholds of ``unknown`` from the training set: a confidence floor and a novelty
-    ceiling (class radii), at quantiles of the out-of-fold values of the known recordings that
-    together flag at most ``budget`` of them. Among those pairs, the one that rejects the most
-    recordings of a texture held out of training (each label left out in turn, the rest fitted
-    on all folds) wins."""
+    """The novelty limit of ``unknown`` from the training set: the ``1 - budget`` quantile of
+    the known recordings' out-of-fold novelty (palpate.app.texture.model.novelty_batch: the
+    whitened distance to the nearest known texture, within and out of the subspace the class
+    centroids span; each recording measured by a model fitted without it), so that about
+    ``budget`` of new recordings of known textures come out unknown. No confidence floor
+    (0): between two close known textures a linear model's confidence drops, which is no sign
+    of an unseen one. Also estimated: the fraction of each texture's recordings beyond the
+    limit when that texture is left out of the novelty model (its "unseen" rejection)."""
     labels = list(labels)
     classes = sorted(set(labels))
     cand, X = sel["chosen"], sel["X"]
-    # Out-of-fold values from folds as close to the final model's size as is cheap: 10 folds
-    # (the selection's 5-fold models hold a fifth less data, which inflates their distances).
+    # Folds close to the final model's size: 10 (the selection's 5-fold models hold a fifth
+    # less data, which inflates their distances).
     groups = sel.get("groups") or [f"{y}/{i}" for i, y in enumerate(labels)]
-    P, nov = _oof(cand, X, labels, cv_folds(labels, groups, n_folds=CALIBRATION_FOLDS))
-    conf = P.max(axis=1)
-    # Each texture left out: fitted on the others, its recordings are the "unseen" ones.
-    un_conf, un_nov = [], []
+    P, nov = _oof(cand, X, labels, cv_folds(labels, groups, n_folds=CALIBRATION_FOLDS),
+                  novelty=True)
+    lim = float(np.quantile(nov, 1.0 - budget, method="higher"))
+    known = float(np.mean(nov > lim))
+    rejected = None
     if len(classes) >= 3:
+        clf = _make(cand).fit(X, labels)
+        lab = np.asarray(labels)
+        flags = []
         for c in classes:
-            tr = [i for i, y in enumerate(labels) if y != c]
-            te = [i for i, y in enumerate(labels) if y == c]
-            ytr = [labels[i] for i in tr]
-            m = _make(cand).fit(X[tr], ytr)
-            p = m.predict_proba(X[te])
-            un_conf.extend(p.max(axis=1))
-            un_nov.extend(novelty_batch(novelty_model(m, X[tr], ytr), m, X[te],
-                                        [m.classes_[j] for j in p.argmax(axis=1)]))
-    un_conf, un_nov = np.asarray(un_conf), np.asarray(un_nov)
-    best = None
-    for a in np.linspace(0.0, budget, 9):
-        thr = float(np.quantile(conf, a, method="lower")) if a > 0 else 0.0
-        lim0 = _upper_quantile(nov, budget - a)
-        lim = lim0
-        known = float(np.mean((conf < thr) | (nov > lim)))
-        rejected = float(np.mean((un_conf < thr) | (un_nov > lim))) if un_conf.size else 0.0
-        key = (known <= budget + 1e-12, round(rejected, 2), -a, -known)
-        if best is None or key > best[0]:
-            # No novelty ceiling is stored as null (JSON has no inf; classify reads None as
-            # "no limit").
-            best = (key, {"threshold": thr,
-                          "novelty_radii": float(lim) if math.isfinite(lim) else None,
-                          "cv_known_unknown": known,
-                          "held_out_texture_rejected": rejected if un_conf.size else None})
-    out = best[1]
-    out.update({"budget": budget, "method": "out-of-fold confidence and novelty quantiles; "
-                "each texture held out of training in turn as the unseen one"})
-    return out
+            rest = lab != c
+            # The classifier's z-scoring, the other textures' centroids and spread.
+            m = novelty_model(clf, X[rest], lab[rest])
+            flags.extend(novelty_batch(m, clf, X[~rest]) > lim)
+        rejected = float(np.mean(flags))
+    return {"threshold": 0.0, "novelty_limit": lim, "cv_known_unknown": known,
+            "held_out_texture_rejected": rejected, "budget": budget,
+            "method": f"{CALIBRATION_FOLDS}-fold out-of-fold novelty quantile (whitened by "
+                      "the pooled within-class covariance; nearest class centroid within the "
+                      "centroids' subspace, and the distance out of it); each texture left out "
+                      "of the novelty model in turn as the unseen one"}
 
 
 def _one_blas_thread():
@@ -351,21 +341,6 @@ def _one_blas_thread():
     from threadpoolctl import threadpool_limits
 
     return threadpool_limits(limits=1)
-
-
-def _upper_quantile(values, tail: float) -> float:
-    """The value above which a fraction ``tail`` of ``values`` lies: the smaller of the
-    empirical quantile and a robust normal one (median + z x 1.4826 MAD), since the empirical
-    tail of a few dozen recordings is their largest outlier."""
-    if tail <= 0:
-        return math.inf
-    from scipy.stats import norm
-
-    v = np.asarray(values, float)
-    emp = float(np.quantile(v, 1.0 - tail, method="higher"))
-    med = float(np.median(v))
-    mad = 1.4826 * float(np.median(np.abs(v - med)))
-    return min(emp, med + float(norm.ppf(1.0 - tail)) * mad) if mad > 0 else emp
 
 
 def train_model(set_dir, *, channels: Sequence[str] | None = None, l2: float | None = None,
@@ -423,18 +398,18 @@ def _has_sessions(items) -> bool:
 def classify_files(model_path, files: Sequence, *, threshold: float | None = None,
                    novelty: float | None = None,
                    progress: Progress = _no_progress) -> list[dict]:
-    """Per file: label (``unknown`` when the top probability is below the threshold or the
-    recording lies farther than the novelty limit, in class radii, from the best class's
-    training centroid: :func:`novelty_model`; both calibrated at training, ``threshold`` /
-    ``novelty`` replace them), confidence (that probability), novelty (that distance), best
-    label and every class's probability."""
+    """Per file: label (``unknown`` when the top probability is below the confidence floor or
+    the recording's novelty, its whitened distance to the nearest known texture
+    (palpate.app.texture.model.novelty_batch), is beyond the limit calibrated at training;
+    ``threshold`` / ``novelty`` replace them), confidence (that probability), novelty (that
+    distance), best label and every class's probability."""
     from palpate.systems.texture_learn import band_features, baseline_features
 
     model, fdef, clf = load_model(model_path)
     thr = model["threshold"] if threshold is None else float(threshold)
     nov = model.get("novelty")
     if novelty is None:
-        novelty = (model.get("unknown") or {}).get("novelty_radii")
+        novelty = (model.get("unknown") or {}).get("novelty_limit")
     baseline = model.get("feature_kind") == BASELINE
     out = []
     for j, f in enumerate(files):
@@ -445,7 +420,7 @@ def classify_files(model_path, files: Sequence, *, threshold: float | None = Non
         p = clf.predict_proba(x[None])[0]
         i = int(np.argmax(p))
         best = clf.classes_[i]
-        far = None if nov is None else novelty_of(nov, clf, x, best)
+        far = None if nov is None else novelty_of(nov, clf, x)
         known = p[i] >= thr and (novelty is None or far is None or far <= novelty)
         nyq = sp.spatial_nyquist()
         beyond = [g for g, _ in fdef.groups() if nyq[g] < 0.99 * fdef.edges(g)[-1]]

@@ -3,7 +3,7 @@
 - :class:`BaselineClassifier`: the issue's baseline (Welch Hz band powers + z-scored nearest
   centroid) with probabilities, so it can be selected and calibrated like the learnt model;
 - :func:`novelty_model` / :func:`novelty_batch` / :func:`novelty_of`: how far a recording lies
-  from the training recordings of a class, in class radii (the novelty of ``unknown``);
+  from the nearest known texture (the novelty of ``unknown``);
 - :func:`save_model` / :func:`load_model` / :func:`check_model_numbers`: MODEL.json, refused
   when broken or holding a non-finite number.
 """
@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,7 @@ import numpy as np
 from palpate.errors import InputError, input_error
 from palpate.fileio import atomic_write_text
 
-MODEL_FORMAT = "palpate-texture-model/1"
+MODEL_FORMAT = "palpate-texture-model/2"
 NOVELTY_SHRINKAGE = 0.5
 UNKNOWN = "unknown"
 BASELINE = "baseline_nearest_centroid"
@@ -69,50 +70,57 @@ class BaselineClassifier:
 
 
 def novelty_model(clf, X, labels, *, shrinkage: float = NOVELTY_SHRINKAGE) -> dict:
-    """Per class, the centroid of its training features in the classifier's z-scored space, and
-    the pooled within-class covariance shrunk toward its diagonal (``shrinkage``), whose
-    Mahalanobis distance measures how unlike the training set a recording is; each class's
-    radius is its members' RMS distance (classes of one recording get the median radius of the
-    others). A linear model labels a texture it never saw with confidence; the distance in
-    radii to the predicted class's centroid shows it (``classify --novelty``)."""
+    """The metric of :func:`novelty_batch` from the training features X (n, d) and labels: in
+    the classifier's z-scored space, whitened by the pooled within-class covariance shrunk
+    toward its diagonal (``shrinkage``), so a known texture's recordings scatter by about one
+    unit in every direction. The class centroids span a subspace of r <= classes - 1
+    dimensions through their mean (the directions that tell the known textures apart); the
+    rest, d - r, is where the known textures do not differ. A linear model labels a texture it
+    never saw with confidence; this distance shows it (``classify --novelty``)."""
     Z = (np.asarray(X, float) - clf.mean_) / clf.scale_
     lab = np.asarray(labels)
-    cent = {c: Z[lab == c].mean(axis=0) for c in clf.classes_}
-    R = np.vstack([Z[lab == c] - cent[c] for c in clf.classes_])
+    classes = [c for c in clf.classes_ if np.any(lab == c)]
+    cent = np.stack([Z[lab == c].mean(axis=0) for c in classes])
+    R = np.vstack([Z[lab == c] - cent[i] for i, c in enumerate(classes)])
     Sw = (R.T @ R) / len(R)
     # Shrunk toward its own diagonal (each feature's within-class variance, floored): the
     # directions that tell the textures apart keep their small within-class spread.
     diag = np.maximum(np.diag(Sw), 1e-6)
-    S = (1 - shrinkage) * Sw + shrinkage * np.diag(diag)
-    Si = np.linalg.inv(S)
+    w, V = np.linalg.eigh((1 - shrinkage) * Sw + shrinkage * np.diag(diag))
+    whiten = (V / np.sqrt(np.maximum(w, 1e-12))) @ V.T          # S^(-1/2), symmetric
+    C = cent @ whiten
+    centre = C.mean(axis=0)
+    U, s, _ = np.linalg.svd((C - centre).T, full_matrices=False)
+    r = int(np.sum(s > 1e-9 * max(float(s[0]), 1e-300))) if s.size else 0
+    return {"shrinkage": float(shrinkage), "whitening": whiten.tolist(),
+            "centroids": {c: C[i].tolist() for i, c in enumerate(classes)},
+            "centre": centre.tolist(), "basis": U[:, :r].tolist(),
+            "distance": "the larger of the RMS whitened distance to the nearest class centroid "
+                        "within the centroids' subspace and the RMS distance out of it"}
 
-    rad = {}
-    for c in clf.classes_:
-        D = Z[lab == c] - cent[c]
-        rad[c] = float(np.sqrt(max(np.einsum("ij,jk,ik->i", D, Si, D).mean(), 0.0)))
-    positive = [r for r in rad.values() if r > 0]
-    fallback = float(np.median(positive)) if positive else 1.0
-    return {"shrinkage": float(shrinkage), "inverse_covariance": Si.tolist(),
-            "centroids": {c: cent[c].tolist() for c in clf.classes_},
-            "radius": {c: (r if r > 0 else fallback) for c, r in rad.items()}}
 
-
-def novelty_batch(nov: dict, clf, X, labels) -> np.ndarray:
-    """:func:`novelty_of` of every row of X (n, d) to its label's centroid (n,) [radii]."""
+def novelty_batch(nov: dict, clf, X) -> np.ndarray:
+    """Novelty of every row of X (n, d) (n,): whitened as :func:`novelty_model` says, the
+    larger of (a) the distance to the nearest class centroid within the centroids' subspace
+    (r dimensions) and (b) the distance out of that subspace (d - r dimensions), each divided
+    by the square root of its dimension (so both are about 1 for a known texture's
+    recording). A recording of an unseen texture lies between or beside the known ones:
+    splitting the two keeps a shift in a few directions from being diluted by the noise of
+    all d (measured: a left-out roughness rejected 0.57 instead of 0.24 of the time)."""
     Z = (np.atleast_2d(np.asarray(X, float)) - clf.mean_) / clf.scale_
-    D = Z - np.asarray([nov["centroids"][c] for c in labels], float)
-    Si = np.asarray(nov["inverse_covariance"], float)
-    r = np.asarray([nov["radius"][c] for c in labels], float)
-    return np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", D, Si, D), 0.0)) / r
+    W = Z @ np.asarray(nov["whitening"], float) - np.asarray(nov["centre"], float)
+    U = np.asarray(nov["basis"], float).reshape(W.shape[1], -1)
+    C = np.asarray(list(nov["centroids"].values()), float) - np.asarray(nov["centre"], float)
+    a, ca = W @ U, C @ U
+    d_in = np.sqrt(((a[:, None, :] - ca[None, :, :]) ** 2).sum(axis=-1).min(axis=1))
+    d_out = np.sqrt(np.maximum((W * W).sum(axis=1) - (a * a).sum(axis=1), 0.0))
+    r, d = U.shape[1], W.shape[1]
+    return np.maximum(d_in / math.sqrt(max(r, 1)), d_out / math.sqrt(max(d - r, 1)))
 
 
-def novelty_of(nov: dict, clf, x, label: str) -> float:
-    """Mahalanobis distance of features ``x`` to ``label``'s training centroid, in radii."""
-    z = (np.asarray(x, float) - clf.mean_) / clf.scale_
-    d = z - np.asarray(nov["centroids"][label])
-    Si = np.asarray(nov["inverse_covariance"])
-    return float(np.sqrt(max(d @ Si @ d, 0.0)) / nov["radius"][label])
-
+def novelty_of(nov: dict, clf, x) -> float:
+    """:func:`novelty_batch` of one feature vector ``x``."""
+    return float(novelty_batch(nov, clf, np.asarray(x, float)[None])[0])
 
 
 def check_model_numbers(model, *, where: str, key: str = "") -> None:
