@@ -32,12 +32,15 @@ def _check(vertices, triangles):
     return v, t
 
 
-def obj_text(vertices, triangles, *, comment: str = "", digits: int = 9) -> str:
+def obj_text(vertices, triangles, *, comment: str = "", digits: int = 9,
+             decimals: int | None = None) -> str:
     """Wavefront OBJ text (1-based indices) with ``digits`` significant digits (17: the
-    coordinates round-trip exactly); ``comment`` lines go in a header."""
+    coordinates round-trip exactly), or with ``decimals`` digits after the point (fixed point,
+    e.g. 6: micrometres of a mesh in metres); ``comment`` lines go in a header."""
     v, t = _check(vertices, triangles)
     head = "".join(f"# {line}\n" for line in comment.splitlines() if line)
-    body_v = "".join(f"v {x:.{digits}g} {y:.{digits}g} {z:.{digits}g}\n" for x, y, z in v)
+    f = f".{digits}g" if decimals is None else f".{decimals}f"
+    body_v = "".join(f"v {x:{f}} {y:{f}} {z:{f}}\n" for x, y, z in v)
     body_f = "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in t)
     return head + body_v + body_f
 

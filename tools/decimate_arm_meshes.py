@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from palpate.mesh_io import obj_text
+
 MESHES = ("link1", "link2", "link3", "link4", "link5", "gripper_left_palm",
           "gripper_right_palm")
 FACE_LADDER = (1000, 1500, 2000, 2500, 3000, 4000, 5000)
@@ -85,14 +87,6 @@ def decimate(mesh):
     return mesh, 0.0
 
 
-def obj_text(vertices_m: np.ndarray, faces: np.ndarray, header: str) -> str:
-    """OBJ text, vertices to the micrometre (6 decimals of a metre), 1-based faces."""
-    head = "".join(f"# {line}\n" for line in header.splitlines())
-    body_v = "".join(f"v {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in vertices_m)
-    body_f = "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces)
-    return head + body_v + body_f
-
-
 def main(argv=None) -> int:
     import trimesh
 
@@ -109,7 +103,8 @@ def main(argv=None) -> int:
         src = trimesh.load(args.source / f"{name}.stl")
         d, dev = decimate(src)
         v_m = np.asarray(d.vertices) * 1e-3
-        text = obj_text(v_m, np.asarray(d.faces), HEADER.format(
+        # The one OBJ writer: vertices to the micrometre (6 decimals of a metre).
+        text = obj_text(v_m, np.asarray(d.faces), decimals=6, comment=HEADER.format(
             name=name, n0=len(src.faces), n1=len(d.faces), dev=dev))
         (args.out / f"{name}.obj").write_text(text, encoding="ascii")
         lo, hi = v_m.min(axis=0) * 1e3, v_m.max(axis=0) * 1e3
