@@ -28,6 +28,18 @@ def _file_sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
+def _spec_file(name: str, field: str, base_dir: Path, *, kind: str, suffix: str = "",
+               where: str, fix: str) -> tuple[Path, str]:
+    """The spec's file ``name`` (relative to ``base_dir`` unless absolute) and its hash, or an
+    InputError naming ``field`` when it is not a file (with ``suffix``: of that suffix)."""
+    path = Path(name).expanduser()
+    if not path.is_absolute():
+        path = base_dir / path
+    if not path.is_file() or (suffix and path.suffix.lower() != suffix):
+        raise input_error(f"'{field}' {name!r} is not {kind}", where=where, fix=fix)
+    return path, _file_sha(path)
+
+
 @dataclasses.dataclass(frozen=True)
 class Case:
     """One row of a sweep: a surface, grid, seed, method and overrides. ``id`` hashes the row."""
@@ -76,33 +88,22 @@ def expand(spec: SweepSpec, base_dir: str | os.PathLike = ".", *,
     from palpate.systems.survey_plan import parse_grid
 
     base_dir = Path(base_dir)
-    scen_path = None
-    scen_sha = ""
+    scen_path, scen_sha = None, ""
     if spec.scenario:
-        scen_path = Path(spec.scenario).expanduser()
-        if not scen_path.is_absolute():
-            scen_path = base_dir / scen_path
-        if not scen_path.is_file():
-            raise input_error(f"'scenario' {spec.scenario!r} is not a file", where=where,
-                              fix="give a scenario YAML path relative to the spec's folder")
-        scen_sha = _file_sha(scen_path)
+        scen_path, scen_sha = _spec_file(
+            spec.scenario, "scenario", base_dir, kind="a file", where=where,
+            fix="give a scenario YAML path relative to the spec's folder")
     base = load_scenario(scen_path)
     vary_keys = sorted(spec.vary)
     vary_values = [[json.loads(v) for v in spec.vary[k]] for k in vary_keys]
     groups = []
     scenarios = []
     for i, s in enumerate(spec.surfaces):
-        mesh_path = None
-        mesh_sha = ""
+        mesh_path, mesh_sha = None, ""
         if s.mesh:
-            mesh_path = Path(s.mesh).expanduser()
-            if not mesh_path.is_absolute():
-                mesh_path = base_dir / mesh_path
-            if not mesh_path.is_file() or mesh_path.suffix.lower() != ".obj":
-                raise input_error(f"'surfaces[{i}].mesh' {s.mesh!r} is not an OBJ file",
-                                  where=where,
-                                  fix="give a Wavefront OBJ path relative to the spec's folder")
-            mesh_sha = _file_sha(mesh_path)
+            mesh_path, mesh_sha = _spec_file(
+                s.mesh, f"surfaces[{i}].mesh", base_dir, kind="an OBJ file", suffix=".obj",
+                where=where, fix="give a Wavefront OBJ path relative to the spec's folder")
         fixed = {k: json.loads(v) for k, v in spec.overrides.items()}
         fixed.update({k: json.loads(v) for k, v in s.overrides.items()})
         plans = ([(grid, *parse_grid(grid), 0) for grid in spec.grids]
