@@ -31,6 +31,7 @@ import math
 import numpy as np
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
+from palpate.checks import check_positive
 from palpate.errors import UnreachableError, input_error
 from palpate.models.tactile_module import P_EF
 from palpate.systems.arm_ik import solve_probe_ik
@@ -59,12 +60,8 @@ class SlideConfig:
     force_limit_N: float = 3.0
 
     def check(self, where: str = "slide") -> "SlideConfig":
-        for name in ("speed_m_s", "step_m", "approach_height_m", "move_s", "descend_s",
-                     "lift_s", "force_limit_N"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise input_error(f"{name} is {v!r}", where=f"{where} {name}",
-                                  fix="give a positive number")
+        check_positive(self, ("speed_m_s", "step_m", "approach_height_m", "move_s",
+                              "descend_s", "lift_s", "force_limit_N"), where=where)
         if not (0.0 <= self.press_depth_m < 0.003):
             raise input_error(f"press_depth_m is {self.press_depth_m!r}",
                               where=f"{where} press_depth_m",
