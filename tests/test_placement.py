@@ -59,7 +59,7 @@ def _options_in(err: str, *names: str) -> list[str]:
 def test_reach_annulus_agrees_with_the_ik_at_its_edges():
     from palpate.models.arm import P_BASE_JOINT1
     from palpate.models.tactile_module import P_EF
-    from palpate.app.placement import max_reach_height, reach_radii
+    from palpate.app.reach import max_reach_height, reach_radii
     from palpate.systems.arm_ik import ik_candidates
 
     def ok(r, z, yaw=0.4):
@@ -82,7 +82,7 @@ def test_reach_annulus_agrees_with_the_ik_at_its_edges():
 def test_a_box_rests_on_its_largest_face_with_the_tipping_margin_of_its_sides():
     import trimesh
 
-    from palpate.app.placement import stable_orientations
+    from palpate.app.resting_poses import stable_orientations
 
     ext = (0.047, 0.083, 0.029)
     poses = stable_orientations(np.asarray(trimesh.creation.box(extents=ext).vertices))
@@ -101,7 +101,8 @@ def test_a_box_rests_on_its_largest_face_with_the_tipping_margin_of_its_sides():
 def test_placement_lays_a_box_where_every_probe_lands_reachable_and_clear(tmp_path):
     from palpate.models.surfaces.mesh import MeshSurface
     from palpate.models.tactile_module import P_EF, PAD_SIZE
-    from palpate.app.placement import first_arm_hit, place_object
+    from palpate.app.placement import place_object
+    from palpate.app.arm_clearance import first_arm_hit
     from palpate.systems.arm_ik import solve_probe_ik
     from palpate.systems.survey_plan import plan_lines
 

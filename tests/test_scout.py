@@ -15,7 +15,7 @@ from palpate.diagrams.scenario import Scenario, load_scenario, scenario_to_yaml
 
 def test_scout_points_are_the_centre_and_corners_reached_from_the_highest_height():
     from palpate.models.tactile_module import P_EF
-    from palpate.app.placement import max_reach_height
+    from palpate.app.reach import max_reach_height
     from palpate.app.scout import scout_height, scout_targets
     from palpate.systems.arm_ik import solve_probe_ik
 

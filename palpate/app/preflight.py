@@ -24,13 +24,13 @@ def check_clearance(scenario, *, where: str) -> None:
     rounded up to the millimetre; when no height both clears the object and lets the pad reach
     down, the advice is how to lay the object instead."""
     from palpate.diagrams.station import station_surface
-    from palpate.app.placement import _mm_up, max_reach_height
+    from palpate.app.reach import mm_up, max_reach_height
 
     top = surface_top(station_surface(scenario), tuple(scenario.survey.region))
     table = scenario.table.top_z
     safe = table + scenario.survey.safe_height_m
     if safe < top + CLEARANCE_M:
-        need = _mm_up(top + CLEARANCE_M - table)
+        need = mm_up(top + CLEARANCE_M - table)
         zmax = max_reach_height(table)
         what = (f"survey.safe_height_m {scenario.survey.safe_height_m:.3f} m puts the pad at "
                 f"z = {safe:.3f} m in transit, but the surface rises to z = {top:.3f} m")
@@ -48,7 +48,8 @@ def placement_advice(scenario) -> str:
     orientation and let palpate lay the object where the arm reaches it, or, when that
     orientation is too tall for the pad to reach down from above it, the resting face palpate
     would choose (palpate.app.placement.place_object)."""
-    from palpate.app.placement import CLEARANCE_M as clear, max_reach_height, place_object
+    from palpate.app.placement import CLEARANCE_M as clear, place_object
+    from palpate.app.reach import max_reach_height
 
     s = scenario.surface
     table = scenario.table.top_z
@@ -129,17 +130,17 @@ def reach_advice(scenario, tg, z: float) -> str:
     """What to do about a probe ``tg`` out of reach at height ``z`` [m, W]: the x the face
     reaches there (rounded inward) and a region cut to it; a lower travel height or a lower
     object when nothing reaches down from ``z``."""
-    from palpate.app.placement import _mm_down, _mm_up, max_reach_height
+    from palpate.app.reach import mm_down, mm_up, max_reach_height
     from palpate.systems.arm_ik import reachable_x_intervals
 
     top = scenario.table.top_z
     zmax = max_reach_height(top)
     spans = reachable_x_intervals(tg.y, z, step=2e-3, tol=1e-4)
-    span = ", ".join(f"{_mm_up(a):.3f}..{_mm_down(b):.3f}" for a, b in spans
-                     if _mm_down(b) > _mm_up(a))
+    span = ", ".join(f"{mm_up(a):.3f}..{mm_down(b):.3f}" for a, b in spans
+                     if mm_down(b) > mm_up(a))
     if z > zmax:
         return (f"the pad, facing down, reaches down to the table from travel heights up to "
-                f"{zmax - top:.3f} m only: give --safe-height {_mm_down(zmax - top):.3f} or "
+                f"{zmax - top:.3f} m only: give --safe-height {mm_down(zmax - top):.3f} or "
                 f"lower if the object allows; if not, " + placement_advice(scenario))
     if span:
         return (f"keep the region's x within {span} m at y={tg.y:.3f} m"
@@ -151,7 +152,7 @@ def reach_advice(scenario, tg, z: float) -> str:
 def _clipped_region(region, z: float) -> str:
     """", e.g. --region ..." : the region cut to the x the face reaches at height z over all
     its y (corners and the x axis; an annulus), rounded inward to the mm; "" if none."""
-    from palpate.app.placement import _mm_down, _mm_up
+    from palpate.app.reach import mm_down, mm_up
     from palpate.systems.arm_ik import reachable_x_intervals
 
     x0, y0, x1, y1 = (float(v) for v in region)
@@ -162,7 +163,7 @@ def _clipped_region(region, z: float) -> str:
         if best is None:
             return ""
         lo, hi = max(lo, best[0]), min(hi, best[1])
-    lo, hi = _mm_up(lo + 1e-3), _mm_down(hi - 1e-3)
+    lo, hi = mm_up(lo + 1e-3), mm_down(hi - 1e-3)
     if hi <= lo:
         return ""
     return f", e.g. --region {lo:.3f},{y0:.3f},{hi:.3f},{y1:.3f}"
@@ -183,14 +184,14 @@ def check_region_on_surface(scenario, plan, *, where: str) -> None:
                                      y0 + half - 1e-9 <= tg.y <= y1 - half + 1e-9)]
     if not off:
         return
-    from palpate.app.placement import _mm_down, _mm_up
+    from palpate.app.reach import mm_down, mm_up
 
     tg = off[0]
-    a, b, c, d = _mm_up(x0 + half), _mm_up(y0 + half), _mm_down(x1 - half), _mm_down(y1 - half)
+    a, b, c, d = mm_up(x0 + half), mm_up(y0 + half), mm_down(x1 - half), mm_down(y1 - half)
     sx, sy = x1 - x0, y1 - y0
     rx0, ry0, rx1, ry1 = scenario.survey.region
-    gx = _mm_up(2 * max(abs(rx0 - 0.5 * (x0 + x1)), abs(rx1 - 0.5 * (x0 + x1))) + 2 * half)
-    gy = _mm_up(2 * max(abs(ry0 - 0.5 * (y0 + y1)), abs(ry1 - 0.5 * (y0 + y1))) + 2 * half)
+    gx = mm_up(2 * max(abs(rx0 - 0.5 * (x0 + x1)), abs(rx1 - 0.5 * (x0 + x1))) + 2 * half)
+    gy = mm_up(2 * max(abs(ry0 - 0.5 * (y0 + y1)), abs(ry1 - 0.5 * (y0 + y1))) + 2 * half)
     raise input_error(
         f"{len(off)} of {len(plan)} probes leave the surface {surface.name!r} (x {x0:.3f}.."
         f"{x1:.3f}, y {y0:.3f}..{y1:.3f} m, {sx:.3f} x {sy:.3f} m), e.g. (line {tg.line}, "
@@ -203,9 +204,10 @@ def check_region_on_surface(scenario, plan, *, where: str) -> None:
 
 def check_arm_clear(scenario, plan, q0, *, where: str) -> None:
     """No arm link, finger or module mount box meets a user mesh at the start pose ``q0``, on
-    the moves at the travel height or at a probe's touch (palpate.app.placement.first_arm_hit)."""
+    the moves at the travel height or at a probe's touch
+    (palpate.app.arm_clearance.first_arm_hit)."""
     from palpate.diagrams.station import station_surface
-    from palpate.app.placement import first_arm_hit
+    from palpate.app.arm_clearance import first_arm_hit
 
     if not scenario.surface.mesh:
         return

@@ -34,12 +34,12 @@ def scout_targets(region):
 
 def scout_height(scenario, targets) -> float:
     """The highest travel height above the table [m] (5 mm steps down from the arm's highest,
-    palpate.app.placement.max_reach_height) from which the face, pointing down, reaches every target
+    palpate.app.reach.max_reach_height) from which the face, pointing down, reaches every target
     down to the controller's floor. Raises InputError if none does."""
     import math
 
     from palpate.models.arm import P_BASE_JOINT1
-    from palpate.app.placement import FLOOR_CLEARANCE_M, max_reach_height, reach_radii
+    from palpate.app.reach import FLOOR_CLEARANCE_M, max_reach_height, reach_radii
 
     table = scenario.table.top_z
     floor = table + FLOOR_CLEARANCE_M
@@ -73,7 +73,8 @@ def conclude(scenario, contacts, misses) -> dict:
     (line, index, reason). Raises InputError naming the scouting point where the object is
     not (no contact down to the floor, or a touch of the table) with a smaller region to give;
     another miss (force limit, blocked) touched the object at a height not recorded."""
-    from palpate.app.placement import CLEARANCE_M, _mm_down, _mm_up
+    from palpate.app.placement import CLEARANCE_M
+    from palpate.app.reach import mm_down, mm_up
 
     table = scenario.table.top_z
     region = [float(v) for v in scenario.survey.region]
@@ -89,7 +90,7 @@ def conclude(scenario, contacts, misses) -> dict:
         x0, y0, x1, y1 = region
         cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
         hx, hy = 0.25 * (x1 - x0), 0.25 * (y1 - y0)
-        smaller = (_mm_up(cx - hx), _mm_up(cy - hy), _mm_down(cx + hx), _mm_down(cy + hy))
+        smaller = (mm_up(cx - hx), mm_up(cy - hy), mm_down(cx + hx), mm_down(cy + hy))
         where = "; ".join(f"({t.x:.3f}, {t.y:.3f}) {why}" for t, why in bad)
         raise input_error(f"scouting: the object is not under every point of the region: "
                           f"{where}", where="--region (survey.region)",
@@ -103,7 +104,7 @@ def conclude(scenario, contacts, misses) -> dict:
                                                "pad's force limit (survey.force_limit_N), then "
                                                "scout again")
     top = max(float(c[4]) for c in contacts)
-    safe = _mm_up(top + CLEARANCE_M + SCOUT_MARGIN_M - table)
+    safe = mm_up(top + CLEARANCE_M + SCOUT_MARGIN_M - table)
     before = scenario.survey.safe_height_m
     scenario.survey.safe_height_m = safe
     return {"contacts": len(contacts), "top_z_m": top, "safe_height_m": safe,

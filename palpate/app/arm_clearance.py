@@ -1,0 +1,148 @@
+"""The arm's and the module mount's collision boxes (models/arm.py, models/tactile_module.py)
+along planned poses against an object's height field (frame W, metres): the object lies on the
+table, so a box point under the object's top surface is inside it."""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+
+from palpate.app.reach import FLOOR_CLEARANCE_M
+from palpate.systems.rotations import rot_y, rot_z, rpy_matrix
+
+ARM_CLEARANCE_M = 0.003
+"""Least gap between an arm or mount box and the object's top in a planned pose [m]."""
+
+
+def _box_points(size, spacing: float = 0.008) -> np.ndarray:
+    """Points on the surface of a box of ``size`` centred at the origin, at most ``spacing``
+    apart along each edge [m]."""
+    axes = [np.linspace(-s / 2, s / 2, max(2, int(math.ceil(s / spacing)) + 1)) for s in size]
+    X, Y, Z = np.meshgrid(*axes, indexing="ij")
+    P = np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=1)
+    on = np.zeros(len(P), bool)
+    for k in range(3):
+        on |= np.isclose(np.abs(P[:, k]), size[k] / 2)
+    return P[on]
+
+
+@functools.lru_cache(maxsize=1)
+def _arm_boxes() -> tuple:
+    """(name, frame, points in that frame) of the arm links', fingers' and module mount's
+    collision boxes (models/arm.py, models/tactile_module.py)."""
+    from palpate.models import arm
+    from palpate.models import tactile_module as tm
+
+    out = []
+    for name, (size, xyz, rpy) in arm.LINK_BOXES.items():
+        P = _box_points(size) @ rpy_matrix(rpy).T + np.asarray(xyz)
+        out.append((name, name, P))
+    fx = arm.P_LINK5_FINGERS_X + arm.FINGER_SIZE[0] / 2.0
+    fy = arm.GRIPPER_HOLD_HALF_WIDTH + arm.FINGER_SIZE[1] / 2.0
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        P = _box_points(arm.FINGER_SIZE) + np.array([fx, sign * fy, 0.0])
+        out.append((f"gripper_{side}_finger", "link5", P))
+    P = _box_points(tm.MOUNT_SIZE) + np.asarray(tm.MOUNT_CENTER_E)
+    out.append(("module_mount", "E", P))
+    return tuple(out)
+
+
+def link_frames(q) -> dict[str, np.ndarray]:
+    """4x4 poses in W of link1..link5 and E for joint positions ``q`` [rad] (the chain of
+    models/arm.py; E agrees with palpate.systems.arm_ik.fk_X_WE)."""
+    from palpate.models import arm
+
+    q1, q2, q3, q4 = (float(v) for v in q)
+
+    def X(R, p):
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, p
+        return T
+
+    frames = {"link1": np.eye(4)}
+    T = frames["link1"] @ X(rot_z(q1), arm.P_BASE_JOINT1)
+    frames["link2"] = T
+    T = T @ X(rot_y(q2), arm.P_LINK2_JOINT2)
+    frames["link3"] = T
+    T = T @ X(rot_y(q3), arm.P_LINK3_JOINT3)
+    frames["link4"] = T
+    T = T @ X(rot_y(q4), arm.P_LINK4_JOINT4)
+    frames["link5"] = T
+    frames["E"] = T @ X(np.eye(3), arm.P_LINK5_E)
+    return frames
+
+
+def arm_hits(surface, q, *, clearance: float = ARM_CLEARANCE_M) -> list[tuple[str, float]]:
+    """The arm and mount boxes that come within ``clearance`` of the object's top surface at
+    ``q`` (the object lies on the table: a point under its top is inside it), as (box name,
+    depth [m] of the deepest point under the top plus clearance), deepest first."""
+    frames = link_frames(q)
+    hits = []
+    for name, frame, P in _arm_boxes():
+        T = frames[frame]
+        W = P @ T[:3, :3].T + T[:3, 3]
+        z = np.asarray(surface.height(W[:, 0], W[:, 1]), float)
+        with np.errstate(invalid="ignore"):
+            depth = np.where(np.isfinite(z), z + clearance - W[:, 2], -np.inf)
+        d = float(np.max(depth))
+        if d > 0:
+            hits.append((name, d))
+    hits.sort(key=lambda h: -h[1])
+    return hits
+
+
+def plan_poses(surface, plan, safe_z: float, q0, *, table_z: float = 0.0,
+               move_samples: int = 4) -> list[tuple[str, np.ndarray]]:
+    """The poses a survey of ``plan`` passes through (labelled): the start pose, the move from
+    it and between probes at the travel height ``safe_z``, each probe's transit point and its
+    touch of the object's top (the highest point under the pad) [IK, face down]."""
+    from palpate.models.tactile_module import P_EF, PAD_SIZE
+    from palpate.systems.arm_ik import solve_probe_ik
+
+    from palpate.errors import UnreachableError
+    from palpate.systems.arm_ik import fk_p_WT
+
+    half = 0.5 * PAD_SIZE[0]
+    poses = [("the start pose servo.q0", np.asarray(q0, float))]
+    q = np.asarray(q0, float)
+    prev = None
+    p_prev = fk_p_WT(q, P_EF)
+    for tg in plan:
+        above = np.array([tg.x, tg.y, safe_z])
+        where = "the move to" if prev is None else "the move from the probe before to"
+        for s in np.linspace(0, 1, move_samples + 2)[1:-1]:
+            p = (1 - s) * p_prev + s * above
+            try:
+                q = solve_probe_ik(p, p_ET=P_EF, q_current=q)
+            except UnreachableError:      # the reach check names it
+                continue
+            poses.append((f"{where} probe (line {tg.line}, index {tg.index})", q))
+        try:
+            q = solve_probe_ik(above, p_ET=P_EF, q_current=q)
+            poses.append((f"the transit above probe (line {tg.line}, index {tg.index})", q))
+        except UnreachableError:
+            pass
+        X, Y = np.meshgrid(np.linspace(tg.x - half, tg.x + half, 5),
+                           np.linspace(tg.y - half, tg.y + half, 5))
+        zt = np.asarray(surface.height(X, Y), float)
+        top = float(np.nanmax(zt)) if np.isfinite(zt).any() else table_z
+        try:
+            qt = solve_probe_ik((tg.x, tg.y, max(top, table_z + FLOOR_CLEARANCE_M)), p_ET=P_EF,
+                                q_current=q)
+            poses.append((f"the touch of probe (line {tg.line}, index {tg.index})", qt))
+        except UnreachableError:
+            pass
+        p_prev, prev = above, tg
+    return poses
+
+
+def first_arm_hit(surface, plan, safe_z, q0, *, table_z=0.0):
+    """(label, box, depth) of the first planned pose where an arm or mount box meets the
+    object (see :func:`arm_hits`), or None."""
+    for label, q in plan_poses(surface, plan, safe_z, q0, table_z=table_z):
+        hits = arm_hits(surface, q)
+        if hits:
+            return label, hits[0][0], hits[0][1]
+    return None
