@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from palpate.cli import main
-from palpate.commands.deploy import read_recorded
+from palpate.io.recorded_rows import read_recorded
 from palpate.diagrams.scenario import Scenario, scenario_to_yaml
 from palpate.hardware import dynamixel_emulator as emu
 from palpate.hardware.tactile_emulator import EmulatedTactileModule
@@ -164,7 +164,7 @@ CONTACT_ROWS = ["0,0,0.100000,0.000000,0.020000,0.000000,0.000000,1.000000,3.000
 
 
 def test_read_recorded_counts_contacts_and_misses(tmp_path):
-    from palpate.commands.deploy import CONTACT_HEADER, MISS_HEADER
+    from palpate.io.recorded_rows import CONTACT_HEADER, MISS_HEADER
 
     _log(tmp_path / "contacts.csv", CONTACT_HEADER, CONTACT_ROWS[:2])
     _log(tmp_path / "misses.csv", MISS_HEADER, ["1,0,no contact,9.0"])
@@ -174,7 +174,7 @@ def test_read_recorded_counts_contacts_and_misses(tmp_path):
 
 
 def test_a_directory_recorded_before_the_quality_column_resumes_in_its_own_layout(tmp_path):
-    from palpate.commands.deploy import LEGACY_CONTACT_HEADER, contact_header
+    from palpate.io.recorded_rows import LEGACY_CONTACT_HEADER, contact_header
     from palpate.io.contacts import read_contacts
 
     assert contact_header(tmp_path) == "line,index,x,y,z,nx,ny,nz,t,settle_s,quality,crc"
@@ -187,7 +187,7 @@ def test_a_directory_recorded_before_the_quality_column_resumes_in_its_own_layou
 
 
 def test_a_torn_last_row_is_cut_kept_aside_and_its_probe_redone(tmp_path):
-    from palpate.commands.deploy import CONTACT_HEADER
+    from palpate.io.recorded_rows import CONTACT_HEADER
     from palpate.io.append_log import with_crc
 
     path = tmp_path / "contacts.csv"
@@ -209,7 +209,7 @@ def test_a_torn_last_row_is_cut_kept_aside_and_its_probe_redone(tmp_path):
 
 
 def test_damaged_foreign_or_duplicate_rows_are_refused_with_the_row_named(tmp_path):
-    from palpate.commands.deploy import CONTACT_HEADER
+    from palpate.io.recorded_rows import CONTACT_HEADER
     from palpate.errors import InputError
     from palpate.io.append_log import with_crc
 
@@ -242,7 +242,7 @@ def test_damaged_foreign_or_duplicate_rows_are_refused_with_the_row_named(tmp_pa
 
 
 def test_estimate_reads_deploys_checked_rows_and_refuses_a_torn_one(tmp_path, capsys):
-    from palpate.commands.deploy import CONTACT_HEADER
+    from palpate.io.recorded_rows import CONTACT_HEADER
 
     path = tmp_path / "contacts.csv"
     _log(path, CONTACT_HEADER, CONTACT_ROWS)
@@ -295,7 +295,7 @@ def _hil_scenario(path: Path) -> Scenario:
 def _contacts(out: Path) -> np.ndarray:
     """The recorded contacts (line, index, x, y, z, nx, ny, nz, t), every row's check column
     verified."""
-    from palpate.commands.deploy import CONTACT_HEADER
+    from palpate.io.recorded_rows import CONTACT_HEADER
     from palpate.io.append_log import read_checked_rows
 
     checked = read_checked_rows(out / "contacts.csv", header=CONTACT_HEADER)
@@ -418,7 +418,7 @@ def test_a_servo_fault_mid_survey_stops_safely_keeps_the_data_and_resumes(tmp_pa
 
 
 def test_lift_path_rises_straight_up_only_from_a_probing_posture():
-    from palpate.commands.deploy import lift_path
+    from palpate.app.arm_session import lift_path
     from palpate.diagrams.survey import ArmProbeKinematics
     from palpate.models import tactile_module as tm
 
@@ -477,7 +477,7 @@ def test_a_failed_sensor_stream_mid_survey_stops_safely_and_keeps_the_data(
 
 
 def test_pacer_sleeps_when_ahead_and_slips_instead_of_racing_when_behind():
-    from palpate.commands.deploy import Pacer
+    from palpate.app.arm_session import Pacer
 
     now = [100.0]
     slept = []
@@ -510,7 +510,7 @@ def test_kill_9_at_random_moments_always_resumes_to_every_probe_exactly_once(tmp
     import subprocess
     import sys
 
-    from palpate.commands.deploy import CONTACT_HEADER, MISS_HEADER
+    from palpate.io.recorded_rows import CONTACT_HEADER, MISS_HEADER
     from palpate.io.append_log import read_checked_rows
     from palpate.diagrams.hil import HardwareInTheLoop
 

@@ -229,7 +229,7 @@ def test_deploy_resume_on_any_recorded_directory_loses_nothing(tmp_path, scenari
     """--resume of a directory holding random files: a sentence (the ports do not exist, so no
     survey starts); the recorded rows are never lost: a cut torn tail is kept in .torn."""
     tmp_path = fresh(tmp_path)
-    from palpate.commands.deploy import CONTACT_HEADER
+    from palpate.io.recorded_rows import CONTACT_HEADER
     from palpate.io.append_log import with_crc
 
     out = tmp_path / "run"

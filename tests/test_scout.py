@@ -68,12 +68,12 @@ def test_scout_sets_the_safe_height_over_the_top_found_and_refuses_a_region_off_
 def test_deploy_scout_finds_the_top_sets_the_safe_height_and_keeps_its_contacts(tmp_path,
                                                                                 capsys):
     from palpate.cli import main
-    from palpate.commands.deploy import CONTACT_HEADER
+    from palpate.io.recorded_rows import CONTACT_HEADER
     from palpate.diagrams.hil import HardwareInTheLoop
     from palpate.diagrams.station import surface_from_config
     from palpate.io.append_log import read_checked_rows
 
-    rate = 0.5                                    # as tests/test_deploy.py: a shared machine
+    rate = 0.5                                    # as tests/test_deploy_hil.py: a shared machine
     scenario = Scenario()
     scenario.survey.lines, scenario.survey.points = 2, 2
     scenario.surface.mesh_cells = 16
