@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from palpate.cli import main
-from palpate.commands.fuse import read_imu_csv
+from palpate.io.imu_csv import read_imu_csv
 from palpate.systems import madgwick
 
 RATE = 285.714

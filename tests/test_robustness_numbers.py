@@ -50,7 +50,7 @@ def test_fuse_refuses_an_accelerometer_without_gravity(tmp_path, a):
 
 
 def test_fuse_refuses_a_gain_that_flips_the_estimate_and_warns_on_jitter(tmp_path):
-    from palpate.commands.fuse import MAX_STEP_DEG, WARN_STEP_DEG
+    from palpate.app.fuse import MAX_STEP_DEG, WARN_STEP_DEG
 
     imu = _imu(tmp_path, (0.0, 0.0, 9.81), g=(0.0, 0.0, 0.0), n=100, rate=285.714)
     rc, _, err = call(["fuse", imu, "--rate", "285.714", "--beta", "1000"])
