@@ -1,8 +1,10 @@
-"""A progress bar for long library calls (their ``progress(stage, done, total)`` callback)."""
+"""Progress bars for long library calls: :class:`ProgressBar` for a ``progress(stage, done,
+total)`` callback, :class:`SurveyProgressBar` for the survey's ``progress(done, total, sim_t)``."""
 
 from __future__ import annotations
 
 import sys
+import time
 
 
 class ProgressBar:
@@ -27,3 +29,29 @@ class ProgressBar:
             self.last = (stage, pct // 10)
             self.stream.write(f"{stage}: {done}/{total} ({pct} %)\n")
             self.stream.flush()
+
+
+class SurveyProgressBar:
+    """A one-line text progress bar on stderr (probes done of total, simulated time)."""
+
+    def __init__(self, enabled: bool = True, width: int = 30):
+        self.enabled = bool(enabled) and sys.stderr.isatty()
+        self.width = width
+        self.t0 = time.perf_counter()
+        self._last = ""
+
+    def __call__(self, done: int, total: int, sim_t: float) -> None:
+        if not self.enabled:
+            return
+        n = int(self.width * done / max(total, 1))
+        wall = time.perf_counter() - self.t0
+        line = (f"\r[{'#' * n}{'.' * (self.width - n)}] {done}/{total} probes  "
+                f"sim {sim_t:6.1f} s  wall {wall:6.1f} s")
+        if line != self._last:
+            sys.stderr.write(line)
+            sys.stderr.flush()
+            self._last = line
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
