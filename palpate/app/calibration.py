@@ -40,7 +40,7 @@ from palpate.systems.sensor_calibration import (SECTIONS, Calibration, barometer
 
 __all__ = ["Calibration", "load_calibration", "save_calibration", "calibration_to_yaml",
            "calibrate_sensors", "calibration_from_records", "calibration_segments",
-           "rotation_poses"]
+           "rotation_poses", "calibrate_from_options"]
 
 
 def calibration_to_yaml(cal: Calibration) -> str:
@@ -259,3 +259,34 @@ def _calibrate_through_station(scenario, *, rest_s, dwell_s, hardware, max_speed
                                     pacer=pacer)
     return calibration_from_records(segments, records,
                                     forward_R_WS=lambda q: fk_X_WE(q)[:3, :3] @ tm.R_ES)
+
+
+def calibrate_from_options(*, simulated: bool, scenario_path=None, arm_port=None,
+                           sensor_port=None, out="calibration.yaml", rest_s: float = 5.0,
+                           dwell_s: float = 0.5, rate: float = 1.0
+                           ) -> tuple[Path, CalibrationRun]:
+    """The library under ``palpate calibrate`` (sensors): every option checked before the 25
+    poses (a calibration that cannot be saved is not recorded), the procedure on the simulated
+    station of the scenario or on the arm at ``arm_port`` / ``sensor_port``, the YAML saved to
+    ``out``; returns (the file written, the run)."""
+    from palpate.diagrams.hil import check_real_time_rate
+    from palpate.diagrams.scenario import load_scenario
+    from palpate.outputs import check_output_file
+
+    for name, value in (("--rest", rest_s), ("--dwell", dwell_s)):
+        if not (math.isfinite(value) and 0.1 <= value <= 120):
+            raise input_error(f"{name} is {value}", where=name, fix="give 0.1 to 120 seconds")
+    check_real_time_rate(rate)
+    check_output_file(out, inputs=[scenario_path], suffix=".yaml")
+    scenario = load_scenario(scenario_path)
+    if simulated:
+        result = calibrate_in_simulation(scenario, rest_s=rest_s, dwell_s=dwell_s)
+    else:
+        for option, value in (("--arm-port", arm_port), ("--sensor-port", sensor_port)):
+            if not value:
+                raise input_error(f"{option} is missing", where=option,
+                                  fix="give the device (or --simulated for the simulation)")
+        scenario.hardware = dataclasses.replace(scenario.hardware, arm_port=arm_port,
+                                                sensor_port=sensor_port)
+        result = calibrate_on_arm(scenario, rest_s=rest_s, dwell_s=dwell_s, rate=rate)
+    return save_calibration(result.calibration, out), result

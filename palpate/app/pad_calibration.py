@@ -219,3 +219,22 @@ def calibrate_pad_file(contacts, out, *, sphere: str | None = None,
     check_sphere_fit(cal, where=f"{contacts} on --{'surface' if surface else 'sphere'}")
     write_pad_calibration(out, cal)
     return cal
+
+
+def calibrate_pad_from_options(contacts, out=None, *, sphere: str | None = None,
+                               surface: str | None = None) -> tuple[PadCalibration, str]:
+    """The library under ``palpate calibrate pad``: the options checked (a contacts file, a
+    reference, an output that is not the input), then :func:`calibrate_pad_file`; returns (the
+    calibration, the file written: ``out`` or out/pad_calibration.yaml)."""
+    from palpate.outputs import check_output_file
+
+    if contacts is None:
+        raise input_error("no contacts file", where="palpate calibrate pad",
+                          fix="give the contacts CSV of a sphere survey: palpate calibrate pad "
+                              "out/simulate/contacts.csv --surface sphere_cap")
+    if sphere is None and surface is None:
+        raise input_error("no reference sphere", where="palpate calibrate pad",
+                          fix="give --sphere X,Y,Z,R (metres, frame W) or --surface sphere_cap")
+    out = out or "out/pad_calibration.yaml"
+    check_output_file(out, inputs=[contacts], suffix=".yaml")  # never over its input
+    return calibrate_pad_file(contacts, out, sphere=sphere, surface=surface), out

@@ -24,9 +24,6 @@ residuals) that ``palpate estimate --pad-calibration FILE`` applies (library:
 
 from __future__ import annotations
 
-import dataclasses
-import math
-
 from palpate.errors import input_error
 
 
@@ -106,42 +103,18 @@ def register(subparsers) -> None:
 
 
 def run_sensors(args) -> int:
-    from palpate.app.calibration import calibrate_on_arm, save_calibration
-    from palpate.diagrams.scenario import load_scenario
+    from palpate.app.calibration import calibrate_from_options
 
     for option in ("contacts", "sphere", "surface"):
         if getattr(args, option) is not None:
             raise input_error(f"{option} is given for the sensors calibration",
                               where=option if option == "contacts" else f"--{option}",
                               fix="use it with `palpate calibrate pad`")
-    args.out = args.out or "calibration.yaml"
-    for name, value in (("--rest", args.rest), ("--dwell", args.dwell)):
-        if not (math.isfinite(value) and 0.1 <= value <= 120):
-            raise input_error(f"{name} is {value}", where=name, fix="give 0.1 to 120 seconds")
-    from palpate.diagrams.hil import check_real_time_rate
-
-    check_real_time_rate(args.real_time_rate)
-    from palpate.outputs import check_output_file
-
-    # Before the 25 poses: a calibration that cannot be saved is not recorded.
-    check_output_file(args.out, inputs=[args.scenario], suffix=".yaml")
-    scenario = load_scenario(args.scenario)
-    if args.simulated:
-        from palpate.app.calibration import calibrate_in_simulation
-
-        result = calibrate_in_simulation(scenario, rest_s=args.rest, dwell_s=args.dwell)
-    else:
-        for option in ("arm_port", "sensor_port"):
-            if not getattr(args, option):
-                raise input_error(f"--{option.replace('_', '-')} is missing",
-                                  where=f"--{option.replace('_', '-')}",
-                                  fix="give the device (or --simulated for the simulation)")
-        scenario.hardware = dataclasses.replace(scenario.hardware, arm_port=args.arm_port,
-                                                sensor_port=args.sensor_port)
-        result = calibrate_on_arm(scenario, rest_s=args.rest, dwell_s=args.dwell,
-                                  rate=args.real_time_rate)
+    path, result = calibrate_from_options(
+        simulated=args.simulated, scenario_path=args.scenario, arm_port=args.arm_port,
+        sensor_port=args.sensor_port, out=args.out or "calibration.yaml", rest_s=args.rest,
+        dwell_s=args.dwell, rate=args.real_time_rate)
     cal = result.calibration
-    path = save_calibration(cal, args.out)
     for message in result.messages:
         print(f"note: {message}")
     print(f"gyroscope bias {[round(v, 5) for v in cal.gyro.bias_rad_s]} rad/s "
@@ -158,20 +131,10 @@ def run_sensors(args) -> int:
 
 
 def run_pad(args) -> int:
-    from palpate.app.pad_calibration import calibrate_pad_file
+    from palpate.app.pad_calibration import calibrate_pad_from_options
 
-    if args.contacts is None:
-        raise input_error("no contacts file", where="palpate calibrate pad",
-                          fix="give the contacts CSV of a sphere survey: palpate calibrate pad "
-                              "out/simulate/contacts.csv --surface sphere_cap")
-    if args.sphere is None and args.surface is None:
-        raise input_error("no reference sphere", where="palpate calibrate pad",
-                          fix="give --sphere X,Y,Z,R (metres, frame W) or --surface sphere_cap")
-    from palpate.outputs import check_output_file
-
-    out = args.out or "out/pad_calibration.yaml"
-    check_output_file(out, inputs=[args.contacts], suffix=".yaml")  # never over its input
-    cal = calibrate_pad_file(args.contacts, out, sphere=args.sphere, surface=args.surface)
+    cal, out = calibrate_pad_from_options(args.contacts, args.out, sphere=args.sphere,
+                                          surface=args.surface)
     print(f"pad calibration from {cal.contacts} contacts on {cal.reference}: tilt arm "
           f"{1e3 * cal.tilt_arm_m:.2f} mm (residual {1e3 * cal.offset_residual_m:.2f} mm), face "
           f"offset {1e3 * cal.face_offset_m:+.3f} mm (std {1e3 * cal.face_offset_std_m:.3f} mm) "
