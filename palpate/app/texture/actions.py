@@ -72,7 +72,7 @@ def _chosen(ch: dict) -> str:
 def record(opts) -> list[str]:
     """Slide over a deploy survey on the real arm; one recording per slide."""
     from palpate.app.texture.record import RecordOptions, record_slides
-    from palpate.fileio import claim_output_dir
+    from palpate.outputs import claim_output_dir
 
     # Before the arm moves: writable, not the survey read, not another command's directory.
     claim_output_dir(opts.out, command="palpate texture record",
@@ -89,7 +89,7 @@ def train(opts) -> list[str]:
     """Train on ``opts.set_dir`` and write ``opts.out`` (MODEL.json)."""
     from palpate.app.texture.learning import train_model
     from palpate.app.texture.model import save_model
-    from palpate.fileio import check_output_file
+    from palpate.outputs import check_output_file
 
     threshold = _threshold(opts.threshold)
     band, bands = _band(opts)
@@ -141,7 +141,8 @@ def evaluate(opts) -> list[str]:
     """Held-out accuracy of the selected model and of the baseline on the same folds; writes
     ``opts.out``/evaluate.json and confusion.png."""
     from palpate.app.texture.learning import evaluate_set
-    from palpate.fileio import atomic_write_text, claim_output_dir
+    from palpate.fileio import atomic_write_text
+    from palpate.outputs import claim_output_dir
 
     out = claim_output_dir(opts.out, command="palpate texture evaluate", inputs=[opts.set_dir])
     band, bands = _band(opts)
@@ -166,7 +167,7 @@ def generate(opts) -> list[str]:
     """A generated labelled set (palpate.app.texture.generator) in ``opts.out``."""
     from palpate.app.texture.generator import (SensorSpec, TrialSpec, VibrationChannel,
                                                write_generated_set)
-    from palpate.fileio import check_output_dir
+    from palpate.outputs import check_output_dir
 
     if not (math.isfinite(opts.rate) and 200.0 <= opts.rate <= 3000.0):
         raise input_error(f"{opts.rate}", where="--rate", fix="give 200 to 3000 Hz")
@@ -190,9 +191,9 @@ def generate(opts) -> list[str]:
 
 
 def plates(opts) -> list[str]:
-    """Printable STL plates of textures A-D (palpate.plates)."""
-    from palpate.fileio import claim_output_dir
-    from palpate.plates import write_plates
+    """Printable STL plates of textures A-D (palpate.app.plates)."""
+    from palpate.outputs import claim_output_dir
+    from palpate.app.plates import write_plates
     from palpate.systems.texture import TEXTURE_NAMES
 
     name = str(opts.texture).strip().upper()

@@ -63,7 +63,7 @@ def check_args(args: argparse.Namespace) -> list[str]:
 
 def load_survey(args: argparse.Namespace):
     """(scenario, estimate, contacts arrays, region) from the survey directory and options."""
-    from palpate.contacts_io import read_contacts
+    from palpate.io.contacts import read_contacts
     from palpate.diagrams.scenario import load_scenario, validate
     from palpate.models.surfaces import SURFACES
     from palpate.systems.surface_estimator import estimate_from_arrays
@@ -118,7 +118,7 @@ def run_simulated(args: argparse.Namespace) -> tuple[int, list[str]]:
     from palpate.systems.texture import TEXTURES
     from palpate.systems.texture_features import stream_spectra, texture_features, train_classifier
 
-    from palpate.fileio import claim_output_dir
+    from palpate.outputs import claim_output_dir
 
     textures = check_args(args)
     # Before the slides run, not after (nothing would be saved); never into the survey read
