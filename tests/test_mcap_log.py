@@ -160,7 +160,7 @@ def test_deploy_log_carries_the_estimate_coloured_by_its_std(tmp_path):
     """On the real arm: the Marker holds the GP fitted to every contact in contacts.csv, its
     colours on the std scale (lightest where the std is largest, between the probes)."""
     from palpate.app import error_maps
-    from palpate.io.mcap import write_deploy_mcap
+    from palpate.app.deploy_session import write_deploy_mcap
 
     def z(x, y):                                   # a bowl-shaped cap, 1-2 mm of relief
         return 0.03 - 5.0 * ((x - 0.15) ** 2 + y ** 2)

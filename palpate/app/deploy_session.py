@@ -158,10 +158,41 @@ def write_mcap(out: Path, recorded, result: dict) -> None:
     if recorded is None:
         return
     try:
-        from palpate.io.mcap import write_deploy_mcap
-
         logs, contacts, R_WN = recorded
         result["mcap_messages"] = write_deploy_mcap(out, logs, contacts, R_WN=R_WN,
                                                     method=result.get("method"))
     except Exception as error:  # the recorded contacts matter more than the log
         result["mcap_error"] = str(error)
+
+
+def write_deploy_mcap(out, logs: dict, contacts, *, R_WN=None, method: str | None = None
+                      ) -> dict:
+    """``out/survey.mcap`` of a run on the real arm: this run's logs and contacts, and the
+    estimate (``method``, default that of ``palpate estimate``) fitted to every contact recorded
+    in ``out/contacts.csv`` (a resumed survey's earlier runs included), coloured by the GP's
+    std on the scale of ``report/std_map.png`` (no truth on the real arm). Returns the counts."""
+    from palpate.app import error_maps
+    from palpate.io.contacts import read_contacts
+    from palpate.io.mcap import write_survey_mcap
+    from palpate.systems.surface_estimator import DEFAULT_METHOD, estimate_from_arrays
+
+    mesh = rgb = None
+    csv = Path(out) / "contacts.csv"
+    if csv.exists():
+        try:
+            p, n, lines, idx, _ = read_contacts(csv)
+            if len(p) >= 4:
+                estimate = estimate_from_arrays(p, n, lines, idx,
+                                                method=method or DEFAULT_METHOD)
+                side = max(2, 8 * int(max(np.ptp(idx), np.ptp(lines))) + 1)
+                mesh = estimate.mesh(side) if hasattr(estimate, "std") else estimate.mesh(9)
+                if hasattr(estimate, "std"):
+                    region = (*p[:, :2].min(axis=0), *p[:, :2].max(axis=0))
+                    fields = error_maps.error_fields(estimate, region)
+                    scale = error_maps.map_scales(fields)["std_m"]
+                    v = mesh[0]
+                    rgb = error_maps.colors_for(estimate.std(v[:, 0], v[:, 1]), scale)
+        except Exception:  # the log matters more than its estimate
+            mesh = rgb = None
+    return write_survey_mcap(Path(out) / "survey.mcap", logs, contacts, mesh=mesh,
+                             mesh_rgb=rgb, R_WN=R_WN)
