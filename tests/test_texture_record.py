@@ -19,7 +19,7 @@ from palpate.io.recordings import POSITION_COLUMNS, read_recording
 pytestmark = pytest.mark.realtime
 
 RAMP = get_surface("curved_ramp")
-HIL_RATE = 0.5  # as tests/test_deploy.py: physics and host paced at half the wall clock
+HIL_RATE = 0.5  # as tests/test_deploy_hil.py: physics and host paced at half the wall clock
 
 
 def _scenario() -> Scenario:
