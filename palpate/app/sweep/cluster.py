@@ -131,9 +131,9 @@ def code_fingerprint() -> str:
     import importlib.util
 
     h = hashlib.sha256()
-    for pkg in ("palpate", "palpate.commands", "palpate.app", "palpate.app.sweep", "palpate.io",
-                "palpate.systems", "palpate.diagrams", "palpate.hardware", "palpate.models",
-                "palpate.models.surfaces"):
+    for pkg in ("palpate", "palpate.commands", "palpate.app", "palpate.app.sweep",
+                "palpate.app.texture", "palpate.io", "palpate.systems", "palpate.diagrams",
+                "palpate.hardware", "palpate.models", "palpate.models.surfaces"):
         found = importlib.util.find_spec(pkg)
         for folder in (found.submodule_search_locations or []) if found else []:
             for f in sorted(Path(folder).glob("*.py")):
