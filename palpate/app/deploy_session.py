@@ -96,19 +96,19 @@ def record_survey(scenario, remaining, out: Path, result: dict, rate: float,
         result["stop_reason"] = describe(error)
         result["arm_action"] = action
         safe(collect)()
-        recorded = safe(finish)(out, sd, context, simulator, stream_system, result, wall0,
-                                  n_contacts, n_misses, pacer)
+        recorded = safe(_finish)(out, sd, context, simulator, stream_system, result, wall0,
+                                 n_contacts, n_misses, pacer)
         safe(close_hardware_station)(station)
         safe(contacts_log.close)()
         safe(misses_log.close)()
-        write_mcap(out, recorded, result)
+        _write_mcap(out, recorded, result)
         raise
-    recorded = finish(out, sd, context, simulator, stream_system, result, wall0, n_contacts,
+    recorded = _finish(out, sd, context, simulator, stream_system, result, wall0, n_contacts,
                        n_misses, pacer)
     close_hardware_station(station)
     contacts_log.close()
     misses_log.close()
-    write_mcap(out, recorded, result)
+    _write_mcap(out, recorded, result)
 
 
 def safe(fn):
@@ -121,8 +121,10 @@ def safe(fn):
     return call
 
 
-def finish(out, sd, context, simulator, stream_system, result, wall0, n_contacts, n_misses,
+def _finish(out, sd, context, simulator, stream_system, result, wall0, n_contacts, n_misses,
             pacer=None):
+    """Fill ``result`` (pacing, counts, times, stream health, currents), write ``out/streams/``
+    and return this run's (logs, contacts, R_WN) for the MCAP log, or None if they failed."""
     from palpate.diagrams.survey import survey_logs
     from palpate.hardware.tactile_stream import HEALTH_FIELDS
 
@@ -152,7 +154,7 @@ def finish(out, sd, context, simulator, stream_system, result, wall0, n_contacts
         return None
 
 
-def write_mcap(out: Path, recorded, result: dict) -> None:
+def _write_mcap(out: Path, recorded, result: dict) -> None:
     """DIR/survey.mcap from this run's (logs, contacts, R_WN), after the devices are released
     (fitting the estimate for its Marker takes a moment)."""
     if recorded is None:

@@ -18,6 +18,7 @@ CONTACT_HEADER = "line,index,x,y,z,nx,ny,nz,t,settle_s,quality,crc"
 # Before issue 25 the rows had no quality (read as "ok"); a directory begun then is resumed in
 # its own layout.
 LEGACY_CONTACT_HEADER = "line,index,x,y,z,nx,ny,nz,t,settle_s,crc"
+MISS_HEADER = "line,index,reason,t,crc"
 
 
 def contact_header(out: Path) -> str:
@@ -29,10 +30,7 @@ def contact_header(out: Path) -> str:
     except OSError:
         return CONTACT_HEADER
     return LEGACY_CONTACT_HEADER if first == LEGACY_CONTACT_HEADER else CONTACT_HEADER
-MISS_HEADER = "line,index,reason,t,crc"
 
-
-# -- recorded data ---------------------------------------------------------------------------
 
 def read_recorded(out: Path, plan=None, *, cut: bool = False
                   ) -> tuple[list[tuple], set[tuple[int, int]]]:
