@@ -41,6 +41,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from palpate.systems.estimation_methods import MIDDLE_RULES  # noqa: F401  (re-exported)
+
 INTERSECTION = 0
 DUPLICATE = 1
 PARALLEL = 2
@@ -165,8 +167,7 @@ def line_line_closest(o_i, o_l, o_j, o_k) -> tuple[np.ndarray, np.ndarray]:
     return o_i + mu_a * (o_l - o_i), o_j + mu_b * (o_k - o_j)
 
 
-#: Mid control point rules of thesis 4.3 (the list numbers 1-4) plus the thesis's choice.
-MIDDLE_RULES = ("m1", "m2", "m3", "m4", "highest")
+
 
 
 def middle_candidates(c_ij, c_jk, c_lk, c_il, c_jl, c_ik) -> np.ndarray:

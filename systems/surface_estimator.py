@@ -29,29 +29,13 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from palpate.systems import control_points as cp
 from palpate.systems.bezier import BezierSurface, fit_bezier_surface
 from palpate.systems.contact import Contact
+from palpate.systems.estimation_methods import DEFAULT_METHOD, METHODS, parse_method  # noqa: F401
 from palpate.systems.gp_surface import (GPHyper, GPSurface, GPTracker, RefitPolicy,
                                         fit_gp_surface)
 
 SurfaceEstimate = Union[BezierSurface, GPSurface]
-
-METHODS = (("gp",) + tuple(f"thesis-{r}" for r in cp.MIDDLE_RULES)
-           + tuple(f"thesis-literal-{r}" for r in cp.MIDDLE_RULES))
-#: The method bench/bench_surface.py shows best (lowest RMSE at every grid and noise level).
-DEFAULT_METHOD = "gp"
-
-
-def parse_method(method: str) -> tuple[str, bool, str]:
-    """``"thesis-literal-m2"`` -> ("thesis", False, "m2"); ``"gp"`` -> ("gp", True, "")."""
-    if method not in METHODS:
-        raise ValueError(f"method {method!r} is not one of {', '.join(METHODS)}")
-    if method == "gp":
-        return "gp", True, ""
-    parts = method.split("-")
-    return "thesis", parts[1] != "literal", parts[-1]
-
 
 def contacts_to_arrays(contacts: Sequence[Contact]):
     """(p_W (N, 3) [m], n_W (N, 3), lines (N,), indices (N,)) from a sequence of contacts."""

@@ -15,8 +15,7 @@ from __future__ import annotations
 
 import argparse
 
-from palpate.app.estimate import estimate_file
-from palpate.systems.surface_estimator import DEFAULT_METHOD, METHODS
+from palpate.systems.estimation_methods import DEFAULT_METHOD, METHODS
 
 
 def register(subparsers) -> None:
@@ -36,6 +35,7 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from palpate.app.estimate import estimate_file
     from palpate.outputs import claim_output_dir
 
     claim_output_dir(args.out, command="palpate estimate",
