@@ -265,4 +265,51 @@ def sample_polyline(points: Sequence, spacing_m: float, min_per_segment: int = 4
     return np.array(out), np.array(arc), corners
 
 
-__all__ = ["TimeLaw", "corner_stops", "path_derivatives", "sample_polyline", "time_optimal"]
+def _bezier_z(t, z0: float, z1: float, zc0: float, zc1: float):
+    return ((1 - t) ** 3) * z0 + 3 * ((1 - t) ** 2) * t * zc0 + 3 * (1 - t) * t * t * zc1 \
+        + (t ** 3) * z1
+
+
+def hop_curve(p0: Sequence, p1: Sequence, zc0: float, zc1: float, spacing_m: float,
+              max_turn_rad: float = 0.1) -> np.ndarray:
+    """Samples (N, 3) of the smooth hop from ``p0`` to ``p1`` (W, metres; both ends included):
+    the cubic Bezier with control points ``p0``, ``p0`` raised to ``zc0``, ``p1`` raised to
+    ``zc1``, ``p1``.  It leaves ``p0`` straight up and arrives at ``p1`` straight down, its
+    (x, y) runs along the straight line between them (the fraction 3 t^2 - 2 t^3 of the way at
+    the curve's parameter t, :func:`hop_height`), and it is sampled so that each chord is at
+    most ``spacing_m`` long and turns at most ``max_turn_rad`` from the last (uniform in the
+    larger of arc length over the spacing and turning over the largest turn, so the spacing
+    shrinks smoothly where it bends and its finite differences see its curvature).  Raises
+    InputError when a control point is not above its end or (x, y) does not move (the curve
+    would turn back on itself)."""
+    a, b = np.asarray(p0, float), np.asarray(p1, float)
+    if not (zc0 > a[2] and zc1 > b[2]) or math.hypot(*(b[:2] - a[:2])) < 1e-4:
+        raise input_error(f"hop from {np.round(a, 4)} to {np.round(b, 4)} m with control heights "
+                          f"{zc0:.4f}, {zc1:.4f} m", where="hop_curve",
+                          fix="give ends at different (x, y), each below its control height")
+    t = np.linspace(0.0, 1.0, 401)[:, None]
+    frac = 3 * t * t - 2 * t ** 3
+    dense = a + frac * (b - a)
+    dense[:, 2] = _bezier_z(t[:, 0], a[2], b[2], zc0, zc1)
+    # Sample uniformly in the larger of arc length / spacing and turning / max_turn (summed
+    # along the dense curve): the spacing shrinks smoothly where the curve turns.
+    step = np.diff(dense, axis=0)
+    ds = np.linalg.norm(step, axis=1)
+    u = step / np.maximum(ds, 1e-15)[:, None]
+    bend = np.r_[0.0, np.arccos(np.clip(np.sum(u[:-1] * u[1:], axis=1), -1.0, 1.0))]
+    budget = np.r_[0.0, np.cumsum(np.maximum(ds / spacing_m, bend / max_turn_rad))]
+    n = max(2, int(math.ceil(budget[-1])))
+    k = np.linspace(0.0, budget[-1], n + 1)
+    return np.stack([np.interp(k, budget, dense[:, j]) for j in range(3)], axis=1)
+
+
+def hop_height(f, z0: float, z1: float, zc0: float, zc1: float) -> np.ndarray:
+    """Height [m] of the :func:`hop_curve` from height ``z0`` to ``z1`` (control heights
+    ``zc0``, ``zc1``) where its (x, y) has covered the fraction ``f`` (0..1) of the way."""
+    t = np.linspace(0.0, 1.0, 401)
+    return np.interp(np.asarray(f, float), 3 * t * t - 2 * t ** 3,
+                     _bezier_z(t, z0, z1, zc0, zc1))
+
+
+__all__ = ["TimeLaw", "corner_stops", "hop_curve", "hop_height", "path_derivatives",
+           "sample_polyline", "time_optimal"]

@@ -19,6 +19,7 @@ Frames: W (base), metres, seconds.  Pure numpy; no Drake.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 from typing import Sequence
@@ -83,6 +84,9 @@ class PathMove:
     cum: tuple                    # arc length at each point [m]
     timing: object
     t0: float
+    # The joints along a smooth path (issue 23): a C2 cubic spline of the joint positions
+    # [rad] over arc length [m] through the samples the time law was computed on, or None.
+    q_spline: object = None
 
     @staticmethod
     def make(points: Sequence, t0: float, v: float, a: float) -> "PathMove":
@@ -91,10 +95,18 @@ class PathMove:
         return PathMove(pts, cum, Trapezoid(cum[-1], float(v), float(a)), float(t0))
 
     @staticmethod
-    def timed(points: Sequence, t0: float, law) -> "PathMove":
-        """Timed by ``law`` (its length must be the polyline's)."""
+    def timed(points: Sequence, t0: float, law, q_table=None) -> "PathMove":
+        """Timed by ``law`` (its length must be the polyline's); ``q_table`` = (arc lengths,
+        joint positions) of the samples of a smooth path the law was computed on (see
+        :meth:`q_at`)."""
         pts, cum = PathMove._arc(points)
-        return PathMove(pts, cum, law, float(t0))
+        spline = None
+        if q_table is not None:
+            from scipy.interpolate import CubicSpline
+
+            spline = CubicSpline(np.asarray(q_table[0], float), np.asarray(q_table[1], float),
+                                 axis=0)
+        return PathMove(pts, cum, law, float(t0), spline)
 
     @staticmethod
     def _arc(points: Sequence) -> tuple[tuple, tuple]:
@@ -114,12 +126,21 @@ class PathMove:
         finished = t - self.t0 >= self.timing.duration
         if finished or len(self.points) < 2:
             return self.points[-1], max(len(self.points) - 2, 0), True
-        i = 0
-        while i < len(self.cum) - 2 and s > self.cum[i + 1]:
-            i += 1
+        # The segment i with cum[i] < s <= cum[i + 1] (the first one at s = 0).
+        i = min(max(bisect.bisect_left(self.cum, s) - 1, 0), len(self.cum) - 2)
         seg = self.cum[i + 1] - self.cum[i]
         w = 0.0 if seg <= 0.0 else (s - self.cum[i]) / seg
         return self.points[i] + w * (self.points[i + 1] - self.points[i]), i, False
+
+    def q_at(self, t: float) -> np.ndarray | None:
+        """The joint positions [rad] at t on a smooth path: its C2 spline through the joints
+        of its samples (so the commands' second differences see the curve's own curvature, not
+        the kinks of a polyline through the samples); None without one (straight segments are
+        solved on their line)."""
+        if self.q_spline is None:
+            return None
+        s = min(max(self.timing.s_at(t - self.t0), 0.0), self.timing.length)
+        return np.asarray(self.q_spline(s), float)
 
 
 PREDICT_HYPER = GPHyper(length_m=0.025, signal_m=0.005, sigma_p_m=3e-4, sigma_n_rad=0.03)

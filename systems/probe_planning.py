@@ -14,9 +14,10 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
-from palpate.errors import UnreachableError, input_error
+from palpate.errors import InputError, UnreachableError, input_error
 from palpate.systems.motion_monitor import MotionMonitor
-from palpate.systems.joint_timing import corner_stops, sample_polyline, time_optimal
+from palpate.systems.joint_timing import (corner_stops, hop_curve, hop_height,
+                                          sample_polyline, time_optimal)
 from palpate.systems.probe_motion import PathMove, fit_predictor, footprint, predict_under_pad
 from palpate.systems.probe_state import (ControllerConfig, Miss, ModuleGeometry, Phase,
                                          ProbeProgress, ProbeState)
@@ -100,49 +101,118 @@ class ProbePlanner:
 
     # ---- helpers -----------------------------------------------------------------------------
     def _begin_move(self, s: ProbeState, t, p_from, waypoints, then: Phase | None,
-                    phase: Phase = Phase.MOVE, q_seed=None):
+                    phase: Phase = Phase.MOVE, q_seed=None, alternatives=()):
         """Start a timed polyline of F (W) from ``p_from`` through ``waypoints``: with joint
-        limits, the time-optimal law over the path sampled in joint space (:meth:`time_law`);
-        else one trapezoid at the transit limits.  ``MOVE`` goes on to ``ARRIVE`` and then
-        ``then``; ``RETRACT`` with ``then`` None goes on to the next target, with ``then``
-        DESCEND it is a blended lift that becomes ``MOVE``."""
+        limits, the time-optimal law over the path sampled in joint space (:meth:`timed_path`,
+        at rest at its corners), or the fastest of ``alternatives`` (smooth paths from
+        ``p_from``, each a list of points it runs through without stopping: issue 23's smooth
+        hop, :meth:`smooth_hops`) when one is faster; else one trapezoid at the transit
+        limits.  ``MOVE`` goes on to ``ARRIVE`` and then ``then``; ``RETRACT`` with ``then``
+        None goes on to the next target, with ``then`` DESCEND it is a blended lift that
+        becomes ``MOVE``."""
         points = [np.asarray(p_from, float)] + [np.asarray(w, float) for w in waypoints]
-        law = self.time_law(points, q_seed if q_seed is not None else s.q_cmd)
+        seed = q_seed if q_seed is not None else s.q_cmd
+        last = points[-1] - points[-2] if len(points) > 1 else np.zeros(3)
+        # A path onto a descent that ends straight down hands over to it moving at the
+        # contact speed (no stop, no wait: ProbeController._hand_over).
+        end = (self.cfg.descent_speed_m_s if then == Phase.DESCEND and last[2] < -1e-9
+               and math.hypot(last[0], last[1]) < 1e-6 else 0.0)
+        timed = self.timed_path(points, seed, end_speed=end)
+        if timed is not None:
+            timed = (timed[0], timed[1], None)      # straight pieces: solved on their line
+        for ways in alternatives:
+            other = self.timed_path([points[0]] + list(ways), seed, smooth=True,
+                                    end_speed=end)
+            if other is not None and (timed is None or other[0].duration < timed[0].duration):
+                timed = other
         s.phase, s.phase_t0 = phase, t
         m = s.motion
-        if law is None:
+        if timed is None:
             m.path = PathMove.make(points, t, self.cfg.move_speed_m_s, self.cfg.move_accel_m_s2)
         else:
-            m.path = PathMove.timed(points, t, law)
+            law, vertices, q_table = timed
+            m.path = PathMove.timed(vertices, t, law, q_table)
         m.last_p_F = None
         m.seg_from, m.seg_t0, m.then = points[-1], t, then
 
     def time_law(self, points, q_seed):
-        """The fastest timing of the polyline ``points`` of F (W) with every joint within
-        ``joint_speed_limit_rad_s`` / ``joint_accel_limit_rad_s2`` and F within the transit
-        speed and acceleration (``systems/joint_timing.py`` over IK samples every
-        ``ik_knot_m``, seeded from ``q_seed``); None without joint limits, for a path of no
-        length, or when a sample is unreachable (the move then stops with the reason when it
-        gets there)."""
+        """The fastest timing of the polyline ``points`` of F (W), at rest at its corners
+        (:meth:`timed_path`); None as there."""
+        timed = self.timed_path(points, q_seed)
+        return None if timed is None else timed[0]
+
+    def timed_path(self, points, q_seed, smooth: bool = False, end_speed: float = 0.0):
+        """(time law, the path's vertices, (arc lengths, joints) of its samples) of the
+        polyline ``points`` of F (W) with every joint within ``joint_speed_limit_rad_s`` /
+        ``joint_accel_limit_rad_s2`` and F within the transit speed and acceleration
+        (``systems/joint_timing.py`` over IK samples every ``ik_knot_m``, seeded from
+        ``q_seed``), at rest at its corners, or, ``smooth``, at none (the points sample a
+        smooth curve: every point is a sample and the joints' finite differences carry its
+        curvature), ending at ``end_speed`` [m/s] (0: at rest).  None without joint limits,
+        for a path of no length, or when a sample is unreachable, a joint jumps between
+        samples (an IK branch switch) or the path cannot be timed (the move then stops with
+        the reason when it gets there)."""
         c = self.cfg
         if not (math.isfinite(c.joint_speed_limit_rad_s)
                 or math.isfinite(c.joint_accel_limit_rad_s2)):
             return None
-        p, arc, corners = sample_polyline(points, c.ik_knot_m)
+        p, arc, corners = sample_polyline(points, c.ik_knot_m, 1 if smooth else 4)
         if len(arc) < 2 or arc[-1] <= 0.0:
             return None
         q = np.empty((len(arc), 5))
-        seed = q_seed
+        seed = np.asarray(q_seed, float)
         try:
-            for i, pt in enumerate(p):
-                seed = np.asarray(self.kin.solve(pt, seed), float)
+            for i, x in enumerate(p):
+                seed = np.asarray(self.kin.solve(x, seed), float)
                 q[i, :4] = seed
         except UnreachableError:
+            return None
+        if np.any(np.abs(np.diff(q[:, :4], axis=0)) > c.max_joint_step_rad):
             return None
         q[:, 4] = arc
         v = [c.joint_speed_limit_rad_s] * 4 + [c.move_speed_m_s]
         a = [c.joint_accel_limit_rad_s2] * 4 + [c.move_accel_m_s2]
-        return time_optimal(q, arc, v, a, stops=corner_stops(p, corners))
+        try:
+            law = time_optimal(q, arc, v, a, sdot_end=end_speed,
+                               stops=() if smooth else corner_stops(p, corners))
+        except InputError:
+            return None
+        return law, [p[i] for i in corners], (arc, q[:, :4])
+
+    def smooth_hops(self, lift, end, approach, fs, uppers) -> list[list]:
+        """Smooth hops (issue 23) from the top of the lift ``lift`` to ``end`` (above the
+        approach point, or it) and straight down to ``approach`` (W): the points of each
+        :func:`~palpate.systems.joint_timing.hop_curve` (leaving straight up, arriving
+        straight down, so the path need not stop at either end), its control points raised
+        ``hop_rise`` times the hop's length over its ends, then by 2 mm steps until the curve
+        keeps ``travel_clearance_m`` over the surface's upper bound ``uppers`` (at the
+        fractions ``fs`` of the way in (x, y)) and stays under ``safe_z_m``.  Empty when the
+        hop has no length in (x, y) or no curve clears."""
+        c = self.cfg
+        lift, end = np.asarray(lift, float), np.asarray(end, float)
+        reach = math.hypot(*(end[:2] - lift[:2]))
+        if reach < 1e-3:
+            return []
+        need = np.asarray(uppers, float)[1:-1] + c.travel_clearance_m
+        out = []
+        for k in c.hop_rise:
+            rise = max(k * reach, 0.002)
+            while True:
+                zc0, zc1 = lift[2] + rise, end[2] + rise
+                z = hop_height(np.asarray(fs)[1:-1], lift[2], end[2], zc0, zc1)
+                top = float(np.max(hop_height(np.linspace(0, 1, 21), lift[2], end[2], zc0,
+                                              zc1)))
+                if top > c.safe_z_m + 1e-9:
+                    break
+                if np.all(z >= need):
+                    curve = hop_curve(lift, end, zc0, zc1, c.ik_knot_m)
+                    ways = [lift] + list(curve[1:])
+                    if approach[2] < end[2] - 1e-9:
+                        ways.append(np.asarray(approach, float))
+                    out.append(ways)
+                    break
+                rise += 0.002
+        return out
 
     def _retract(self, s: ProbeState, t, p_from):
         """Straight up to the safe height, then the next target."""
@@ -176,12 +246,15 @@ class ProbePlanner:
         w = u - k
         return (1.0 - w) * q[0] + w * q[1]
 
-    def _command(self, s: ProbeState, p_WF, q_meas, line=None) -> str | None:
-        """Set q_cmd to put F at p_WF (on the straight ``line`` (a, b) when given); returns a
-        stop reason or None."""
+    def _command(self, s: ProbeState, p_WF, q_meas, line=None, q=None) -> str | None:
+        """Set q_cmd to put F at p_WF (on the straight ``line`` (a, b) when given; ``q``: the
+        joints there, already known from the path's samples); returns a stop reason or
+        None."""
         seed = s.q_cmd if s.q_cmd is not None else q_meas
         try:
-            if line is not None:
+            if q is not None:
+                q = np.asarray(q, float)
+            elif line is not None:
                 q = self._solve_on_line(line[0], line[1], np.asarray(p_WF, float), seed)
             else:
                 q = np.asarray(self.kin.solve(np.asarray(p_WF, float), seed), float)
@@ -407,7 +480,10 @@ class ProbePlanner:
             if clear or approach[2] < ways[-1][2] - 1e-9:
                 ways.append(approach)
             s.probe.blended = True
-            self._begin_move(s, t, start, ways, Phase.DESCEND, phase=Phase.RETRACT)
+            end = above if above[2] > approach[2] + 1e-9 else approach
+            hops = self.smooth_hops(lift, end, approach, fs, uppers) if c.smooth_hop else []
+            self._begin_move(s, t, start, ways, Phase.DESCEND, phase=Phase.RETRACT,
+                             alternatives=hops)
             return s
         self._path_over_safe_height(s, t, start, approach, Phase.MOVE)
         return s

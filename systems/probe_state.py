@@ -68,12 +68,15 @@ class ControllerConfig:
     calibrate_s: float = 1.0
     # Dwell on contact until settled: at least / at most (the timeout) [s], and the settle
     # test over the last settle_window_s: gyroscope norm, fused normal spread [deg] and the
-    # barometer's rate [kPa/s] (a least-squares slope; 2 kPa/s is ~4x its noise's over 0.2 s).
+    # barometer's rate [kPa/s] (a least-squares slope; 2 kPa/s is ~4x its noise's over 0.2 s,
+    # ~2x over the 0.12 s window: 7 samples of the 50 Hz barometer).  Issue 23: a 0.12 s window
+    # (0.2 s before) ends the dwell 0.06 s sooner with the normal error and RMSE within 5 % on
+    # the benchmark surfaces (docs/survey.md).
     dwell_min_s: float = 0.1
     dwell_max_s: float = 1.0
     settle_gyro_rad_s: float = 0.03
     settle_deg: float = 0.3
-    settle_window_s: float = 0.2
+    settle_window_s: float = 0.12
     settle_kPa_s: float = 2.0
     # After the first touch the pad is pressed on at press_speed_m_s until the barometer reads
     # press_kPa over its baseline (the soft pad needs a little force to lie flat on a slope,
@@ -105,10 +108,14 @@ class ControllerConfig:
     # Predictive approach: with at least predict_min_contacts contacts and the estimate's std at
     # the target under predict_max_std_m, the fast approach ends at its prediction + max(margin,
     # k std) instead of above the neighbours' band.  prediction_offset_m shifts the prediction
-    # (tests: -0.005 predicts 5 mm below the real surface).
+    # (tests: -0.005 predicts 5 mm below the real surface).  Issue 23: from 2 contacts and up
+    # to a 3 mm std (3 and 1.5 mm before; the margin, 3 std, then grows to 9 mm): on the
+    # workspace benchmark's 20 mm grids the second and third probe of a survey and the start of
+    # each line were in the slope cones' band (up to 21 mm of slow descent); the prediction
+    # errs there by under 0.5 std (surface higher than predicted by at most 0.5 mm).
     predict: bool = True
-    predict_min_contacts: int = 3
-    predict_max_std_m: float = 0.0015
+    predict_min_contacts: int = 2
+    predict_max_std_m: float = 0.003
     predict_margin_m: float = 0.005
     predict_k_std: float = 3.0
     prediction_offset_m: float = 0.0
@@ -119,6 +126,13 @@ class ControllerConfig:
     lift_m: float = 0.003
     # The blended path's last stretch straight down onto the approach point [m].
     approach_vertical_m: float = 0.003
+    # The smooth hop (issue 23): from the top of the lift a curve leaving straight up and
+    # arriving straight down above the approach point (systems/joint_timing.py hop_curve), so
+    # the path need not stop at its corners; its control points raised each of hop_rise times
+    # the hop's length in (x, y) over its ends (then higher until it clears the surface); the
+    # fastest of those and the cornered path is taken.
+    smooth_hop: bool = True
+    hop_rise: tuple = (0.4, 0.7, 1.0)
     # Half the pad face's edge [m] (the clearance and the prediction look under the whole face).
     pad_half_width_m: float = 0.012
     travel_clearance_m: float = 0.004
@@ -146,6 +160,11 @@ class ControllerConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise input_error(f"{name} is {v!r}", where=where, fix=f"set {name} >= 0")
+        rise = tuple(self.hop_rise)
+        if not all(isinstance(k, (int, float)) and math.isfinite(k) and k > 0 for k in rise):
+            raise input_error(f"hop_rise is {self.hop_rise!r}", where=where,
+                              fix="give a tuple of rises > 0 (times the hop's length), e.g. "
+                                  "(0.4, 0.7, 1.0), or set smooth_hop False")
         if self.normal_mode not in ("aligned", "tilt"):
             raise input_error(f"normal_mode is {self.normal_mode!r}", where=where,
                               fix='use "aligned" or "tilt"')

@@ -100,3 +100,38 @@ def test_polyline_samples_keep_the_corners_and_refuse_bad_paths():
         time_optimal(np.zeros((3, 1)), [0.0, 0.0, 1.0], [1.0], [1.0])
     with pytest.raises(InputError, match="bounds"):
         time_optimal(np.zeros((2, 1)), [0.0, 1.0], [0.0], [1.0])
+
+
+def test_hop_curve_leaves_up_arrives_down_along_the_line_and_is_finely_sampled():
+    # Issue 23's smooth hop: the cubic Bezier over two raised control points.  Its chords are
+    # at most the spacing and turn at most max_turn each; its first chord points up and its
+    # last down within one chord's turn (the curve's end tangents are vertical); its (x, y)
+    # stays on the straight line between the ends; hop_height gives its height at a fraction
+    # of the way in (x, y).
+    from palpate.systems.joint_timing import hop_curve, hop_height
+
+    p0, p1 = np.array([0.125, -0.01, 0.031]), np.array([0.1375, 0.0, 0.047])
+    zc0, zc1 = 0.045, 0.052
+    spacing, turn = 0.002, 0.1
+    p = hop_curve(p0, p1, zc0, zc1, spacing, turn)
+    np.testing.assert_allclose(p[0], p0, atol=1e-12)
+    np.testing.assert_allclose(p[-1], p1, atol=1e-12)
+    d = np.diff(p, axis=0)
+    length = np.linalg.norm(d, axis=1)
+    assert length.max() <= spacing * 1.01 and np.all(np.abs(np.diff(length)) < 0.25 * spacing)
+    u = d / length[:, None]
+    turns = np.arccos(np.clip(np.sum(u[:-1] * u[1:], axis=1), -1.0, 1.0))
+    assert turns.max() <= turn * 1.05
+    assert u[0][2] > math.cos(turn) and u[-1][2] < -math.cos(2.0 * turn)
+    line = (p1 - p0)[:2]
+    f = (p[:, :2] - p0[:2]) @ line / (line @ line)
+    rel = p[:, :2] - p0[:2]
+    off = np.abs(rel[:, 0] * line[1] - rel[:, 1] * line[0]) / np.linalg.norm(line)
+    assert off.max() < 1e-12 and np.all(np.diff(f) > 0) and f[0] == 0.0
+    np.testing.assert_allclose(hop_height(f, p0[2], p1[2], zc0, zc1), p[:, 2], atol=2e-6)
+    # The curve lies under its control polygon's top and over its lower end.
+    assert p[:, 2].max() < max(zc0, zc1) and p[:, 2].min() >= p0[2] - 1e-12
+    with pytest.raises(InputError, match="hop_curve"):
+        hop_curve(p0, p0 + [0.0, 0.0, 0.01], 0.06, 0.06, spacing)      # no (x, y) travel
+    with pytest.raises(InputError, match="hop_curve"):
+        hop_curve(p0, p1, zc0, p1[2] - 0.001, spacing)                 # control below the end

@@ -118,6 +118,63 @@ def test_far_transit_keeps_every_joint_within_the_profile_share_and_on_the_path(
     assert v_old > 1.2 * V_SERVO
 
 
+def test_smooth_hop_clears_the_surface_needs_no_stop_and_stays_within_the_profile():
+    # Issue 23's smooth hop at the far placement: from the top of a 3 mm lift over one probe to
+    # 3 mm above the next approach point, 30 mm on in x and 8 mm higher.  Each candidate curve
+    # keeps the travel clearance over the surface's upper bound, leaves straight up and
+    # arrives straight down onto the approach point; timed without a stop it is faster than the
+    # cornered path over the same height, ends at the contact speed (the hand-over to the
+    # descent), keeps every commanded joint within the profile share, the commands within the
+    # chord error of exact IK, and the servo model follows it as it follows a straight move.
+    kin = ArmProbeKinematics()
+    ctrl = ProbeController(FAR, kin, FAR_CFG)
+    c = FAR_CFG
+    start = np.array([0.15, 0.0, 0.030])
+    lift = start + [0.0, 0.0, c.lift_m]
+    approach = np.array([0.18, 0.0, 0.038])
+    end = approach + [0.0, 0.0, c.approach_vertical_m]
+    fs = np.linspace(0.0, 1.0, c.clearance_samples)
+    # The surface's upper bound along the way (at the target under the approach point, as the
+    # planner's approach point is over it).
+    uppers = 0.030 + 0.006 * fs
+    hops = ctrl.smooth_hops(lift, end, approach, fs, uppers)
+    assert len(hops) == len(c.hop_rise)
+    q0 = kin.solve(start, np.zeros(4))
+    cornered = ctrl.timed_path([start, lift, [lift[0], lift[1], 0.05], [end[0], end[1], 0.05],
+                                approach], q0, end_speed=c.descent_speed_m_s)[0].duration
+    for ways in hops:
+        pts = np.array([start] + list(ways))
+        assert np.allclose(pts[-1], approach) and np.allclose(pts[-2], end)
+        f = (pts[:, 0] - lift[0]) / (end[0] - lift[0])
+        inner = (f >= fs[1]) & (f <= fs[-2])     # from the first to the last check point
+        need = np.interp(f[inner], fs, uppers) + c.travel_clearance_m
+        assert np.all(pts[inner, 2] >= need - 1e-4)
+        assert pts[:, 2].max() <= c.safe_z_m
+        d = np.diff(pts, axis=0)
+        assert d[1][2] > 0.99 * np.linalg.norm(d[1]) and d[-2][2] < -0.99 * np.linalg.norm(d[-2])
+        law, vertices, table = ctrl.timed_path(list(pts), q0, smooth=True,
+                                               end_speed=c.descent_speed_m_s)
+        assert law.sdot[-1] == pytest.approx(c.descent_speed_m_s) and law.duration < cornered
+        path = PathMove.timed(vertices, 0.0, law, table)
+        # What the controller commands every tick: the joints' spline through the samples.
+        ts = np.arange(0.0, law.duration, DT)
+        q = np.array([path.q_at(t) for t in ts])
+        v = np.diff(q, axis=0) / DT
+        acc = np.diff(v, axis=0) / DT
+        assert np.abs(v).max() <= c.joint_speed_limit_rad_s * 1.02
+        assert np.abs(acc).max() <= c.joint_accel_limit_rad_s2 * 1.1
+        # On the sampled curve (within its chords' sagitta) and at constant orientation.
+        for cmd in q[::3]:
+            R, p_E = kin.forward(cmd)
+            p = ctrl.p_WF_nominal(np.asarray(R), np.asarray(p_E))
+            assert min(_dist_to_segment(p, a, b) for a, b in zip(pts[:-1], pts[1:])) < 1e-4
+            assert np.asarray(R)[:, 0] @ [0.0, 0.0, -1.0] > 1.0 - 1e-6
+        servo = Servo(q0)
+        lags = np.array([np.abs(servo.step(t, cmd) - cmd) for t, cmd in zip(ts, q)])
+        vmax = np.abs(v).max(axis=0)
+        assert np.all(lags.max(axis=0) <= vmax ** 2 / (2 * A_SERVO) + 2 * DT * vmax + 2e-3)
+
+
 def _dist_to_segment(p, a, b):
     d = b - a
     w = float(np.clip(np.dot(p - a, d) / np.dot(d, d), 0.0, 1.0))
