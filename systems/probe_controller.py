@@ -16,9 +16,7 @@ Sequence (thesis 3.3.4 and chapter 5):
    orientation (``x_E = -z_W``; yaw follows the target, the only freedom a 4-DOF arm leaves).
    The last waypoint is just above where the contacts already recorded nearby say the
    surface can be (:meth:`ProbeController.expected_band`); without neighbours, the safe height.
-   ``ARRIVE``: wait until the measured F is within ``arrive_tol_m`` of the waypoint.  A path
-   whose last stretch goes straight down onto the approach point ends moving at the contact
-   speed instead and hands over to ``DESCEND`` without stopping (``_hand_over``, issue 23).
+   ``ARRIVE``: wait until the measured F is within ``arrive_tol_m`` of the waypoint.
 3. ``DESCEND`` at ``descent_speed_m_s`` until the contact detector reports contact; ``PRESS``
    on at ``press_speed_m_s`` until the barometer excess reaches ``press_kPa`` (the soft pad
    needs a little force to lie flat on a slope), then hold.
@@ -275,24 +273,9 @@ class ProbeController(ProbePlanner):
         if stopped is not None:
             return stopped
         if finished:
-            return self._hand_over(s, k)
+            s.phase, s.phase_t0 = Phase.ARRIVE, k.u.t
         return s
 
-    def _hand_over(self, s: ProbeState, k: "_Tick") -> ProbeState:
-        """At the end of a path: one that ends moving straight down at the contact speed (its
-        time law's end speed, ``ProbePlanner._begin_move``) goes on into ``DESCEND`` from its
-        end point and end time, so the descent continues it without a stop; any other waits in
-        ``ARRIVE`` for the arm."""
-        m, t = s.motion, k.u.t
-        sdot = getattr(m.path.timing, "sdot", ()) if m.path is not None else ()
-        if m.then != Phase.DESCEND or not sdot or sdot[-1] <= 0.0:
-            s.phase, s.phase_t0 = Phase.ARRIVE, t
-            return s
-        s.phase, s.phase_t0 = Phase.DESCEND, t
-        m.seg_from = np.asarray(m.path.points[-1], float)
-        m.seg_t0 = m.path.t0 + m.path.timing.duration
-        m.line_top = m.seg_from
-        return self._on_descend(s, k)
 
     def _on_retract(self, s: ProbeState, k: "_Tick") -> ProbeState:
         """Up from the surface: straight to the safe height and on to the next target (after a
@@ -308,7 +291,7 @@ class ProbeController(ProbePlanner):
                 return self._start_next_target(s, t, m.seg_from, k.q_meas)
             return s
         if finished:
-            return self._hand_over(s, k)
+            s.phase, s.phase_t0 = Phase.ARRIVE, t
         elif seg >= 1 and not k.u.in_contact:
             s.phase, s.phase_t0 = Phase.MOVE, t
         return s

@@ -112,17 +112,14 @@ class ProbePlanner:
         becomes ``MOVE``."""
         points = [np.asarray(p_from, float)] + [np.asarray(w, float) for w in waypoints]
         seed = q_seed if q_seed is not None else s.q_cmd
-        last = points[-1] - points[-2] if len(points) > 1 else np.zeros(3)
-        # A path onto a descent that ends straight down hands over to it moving at the
-        # contact speed (no stop, no wait: ProbeController._hand_over).
-        end = (self.cfg.descent_speed_m_s if then == Phase.DESCEND and last[2] < -1e-9
-               and math.hypot(last[0], last[1]) < 1e-6 else 0.0)
-        timed = self.timed_path(points, seed, end_speed=end)
+        # Every path ends at rest: ARRIVE then waits until the servos have caught up, so the
+        # descent starts at the contact speed (a path ending at that speed, handed over to the
+        # descent without the wait, let the lagging servos meet the surface at up to 42 mm/s).
+        timed = self.timed_path(points, seed)
         if timed is not None:
             timed = (timed[0], timed[1], None)      # straight pieces: solved on their line
         for ways in alternatives:
-            other = self.timed_path([points[0]] + list(ways), seed, smooth=True,
-                                    end_speed=end)
+            other = self.timed_path([points[0]] + list(ways), seed, smooth=True)
             if other is not None and (timed is None or other[0].duration < timed[0].duration):
                 timed = other
         s.phase, s.phase_t0 = phase, t

@@ -123,9 +123,9 @@ def test_smooth_hop_clears_the_surface_needs_no_stop_and_stays_within_the_profil
     # 3 mm above the next approach point, 30 mm on in x and 8 mm higher.  Each candidate curve
     # keeps the travel clearance over the surface's upper bound, leaves straight up and
     # arrives straight down onto the approach point; timed without a stop it is faster than the
-    # cornered path over the same height, ends at the contact speed (the hand-over to the
-    # descent), keeps every commanded joint within the profile share, the commands within the
-    # chord error of exact IK, and the servo model follows it as it follows a straight move.
+    # cornered path over the same height, keeps every commanded joint within the profile share
+    # and on the curve at constant orientation, and the servo model follows it as it follows a
+    # straight move.
     kin = ArmProbeKinematics()
     ctrl = ProbeController(FAR, kin, FAR_CFG)
     c = FAR_CFG
@@ -141,7 +141,7 @@ def test_smooth_hop_clears_the_surface_needs_no_stop_and_stays_within_the_profil
     assert len(hops) == len(c.hop_rise)
     q0 = kin.solve(start, np.zeros(4))
     cornered = ctrl.timed_path([start, lift, [lift[0], lift[1], 0.05], [end[0], end[1], 0.05],
-                                approach], q0, end_speed=c.descent_speed_m_s)[0].duration
+                                approach], q0)[0].duration
     for ways in hops:
         pts = np.array([start] + list(ways))
         assert np.allclose(pts[-1], approach) and np.allclose(pts[-2], end)
@@ -152,9 +152,8 @@ def test_smooth_hop_clears_the_surface_needs_no_stop_and_stays_within_the_profil
         assert pts[:, 2].max() <= c.safe_z_m
         d = np.diff(pts, axis=0)
         assert d[1][2] > 0.99 * np.linalg.norm(d[1]) and d[-2][2] < -0.99 * np.linalg.norm(d[-2])
-        law, vertices, table = ctrl.timed_path(list(pts), q0, smooth=True,
-                                               end_speed=c.descent_speed_m_s)
-        assert law.sdot[-1] == pytest.approx(c.descent_speed_m_s) and law.duration < cornered
+        law, vertices, table = ctrl.timed_path(list(pts), q0, smooth=True)
+        assert law.sdot[-1] == 0.0 and law.duration < 0.9 * cornered
         path = PathMove.timed(vertices, 0.0, law, table)
         # What the controller commands every tick: the joints' spline through the samples.
         ts = np.arange(0.0, law.duration, DT)
