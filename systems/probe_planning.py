@@ -138,14 +138,14 @@ class ProbePlanner:
         timed = self.timed_path(points, q_seed)
         return None if timed is None else timed[0]
 
-    def timed_path(self, points, q_seed, smooth: bool = False, end_speed: float = 0.0):
+    def timed_path(self, points, q_seed, smooth: bool = False):
         """(time law, the path's vertices, (arc lengths, joints) of its samples) of the
         polyline ``points`` of F (W) with every joint within ``joint_speed_limit_rad_s`` /
         ``joint_accel_limit_rad_s2`` and F within the transit speed and acceleration
         (``systems/joint_timing.py`` over IK samples every ``ik_knot_m``, seeded from
         ``q_seed``), at rest at its corners, or, ``smooth``, at none (the points sample a
         smooth curve: every point is a sample and the joints' finite differences carry its
-        curvature), ending at ``end_speed`` [m/s] (0: at rest).  None without joint limits,
+        curvature), from rest to rest.  None without joint limits,
         for a path of no length, or when a sample is unreachable, a joint jumps between
         samples (an IK branch switch) or the path cannot be timed (the move then stops with
         the reason when it gets there)."""
@@ -170,8 +170,7 @@ class ProbePlanner:
         v = [c.joint_speed_limit_rad_s] * 4 + [c.move_speed_m_s]
         a = [c.joint_accel_limit_rad_s2] * 4 + [c.move_accel_m_s2]
         try:
-            law = time_optimal(q, arc, v, a, sdot_end=end_speed,
-                               stops=() if smooth else corner_stops(p, corners))
+            law = time_optimal(q, arc, v, a, stops=() if smooth else corner_stops(p, corners))
         except InputError:
             return None
         return law, [p[i] for i in corners], (arc, q[:, :4])
