@@ -260,7 +260,7 @@ class ProbeController(ProbePlanner):
         p, seg, finished = self._advance_segment(s, k.u.t)
         pts = m.path.points
         line = (pts[seg], pts[seg + 1]) if len(pts) > 1 else None
-        reason = self._command(s, p, k.q_meas, line)
+        reason = self._command(s, p, k.q_meas, line, q=m.path.q_at(k.u.t))
         if reason:
             return self._stop(s, k.u.t, k.q_meas, reason), seg, True
         return None, seg, finished
@@ -275,6 +275,7 @@ class ProbeController(ProbePlanner):
         if finished:
             s.phase, s.phase_t0 = Phase.ARRIVE, k.u.t
         return s
+
 
     def _on_retract(self, s: ProbeState, k: "_Tick") -> ProbeState:
         """Up from the surface: straight to the safe height and on to the next target (after a
