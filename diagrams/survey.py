@@ -24,6 +24,7 @@ import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
+from threadpoolctl import threadpool_limits
 
 from palpate.diagrams.contract import CONTRACT_OUTPUTS, IMU_PORTS
 from palpate.diagrams.runner import make_simulator, run_until_done
@@ -369,7 +370,12 @@ def run_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
             s = sd.controller.probe_state(ctrl_ctx)
             progress(len(s.contacts) + len(s.misses), total, t)
 
-    run_until_done(simulator, end_time_s=budget, step_s=chunk_s, on_step=on_step)
+    # One BLAS thread for the run (as in a sweep's Dask worker): the GP's solves here are of a
+    # few dozen contacts, too small for a second thread to gain anything, while an OpenBLAS pool
+    # spins between calls (measured: a third of the default survey's process CPU time).
+    # Entered after the build, so every BLAS library the run uses is loaded and limited.
+    with threadpool_limits(limits=1):
+        run_until_done(simulator, end_time_s=budget, step_s=chunk_s, on_step=on_step)
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     if meshcat is not None:
         meshcat.StopRecording()

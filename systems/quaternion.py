@@ -9,6 +9,8 @@ recording.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -57,13 +59,31 @@ def to_rotation_matrix(q_AB: np.ndarray) -> np.ndarray:
     """Rotation matrix ``R_AB`` (shape ``(..., 3, 3)``) of the unit quaternion ``q_AB``.
 
     The quaternion is normalised first, so a slightly denormalised input gives a proper rotation.
+    One quaternion (shape ``(4,)``, the controller's per-tick case) is done on Python floats:
+    the same arithmetic in the same order, without the per-call cost of twelve small arrays.
     """
-    w, x, y, z = np.moveaxis(normalize(q_AB), -1, 0)
+    q = np.asarray(q_AB, dtype=float)
+    if q.shape == (4,):
+        return _one_rotation_matrix(q)
+    w, x, y, z = np.moveaxis(normalize(q), -1, 0)
     return np.stack([
         np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
         np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
         np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
     ], axis=-2)
+
+
+def _one_rotation_matrix(q: np.ndarray) -> np.ndarray:
+    """:func:`to_rotation_matrix` of one quaternion (4,), on Python floats."""
+    norm = float(np.linalg.norm(q))
+    if not math.isfinite(norm) or norm == 0.0:
+        raise ValueError("cannot normalise a quaternion with zero or non-finite norm")
+    w, x, y, z = (q / norm).tolist()
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
 
 
 def from_rotation_matrix(R_AB: np.ndarray) -> np.ndarray:
