@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from palpate.hardware.child_process import ChildServer
+from palpate.hardware.child_process import ChildServer, next_command
 
 HIL_SENSOR_NOISE = 0.25
 """Extra sensor noise of the stream [fraction of the emulator's default]: the simulation adds the
@@ -111,13 +111,10 @@ def _bridge_system(bus, module, conn, ids, q0, pacer: CatchUpPacer, tick_s: floa
         def requests(self, context, steps: int) -> bool:
             """Answer the parent's requests; False once it asked to close (or went away)."""
             while conn.poll():
-                try:
-                    command_name, args = conn.recv()
-                except EOFError:  # the host went away: stop, closing both emulators
+                received = next_command(conn)  # None: the host closed or went away
+                if received is None:
                     return False
-                if command_name == "close":
-                    conn.send(None)
-                    return False
+                command_name, args = received
                 if command_name == "fault":
                     target, kind, *rest = args
                     if target == "arm" and kind == "hardware_error":
@@ -224,7 +221,7 @@ MIN_REAL_TIME_RATE = 0.01
 
 def check_real_time_rate(rate: float, *, where: str = "--real-time-rate") -> float:
     """``rate`` if it is within [MIN_REAL_TIME_RATE, 1], else an InputError with the fix."""
-    from palpate.errors import require_in_range
+    from palpate.checks import require_in_range
 
     return require_in_range(rate, MIN_REAL_TIME_RATE, 1.0, field="--real-time-rate",
                             where=where, why=f"1 on the real arm; below {MIN_REAL_TIME_RATE:g} a "

@@ -15,7 +15,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from palpate.errors import InputError, require_finite, require_in_range
+from palpate.checks import require_finite, require_in_range
+from palpate.errors import InputError
 from test_robustness import call
 
 SETTINGS = settings(max_examples=80, deadline=None,
@@ -265,7 +266,7 @@ def _binary_stl(triangles: np.ndarray) -> bytes:
 
 
 def test_a_corrupt_binary_stl_is_named_by_its_layout(tmp_path):
-    from palpate.models.surfaces.mesh import read_mesh
+    from palpate.models.surfaces.mesh_files import read_mesh
 
     tri = np.array([[[0, 0, 0], [0.05, 0, 0], [0, 0.05, 0.01]],
                     [[0.05, 0, 0], [0.05, 0.05, 0.01], [0, 0.05, 0.01]]], float)
@@ -350,7 +351,8 @@ def test_an_accepted_scenario_keeps_the_force_within_the_limit_and_the_barometer
     """Whatever force limit, descent speed and time step: accepted only if the limit lies within
     the barometer's range and the force gained over one step plus one barometer period stays
     within FORCE_STEP_FRACTION of the limit; otherwise a sentence naming a key."""
-    from palpate.diagrams.scenario import FORCE_STEP_FRACTION, Scenario, validate
+    from palpate.diagrams.scenario import Scenario
+    from palpate.diagrams.scenario_check import FORCE_STEP_FRACTION, validate
 
     s = Scenario()
     s.survey.force_limit_N, s.survey.descent_speed_mps, s.plant.time_step = force, speed, step
