@@ -137,6 +137,14 @@ def ik_candidates(p_WT, *, p_ET=P_ES, pitch: float = PITCH_DOWN,
     """All analytic IK branches (2 shoulder x 2 elbow) putting the point T (``p_ET`` in E) at
     ``p_WT`` [m] with end-effector pitch ``pitch`` [rad]; each marked valid or not (reach,
     joint limits). ``q1_if_on_axis`` is the yaw used when T's target lies on joint1's axis."""
+    return _candidates(p_WT, p_ET, pitch, q1_if_on_axis, explain=True)
+
+
+def _candidates(p_WT, p_ET, pitch: float, q1_if_on_axis: float, *, explain: bool
+                ) -> list[IkCandidate]:
+    """:func:`ik_candidates`; with ``explain`` False an invalid branch's reason is only a
+    marker (the same branches, q and validity, without formatting the sentences: the
+    controller solves IK many times per probe and needs the reasons only when none is valid)."""
     p_WT = _as_point(p_WT, "p_WT")
     a, b, c = (float(v) for v in _as_point(p_ET, "p_ET"))
     d = [float(v) for v in p_WT - _J1]
@@ -180,11 +188,14 @@ def ik_candidates(p_WT, *, p_ET=P_ES, pitch: float = PITCH_DOWN,
             q4 = _wrap(pitch - q2 - q3)
             qs = (q1, q2, q3, q4)
             over = [max(_LO[i] - qs[i], qs[i] - _HI[i]) for i in range(4)]
-            reason = "; ".join(
-                f"{JOINT_NAMES[i]} = {qs[i]:.4f} rad "
-                + (f"below its lower limit {_LO[i]:.4f}" if qs[i] < _LO[i]
-                   else f"above its upper limit {_HI[i]:.4f}")
-                for i in range(4) if over[i] > LIMIT_TOL)
+            if not explain:
+                reason = "joint limit" if any(o > LIMIT_TOL for o in over) else ""
+            else:
+                reason = "; ".join(
+                    f"{JOINT_NAMES[i]} = {qs[i]:.4f} rad "
+                    + (f"below its lower limit {_LO[i]:.4f}" if qs[i] < _LO[i]
+                       else f"above its upper limit {_HI[i]:.4f}")
+                    for i in range(4) if over[i] > LIMIT_TOL)
             out.append(IkCandidate(np.array(qs), shoulder, elbow, reason, max(max(over), 0.0)))
     return out
 
@@ -209,10 +220,11 @@ def solve_probe_ik(p_WT, *, p_ET=P_ES, pitch: float = PITCH_DOWN, q_current=None
     """
     p_WT = _as_point(p_WT, "p_WT")
     qc = np.zeros(4) if q_current is None else as_joint_vector(q_current)
-    cands = ik_candidates(p_WT, p_ET=p_ET, pitch=pitch, q1_if_on_axis=float(qc[0]))
-    valid = [c.q for c in cands if c.valid]
+    valid = [c.q for c in _candidates(p_WT, p_ET, pitch, float(qc[0]), explain=False)
+             if c.valid]
     if valid:
         return min(valid, key=lambda q: float(np.linalg.norm(q - qc)))
+    cands = ik_candidates(p_WT, p_ET=p_ET, pitch=pitch, q1_if_on_axis=float(qc[0]))
     target = (f"target p_WT = {_fmt(p_WT)} m for the point p_ET = {_fmt(_as_point(p_ET, 'p_ET'))}"
               f" m of the end effector at pitch {pitch:.4f} rad")
     # Prefer the reason of the branch nearest feasibility; fall back to the reach message.

@@ -8,7 +8,6 @@ Frames: W base, E end effector, S sensor, F face centre, P pad pivot, N filter e
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import enum
 import math
@@ -318,15 +317,24 @@ class ProbeState:
 
     def copy(self) -> "ProbeState":
         """A copy whose groups can be assigned to without touching this one."""
-        s = copy.copy(self)
-        s.motion, s.probe = copy.copy(self.motion), copy.copy(self.probe)
-        s.watchdog, s.record = copy.copy(self.watchdog), copy.copy(self.record)
+        s = _shallow(self)
+        s.motion, s.probe = _shallow(self.motion), _shallow(self.probe)
+        s.watchdog, s.record = _shallow(self.watchdog), _shallow(self.record)
         return s
 
     def __deepcopy__(self, memo):
-        # Fields are never mutated in place, so copying the groups is a full copy; Drake clones
-        # the abstract state on every update.
-        return self.copy()
+        # A state in the Context is never modified: step() works on a copy() and nothing
+        # mutates a field in place, so the object itself is its deep copy. Drake clones the
+        # abstract state twice per update (into the update's scratch state and back).
+        return self
+
+
+def _shallow(obj):
+    """``copy.copy`` of a plain (``__dict__``) dataclass instance, without the reduce protocol
+    (the controller copies its state's groups at every tick)."""
+    new = object.__new__(type(obj))
+    new.__dict__.update(obj.__dict__)
+    return new
 
 
 def approach_R_WE(yaw: float) -> np.ndarray:
@@ -343,6 +351,18 @@ def quat_to_R(q) -> np.ndarray:
     non-finite one, e.g. the filter's output before its first sample):
     :func:`palpate.systems.quaternion.to_rotation_matrix` otherwise."""
     q = np.asarray(q, dtype=float)
+    if q.shape == (4,):
+        # The control tick's case, on Python floats (the arithmetic of to_rotation_matrix's
+        # one-quaternion path, bit for bit: the norm is numpy's, sqrt(q . q)).
+        n = float(q.dot(q))
+        if not math.isfinite(n) or n == 0.0:
+            return np.eye(3)
+        w, x, y, z = (q / math.sqrt(n)).tolist()
+        return np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ])
     n = float(np.sum(q * q))
     if not np.isfinite(n) or n == 0.0:
         return np.eye(3)

@@ -193,20 +193,25 @@ class BarometerModel:
 
     def adc(self, p_kPa: float) -> float:
         """The ADC's reading of ``p_kPa``: clipped to the range, rounded to whole counts [kPa]."""
-        count = np.clip(np.rint((p_kPa - self.min_kPa) / self.kPa_per_count), 0, self.max_count)
-        return self.min_kPa + float(count) * self.kPa_per_count
+        # On Python floats (one sample per call): round() rounds half to even as np.rint does.
+        v = (float(p_kPa) - self.min_kPa) / self.kPa_per_count
+        if not math.isfinite(v):
+            count = float(np.clip(np.rint(v), 0, self.max_count))
+        else:
+            count = float(min(max(round(v), 0), self.max_count))
+        return self.min_kPa + count * self.kPa_per_count
 
     def step(self, baseline_kPa: float, k: int) -> float:
         """The baseline one sample period after sample ``k`` (random walk)."""
         if self.drift <= 0:
             return baseline_kPa
-        return baseline_kPa + self.drift * math.sqrt(1.0 / self.rate_hz) * self._noise(k)[1]
+        return baseline_kPa + self.drift * math.sqrt(1.0 / self.rate_hz) * self._noise.row(k)[1]
 
     def sample(self, force_N: float, baseline_kPa: float, k: int) -> float:
         """Reading number ``k`` [kPa] for a compressive force [N] and the current baseline."""
         p = self.true_pressure(force_N, baseline_kPa)
         if self.noise_kPa > 0:
-            p += self.noise_kPa * self._noise(k)[0]
+            p += self.noise_kPa * self._noise.row(k)[0]
         return self.adc(p)
 
 

@@ -43,6 +43,8 @@ class TrapezoidProfile:
     alone gives a constant-speed move.
     """
 
+    __slots__ = ("q0", "v0", "goal", "segments", "duration")
+
     def __init__(self, q0: float, v0: float, goal: float, v_max: float, a_max: float):
         self.q0, self.v0, self.goal = float(q0), float(v0), float(goal)
         self.segments: list[tuple[float, float, float, float]] = []  # (t0, q, v, a)
@@ -62,39 +64,33 @@ class TrapezoidProfile:
         stop = self.v0 * abs(self.v0) / (2.0 * a)  # signed distance to stop from v0
         s = 1.0 if d - stop > 0 else (-1.0 if d - stop < 0 else
                                       (math.copysign(1.0, self.v0) if self.v0 != 0 else 0.0))
-        t, q, v = 0.0, self.q0, self.v0
         if s == 0.0:
             self.duration = 0.0
             return
-
-        def push(duration, acc):
-            nonlocal t, q, v
-            if duration <= 0:
-                return
-            self.segments.append((t, q, v, acc))
-            q += v * duration + 0.5 * acc * duration * duration
-            v += acc * duration
-            t += duration
-
+        # The (duration, acceleration) pieces; none depends on where the earlier ones end.
         if abs(d - stop) < 1e-15:
-            push(abs(self.v0) / a, -math.copysign(a, self.v0))
+            pieces = ((abs(self.v0) / a, -math.copysign(a, self.v0)),)
         else:
             u0, D = s * self.v0, s * d  # in the direction of travel; D >= u0|u0| / (2a)
             if u0 > v_max:
-                push((u0 - v_max) / a, -s * a)
-                cruise = D - u0 * u0 / (2.0 * a)
-                push(cruise / v_max, 0.0)
-                push(v_max / a, -s * a)
+                pieces = (((u0 - v_max) / a, -s * a),
+                          ((D - u0 * u0 / (2.0 * a)) / v_max, 0.0), (v_max / a, -s * a))
             else:
                 vp = math.sqrt(max(0.0, (2.0 * a * D + u0 * u0) / 2.0))
                 if vp <= v_max:
-                    push((vp - u0) / a, s * a)
-                    push(vp / a, -s * a)
+                    pieces = (((vp - u0) / a, s * a), (vp / a, -s * a))
                 else:
-                    push((v_max - u0) / a, s * a)
                     cruise = D - (2.0 * v_max * v_max - u0 * u0) / (2.0 * a)
-                    push(cruise / v_max, 0.0)
-                    push(v_max / a, -s * a)
+                    pieces = (((v_max - u0) / a, s * a), (cruise / v_max, 0.0),
+                              (v_max / a, -s * a))
+        t, q, v, segments = 0.0, self.q0, self.v0, self.segments
+        for duration, acc in pieces:
+            if duration <= 0:
+                continue
+            segments.append((t, q, v, acc))
+            q += v * duration + 0.5 * acc * duration * duration
+            v += acc * duration
+            t += duration
         self.duration = t
 
     def at(self, tau: float) -> tuple[float, float]:
@@ -108,7 +104,9 @@ class TrapezoidProfile:
             else:
                 break
         t0, q, v, acc = seg
-        dt = max(0.0, tau - t0)
+        dt = tau - t0
+        if not dt > 0.0:
+            dt = 0.0
         return q + v * dt + 0.5 * acc * dt * dt, v + acc * dt
 
 
@@ -175,11 +173,11 @@ class DynamixelProfile(LeafSystem):
             command = [min(c, hi) for c, hi in zip(command, self._upper)]
         if command == x[:n].tolist():
             return
-        goal = np.array(command)
         t = context.get_time()
-        q, v = evaluate_profiles(self._plans(x), t - x[3 * n])
+        tau = t - float(x[3 * n])
+        qv = [p.at(tau) for p in self._plans(x)]   # evaluate_profiles' values, as floats
         discrete_state.get_mutable_vector(self._state).SetFromVector(
-            np.concatenate([goal, q, v, [t]]))
+            command + [q for q, _ in qv] + [v for _, v in qv] + [t])
 
     def _output(self, context, output):
         # Evaluated at every plant step: plain Python over the n joints (the same values as
