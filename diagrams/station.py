@@ -41,6 +41,7 @@ stable where an explicit RevoluteSpring diverges.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -73,7 +74,7 @@ from palpate.systems.servo import DynamixelProfile, PresentPosition, profile_lim
 
 
 def make_station(scenario: Scenario, hardware: bool = False, meshcat=None, *,
-                 sensor_stage=None) -> Diagram:
+                 sensor_stage=None, obstacles=()) -> Diagram:
     """The station Diagram for ``scenario`` (see the module docstring for its ports).
 
     ``hardware=True`` returns the real arm's station from
@@ -83,7 +84,14 @@ def make_station(scenario: Scenario, hardware: bool = False, meshcat=None, *,
     builder and a dict of the raw sensor output ports (``imu_accel_S``, ``imu_gyro_S``,
     ``imu_mag_S``, ``pressure_kPa``) and the ``sim_*`` truth ports; it may add systems and
     return output ports that replace some of the four sensor ports when exported.
+    ``obstacles``: :class:`Obstacle` boxes welded to the world (simulation only: objects in the
+    arm's way, e.g. for scripted-collision tests); their contacts are collisions like any other
+    non-pad contact (``sim_collisions``).
     """
+    if hardware and obstacles:
+        raise input_error(f"{len(obstacles)} obstacle(s) given for the hardware station",
+                          where="make_station(obstacles=...)",
+                          fix="obstacles are simulated objects: pass them with hardware=False")
     if hardware:
         try:
             from palpate.diagrams.hardware_station import make_hardware_station
@@ -94,7 +102,27 @@ def make_station(scenario: Scenario, hardware: bool = False, meshcat=None, *,
                 "(hardware=False) or install the hardware layer") from None
         return make_hardware_station(scenario)
     validate(scenario, where="scenario")
-    return _make_sim_station(scenario, meshcat=meshcat, sensor_stage=sensor_stage)
+    return _make_sim_station(scenario, meshcat=meshcat, sensor_stage=sensor_stage,
+                             obstacles=tuple(obstacles))
+
+
+@dataclasses.dataclass(frozen=True)
+class Obstacle:
+    """A rigid box welded to the world: ``name`` (its geometry's name), ``size`` (x, y, z) [m]
+    and its centre ``p_WO`` in W [m], axes along W's."""
+
+    name: str
+    size: tuple
+    p_WO: tuple
+
+    def __post_init__(self):
+        size, p = np.asarray(self.size, float), np.asarray(self.p_WO, float)
+        if size.shape != (3,) or not np.all(np.isfinite(size)) or np.any(size <= 0):
+            raise input_error(f"size is {self.size!r}", where=f"obstacle {self.name}",
+                              fix="give 3 positive lengths [m]")
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise input_error(f"p_WO is {self.p_WO!r}", where=f"obstacle {self.name}",
+                              fix="give the box centre as 3 finite numbers x, y, z in W [m]")
 
 
 # ------------------------------------------------------------------------------------------
@@ -279,7 +307,20 @@ class _Select(LeafSystem):
             prerequisites_of_calc={self.input_port_ticket(self._u.get_index())})
 
 
-def _make_sim_station(scenario: Scenario, *, meshcat=None, sensor_stage=None) -> Diagram:
+def _add_obstacles(plant, obstacles) -> None:
+    """Each :class:`Obstacle` as a rigid-hydroelastic box welded to the world (friction as the
+    table's)."""
+    for o in obstacles:
+        X_WO = RigidTransform(np.asarray(o.p_WO, float))
+        box = Box(*(float(v) for v in o.size))
+        plant.RegisterCollisionGeometry(plant.world_body(), X_WO, box, o.name,
+                                        _rigid_props(0.6, 0.5))
+        plant.RegisterVisualGeometry(plant.world_body(), X_WO, box, f"{o.name}_visual",
+                                     np.array([0.8, 0.3, 0.3, 1.0]))
+
+
+def _make_sim_station(scenario: Scenario, *, meshcat=None, sensor_stage=None,
+                      obstacles=()) -> Diagram:
     builder = DiagramBuilder()
     plant_config = MultibodyPlantConfig(**{f.name: getattr(scenario.plant, f.name)
                                            for f in MultibodyPlantConfig.__fields__})
@@ -294,6 +335,7 @@ def _make_sim_station(scenario: Scenario, *, meshcat=None, sensor_stage=None) ->
     surface = surface_from_config(scenario.surface, scenario.survey.region)
     _add_surface(plant, scenario, surface)
     _add_table(plant, scenario)
+    _add_obstacles(plant, obstacles)
     pad_geometries = _make_pad_compliant(plant, scene_graph, module, scenario)
     _make_arm_compliant(plant, scene_graph, (arm, module), skip=pad_geometries)
 
@@ -384,7 +426,7 @@ def _make_sim_station(scenario: Scenario, *, meshcat=None, sensor_stage=None) ->
     names = {gid.get_value(): inspector.GetName(gid)
              for gid in inspector.GetAllGeometryIds(Role.kProximity)}
     collisions = builder.AddNamedSystem("collision_log", CollisionLog(
-        names, [g.get_value() for g in pad_geometries], period_s=0.05))
+        names, [g.get_value() for g in pad_geometries], period_s=scenario.plant.time_step))
     builder.Connect(plant.get_contact_results_output_port(), collisions.get_input_port())
     q_true = builder.AddNamedSystem("q_true", _Select(2 * len(JOINT_NAMES), 0, len(JOINT_NAMES)))
     builder.Connect(plant.get_state_output_port(arm), q_true.get_input_port())

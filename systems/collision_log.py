@@ -47,8 +47,26 @@ def collision_pairs(contact_results, names: dict[int, str], ignore: frozenset[in
     return frozenset(out)
 
 
+class _LogState:
+    """The log's abstract state: the pairs touching at the last sample and the records so far.
+    Immutable, so Drake's copies of the state (two per update) share it instead of deep-copying
+    a growing tuple of records at every sample."""
+
+    __slots__ = ("active", "records")
+
+    def __init__(self, active: frozenset = frozenset(), records: tuple = ()):
+        self.active, self.records = active, records
+
+    def __deepcopy__(self, memo):
+        return self
+
+    def __copy__(self):
+        return self
+
+
 class CollisionLog(LeafSystem):
-    """Samples ``contact_results`` every ``period_s`` and records each new non-pad pair.
+    """Samples ``contact_results`` every ``period_s`` (the station: every plant step, so a
+    record's time is the first contact's to one step) and records each new non-pad pair.
 
     Input: ``contact_results`` (the plant's ContactResults). Output: ``collisions`` (abstract
     tuple of :class:`Collision`, in time order). ``names``: geometry id value -> scoped name;
@@ -61,21 +79,20 @@ class CollisionLog(LeafSystem):
         self._ignore = frozenset(ignore)
         self._input = self.DeclareAbstractInputPort("contact_results",
                                                    AbstractValue.Make(ContactResults()))
-        self._state = self.DeclareAbstractState(AbstractValue.Make((frozenset(), ())))
+        self._state = self.DeclareAbstractState(AbstractValue.Make(_LogState()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
         self.DeclareAbstractOutputPort(
             "collisions", lambda: AbstractValue.Make(()),
-            lambda ctx, out: out.set_value(ctx.get_abstract_state(self._state).get_value()[1]),
+            lambda ctx, out: out.set_value(ctx.get_abstract_state(self._state).get_value().records),
             prerequisites_of_calc={self.abstract_state_ticket(self._state)})
 
     def _update(self, context, state):
-        active, records = context.get_abstract_state(self._state).get_value()
+        log = context.get_abstract_state(self._state).get_value()
         now = collision_pairs(self._input.Eval(context), self._names, self._ignore)
-        new = sorted(now - active)
-        if new or now != active:
+        if now != log.active:
             t = context.get_time()
-            records = records + tuple(Collision(t, a, b) for a, b in new)
-            state.get_mutable_abstract_state(int(self._state)).set_value((now, records))
+            records = log.records + tuple(Collision(t, a, b) for a, b in sorted(now - log.active))
+            state.get_mutable_abstract_state(int(self._state)).set_value(_LogState(now, records))
 
 
 __all__ = ["Collision", "CollisionLog", "collision_pairs"]
