@@ -24,6 +24,7 @@ wrapper is :class:`ContactDetector`.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem
@@ -115,15 +116,17 @@ def detector_step(config: DetectorConfig, state: DetectorState, t: float, pressu
     # IMU settling: time since the gyro norm last dropped under the threshold.
     still_since, settled = s.still_since_s, s.settled
     if gyro_S is not None:
-        g = np.asarray(gyro_S, dtype=float)
-        if np.all(np.isfinite(g)) and float(np.linalg.norm(g)) < config.still_gyro_rad_s:
-            if not np.isfinite(still_since):
+        # Scalar arithmetic (one sample per call): the norm as numpy computes it, sqrt(g . g).
+        g = np.asarray(gyro_S, dtype=float).reshape(-1)
+        if (all(map(math.isfinite, g.tolist()))
+                and math.sqrt(float(g.dot(g))) < config.still_gyro_rad_s):
+            if not math.isfinite(still_since):
                 still_since = t
             settled = (t - still_since) >= config.settle_s - 1e-12
         else:
             still_since, settled = float("nan"), False
 
-    if not np.isfinite(pressure_kPa):
+    if not math.isfinite(pressure_kPa):
         return dataclasses.replace(s, still_since_s=still_since, settled=settled, last_t=t)
     p = float(pressure_kPa)
     if not s.initialized:
@@ -138,7 +141,7 @@ def detector_step(config: DetectorConfig, state: DetectorState, t: float, pressu
             in_contact, above, below = True, 0, 0
         elif above == 0:
             # Only clearly-out-of-contact samples move the baseline (first-order low-pass).
-            dt = t - s.last_t if np.isfinite(s.last_t) else 0.0
+            dt = t - s.last_t if math.isfinite(s.last_t) else 0.0
             alpha = 1.0 - np.exp(-max(dt, 0.0) / config.baseline_tau_s)
             baseline = baseline + alpha * (p - baseline)
     else:

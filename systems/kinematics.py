@@ -70,7 +70,7 @@ class ArmKinematics(LeafSystem):
         self._arm = arm
         self._plant_context = plant.CreateDefaultContext()
         self._positions = plant.GetPositions(self._plant_context).copy()  # module joints at 0
-        self._last_key, self._last_pose = None, None
+        self._last_key, self._last_frame, self._last_pose = None, None, None
         self._q_index = [plant.GetJointByName(n, arm).position_start() for n in JOINT_NAMES]
         self._frame_B = plant.GetFrameByName(BASE_FRAME, arm)
         self._frame_E = plant.GetFrameByName(END_EFFECTOR_FRAME, arm)
@@ -88,14 +88,14 @@ class ArmKinematics(LeafSystem):
         # Evaluated at every control tick; the measured joints are encoder ticks, often the
         # same as the last tick's: then the last pose is returned (the same numbers).
         q = self.get_input_port(0).Eval(context)
-        key = (frame.index(), q.tobytes())
-        if key == self._last_key:
+        key = q.tobytes()
+        if key == self._last_key and frame is self._last_frame:
             return self._last_pose
         positions = self._positions
         positions[self._q_index] = q
         self._plant.SetPositions(self._plant_context, positions)
         pose = self._plant.CalcRelativeTransform(self._plant_context, self._frame_B, frame)
-        self._last_key, self._last_pose = key, pose
+        self._last_key, self._last_frame, self._last_pose = key, frame, pose
         return pose
 
     def pose_at(self, q, frame_name: str = END_EFFECTOR_FRAME) -> RigidTransform:

@@ -165,7 +165,7 @@ class MotionMonitor:
         """The servo model's plan after this tick's command and its positions over the last
         ``delay_s`` (the first tick: at rest where the arm is, heading for the command)."""
         m = self.servo
-        goal = tuple(float(v) for v in q_cmd)
+        goal = tuple(map(float, q_cmd))
         if s.plan is None:
             plan = m.start([float(v) for v in q_meas], t, goal)
         elif goal != s.plan[0]:
@@ -179,6 +179,11 @@ class MotionMonitor:
     def residuals(self, expected: tuple, q_meas) -> list[float]:
         """Per joint, how far the measured position is outside the span of the model's
         positions over the delay window [rad]."""
+        if len(expected) == 1:
+            # No delay window (the simulated station): the span is one position per joint and
+            # max(q - qm, qm - q, 0) is |qm - q|.
+            q_model = expected[0][1]
+            return [abs(float(qm) - q_model[j]) for j, qm in enumerate(q_meas)]
         out = []
         for j, qm in enumerate(q_meas):
             vals = [e[1][j] for e in expected]

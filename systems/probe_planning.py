@@ -157,12 +157,12 @@ class ProbePlanner:
         error of that interpolation is second order in the knot spacing (microns at 2 mm),
         and it replaces one IK solve per tick by one per knot."""
         d = b - a
-        length = float(np.linalg.norm(d))
+        length = math.sqrt(float(d.dot(d)))   # np.linalg.norm's arithmetic, without its call
         h = self.cfg.ik_knot_m
         if length <= 0.0 or h <= 0.0:
             return np.asarray(self.kin.solve(p, seed), float)
         n = max(1, int(math.ceil(length / h)))
-        u = float(np.clip(np.dot(p - a, d) / (length * length), 0.0, 1.0)) * n
+        u = min(max(float(np.dot(p - a, d)) / (length * length), 0.0), 1.0) * n
         k = min(int(u), n - 1)
         key = (a.tobytes(), b.tobytes())
         if key != self._line_key:
@@ -187,7 +187,8 @@ class ProbePlanner:
                 q = np.asarray(self.kin.solve(np.asarray(p_WF, float), seed), float)
         except UnreachableError as e:
             return f"unreachable during motion: {e}"
-        if s.q_cmd is not None and np.max(np.abs(q - s.q_cmd)) > self.cfg.max_joint_step_rad:
+        if s.q_cmd is not None and max(map(abs, (q - s.q_cmd).tolist())) > \
+                self.cfg.max_joint_step_rad:
             j = int(np.argmax(np.abs(q - s.q_cmd)))
             i = s.probe.target
             tg = self.target(s, i) if 0 <= i < self.planned(s) else None
@@ -353,10 +354,11 @@ class ProbePlanner:
         as the controller knows: the estimate's mean + k std when it is sure, else the
         neighbours' slope cones (at the face's corners), else the safe height."""
         c = self.cfg
-        pred = self.prediction(gp, x, y)
-        if pred is not None:
-            _, _, upper = predict_under_pad(gp, x, y, c.pad_half_width_m)
-            return upper + c.prediction_offset_m
+        if gp is not None:
+            # The estimate's prediction once (as :meth:`prediction` decides, sure or not).
+            z, sd, upper = predict_under_pad(gp, x, y, c.pad_half_width_m)
+            if math.isfinite(z) and math.isfinite(sd) and not sd > c.predict_max_std_m:
+                return upper + c.prediction_offset_m
         highs = []
         for fx, fy in zip(*footprint(x, y, c.pad_half_width_m)):
             band = self.expected_band(s, ProbeTarget(-1, -1, float(fx), float(fy)))

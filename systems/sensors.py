@@ -127,10 +127,10 @@ class ThreeAxisModel:
         # fraction of numpy's per-call overhead (this runs at every sample of the simulation).
         z = self._noise.row(k)
         truth = truth.tolist() if isinstance(truth, np.ndarray) else [float(v) for v in truth]
-        fs, lsb, sd, bias = self.full_scale, self.lsb, self.noise_std, self._bias
+        fs, lsb, sd = self.full_scale, self.lsb, self.noise_std
         out = []
-        for i in range(3):
-            v = truth[i] + bias[i] + sd * z[i]
+        for x, b, n in zip(truth, self._bias, z):
+            v = x + b + sd * n
             v = fs if v > fs else (-fs if v < -fs else v)
             c = round(v / lsb)
             c = INT16_MAX if c > INT16_MAX else (INT16_MIN if c < INT16_MIN else c)
