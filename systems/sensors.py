@@ -236,7 +236,7 @@ def contact_on_bodies(contact_results: ContactResults, bodies: set[int], geometr
             continue
         F = info.F_Ac_W().translational()
         f += F if m_in else -F
-        w = float(np.linalg.norm(F))
+        w = math.sqrt(float(F.dot(F)))     # np.linalg.norm's arithmetic
         p_sum += w * surface.centroid()
         w_sum += w
     for i in range(contact_results.num_point_pair_contacts()):
@@ -246,7 +246,7 @@ def contact_on_bodies(contact_results: ContactResults, bodies: set[int], geometr
             continue
         F = info.contact_force()
         f += F if b_in else -F
-        w = float(np.linalg.norm(F))
+        w = math.sqrt(float(F.dot(F)))
         p_sum += w * info.contact_point()
         w_sum += w
     p = p_sum / w_sum if w_sum > 0 else np.full(3, np.nan)
