@@ -127,10 +127,10 @@ class ThreeAxisModel:
         # fraction of numpy's per-call overhead (this runs at every sample of the simulation).
         z = self._noise.row(k)
         truth = truth.tolist() if isinstance(truth, np.ndarray) else [float(v) for v in truth]
-        fs, lsb, sd, bias = self.full_scale, self.lsb, self.noise_std, self._bias
+        fs, lsb, sd = self.full_scale, self.lsb, self.noise_std
         out = []
-        for i in range(3):
-            v = truth[i] + bias[i] + sd * z[i]
+        for x, b, n in zip(truth, self._bias, z):
+            v = x + b + sd * n
             v = fs if v > fs else (-fs if v < -fs else v)
             c = round(v / lsb)
             c = INT16_MAX if c > INT16_MAX else (INT16_MIN if c < INT16_MIN else c)
@@ -193,20 +193,25 @@ class BarometerModel:
 
     def adc(self, p_kPa: float) -> float:
         """The ADC's reading of ``p_kPa``: clipped to the range, rounded to whole counts [kPa]."""
-        count = np.clip(np.rint((p_kPa - self.min_kPa) / self.kPa_per_count), 0, self.max_count)
-        return self.min_kPa + float(count) * self.kPa_per_count
+        # On Python floats (one sample per call): round() rounds half to even as np.rint does.
+        v = (float(p_kPa) - self.min_kPa) / self.kPa_per_count
+        if not math.isfinite(v):
+            count = float(np.clip(np.rint(v), 0, self.max_count))
+        else:
+            count = float(min(max(round(v), 0), self.max_count))
+        return self.min_kPa + count * self.kPa_per_count
 
     def step(self, baseline_kPa: float, k: int) -> float:
         """The baseline one sample period after sample ``k`` (random walk)."""
         if self.drift <= 0:
             return baseline_kPa
-        return baseline_kPa + self.drift * math.sqrt(1.0 / self.rate_hz) * self._noise(k)[1]
+        return baseline_kPa + self.drift * math.sqrt(1.0 / self.rate_hz) * self._noise.row(k)[1]
 
     def sample(self, force_N: float, baseline_kPa: float, k: int) -> float:
         """Reading number ``k`` [kPa] for a compressive force [N] and the current baseline."""
         p = self.true_pressure(force_N, baseline_kPa)
         if self.noise_kPa > 0:
-            p += self.noise_kPa * self._noise(k)[0]
+            p += self.noise_kPa * self._noise.row(k)[0]
         return self.adc(p)
 
 
@@ -231,7 +236,7 @@ def contact_on_bodies(contact_results: ContactResults, bodies: set[int], geometr
             continue
         F = info.F_Ac_W().translational()
         f += F if m_in else -F
-        w = float(np.linalg.norm(F))
+        w = math.sqrt(float(F.dot(F)))     # np.linalg.norm's arithmetic
         p_sum += w * surface.centroid()
         w_sum += w
     for i in range(contact_results.num_point_pair_contacts()):
@@ -241,7 +246,7 @@ def contact_on_bodies(contact_results: ContactResults, bodies: set[int], geometr
             continue
         F = info.contact_force()
         f += F if b_in else -F
-        w = float(np.linalg.norm(F))
+        w = math.sqrt(float(F.dot(F)))
         p_sum += w * info.contact_point()
         w_sum += w
     p = p_sum / w_sum if w_sum > 0 else np.full(3, np.nan)
