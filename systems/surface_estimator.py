@@ -32,8 +32,8 @@ from pydrake.systems.framework import LeafSystem, ValueProducer
 from palpate.systems import control_points as cp
 from palpate.systems.bezier import BezierSurface, fit_bezier_surface
 from palpate.systems.contact import Contact
-from palpate.systems.gp_surface import (GPHyper, GPSurface, GPTracker, RefitPolicy,
-                                        fit_gp_surface)
+from palpate.systems.gp_kernel import GPHyper
+from palpate.systems.gp_surface import GPSurface, GPTracker, RefitPolicy, fit_gp_surface
 
 SurfaceEstimate = Union[BezierSurface, GPSurface]
 

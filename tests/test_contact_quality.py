@@ -83,7 +83,8 @@ def test_a_tilted_contact_beside_a_probe_that_found_nothing_is_edge():
 
 
 def test_tainted_contacts_are_left_out_and_edge_ones_do_not_pull_the_estimate():
-    from palpate.systems.gp_surface import GPHyper, fit_gp_surface
+    from palpate.systems.gp_kernel import GPHyper
+    from palpate.systems.gp_surface import fit_gp_surface
 
     p, n, lines, idx = plane_grid(5)
     bad = p.copy()

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from palpate.systems import pad_model as pm
-from palpate.systems.gp_surface import GPHyper, fit_gp_surface
+from palpate.systems.gp_kernel import GPHyper
+from palpate.systems.gp_surface import fit_gp_surface
 
 R_SPHERE = 0.05
 
@@ -96,7 +97,7 @@ def test_footprint_gp_undoes_the_pads_smoothing():
 
 
 def test_footprint_likelihood_gradient_matches_finite_differences():
-    from palpate.systems import gp_surface as gps
+    from palpate.systems import gp_kernel as gpk
     rng = np.random.default_rng(2)
     X = rng.uniform(0, 0.05, (8, 2))
     G = rng.normal(0, 0.1, (8, 2))
@@ -105,10 +106,10 @@ def test_footprint_likelihood_gradient_matches_finite_differences():
     use = np.ones(8, bool)
     keep = np.ones(24, bool)
     theta = np.log([0.02, 0.003, 2e-4, 0.02])
-    _, grad = gps._neg_log_ml(theta, X, y, g2, use, keep, 0.006)
+    _, grad = gpk._neg_log_ml(theta, X, y, g2, use, keep, 0.006)
     for q in range(4):
         d = np.zeros(4)
         d[q] = 1e-6
-        fd = (gps._neg_log_ml(theta + d, X, y, g2, use, keep, 0.006)[0]
-              - gps._neg_log_ml(theta - d, X, y, g2, use, keep, 0.006)[0]) / 2e-6
+        fd = (gpk._neg_log_ml(theta + d, X, y, g2, use, keep, 0.006)[0]
+              - gpk._neg_log_ml(theta - d, X, y, g2, use, keep, 0.006)[0]) / 2e-6
         assert grad[q] == pytest.approx(fd, rel=1e-4, abs=1e-5)

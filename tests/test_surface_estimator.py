@@ -5,11 +5,11 @@ import struct
 import numpy as np
 import pytest
 
-from palpate.systems import gp_surface as gps
+from palpate.systems import gp_kernel as gpk
 from palpate.systems.bezier import BezierSurface
 from palpate.systems.contact import Contact
-from palpate.systems.gp_surface import (GPHyper, GPState, GPTracker, RefitPolicy,
-                                        fit_gp_surface, plane_mean)
+from palpate.systems.gp_kernel import GPHyper, plane_mean
+from palpate.systems.gp_surface import GPState, GPTracker, RefitPolicy, fit_gp_surface
 from palpate.mesh_io import obj_bytes, ply_bytes, read_stl, stl_bytes, write_mesh
 from palpate.systems.surface_estimator import (DEFAULT_METHOD, METHODS, SurfaceEstimator,
                                                estimate_surface, parse_method)
@@ -52,7 +52,7 @@ def test_kernel_derivative_blocks_match_finite_differences_of_the_kernel():
     rng = np.random.default_rng(0)
     A, B = rng.random((4, 2)) * 0.05, rng.random((3, 2)) * 0.05
     ell, s = 0.03, 0.004
-    K = gps._blocks(A, B, ell, s)
+    K = gpk._blocks(A, B, ell, s)
 
     def k(a, b):
         return s * s * np.exp(-np.sum((a - b) ** 2) / (2 * ell * ell))
@@ -78,17 +78,17 @@ def test_kernel_derivative_blocks_match_finite_differences_of_the_kernel():
 def test_marginal_likelihood_gradient_matches_finite_differences():
     p, n, _, _ = grid(3, 4)
     X = p[:, :2]
-    G, use = gps.slopes_from_normals(n)
+    G, use = gpk.slopes_from_normals(n)
     y = np.concatenate([p[:, 2] - p[:, 2].mean(), G[:, 0], G[:, 1]])
     g2 = np.einsum("nk,nk->n", G, G)
     keep = np.ones(3 * len(X), bool)
     theta = np.log([0.03, 0.005, 2e-4, 0.02])
-    _, grad = gps._neg_log_ml(theta, X, y, g2, use, keep)
+    _, grad = gpk._neg_log_ml(theta, X, y, g2, use, keep)
     for q in range(4):
         d = np.zeros(4)
         d[q] = 1e-6
-        fd = (gps._neg_log_ml(theta + d, X, y, g2, use, keep)[0]
-              - gps._neg_log_ml(theta - d, X, y, g2, use, keep)[0]) / 2e-6
+        fd = (gpk._neg_log_ml(theta + d, X, y, g2, use, keep)[0]
+              - gpk._neg_log_ml(theta - d, X, y, g2, use, keep)[0]) / 2e-6
         assert grad[q] == pytest.approx(fd, rel=1e-4, abs=1e-5)
 
 
@@ -122,7 +122,7 @@ def test_std_is_small_at_contacts_and_grows_away_from_them():
     at = g.std(p[:, 0], p[:, 1])
     between = g.std(p[:, 0] + 0.0175, p[:, 1] + 0.0175)
     far = g.std(np.array([0.4]), np.array([0.3]))
-    G, _ = gps.slopes_from_normals(n)
+    G, _ = gpk.slopes_from_normals(n)
     sigma_z = 1e-4 * np.sqrt(1 + np.sum(G * G, axis=1))   # the height noise of each contact
     assert (at <= sigma_z).all()
     assert (between > at).mean() > 0.9
@@ -291,7 +291,7 @@ def test_mahalanobis_of_a_new_contact_is_chi_square_when_the_model_holds():
     rng = np.random.default_rng(3)
     hyper = GPHyper(0.03, 0.003, 2e-4, 0.02)
     xy = rng.uniform(0.0, 0.15, (61, 2))
-    K = gps._obs_cov(xy, xy, hyper)
+    K = gpk._obs_cov(xy, xy, hyper)
     K[np.diag_indices_from(K)] += np.tile([2e-4 ** 2, 0.02 ** 2, 0.02 ** 2], 61)
     obs = np.linalg.cholesky(K) @ rng.normal(size=3 * 61)
     z, gx, gy = obs[0::3], obs[1::3], obs[2::3]
