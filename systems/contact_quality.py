@@ -64,9 +64,17 @@ class QualityConfig:
     # grid spacing) sits on the edge.
     drop_tilt_rad: float = 0.35
     drop_radius_factor: float = 1.5
-    # Leave-one-out residuals against the other contacts' GP: slope [deg], height [m].
-    slope_residual_deg: float = 2.0
+    # Leave-one-out residuals against the other contacts' GP: slope [deg], height [m]. 3 deg
+    # is 5 sigma of the module's tilt noise (0.6 deg, the GP's prior sigma_n); 2 mm half the
+    # pad's compression travel (COMPRESSION_UPPER, 4 mm).
+    slope_residual_deg: float = 3.0
     height_residual_m: float = 2e-3
+    # The footprint model on the other contacts' estimate (pad_model.footprint_normal_error):
+    # a predicted normal error beyond the 5 deg that makes a contact bad, with the estimate
+    # rising above the recorded face by more than lift_sigmas x its own std over the footprint
+    # (2: the relief the face would rest on is resolved at 2 sigma, not noise of the estimate).
+    predicted_error_deg: float = 5.0
+    lift_sigmas: float = 2.0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -119,20 +127,12 @@ def classify_contacts(p_W, n_W, *, tainted=None, settled=None, drop_xy=None,
     tilt = np.abs(pad_tilts(p_W, n_W)).max(axis=1) if n else np.zeros(0)
     spacing = grid_spacing(p_W[:, :2])
     drops = np.zeros((0, 2)) if drop_xy is None else np.asarray(drop_xy, float).reshape(-1, 2)
-    # Bridged first (overwritten by the worse classes below).
-    good = ~tainted
-    if good.sum() >= 4:
-        rz, ang = _loo(p_W[good], n_W[good])
-        for k, i in enumerate(np.flatnonzero(good)):
-            if ang[k] > c.slope_residual_deg or abs(rz[k]) > c.height_residual_m:
-                q[i] = "bridged"
-                why[i] = (f"its face plane disagrees with the other contacts' estimate (slope "
-                          f"{ang[k]:.1f} deg, height {1e3 * rz[k]:+.2f} mm off): the face rests "
-                          "on high points")
     for i in range(n):
         near_drop = (len(drops) and spacing > 0 and float(np.min(np.hypot(
             *(drops - p_W[i, :2]).T))) <= c.drop_radius_factor * spacing)
-        if tilt[i] >= TILT_LIMIT - c.tilt_margin_rad:
+        if tainted[i]:
+            q[i], why[i] = "tainted", "recorded during or after a safety event of its probe"
+        elif tilt[i] >= TILT_LIMIT - c.tilt_margin_rad:
             q[i], why[i] = "edge", (f"pad tilt {math.degrees(tilt[i]):.0f} deg at its limit "
                                     f"({math.degrees(TILT_LIMIT):.0f} deg): on an edge or rim")
         elif not settled[i]:
@@ -140,22 +140,41 @@ def classify_contacts(p_W, n_W, *, tainted=None, settled=None, drop_xy=None,
         elif near_drop and tilt[i] >= c.drop_tilt_rad:
             q[i], why[i] = "edge", (f"pad tilt {math.degrees(tilt[i]):.0f} deg beside a probe "
                                     "that found no surface: on an edge")
-        if tainted[i]:
-            q[i], why[i] = "tainted", "recorded during or after a safety event of its probe"
+    # Bridged among the rest, against the estimate of the contacts that are neither tainted nor
+    # on an edge (a rim's normal is not the surface's).
+    good = q == "ok"
+    if good.sum() >= 4:
+        rz, ang, pred, lift, sd = _evidence(p_W[good], n_W[good])
+        for k, i in enumerate(np.flatnonzero(good)):
+            if ang[k] > c.slope_residual_deg or abs(rz[k]) > c.height_residual_m:
+                q[i] = "bridged"
+                why[i] = (f"its face plane disagrees with the other contacts' estimate (slope "
+                          f"{ang[k]:.1f} deg, height {1e3 * rz[k]:+.2f} mm off): the face rests "
+                          "on high points")
+            elif pred[k] > c.predicted_error_deg and lift[k] > c.lift_sigmas * sd[k]:
+                q[i] = "bridged"
+                why[i] = (f"the estimate rises {1e3 * lift[k]:.2f} mm above its face over the "
+                          f"footprint: the face rests on high points, predicted normal error "
+                          f"{pred[k]:.0f} deg")
     return q.astype(str), why
 
 
-def _loo(p_W, n_W) -> tuple[np.ndarray, np.ndarray]:
-    """Leave-one-out height residuals [m] and slope residual angles [deg] of each contact
-    against the GP of all of them (closed form, hyperparameters of the whole fit)."""
+def _evidence(p_W, n_W):
+    """Per contact against the GP of all of them (W; closed form, hyperparameters of the whole
+    fit): leave-one-out height residuals [m] and slope residual angles [deg], and the footprint
+    model's predicted normal error [deg], lift [m] and footprint std [m]
+    (:func:`palpate.systems.pad_model.footprint_normal_error`)."""
     from palpate.systems.gp_surface import fit_gp_surface, loo_residuals
+    from palpate.systems.pad_model import footprint_normal_error
 
+    z = np.zeros(len(p_W))
     try:
         gp = fit_gp_surface(p_W, n_W)
         rz, rg = loo_residuals(gp)
+        pred, lift, sd = footprint_normal_error(p_W, n_W, gp)
     except (ValueError, np.linalg.LinAlgError):   # degenerate contacts: no residual evidence
-        return np.zeros(len(p_W)), np.zeros(len(p_W))
-    return rz, np.degrees(np.arctan(np.linalg.norm(rg, axis=1)))
+        return z, z, z, z, z
+    return rz, np.degrees(np.arctan(np.linalg.norm(rg, axis=1))), np.degrees(pred), lift, sd
 
 
 # ---- the estimator's use of the classes ------------------------------------------------------

@@ -20,7 +20,9 @@ Two regimes (derived in docs/surface.md, "The pad measurement model"):
 
 :func:`touch_points` finds where a face plane rests on a given height field (the argmax of
 f - P over the footprint) and how far the face floats above it at its centre;
-:func:`bridging_flags` marks the contacts whose face does not rest at its centre.
+:func:`bridging_flags` marks the contacts whose face does not rest at its centre;
+:func:`footprint_normal_error` predicts the normal error of each contact from where its face
+rests on an estimate (the contact quality's ``bridged`` test).
 :func:`tilt_offset_touch_points` moves a contact to the touch point the tilt springs predict
 (the stylus-ball compensation of a CMM, for the pad). What was measured with them on simulated
 surveys, and what is not done yet (the regime detection in the survey, calibration), is in
@@ -105,6 +107,38 @@ def tilt_offset_touch_points(p_W, n_W, arm_m: float) -> np.ndarray:
     e = -float(arm_m) * np.asarray(n_W, float).reshape(-1, 3)[:, :2]
     g = face_plane_slopes(n_W)
     return np.column_stack([p_W[:, :2] + e, p_W[:, 2] + np.einsum("nk,nk->n", g, e)])
+
+
+def footprint_normal_error(p_W, n_W, estimate, model: PadModel = PadModel()):
+    """What the footprint model predicts for each contact on the surface ``estimate`` (W,
+    metres; a :class:`~palpate.systems.gp_surface.GPSurface` or anything with ``height``,
+    ``std`` and ``normal_at``): the face plane, raised until it rests on the estimate, touches
+    it over the footprint points within ``model.gap_threshold_m`` (the soft layer's
+    indentation) of the highest; the truth a contact's normal is judged by is the surface's
+    normal at the centroid of that touch set, so the angle between the estimate's normal there
+    and the recorded face normal is the normal error the footprint predicts. Returns
+    (error (N,) [rad], lift (N,) = how far the estimate rises above the recorded face plane
+    over the footprint [m], std (N,) = the estimate's largest height std over the footprint
+    [m]). On a plane and on convex relief the face touches at its centre or where it is
+    tangent (error ~0); over concave relief, a rim or relief finer than the face it rests on
+    high points away from the centre and the error grows with the relief."""
+    p_W = np.asarray(p_W, float).reshape(-1, 3)
+    n_W = np.asarray(n_W, float).reshape(-1, 3)
+    if len(p_W) == 0:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    g = face_plane_slopes(n_W)
+    pts = footprint_points(p_W, model)                          # (N, K, 2)
+    z = np.asarray(estimate.height(pts[..., 0], pts[..., 1]), float)
+    plane = p_W[:, 2:3] + np.einsum("nk,nmk->nm", g, pts - p_W[:, None, :2])
+    d = z - plane
+    lift = d.max(axis=1)
+    touch = d >= lift[:, None] - model.gap_threshold_m
+    w = touch / touch.sum(axis=1, keepdims=True)
+    c = np.einsum("nk,nkj->nj", w, pts)                         # touch centroids (N, 2)
+    n_est = np.asarray(estimate.normal_at(c[:, 0], c[:, 1]), float).reshape(-1, 3)
+    err = np.arccos(np.clip(np.einsum("nk,nk->n", n_est, n_W), -1.0, 1.0))
+    std = np.asarray(estimate.std(pts[..., 0], pts[..., 1]), float).max(axis=1)
+    return err, lift, std
 
 
 def bridging_flags(p_W, q_W, gap_centre, model: PadModel = PadModel()) -> np.ndarray:

@@ -113,3 +113,44 @@ def test_footprint_likelihood_gradient_matches_finite_differences():
         fd = (gpk._neg_log_ml(theta + d, X, y, g2, use, keep, 0.006)[0]
               - gpk._neg_log_ml(theta - d, X, y, g2, use, keep, 0.006)[0]) / 2e-6
         assert grad[q] == pytest.approx(fd, rel=1e-4, abs=1e-5)
+
+
+class _Parabola:
+    """z = a (x - c)^2 + b (x - c) in W [m], with a constant std: a known surface for the
+    footprint model."""
+
+    def __init__(self, a, b, c, std=1e-5):
+        self.a, self.b, self.c, self.s = a, b, c, std
+
+    def height(self, x, y):
+        u = np.asarray(x, float) - self.c
+        return self.a * u * u + self.b * u + 0.0 * np.asarray(y, float)
+
+    def std(self, x, y):
+        return np.full(np.broadcast(np.asarray(x), np.asarray(y)).shape, self.s)
+
+    def normal_at(self, x, y):
+        g = 2 * self.a * (np.asarray(x, float) - self.c) + self.b
+        n = np.stack([-g, np.zeros_like(g), np.ones_like(g)], -1)
+        return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+def test_footprint_normal_error_is_the_normal_where_a_level_face_rests_on_a_parabola():
+    from palpate.models.tactile_module import PAD_SIZE
+    from palpate.systems.pad_model import PadModel, footprint_normal_error
+
+    c, h = 0.15, 0.5 * PAD_SIZE[0]
+    p = np.array([[c, 0.0, 0.0]])                       # yaw 0: the face's edges along x, y
+    n = np.array([[0.0, 0.0, 1.0]])
+    # symmetric concave relief: the face rests on both edges x = c +- h, centroid at the centre
+    err, lift, sd = footprint_normal_error(p, n, _Parabola(10.0, 0.0, c))
+    assert err[0] < 1e-9 and lift[0] == pytest.approx(10.0 * h * h, rel=1e-9)
+    assert sd[0] == pytest.approx(1e-5)
+    # tilted relief: it rests on the uphill edge x = c + h, where the slope is 2 a h + b
+    a, b = 10.0, 0.05
+    err, lift, _ = footprint_normal_error(p, n, _Parabola(a, b, c), PadModel(gap_threshold_m=1e-6))
+    assert np.degrees(err[0]) == pytest.approx(np.degrees(np.arctan(2 * a * h + b)), abs=1e-6)
+    assert lift[0] == pytest.approx(a * h * h + b * h, rel=1e-9)
+    # a plane under the face: no lift, no error
+    err, lift, _ = footprint_normal_error(p, n, _Parabola(0.0, 0.0, c))
+    assert err[0] < 1e-9 and abs(lift[0]) < 1e-12
