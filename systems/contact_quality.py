@@ -11,15 +11,22 @@ Classes (:data:`QUALITIES`), worst first when several apply:
   the pad hangs in its stop instead of lying on the surface), a dwell that ended on its timeout
   (the pad was still moving during the press), or a strongly tilted contact beside a probe that
   found nothing (the surface drops away next to it);
-- ``bridged``: the face rests on high points instead of lying on the surface: its face plane
-  disagrees with what the other contacts predict there (leave-one-out residual of the
-  normal-aware GP, :func:`palpate.systems.gp_surface.loo_residuals`: slope beyond
-  ``slope_residual_deg`` or height beyond ``height_residual_m``);
+- ``bridged``: the face rests on high points instead of lying on the surface, judged against
+  the normal-aware GP of the contacts that are neither tainted nor edge: its face plane
+  disagrees with what the other contacts predict there (leave-one-out residual,
+  :func:`palpate.systems.gp_surface.loo_residuals`: slope beyond ``slope_residual_deg``, 5 sigma
+  of the module's 0.6 deg tilt noise, or height beyond ``height_residual_m``), or the footprint
+  model (:func:`palpate.systems.pad_model.footprint_normal_error`) predicts, from where the
+  24 mm face would rest on that estimate, a normal error beyond ``predicted_error_deg`` (the
+  5 deg that makes a contact bad) with the estimate rising above the face by more than
+  ``lift_sigmas`` (2) times its own std over the footprint (the relief it rests on is
+  resolved, not noise of the estimate);
 - ``ok``: none of these.
 
-The thresholds were set on simulated surveys of seed 1 and checked on other seeds, surfaces and
-scanned-object edges against the simulator's truth (``bench/bench_quality.py``, docs/surface.md,
-"Contact quality").
+The thresholds come from the pad's geometry and noise (above), not from a fit; they were looked at
+on the tuning set of ``bench/bench_quality.py`` (seed 1, the box edge, the can's far rim) and
+checked on its held-out set (other seeds, surfaces and placements) against the simulator's truth
+(docs/surface.md, "Contact quality").
 
 :func:`quality_noise` turns the classes into the estimator's extra per-contact variances (edge:
 heights loose and slopes dropped; bridged: the footprint model's spread; tainted: excluded), and
