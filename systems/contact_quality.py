@@ -9,8 +9,9 @@ Classes (:data:`QUALITIES`), worst first when several apply:
 - ``edge``: the pad's footprint is partly off an edge or on a rim: a pad tilt within
   ``tilt_margin_rad`` of its gimbal's limit (:data:`palpate.models.tactile_module.TILT_LIMIT`,
   the pad hangs in its stop instead of lying on the surface), a dwell that ended on its timeout
-  (the pad was still moving during the press), or a strongly tilted contact beside a probe that
-  found nothing (the surface drops away next to it);
+  (the pad was still moving during the press), a footprint overlapping that of a probe that
+  found nothing (:func:`footprint_distance`: part of the face lies over no surface), or a
+  strongly tilted contact beside such a probe (the surface drops away next to it);
 - ``bridged``: the face rests on high points instead of lying on the surface, judged against
   the normal-aware GP of the contacts that are neither tainted nor edge: its face plane
   disagrees with what the other contacts predict there (leave-one-out residual,
@@ -82,6 +83,13 @@ class QualityConfig:
     # (2: the relief the face would rest on is resolved at 2 sigma, not noise of the estimate).
     predicted_error_deg: float = 5.0
     lift_sigmas: float = 2.0
+    # The footprint model's touch set: the footprint points within this of the estimate's
+    # highest above the face (pad_model.PadModel.gap_threshold_m). The recorded face's height
+    # is known to about 0.18 mm RMS (the tilted plane's 5x5 survey RMSE against exact
+    # contacts' ~0), so points within 0.3 mm (1.7 sigma) are all where the face may rest; the
+    # model's 0.1 mm (the layer's indentation alone) predicted 6-16 deg on the convex peak
+    # where the simulator's truth gives 0.7-3.9 deg.
+    touch_tolerance_m: float = 0.3e-3
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -115,6 +123,23 @@ def grid_spacing(xy) -> float:
     return float(np.median(d[:, 1]))
 
 
+def footprint_distance(p_W, drop_xy) -> np.ndarray:
+    """Per contact (p_W (N, 3), W [m]) the distance [m] to the nearest probe that found no
+    surface (drop_xy (M, 2)) along the pad's own axes, the larger of the along-yaw and across
+    offsets (inf without drops). The two square footprints (side PAD_SIZE, edges along the yaw
+    atan2(y, x)) overlap when it is under the side: the probe at the drop found nothing under
+    its whole face, so part of the contact's face lies over no surface."""
+    p_W = np.asarray(p_W, float).reshape(-1, 3)
+    drops = np.asarray(drop_xy, float).reshape(-1, 2)
+    if not len(drops) or not len(p_W):
+        return np.full(len(p_W), np.inf)
+    yaw = np.arctan2(p_W[:, 1], p_W[:, 0])[:, None]
+    d = drops[None, :, :] - p_W[:, None, :2]                    # (N, M, 2)
+    along = np.abs(np.cos(yaw) * d[..., 0] + np.sin(yaw) * d[..., 1])
+    across = np.abs(-np.sin(yaw) * d[..., 0] + np.cos(yaw) * d[..., 1])
+    return np.maximum(along, across).min(axis=1)
+
+
 def classify_contacts(p_W, n_W, *, tainted=None, settled=None, drop_xy=None,
                       config: QualityConfig = QualityConfig()) -> tuple[np.ndarray, list[str]]:
     """The quality class of every contact (p_W (N, 3) [m], n_W (N, 3) outward unit normals, W)
@@ -134,6 +159,7 @@ def classify_contacts(p_W, n_W, *, tainted=None, settled=None, drop_xy=None,
     tilt = np.abs(pad_tilts(p_W, n_W)).max(axis=1) if n else np.zeros(0)
     spacing = grid_spacing(p_W[:, :2])
     drops = np.zeros((0, 2)) if drop_xy is None else np.asarray(drop_xy, float).reshape(-1, 2)
+    overlap = footprint_distance(p_W, drops)
     for i in range(n):
         near_drop = (len(drops) and spacing > 0 and float(np.min(np.hypot(
             *(drops - p_W[i, :2]).T))) <= c.drop_radius_factor * spacing)
@@ -144,6 +170,10 @@ def classify_contacts(p_W, n_W, *, tainted=None, settled=None, drop_xy=None,
                                     f"({math.degrees(TILT_LIMIT):.0f} deg): on an edge or rim")
         elif not settled[i]:
             q[i], why[i] = "edge", "the pad was still moving when the dwell timed out"
+        elif overlap[i] < PAD_SIZE[0]:
+            q[i], why[i] = "edge", (f"its footprint overlaps that of a probe that found no "
+                                    f"surface ({1e3 * overlap[i]:.0f} mm apart, the pad is "
+                                    f"{1e3 * PAD_SIZE[0]:.0f} mm): partly off an edge")
         elif near_drop and tilt[i] >= c.drop_tilt_rad:
             q[i], why[i] = "edge", (f"pad tilt {math.degrees(tilt[i]):.0f} deg beside a probe "
                                     "that found no surface: on an edge")
@@ -151,7 +181,7 @@ def classify_contacts(p_W, n_W, *, tainted=None, settled=None, drop_xy=None,
     # on an edge (a rim's normal is not the surface's).
     good = q == "ok"
     if good.sum() >= 4:
-        rz, ang, pred, lift, sd = _evidence(p_W[good], n_W[good])
+        rz, ang, pred, lift, sd = _evidence(p_W[good], n_W[good], c.touch_tolerance_m)
         for k, i in enumerate(np.flatnonzero(good)):
             if ang[k] > c.slope_residual_deg or abs(rz[k]) > c.height_residual_m:
                 q[i] = "bridged"
@@ -166,19 +196,21 @@ def classify_contacts(p_W, n_W, *, tainted=None, settled=None, drop_xy=None,
     return q.astype(str), why
 
 
-def _evidence(p_W, n_W):
+def _evidence(p_W, n_W, touch_tolerance_m: float):
     """Per contact against the GP of all of them (W; closed form, hyperparameters of the whole
     fit): leave-one-out height residuals [m] and slope residual angles [deg], and the footprint
     model's predicted normal error [deg], lift [m] and footprint std [m]
-    (:func:`palpate.systems.pad_model.footprint_normal_error`)."""
+    (:func:`palpate.systems.pad_model.footprint_normal_error`, its touch set within
+    ``touch_tolerance_m`` [m] of the highest)."""
     from palpate.systems.gp_surface import fit_gp_surface, loo_residuals
-    from palpate.systems.pad_model import footprint_normal_error
+    from palpate.systems.pad_model import PadModel, footprint_normal_error
 
     z = np.zeros(len(p_W))
     try:
         gp = fit_gp_surface(p_W, n_W)
         rz, rg = loo_residuals(gp)
-        pred, lift, sd = footprint_normal_error(p_W, n_W, gp)
+        pred, lift, sd = footprint_normal_error(p_W, n_W, gp,
+                                                PadModel(gap_threshold_m=touch_tolerance_m))
     except (ValueError, np.linalg.LinAlgError):   # degenerate contacts: no residual evidence
         return z, z, z, z, z
     return rz, np.degrees(np.arctan(np.linalg.norm(rg, axis=1))), np.degrees(pred), lift, sd
@@ -314,5 +346,6 @@ def honest_std(estimate, x, y, *, support=None, model: SystematicModel = SYSTEMA
 
 
 __all__ = ["CLASS_NOISE", "DROP_MISS_KINDS", "QUALITIES", "QualityConfig", "SYSTEMATIC",
-           "SystematicModel", "check_quality", "classify_contacts", "grid_spacing",
-           "honest_std", "mean_curvature", "pad_tilts", "quality_noise", "support_mask"]
+           "SystematicModel", "check_quality", "classify_contacts", "footprint_distance",
+           "grid_spacing", "honest_std", "mean_curvature", "pad_tilts", "quality_noise",
+           "support_mask"]

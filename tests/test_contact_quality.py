@@ -9,9 +9,9 @@ import pytest
 from palpate.cli import main
 from palpate.contacts_io import read_contacts
 from palpate.errors import InputError
-from palpate.models.tactile_module import TILT_LIMIT
-from palpate.systems.contact_quality import (classify_contacts, honest_std, pad_tilts,
-                                             quality_noise, support_mask)
+from palpate.models.tactile_module import PAD_SIZE, TILT_LIMIT
+from palpate.systems.contact_quality import (classify_contacts, footprint_distance, honest_std,
+                                             pad_tilts, quality_noise, support_mask)
 from palpate.systems.surface_estimator import estimate_from_arrays
 
 SLOPE = (0.05, -0.03)     # a gently tilted plane z = 0.03 + 0.05 x - 0.03 y
@@ -80,6 +80,26 @@ def test_a_tilted_contact_beside_a_probe_that_found_nothing_is_edge():
     assert q[0] == "edge"
     q_alone, _ = classify_contacts(p, n)
     assert q_alone[0] != "edge"
+
+
+def test_a_flat_contact_whose_footprint_overlaps_an_empty_probe_is_edge():
+    """Geometry: the probe at a drop found nothing under its whole 24 mm face, so a contact
+    whose square footprint overlaps that face (offset along the pad's axes under the side)
+    has part of its face over no surface, however flat it lies; one a full side away does not."""
+    p, n, _, _ = plane_grid(3)                 # spacing 0.03 m, contacts at yaw ~0
+    side = PAD_SIZE[0]
+    yaw = np.arctan2(p[4, 1], p[4, 0])
+    along, across = np.array([np.cos(yaw), np.sin(yaw)]), np.array([-np.sin(yaw), np.cos(yaw)])
+    for offset, overlaps in ((0.8 * side * along, True), (0.9 * side * (along + across), True),
+                             (1.05 * side * across, False), (0.9 * side * along + 1.1 * side
+                                                             * across, False)):
+        drop = (p[4, :2] + offset)[None]
+        d = footprint_distance(p[4:5], drop)[0]
+        np.testing.assert_allclose(d, np.max(np.abs([offset @ along, offset @ across])),
+                                   atol=1e-12)
+        q, why = classify_contacts(p, n, drop_xy=drop)
+        assert (q[4] == "edge") == overlaps, (offset, q[4], why[4])
+    assert np.all(np.isinf(footprint_distance(p, np.zeros((0, 2)))))
 
 
 def test_tainted_contacts_are_left_out_and_edge_ones_do_not_pull_the_estimate():
