@@ -1,0 +1,98 @@
+"""bench_quality's surveys simulated once, their quality and uncertainty evaluated many times.
+
+The classes, the estimator's use of them and the honest std are post-processing of a survey
+(:func:`palpate.survey_outputs.survey_metrics`); the simulation is deterministic per seed. So
+while working on :mod:`palpate.systems.contact_quality` the surveys of
+``bench/bench_quality.py`` (and the seed-0 5x5 surveys of ``bench/bench_survey.py``) can be
+simulated once into a directory of pickled ``SurveyResult`` and evaluated against the
+simulator's truth in minutes. This is a development aid, not the benchmark: the rows of
+``bench/results.json`` come from ``python -m bench --only quality``. Usage::
+
+    python tools/quality_cache.py simulate DIR [--grids 3 5]
+    python tools/quality_cache.py evaluate DIR [--grids 3 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import pickle
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from bench import bench_quality as bq  # noqa: E402
+
+SETS = {"tuning": bq.TUNING, "held-out": bq.HELD_OUT,
+        "bench_survey seed 0": [(s, 0) for s in bq.SURFACES]}
+
+
+def _cases(grids):
+    for set_name, cases in SETS.items():
+        for g in grids:
+            if set_name.startswith("bench_survey") and g != 5:
+                continue
+            for name, seed in cases:
+                yield set_name, g, name, seed
+
+
+def _file(out: Path, name: str, seed: int, g: int) -> Path:
+    return out / f"{name.replace(' ', '_')}_{seed}_{g}.pkl"
+
+
+def simulate(out: Path, grids) -> None:
+    from palpate.diagrams.survey import run_survey
+
+    out.mkdir(parents=True, exist_ok=True)
+    for set_name, g, name, seed in _cases(grids):
+        f = _file(out, name, seed, g)
+        if f.exists():
+            continue
+        t0 = time.time()
+        res = run_survey(bq.scenario(name, g, seed))
+        f.write_bytes(pickle.dumps(res))
+        print(f"{set_name} {g}x{g} {name} seed {seed}: {time.time() - t0:.0f} s", flush=True)
+
+
+def evaluate(out: Path, grids) -> None:
+    from palpate.survey_outputs import survey_metrics
+
+    tot: dict = {}
+    for set_name, g, name, seed in _cases(grids):
+        f = _file(out, name, seed, g)
+        if not f.exists():
+            print(f"{set_name} {g}x{g} {name} seed {seed}: not simulated", flush=True)
+            continue
+        m, _ = survey_metrics(pickle.loads(f.read_bytes()), bq.scenario(name, g, seed),
+                              method="gp")
+        err = np.asarray(m["contacts"]["normal_error_deg"].get("per_contact", []), float)
+        cls = np.asarray(m["contacts"]["quality"]["per_contact"])
+        t = tot.setdefault((set_name, g), np.zeros(4, int))
+        t += [np.sum(err > 5), np.sum((err > 5) & (cls != "ok")), np.sum(err < 2),
+              np.sum((err < 2) & (cls == "ok"))]
+        u = m["uncertainty"] or {}
+        print(f"{set_name} {g}x{g} {name} seed {seed}: RMSE {m['surface']['rmse_mm']:.3f} mm, "
+              f"ratio {m['surface_rmse_ratio_to_true_contacts']:.2f}, within 2/3 std "
+              f"{u.get('within_2std')}/{u.get('within_3std')} over "
+              f"{u.get('supported_fraction', 0):.2f} supported; > 5 deg left ok "
+              f"{[round(e, 1) for e, c in zip(err, cls) if e > 5 and c == 'ok']}; < 2 deg "
+              f"not ok {[f'{e:.1f} {c}' for e, c in zip(err, cls) if e < 2 and c != 'ok']}",
+              flush=True)
+    for (set_name, g), (n5, f5, n2, o2) in tot.items():
+        print(f"== {set_name} {g}x{g}: > 5 deg flagged not ok {f5}/{n5}, < 2 deg ok {o2}/{n2}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("what", choices=("simulate", "evaluate"))
+    ap.add_argument("dir", type=Path)
+    ap.add_argument("--grids", type=int, nargs="+", default=list(bq.GRIDS))
+    a = ap.parse_args(argv)
+    (simulate if a.what == "simulate" else evaluate)(a.dir, a.grids)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
