@@ -16,10 +16,10 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
+from palpate.diagrams.runner import make_simulator
 from palpate.hardware.config import HardwareConfig
 from palpate.hardware.dynamixel_arm import DynamixelArm, DynamixelArmSystem
 from palpate.hardware.dynamixel_emulator import EmulatedDynamixelBus
@@ -75,8 +75,7 @@ def run(quick: bool) -> list[dict]:
             system = builder.AddSystem(_TimedArmSystem(arm))
             source = builder.AddSystem(ConstantVectorSource([0.1, 0.0, 0.0, 0.0]))
             builder.Connect(source.get_output_port(), system.get_input_port(0))
-            simulator = Simulator(builder.Build())
-            simulator.set_target_realtime_rate(1.0)
+            simulator = make_simulator(builder.Build(), real_time_rate=1.0)
             simulator.Initialize()
             simulator.AdvanceTo(sim_seconds)
             starts = np.array(system.starts)

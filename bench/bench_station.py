@@ -16,11 +16,11 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
+from palpate.diagrams.runner import make_simulator
 from palpate.diagrams.scenario import Scenario, scenario_from_yaml
 from palpate.diagrams.station import make_station, station_surface
 from palpate.models.tactile_module import P_EF
@@ -71,9 +71,9 @@ def _station_with_trajectory(scenario, times, q_knots):
 def _time_phases(scenario, times, points, phases):
     q_knots = [solve_probe_ik(p, p_ET=P_EF) for p in points]
     diagram, station = _station_with_trajectory(scenario, times, q_knots)
-    ctx = diagram.CreateDefaultContext()
+    sim = make_simulator(diagram)
+    ctx = sim.get_mutable_context()
     station_ctx = station.GetMyContextFromRoot(ctx)
-    sim = Simulator(diagram, ctx)
     sim.Initialize()
     walls: dict[str, float] = {}
     sims: dict[str, float] = {}
