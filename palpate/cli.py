@@ -115,6 +115,8 @@ def stop_signals():
     import signal
     import threading
 
+    from palpate.fileio import defer_stop
+
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -124,6 +126,8 @@ def stop_signals():
         if raised:
             return
         raised.append(signum)
+        if defer_stop(signum):  # a temporary being made or removed: raised once it is done
+            return
         raise StopSignal(signum)
 
     wanted = [s for s in (getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None))

@@ -75,9 +75,13 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     filesystem); a full disk or an unwritable place raises InputError, the old file intact."""
     path = resolved(path)
     tmp = None
+    held = _hold_stop_signals()  # a signal before tmp is known would leave it: raised below
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        finally:
+            _release_stop_signals(held)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -100,6 +104,52 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
 
 MANIFEST_NAME = ".palpate-outputs"
 _TMP_PREFIX = ".palpate-tmp."
+
+
+_DEFERRAL = {"depth": 0, "pending": None}
+
+
+def _hold_stop_signals() -> bool:
+    """Hold a stop signal (SIGTERM, SIGHUP: palpate.cli's handler) that arrives from here until
+    :func:`_release_stop_signals`, which raises it: code that makes or removes a temporary runs
+    whole, and the release sits inside the ``try`` whose ``finally`` removes it. Python runs
+    signal handlers in the main thread only, so only the main thread holds (returns False
+    elsewhere). A mask of the OS signal would not do: another thread may take the signal."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return False
+    _DEFERRAL["depth"] += 1
+    return True
+
+
+def _release_stop_signals(held: bool) -> None:
+    if not held:
+        return
+    _DEFERRAL["depth"] -= 1
+    if _DEFERRAL["depth"] == 0 and _DEFERRAL["pending"] is not None:
+        from palpate.errors import StopSignal
+
+        signum, _DEFERRAL["pending"] = _DEFERRAL["pending"], None
+        raise StopSignal(signum)
+
+
+def defer_stop(signum: int) -> bool:
+    """For the stop handler (palpate.cli): True when a temporary is being made or removed; the
+    stop is then raised as :class:`palpate.errors.StopSignal` as soon as that is done."""
+    if _DEFERRAL["depth"] > 0:
+        _DEFERRAL["pending"] = signum
+        return True
+    return False
+
+
+@contextlib.contextmanager
+def _stop_signals_held():
+    held = _hold_stop_signals()
+    try:
+        yield
+    finally:
+        _release_stop_signals(held)
 
 
 def _version() -> str:
@@ -169,16 +219,22 @@ def atomic_output_dir(target: str | os.PathLike, *, replace: bool = False,
     while not probe.exists() and probe != probe.parent:
         made.append(probe)
         probe = probe.parent
-    try:
-        target.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=_TMP_PREFIX, dir=target))
-    except OSError as error:
-        sentence = output_error(error, target, kept=False)
-        if sentence is not None:
-            raise sentence from None
-        raise
+    tmp: Path | None = None
     committed = False
+    # A stop signal between making the temporary directory and the try that removes it would
+    # leave it behind: signals wait until the try below is entered (then raise inside it).
+    held = _hold_stop_signals()
     try:
+        try:
+            target.mkdir(parents=True, exist_ok=True)
+            tmp = Path(tempfile.mkdtemp(prefix=_TMP_PREFIX, dir=target))
+        except OSError as error:
+            sentence = output_error(error, target, kept=False)
+            if sentence is not None:
+                raise sentence from None
+            raise
+        finally:
+            _release_stop_signals(held)
         try:
             yield tmp
             _commit(tmp, target, replace=replace, command=command)
@@ -189,13 +245,15 @@ def atomic_output_dir(target: str | os.PathLike, *, replace: bool = False,
                 raise sentence from None
             raise
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-        if not committed:
-            for folder in made:  # created for this run, which wrote nothing: removed again
-                try:
-                    folder.rmdir()
-                except OSError:
-                    break
+        with _stop_signals_held():  # the clean-up runs whole; a signal meanwhile raises after it
+            if tmp is not None:
+                shutil.rmtree(tmp, ignore_errors=True)
+            if not committed:
+                for folder in made:  # created for this run, which wrote nothing: removed again
+                    try:
+                        folder.rmdir()
+                    except OSError:
+                        break
 
 
 def _remove(path: Path) -> None:
@@ -220,8 +278,13 @@ def _commit(tmp: Path, target: Path, *, replace: bool, command: str | None) -> N
             command if command is not None else (before or {}).get("command"), listed),
             encoding="utf-8")
         names = sorted(set(names) | {MANIFEST_NAME})
-    aside = Path(tempfile.mkdtemp(prefix=_TMP_PREFIX + "old.", dir=target))
+    aside: Path | None = None
+    held = _hold_stop_signals()
     try:  # the finally: removed whatever ends the commit (a signal is raised only once)
+        try:
+            aside = Path(tempfile.mkdtemp(prefix=_TMP_PREFIX + "old.", dir=target))
+        finally:
+            _release_stop_signals(held)
         moved_aside, moved_in = [], []
         try:
             for name in names:
@@ -243,7 +306,9 @@ def _commit(tmp: Path, target: Path, *, replace: bool, command: str | None) -> N
             with contextlib.suppress(OSError):
                 os.replace(target / name, aside / f"stale.{name}")
     finally:
-        shutil.rmtree(aside, ignore_errors=True)
+        if aside is not None:
+            with _stop_signals_held():
+                shutil.rmtree(aside, ignore_errors=True)
 
 
 def read_user_text(path: str | os.PathLike, *, fix: str, encoding: str = "utf-8") -> str:

@@ -437,3 +437,39 @@ def test_a_signal_at_any_moment_of_writing_leaves_one_whole_output_and_no_tempor
     else:
         assert _version_of(out, n) == 3, snapshot(out).keys()
     assert not [p for p in out.rglob(".*") if p.name != MANIFEST_NAME]
+
+
+@pytest.mark.parametrize("which", ["output directory", "set-aside directory", "file"])
+def test_a_signal_just_as_a_temporary_is_made_leaves_none(tmp_path, monkeypatch, which):
+    """SIGTERM the instant a temporary directory or file exists, before the code holding it has
+    its name (found by the property test below on CI: a ``.palpate-tmp.*`` left in --out): the
+    stop still unwinds as StopSignal and nothing hidden stays behind."""
+    import signal
+    import tempfile
+
+    from palpate import fileio
+    from palpate.cli import stop_signals
+    from palpate.errors import StopSignal
+
+    name = "mkstemp" if which == "file" else "mkdtemp"
+    real = getattr(tempfile, name)
+    calls = []
+    target_call = 1 if which == "set-aside directory" else 0
+
+    def made_then_signalled(*args, **kwargs):
+        made = real(*args, **kwargs)
+        if len(calls) == target_call:
+            os.kill(os.getpid(), signal.SIGTERM)
+        calls.append(made)
+        return made
+
+    monkeypatch.setattr(fileio.tempfile, name, made_then_signalled)
+    out = tmp_path / "out"
+    with pytest.raises(StopSignal), stop_signals():
+        if which == "file":
+            atomic_write_text(out / "contacts.csv", "1")
+        else:
+            with atomic_output_dir(out, command="palpate simulate") as tmp:
+                (tmp / "contacts.csv").write_text("1")
+    assert len(calls) > target_call
+    assert not [p for p in tmp_path.rglob(".*")], sorted(tmp_path.rglob("*"))
