@@ -272,6 +272,8 @@ def _fake_result(contacts, misses, phase="DONE", stop_reason="", n_plan=9, stop_
                                               "surface"),))
 
 
+# A user sees a RuntimeWarning as a defect: a class with no known normal error is None, quietly.
+@pytest.mark.filterwarnings("error::RuntimeWarning")
 @pytest.mark.parametrize("case", ["zero_contacts", "one_line", "safety_stop_first_probe"])
 def test_incomplete_surveys_write_every_output_that_can_be(tmp_path, case):
     import json
@@ -299,7 +301,9 @@ def test_incomplete_surveys_write_every_output_that_can_be(tmp_path, case):
     for name in ("contacts.csv", "streams/arm.csv", "streams/imu.csv", "streams/README.md",
                  "report/metrics.json"):
         assert (out / name).is_file(), name
-    saved = json.loads((out / "report" / "metrics.json").read_text())
+    # Strict JSON: a figure that cannot be computed is null, never NaN (which many readers refuse).
+    saved = json.loads((out / "report" / "metrics.json").read_text(),
+                       parse_constant=lambda c: pytest.fail(f"metrics.json holds {c}"))
     assert saved["complete"] is False
     assert "surface.obj" in saved["not_written"] and not (out / "surface.obj").exists()
     for fig, why in saved["not_written"].items():

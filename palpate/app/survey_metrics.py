@@ -314,8 +314,10 @@ def quality_summary(quality, why, normal_error_deg=None) -> dict:
            "per_contact": [str(v) for v in quality], "reasons": list(why)}
     if normal_error_deg is not None and len(normal_error_deg) == len(quality):
         e = np.asarray(normal_error_deg, float)
+        known = np.isfinite(e)  # a contact without a true normal (off the truth) has no error
         out["normal_error_median_deg"] = {
-            k: (float(np.nanmedian(e[quality == k])) if np.any(quality == k) else None)
+            k: (float(np.median(e[(quality == k) & known])) if np.any((quality == k) & known)
+                else None)
             for k in QUALITIES}
         hi, lo = e > 5.0, e < 2.0
         out["flagged_above_5deg"] = float(np.mean(quality[hi] != "ok")) if hi.any() else None
