@@ -71,9 +71,24 @@ def _contacts(out: Path) -> np.ndarray:
     return np.array(rows)
 
 
+def _four_contacts_on_the_truth(out, scenario):
+    """The 4 recorded rows of ``out``, each checked against the truth surface in W: the pad-face
+    point within 2 mm of its height and the outward normal within 3 deg of its normal."""
+    from palpate.diagrams.station import surface_from_config
+
+    got = _contacts(out)
+    assert len(got) == 4
+    surface = surface_from_config(scenario.surface)
+    for row in got:
+        x, y, z, n = row[2], row[3], row[4], row[5:8]
+        assert abs(z - surface.height(x, y)) < 0.002
+        angle = math.degrees(math.acos(np.clip(n @ surface.normal(x, y), -1, 1)))
+        assert angle < 3.0
+    return got
+
+
 @pytest.mark.slow
 def test_deploy_surveys_the_simulated_arm_end_to_end_and_matches_simulate(tmp_path, capsys):
-    from palpate.diagrams.station import surface_from_config
     from palpate.diagrams.survey import run_survey
     from palpate.diagrams.hil import HardwareInTheLoop
 
@@ -100,15 +115,7 @@ def test_deploy_surveys_the_simulated_arm_end_to_end_and_matches_simulate(tmp_pa
     assert counts["/contacts"] == 4 and counts["/surface_estimate"] == 1
     assert counts["/imu"] > 100 and counts["/tf"] == counts["/joint_states"] > 100
     assert json.loads((out / "deploy.json").read_text())["mcap_messages"] == counts
-    got = _contacts(out)
-    assert len(got) == 4
-    # Against the truth: the pad-face point on the surface and the outward normal.
-    surface = surface_from_config(scenario.surface)
-    for row in got:
-        x, y, z, n = row[2], row[3], row[4], row[5:8]
-        assert abs(z - surface.height(x, y)) < 0.002
-        angle = math.degrees(math.acos(np.clip(n @ surface.normal(x, y), -1, 1)))
-        assert angle < 3.0
+    got = _four_contacts_on_the_truth(out, scenario)
     # Against the simulation of the same scenario (what `palpate simulate` runs).
     sim = run_survey(scenario)
     ref = {(c.line, c.index): c for c in sim.contacts}
@@ -123,7 +130,6 @@ def test_deploy_surveys_the_simulated_arm_end_to_end_and_matches_simulate(tmp_pa
 def test_deploy_surveys_with_the_module_firmware_as_the_sensor_side(tmp_path, capsys):
     """The sensor side is firmware/code.py itself (CPython, Adafruit's drivers, the chip fakes
     of palpate.hardware.module_sim fed the simulated physics), streaming on a pty."""
-    from palpate.diagrams.station import surface_from_config
     from palpate.diagrams.hil import HardwareInTheLoop
 
     scenario = _hil_scenario(tmp_path / "scenario.yaml")
@@ -135,14 +141,7 @@ def test_deploy_surveys_with_the_module_firmware_as_the_sensor_side(tmp_path, ca
         truth = hil.truth()
     assert rc == 0, (f"bridge steps {truth['steps']}, late {truth['late']}",
                      capsys.readouterr().err)
-    got = _contacts(out)
-    assert len(got) == 4
-    surface = surface_from_config(scenario.surface)
-    for row in got:
-        x, y, z, n = row[2], row[3], row[4], row[5:8]
-        assert abs(z - surface.height(x, y)) < 0.002
-        angle = math.degrees(math.acos(np.clip(n @ surface.normal(x, y), -1, 1)))
-        assert angle < 3.0
+    _four_contacts_on_the_truth(out, scenario)
     health = (out / "deploy.json").read_text()
     assert '"corrupt": 0.0' in health and '"nan_frames": 0.0' in health
 
