@@ -16,8 +16,8 @@ import typing
 
 from palpate.errors import input_error
 
-if typing.TYPE_CHECKING:
-    from palpate.diagrams.scenario import Scenario
+# The checks read a scenario by its fields (duck-typed: a palpate.diagrams.scenario.Scenario or
+# any tree of the same fields) and never import its module, which imports them: no cycle.
 
 
 def config_fields(schema) -> dict[str, object]:
@@ -67,7 +67,7 @@ def _check_finite(obj, key: str, where: str) -> None:
 FORCE_STEP_FRACTION = 0.25
 
 
-def max_time_step(scenario: Scenario) -> float:
+def max_time_step(scenario) -> float:
     """The longest plant step [s] at which the force limit holds: while descending at
     ``survey.descent_speed_mps`` the pad's axial spring (``module.compression_stiffness_N_per_m``)
     gains k v newtons per second; over one step plus one barometer period that gain must stay
@@ -117,7 +117,7 @@ def _validate_hardware(h, where: str) -> None:
       where)
 
 
-def validate(scenario: Scenario, *, where: str = "scenario") -> Scenario:
+def validate(scenario, *, where: str = "scenario"):
     """Check value ranges; raise InputError naming the first bad key. Returns ``scenario``."""
     s = scenario
     r = _require

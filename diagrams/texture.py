@@ -14,7 +14,7 @@ Wiring of the slide (contract port names only, so ``hardware=True`` runs unchang
     station.pressure_kPa --> slide_controller --arm_position_command--> station
 
 ``run_texture_slide`` simulates it and returns the recorded streams as
-:class:`palpate.systems.texture_features.SlideStreams` plus the logs.
+:class:`palpate.systems.slide_streams.SlideStreams` plus the logs.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from palpate.systems.slide_plan import SlideController, SlidePlan, SlideSupervis
 from palpate.systems.texture import (ExcitationParams, Texture, TextureExcitation,
                                      TextureExcitationSystem, TextureField,
                                      digitisers_from_scenario)
-from palpate.systems.texture_features import SlideStreams
+from palpate.systems.slide_streams import SlideStreams
 
 class PoseVector(LeafSystem):
     """RigidTransform (abstract input ``X``) -> (12,) vector [p (3) m; R row-major (9)], for

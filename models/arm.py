@@ -271,26 +271,6 @@ def add_arm(plant, parser):
     return arm
 
 
-def make_arm_plant(*, with_module: bool = True):
-    """A finalized continuous-time ``MultibodyPlant`` of the arm (and, by default, the tactile
-    module welded to ``end_effector``), without a SceneGraph: for kinematics only.
-
-    Returns ``(plant, arm_instance, module_instance_or_None)``. The module's compliant joints
-    stay at their default (zero) positions, i.e. the untilted pad.
-    """
-    from pydrake.multibody.parsing import Parser
-    from pydrake.multibody.plant import MultibodyPlant
-
-    from palpate.models.tactile_module import add_tactile_module
-
-    plant = MultibodyPlant(time_step=0.0)
-    parser = Parser(plant)
-    arm = add_arm(plant, parser)
-    module = add_tactile_module(plant, parser) if with_module else None
-    plant.Finalize()
-    return plant, arm, module
-
-
 def arm_positions_in_limits(q, *, tol: float = 0.0) -> bool:
     """True if each joint of the 4-vector ``q`` [rad] is in ``[Q_LOWER - tol, Q_UPPER + tol]``."""
     q = np.asarray(q, dtype=float)

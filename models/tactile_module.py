@@ -35,7 +35,7 @@ import numpy as np
 from palpate.models.arm import (END_EFFECTOR_FRAME, ARM_MODEL_NAME, MODELS_DIR, PACKAGE_NAME,
                                 _box_xml, _f, _inertial_xml, _v, box_inertia, package_map,
                                 write_or_check_model_file)
-from palpate.systems.rotations import rot_y
+from palpate.rotations import rot_y
 
 MODULE_URDF_FILE = "tactile_module.urdf"
 MODULE_URL = f"package://{PACKAGE_NAME}/{MODULE_URDF_FILE}"

@@ -29,7 +29,7 @@ from palpate.errors import UnreachableError, input_error
 from palpate.models.arm import (JOINT_NAMES, P_BASE_JOINT1, P_LINK2_JOINT2, P_LINK3_JOINT3,
                                 P_LINK4_JOINT4, P_LINK5_E, Q_LOWER, Q_UPPER)
 from palpate.models.tactile_module import P_EF, P_ES, X_EF_nominal, X_ES_nominal
-from palpate.systems.rotations import rot_y, rot_z
+from palpate.rotations import rot_y, rot_z
 
 PITCH_DOWN = math.pi / 2.0
 """End-effector pitch q2 + q3 + q4 [rad] that points x_E straight down (x_E = -z_W)."""

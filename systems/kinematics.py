@@ -19,8 +19,8 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
 from palpate.errors import input_error
-from palpate.models.arm import (ARM_MODEL_NAME, BASE_FRAME, END_EFFECTOR_FRAME, JOINT_NAMES,
-                                make_arm_plant)
+from palpate.models.arm import ARM_MODEL_NAME, BASE_FRAME, END_EFFECTOR_FRAME, JOINT_NAMES
+from palpate.models.arm_plant import make_arm_plant
 from palpate.models.tactile_module import FACE_FRAME, MODULE_MODEL_NAME, P_EF, SENSOR_FRAME
 from palpate.systems.arm_ik import (PITCH_DOWN, IkCandidate, align_world_from_filter,
                                     aligned_normal_W, apply_alignment, as_joint_vector,
@@ -47,7 +47,7 @@ class ArmKinematics(LeafSystem):
     untilted pad, axes of S).
 
     ``plant``: a finalized MultibodyPlant holding model instances ``arm`` and
-    ``tactile_module`` (e.g. :func:`palpate.models.arm.make_arm_plant`, the default). The
+    ``tactile_module`` (e.g. :func:`palpate.models.arm_plant.make_arm_plant`, the default). The
     system keeps its own plant context; the module's compliant joints stay at zero.
     """
 

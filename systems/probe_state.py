@@ -19,7 +19,7 @@ from palpate.checks import check_nonnegative, check_positive
 from palpate.errors import input_error
 from palpate.systems.probe_motion import PathMove
 from palpate.systems.quaternion import to_rotation_matrix
-from palpate.systems.rotations import rotation_between
+from palpate.rotations import rotation_between
 
 
 @dataclasses.dataclass(frozen=True)

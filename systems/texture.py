@@ -52,8 +52,9 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from palpate.systems.rotations import rotation_between
+from palpate.rotations import rotation_between
 from palpate.systems.sensors import quantise_int16
+from palpate.systems.slide_streams import SlideStreams
 # Steps 1-4 (the textures and their profile on a surface) live in texture_geometry; the names
 # are re-exported here, where the model's users have always found them.
 from palpate.systems.texture_geometry import (STREAM_TEXTURE, TEXTURE_NAMES, TEXTURES,
@@ -387,12 +388,11 @@ def synthetic_slide(texture: Texture, surface, scenario, *, speed_m_s: float, se
     scenario's noise, bias, range, LSB and rates, seeded by ``seed``).
 
     The pure-core substitute for the full diagram used to evaluate the classifier over many
-    runs (docs/texture.md). Returns a :class:`palpate.systems.texture_features.SlideStreams`.
+    runs (docs/texture.md). Returns a :class:`palpate.systems.slide_streams.SlideStreams`.
     """
     from palpate.systems.sensors import (STREAM_ACCEL, STREAM_BARO, STREAM_GYRO, STREAM_MAG,
                                          BarometerModel, ThreeAxisModel, earth_field_W,
                                          field_in_sensor)
-    from palpate.systems.texture_features import SlideStreams
 
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, STREAM_TEXTURE, 1])
     y_line = float(y0) + rng.uniform(-0.002, 0.002)

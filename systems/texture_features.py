@@ -30,6 +30,9 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from palpate.systems.slide_streams import SlideStreams
+from palpate.systems.texture import TEXTURES, ExcitationParams, synthetic_slide
+
 #: Spatial-frequency band of the features [1/m]: 150 /m (6.7 mm) to 1250 /m (0.8 mm), which the
 #: 50 Hz barometer resolves up to 31 mm/s and the 100 Hz IMU up to 62 mm/s.
 K_MIN_PER_M, K_MAX_PER_M = 150.0, 1250.0
@@ -38,42 +41,6 @@ N_BANDS = 12
 #: Path length of one Welch segment [m] (spatial resolution ~ 1 / 25 mm = 40 /m).
 SEGMENT_M = 0.025
 STREAMS = ("pressure", "accel", "gyro")
-
-
-@dataclasses.dataclass
-class SlideStreams:
-    """Sensor streams of one slide (S frame, SI units), the window of steady sliding and speed.
-
-    t_imu (N,) [s], accel_S / gyro_S / mag_S (N, 3) [m/s^2, rad/s, uT]; t_baro (M,) [s],
-    pressure_kPa (M,); window (t0, t1) [s] of the slide at constant speed; speed_m_s along the
-    surface; optional p_WE (N, 3) [m], the end effector's position in W at t_imu.
-    """
-
-    t_imu: np.ndarray
-    accel_S: np.ndarray
-    gyro_S: np.ndarray
-    mag_S: np.ndarray
-    t_baro: np.ndarray
-    pressure_kPa: np.ndarray
-    window: tuple[float, float]
-    speed_m_s: float
-    # End-effector positions p_WE (N, 3) [m] in W at t_imu, when known (synthetic slides).
-    p_WE: np.ndarray | None = None
-
-    def segment(self, name: str) -> tuple[np.ndarray, float]:
-        """(x (n,) or (n, 3), fs [Hz]) of stream ``name`` inside the window."""
-        if name == "pressure":
-            t, x = self.t_baro, self.pressure_kPa
-        else:
-            t, x = self.t_imu, {"accel": self.accel_S, "gyro": self.gyro_S,
-                                "mag": self.mag_S}[name]
-        keep = (t >= self.window[0]) & (t <= self.window[1])
-        tt = t[keep]
-        if tt.size < 4:
-            raise ValueError(f"stream {name}: {tt.size} samples in the sliding window "
-                             f"{self.window[0]:.3f}-{self.window[1]:.3f} s; need at least 4")
-        fs = 1.0 / float(np.median(np.diff(tt)))
-        return np.asarray(x)[keep], fs
 
 
 def welch_psd(x, fs: float, nperseg: int) -> tuple[np.ndarray, np.ndarray]:
@@ -247,7 +214,7 @@ def accuracy(y_true, y_pred, among: Sequence[str] | None = None) -> float:
 
 __all__ = [
     "K_MAX_PER_M", "K_MIN_PER_M", "N_BANDS", "NearestCentroid", "SEGMENT_M", "STREAMS",
-    "SlideStreams", "StreamSpectrum", "accuracy", "band_energies", "confusion_matrix",
+    "StreamSpectrum", "accuracy", "band_energies", "confusion_matrix",
     "dominant_frequency", "feature_names", "spatial_edges", "stream_spectra",
     "synthetic_dataset", "texture_features", "train_classifier", "welch_psd",
 ]
@@ -262,8 +229,6 @@ def synthetic_dataset(surface, scenario, *, textures: Sequence[str], speeds_m_s:
                       params=None):
     """Features of synthetic slides (palpate.systems.texture.synthetic_slide) for every
     (texture, speed, seed): (X (n, features), labels (n,), runs [(texture, speed, seed)])."""
-    from palpate.systems.texture import TEXTURES, ExcitationParams, synthetic_slide
-
     params = ExcitationParams() if params is None else params
     X, y, runs = [], [], []
     for name in textures:

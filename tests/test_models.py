@@ -17,7 +17,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from palpate.models import arm as arm_mod
 from palpate.models import tactile_module as tm
-from palpate.systems.rotations import rot_y
+from palpate.rotations import rot_y
 from palpate.models import add_arm, add_tactile_module, make_arm_plant
 
 # ROBOTIS reference poses of end_effector in base_link [m] (see docs/arm.md for the source).

@@ -1,11 +1,11 @@
-"""systems/rotations.py against known answers and Drake's RollPitchYaw."""
+"""palpate/rotations.py against known answers and Drake's RollPitchYaw."""
 
 import math
 
 import numpy as np
 import pytest
 
-from palpate.systems.rotations import rot_x, rot_y, rot_z, rotation_between, rpy_matrix
+from palpate.rotations import rot_x, rot_y, rot_z, rotation_between, rpy_matrix
 
 
 def test_elementary_rotations_turn_the_axes_by_the_right_hand_rule():

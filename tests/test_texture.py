@@ -19,10 +19,10 @@ from palpate.systems.slide_plan import (PHASES, SafetyState, SlideConfig, SlideS
 from palpate.systems.texture import (TEXTURES, ExcitationParams, PadOscillator, Texture,
                                      TextureExcitation, TextureField, get_texture,
                                      grating_harmonics, rock_axis_S, turn_field)
-from palpate.systems.texture_features import (NearestCentroid, SlideStreams, accuracy,
-                                              band_energies, confusion_matrix,
-                                              dominant_frequency, stream_spectra,
-                                              synthetic_dataset, welch_psd)
+from palpate.systems.slide_streams import SlideStreams
+from palpate.systems.texture_features import (NearestCentroid, accuracy, band_energies,
+                                              confusion_matrix, dominant_frequency,
+                                              stream_spectra, synthetic_dataset, welch_psd)
 
 RAMP = get_surface("curved_ramp")
 FLAT = get_surface("flat")

@@ -18,12 +18,12 @@ from palpate.models.surfaces.base import (DEFAULT_CENTRE, DEFAULT_SIZE, PAD_FIT_
                                           Surface, _pair, _scalar, write_obj)
 from palpate.models.surfaces.height_field import VerticalRayCaster, largest_rectangle
 from palpate.models.surfaces.mesh_files import read_mesh_cached
-from palpate.systems.rotations import rpy_matrix
+from palpate.rotations import rpy_matrix
 
 
 def rotation_rpy(rpy_deg: Sequence[float]) -> np.ndarray:
     """R = Rz(yaw) Ry(pitch) Rx(roll) for fixed-axis roll, pitch, yaw in degrees (Drake's RPY):
-    :func:`palpate.systems.rotations.rpy_matrix` of the angles in radians."""
+    :func:`palpate.rotations.rpy_matrix` of the angles in radians."""
     return rpy_matrix(np.radians(np.asarray(rpy_deg, float)))
 
 

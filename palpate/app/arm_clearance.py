@@ -10,7 +10,7 @@ import math
 import numpy as np
 
 from palpate.app.reach import FLOOR_CLEARANCE_M
-from palpate.systems.rotations import rot_y, rot_z, rpy_matrix
+from palpate.rotations import rot_y, rot_z, rpy_matrix
 
 ARM_CLEARANCE_M = 0.003
 """Least gap between an arm or mount box and the object's top in a planned pose [m]."""

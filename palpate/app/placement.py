@@ -32,7 +32,7 @@ from palpate.app.reach import (FLOOR_CLEARANCE_M, joint1_xy, max_reach_height, m
                                reach_radii)
 from palpate.app.resting_poses import rpy_of, stable_orientations
 from palpate.errors import InputError, input_error
-from palpate.systems.rotations import rot_z
+from palpate.rotations import rot_z
 
 CLEARANCE_M = 0.01
 """Least clearance of the pad face over the object's highest point in transit [m]

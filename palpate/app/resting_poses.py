@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from palpate.systems.rotations import rotation_between
+from palpate.rotations import rotation_between
 
 MIN_TIP_DEG = 0.5
 """A resting face is kept when the object must tip at least this far to roll off it [deg] (a

@@ -33,7 +33,7 @@ def recording_columns(t_imu, accel_S, gyro_S, mag_S, t_baro, pressure_kPa, p_WE)
 
 
 def recording_from_streams(streams, *, window: tuple[float, float] | None = None):
-    """(t, columns) of a SlideStreams (palpate.systems.texture_features) with p_WE, cropped to
+    """(t, columns) of a SlideStreams (palpate.systems.slide_streams) with p_WE, cropped to
     ``window`` [s] (default: the whole stream) and started at t = 0."""
     if streams.p_WE is None:
         raise ValueError("the streams hold no end-effector positions")
