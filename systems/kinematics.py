@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from palpate.errors import input_error
 from palpate.models.arm import ARM_MODEL_NAME, BASE_FRAME, END_EFFECTOR_FRAME, JOINT_NAMES
@@ -47,8 +47,9 @@ class ArmKinematics(LeafSystem):
     untilted pad, axes of S).
 
     ``plant``: a finalized MultibodyPlant holding model instances ``arm`` and
-    ``tactile_module`` (e.g. :func:`palpate.models.arm_plant.make_arm_plant`, the default). The
-    system keeps its own plant context; the module's compliant joints stay at zero.
+    ``tactile_module`` (e.g. :func:`palpate.models.arm_plant.make_arm_plant`, the default). Each
+    Context of the system holds its own plant context (a cache entry that depends only on the
+    input); the module's compliant joints stay at zero.
     """
 
     def __init__(self, plant=None):
@@ -68,35 +69,40 @@ class ArmKinematics(LeafSystem):
         arm = plant.GetModelInstanceByName(ARM_MODEL_NAME)
         module = plant.GetModelInstanceByName(MODULE_MODEL_NAME)
         self._arm = arm
-        self._plant_context = plant.CreateDefaultContext()
-        self._positions = plant.GetPositions(self._plant_context).copy()  # module joints at 0
-        self._last_key, self._last_frame, self._last_pose = None, None, None
+        # For pose_at only (no Context there); the outputs never touch it.
+        self._scratch_context = plant.CreateDefaultContext()
         self._q_index = [plant.GetJointByName(n, arm).position_start() for n in JOINT_NAMES]
         self._frame_B = plant.GetFrameByName(BASE_FRAME, arm)
         self._frame_E = plant.GetFrameByName(END_EFFECTOR_FRAME, arm)
         self._frame_S = plant.GetFrameByName(SENSOR_FRAME, module)
         self._frame_F = plant.GetFrameByName(FACE_FRAME, module)
-        self.DeclareVectorInputPort("arm_position_measured", 4)
+        q_port = self.DeclareVectorInputPort("arm_position_measured", 4)
+        # Each of this system's Contexts holds its own plant context (module joints at 0), as a
+        # cache entry recomputed only when the measured joints change: two Contexts never share
+        # it, a cloned Context carries its copy, and the three poses of one tick share one
+        # kinematics pass (the plant context caches it).
+        self._plant_context_entry = self.DeclareCacheEntry(
+            "the plant's context at the measured joints",
+            ValueProducer(allocate=lambda: AbstractValue.Make(plant.CreateDefaultContext()),
+                          calc=self._calc_plant_context),
+            {q_port.ticket()})
         for name, frame in (("X_WE", self._frame_E), ("X_WS", self._frame_S),
                             ("X_WF", self._frame_F)):
             self.DeclareAbstractOutputPort(
                 name, lambda: AbstractValue.Make(RigidTransform()),
                 lambda context, output, frame=frame: output.set_value(
-                    self._pose(context, frame)))
+                    self._pose(context, frame)),
+                {self._plant_context_entry.ticket()})
+
+    def _calc_plant_context(self, context, value) -> None:
+        plant_context = value.get_mutable_value()
+        positions = self._plant.GetPositions(plant_context)
+        positions[self._q_index] = self.get_input_port(0).Eval(context)
+        self._plant.SetPositions(plant_context, positions)
 
     def _pose(self, context, frame) -> RigidTransform:
-        # Evaluated at every control tick; the measured joints are encoder ticks, often the
-        # same as the last tick's: then the last pose is returned (the same numbers).
-        q = self.get_input_port(0).Eval(context)
-        key = q.tobytes()
-        if key == self._last_key and frame is self._last_frame:
-            return self._last_pose
-        positions = self._positions
-        positions[self._q_index] = q
-        self._plant.SetPositions(self._plant_context, positions)
-        pose = self._plant.CalcRelativeTransform(self._plant_context, self._frame_B, frame)
-        self._last_key, self._last_frame, self._last_pose = key, frame, pose
-        return pose
+        plant_context = self._plant_context_entry.Eval(context)
+        return self._plant.CalcRelativeTransform(plant_context, self._frame_B, frame)
 
     def pose_at(self, q, frame_name: str = END_EFFECTOR_FRAME) -> RigidTransform:
         """Pose in W of ``end_effector``, ``tactile_sensor`` or ``pad_face`` at joint positions
@@ -106,10 +112,10 @@ class ArmKinematics(LeafSystem):
         if frame is None:
             raise input_error(f"unknown frame '{frame_name}'", where="ArmKinematics.pose_at",
                               fix=f"use {END_EFFECTOR_FRAME}, {SENSOR_FRAME} or {FACE_FRAME}")
-        positions = self._plant.GetPositions(self._plant_context).copy()
+        positions = self._plant.GetPositions(self._scratch_context)
         positions[self._q_index] = as_joint_vector(q)
-        self._plant.SetPositions(self._plant_context, positions)
-        return self._plant.CalcRelativeTransform(self._plant_context, self._frame_B, frame)
+        self._plant.SetPositions(self._scratch_context, positions)
+        return self._plant.CalcRelativeTransform(self._scratch_context, self._frame_B, frame)
 
 
 def world_from_filter_at_pose(kinematics: ArmKinematics, q_align, R_NS) -> RotationMatrix:

@@ -21,7 +21,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from palpate.hardware.xm430 import (CENTER_TICKS, PROFILE_ACCELERATION_UNIT_RAD_S2,
                                     PROFILE_VELOCITY_UNIT_RAD_S, profile_limits,
@@ -130,7 +131,8 @@ class DynamixelProfile(LeafSystem):
     context time, for the plant's desired-state input (implicit PD actuators). A goal that
     differs from the last one re-plans from the profile's present (q_d, v_d).
 
-    Discrete state: [goal (n), q_start (n), v_start (n), t_plan]. Abstract cache: the plans.
+    Discrete state: [goal (n), q_start (n), v_start (n), t_plan]. Cache entry: the plans (a
+    function of the discrete state only).
     """
 
     def __init__(self, *, q0, v_max: float, a_max: float, period_s: float,
@@ -150,17 +152,18 @@ class DynamixelProfile(LeafSystem):
         self.DeclareVectorOutputPort("desired_state", 2 * n, self._output,
                                      prerequisites_of_calc={self.xd_ticket(),
                                                             self.time_ticket()})
-        self._cache_key = None
-        self._cache_plans = None
+        # The plans are a function of the discrete state alone: a cache entry of the Context
+        # (re-planned only when the state changes, one per Context, carried by a clone).
+        self._plans_entry = self.DeclareCacheEntry(
+            "the joints' trapezoid profiles planned from the discrete state",
+            ValueProducer(allocate=lambda: AbstractValue.Make([]), calc=self._calc_plans),
+            {self.xd_ticket()})
 
-    def _plans(self, x):
-        key = x.tobytes()
-        if key != self._cache_key:
-            n = self.n
-            self._cache_plans = plan_profiles(x[n:2 * n], x[2 * n:3 * n], x[:n], self.v_max,
-                                              self.a_max)
-            self._cache_key = key
-        return self._cache_plans
+    def _calc_plans(self, context, value) -> None:
+        x = context.get_discrete_state(self._state).value()
+        n = self.n
+        value.set_value(plan_profiles(x[n:2 * n], x[2 * n:3 * n], x[:n], self.v_max,
+                                      self.a_max))
 
     def _update(self, context, discrete_state):
         x = context.get_discrete_state(self._state).value()
@@ -175,7 +178,7 @@ class DynamixelProfile(LeafSystem):
             return
         t = context.get_time()
         tau = t - float(x[3 * n])
-        qv = [p.at(tau) for p in self._plans(x)]   # evaluate_profiles' values, as floats
+        qv = [p.at(tau) for p in self._plans_entry.Eval(context)]   # evaluate_profiles', as floats
         discrete_state.get_mutable_vector(self._state).SetFromVector(
             command + [q for q, _ in qv] + [v for _, v in qv] + [t])
 
@@ -184,7 +187,7 @@ class DynamixelProfile(LeafSystem):
         # evaluate_profiles, without its per-call array building).
         x = context.get_discrete_state(self._state).value()
         tau = context.get_time() - float(x[3 * self.n])
-        qv = [p.at(tau) for p in self._plans(x)]
+        qv = [p.at(tau) for p in self._plans_entry.Eval(context)]
         output.SetFromVector([q for q, _ in qv] + [v for _, v in qv])
 
 

@@ -245,6 +245,34 @@ def test_leaf_system_outputs_through_context(kin):
                                    atol=1e-6)
 
 
+def test_two_contexts_of_one_kinematics_system_are_independent_and_a_clone_keeps_its_pose(kin):
+    """The plant context lives in each system Context (a cache entry of the input), so two
+    Contexts evaluated in turn, and a clone whose source then moves, each give the forward
+    kinematics of their own joints (the numpy FK, to rounding)."""
+    q1, q2 = np.array(FK_REFERENCE[1][0]), np.array(FK_REFERENCE[2][0])
+    c1, c2 = kin.CreateDefaultContext(), kin.CreateDefaultContext()
+    attributes = {k: id(v) for k, v in vars(kin).items()}
+    port = kin.GetInputPort("arm_position_measured")
+    port.FixValue(c1, q1)
+    port.FixValue(c2, q2)
+    for name, fk in (("X_WE", fk_X_WE), ("X_WS", fk_X_WS), ("X_WF", fk_X_WF)):
+        out = kin.GetOutputPort(name)
+        for _ in range(2):          # interleaved: neither Context sees the other's joints
+            np.testing.assert_allclose(out.Eval(c1).GetAsMatrix4(), fk(q1), atol=1e-12)
+            np.testing.assert_allclose(out.Eval(c2).GetAsMatrix4(), fk(q2), atol=1e-12)
+    clone = c1.Clone()
+    port.FixValue(c1, q2)
+    np.testing.assert_allclose(kin.GetOutputPort("X_WF").Eval(clone).GetAsMatrix4(), fk_X_WF(q1),
+                               atol=1e-12)
+    np.testing.assert_allclose(kin.GetOutputPort("X_WF").Eval(c1).GetAsMatrix4(), fk_X_WF(q2),
+                               atol=1e-12)
+    assert {k: id(v) for k, v in vars(kin).items()} == attributes   # nothing written on self
+    # pose_at (no Context) leaves the Contexts' poses alone.
+    kin.pose_at(np.zeros(4))
+    np.testing.assert_allclose(kin.GetOutputPort("X_WE").Eval(clone).GetAsMatrix4(), fk_X_WE(q1),
+                               atol=1e-12)
+
+
 def test_leaf_system_rejects_unfinalized_plant():
     from pydrake.multibody.plant import MultibodyPlant
 

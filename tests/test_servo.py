@@ -124,6 +124,49 @@ def test_profile_system_replans_smoothly_and_clamps_to_limits():
     assert out.Eval(ctx)[0] == pytest.approx(1.0)
 
 
+def test_profile_contexts_are_independent_and_a_cloned_context_repeats_the_run():
+    """The plans are a cache entry of each Context (not memory on the system): two Contexts
+    stepped in turn follow their own goals exactly as each does alone, and a Context cloned
+    mid-motion and run again gives the same outputs bit for bit."""
+    sys = DynamixelProfile(q0=[0.0, 0.0], v_max=V, a_max=A, period_s=0.01)
+    out = sys.get_output_port()
+    attributes = {k: id(v) for k, v in vars(sys).items()}
+
+    def run(ctx, goals, times):
+        sim = Simulator(sys, ctx)
+        values = []
+        for goal, t in zip(goals, times):
+            sys.get_input_port().FixValue(ctx, goal)
+            sim.AdvanceTo(t)
+            values.append(out.Eval(ctx).copy())
+        return values
+
+    goals_a, goals_b = [[1.0, -0.3], [-0.5, 0.2]], [[-0.8, 0.4], [0.1, 0.1]]
+    times = [0.25, 0.6]
+    alone_a = run(sys.CreateDefaultContext(), goals_a, times)
+    alone_b = run(sys.CreateDefaultContext(), goals_b, times)
+    ca, cb = sys.CreateDefaultContext(), sys.CreateDefaultContext()
+    sa, sb = Simulator(sys, ca), Simulator(sys, cb)
+    for i, t in enumerate(times):       # interleaved, step by step
+        sys.get_input_port().FixValue(ca, goals_a[i])
+        sys.get_input_port().FixValue(cb, goals_b[i])
+        sa.AdvanceTo(t)
+        sb.AdvanceTo(t)
+        np.testing.assert_array_equal(out.Eval(ca), alone_a[i])
+        np.testing.assert_array_equal(out.Eval(cb), alone_b[i])
+    assert not np.allclose(alone_a[-1], alone_b[-1])
+    # Clone mid-motion (after the first goal's re-plan), run both on to the same end.
+    ctx = sys.CreateDefaultContext()
+    sys.get_input_port().FixValue(ctx, goals_a[0])
+    sim = Simulator(sys, ctx)
+    sim.AdvanceTo(0.15)
+    clone = ctx.Clone()
+    first = run(ctx, [goals_a[1]], [0.5])
+    again = run(clone, [goals_a[1]], [0.5])
+    np.testing.assert_array_equal(first[0], again[0])
+    assert {k: id(v) for k, v in vars(sys).items()} == attributes   # nothing written on self
+
+
 def test_present_position_quantises_and_holds():
     sys = PresentPosition(n=2, period_s=0.01)
     ctx = sys.CreateDefaultContext()
