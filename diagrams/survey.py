@@ -178,6 +178,8 @@ class SurveyDiagram:
     loggers: dict
     plan: list
     kinematics: ArmKinematics | None = None
+    # How many probes the run makes at most: the adaptive planner's budget, else the plan's length.
+    probe_budget: int = 0
 
 
 def build_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
@@ -269,7 +271,8 @@ def build_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
                 rec(name, out(name))
     diagram = builder.Build()
     diagram.set_name("survey")
-    return SurveyDiagram(diagram, station, controller, estimator, loggers, plan, kin)
+    return SurveyDiagram(diagram, station, controller, estimator, loggers, plan, kin,
+                         probe_budget=adaptive.config.budget if adaptive is not None else len(plan))
 
 
 @dataclasses.dataclass
@@ -358,8 +361,7 @@ def run_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
     simulator = make_simulator(sd.diagram, real_time_rate=real_time_rate)
     context = simulator.get_mutable_context()
     ctrl_ctx = sd.controller.GetMyContextFromRoot(context)
-    adaptive = sd.controller.controller.adaptive
-    total = adaptive.config.budget if adaptive is not None else len(sd.plan)
+    total = sd.probe_budget
     budget = survey_time_budget(scenario, total)
     if meshcat is not None:
         meshcat.StartRecording()

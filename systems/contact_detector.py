@@ -27,7 +27,8 @@ import dataclasses
 import math
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from palpate.checks import check_nonnegative, check_positive
 from palpate.errors import input_error
@@ -84,18 +85,20 @@ class DetectorState:
     excess_kPa: float = 0.0
 
     def to_vector(self) -> np.ndarray:
-        return np.array([float(self.initialized), self.baseline_kPa, float(self.in_contact),
-                         self.run_above, self.run_below, self.still_since_s, float(self.settled),
-                         self.last_t, self.excess_kPa])
+        """The fields in declaration order (bools as 0/1): the Drake discrete state."""
+        return np.array([float(getattr(self, name)) for name in _STATE_FIELDS])
 
     @staticmethod
     def from_vector(v: np.ndarray) -> "DetectorState":
-        return DetectorState(bool(v[0] > 0.5), float(v[1]), bool(v[2] > 0.5), int(round(v[3])),
-                             int(round(v[4])), float(v[5]), bool(v[6] > 0.5), float(v[7]),
-                             float(v[8]))
+        """The state of a :meth:`to_vector` vector, each field read back by name and type."""
+        return DetectorState(**{name: _FROM_FLOAT[kind](v[i])
+                                for i, (name, kind) in enumerate(_STATE_FIELDS.items())})
 
 
-STATE_SIZE = 9
+#: DetectorState's fields in order -> their type name (the layout of its vector).
+_STATE_FIELDS = {f.name: f.type for f in dataclasses.fields(DetectorState)}
+_FROM_FLOAT = {"bool": lambda x: bool(x > 0.5), "int": lambda x: int(round(x)), "float": float}
+STATE_SIZE = len(_STATE_FIELDS)
 
 
 def detector_step(config: DetectorConfig, state: DetectorState, t: float, pressure_kPa: float,
@@ -130,7 +133,9 @@ def detector_step(config: DetectorConfig, state: DetectorState, t: float, pressu
         return dataclasses.replace(s, still_since_s=still_since, settled=settled, last_t=t)
     p = float(pressure_kPa)
     if not s.initialized:
-        return DetectorState(True, p, False, 0, 0, still_since, settled, t, 0.0)
+        return DetectorState(initialized=True, baseline_kPa=p, in_contact=False, run_above=0,
+                             run_below=0, still_since_s=still_since, settled=settled, last_t=t,
+                             excess_kPa=0.0)
 
     baseline = s.baseline_kPa
     excess = p - baseline
@@ -148,8 +153,9 @@ def detector_step(config: DetectorConfig, state: DetectorState, t: float, pressu
         below = below + 1 if excess < config.off_kPa else 0
         if below >= config.off_samples:
             in_contact, above, below = False, 0, 0
-    return DetectorState(True, baseline, in_contact, above, below, still_since, settled, t,
-                         p - baseline)
+    return DetectorState(initialized=True, baseline_kPa=baseline, in_contact=in_contact,
+                         run_above=above, run_below=below, still_since_s=still_since,
+                         settled=settled, last_t=t, excess_kPa=p - baseline)
 
 
 def confirmed(config: DetectorConfig, state: DetectorState) -> bool:
@@ -199,18 +205,22 @@ class ContactDetector(LeafSystem):
         self._gyro = self.DeclareVectorInputPort("imu_gyro_S", 3)
         self._state = self.DeclareDiscreteState(DetectorState().to_vector())
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
-        # Outputs read the state vector directly (DetectorState.to_vector's layout): they are
-        # evaluated at every control tick and every logged sample.
-        for name, fn in (("in_contact", lambda v: 1.0 if v[2] > 0.5 else 0.0),
-                         ("contact_confirmed", lambda v: 1.0 if v[2] > 0.5 and (
-                             v[6] > 0.5 or not config.require_settle) else 0.0),
-                         ("imu_settled", lambda v: 1.0 if v[6] > 0.5 else 0.0),
-                         ("pressure_excess_kPa", lambda v: float(v[8])),
-                         ("baseline_kPa", lambda v: float(v[1]))):
+        # The state as a DetectorState, once per update (a cache entry of the discrete state):
+        # the five outputs, evaluated at every control tick and logged sample, read its fields.
+        self._state_entry = self.DeclareCacheEntry(
+            "the detector state of the discrete state",
+            ValueProducer(allocate=lambda: AbstractValue.Make(DetectorState()),
+                          calc=lambda context, value: value.set_value(self.state(context))),
+            {self.xd_ticket()})
+        for name, fn in (("in_contact", lambda s: s.in_contact),
+                         ("contact_confirmed", lambda s: confirmed(config, s)),
+                         ("imu_settled", lambda s: s.settled),
+                         ("pressure_excess_kPa", lambda s: s.excess_kPa),
+                         ("baseline_kPa", lambda s: s.baseline_kPa)):
             self.DeclareVectorOutputPort(
                 name, 1, lambda context, output, fn=fn: output.SetAtIndex(
-                    0, fn(context.get_discrete_state(self._state).value())),
-                prerequisites_of_calc={self.xd_ticket()})
+                    0, float(fn(self._state_entry.Eval(context)))),
+                prerequisites_of_calc={self._state_entry.ticket()})
 
     def state(self, context) -> DetectorState:
         """The detector state held in ``context``."""

@@ -10,7 +10,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from palpate.errors import InputError
 from palpate.systems.contact_detector import (ContactDetector, DetectorConfig, DetectorState,
-                                              detect_series, detector_step)
+                                              confirmed, detect_series, detector_step)
 
 RATE = 100.0          # barometer samples per second
 COUNT = 0.0635        # MPL115A2 resolution [kPa per count]
@@ -129,3 +129,29 @@ def test_leaf_system_through_context():
     assert det.GetOutputPort("pressure_excess_kPa").Eval(dctx)[0] == pytest.approx(1.0)
     # No gyro connected: never settled.
     assert det.GetOutputPort("imu_settled").Eval(dctx)[0] == 0.0
+
+
+@pytest.mark.parametrize("require_settle", [False, True])
+def test_outputs_are_the_pure_functions_of_the_state_in_the_context(require_settle):
+    """Each output port reads the Context's DetectorState by field name, and
+    ``contact_confirmed`` is :func:`confirmed` itself, for every in_contact/settled pair; the
+    state's vector round-trips every field."""
+    cfg = DetectorConfig(require_settle=require_settle)
+    det = ContactDetector(cfg, period_s=0.01)
+    ctx = det.CreateDefaultContext()
+    for in_contact in (False, True):
+        for settled in (False, True):
+            s = DetectorState(initialized=True, baseline_kPa=100.25, in_contact=in_contact,
+                              run_above=1, run_below=3, still_since_s=0.5, settled=settled,
+                              last_t=1.25, excess_kPa=0.75)
+            assert DetectorState.from_vector(s.to_vector()) == s
+            ctx.SetDiscreteState(s.to_vector())
+            assert det.state(ctx) == s
+            out = {name: det.GetOutputPort(name).Eval(ctx)[0] for name in (
+                "in_contact", "contact_confirmed", "imu_settled", "pressure_excess_kPa",
+                "baseline_kPa")}
+            assert out == {"in_contact": float(in_contact),
+                           "contact_confirmed": float(confirmed(cfg, s)),
+                           "imu_settled": float(settled), "pressure_excess_kPa": 0.75,
+                           "baseline_kPa": 100.25}
+            assert confirmed(cfg, s) == (in_contact and (settled or not require_settle))

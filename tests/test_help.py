@@ -48,8 +48,10 @@ def test_help_prints_its_own_usage(argv):
     # Its own options only: the pad's page has no sensor ports, the sensors' page has them.
     if argv == ("calibrate", "pad"):
         assert "--sphere" in text and "--arm-port" not in text
+        assert "fits the pad's measurement model" in text and "ellipsoid" not in text
     if argv == ("calibrate",):
         assert "--arm-port" in text
+        assert "hard and soft iron (ellipsoid fit)" in " ".join(text.split())
 
 
 def test_texture_action_is_shown_optional():

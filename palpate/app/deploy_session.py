@@ -52,9 +52,7 @@ def record_survey(scenario, remaining, out: Path, result: dict, rate: float,
     context = simulator.get_mutable_context()
     ctrl_ctx = sd.controller.GetMyContextFromRoot(context)
     n_contacts = n_misses = 0
-    adaptive = sd.controller.controller.adaptive
-    budget = survey_time_budget(scenario, adaptive.config.budget if adaptive is not None
-                                else len(remaining))
+    budget = survey_time_budget(scenario, sd.probe_budget)
     wall0 = time.perf_counter()
     pacer = Pacer(rate)
     result["pacing"] = {"rate": pacer.rate, "slips": 0, "slipped_s": 0.0}

@@ -6,26 +6,30 @@ Usage::
     palpate calibrate --simulated [--scenario FILE] [--out calibration.yaml]
     palpate calibrate pad CONTACTS.csv (--sphere X,Y,Z,R | --surface sphere_cap) [--out FILE]
 
-With the pad in the air and nothing within 40 cm of the arm: the gyroscope bias and the
-barometer's baseline and drift at rest (``--rest`` seconds), then a sequence of 25 poses that
-turn the pad through space for the magnetometer's hard and soft iron (ellipsoid fit) and the
-chip's alignment in the pad (gravity against forward kinematics, thesis 3.3.4). Writes the
-calibration YAML that ``palpate deploy`` and ``palpate simulate`` read with ``--calibration``.
-The library is :mod:`palpate.app.calibration`; targets other than ``sensors`` register in
-:data:`TARGETS`.
-
-``pad`` fits the pad's measurement model (docs/surface.md, "The pad measurement model") on a
-survey of a reference sphere: in simulation ``palpate simulate --surface sphere_cap`` and
-``--surface sphere_cap`` here; on the arm a calibration ball whose centre and radius in the base
-frame W (metres) are given with ``--sphere``. It writes the YAML (tilt arm, face offset and their
-residuals) that ``palpate estimate --pad-calibration FILE`` applies (library:
-:mod:`palpate.app.pad_calibration`).
+What each target does: :data:`SENSORS_DESCRIPTION` and :data:`PAD_DESCRIPTION` below (what
+``palpate calibrate --help`` and ``palpate calibrate pad --help`` print).
 """
 
 from __future__ import annotations
 
 from palpate.errors import input_error
 
+# What each target does: the description its --help prints.
+SENSORS_DESCRIPTION = """\
+With the pad in the air and nothing within 40 cm of the arm: the gyroscope bias and the
+barometer's baseline and drift at rest (``--rest`` seconds), then a sequence of 25 poses that
+turn the pad through space for the magnetometer's hard and soft iron (ellipsoid fit) and the
+chip's alignment in the pad (gravity against forward kinematics, thesis 3.3.4). Writes the
+calibration YAML that ``palpate deploy`` and ``palpate simulate`` read with ``--calibration``.
+The library is :mod:`palpate.app.calibration`; targets other than ``sensors`` register in
+:data:`TARGETS`."""
+PAD_DESCRIPTION = """\
+``pad`` fits the pad's measurement model (docs/surface.md, "The pad measurement model") on a
+survey of a reference sphere: in simulation ``palpate simulate --surface sphere_cap`` and
+``--surface sphere_cap`` here; on the arm a calibration ball whose centre and radius in the base
+frame W (metres) are given with ``--sphere``. It writes the YAML (tilt arm, face offset and their
+residuals) that ``palpate estimate --pad-calibration FILE`` applies (library:
+:mod:`palpate.app.pad_calibration`)."""
 
 PAD_USAGE = "palpate calibrate pad CONTACTS.csv (--sphere X,Y,Z,R | --surface sphere_cap) " \
             "[--out FILE]"
@@ -47,7 +51,7 @@ def pad_help_parser():
     import argparse
 
     p = argparse.ArgumentParser(prog="palpate calibrate pad", usage=PAD_USAGE,
-                                description=__doc__.split("\n\n")[4])
+                                description=PAD_DESCRIPTION)
     _add_pad_arguments(p)
     p.add_argument("--out", metavar="FILE", default=None,
                    help="pad calibration YAML to write (default out/pad_calibration.yaml)")
@@ -75,7 +79,7 @@ def _help_action():
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "calibrate", help="calibrate the tactile module's sensors with the arm",
-        description=__doc__.split("\n\n")[3], add_help=False)
+        description=SENSORS_DESCRIPTION, add_help=False)
     p.add_argument("-h", "--help", action=_help_action())
     p.add_argument("target", nargs="?", default="sensors", choices=sorted(TARGETS),
                    help="what to calibrate (default: sensors; `palpate calibrate pad --help` "
