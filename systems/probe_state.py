@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+import types
 from typing import NamedTuple
 
 import numpy as np
@@ -235,8 +236,37 @@ PHASES = tuple(p.value for p in Phase)
 the streams."""
 
 
+def _freeze(value) -> None:
+    """Make every numpy array reachable from ``value`` (through tuples, dataclasses and plain
+    objects' attributes, e.g. a PathMove's points and spline) read-only, in place."""
+    if isinstance(value, _SCALARS):
+        return
+    if type(value) is np.ndarray:
+        value.flags.writeable = False
+    elif isinstance(value, tuple):
+        for item in value:
+            _freeze(item)
+    elif hasattr(value, "__dict__") and not isinstance(value, _NOT_VALUES):
+        for item in vars(value).values():
+            _freeze(item)
+
+
+_SCALARS = (type(None), bool, int, float, str, enum.Enum)
+_NOT_VALUES = (type, types.ModuleType, types.FunctionType, types.MethodType)
+
+
+class _ReadOnlyValues:
+    """A field assigned on one of ProbeState's groups has its arrays made read-only, so that the
+    Context's states can share them (ProbeState.__deepcopy__): an in-place write raises instead
+    of changing another copy. Assignment itself is free: each copy has its own groups."""
+
+    def __setattr__(self, name, value):
+        _freeze(value)
+        object.__setattr__(self, name, value)
+
+
 @dataclasses.dataclass
-class Motion:
+class Motion(_ReadOnlyValues):
     """The current commanded motion of F (frame W): a straight-line polyline (``MOVE``,
     ``RETRACT``, and the descent's start point) or the first joint-space move."""
 
@@ -253,7 +283,7 @@ class Motion:
 
 
 @dataclasses.dataclass
-class ProbeProgress:
+class ProbeProgress(_ReadOnlyValues):
     """The probe in progress (reset when a target starts)."""
 
     target: int = -1                     # index into the plan
@@ -274,7 +304,7 @@ class ProbeProgress:
 
 
 @dataclasses.dataclass
-class Watchdog:
+class Watchdog(_ReadOnlyValues):
     """The stale-IMU watchdog's memory."""
 
     last_imu: tuple | None = None        # (gyro_S..., accel_S...) of the last new IMU sample
@@ -283,7 +313,7 @@ class Watchdog:
 
 
 @dataclasses.dataclass
-class Record:
+class Record(_ReadOnlyValues):
     """What the survey has produced so far (only ever grows)."""
 
     contacts: tuple = ()
@@ -313,7 +343,7 @@ def _forward(group: str, name: str):
 
 
 @dataclasses.dataclass
-class ProbeState:
+class ProbeState(_ReadOnlyValues):
     """Everything the controller remembers, split by concern; held in the Drake Context
     (abstract state) and copied by :meth:`ProbeController.step`, which never mutates a
     field in place (it assigns new arrays and tuples)."""
@@ -342,10 +372,15 @@ class ProbeState:
         return s
 
     def __deepcopy__(self, memo):
-        # A state in the Context is never modified: step() works on a copy() and nothing
-        # mutates a field in place, so the object itself is its deep copy. Drake clones the
-        # abstract state twice per update (into the update's scratch state and back).
-        return self
+        """A deep copy that shares only what cannot change: the groups are new objects (a field
+        assigned on the copy never reaches this state), and their values are scalars, tuples,
+        frozen records (Contact, Miss, ProbeRecord, PathMove, MonitorState) and numpy arrays
+        made read-only when they were assigned (_ReadOnlyValues). Drake clones the abstract
+        state twice per update; copying every array and contact instead would cost ~0.7-1.3 ms
+        per clone, 7-13 s of the default survey's 9506 clones (measured on its states)."""
+        new = self.copy()
+        memo[id(self)] = new
+        return new
 
 
 def _shallow(obj):
