@@ -28,6 +28,7 @@ from palpate.diagrams.scenario_check import config_fields, validate
 from palpate.errors import input_error
 from palpate.fileio import read_user_text
 from palpate.hardware.config import HardwareConfig
+from palpate.hardware.xm430 import TICKS_PER_REV
 
 # Standard atmosphere at sea level [kPa], the barometer's default baseline.
 ATMOSPHERE_KPA = 101.325
@@ -155,7 +156,7 @@ class ServoConfig:
     # Torque limit of each servo [N m] (XM430-W350: stall torque 4.1 N m at 12 V).
     torque_limit_Nm: float = 4.1
     # Position encoder resolution [ticks per turn]; present position q = (ticks - 2048) 2 pi / N.
-    ticks_per_turn: int = 4096
+    ticks_per_turn: int = TICKS_PER_REV
     # Initial joint positions joint1..joint4 [rad]: pad face down at about (0.15, 0, 0.07) m in W.
     q0: list[float] = dataclasses.field(default_factory=lambda: [0.0, -0.07, -0.04, 1.68])
 
@@ -225,8 +226,9 @@ class BarometerConfig:
 
     # Pressure with no contact [kPa] (the room's atmosphere).
     baseline_kPa: float = ATMOSPHERE_KPA
-    # Pressure rise per newton of compressive force along -z_S on the pad [kPa/N]: the force
-    # spread over the ~20 mm x 20 mm face (1 / 4e-4 m^2 = 2.5 kPa/N).
+    # Pressure rise per newton of compressive force along -z_S on the pad [kPa/N]: the simulated
+    # module's gain, a model parameter: the force spread over an effective 4e-4 m^2
+    # (1 N / 4e-4 m^2 = 2.5 kPa), 69 % of the 24 mm x 24 mm face (tactile_module.PAD_SIZE).
     kPa_per_N: float = 2.5
     # Measurement range [kPa] (MPL115A2: 50-115 kPa) mapped onto the 10-bit ADC.
     min_kPa: float = 50.0

@@ -7,6 +7,8 @@ position ticks: q = (ticks - 2048) * 2 pi / 4096 rad.
 
 import dataclasses
 
+from palpate.hardware.xm430 import MODEL as XM430_MODEL
+
 
 @dataclasses.dataclass
 class HardwareConfig:
@@ -16,8 +18,8 @@ class HardwareConfig:
     arm_baudrate: int = 1_000_000
     # Dynamixel IDs of joint1..joint4 (the gripper, ID 15, holds the module and is not driven).
     joint_ids: list[int] = dataclasses.field(default_factory=lambda: [11, 12, 13, 14])
-    # Expected model number of every joint servo (XM430-W350-T: 1020).
-    model_number: int = 1020
+    # Expected model number of every joint servo (the XM430-W350-T's, hardware/xm430.py).
+    model_number: int = XM430_MODEL
     # Period of goal-position writes and present-position reads [s].
     control_period_s: float = 0.01
     # Period of the slower status reads (present current, hardware error status) [s].

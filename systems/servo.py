@@ -25,7 +25,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from palpate.hardware.xm430 import (CENTER_TICKS, PROFILE_ACCELERATION_UNIT_RAD_S2,
-                                    PROFILE_VELOCITY_UNIT_RAD_S, profile_limits,
+                                    PROFILE_VELOCITY_UNIT_RAD_S, TICKS_PER_REV, profile_limits,
                                     quantise_position)
 from palpate.hardware.xm430 import rad_to_ticks as ticks_from_radians
 from palpate.hardware.xm430 import ticks_to_rad as radians_from_ticks
@@ -196,7 +196,7 @@ class PresentPosition(LeafSystem):
     joints, size >= n, the first n entries are q [rad]); output ``position_measured`` (n,),
     :func:`quantise_position` held at the bus read period ``period_s``."""
 
-    def __init__(self, *, n: int, period_s: float, ticks_per_turn: int = 4096, q0=None):
+    def __init__(self, *, n: int, period_s: float, ticks_per_turn: int = TICKS_PER_REV, q0=None):
         super().__init__()
         self.n = n
         self.ticks_per_turn = int(ticks_per_turn)

@@ -17,6 +17,7 @@ import math
 import numpy as np
 
 from palpate.errors import input_error
+from palpate.models.tactile_module import PAD_SIZE
 
 STREAM_TEXTURE = 11
 """Random stream of the texture model's micro-roughness (independent of the sensors' streams)."""
@@ -158,9 +159,10 @@ class ExcitationParams:
 
     # Gaussian std of the edge band's contact along the slide [m].
     sigma_c_m: float = 0.2e-3
-    # Face length along the slide L and width W [m] (the pad's 24 mm face).
-    face_length_m: float = 0.024
-    face_width_m: float = 0.024
+    # Face length along the slide L and width W [m]: the pad's face (models/tactile_module.py
+    # PAD_SIZE along x_S and y_S, 24 mm each).
+    face_length_m: float = PAD_SIZE[0]
+    face_width_m: float = PAD_SIZE[1]
     # Which edge rides the texture: -1 the trailing edge, +1 the leading edge.
     edge: int = -1
     # RMS of the seeded micro-roughness [m].

@@ -22,6 +22,7 @@ import os
 from pathlib import Path
 
 from palpate.errors import SafetyStop
+from palpate.hardware.xm430 import MODEL as XM430_MODEL
 
 # Baud Rate register values (address 8) and their rates; scanned in this order.
 BAUD_REGISTER = {1_000_000: 3, 57_600: 1, 115_200: 2, 2_000_000: 4, 3_000_000: 5,
@@ -30,7 +31,7 @@ STANDARD_BAUDS = tuple(BAUD_REGISTER)
 EXPECTED_IDS = {11: "joint1", 12: "joint2", 13: "joint3", 14: "joint4", 15: "gripper"}
 EXPECTED_BAUD = 1_000_000
 # Model numbers of Protocol 2.0 servos (ROBOTIS e-Manual, each model's control table).
-MODEL_NAMES = {1020: "XM430-W350", 1030: "XM430-W210", 1000: "XH430-W350",
+MODEL_NAMES = {XM430_MODEL: "XM430-W350", 1030: "XM430-W210", 1000: "XH430-W350",
                1010: "XH430-W210", 1060: "XL430-W250", 1090: "2XL430-W250",
                1070: "XC430-W150", 1080: "XC430-W240", 1120: "XM540-W270",
                1130: "XM540-W150", 1190: "XL330-M077", 1200: "XL330-M288"}
@@ -131,10 +132,10 @@ def advise(scan: ArmScan) -> list[str]:
     right = {s.dxl_id: s for s in servos if s.baud == EXPECTED_BAUD and s.dxl_id in EXPECTED_IDS}
     for dxl_id, name in EXPECTED_IDS.items():
         s = right.get(dxl_id)
-        if s is not None and s.model != 1020:
+        if s is not None and s.model != XM430_MODEL:
             out.append(f"ID {dxl_id} ({name}) is a {s.model_name}, the OpenMANIPULATOR-X has "
-                       "XM430-W350 (model 1020); set hardware.model_number in the scenario if "
-                       "this is intended.")
+                       f"{MODEL_NAMES[XM430_MODEL]} (model {XM430_MODEL}); set "
+                       "hardware.model_number in the scenario if this is intended.")
     strays = [s for s in servos if s.baud != EXPECTED_BAUD or s.dxl_id not in EXPECTED_IDS]
     for s in strays:
         factory = " (the factory setting)" if (s.dxl_id, s.baud) == (1, 57_600) else ""

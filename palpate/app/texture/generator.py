@@ -48,6 +48,7 @@ from typing import Sequence
 
 import numpy as np
 
+from palpate.diagrams.scenario import ATMOSPHERE_KPA
 from palpate.io.recordings import POSITION_COLUMNS, write_recording
 
 PROFILE_DX_M = 5e-6
@@ -331,7 +332,7 @@ def generate_trial(tex: TextureSpec, sensor: SensorSpec, trial: TrialSpec, rng):
     wander = 1 + trial.force_wander * np.sin(2 * np.pi * rng.uniform(0.1, 0.4) * tp
                                               + rng.uniform(0, 2 * np.pi))
     on = np.interp(tp, t_int, contact)
-    p = (101.3 + sensor.pressure_kpa_per_n * force0 * wander * on
+    p = (ATMOSPHERE_KPA + sensor.pressure_kpa_per_n * force0 * wander * on
          + sensor.pressure_kpa_per_m * np.interp(xp, x_prof, h_foot) * on
          + sensor.pressure_drift_kpa_s * rng.standard_normal() * tp
          + sensor.pressure_noise_kpa * rng.standard_normal(tp.size))
