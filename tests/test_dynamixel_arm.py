@@ -166,13 +166,25 @@ def test_a_bus_fault_names_the_servo_and_holds_the_arm(bus, kind, words):
 
 
 def test_a_single_noisy_reply_is_retried_not_a_fault(bus):
+    """One corrupt reply costs one more sync read (the retry) and the positions read are the
+    servos' own; garbage before every reply is skipped by the SDK (no retry needed). Neither
+    stops the arm."""
     arm = make_arm(bus)
     arm.open()
     try:
+        present = [bus.read(i, emu.PRESENT_POSITION) for i in IDS]
+        requests = bus.stats()["requests"]
         bus.set_fault(13, "bad_crc", count=1)
-        arm.read_positions()
+        q = arm.read_positions()
+        assert bus.stats()["requests"] - requests == 2    # the failed sync read and its retry
+        np.testing.assert_allclose(q, ticks_to_rad(present), atol=TICK / 2)
         bus.set_fault(11, "noise")  # garbage before every reply: the SDK resynchronises
-        arm.read_positions()
+        requests = bus.stats()["requests"]
+        q = arm.read_positions()
+        assert bus.stats()["requests"] - requests == 1
+        np.testing.assert_allclose(q, ticks_to_rad(present), atol=TICK / 2)
+        assert not arm.stopped
+        np.testing.assert_allclose(arm.write_goals(q), q)   # still driving the arm
     finally:
         arm.close()
 

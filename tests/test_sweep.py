@@ -6,10 +6,12 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import math
 import os
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -123,24 +125,52 @@ def test_a_user_mesh_travels_with_its_case(tmp_path):
 
 
 def test_the_mesh_copy_outlives_the_scoring(tmp_path, monkeypatch):
-    """The truth metrics of a mesh case read the worker's copy of the mesh after the survey."""
+    """The truth metrics of a mesh case read the worker's copy of the mesh after the survey:
+    the real scoring (survey_metrics) of contacts carrying the mesh's own normals finds the
+    truth surface there (per-probe normal errors of 0); with the copy gone it would score
+    against no truth (no per-probe errors). Only the simulation is replaced, by contacts
+    placed on the copy's surface."""
     import palpate.diagrams.survey as survey
-    import palpate.app.survey_metrics as outputs
+    from palpate.diagrams.station import station_surface
     from palpate.models.surfaces import ycb_dir
+    from palpate.systems.contact import Contact
+    from palpate.systems.probe_state import ProbeState
+    from palpate.systems.surface_estimator import contacts_to_arrays, estimate_from_arrays
 
     (tmp_path / "can.obj").write_bytes((ycb_dir() / "005_tomato_soup_can.obj").read_bytes())
     spec = spec_from_yaml("surfaces: [{mesh: can.obj, overrides: {survey.safe_height_m: 0.09, "
                           "surface.mesh_rpy_deg: [90, 0, 0], "
                           "survey.region: [0.124, -0.03, 0.136, 0.03]}}]\ngrids: [2x2]")
     (g,) = expand(spec, tmp_path)
-    seen = []
-    monkeypatch.setattr(survey, "run_survey", lambda scenario, method: object())
-    monkeypatch.setattr(outputs, "survey_metrics", lambda result, scenario, method: (
-        seen.append(Path(scenario.surface.mesh).read_bytes() == g.mesh_bytes)
-        or {"surface": {"rmse_mm": 0.0}}, {}))
+    (tmp_path / "can.obj").unlink()           # the worker has only its own copy
+    copies, copies_contacts = [], []
+
+    def contacts_on_the_copy(scenario, method):
+        copies.append(Path(scenario.surface.mesh))
+        truth = station_surface(scenario)
+        cx, cy = truth.object_centre                # the top of the can lying on its side
+        xy = [(x, y) for x in np.linspace(cx - 0.01, cx + 0.01, 5)
+              for y in np.linspace(cy - 0.01, cy + 0.01, 5)]
+        z = [float(np.ravel(truth.height(x, y))[0]) for x, y in xy]
+        on_top = [(x, y, zi) for (x, y), zi in zip(xy, z) if math.isfinite(zi)]
+        plan = survey.make_plan(scenario)           # 2x2: one contact per planned probe
+        assert len(on_top) >= len(plan) == 4
+        contacts = tuple(Contact(target.line, target.index, p, np.ravel(truth.normal(*p[:2])),
+                                 t=float(i)) for i, (target, p) in enumerate(zip(plan, on_top)))
+        copies_contacts.append(contacts)
+        estimate = estimate_from_arrays(*contacts_to_arrays(contacts), method=method)
+        return survey.SurveyResult(contacts=contacts, misses=(), status=ProbeState(),
+                                   estimate=estimate, logs={}, sim_time_s=1.0,
+                                   wall_time_s=1.0, plan=plan)
+
+    monkeypatch.setattr(survey, "run_survey", contacts_on_the_copy)
     (rec,) = run_group(g)
     assert rec["status"] == "ok", rec["traceback"]
-    assert seen == [True]
+    (copy,) = copies
+    assert copy.name == "can.obj" and not copy.is_relative_to(tmp_path)
+    assert not copy.exists()                  # the worker's copy is gone after the group ...
+    raw = rec["metrics"]["per_probe"]["raw_normal_error_deg"]   # ... but was there for it
+    assert len(raw["per_probe"]) == len(copies_contacts[0]) and raw["max"] < 1e-6, raw
 
 
 # ---- a small sweep on 2 workers (slow) -----------------------------------------------------------
