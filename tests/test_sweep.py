@@ -344,9 +344,13 @@ def test_progress_printer_rewrites_one_line_on_a_terminal_and_prints_lines_other
     pr.status(p(1, 2, 1, 65.0))
     pr.close()
     text = tty.getvalue()
-    assert text.count("\n") == 2 and "\r\x1b[2K[1/4] case one\n" in text
-    assert text.endswith("1/4 cases done (0 failed); surveys: 2 running, 1 queued; 2 workers; "
+    # tqdm's bar: the finished case's line written above it (the bar cleared, then redrawn),
+    # the last status with the sweep's own elapsed time and ETA, one newline when closed.
+    assert text.count("\n") == 2 and "\r[1/4] case one\n" in text
+    assert text.index("0/4 cases |") < text.index("[1/4] case one") < text.index("1/4 cases |")
+    assert text.endswith("| 0 failed; surveys: 2 running, 1 queued; 2 workers; "
                          "elapsed 1:05, ETA 1:05\n")
+    assert "it/s" not in text                  # not tqdm's rate: the sweep's figures
     plain = io.StringIO()
     pr = ProgressPrinter(plain, tty=False, every_s=30.0)
     for args in ((0, 2, 2, 1.0), (0, 2, 2, 2.0), (0, 1, 3, 10.0), (1, 2, 1, 12.0),

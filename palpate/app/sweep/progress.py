@@ -1,8 +1,11 @@
-"""A sweep's progress as it runs (:class:`SweepProgress`) and its one-line printer."""
+"""A sweep's progress as it runs (:class:`SweepProgress`) and its printer: a tqdm bar on a
+terminal (the finished cases' lines scroll above it), plain lines otherwise."""
 
 from __future__ import annotations
 
 import dataclasses
+
+from tqdm import tqdm
 
 
 RESULTS_CSV = "results.csv"
@@ -40,9 +43,11 @@ def clock_text(seconds: float) -> str:
 
 
 class ProgressPrinter:
-    """Prints a sweep's progress to ``stream``: on a terminal one live line (rewritten in
-    place; the finished cases' lines scroll above it), otherwise plain lines (each finished
-    case's, and the counts when they change, at most every ``every_s`` seconds)."""
+    """Prints a sweep's progress to ``stream``: on a terminal one live tqdm bar of the cases
+    done, with the surveys running and queued, the workers and the sweep's own ETA (from the
+    surveys still to run, :class:`SweepProgress`) after it, the finished cases' lines written
+    above it; otherwise plain lines (each finished case's, and the counts when they change, at
+    most every ``every_s`` seconds)."""
 
     def __init__(self, stream, *, tty: bool | None = None, every_s: float = 30.0,
                  cases: bool = True):
@@ -50,6 +55,7 @@ class ProgressPrinter:
         self.tty = stream.isatty() if tty is None else bool(tty)
         self.every_s = every_s
         self.cases = cases
+        self._bar = None
         self._shown = ""
         self._last_plain = (None, -1e9)
 
@@ -57,20 +63,34 @@ class ProgressPrinter:
         """A line of its own (a finished case, a note)."""
         if not self.cases and text.startswith("["):
             return
-        if self.tty:
-            self.stream.write("\r\x1b[2K" + text + "\n" + self._shown)
+        if self._bar is not None:
+            self._bar.write(text, file=self.stream)      # above the bar, which is redrawn
         else:
             self.stream.write(text + "\n")
         self.stream.flush()
 
     def status(self, p: SweepProgress) -> None:
-        text = p.line()
         if self.tty:
-            if text != self._shown:
-                self.stream.write("\r\x1b[2K" + text)
-                self.stream.flush()
-                self._shown = text
+            text = p.line()
+            if text == self._shown:
+                return
+            self._shown = text
+            eta = "--" if p.eta_s is None else clock_text(p.eta_s)
+            # The bar's times are the sweep's (elapsed_s, eta_s), not tqdm's rate estimate:
+            # cases finish in bursts, one survey's methods at once.
+            form = ("{n_fmt}/{total_fmt} cases |{bar}| "
+                    f"{p.failed} failed; surveys: {p.running} running, {p.queued} queued; "
+                    f"{p.workers} worker{'s' if p.workers != 1 else ''}; elapsed "
+                    f"{clock_text(p.elapsed_s)}, ETA {eta}")
+            if self._bar is None:
+                self._bar = tqdm(total=p.to_run, initial=p.done, file=self.stream,
+                                 dynamic_ncols=True, bar_format=form)
+                return
+            self._bar.bar_format = form
+            self._bar.total, self._bar.n = p.to_run, p.done
+            self._bar.refresh()
             return
+        text = p.line()
         counts = (p.done, p.running, p.queued, p.workers)
         last, t = self._last_plain
         first = last is None
@@ -80,7 +100,7 @@ class ProgressPrinter:
             self._last_plain = (counts, p.elapsed_s)
 
     def close(self) -> None:
-        if self.tty and self._shown:
-            self.stream.write("\n")
-            self.stream.flush()
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
             self._shown = ""
