@@ -20,6 +20,7 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from palpate.diagrams.contract import (ARM_POSITION_COMMAND, ARM_POSITION_MEASURED, IMU_ACCEL,
                                        IMU_GYRO, IMU_MAG, PRESSURE, SENSOR_PORTS)
+from palpate.diagrams.hardware_station import close_hardware_station
 from palpate.diagrams.runner import Pacer, make_simulator, run_until_done
 from palpate.diagrams.station import make_station
 from palpate.systems.pose_sequence import PoseSequence, PoseSequencer
@@ -59,8 +60,6 @@ def run_calibration_poses(scenario, sequence: PoseSequence, *, q0, hardware: boo
         raise
     finally:
         if hardware:
-            from palpate.diagrams.hardware_station import close_hardware_station
-
             close_hardware_station(station)
     if not done:
         raise RuntimeError("the calibration poses did not finish within their time budget")

@@ -25,8 +25,21 @@ import os
 import time
 
 import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 
+from palpate.checks import require_in_range
+from palpate.diagrams.contract import (ARM_POSITION_COMMAND, ARM_POSITION_MEASURED,
+                                       IMU_ACCEL, IMU_GYRO, IMU_MAG, PRESSURE)
+from palpate.diagrams.runner import make_simulator, run_until_done
+from palpate.diagrams.scenario import scenario_from_yaml, scenario_to_yaml
+from palpate.diagrams.station import make_station
 from palpate.hardware.child_process import ChildServer, next_command
+from palpate.hardware.dynamixel_emulator import EmulatedDynamixelBus
+from palpate.hardware.module_sim import FirmwareModule
+from palpate.hardware.tactile_emulator import EmulatedTactileModule
+from palpate.hardware.xm430 import rad_to_ticks, ticks_to_rad
 
 HIL_SENSOR_NOISE = 0.25
 """Extra sensor noise of the stream [fraction of the emulator's default]: the simulation adds the
@@ -82,13 +95,6 @@ def _bridge_system(bus, module, conn, ids, q0, pacer: CatchUpPacer, tick_s: floa
     and its measured positions as Present Position, and take the goals of the servos with their
     torque on (one with its torque off keeps its last goal: the simulated arm holds rather than
     falls, a simplification). Discrete state: [goal (4), ticks done]."""
-    from pydrake.common.value import AbstractValue
-    from pydrake.math import RigidTransform
-    from pydrake.systems.framework import EventStatus, LeafSystem
-
-    from palpate.diagrams.contract import (ARM_POSITION_COMMAND, ARM_POSITION_MEASURED,
-                                           IMU_ACCEL, IMU_GYRO, IMU_MAG, PRESSURE)
-    from palpate.hardware.xm430 import rad_to_ticks, ticks_to_rad
 
     class Bridge(LeafSystem):
         def __init__(self):
@@ -164,17 +170,6 @@ def _bridge_system(bus, module, conn, ids, q0, pacer: CatchUpPacer, tick_s: floa
 
 def _bridge(conn, scenario_yaml: str, tick_s: float, seed: int, time_scale: float,
             sensor: str = "emulator"):
-    from pydrake.systems.framework import DiagramBuilder
-
-    from palpate.diagrams.contract import ARM_POSITION_COMMAND, ARM_POSITION_MEASURED
-    from palpate.diagrams.runner import make_simulator, run_until_done
-    from palpate.diagrams.scenario import scenario_from_yaml
-    from palpate.diagrams.station import make_station
-    from palpate.hardware.dynamixel_emulator import EmulatedDynamixelBus
-    from palpate.hardware.module_sim import FirmwareModule
-    from palpate.hardware.tactile_emulator import EmulatedTactileModule
-    from palpate.hardware.xm430 import rad_to_ticks
-
     # The physics is the real-time part of the loop: raise its priority (and its emulators',
     # which inherit it) when allowed, so other load on the machine delays it less.
     try:
@@ -221,8 +216,6 @@ MIN_REAL_TIME_RATE = 0.01
 
 def check_real_time_rate(rate: float, *, where: str = "--real-time-rate") -> float:
     """``rate`` if it is within [MIN_REAL_TIME_RATE, 1], else an InputError with the fix."""
-    from palpate.checks import require_in_range
-
     return require_in_range(rate, MIN_REAL_TIME_RATE, 1.0, field="--real-time-rate",
                             where=where, why=f"1 on the real arm; below {MIN_REAL_TIME_RATE:g} a "
                             "one-minute survey would take over 100 minutes",
@@ -247,8 +240,6 @@ class HardwareInTheLoop(ChildServer):
         physics runs slower than the wall clock, for machines too slow (or too busy) to
         simulate in real time; the host must then pace its own Simulator at the same rate
         (``palpate deploy --real-time-rate``)."""
-        from palpate.diagrams.scenario import scenario_to_yaml
-
         # Not a daemon: the bridge runs its own emulator children.
         super().__init__(_bridge, (scenario_to_yaml(scenario), tick_s, seed, float(time_scale),
                                    sensor),

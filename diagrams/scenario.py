@@ -21,6 +21,8 @@ import os
 import typing
 from pathlib import Path
 
+import palpate.models
+
 from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
 from pydrake.multibody.plant import MultibodyPlantConfig
 
@@ -465,8 +467,6 @@ def scenarios_equal(a: Scenario, b: Scenario) -> bool:
 
 def default_scenario_path() -> Path:
     """The bundled default scenario, ``models/scenarios/default.yaml``."""
-    import palpate.models
-
     return Path(palpate.models.__file__).parent / "scenarios" / "default.yaml"
 
 

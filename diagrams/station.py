@@ -63,6 +63,8 @@ from palpate.diagrams.contract import IMU_PORTS, check_station
 from palpate.diagrams.scenario import Scenario
 from palpate.diagrams.scenario_check import validate
 from palpate.errors import PalpateError, input_error
+from palpate.mesh_io import obj_text as text
+from palpate.models import surfaces
 from palpate.models import (FACE_FRAME, JOINT_NAMES, MODULE_JOINTS, MODULE_MODEL_NAME,
                             PAD_BODY, PAD_COLLISION, Q_LOWER, Q_UPPER, SENSOR_FRAME, add_arm,
                             add_tactile_module)
@@ -94,6 +96,8 @@ def make_station(scenario: Scenario, hardware: bool = False, meshcat=None, *,
                           fix="obstacles are simulated objects: pass them with hardware=False")
     if hardware:
         try:
+            # Kept inside: an optional layer (its serial and SDK dependencies); without it the
+            # simulation still runs and this says why the hardware cannot.
             from palpate.diagrams.hardware_station import make_hardware_station
         except ImportError as exc:
             raise PalpateError(
@@ -137,8 +141,6 @@ def surface_from_config(cfg, region=None):
     on the table with its bounding box centred there (an explicit opt-in). ``region`` (x0, y0,
     x1, y1) [m], the survey's, is then its metrics window (not checked: probes that fall off
     the object are warned about by ``palpate.app.preflight.mesh_placement``, not refused)."""
-    from palpate.models import surfaces
-
     if cfg.mesh:
         if not Path(cfg.mesh).is_file():
             raise input_error(f"mesh file {cfg.mesh!r} does not exist", where="surface.mesh",
@@ -188,8 +190,6 @@ def mesh_resolution(surface, *, max_cells: int, facet_deg: float, samples: int =
 def obj_text(vertices: np.ndarray, triangles: np.ndarray) -> str:
     """A triangle mesh as Wavefront OBJ text (1-based faces), in the vertices' units (the one
     mesh writer, :func:`palpate.mesh_io.obj_text`)."""
-    from palpate.mesh_io import obj_text as text
-
     return text(vertices, triangles)
 
 

@@ -29,16 +29,20 @@ from threadpoolctl import threadpool_limits
 from palpate.diagrams.contract import CONTRACT_OUTPUTS, IMU_PORTS
 from palpate.diagrams.runner import make_simulator, run_until_done
 from palpate.diagrams.scenario import Scenario
-from palpate.diagrams.station import make_station
+from palpate.diagrams.station import frame_poses_from_states, make_station
 from palpate.errors import input_error
+from palpate.models import FACE_FRAME, SENSOR_FRAME
 from palpate.models import tactile_module as tm
+from palpate.systems.adaptive import AdaptivePlanner, ik_reach_predicate
 from palpate.systems.arm_ik import fk_X_WE, solve_probe_ik
 from palpate.systems.contact_detector import ContactDetector, DetectorConfig
+from palpate.systems.imu_fusion import MadgwickFilter
 from palpate.systems.kinematics import ArmKinematics
 from palpate.systems.motion_monitor import MonitorConfig, MotionMonitor, ServoModel
 from palpate.systems.servo import profile_limits
 from palpate.systems.probe_controller import (ControllerConfig, ModuleGeometry, ProbeController,
                                               ProbeControllerSystem, ProbeState)
+from palpate.systems.sensor_calibration import SensorCorrection
 from palpate.systems.surface_estimator import DEFAULT_METHOD, SurfaceEstimator
 from palpate.systems.survey_plan import plan_lines
 
@@ -123,8 +127,6 @@ def make_adaptive_planner(scenario: Scenario):
     a = scenario.survey.adaptive
     if not a.enabled:
         return None
-    from palpate.systems.adaptive import AdaptivePlanner, ik_reach_predicate
-
     cfg = controller_config(scenario)
     floor = cfg.table_z_m + cfg.table_clearance_m           # as ProbePlanner.floor_z
     if cfg.expected_z_m is not None:
@@ -163,8 +165,6 @@ alignment pose for twice that (a window that overlaps motion is rejected and res
 def _make_fusion(scenario: Scenario):
     """The Madgwick filter LeafSystem (9-axis) at the IMU's rate with a still-period gyroscope
     bias calibration (thesis 3.2.4)."""
-    from palpate.systems.imu_fusion import MadgwickFilter
-
     return MadgwickFilter(rate_hz=scenario.gyroscope.rate_hz, beta=0.1,
                           calibration_s=FUSION_CALIBRATION_S)
 
@@ -222,8 +222,6 @@ def build_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
 
     out = station.GetOutputPort
     if calibration is not None:
-        from palpate.systems.sensor_calibration import SensorCorrection
-
         fix = builder.AddNamedSystem("sensor_correction", SensorCorrection(calibration))
         for n in ("accel", "gyro", "mag"):
             builder.Connect(station.GetOutputPort(f"imu_{n}_S"), fix.GetInputPort(f"imu_{n}_C"))
@@ -307,9 +305,6 @@ def _derived_logs(sd: SurveyDiagram, logs: dict) -> dict:
     kinematics of ``arm_position_measured``, as the controller's ArmKinematics computes it) and,
     from the simulated station's ``sim_plant_state``, the true ``sim_X_WS_true`` and
     ``sim_X_WF_true``; each (t, (n, 12) rows [p; R row-major])."""
-    from palpate.diagrams.station import frame_poses_from_states
-    from palpate.models import FACE_FRAME, SENSOR_FRAME
-
     out = {}
     if "arm_position_measured" in logs and sd.kinematics is not None:
         t, q = logs["arm_position_measured"]

@@ -30,14 +30,16 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from palpate.diagrams.contract import (ARM_POSITION_COMMAND, ARM_POSITION_MEASURED, IMU_PORTS,
                                        PRESSURE, SENSOR_PORTS, SIM_PREFIX, check_station)
+from palpate.diagrams.hardware_station import close_hardware_station
 from palpate.diagrams.runner import make_simulator, run_until_done
 from palpate.diagrams.scenario import Scenario
-from palpate.diagrams.station import make_station
+from palpate.diagrams.station import make_station, station_surface
 from palpate.systems.slide_plan import SlideController, SlidePlan, SlideSupervisor
 from palpate.systems.texture import (ExcitationParams, Texture, TextureExcitation,
                                      TextureExcitationSystem, TextureField,
                                      digitisers_from_scenario)
 from palpate.systems.slide_streams import SlideStreams
+
 
 class PoseVector(LeafSystem):
     """RigidTransform (abstract input ``X``) -> (12,) vector [p (3) m; R row-major (9)], for
@@ -65,8 +67,6 @@ def make_texture_station(scenario: Scenario, *, texture: Texture, x_range: tuple
     docstring. The texture's random roughness is seeded by ``scenario.seed``."""
     if hardware:
         return make_station(scenario, hardware=True)
-    from palpate.diagrams.station import station_surface
-
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", make_station(scenario, meshcat=meshcat))
     field = TextureField(texture, station_surface(scenario), x_range=x_range, y0=y0,
@@ -220,8 +220,6 @@ def run_texture_slide(scenario: Scenario, plan: SlidePlan, *, texture: Texture |
         run_until_done(simulator, end_time_s=slide_time_budget(sd), step_s=0.5)
     finally:
         if hardware:
-            from palpate.diagrams.hardware_station import close_hardware_station
-
             close_hardware_station(sd.station)
     return slide_result(sd, simulator.get_context(), time.perf_counter() - wall0)
 

@@ -43,6 +43,7 @@ from palpate.errors import SafetyStop
 from palpate.hardware import xm430 as table
 from palpate.hardware.config import HardwareConfig
 from palpate.models import arm as arm_model
+from palpate.ports import acquire_port, release_port
 
 #: What a vanished or failed serial port raises through pyserial and the SDK (EIO, a hung-up tty,
 #: a closed descriptor): a named fault of the port, never a traceback.
@@ -158,8 +159,6 @@ class DynamixelArm:
     # -- session --------------------------------------------------------------------------------
     def connect(self) -> None:
         """Open the port at the configured baud rate (no packet is sent)."""
-        from palpate.ports import acquire_port, release_port
-
         _sdk_port.LATENCY_TIMER = self.latency_timer_ms
         if self.port is not None:
             self.close()
@@ -430,8 +429,6 @@ class DynamixelArm:
         except Exception as error:  # a vanished port: nothing more to say to it
             self.port_error = self.port_error or f"{type(error).__name__}: {error}"
         self.port = None
-        from palpate.ports import release_port
-
         release_port(self.port_name)
 
     def __enter__(self) -> "DynamixelArm":

@@ -24,8 +24,10 @@ Wire timing (1 Mbit/s) and the Return Delay Time are not emulated: replies are s
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import os
 import select
+import struct
 import time
 import tty
 
@@ -328,9 +330,6 @@ class BusModel:
 def pty_baud(fd: int) -> int | None:
     """The bit rate the host set on a pty (Linux TCGETS2: the numeric output speed, standard
     or custom); None where it cannot be read."""
-    import fcntl
-    import struct
-
     try:
         raw = fcntl.ioctl(fd, 0x802C542A, bytes(44))  # TCGETS2, struct termios2
     except OSError:

@@ -41,12 +41,14 @@ import termios
 import time
 
 import numpy as np
+import serial
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from palpate.errors import SafetyStop
 from palpate.hardware.crc import crc16_table, crc16_update
 from palpate.hardware.framing import seek_marker
+from palpate.ports import acquire_port, release_port
 
 SYNC = b"\xa5\x5a"
 FRAME_SIZE = 31
@@ -196,10 +198,6 @@ class TactileStream:
     """The module's serial port (pyserial, non-blocking): :meth:`poll` returns new samples."""
 
     def __init__(self, port: str, baudrate: int = 115_200):
-        import serial
-
-        from palpate.ports import acquire_port, release_port
-
         self.port = port
         self._held = False
         # One palpate process per stream: "PORT is in use by palpate (pid N)".
@@ -245,8 +243,6 @@ class TactileStream:
 
     def close(self) -> None:
         """Close the port; never raises (a vanished port has nothing more to say)."""
-        from palpate.ports import release_port
-
         try:
             self.serial.close()
         except Exception:
