@@ -238,8 +238,9 @@ the streams."""
 
 def _freeze(value) -> None:
     """Make every numpy array reachable from ``value`` (through tuples, dataclasses and plain
-    objects' attributes, e.g. a PathMove's points and spline) read-only, in place."""
-    if isinstance(value, _SCALARS):
+    objects' attributes, e.g. a PathMove's points and spline) read-only, in place. A group
+    (_ReadOnlyValues) is skipped: its fields were frozen when they were assigned."""
+    if isinstance(value, _SCALARS) or isinstance(value, _ReadOnlyValues):
         return
     if type(value) is np.ndarray:
         value.flags.writeable = False
@@ -252,6 +253,7 @@ def _freeze(value) -> None:
 
 
 _SCALARS = (type(None), bool, int, float, str, enum.Enum)
+_SCALAR_TYPES = frozenset((type(None), bool, int, float, str))
 _NOT_VALUES = (type, types.ModuleType, types.FunctionType, types.MethodType)
 
 
@@ -261,7 +263,8 @@ class _ReadOnlyValues:
     of changing another copy. Assignment itself is free: each copy has its own groups."""
 
     def __setattr__(self, name, value):
-        _freeze(value)
+        if type(value) not in _SCALAR_TYPES:       # the common case, without a call
+            _freeze(value)
         object.__setattr__(self, name, value)
 
 
@@ -367,8 +370,9 @@ class ProbeState(_ReadOnlyValues):
     def copy(self) -> "ProbeState":
         """A copy whose groups can be assigned to without touching this one."""
         s = _shallow(self)
-        s.motion, s.probe = _shallow(self.motion), _shallow(self.probe)
-        s.watchdog, s.record = _shallow(self.watchdog), _shallow(self.record)
+        # Straight into __dict__: the groups' values are frozen already (_ReadOnlyValues).
+        s.__dict__.update(motion=_shallow(self.motion), probe=_shallow(self.probe),
+                          watchdog=_shallow(self.watchdog), record=_shallow(self.record))
         return s
 
     def __deepcopy__(self, memo):
