@@ -27,8 +27,8 @@ takes the placement keywords ``centre=(x, y)``, ``size=(sx, sy)``, ``base``, ``s
 from palpate.models.surfaces.analytic import (AnalyticSurface, ConcaveDip, ConvexPeak,
                                               CornerBump, CornerStep,
                                               CurvedRamp, Cylinder, Flat, ManyBumps,
-                                              MANY_BUMPS, Peanut, SphereCap, TiltedPlane,
-                                              Waves)
+                                              MANY_BUMPS, Peanut, Ripple, SphereCap, Step,
+                                              TiltedPlane, VGroove, Waves)
 from palpate.models.surfaces.base import (DEFAULT_BASE, DEFAULT_CENTRE, DEFAULT_SIZE,
                                           MIN_THICKNESS, PAD_FIT_RADIUS, Region, Surface,
                                           normal_from_gradient, write_obj)
@@ -45,7 +45,7 @@ __all__ = [
     "DEFAULT_BASE", "DEFAULT_CENTRE", "DEFAULT_SIZE", "MIN_THICKNESS", "MANY_BUMPS",
     "Surface", "AnalyticSurface", "ConvexPeak", "ConcaveDip", "Waves", "ManyBumps",
     "CurvedRamp", "Cylinder", "SphereCap", "Peanut", "TiltedPlane", "Flat", "CornerBump",
-    "CornerStep", "MeshSurface",
+    "CornerStep", "VGroove", "Step", "Ripple", "MeshSurface",
     "VerticalRayCaster", "SURFACES", "ANALYTIC_SURFACES", "THESIS_SURFACES", "YCB_SURFACES",
     "YCB_PRESETS", "YCB_CENTRE", "SurfaceEntry", "YcbPreset", "get_surface", "accepted_keys",
     "mesh_surface", "normal_from_gradient", "read_obj", "write_obj", "rotation_rpy", "ycb_dir",

@@ -495,3 +495,77 @@ class CornerStep(_TiltedWithFeature):
 
     def feature_parameters(self):
         return {"height": self.height_m, "edge_width": self.edge_width}
+
+
+class VGroove(_TiltedWithFeature):
+    """A tilted plane crossed by one rounded groove narrower than the pad (issue 33): a relief
+    one press cannot feel. g = t_u u + t_v v - D (1 + cos(pi s)) / 2 for |s| < 1, s = (u - u_g) /
+    (w / 2), with D = ``depth`` (2 mm), w = ``width`` (14 mm, under the 24 mm pad; walls up to
+    24 deg), the groove along y at u_g = ``at[0]`` (0.1) times the half size in x (``at[1]``
+    is not used)."""
+
+    name = "v_groove"
+
+    def __init__(self, *, depth=0.002, width=0.014, at=(0.1, 0.0), tilt=(0.03, 0.01),
+                 **placement):
+        super().__init__(at=at, tilt=tilt, **placement)
+        self.depth = _scalar(depth, "depth", self.name, 0.0, exclusive=True)
+        self.width = _scalar(width, "width", self.name, 0.0, exclusive=True)
+
+    def feature(self, du, dv):
+        h = 0.5 * self.width
+        s = np.asarray(du, float) / h
+        inside = np.abs(s) < 1.0
+        f = np.where(inside, -0.5 * self.depth * (1.0 + np.cos(math.pi * s)), 0.0)
+        fu = np.where(inside, 0.5 * self.depth * math.pi / h * np.sin(math.pi * s), 0.0)
+        return f, fu, np.zeros_like(f)
+
+    def feature_parameters(self):
+        return {"depth": self.depth, "width": self.width}
+
+
+class Step(_TiltedWithFeature):
+    """A tilted plane with one straight step across it, sharper than the pad (issue 33):
+    g = t_u u + t_v v + H s((u - u_e) / w), s the logistic function, H = ``height`` (3 mm),
+    w = ``edge_width`` (2.5 mm: the edge about 10 mm wide, its slope up to 17 deg), the edge
+    along y at u_e = ``at[0]`` (0.15) times the half size in x."""
+
+    name = "step"
+
+    def __init__(self, *, height=0.003, edge_width=0.0025, at=(0.15, 0.0), tilt=(0.03, 0.01),
+                 **placement):
+        super().__init__(at=at, tilt=tilt, **placement)
+        self.height_m = _scalar(height, "height", self.name, 0.0, exclusive=True)
+        self.edge_width = _scalar(edge_width, "edge_width", self.name, 0.0, exclusive=True)
+
+    def feature(self, du, dv):
+        w = self.edge_width
+        s = 0.5 * (1.0 + np.tanh(0.5 * np.asarray(du, float) / w))
+        return self.height_m * s, self.height_m * s * (1.0 - s) / w, np.zeros_like(s)
+
+    def feature_parameters(self):
+        return {"height": self.height_m, "edge_width": self.edge_width}
+
+
+class Ripple(_TiltedWithFeature):
+    """A tilted plane with a ripple of wavelength under the pad's width (issue 33):
+    g = t_u u + t_v v + A sin(2 pi (u - u_r) / L), A = ``amplitude`` (1 mm), L = ``wavelength``
+    (16 mm, under the 24 mm pad), crests along y, phase at u_r = ``at[0]`` (0) times the half
+    size in x."""
+
+    name = "ripple"
+
+    def __init__(self, *, amplitude=0.001, wavelength=0.016, at=(0.0, 0.0), tilt=(0.03, 0.01),
+                 **placement):
+        super().__init__(at=at, tilt=tilt, **placement)
+        self.amplitude = _scalar(amplitude, "amplitude", self.name, 0.0, exclusive=True)
+        self.wavelength = _scalar(wavelength, "wavelength", self.name, 0.0, exclusive=True)
+
+    def feature(self, du, dv):
+        k = 2.0 * math.pi / self.wavelength
+        du = np.asarray(du, float)
+        return (self.amplitude * np.sin(k * du), self.amplitude * k * np.cos(k * du),
+                np.zeros_like(du))
+
+    def feature_parameters(self):
+        return {"amplitude": self.amplitude, "wavelength": self.wavelength}

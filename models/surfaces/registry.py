@@ -12,7 +12,8 @@ import numpy as np
 from palpate.errors import input_error
 from palpate.models.surfaces.analytic import (ConcaveDip, ConvexPeak, CornerBump, CornerStep,
                                               CurvedRamp, Cylinder, Flat, ManyBumps, Peanut,
-                                              SphereCap, TiltedPlane, Waves)
+                                              Ripple, SphereCap, Step, TiltedPlane,
+                                              VGroove, Waves)
 from palpate.models.surfaces.base import Surface
 from palpate.models.surfaces.mesh import MeshSurface, mesh_surface
 from palpate.models.surfaces.ycb import YCB_PRESETS, _ycb_factory
@@ -29,7 +30,7 @@ class SurfaceEntry:
 SURFACES: dict[str, SurfaceEntry] = {
     cls.name: SurfaceEntry(cls, (cls.__doc__ or "").strip().splitlines()[0])
     for cls in (ConvexPeak, ConcaveDip, Waves, ManyBumps, CurvedRamp, Cylinder, SphereCap,
-                Peanut, TiltedPlane, Flat, CornerBump, CornerStep)
+                Peanut, TiltedPlane, Flat, CornerBump, CornerStep, VGroove, Step, Ripple)
 }
 
 #: Registry names of the closed-form surfaces.
