@@ -282,6 +282,12 @@ class SurveyConfig:
     max_overtravel_m: float = 0.03
     # Adaptive probing instead of the grid (off by default).
     adaptive: AdaptiveConfig = dataclasses.field(default_factory=AdaptiveConfig)
+    # Follow-up probes where the survey is unsure (issue 33, docs/survey.md "Follow-ups"): at
+    # most this many after the grid (or the adaptive probes); 0 turns them off, -1 is 40 % of
+    # the grid's probes (of the adaptive budget).
+    follow_up: int = -1
+    # Wrist pitch of a follow-up whose feature is narrower than the pad [deg] (0: shifts only).
+    follow_up_pitch_deg: float = 0.0
 
 
 @dataclasses.dataclass

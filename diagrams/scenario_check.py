@@ -212,6 +212,10 @@ def validate(scenario: Scenario, *, where: str = "scenario") -> Scenario:
                  "max_overtravel_m"):
         r(getattr(v, name) > 0, f"survey.{name}", getattr(v, name), "use a positive value", where)
     r(v.dwell_s >= 0, "survey.dwell_s", v.dwell_s, "use a value >= 0", where)
+    r(int(v.follow_up) == v.follow_up and v.follow_up >= -1, "survey.follow_up", v.follow_up,
+      "give the most follow-up probes, 0 (off) or -1 (40 % of the grid's probes)", where)
+    r(0 <= v.follow_up_pitch_deg <= 60, "survey.follow_up_pitch_deg", v.follow_up_pitch_deg,
+      "give a wrist pitch of 0 (shifts only) to 60 deg", where)
     a = v.adaptive
     r(a.budget >= 1, "survey.adaptive.budget", a.budget, "use at least 1 probe", where)
     r(a.tolerance_m >= 0, "survey.adaptive.tolerance_m", a.tolerance_m,

@@ -32,7 +32,7 @@ from palpate.diagrams.scenario import Scenario
 from palpate.diagrams.station import make_station
 from palpate.errors import input_error
 from palpate.models import tactile_module as tm
-from palpate.systems.arm_ik import fk_X_WE, solve_probe_ik
+from palpate.systems.arm_ik import PITCH_DOWN, fk_X_WE, solve_probe_ik
 from palpate.systems.contact_detector import ContactDetector, DetectorConfig
 from palpate.systems.kinematics import ArmKinematics
 from palpate.systems.motion_monitor import MonitorConfig, MotionMonitor, ServoModel
@@ -50,8 +50,10 @@ class ArmProbeKinematics:
     """:class:`~palpate.systems.probe_controller.ProbeKinematics` over the analytic arm model:
     the face centre F (untilted, ``P_EF``) placed with the end effector pointing straight down."""
 
-    def solve(self, p_WF, q_near):
-        return solve_probe_ik(p_WF, p_ET=tm.P_EF, q_current=q_near)
+    def solve(self, p_WF, q_near, pitch: float = 0.0):
+        """``pitch`` [rad]: the pad tilted by the wrist from pointing straight down (issue 33;
+        positive: the face's low edge away from the arm)."""
+        return solve_probe_ik(p_WF, p_ET=tm.P_EF, q_current=q_near, pitch=PITCH_DOWN + pitch)
 
     def forward(self, q):
         X = fk_X_WE(q)
@@ -135,6 +137,31 @@ def make_adaptive_planner(scenario: Scenario):
                            acquisition=a.acquisition)
 
 
+def follow_up_budget(scenario: Scenario) -> int:
+    """The most follow-up probes of ``scenario.survey.follow_up`` (issue 33): N as given, 0
+    off, -1 (the default) 40 % of the grid's probes (of the adaptive budget): the issue's
+    target of at most 40 % more probes for a survey that resolves what the grid could not."""
+    from palpate.systems.follow_up import default_budget
+
+    v = scenario.survey
+    if v.follow_up >= 0:
+        return int(v.follow_up)
+    return default_budget(v.adaptive.budget if v.adaptive.enabled else v.lines * v.points)
+
+
+def make_follow_up_planner(scenario: Scenario):
+    """The :class:`~palpate.systems.follow_up.FollowUpPlanner` of the scenario (None: off)."""
+    import math
+
+    from palpate.systems.follow_up import FollowUpConfig, FollowUpPlanner
+
+    budget = follow_up_budget(scenario)
+    if budget <= 0:
+        return None
+    return FollowUpPlanner(budget, FollowUpConfig(
+        pitch_rad=math.radians(scenario.survey.follow_up_pitch_deg)))
+
+
 def make_plan(scenario: Scenario, planner=None):
     """The probe targets in visiting order: the grid's lines, or the adaptive seed plan (of
     ``planner``, else of :func:`make_adaptive_planner`) when ``survey.adaptive`` is on."""
@@ -206,7 +233,8 @@ def build_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
         DetectorConfig(), period_s=1.0 / scenario.barometer.rate_hz))
     cfg = dataclasses.replace(controller_config(scenario), **(controller_overrides or {}))
     core = ProbeController(plan, ArmProbeKinematics(), cfg, module_geometry(scenario),
-                           adaptive=adaptive, monitor=make_monitor(scenario, hardware))
+                           adaptive=adaptive, monitor=make_monitor(scenario, hardware),
+                           follow_up=make_follow_up_planner(scenario))
     refusals, _ = core.check_plan(scenario.servo.q0)
     if refusals:
         raise input_error(refusals[0], where="survey plan (checked before the run)",

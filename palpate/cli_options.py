@@ -1,9 +1,11 @@
-"""The adaptive-probing options shared by ``palpate simulate`` and ``palpate deploy``.
+"""The adaptive-probing and follow-up options shared by ``palpate simulate`` and ``palpate deploy``.
 
 ``--adaptive [--budget N] [--tolerance MM] [--seed-grid LxP]`` set ``survey.adaptive`` of the
 scenario (docs/adaptive.md): a seed grid over the region, then each next probe placed online by
 :class:`palpate.systems.adaptive.AdaptivePlanner` on the contacts so far, until the budget or the
 tolerance. Frames W, metres (the tolerance is given in millimetres on the command line).
+``--follow-up N`` sets ``survey.follow_up`` (issue 33, docs/survey.md "Follow-ups"): at most N
+probes after the grid where the survey is unsure (0: none; default 40 % of the grid's probes).
 """
 
 from __future__ import annotations
@@ -66,3 +68,23 @@ def apply_adaptive_options(args: argparse.Namespace, scenario) -> None:
         raise input_error(f"the seed grid {lines}x{points} has more probes than the budget "
                           f"{a.budget}", where="--seed-grid" if args.seed_grid else "--budget",
                           fix="raise --budget or take a smaller --seed-grid")
+
+
+def add_follow_up_option(parser: argparse.ArgumentParser) -> None:
+    """Add ``--follow-up N`` to ``parser``."""
+    parser.add_argument("--follow-up", type=int, default=None, metavar="N",
+                        help="at most N follow-up probes where the survey is unsure (a contact "
+                             "that is not ok, neighbours that disagree), shifted or pitched to "
+                             "feel what one press could not (docs/survey.md); 0: none "
+                             "(default: scenario's, 40 %% of the grid's probes)")
+
+
+def apply_follow_up_option(args: argparse.Namespace, scenario) -> None:
+    """Apply ``--follow-up`` to ``scenario.survey.follow_up`` (InputError naming it)."""
+    n = getattr(args, "follow_up", None)
+    if n is None:
+        return
+    if n < 0 or n > 10000:
+        raise input_error(f"--follow-up is {n}", where="--follow-up",
+                          fix="give 0 (no follow-ups) to 10000 probes")
+    scenario.survey.follow_up = int(n)

@@ -66,9 +66,9 @@ class FollowUpConfig:
     # 1-sigma height of an ok contact [m]: the recorded face's height against exact contacts on
     # the tilted plane (0.18 mm RMS, contact_quality.QualityConfig.touch_tolerance_m) rounded up.
     height_sigma_m: float = 0.3e-3
-    # 1-sigma slope of a contact [-]: tan of the module's 0.6 deg tilt noise times 3 (the
+    # 1-sigma slope of a contact [-]: tan of the module's 0.6 deg tilt noise times 1.5 (the
     # normal averaged over the settle window still carries the pad's footprint bias).
-    slope_sigma: float = 0.03
+    slope_sigma: float = 0.015
     # The doubt of a non-ok contact, in the pair score's sigmas (ranked with the pairs).
     class_score: float = 6.0
     # Wrist pitch of a pitched follow-up [rad] (0: shifts only). The pad's gimbal gives up to
@@ -318,7 +318,41 @@ def contact_arrays(contacts: Sequence) -> tuple[np.ndarray, np.ndarray, list[str
     return p, n, [c.quality for c in contacts]
 
 
+class FollowUpPlanner:
+    """What the probe controller asks once its plan is used up: at most ``budget`` follow-ups
+    for the contacts so far (classified first by
+    :func:`~palpate.systems.contact_quality.classify_contacts`, as the survey's outputs will:
+    tainted from the probe's safety events, unsettled dwells, drops where probes found no
+    surface). Pure: every input comes from the controller's state."""
+
+    def __init__(self, budget: int, config: FollowUpConfig = FollowUpConfig()):
+        self.budget = int(budget)
+        self.config = config
+
+    def classify(self, p_W, n_W, recorded, *, settled=None, drop_xy=None) -> np.ndarray:
+        """The quality classes of the contacts (``recorded``: their own, "tainted" kept)."""
+        from palpate.systems.contact_quality import classify_contacts
+
+        recorded = np.asarray(recorded).reshape(-1)
+        if len(recorded) == 0:
+            return recorded.astype(str)
+        q, _ = classify_contacts(p_W, n_W, tainted=recorded == "tainted", settled=settled,
+                                 drop_xy=drop_xy)
+        return q
+
+    def plan(self, contacts: Sequence, *, issued_xy=(), settled=None, drop_xy=None,
+             reachable: Reachable | None = None) -> FollowUpPlan:
+        """The follow-ups of ``contacts`` (:class:`~palpate.systems.contact.Contact`, W)."""
+        if self.budget <= 0 or not contacts:
+            return FollowUpPlan()
+        p, n, recorded = contact_arrays(contacts)
+        q = self.classify(p, n, recorded, settled=settled, drop_xy=drop_xy)
+        return plan_follow_ups(p, n, q, self.budget, issued_xy=issued_xy, config=self.config,
+                               reachable=reachable)
+
+
 __all__ = ["FollowUpConfig", "FollowUp", "FollowUpPlan", "plan_follow_ups", "propose",
            "pair_doubts", "kink_fraction", "radial_direction", "gradients", "contact_sigma",
-           "default_budget", "doubt_points", "describe", "contact_arrays", "Reachable"]
+           "default_budget", "doubt_points", "describe", "contact_arrays", "Reachable",
+           "FollowUpPlanner"]
 

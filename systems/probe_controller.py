@@ -401,7 +401,8 @@ class ProbeController(ProbePlanner):
         n = np.mean([v for _, v in p.normal_history], axis=0)
         n = n / np.linalg.norm(n)
         R_WS = rotation_between(n_W, n) @ R_WS
-        point = self.contact_point(k.R_WE, k.p_WE, R_WS, k.excess)
+        point = self.face_contact_point(self.contact_point(k.R_WE, k.p_WE, R_WS, k.excess),
+                                        R_WS, tg.pitch)
         # After a safety event of this probe (monitor condition, force limit) the contact is
         # never recorded as good (issue 23 item 4); the survey outputs classify the rest.
         quality = "tainted" if p.safety else "ok"

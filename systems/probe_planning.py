@@ -54,17 +54,24 @@ class ProbePlanner:
             so the controller stays a pure function of its state.
         monitor: collision detection from joint tracking and stalled descents
             (:class:`~palpate.systems.motion_monitor.MotionMonitor`, default limits).
+        follow_up: a :class:`~palpate.systems.follow_up.FollowUpPlanner` or None (issue 33).
+            With one, once the plan (and the adaptive planner) is used up, the follow-ups of
+            the contacts so far are planned once, each checked as every probe is (IK along
+            its whole descent at its pitch), and appended to ``record.added`` (``origin``
+            "follow-up ..."); ``record.follow_ups`` keeps what the planner said of each and
+            ``record.follow_up_dropped`` the sentences of those no pitch reaches.
     """
 
     def __init__(self, plan: Sequence[ProbeTarget], kinematics: ProbeKinematics,
                  config: ControllerConfig = ControllerConfig(),
                  geometry: ModuleGeometry = ModuleGeometry(), align_xy=None, adaptive=None,
-                 monitor: MotionMonitor | None = None):
+                 monitor: MotionMonitor | None = None, follow_up=None):
         if not plan:
             raise input_error("the survey plan is empty", where="probe controller",
                               fix="give at least one probe target")
         self.plan = tuple(plan)
         self.adaptive = adaptive
+        self.follow_up = follow_up
         self.monitor = monitor if monitor is not None else MotionMonitor()
         self.kin = kinematics
         self.cfg = config
@@ -78,6 +85,14 @@ class ProbePlanner:
         self.align_xy = np.asarray(align_xy if align_xy is not None else (first.x, first.y), float)
 
     # ---- geometry --------------------------------------------------------------------------
+    def _ik(self, p_WF, q_near, pitch: float = 0.0) -> np.ndarray:
+        """IK of the face centre at ``p_WF`` (W) with the pad pitched by ``pitch`` [rad] from
+        pointing straight down (the kinematics' ``solve``; its ``pitch`` keyword only when
+        pitched, so a kinematics without one serves every untilted survey)."""
+        if pitch == 0.0:
+            return self.kin.solve(p_WF, q_near)
+        return self.kin.solve(p_WF, q_near, pitch=pitch)
+
     def p_WF_nominal(self, R_WE, p_WE) -> np.ndarray:
         """Untilted face centre in W from an end-effector pose."""
         return p_WE + R_WE @ self._p_EF
@@ -115,11 +130,12 @@ class ProbePlanner:
         # Every path ends at rest: ARRIVE then waits until the servos have caught up, so the
         # descent starts at the contact speed (a path ending at that speed, handed over to the
         # descent without the wait, let the lagging servos meet the surface at up to 42 mm/s).
-        timed = self.timed_path(points, seed)
+        pitch = s.motion.pitch
+        timed = self.timed_path(points, seed, pitch=pitch)
         if timed is not None:
             timed = (timed[0], timed[1], None)      # straight pieces: solved on their line
         for ways in alternatives:
-            other = self.timed_path([points[0]] + list(ways), seed, smooth=True)
+            other = self.timed_path([points[0]] + list(ways), seed, smooth=True, pitch=pitch)
             if other is not None and (timed is None or other[0].duration < timed[0].duration):
                 timed = other
         s.phase, s.phase_t0 = phase, t
@@ -138,7 +154,7 @@ class ProbePlanner:
         timed = self.timed_path(points, q_seed)
         return None if timed is None else timed[0]
 
-    def timed_path(self, points, q_seed, smooth: bool = False):
+    def timed_path(self, points, q_seed, smooth: bool = False, pitch: float = 0.0):
         """(time law, the path's vertices, (arc lengths, joints) of its samples) of the
         polyline ``points`` of F (W) with every joint within ``joint_speed_limit_rad_s`` /
         ``joint_accel_limit_rad_s2`` and F within the transit speed and acceleration
@@ -160,7 +176,7 @@ class ProbePlanner:
         seed = np.asarray(q_seed, float)
         try:
             for i, x in enumerate(p):
-                seed = np.asarray(self.kin.solve(x, seed), float)
+                seed = np.asarray(self._ik(x, seed, pitch), float)
                 q[i, :4] = seed
         except UnreachableError:
             return None
@@ -217,7 +233,8 @@ class ProbePlanner:
         self._begin_move(s, t, p_from, [np.array([p_from[0], p_from[1], c.safe_z_m])],
                          None, phase=Phase.RETRACT)
 
-    def _solve_on_line(self, a: np.ndarray, b: np.ndarray, p: np.ndarray, seed) -> np.ndarray:
+    def _solve_on_line(self, a: np.ndarray, b: np.ndarray, p: np.ndarray, seed,
+                       pitch: float = 0.0) -> np.ndarray:
         """IK of the point p on the straight line a -> b: joint-space interpolation between IK
         solutions at knots every ``ik_knot_m`` along the line (memoised per line).  The chord
         error of that interpolation is second order in the knot spacing (microns at 2 mm),
@@ -226,18 +243,18 @@ class ProbePlanner:
         length = math.sqrt(float(d.dot(d)))   # np.linalg.norm's arithmetic, without its call
         h = self.cfg.ik_knot_m
         if length <= 0.0 or h <= 0.0:
-            return np.asarray(self.kin.solve(p, seed), float)
+            return np.asarray(self._ik(p, seed, pitch), float)
         n = max(1, int(math.ceil(length / h)))
         u = min(max(float(np.dot(p - a, d)) / (length * length), 0.0), 1.0) * n
         k = min(int(u), n - 1)
-        key = (a.tobytes(), b.tobytes())
+        key = (a.tobytes(), b.tobytes(), pitch)
         if key != self._line_key:
             self._line_key, self._knots = key, {}
         q = []
         for j in (k, k + 1):
             if j not in self._knots:
                 near = self._knots.get(j - 1, self._knots.get(j + 1, seed))
-                self._knots[j] = np.asarray(self.kin.solve(a + d * (j / n), near), float)
+                self._knots[j] = np.asarray(self._ik(a + d * (j / n), near, pitch), float)
             q.append(self._knots[j])
         w = u - k
         return (1.0 - w) * q[0] + w * q[1]
@@ -251,9 +268,10 @@ class ProbePlanner:
             if q is not None:
                 q = np.asarray(q, float)
             elif line is not None:
-                q = self._solve_on_line(line[0], line[1], np.asarray(p_WF, float), seed)
+                q = self._solve_on_line(line[0], line[1], np.asarray(p_WF, float), seed,
+                                        s.motion.pitch)
             else:
-                q = np.asarray(self.kin.solve(np.asarray(p_WF, float), seed), float)
+                q = np.asarray(self._ik(np.asarray(p_WF, float), seed, s.motion.pitch), float)
         except UnreachableError as e:
             return f"unreachable during motion: {e}"
         if s.q_cmd is not None and max(map(abs, (q - s.q_cmd).tolist())) > \
@@ -290,10 +308,48 @@ class ProbePlanner:
         return len(self.plan) + len(s.record.added)
 
     def _extend_plan(self, s: ProbeState, t) -> bool:
+        """More targets once the plan is used up: the adaptive planner's next (until it stops),
+        then, once, the follow-ups (:meth:`_plan_follow_ups`); True if a target was appended
+        to ``s.record.added``."""
+        if self.adaptive is not None and not s.record.adaptive_stop:
+            if self._extend_adaptive(s, t):
+                return True
+        return self._plan_follow_ups(s, t)
+
+    def _plan_follow_ups(self, s: ProbeState, t) -> bool:
+        """Plan the follow-ups once (issue 33; pure: from the contacts, misses and probe log in
+        ``s``), each passing :meth:`_check_reachable` at its pitch from where the arm is;
+        True if any was appended to ``s.record.added``."""
+        from palpate.systems.contact_quality import DROP_MISS_KINDS
+
+        if self.follow_up is None or s.record.follow_up_planned:
+            return False
+        s.record.follow_up_planned = True
+        s.record.follow_up_at = len(s.contacts)
+        issued = self.plan + s.record.added
+        where = {(tg.line, tg.index): (tg.x, tg.y) for tg in issued}
+        drops = [where[(m.line, m.index)] for m in s.misses
+                 if m.kind in DROP_MISS_KINDS and (m.line, m.index) in where]
+        settled = [r.settled for r in s.probe_log] if len(s.probe_log) == len(s.contacts) \
+            else None
+        q_now = s.q_cmd
+
+        def reachable(x, y, pitch):
+            return self._check_reachable(ProbeTarget(-1, -1, x, y, pitch), q_now)
+
+        plan = self.follow_up.plan(s.contacts, issued_xy=[(tg.x, tg.y) for tg in issued],
+                                   settled=settled, drop_xy=drops, reachable=reachable)
+        s.record.follow_up_dropped = tuple(why for _, why in plan.dropped)
+        line = max(tg.line for tg in issued) + 1
+        added = tuple(ProbeTarget(line, k, f.x, f.y, f.pitch, f"follow-up {k}: {f.reason}")
+                      for k, f in enumerate(plan.targets))
+        s.record.follow_ups = tuple(plan.targets)
+        s.record.added = s.record.added + added
+        return bool(added)
+
+    def _extend_adaptive(self, s: ProbeState, t) -> bool:
         """Ask the adaptive planner for one more target (pure: the history is in ``s``);
         True if it gave one (appended to ``s.record.added``), False when it stops."""
-        if self.adaptive is None:
-            return False
         issued = [(tg.x, tg.y) for tg in self.plan] + [(tg.x, tg.y) for tg in s.record.added]
         d = self.adaptive.decide(s.contacts, issued, warm_start=s.record.adaptive_hyper,
                                  refit_at=s.record.adaptive_refit_at)
@@ -370,7 +426,7 @@ class ProbePlanner:
         q = np.asarray(q_near, float)
         try:
             for z in zs:
-                q = self.kin.solve(np.array([tg.x, tg.y, z]), q)
+                q = self._ik(np.array([tg.x, tg.y, z]), q, tg.pitch)
         except UnreachableError as e:
             return f"unreachable: {e}"
         return None
@@ -454,6 +510,8 @@ class ProbePlanner:
             if reason is None:
                 break
             self._miss(s, t, reason, kind="unreachable")
+        if tg.pitch != s.motion.pitch:
+            return self._repitch(s, t, p_F, tg)
         gp = self.predictor(s)
         approach = self._plan_approach(s, tg, gp)
         start = np.asarray(p_F, float)
@@ -485,6 +543,52 @@ class ProbePlanner:
             return s
         self._path_over_safe_height(s, t, start, approach, Phase.MOVE)
         return s
+
+    def _repitch(self, s: ProbeState, t, p_F, tg: ProbeTarget) -> ProbeState:
+        """Change the pad's pitch for ``tg`` (issue 33's pitched follow-ups, and back): below
+        the safe height, first straight up at the pitch held (this target is started again at
+        the top); at the safe height, a joint-space move to the safe height over ``tg`` at its
+        pitch (the wrist turns there, far above the surface), then the descent from there at
+        the descent speed, the approach of a first probe (neighbours' band, no prediction:
+        a pitched face meets the surface at its edge first)."""
+        c = self.cfg
+        start = np.asarray(p_F, float)
+        if start[2] < c.safe_z_m - 1e-6:
+            s.probe = ProbeProgress(target=s.probe.target - 1)
+            self._retract(s, t, start)
+            return s
+        above = np.array([tg.x, tg.y, c.safe_z_m])
+        q_from = np.asarray(s.q_cmd, float)
+        try:
+            q_goal = np.asarray(self._ik(above, q_from, tg.pitch), float)
+        except UnreachableError as e:     # checked before (_check_reachable): not expected
+            return self._stop(s, t, q_from, f"pitched approach unreachable: {e}")
+        self._plan_approach(s, tg, None)
+        s.probe.approach = "pitched" if tg.pitch else "safe height"
+        s.phase, s.phase_t0 = Phase.ALIGN_MOVE, t
+        m = s.motion
+        m.path, m.last_p_F, m.pitch = None, None, tg.pitch
+        m.seg_from, m.seg_t0, m.then = above, t, Phase.DESCEND
+        m.q_from, m.q_goal = q_from, q_goal
+        m.align_duration = float(np.max(np.abs(q_goal - q_from))) / c.joint_speed_rad_s
+        return s
+
+    def face_contact_point(self, point, R_WS, pitch: float) -> np.ndarray:
+        """Where a face pressed at ``pitch`` touches (W): the face centre ``point`` moved to the
+        lowest part of the square face under ``R_WS`` (the face spans x_S, y_S, half side
+        ``pad_half_width_m``): along each face axis tilted more than 2 deg from horizontal,
+        to the lower edge. An untilted probe, or a face that lay flat, keeps its centre."""
+        point = np.asarray(point, float)
+        if pitch == 0.0:
+            return point
+        R = np.asarray(R_WS, float)
+        a, lim = self.cfg.pad_half_width_m, math.sin(math.radians(2.0))
+        out = point.copy()
+        for k in (0, 1):
+            dz = float(R[2, k])
+            if abs(dz) > lim:
+                out = out - math.copysign(a, dz) * R[:, k]
+        return out
 
     def _plan_approach(self, s: ProbeState, tg: ProbeTarget, gp) -> np.ndarray:
         """Set the probe's descent floor and approach mode; returns where the fast approach

@@ -250,6 +250,7 @@ class Motion:
     q_from: np.ndarray | None = None     # joint-space alignment move [rad]
     q_goal: np.ndarray | None = None
     align_duration: float = 0.0          # [s]
+    pitch: float = 0.0                   # the pad pitch the arm holds (IK of every move) [rad]
 
 
 @dataclasses.dataclass
@@ -300,6 +301,14 @@ class Record:
     adaptive_refit_at: int | None = None
     adaptive_log: tuple = ()
     adaptive_stop: str = ""
+    # Follow-up probes (issue 33; empty without a follow-up planner): whether they have been
+    # planned, the contact count then (the survey before them), the targets added (their
+    # ProbeTargets are in ``added`` too, ``origin`` "follow-up ..."), the planner's FollowUp
+    # per target and the sentences of those dropped (no pitch reaches them).
+    follow_up_planned: bool = False
+    follow_up_at: int = 0
+    follow_ups: tuple = ()
+    follow_up_dropped: tuple = ()
 
 
 def _forward(group: str, name: str):

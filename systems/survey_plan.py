@@ -18,12 +18,17 @@ from palpate.errors import input_error
 
 @dataclasses.dataclass(frozen=True)
 class ProbeTarget:
-    """One planned probe: its place in the survey and its (x, y) in W [m]."""
+    """One planned probe: its place in the survey and its (x, y) in W [m]; ``pitch`` [rad] tilts
+    the pad by the wrist from the survey's pointing-down approach (positive: the face's low
+    edge away from the arm; issue 33's pitched follow-ups), ``origin`` says why an added probe
+    was planned ("" for the grid's)."""
 
     line: int
     index: int
     x: float
     y: float
+    pitch: float = 0.0
+    origin: str = ""
 
 
 def parse_grid(text: str, *, where: str = "--grid", minimum: int = 2) -> tuple[int, int]:

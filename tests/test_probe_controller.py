@@ -460,3 +460,76 @@ def test_a_contact_after_a_monitor_condition_of_its_probe_is_tainted():
     assert tainted.phase == clean.phase == "DONE"
     assert [c.quality for c in tainted.contacts] == ["tainted", "tainted"]
     assert [c.quality for c in clean.contacts] == ["ok", "ok"]
+
+
+class StepWorld(World):
+    """The plane with a 4 mm step up beyond x = x_edge (between the grid's columns)."""
+
+    def __init__(self, x_edge=0.14, **kw):
+        super().__init__(sx=0.0, sy=0.0, **kw)
+        self.x_edge = x_edge
+
+    def height(self, x, y):
+        return super().height(x, y) + (0.004 if x > self.x_edge else 0.0)
+
+
+class PitchingArm(CartesianArm):
+    """The Cartesian arm taking (and recording) a pad pitch: its pad stays pointing down."""
+
+    def __init__(self, x_max=1.0):
+        super().__init__(x_max)
+        self.pitches = set()
+
+    def solve(self, p_WF, q_near, pitch=0.0):
+        self.pitches.add(pitch)
+        return super().solve(p_WF, q_near)
+
+
+def test_follow_ups_probe_between_neighbours_that_disagree():
+    from palpate.systems.follow_up import FollowUpPlanner
+
+    world = StepWorld()
+    ctrl = ProbeController(PLAN, CartesianArm(), CFG, GEO, follow_up=FollowUpPlanner(3))
+    s, _ = run(ctrl, world)
+    assert s.phase == "DONE", s.stop_reason
+    rec = s.record
+    assert rec.follow_up_planned and rec.follow_up_at == 9 and not rec.follow_up_dropped
+    added = [tg for tg in rec.added if tg.origin.startswith("follow-up")]
+    assert len(added) == len(rec.follow_ups) == 3
+    # After the grid, on a line of their own, between the columns at x 0.12 and 0.16 (the
+    # step at 0.14 lies between them): a disagreeing pair's at the midpoint (parallel planes),
+    # a contact the classes call bridged (the corners, against the others' estimate) shifted
+    # 6 mm towards the other side.
+    assert all(tg.line == 3 for tg in added)
+    assert all(0.12 < tg.x < 0.16 for tg in added)
+    assert any(tg.x == pytest.approx(0.14, abs=1e-9) and "disagree" in tg.origin
+               for tg in added)
+    assert len(s.contacts) == 12
+    for c, tg in zip(s.contacts[9:], added):
+        assert (c.line, c.index) == (tg.line, tg.index)
+        assert abs(c.p_W[2] - world.height(c.p_W[0], c.p_W[1])) < 0.3e-3
+    # Nothing to follow up on a plane.
+    s, _ = run(ProbeController(PLAN, CartesianArm(), CFG, GEO, follow_up=FollowUpPlanner(3)),
+               StepWorld(x_edge=1.0))
+    assert s.phase == "DONE" and len(s.contacts) == 9 and s.record.follow_ups == ()
+
+
+def test_a_pitched_target_turns_the_wrist_at_the_safe_height_and_back():
+    from palpate.systems.survey_plan import ProbeTarget
+
+    arm = PitchingArm()
+    plan = list(PLAN[:2]) + [ProbeTarget(0, 2, 0.2, -0.03, 0.5, "follow-up 0: test")] + \
+        list(PLAN[3:5])
+    ctrl = ProbeController(plan, arm, CFG, GEO)
+    s, log = run(ctrl, World())
+    assert s.phase == "DONE", s.stop_reason
+    assert len(s.contacts) == 5 and not s.misses
+    assert arm.pitches == {0.0, 0.5}
+    assert s.probe_log[2].approach == "pitched"
+    # The pitched probe's contact is where its face touched (the world's pad lies flat).
+    c = s.contacts[2]
+    assert abs(c.p_W[2] - World().height(c.p_W[0], c.p_W[1])) < 0.3e-3
+    # The wrist turned only at the safe height: F was there whenever the pitch changed.
+    phases = list(log["phase"])
+    k = phases.index("ALIGN_MOVE", 10)
+    assert log["z_F"][k] == pytest.approx(CFG.safe_z_m, abs=2e-3)

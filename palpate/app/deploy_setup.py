@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from palpate.cli_options import apply_adaptive_options
+from palpate.cli_options import apply_adaptive_options, apply_follow_up_option
 from palpate.errors import UnreachableError, input_error
 
 def load_configuration(args: argparse.Namespace):
@@ -27,8 +27,9 @@ def load_configuration(args: argparse.Namespace):
             raise input_error(f"{saved} does not exist", where="--resume",
                               fix="give the directory of an earlier `palpate deploy --out DIR`")
         for option in ("scenario", "grid", "region", "adaptive", "budget", "tolerance",
-                       "seed_grid"):
-            if getattr(args, option, None):
+                       "seed_grid", "follow_up"):
+            value = getattr(args, option, None)
+            if value or (option == "follow_up" and value is not None):
                 flag = "--" + option.replace("_", "-")
                 raise input_error(f"{flag} cannot change a survey being resumed",
                                   where=flag, fix=f"drop {flag}: --resume uses {saved}")
@@ -47,6 +48,7 @@ def load_configuration(args: argparse.Namespace):
         if args.region:
             scenario.survey.region = list(parse_region(args.region))
         apply_adaptive_options(args, scenario)
+        apply_follow_up_option(args, scenario)
         if getattr(args, "safe_height", None) is not None:
             try:
                 h = float(args.safe_height)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from palpate.cli_options import apply_adaptive_options
+from palpate.cli_options import apply_adaptive_options, apply_follow_up_option
 from palpate.errors import input_error
 
 
@@ -72,6 +72,7 @@ def scenario_from_args(args: argparse.Namespace):
     if args.region is not None:
         scenario.survey.region = list(parse_region(args.region))
     apply_adaptive_options(args, scenario)
+    apply_follow_up_option(args, scenario)
     if args.seed is not None:
         if args.seed < 0:
             raise input_error(f"{args.seed} is negative", where="--seed",

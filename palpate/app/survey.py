@@ -103,6 +103,13 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
         not_written.update(_write_figures(rep, result, contacts, nets, p, n, region,
                                           truth=truth, rmse_mm=metrics["surface"]["rmse_mm"],
                                           quality=quality, estimate=estimate))
+        if metrics.get("follow_up"):       # issue 33: where the follow-ups went
+            from palpate.app.follow_up_report import plot_follow_ups
+
+            _warn_on_error("report/follow_ups.png", plot_follow_ups, rep, result,
+                           metrics["follow_up"], method=method, region=region,
+                           estimate_after=estimate,
+                           plane="median" if scenario.survey.adaptive.enabled else "mean")
         metrics["not_written"] = not_written
         mesh_rgb = _warn_on_error("report/error_maps.png", write_error_maps, rep, estimate,
                                   scenario, p, mesh)
@@ -157,7 +164,8 @@ def _write_figures(rep: Path, result, contacts, nets, p, n, region=None, *, trut
                      else "no surface estimate (fewer than 4 contacts on 2 lines)"))
     attempt(list(FIGURES[:5]), lambda: _line_figures(rep, result, contacts), none)
     added = getattr(result.status.record, "added", ())
-    if added or getattr(result.status.record, "adaptive_log", ()):
+    online = [tg for tg in added if not str(getattr(tg, "origin", "")).startswith("follow-up")]
+    if online or getattr(result.status.record, "adaptive_log", ()):
         attempt(["probe_order.png"], lambda: surface_figures.plot_probe_order(
             rep, result.estimate, p, region, seeds=len(result.plan) - len(added),
             title=f"adaptive survey: probe order ({len(p)} contacts)"))

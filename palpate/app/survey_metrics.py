@@ -276,6 +276,13 @@ def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
     metrics["uncertainty"] = (uncertainty_metrics(estimate, surface, region, p, quality,
                                                   drop_points(result))
                               if estimate is not None and surface is not None else None)
+    from palpate.app.follow_up_report import follow_up_metrics
+    from palpate.diagrams.survey import follow_up_budget
+
+    metrics["follow_up"] = follow_up_metrics(       # issue 33 (None: no follow-up planned)
+        result, method=method, surface=surface, region=region, estimate_after=estimate,
+        budget=follow_up_budget(scenario),
+        plane="median" if scenario.survey.adaptive.enabled else "mean")
     r_true = metrics["surface_from_true_contacts"]["rmse_mm"]
     # The ratio's denominator is floored at RMSE_FLOOR_MM: on a plane the true contacts give
     # ~0 mm and the ratio would measure nothing but rounding.

@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import argparse
 
-from palpate.cli_options import add_adaptive_options
+from palpate.cli_options import add_adaptive_options, add_follow_up_option
 
 
 def register(subparsers) -> None:
@@ -83,6 +83,7 @@ def register(subparsers) -> None:
     p.add_argument("--calibration", metavar="FILE", default=None,
                    help="sensor calibration YAML (palpate calibrate) applied to the IMU stream")
     add_adaptive_options(p)
+    add_follow_up_option(p)
     p.set_defaults(func=run)
 
 

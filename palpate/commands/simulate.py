@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import argparse
 
-from palpate.cli_options import add_adaptive_options
+from palpate.cli_options import add_adaptive_options, add_follow_up_option
 
 DEFAULT_OUT = "out/simulate"
 
@@ -89,6 +89,7 @@ def register(subparsers) -> None:
     p.add_argument("--calibration", metavar="FILE", default=None,
                    help="sensor calibration YAML (palpate calibrate) applied to the IMU ports")
     add_adaptive_options(p)
+    add_follow_up_option(p)
     p.set_defaults(func=run)
 
 
