@@ -36,6 +36,13 @@ every check passes, predicted RMS 0.001 mm, true 3.6 mm); probes between the see
 There is no random source: for the same contacts the planner returns the same target (ties go
 to the first candidate in lattice order).
 
+Doubt (issue 33): the acquisition is multiplied by ``1 + doubt_weight * D(x)``, where D sums,
+over the places the follow-up planner (:mod:`palpate.systems.follow_up`) would send a second
+probe, i.e. between neighbours whose heights and slopes disagree beyond their std, each place's
+score over the planner's threshold (at most 3) times a Gaussian of the pad's half width around
+it. So the next probe goes where the contacts contradict a smooth surface, which a stationary
+GP's std cannot see; without such disagreement (a smooth top) D = 0 and the rule is unchanged.
+
 Frames and units: everything in W (the arm's ``base_link``, x forward, z up), metres. The pure
 core is :func:`plan_next`; :class:`AdaptivePlanner` keeps the issued targets and the last GP
 hyperparameters (warm start) between calls.
@@ -103,6 +110,10 @@ class PlannerConfig:
     check_z: float = 2.0
     # Fewest probes beyond the seed grid before a tolerance stop.
     min_adaptive_probes: int = 2
+    # Weight of the follow-up doubt factor (module docstring; 0: off) and its radius [m] (the
+    # pad's half width: a doubt is about what lies under one face).
+    doubt_weight: float = 2.0
+    doubt_radius_m: float = 0.012
 
     def __post_init__(self):
         where = "adaptive planner"
@@ -127,7 +138,8 @@ class PlannerConfig:
                               where=where, fix="give at least (1, 1); (3, 3) is the default")
         object.__setattr__(self, "seed_grid", (lines, points))
         check_nonnegative(self, ("min_spacing_m", "travel_weight", "curvature_weight",
-                                 "curvature_floor_per_m", "check_z", "detail_floor"), where=where)
+                                 "curvature_floor_per_m", "check_z", "detail_floor",
+                                 "doubt_weight", "doubt_radius_m"), where=where)
         if not isinstance(self.min_adaptive_probes, (int, np.integer)) \
                 or self.min_adaptive_probes < 0:
             raise input_error(f"min_adaptive_probes {self.min_adaptive_probes!r} is below 0",
@@ -277,6 +289,25 @@ def acquisition(gp: GPSurface, X: np.ndarray, Y: np.ndarray, kind: str = "detail
     return s * (1.0 + curvature_weight * k / k_ref), s
 
 
+def doubt_factor(p_W: np.ndarray, n_W: np.ndarray, X: np.ndarray, Y: np.ndarray,
+                 config: PlannerConfig) -> np.ndarray:
+    """``1 + doubt_weight * D`` on the lattice X, Y (W) [-]: D the sum over the disagreeing
+    neighbour pairs of :func:`palpate.systems.follow_up.pair_doubts` (contacts as recorded,
+    all ``ok``) of min(score / threshold, 3) times exp(-r^2 / 2 doubt_radius_m^2) around the
+    follow-up planner's place for the pair; ones where nothing disagrees."""
+    from palpate.systems.follow_up import FollowUpConfig, propose
+
+    if config.doubt_weight <= 0.0 or len(p_W) < 3 or config.doubt_radius_m <= 0.0:
+        return np.ones_like(X)
+    cfg = FollowUpConfig()
+    props = [f for f in propose(p_W, n_W, ["ok"] * len(p_W), cfg) if len(f.sources) == 2]
+    D = np.zeros_like(X)
+    for f in props:
+        w = min(f.score / cfg.disagree_sigmas, 3.0)
+        D += w * np.exp(-((X - f.x) ** 2 + (Y - f.y) ** 2) / (2.0 * config.doubt_radius_m ** 2))
+    return 1.0 + config.doubt_weight * D
+
+
 def predicted_rms(std: np.ndarray) -> float:
     """Predicted vertical RMS error [m]: RMS of the posterior std over the lattice."""
     return float(np.sqrt(np.mean(np.square(std))))
@@ -336,6 +367,7 @@ def plan_next(p_W: np.ndarray, n_W: np.ndarray, issued_xy: np.ndarray, config: P
     a, s = acquisition(gp, X, Y, config.acquisition, config.curvature_weight,
                        config.curvature_floor_per_m, region=config.region,
                        detail_floor=config.detail_floor)
+    a = a * doubt_factor(p_W, n_W, X, Y, config)
     rms = predicted_rms(s)
     cz = float("nan")
     n_seeded = sum(1 for xy in issued_xy if _near_any(xy, seeds, 1e-9))
