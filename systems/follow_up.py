@@ -15,22 +15,24 @@ After the grid (and within adaptive surveys) the contacts so far are searched fo
   ``sqrt(s_i^2 + s_j^2 + (|d| slope_sigma)^2)`` (s: ``height_sigma_m`` plus the class's extra
   height noise, :data:`palpate.systems.contact_quality.CLASS_NOISE`).
 
-Each doubt proposes one target (x, y in W, and a pad pitch): a non-ok contact's probe shifted
-by ``shift_fraction`` of the pad's half width towards the neighbour it disagrees with most
-(else down its own slope, else away from the arm); a pair's doubt at the point of the segment
-where their tangent planes meet (the midpoint when they are parallel, e.g. both sides of a
-step).  Where the feature is narrower than the pad (a ``bridged`` contact, or a pair closer
-than the pad's width) and it lies along the arm's radial direction, the proposal is **pitched**:
-the wrist (joint4) tilts the face by ``pitch_rad`` about the horizontal axis across the radius,
-and the face centre is moved back by the half width so that the face's low edge reaches in at
-the doubtful place.  A 4-DOF arm pitches only in its radial plane, so a feature running along
+Each doubt proposes one target (x, y in W, and a pad pitch): a non-ok contact's probe shifted by
+``shift_fraction`` of the pad's half width towards the neighbour it disagrees with most, beyond
+the threshold or not (without neighbours down its own slope, else away from the arm); a pair's
+doubt at the point of the segment where their tangent planes meet (the midpoint when they are
+parallel, e.g. both sides of a step). Where the feature is narrower than the pad (a ``bridged``
+contact, or a pair closer than the pad's width) and it lies along the arm's radial direction,
+the proposal is **pitched**: the wrist (joint4) tilts the face by ``pitch_rad`` about the
+horizontal axis across the radius, and the face centre is moved back by the half width so that
+the face's low edge reaches in at the doubtful place.
+A 4-DOF arm pitches only in its radial plane, so a feature running along
 the radius is resolved by shifts alone.
 
 Proposals closer than ``min_separation_m`` to a probe already issued (or an earlier proposal)
 are merged; the rest are ranked by their doubt (residual over sigma; a class doubt counts as
-``class_score``), ties broken by position, so the same contacts always give the same targets.
-The first ``budget`` that the ``reachable(x, y, pitch)`` predicate accepts (at their pitch, else
-untilted) are returned; one that no pitch reaches is dropped with a sentence saying so.
+``class_score`` plus its worst pair's), ties broken by position, so the same contacts always
+give the same targets. The first ``budget`` that the ``reachable(x, y, pitch)`` predicate
+accepts (at their pitch, else untilted) are returned; one that no pitch reaches is dropped with
+a sentence saying so.
 
 Pure numpy (no Drake). Frames: W base (x forward, z up), metres, radians.
 """
@@ -202,8 +204,11 @@ def propose(p_W, n_W, quality, config: FollowUpConfig = FollowUpConfig()) -> lis
     q = [str(v) for v in np.asarray(quality).reshape(-1)]
     h = config.pad_half_width_m
     pairs = pair_doubts(p, n_W, q, config)
+    # Each contact's most disagreeing neighbour, over every neighbour pair (not only those
+    # beyond the threshold): where a non-ok contact's follow-up shifts to.
+    everyone = pair_doubts(p, n_W, q, dataclasses.replace(config, disagree_sigmas=1e-9))
     worst: dict[int, tuple[float, int]] = {}     # contact -> (score, neighbour); ties: lowest
-    for i, j, _, score in pairs:
+    for i, j, _, score in everyone:
         for a, b in ((i, j), (j, i)):
             key = (round(score, 9), -b)
             if a not in worst or key > (round(worst[a][0], 9), -worst[a][1]):
@@ -232,7 +237,7 @@ def propose(p_W, n_W, quality, config: FollowUpConfig = FollowUpConfig()) -> lis
                 how = (f"pitched {math.degrees(pitch):+.0f} deg so the face's edge reaches in "
                        f"under its centre, {why}")
         out.append(FollowUp(x, y, pitch, f"contact {i} is {qi}: {how}", (i,),
-                            config.class_score))
+                            config.class_score + worst.get(i, (0.0, -1))[0]))
     for i, j, r, score in pairs:
         t = kink_fraction(p[i], g[i], p[j], g[j])
         m = p[i, :2] + t * (p[j, :2] - p[i, :2])

@@ -143,3 +143,59 @@ def test_config_rejects_bad_values():
         fu.FollowUpConfig(shift_fraction=0.0)
     with pytest.raises(InputError, match="pitch_rad"):
         fu.FollowUpConfig(pitch_rad=-0.1)
+
+
+def _fake_survey(extra):
+    """A survey result (the fields the report reads) of a 5x5 grid on a 3 mm step plus the
+    follow-ups ``extra`` ((x, y) [m]), contacts exact (W)."""
+    from types import SimpleNamespace
+
+    from palpate.systems.contact import Contact
+    from palpate.systems.survey_plan import ProbeTarget
+
+    x_e = 0.5 * (XS[1] + XS[2])
+    height = np.vectorize(lambda x, y: 0.03 + 0.003 * (x > x_e))
+    p, n = grid(lambda x, y: height(x, y), lambda x, y: (0 * x, 0 * y))
+    contacts = [Contact(k // 5, k % 5, p[k], n[k]) for k in range(len(p))]
+    added = tuple(ProbeTarget(5, k, x, y, 0.0, f"follow-up {k}: test")
+                  for k, (x, y) in enumerate(extra))
+    contacts += [Contact(5, k, (x, y, float(height(x, y))), (0, 0, 1))
+                 for k, (x, y) in enumerate(extra)]
+    record = SimpleNamespace(added=added, follow_up_planned=True, follow_up_at=25,
+                             follow_ups=(), follow_up_dropped=("one dropped",))
+    return SimpleNamespace(contacts=tuple(contacts), misses=(),
+                           status=SimpleNamespace(record=record)), height
+
+
+def test_follow_up_metrics_and_figure(tmp_path):
+    from palpate.app.follow_up_report import FIGURE, follow_up_metrics, plot_follow_ups
+    from palpate.systems.surface_estimator import contacts_to_arrays, estimate_from_arrays
+
+    x_e = 0.5 * (XS[1] + XS[2])
+    extra = [(x_e - 0.002, y) for y in YS] + [(x_e + 0.002, y) for y in YS]
+    result, height = _fake_survey(extra)
+    p, n, lines, idx = contacts_to_arrays(result.contacts)
+    after = estimate_from_arrays(p, n, lines, idx, method="gp")
+    truth = type("Truth", (), {"height": staticmethod(lambda x, y: height(x, y))})()
+    region = (XS[0], YS[0], XS[-1], YS[-1])
+    m = follow_up_metrics(result, method="gp", surface=truth, region=region,
+                          estimate_after=after, budget=10)
+    assert (m["planned"], m["run"], m["dropped"], m["contacts_before"]) == (10, 10, 1, 25)
+    assert m["dropped_reasons"] == ["one dropped"]
+    # Before: the same estimator on the grid's 25 contacts alone; after: the estimate given.
+    from palpate.app.report import surface_errors
+
+    from palpate.systems.contact_quality import classify_contacts
+
+    q, _ = classify_contacts(p[:25], n[:25])          # as the survey's outputs classify them
+    before = estimate_from_arrays(p[:25], n[:25], lines[:25], idx[:25], method="gp", quality=q)
+    assert m["rmse_before_mm"] == pytest.approx(
+        surface_errors(before.height, truth.height, region)["rmse_mm"], rel=1e-9)
+    assert m["rmse_after_mm"] == pytest.approx(
+        surface_errors(after.height, truth.height, region)["rmse_mm"], rel=1e-9)
+    assert m["rmse_after_mm"] != pytest.approx(m["rmse_before_mm"], rel=1e-3)
+    for row in m["follow_ups"]:
+        assert row["contact"] and abs(row["contact_height_error_mm"]) < 1e-9
+    path = plot_follow_ups(tmp_path, result, m, method="gp", region=region,
+                           estimate_after=after)
+    assert path == tmp_path / FIGURE and path.stat().st_size > 10_000
