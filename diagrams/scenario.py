@@ -283,10 +283,12 @@ class SurveyConfig:
     # Adaptive probing instead of the grid (off by default).
     adaptive: AdaptiveConfig = dataclasses.field(default_factory=AdaptiveConfig)
     # Follow-up probes where the survey is unsure (issue 33, docs/survey.md "Follow-ups"): at
-    # most this many after the grid (or the adaptive probes); 0 turns them off, -1 is 40 % of
-    # the grid's probes (of the adaptive budget).
-    follow_up: int = -1
-    # Wrist pitch of a follow-up whose feature is narrower than the pad [deg] (0: shifts only).
+    # most this many after the grid (or the adaptive probes); 0 (the default for now) turns
+    # them off, -1 is 40 % of the grid's probes (of the adaptive budget).
+    follow_up: int = 0
+    # Wrist pitch of a follow-up whose feature is narrower than the pad [deg] (0: shifts only);
+    # 40 puts the pad past its gimbal's 34 deg stop so its edge leads (opt-in: measured to bring
+    # the pad's mount onto a convex top, docs/survey.md).
     follow_up_pitch_deg: float = 0.0
 
 

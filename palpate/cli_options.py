@@ -5,7 +5,7 @@ scenario (docs/adaptive.md): a seed grid over the region, then each next probe p
 :class:`palpate.systems.adaptive.AdaptivePlanner` on the contacts so far, until the budget or the
 tolerance. Frames W, metres (the tolerance is given in millimetres on the command line).
 ``--follow-up N`` sets ``survey.follow_up`` (issue 33, docs/survey.md "Follow-ups"): at most N
-probes after the grid where the survey is unsure (0: none; default 40 % of the grid's probes).
+probes after the grid where the survey is unsure (0, the default: none; -1: 40 % of the grid's).
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ def add_follow_up_option(parser: argparse.ArgumentParser) -> None:
                         help="at most N follow-up probes where the survey is unsure (a contact "
                              "that is not ok, neighbours that disagree), shifted or pitched to "
                              "feel what one press could not (docs/survey.md); 0: none "
-                             "(default: scenario's, 40 %% of the grid's probes)")
+                             "(default: scenario's, 0; -1: 40 %% of the grid's probes)")
 
 
 def apply_follow_up_option(args: argparse.Namespace, scenario) -> None:
@@ -84,7 +84,8 @@ def apply_follow_up_option(args: argparse.Namespace, scenario) -> None:
     n = getattr(args, "follow_up", None)
     if n is None:
         return
-    if n < 0 or n > 10000:
+    if n < -1 or n > 10000:
         raise input_error(f"--follow-up is {n}", where="--follow-up",
-                          fix="give 0 (no follow-ups) to 10000 probes")
+                          fix="give 0 (no follow-ups) to 10000 probes, or -1 for 40 % of the "
+                              "grid's probes")
     scenario.survey.follow_up = int(n)

@@ -515,7 +515,9 @@ class ProbePlanner:
         gp = self.predictor(s)
         approach = self._plan_approach(s, tg, gp)
         start = np.asarray(p_F, float)
-        if from_contact and c.blend:
+        # A pitched target is never blended from the last contact: over the safe height (its
+        # tilted face and the mount behind it stay clear of the surface between probes).
+        if from_contact and c.blend and tg.pitch == 0.0:
             lift = np.array([start[0], start[1], min(start[2] + c.lift_m, c.safe_z_m)])
             fs = np.linspace(0.0, 1.0, max(2, c.clearance_samples))
             uppers = [self._surface_upper(s, gp, *(lift[:2] + f * (approach[:2] - lift[:2])))

@@ -199,3 +199,34 @@ def test_follow_up_metrics_and_figure(tmp_path):
     path = plot_follow_ups(tmp_path, result, m, method="gp", region=region,
                            estimate_after=after)
     assert path == tmp_path / FIGURE and path.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("pitch", [0.0, 0.3, -0.7])
+def test_probe_kinematics_takes_a_pad_pitch(pitch):
+    """The survey's kinematics put the face centre F at the target with the end effector
+    pitched by ``pitch`` from straight down (q2 + q3 + q4 = pi/2 + pitch), to 1e-9 m. (At
+    this point +0.4 rad is already out of reach: tilting x_E back towards the arm needs the
+    wrist far forward; the follow-up planner then tries the probe untilted.)"""
+    from palpate.diagrams.survey import ArmProbeKinematics
+    from palpate.models.tactile_module import P_EF
+    from palpate.systems.arm_ik import PITCH_DOWN, fk_p_WT, pitch_of
+
+    kin = ArmProbeKinematics()
+    p = np.array([0.16, 0.01, 0.04])
+    q = kin.solve(p, np.zeros(4), pitch=pitch)
+    assert fk_p_WT(q, P_EF) == pytest.approx(p, abs=1e-9)
+    assert pitch_of(q) == pytest.approx(PITCH_DOWN + pitch, abs=1e-9)
+    # Positive pitch: the face's far edge (away from the arm) is the lower one.
+    R_WE, _ = kin.forward(q)
+    x_E = R_WE[:, 0]
+    radial = np.array([p[0] - 0.012, p[1], 0.0]) / np.hypot(p[0] - 0.012, p[1])
+    slope = -float(x_E @ radial) / float(x_E[2])   # face plane: dz/dr = -(x_E.r) / x_E.z
+    assert np.sign(-slope) == np.sign(pitch) or pitch == 0.0
+
+
+def test_a_pitch_out_of_reach_names_it():
+    from palpate.diagrams.survey import ArmProbeKinematics
+    from palpate.errors import UnreachableError
+
+    with pytest.raises(UnreachableError, match="pitch"):
+        ArmProbeKinematics().solve(np.array([0.16, 0.01, 0.04]), np.zeros(4), pitch=0.5)
