@@ -230,3 +230,39 @@ def test_a_pitch_out_of_reach_names_it():
 
     with pytest.raises(UnreachableError, match="pitch"):
         ArmProbeKinematics().solve(np.array([0.16, 0.01, 0.04]), np.zeros(4), pitch=0.5)
+
+
+@pytest.mark.parametrize("argv", [["--follow-up", "-2"], ["--follow-up", "20000"]])
+def test_follow_up_option_is_checked_before_anything_runs(argv, tmp_path, capsys):
+    from palpate.cli import main
+
+    out = tmp_path / "out"
+    assert main(["simulate", "--out", str(out), "--no-progress", *argv]) == 2
+    err = capsys.readouterr().err
+    assert "--follow-up" in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_follow_up_scenario_keys_and_budget():
+    import argparse
+
+    from palpate.cli_options import apply_follow_up_option
+    from palpate.diagrams.scenario import Scenario
+    from palpate.diagrams.scenario_check import validate
+    from palpate.diagrams.survey import follow_up_budget, make_follow_up_planner
+
+    sc = Scenario()
+    assert sc.survey.follow_up == 0 and make_follow_up_planner(sc) is None
+    apply_follow_up_option(argparse.Namespace(follow_up=-1), sc)
+    assert follow_up_budget(sc) == 10                      # 40 % of the 5x5 grid
+    sc.survey.lines = sc.survey.points = 3
+    assert follow_up_budget(sc) == 3
+    sc.survey.adaptive.enabled, sc.survey.adaptive.budget = True, 15
+    assert follow_up_budget(sc) == 6                       # of the adaptive budget
+    apply_follow_up_option(argparse.Namespace(follow_up=4), sc)
+    assert make_follow_up_planner(sc).budget == 4
+    for key, value in (("follow_up", -3), ("follow_up", 1.5), ("follow_up_pitch_deg", 70.0)):
+        bad = Scenario()
+        setattr(bad.survey, key, value)
+        with pytest.raises(InputError, match=f"survey.{key}"):
+            validate(bad)
