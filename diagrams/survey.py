@@ -159,7 +159,8 @@ def make_follow_up_planner(scenario: Scenario):
     if budget <= 0:
         return None
     return FollowUpPlanner(budget, FollowUpConfig(
-        pitch_rad=math.radians(scenario.survey.follow_up_pitch_deg)))
+        pitch_rad=math.radians(scenario.survey.follow_up_pitch_deg)),
+        region=tuple(scenario.survey.region))
 
 
 def make_plan(scenario: Scenario, planner=None):
@@ -388,7 +389,7 @@ def run_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
     ctrl_ctx = sd.controller.GetMyContextFromRoot(context)
     adaptive = sd.controller.controller.adaptive
     total = adaptive.config.budget if adaptive is not None else len(sd.plan)
-    budget = survey_time_budget(scenario, total)
+    budget = survey_time_budget(scenario, total + follow_up_budget(scenario))
     if meshcat is not None:
         meshcat.StartRecording()
     wall0, cpu0 = time.perf_counter(), time.process_time()

@@ -260,12 +260,15 @@ def propose(p_W, n_W, quality, config: FollowUpConfig = FollowUpConfig()) -> lis
 
 def plan_follow_ups(p_W, n_W, quality, budget: int, *, issued_xy=(),
                     config: FollowUpConfig = FollowUpConfig(),
-                    reachable: Reachable | None = None) -> FollowUpPlan:
+                    reachable: Reachable | None = None, region=None) -> FollowUpPlan:
     """At most ``budget`` follow-up targets for the contacts p_W (N, 3), n_W (N, 3) (W) with
     their quality classes: ranked by doubt (ties by x then y), none within ``min_separation_m``
     of ``issued_xy`` (the probes already planned, (M, 2) [m]) or of a better one, each passing
     ``reachable`` at its pitch, else untilted (the shift alone), else dropped with the
-    predicate's reason. Deterministic."""
+    predicate's reason. With ``region`` (x0, y0, x1, y1) [m], a proposal whose face centre
+    lies outside the surveyed region is dropped with a sentence (a pitched probe's centre sits
+    back from where its edge reaches; outside the region the arm is near its reach's edge and
+    the survey knows nothing of the surface). Deterministic."""
     if budget <= 0 or len(np.asarray(p_W).reshape(-1)) == 0:
         return FollowUpPlan()
     props = propose(p_W, n_W, quality, config)
@@ -278,6 +281,14 @@ def plan_follow_ups(p_W, n_W, quality, budget: int, *, issued_xy=(),
         if any(math.hypot(f.x - a, f.y - b) < config.min_separation_m for a, b in taken):
             continue
         chosen = f
+        if region is not None:
+            x0, y0, x1, y1 = (float(v) for v in region)
+            eps = 1e-9
+            if not (x0 - eps <= f.x <= x1 + eps and y0 - eps <= f.y <= y1 + eps):
+                dropped.append((f, f"follow-up at ({f.x:.4f}, {f.y:.4f}) m dropped: outside "
+                                   f"the surveyed region {tuple(round(v, 4) for v in region)}"))
+                taken.append((f.x, f.y))
+                continue
         if reachable is not None:
             why = reachable(f.x, f.y, f.pitch)
             if why is not None and f.pitch != 0.0:
@@ -330,9 +341,10 @@ class FollowUpPlanner:
     tainted from the probe's safety events, unsettled dwells, drops where probes found no
     surface). Pure: every input comes from the controller's state."""
 
-    def __init__(self, budget: int, config: FollowUpConfig = FollowUpConfig()):
+    def __init__(self, budget: int, config: FollowUpConfig = FollowUpConfig(), region=None):
         self.budget = int(budget)
         self.config = config
+        self.region = None if region is None else tuple(float(v) for v in region)
 
     def classify(self, p_W, n_W, recorded, *, settled=None, drop_xy=None) -> np.ndarray:
         """The quality classes of the contacts (``recorded``: their own, "tainted" kept)."""
@@ -353,7 +365,7 @@ class FollowUpPlanner:
         p, n, recorded = contact_arrays(contacts)
         q = self.classify(p, n, recorded, settled=settled, drop_xy=drop_xy)
         return plan_follow_ups(p, n, q, self.budget, issued_xy=issued_xy, config=self.config,
-                               reachable=reachable)
+                               reachable=reachable, region=self.region)
 
 
 __all__ = ["FollowUpConfig", "FollowUp", "FollowUpPlan", "plan_follow_ups", "propose",

@@ -266,3 +266,14 @@ def test_follow_up_scenario_keys_and_budget():
         setattr(bad.survey, key, value)
         with pytest.raises(InputError, match=f"survey.{key}"):
             validate(bad)
+
+
+def test_follow_ups_outside_the_region_are_dropped_with_a_sentence():
+    x_e = 0.5 * (XS[1] + XS[2])
+    p, n = grid(lambda x, y: 0.03 + 0.003 * (x > x_e), lambda x, y: (0 * x, 0 * y))
+    inside = fu.plan_follow_ups(p, n, ["ok"] * len(p), 20, issued_xy=p[:, :2])
+    region = (XS[0], YS[0], x_e - 1e-3, YS[-1])          # the edge is just outside
+    plan = fu.plan_follow_ups(p, n, ["ok"] * len(p), 20, issued_xy=p[:, :2], region=region)
+    assert inside.targets and plan.targets == ()
+    assert len(plan.dropped) == len(inside.targets)
+    assert all("outside the surveyed region" in why for _, why in plan.dropped)
