@@ -344,15 +344,17 @@ def run_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
                progress: Callable[[int, int, float], None] | None = None,
                chunk_s: float = 0.5, real_time_rate: float = 0.0,
                calibration=None,
-               controller_overrides: dict | None = None) -> SurveyResult:
+               controller_overrides: dict | None = None, plan=None) -> SurveyResult:
     """Build and run a whole survey; returns contacts, misses, the estimate and the logs.
 
     ``progress(done_probes, total_probes, sim_time_s)`` is called after every ``chunk_s`` of
     simulated time.  ``real_time_rate`` paces the simulator to the wall clock (0: as fast as
-    possible; with ``hardware=True`` it is at least 1.0).
+    possible; with ``hardware=True`` it is at least 1.0).  ``plan``: the probes to visit
+    (default :func:`make_plan`; the plan check's verdict, palpate.app.preflight).
     """
     sd = build_survey(scenario, hardware=hardware, meshcat=meshcat, method=method,
-                      calibration=calibration, controller_overrides=controller_overrides)
+                      calibration=calibration, controller_overrides=controller_overrides,
+                      plan=plan)
     if hardware and real_time_rate <= 0.0:
         real_time_rate = 1.0          # the real arm runs on the wall clock
     simulator = make_simulator(sd.diagram, real_time_rate=real_time_rate)

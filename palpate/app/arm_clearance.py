@@ -74,10 +74,18 @@ def link_frames(q) -> dict[str, np.ndarray]:
     return frames
 
 
-def arm_hits(surface, q, *, clearance: float = ARM_CLEARANCE_M) -> list[tuple[str, float]]:
+GROUNDED_BOXES = frozenset({"link1", "link2"})
+"""Boxes that stand on the table by design (the base and the turntable): never checked against
+the table plane, only against the object."""
+
+
+def arm_hits(surface, q, *, clearance: float = ARM_CLEARANCE_M,
+             table_z: float | None = None) -> list[tuple[str, float]]:
     """The arm and mount boxes that come within ``clearance`` of the object's top surface at
-    ``q`` (the object lies on the table: a point under its top is inside it), as (box name,
-    depth [m] of the deepest point under the top plus clearance), deepest first."""
+    ``q`` (the object lies on the table: a point under its top is inside it) or, with
+    ``table_z`` [m, W], of the table plane (every box but :data:`GROUNDED_BOXES`), as (box
+    name, depth [m] of the deepest point under the top plus clearance), deepest first.
+    ``surface.height(x, y)`` is NaN off the object."""
     frames = link_frames(q)
     hits = []
     for name, frame, P in _arm_boxes():
@@ -87,6 +95,8 @@ def arm_hits(surface, q, *, clearance: float = ARM_CLEARANCE_M) -> list[tuple[st
         with np.errstate(invalid="ignore"):
             depth = np.where(np.isfinite(z), z + clearance - W[:, 2], -np.inf)
         d = float(np.max(depth))
+        if table_z is not None and name not in GROUNDED_BOXES:
+            d = max(d, float(np.max(table_z + clearance - W[:, 2])))
         if d > 0:
             hits.append((name, d))
     hits.sort(key=lambda h: -h[1])
@@ -146,3 +156,99 @@ def first_arm_hit(surface, plan, safe_z, q0, *, table_z=0.0):
         if hits:
             return label, hits[0][0], hits[0][1]
     return None
+
+
+def touch_height(surface, x: float, y: float, *, table_z: float = 0.0, n: int = 7) -> float:
+    """The lowest height [m, W] the pad face centred at (x, y), facing down, can reach: the
+    highest point of the object or the table under its footprint (``n`` x ``n`` samples of the
+    pad's square face; a pad beside a wall goes down to the table)."""
+    from palpate.models.tactile_module import PAD_SIZE
+
+    half = 0.5 * PAD_SIZE[0]
+    X, Y = np.meshgrid(np.linspace(x - half, x + half, n), np.linspace(y - half, y + half, n))
+    z = np.asarray(surface.height(X, Y), float)
+    top = float(np.nanmax(z)) if np.isfinite(z).any() else -np.inf
+    return max(top, table_z)
+
+
+def probe_poses(surface, tg, p_from, q_from, safe_z: float, *, table_z: float = 0.0,
+                press_m: float = 0.002, spacing_m: float = 0.01
+                ) -> tuple[list[tuple[str, np.ndarray]], np.ndarray, np.ndarray]:
+    """The poses one probe ``tg`` passes through, from the face centre F at ``p_from`` (W) with
+    joints ``q_from`` [rad]: up to the travel height ``safe_z`` (the lift), across to above the
+    probe (the hop), straight down to the lowest surface the pad can reach there
+    (:func:`touch_height`; the descent) and ``press_m`` further (the press: the pad compressed
+    and the controller's stop), sampled every ``spacing_m`` [m] (IK, face down, seeded from the
+    pose before).  Returns (labelled poses, F above the probe at the travel height, its joints
+    there); raises UnreachableError when a point is out of reach."""
+    from palpate.models.tactile_module import P_EF
+    from palpate.systems.arm_ik import solve_probe_ik
+
+    name = f"probe (line {tg.line}, index {tg.index})"
+    p_from = np.asarray(p_from, float)
+    above = np.array([tg.x, tg.y, safe_z])
+    top = touch_height(surface, tg.x, tg.y, table_z=table_z)
+    bottom = np.array([tg.x, tg.y, max(top, table_z) - press_m])
+    up = np.array([p_from[0], p_from[1], max(safe_z, p_from[2])])
+    legs = ((f"the lift before {name}", p_from, up), (f"the hop to {name}", up, above),
+            (f"the descent of {name}", above, bottom + [0, 0, press_m]),
+            (f"the press of {name}", bottom + [0, 0, press_m], bottom))
+    poses, q = [], np.asarray(q_from, float)
+    q_above = None
+    for label, a, b in legs:
+        n = max(1, int(math.ceil(float(np.linalg.norm(b - a)) / spacing_m)))
+        for k in range(1, n + 1):
+            q = solve_probe_ik(a + (b - a) * (k / n), p_ET=P_EF, q_current=q)
+            poses.append((label, q))
+        if label.startswith("the hop"):
+            q_above = q
+    if q_above is None:
+        q_above = q
+    return poses, above, q_above
+
+
+def probe_hit(surface, tg, p_from, q_from, safe_z: float, *, table_z: float = 0.0,
+              press_m: float = 0.002, clearance: float = ARM_CLEARANCE_M):
+    """(label, box, depth [m]) of the first pose of probe ``tg``'s moves (:func:`probe_poses`)
+    where an arm, finger or mount box comes within ``clearance`` of the object or the table,
+    or None; with F above the probe at the travel height and its joints there (the next
+    probe's start).  Raises UnreachableError as :func:`probe_poses`."""
+    poses, above, q_above = probe_poses(surface, tg, p_from, q_from, safe_z, table_z=table_z,
+                                        press_m=press_m)
+    for label, q in poses:
+        hits = arm_hits(surface, q, clearance=clearance, table_z=table_z)
+        if hits:
+            return (label, hits[0][0], hits[0][1]), above, q_above
+    return None, above, q_above
+
+
+class OnObject:
+    """A height field that is NaN off the object: an analytic truth surface exists over its own
+    region only (``contains``); a mesh surface is NaN off its footprint already (frame W,
+    metres)."""
+
+    def __init__(self, surface):
+        self._s = surface
+
+    def height(self, x, y):
+        z = np.asarray(self._s.height(x, y), float)
+        if hasattr(self._s, "bounds") or not hasattr(self._s, "contains"):
+            return z
+        return np.where(self._s.contains(x, y), z, np.nan)
+
+
+class BoxTop:
+    """Deploy's stand-in for the mesh: the object is a block over ``region`` (x0, y0, x1, y1)
+    grown by ``margin_m`` whose top is at ``top_z`` (the scout's highest touch) [m, W], the
+    table elsewhere (NaN)."""
+
+    def __init__(self, region, top_z: float, margin_m: float = 0.0):
+        x0, y0, x1, y1 = (float(v) for v in region)
+        self.box = (x0 - margin_m, y0 - margin_m, x1 + margin_m, y1 + margin_m)
+        self.top_z = float(top_z)
+
+    def height(self, x, y):
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        a, b, c, d = self.box
+        inside = (x >= a) & (x <= c) & (y >= b) & (y <= d)
+        return np.where(inside, self.top_z, np.nan)

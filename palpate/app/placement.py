@@ -31,7 +31,7 @@ from palpate.app.arm_clearance import first_arm_hit
 from palpate.app.reach import (FLOOR_CLEARANCE_M, joint1_xy, max_reach_height, mm_down, mm_up,
                                reach_radii)
 from palpate.app.resting_poses import rpy_of, stable_orientations
-from palpate.errors import InputError, input_error
+from palpate.errors import InputError, UnreachableError, input_error
 from palpate.systems.rotations import rot_z
 
 CLEARANCE_M = 0.01
@@ -328,9 +328,12 @@ def apply_placement(scenario, *, place=None, rpy_given: bool = False,
         v.safe_height_m = max(float(p.safe_height_m), 0.0)
     if list(scenario.servo.q0) == ServoConfig().q0:
         x0, y0, x1, y1 = v.region
-        q0 = solve_probe_ik((0.5 * (x0 + x1), 0.5 * (y0 + y1),
-                             scenario.table.top_z + v.safe_height_m), p_ET=P_EF)
-        scenario.servo.q0 = [round(float(a), 4) for a in q0]
+        try:
+            q0 = solve_probe_ik((0.5 * (x0 + x1), 0.5 * (y0 + y1),
+                                 scenario.table.top_z + v.safe_height_m), p_ET=P_EF)
+            scenario.servo.q0 = [round(float(a), 4) for a in q0]
+        except UnreachableError:    # a given region out of reach: the reach check names it
+            pass
     kept = dataclasses.replace(p, region=tuple(v.region), safe_height_m=v.safe_height_m,
                                q0=tuple(scenario.servo.q0))
     cx, cy = (round(float(v), 3) + 0.0 for v in p.centre)

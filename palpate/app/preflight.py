@@ -6,6 +6,8 @@ Shared by ``palpate simulate``, ``palpate deploy`` and the benchmarks: each rais
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from palpate.errors import InputError, UnreachableError, input_error
@@ -222,6 +224,160 @@ def check_arm_clear(scenario, plan, q0, *, where: str) -> None:
                       f"clearance) in {label}", where=where, fix=placement_advice(scenario))
 
 
+@dataclasses.dataclass(frozen=True)
+class PlanVerdict:
+    """What :func:`check_survey_plan` decided (frame W, metres).
+
+    ``plan``: the probes that will run, in visiting order (some moved inward); ``dropped``:
+    ((ProbeTarget, sentence), ...) the probes dropped before motion; ``notes``: every sentence
+    to print, in order (a probe moved, a probe dropped)."""
+
+    plan: tuple
+    dropped: tuple = ()
+    notes: tuple = ()
+
+    def summary(self, planned: int) -> str:
+        """One sentence: how many of the ``planned`` probes run."""
+        if not self.dropped:
+            return f"all {planned} probes pass the plan check"
+        return (f"{len(self.plan)} of {planned} probes pass the plan check, "
+                f"{len(self.dropped)} dropped before motion")
+
+
+INWARD_STEPS_M = (0.002, 0.004, 0.006, 0.008, 0.010)
+"""How far a probe whose moves would bring the arm onto the object is tried moved toward the
+region's centre [m], nearest first (at most the 10 mm of a 5x5 grid's half spacing over a
+40 mm region)."""
+
+
+def _probe_name(tg) -> str:
+    return f"probe (line {tg.line}, index {tg.index}) at ({tg.x:.4f}, {tg.y:.4f}) m"
+
+
+def check_survey_plan(scenario, plan, *, q0=None, surface=None) -> PlanVerdict:
+    """The one plan check (issue 34) of ``palpate simulate`` (its dry run and its run: the
+    verdict's plan is the one simulated), ``palpate deploy`` and the sweep worker; the adaptive
+    planner's follow-up targets can be checked one by one as a plan of one.
+
+    Args:
+        scenario: the scenario after placement (its ``servo.q0``, travel height, table, limits).
+        plan: the probe targets (``palpate.systems.survey_plan.ProbeTarget``) in visiting order.
+        q0: the start joints [rad] (default ``scenario.servo.q0``).
+        surface: the object as a height field in W [m] with ``height(x, y)``, NaN off the
+            object (default: the simulated truth surface, NaN off its own region; deploy gives
+            the scout's stand-in, :class:`palpate.app.arm_clearance.BoxTop`).
+
+    Two checks, in order, over the whole sequence (each probe starts where the one before
+    ended):
+
+    1. every arm link, both gripper fingers and the module mount against the object and the
+       table (``palpate.app.arm_clearance.probe_hit``) along the lift, the hop at the travel
+       height, the descent down to the lowest surface the pad can reach under its footprint
+       (the table beside a wall) and the press; a probe whose moves would touch is moved
+       toward the region's centre by the first of :data:`INWARD_STEPS_M` that clears, or
+       dropped (a raised travel height would not help: the touch is at the bottom);
+    2. the probe controller's own check (``ProbePlanner.check_plan``, the one
+       ``diagrams.survey.build_survey`` runs before the run and refuses on) on what is left,
+       with the run's configuration and start pose: a probe it refuses (an IK branch switch)
+       or finds unreachable is dropped with its sentence, until it passes.
+
+    Returns a :class:`PlanVerdict`; raises InputError when no probe is left (naming the first
+    reason)."""
+    from palpate.diagrams.station import station_surface
+    from palpate.diagrams.survey import ArmProbeKinematics, controller_config, module_geometry
+    from palpate.app.arm_clearance import OnObject, arm_hits, probe_hit
+    from palpate.models.tactile_module import P_EF
+    from palpate.systems.arm_ik import fk_p_WT
+    from palpate.systems.probe_planning import ProbePlanner
+    from palpate.systems.survey_plan import ProbeTarget
+
+    cfg = controller_config(scenario)
+    geo = module_geometry(scenario)
+    q0 = np.asarray(scenario.servo.q0 if q0 is None else q0, float)
+    if surface is None:
+        surface = OnObject(station_surface(scenario))
+    press = max(0.002, geo.compression_m_per_kPa * cfg.max_excess_kPa)
+    table, safe = cfg.table_z_m, cfg.safe_z_m
+    x0, y0, x1, y1 = (float(v) for v in scenario.survey.region)
+    cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    kept, dropped, notes = [], [], []
+    q, p = q0, fk_p_WT(q0, P_EF)
+    hits = arm_hits(surface, q0)
+    if hits and scenario.surface.mesh:      # the object over the arm itself: lay it elsewhere
+        from pathlib import Path
+
+        raise input_error(f"the mesh overlaps the arm: {hits[0][0]} would meet the object "
+                          f"({1e3 * hits[0][1]:.0f} mm deep with its "
+                          f"{1e3 * ARM_CLEARANCE:.0f} mm clearance) in the start pose servo.q0",
+                          where=f"--surface-mesh {Path(scenario.surface.mesh).name}",
+                          fix=placement_advice(scenario))
+
+    def attempt(tg):
+        try:
+            return probe_hit(surface, tg, p, q, safe, table_z=table, press_m=press)
+        except UnreachableError as e:
+            return ("reach", str(e), 0.0), None, None
+
+    for tg in plan:
+        hit, above, qa = attempt(tg)
+        if hit is None:
+            kept.append(tg)
+            p, q = above, qa
+            continue
+        d = np.array([cx - tg.x, cy - tg.y])
+        dist = float(np.hypot(*d))
+        moved = None
+        for step in INWARD_STEPS_M:
+            if dist < step:
+                break
+            cand = ProbeTarget(tg.line, tg.index, round(tg.x + d[0] / dist * step, 6),
+                               round(tg.y + d[1] / dist * step, 6))
+            got, above2, qa2 = attempt(cand)
+            if got is None:
+                moved = (cand, step, above2, qa2)
+                break
+        label, box, depth = hit
+        why = (f"it is out of reach on its moves ({_why(box)})" if label == "reach" else
+               f"{box.replace('_', ' ')} would come within {1e3 * depth:.1f} mm of touching "
+               f"the object or the table (its {1e3 * ARM_CLEARANCE:.0f} mm clearance "
+               f"included) on {label}")
+        if moved is not None:
+            cand, step, p, q = moved
+            kept.append(cand)
+            notes.append(f"plan check: {_probe_name(tg)} moved {1e3 * step:.0f} mm toward the "
+                         f"region's centre to ({cand.x:.4f}, {cand.y:.4f}) m: at its place "
+                         f"{why}")
+        else:
+            dropped.append((tg, f"plan check: {_probe_name(tg)} dropped before motion: {why}, "
+                                f"and moved up to {1e3 * INWARD_STEPS_M[-1]:.0f} mm toward the "
+                                f"region's centre as well"))
+            notes.append(dropped[-1][1])
+    while kept:
+        refusals, unreachable = ProbePlanner(kept, ArmProbeKinematics(), cfg, geo
+                                             ).check_plan(q0)
+        out = []
+        for sentence in refusals + unreachable:
+            for tg in kept:
+                if sentence.startswith(f"probe (line {tg.line}, index {tg.index})"):
+                    out.append((tg, f"plan check: dropped before motion: {sentence}"))
+                    break
+            else:       # the alignment pose: nothing to drop, the whole plan is refused
+                raise input_error(sentence, where="survey plan (checked before the run)",
+                                  fix="the probes' moves must stay on one IK branch")
+        if not out:
+            break
+        gone = {id(tg) for tg, _ in out}
+        kept = [tg for tg in kept if id(tg) not in gone]
+        dropped += out
+        notes += [s for _, s in out]
+    if not kept:
+        raise input_error(f"every one of the {len(plan)} probes is dropped by the plan check; "
+                          f"the first: {dropped[0][1].removeprefix('plan check: ')}",
+                          where="--region (survey.region)",
+                          fix="move the region onto the middle of the object's top")
+    return PlanVerdict(tuple(kept), tuple(dropped), tuple(notes))
+
+
 ARM_CLEARANCE = 0.003
 
 
@@ -235,7 +391,6 @@ def prepare_simulation(scenario, *, place=None, rpy_given: bool = False,
     (replaced by the travel pose when it is inside the object) and the arm against the object.
     ``log(line)`` gets each line to print as soon as it is known (before a refusal). Returns
     the plan; raises InputError with the fix. ``scenario`` is updated."""
-    from pathlib import Path
 
     from palpate.diagrams.survey import make_plan
     from palpate.app.placement import apply_placement
@@ -254,10 +409,10 @@ def prepare_simulation(scenario, *, place=None, rpy_given: bool = False,
     if note:
         log(note)
         scenario.servo.q0 = [float(v) for v in q0]
-    if scenario.surface.mesh:
-        check_arm_clear(scenario, plan, scenario.servo.q0,
-                        where=f"--surface-mesh {Path(scenario.surface.mesh).name}")
-    return plan
+    verdict = check_survey_plan(scenario, plan)
+    for line in verdict.notes:
+        log(line)
+    return verdict.plan
 
 
 #: The measured real-time factor of a simulated survey (README: 5.9-7.7x on 2 cores) used to say

@@ -63,7 +63,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     try:
         result, metrics = simulate_survey(scenario=scenario, out=args.out, method=method,
                                           meshcat=meshcat, progress=bar,
-                                          calibration=calibration)
+                                          calibration=calibration, plan=plan)
     finally:
         bar.close()
     ne = metrics["contacts"]["normal_error_deg"]

@@ -23,10 +23,11 @@ TOOL = "palpate simulate"
 
 
 def simulate_survey(*, scenario, out, method: str, meshcat=None, progress=None,
-                    calibration=None):
+                    calibration=None, plan=None):
     """Run the survey diagram of ``scenario`` against the simulated station and write every
     output into ``out`` (atomically). Returns ``(result, metrics)``. ``calibration``: a sensor
-    calibration (:mod:`palpate.app.calibration`) applied to the IMU ports."""
+    calibration (:mod:`palpate.app.calibration`) applied to the IMU ports. ``plan``: the probes
+    to run (palpate.app.preflight.check_survey_plan's verdict; default the scenario's grid)."""
     from palpate.diagrams.survey import run_survey
     from palpate.outputs import check_output_dir, check_written_by, output_lock
 
@@ -34,7 +35,7 @@ def simulate_survey(*, scenario, out, method: str, meshcat=None, progress=None,
     check_written_by(out, TOOL)  # never over a deploy's recorded data (or another command's)
     with output_lock(out, tool=TOOL):
         result = run_survey(scenario, meshcat=meshcat, method=method, progress=progress,
-                            calibration=calibration)
+                            calibration=calibration, plan=plan)
         metrics = write_outputs(result, scenario, out, method=method, meshcat=meshcat)
     return result, metrics
 
