@@ -79,6 +79,18 @@ GROUNDED_BOXES = frozenset({"link1", "link2"})
 the table plane, only against the object."""
 
 
+@functools.lru_cache(maxsize=1)
+def _stacked_boxes() -> tuple:
+    """The boxes of :func:`_arm_boxes` stacked: (names, frame names, points (n, 3) in their
+    frames, the box index of each point)."""
+    boxes = _arm_boxes()
+    names = tuple(b[0] for b in boxes)
+    frames = tuple(b[1] for b in boxes)
+    P = np.concatenate([b[2] for b in boxes])
+    idx = np.concatenate([np.full(len(b[2]), k) for k, b in enumerate(boxes)])
+    return names, frames, P, idx
+
+
 def arm_hits(surface, q, *, clearance: float = ARM_CLEARANCE_M,
              table_z: float | None = None) -> list[tuple[str, float]]:
     """The arm and mount boxes that come within ``clearance`` of the object's top surface at
@@ -86,19 +98,22 @@ def arm_hits(surface, q, *, clearance: float = ARM_CLEARANCE_M,
     ``table_z`` [m, W], of the table plane (every box but :data:`GROUNDED_BOXES`), as (box
     name, depth [m] of the deepest point under the top plus clearance), deepest first.
     ``surface.height(x, y)`` is NaN off the object."""
+    names, frame_of, P, idx = _stacked_boxes()
     frames = link_frames(q)
-    hits = []
-    for name, frame, P in _arm_boxes():
+    W = np.empty_like(P)
+    for k, frame in enumerate(frame_of):
         T = frames[frame]
-        W = P @ T[:3, :3].T + T[:3, 3]
-        z = np.asarray(surface.height(W[:, 0], W[:, 1]), float)
-        with np.errstate(invalid="ignore"):
-            depth = np.where(np.isfinite(z), z + clearance - W[:, 2], -np.inf)
-        d = float(np.max(depth))
-        if table_z is not None and name not in GROUNDED_BOXES:
-            d = max(d, float(np.max(table_z + clearance - W[:, 2])))
-        if d > 0:
-            hits.append((name, d))
+        m = idx == k
+        W[m] = P[m] @ T[:3, :3].T + T[:3, 3]
+    z = np.asarray(surface.height(W[:, 0], W[:, 1]), float)
+    with np.errstate(invalid="ignore"):
+        depth = np.where(np.isfinite(z), z + clearance - W[:, 2], -np.inf)
+    if table_z is not None:
+        grounded = np.isin(idx, [k for k, n in enumerate(names) if n in GROUNDED_BOXES])
+        depth = np.where(grounded, depth, np.maximum(depth, table_z + clearance - W[:, 2]))
+    worst = np.full(len(names), -np.inf)
+    np.maximum.at(worst, idx, depth)
+    hits = [(names[k], float(d)) for k, d in enumerate(worst) if d > 0]
     hits.sort(key=lambda h: -h[1])
     return hits
 
@@ -158,17 +173,45 @@ def first_arm_hit(surface, plan, safe_z, q0, *, table_z=0.0):
     return None
 
 
-def touch_height(surface, x: float, y: float, *, table_z: float = 0.0, n: int = 7) -> float:
-    """The lowest height [m, W] the pad face centred at (x, y), facing down, can reach: the
-    highest point of the object or the table under its footprint (``n`` x ``n`` samples of the
-    pad's square face; a pad beside a wall goes down to the table)."""
+def touch_heights(surface, x: float, y: float, *, table_z: float = 0.0, n: int = 7
+                  ) -> tuple[float, float]:
+    """(lowest, highest) height [m, W] of the object or the table under the footprint of the
+    pad face centred at (x, y), facing down (``n`` x ``n`` samples of its square face; NaN off
+    the object is the table)."""
     from palpate.models.tactile_module import PAD_SIZE
 
     half = 0.5 * PAD_SIZE[0]
     X, Y = np.meshgrid(np.linspace(x - half, x + half, n), np.linspace(y - half, y + half, n))
     z = np.asarray(surface.height(X, Y), float)
-    top = float(np.nanmax(z)) if np.isfinite(z).any() else -np.inf
-    return max(top, table_z)
+    z = np.where(np.isfinite(z), np.maximum(z, table_z), table_z)
+    return float(np.min(z)), float(np.max(z))
+
+
+CENTRE_SUPPORT_M = 0.003
+"""Half side of the square about the face centre whose highest point the pad comes to rest on
+(the pad's rubber and the servos' tracking round a sharper edge off; checked in the simulator on
+a scanned box's rounded edge: clean 3 mm past it, the mount on the box 10 mm past it) [m]."""
+
+
+def lowest_face_height(surface, x: float, y: float, *, table_z: float = 0.0) -> float:
+    """The lowest the face centre F of a pad centred at (x, y), facing down, can go before it
+    is stopped [m, W]. The pad first meets the highest point under its footprint and tilts
+    about it as the arm goes on down, up to the module's tilt limit (``TILT_LIMIT``: F then
+    lies the half diagonal times its sine below that point): over the object it comes to rest
+    on the surface under its centre (:data:`CENTRE_SUPPORT_M`), no lower; with its centre
+    beyond an edge it tips over the edge, never below the lowest surface under the footprint
+    (a pad beside a wall goes down to the table)."""
+    from palpate.models.tactile_module import PAD_SIZE, TILT_LIMIT
+
+    lo, hi = touch_heights(surface, x, y, table_z=table_z)
+    half_diagonal = 0.5 * math.hypot(PAD_SIZE[0], PAD_SIZE[1])
+    tipped = hi - half_diagonal * math.sin(TILT_LIMIT)
+    g = CENTRE_SUPPORT_M
+    X, Y = np.meshgrid(np.linspace(x - g, x + g, 3), np.linspace(y - g, y + g, 3))
+    zc = np.asarray(surface.height(X, Y), float)
+    if np.isfinite(zc).any():
+        return max(float(np.nanmax(zc)), table_z, tipped)
+    return max(lo, tipped)
 
 
 def probe_poses(surface, tg, p_from, q_from, safe_z: float, *, table_z: float = 0.0,
@@ -176,8 +219,8 @@ def probe_poses(surface, tg, p_from, q_from, safe_z: float, *, table_z: float = 
                 ) -> tuple[list[tuple[str, np.ndarray]], np.ndarray, np.ndarray]:
     """The poses one probe ``tg`` passes through, from the face centre F at ``p_from`` (W) with
     joints ``q_from`` [rad]: up to the travel height ``safe_z`` (the lift), across to above the
-    probe (the hop), straight down to the lowest surface the pad can reach there
-    (:func:`touch_height`; the descent) and ``press_m`` further (the press: the pad compressed
+    probe (the hop), straight down to the lowest the face can go there
+    (:func:`lowest_face_height`; the descent) and ``press_m`` further (the press: the pad compressed
     and the controller's stop), sampled every ``spacing_m`` [m] (IK, face down, seeded from the
     pose before).  Returns (labelled poses, F above the probe at the travel height, its joints
     there); raises UnreachableError when a point is out of reach."""
@@ -187,8 +230,8 @@ def probe_poses(surface, tg, p_from, q_from, safe_z: float, *, table_z: float = 
     name = f"probe (line {tg.line}, index {tg.index})"
     p_from = np.asarray(p_from, float)
     above = np.array([tg.x, tg.y, safe_z])
-    top = touch_height(surface, tg.x, tg.y, table_z=table_z)
-    bottom = np.array([tg.x, tg.y, max(top, table_z) - press_m])
+    top = lowest_face_height(surface, tg.x, tg.y, table_z=table_z)
+    bottom = np.array([tg.x, tg.y, top - press_m])
     up = np.array([p_from[0], p_from[1], max(safe_z, p_from[2])])
     legs = ((f"the lift before {name}", p_from, up), (f"the hop to {name}", up, above),
             (f"the descent of {name}", above, bottom + [0, 0, press_m]),
@@ -207,16 +250,25 @@ def probe_poses(surface, tg, p_from, q_from, safe_z: float, *, table_z: float = 
     return poses, above, q_above
 
 
+TOUCH_CLEARANCE_M = 0.001
+"""Least gap between an arm or mount box and the object or the table on a probe's descent and
+press [m]: the pad is at the surface there, so the gap is the geometry's own (the lowest
+point of the descent is already the worst case, :func:`lowest_face_height`)."""
+
+
 def probe_hit(surface, tg, p_from, q_from, safe_z: float, *, table_z: float = 0.0,
-              press_m: float = 0.002, clearance: float = ARM_CLEARANCE_M):
+              press_m: float = 0.002, clearance: float = ARM_CLEARANCE_M,
+              touch_clearance: float = TOUCH_CLEARANCE_M):
     """(label, box, depth [m]) of the first pose of probe ``tg``'s moves (:func:`probe_poses`)
-    where an arm, finger or mount box comes within ``clearance`` of the object or the table,
-    or None; with F above the probe at the travel height and its joints there (the next
-    probe's start).  Raises UnreachableError as :func:`probe_poses`."""
+    where an arm, finger or mount box comes within ``clearance`` (on the lift and the hop) or
+    ``touch_clearance`` (on the descent and the press) of the object or the table, or None;
+    with F above the probe at the travel height and its joints there (the next probe's
+    start).  Raises UnreachableError as :func:`probe_poses`."""
     poses, above, q_above = probe_poses(surface, tg, p_from, q_from, safe_z, table_z=table_z,
                                         press_m=press_m)
     for label, q in poses:
-        hits = arm_hits(surface, q, clearance=clearance, table_z=table_z)
+        c = touch_clearance if label.startswith(("the descent", "the press")) else clearance
+        hits = arm_hits(surface, q, clearance=c, table_z=table_z)
         if hits:
             return (label, hits[0][0], hits[0][1]), above, q_above
     return None, above, q_above
@@ -252,3 +304,13 @@ class BoxTop:
         a, b, c, d = self.box
         inside = (x >= a) & (x <= c) & (y >= b) & (y <= d)
         return np.where(inside, self.top_z, np.nan)
+
+
+class TableOnly:
+    """Deploy's stand-in before scouting: the object's extent and height unknown, only the
+    table is checked (``unknown_object``: no probe is judged to land on the table)."""
+
+    unknown_object = True
+
+    def height(self, x, y):
+        return np.full(np.broadcast(np.asarray(x, float), np.asarray(y, float)).shape, np.nan)

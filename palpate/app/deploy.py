@@ -48,8 +48,8 @@ def run_deploy(args: argparse.Namespace) -> int:
     check_not_an_input(out, [args.scenario, getattr(args, "calibration", None)],
                        where="--resume" if resuming else "--out")
     check_written_by(out, TOOL, where="--resume" if resuming else "--out")
-    plan = make_plan(scenario)
-    check_plan(scenario, plan)
+    plan = check_plan(scenario, make_plan(scenario),
+                      top_z=_scouted_top(out) if resuming else None)
     from palpate.app.preflight import check_survey_size
     from palpate.systems.surface_estimator import DEFAULT_METHOD
 
@@ -127,8 +127,8 @@ def _run_locked(args, scenario, plan, out: Path, resuming: bool, calibration=Non
                   f"--sensor-port {scenario.hardware.sensor_port}")
     try:
         if scout is not None:
-            status["scout"] = _scout(scenario, scout, plan, out, args.real_time_rate,
-                                     calibration)
+            status["scout"], remaining = _scout(scenario, scout, plan, out,
+                                                args.real_time_rate, calibration)
             atomic_write_text(out / "scenario.yaml", scenario_to_yaml(scenario))
         if remaining:
             status["lift_off_steps"] = lift_clear(scenario, rate=args.real_time_rate)
@@ -173,7 +173,8 @@ def _run_locked(args, scenario, plan, out: Path, resuming: bool, calibration=Non
 def _scout(scenario, scout, plan, out: Path, rate: float, calibration=None) -> dict:
     """Touch the scouting points (``scout`` = (scenario, targets) of palpate.app.scout), record
     them in ``out/scout/`` like a survey, then set the survey's safe height from the top found
-    and check the object covers the region and the grid is reachable (raises otherwise)."""
+    and check the object covers the region and the grid is reachable (raises otherwise).
+    Returns (what was found, the probes to run: the plan check with the top found)."""
     from palpate.app.scout import conclude
 
     sc, targets = scout
@@ -184,12 +185,23 @@ def _scout(scenario, scout, plan, out: Path, rate: float, calibration=None) -> d
     misses = read_rows(out / "scout" / "misses.csv", MISS_HEADER)
     found = conclude(scenario, contacts, misses)
     result.update(found)
-    check_plan(scenario, plan)
+    kept = check_plan(scenario, plan, top_z=found["top_z_m"])
+    result["plan_check"] = {"planned": len(plan), "run": len(kept)}
     print(f"scout: the object's top is at z = {found['top_z_m']:.4f} m (heights "
           f"{found['heights_m']} m); safe height {found['safe_height_m']:.3f} m (was "
           f"{found['safe_height_before_m']:.3f}); every scouting point on the object; "
           f"contacts in {out}/scout/contacts.csv")
-    return result
+    return result, list(kept)
+
+
+def _scouted_top(out: Path) -> float | None:
+    """The object's top [m, W] a scouted survey found (its deploy.json), for a resumed
+    survey's plan check to stand in for the object as the first run's did; None if none."""
+    try:
+        top = json.loads((out / "deploy.json").read_text())["scout"]["top_z_m"]
+        return float(top)
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def _write_estimate(out: Path, method: str | None) -> None:

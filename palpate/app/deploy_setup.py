@@ -65,9 +65,16 @@ def load_configuration(args: argparse.Namespace):
     return scenario, out, bool(args.resume)
 
 
-def check_plan(scenario, plan) -> None:
-    """Every target reachable with the pad face down at the travel height and the table top."""
+def check_plan(scenario, plan, *, top_z: float | None = None, log=print) -> tuple:
+    """Every target reachable with the pad face down at the travel height and the table top,
+    then the one plan check of ``palpate simulate`` (palpate.app.preflight.check_survey_plan)
+    with the scout's heights and the region standing in for the mesh: the object a block over
+    ``survey.region`` with its top at ``top_z`` [m, W] (the scout's highest touch; None before
+    scouting: the table alone). ``log(line)`` gets each sentence of the check (a probe moved or
+    dropped). Returns the probes to run."""
     from palpate.diagrams.survey import ArmProbeKinematics, controller_config
+    from palpate.app.arm_clearance import BoxTop, TableOnly
+    from palpate.app.preflight import check_survey_plan
 
     kin = ArmProbeKinematics()
     cfg = controller_config(scenario)
@@ -83,3 +90,9 @@ def check_plan(scenario, plan) -> None:
                     f"probe line {tg.line}, index {tg.index} at ({tg.x:.4f}, {tg.y:.4f}) m, "
                     f"{what} z = {z:.4f} m: {_why(error)}; "
                     + reach_advice(scenario, tg, z)) from None
+    region = scenario.survey.region
+    surface = BoxTop(region, top_z) if top_z is not None else TableOnly()
+    verdict = check_survey_plan(scenario, plan, surface=surface)
+    for line in verdict.notes:
+        log(f"deploy: {line}")
+    return verdict.plan

@@ -171,6 +171,35 @@ def _clipped_region(region, z: float) -> str:
     return f", e.g. --region {lo:.3f},{y0:.3f},{hi:.3f},{y1:.3f}"
 
 
+def keep_region_on_surface(scenario, plan) -> str | None:
+    """A named analytic surface smaller than the region (its own surface.size): the region cut
+    to the part of it every pad footprint lies on (frame W, metres), said as a sentence; None
+    when every probe is on it already, the surface is a mesh, or nothing of the region is
+    left (then :func:`check_region_on_surface` refuses with its fix)."""
+    from palpate.diagrams.station import station_surface
+    from palpate.models.tactile_module import PAD_SIZE
+
+    if scenario.surface.mesh:
+        return None
+    surface = station_surface(scenario)
+    half = 0.5 * PAD_SIZE[0]
+    x0, y0, x1, y1 = surface.region
+    a, b, c, d = x0 + half, y0 + half, x1 - half, y1 - half
+    if all(a - 1e-9 <= tg.x <= c + 1e-9 and b - 1e-9 <= tg.y <= d + 1e-9 for tg in plan):
+        return None
+    from palpate.app.reach import mm_down, mm_up
+
+    rx0, ry0, rx1, ry1 = (float(v) for v in scenario.survey.region)
+    new = (mm_up(max(a, rx0)), mm_up(max(b, ry0)), mm_down(min(c, rx1)), mm_down(min(d, ry1)))
+    if new[2] - new[0] < 0.002 or new[3] - new[1] < 0.002:
+        return None
+    before = ", ".join(f"{v:.3f}" for v in scenario.survey.region)
+    scenario.survey.region = [float(v) for v in new]
+    return (f"region: probes of the region {before} would leave the surface "
+            f"{surface.name!r} (x {x0:.3f}..{x1:.3f}, y {y0:.3f}..{y1:.3f} m); the region is "
+            f"kept on it: {', '.join(f'{v:.3f}' for v in new)} (give --region to keep yours)")
+
+
 def check_region_on_surface(scenario, plan, *, where: str) -> None:
     """A named analytic surface exists over its own region only: every probe's pad footprint
     (the pad's half width around it) must lie on it. Refuses naming the surface's extent."""
@@ -254,6 +283,21 @@ def _probe_name(tg) -> str:
     return f"probe (line {tg.line}, index {tg.index}) at ({tg.x:.4f}, {tg.y:.4f}) m"
 
 
+def _inward(tg, cx: float, cy: float, step: float) -> list:
+    """``tg`` moved ``step`` [m] toward the region's centre (cx, cy): straight at it, then
+    along y alone and along x alone (off an edge parallel to an axis), each only while the
+    centre is at least ``step`` away that way."""
+    from palpate.systems.survey_plan import ProbeTarget
+
+    out = []
+    for dx, dy in ((cx - tg.x, cy - tg.y), (0.0, cy - tg.y), (cx - tg.x, 0.0)):
+        dist = float(np.hypot(dx, dy))
+        if dist >= step:
+            out.append(ProbeTarget(tg.line, tg.index, round(tg.x + dx / dist * step, 6),
+                                   round(tg.y + dy / dist * step, 6)))
+    return out
+
+
 def check_survey_plan(scenario, plan, *, q0=None, surface=None) -> PlanVerdict:
     """The one plan check (issue 34) of ``palpate simulate`` (its dry run and its run: the
     verdict's plan is the one simulated), ``palpate deploy`` and the sweep worker; the adaptive
@@ -283,18 +327,19 @@ def check_survey_plan(scenario, plan, *, q0=None, surface=None) -> PlanVerdict:
 
     Returns a :class:`PlanVerdict`; raises InputError when no probe is left (naming the first
     reason)."""
-    from palpate.diagrams.station import station_surface
     from palpate.diagrams.survey import ArmProbeKinematics, controller_config, module_geometry
-    from palpate.app.arm_clearance import OnObject, arm_hits, probe_hit
+    from palpate.app.arm_clearance import (TOUCH_CLEARANCE_M, OnObject, arm_hits, probe_hit,
+                                           touch_heights)
     from palpate.models.tactile_module import P_EF
     from palpate.systems.arm_ik import fk_p_WT
     from palpate.systems.probe_planning import ProbePlanner
-    from palpate.systems.survey_plan import ProbeTarget
 
     cfg = controller_config(scenario)
     geo = module_geometry(scenario)
     q0 = np.asarray(scenario.servo.q0 if q0 is None else q0, float)
     if surface is None:
+        from palpate.diagrams.station import station_surface
+
         surface = OnObject(station_surface(scenario))
     press = max(0.002, geo.compression_m_per_kPa * cfg.max_excess_kPa)
     table, safe = cfg.table_z_m, cfg.safe_z_m
@@ -318,29 +363,39 @@ def check_survey_plan(scenario, plan, *, q0=None, surface=None) -> PlanVerdict:
         except UnreachableError as e:
             return ("reach", str(e), 0.0), None, None
 
+    floor = cfg.table_z_m + cfg.table_clearance_m
     for tg in plan:
+        if not getattr(surface, "unknown_object", False) and \
+                touch_heights(surface, tg.x, tg.y, table_z=table)[1] <= floor:
+            dropped.append((tg, f"plan check: {_probe_name(tg)} dropped before motion: its pad "
+                                f"lands on the table, beside the object, and the descent stops "
+                                f"{1e3 * cfg.table_clearance_m:.0f} mm above the table (it "
+                                f"would be a miss)"))
+            notes.append(dropped[-1][1])
+            continue
         hit, above, qa = attempt(tg)
         if hit is None:
             kept.append(tg)
             p, q = above, qa
             continue
-        d = np.array([cx - tg.x, cy - tg.y])
-        dist = float(np.hypot(*d))
         moved = None
         for step in INWARD_STEPS_M:
-            if dist < step:
-                break
-            cand = ProbeTarget(tg.line, tg.index, round(tg.x + d[0] / dist * step, 6),
-                               round(tg.y + d[1] / dist * step, 6))
-            got, above2, qa2 = attempt(cand)
-            if got is None:
-                moved = (cand, step, above2, qa2)
+            for cand in _inward(tg, cx, cy, step):
+                got, above2, qa2 = attempt(cand)
+                if got is None:
+                    moved = (cand, step, above2, qa2)
+                    break
+            if moved is not None:
                 break
         label, box, depth = hit
+        c = TOUCH_CLEARANCE_M if label.startswith(("the descent", "the press")) else \
+            ARM_CLEARANCE
         why = (f"it is out of reach on its moves ({_why(box)})" if label == "reach" else
-               f"{box.replace('_', ' ')} would come within {1e3 * depth:.1f} mm of touching "
-               f"the object or the table (its {1e3 * ARM_CLEARANCE:.0f} mm clearance "
-               f"included) on {label}")
+               f"the {box.replace('_', ' ')} would come {1e3 * (depth - c):.1f} mm into the "
+               f"object or the table, or within {1e3 * c:.0f} mm of it, on {label}"
+               if depth > c else
+               f"the {box.replace('_', ' ')} would pass {1e3 * (c - depth):.1f} mm from the "
+               f"object or the table, closer than {1e3 * c:.0f} mm, on {label}")
         if moved is not None:
             cand, step, p, q = moved
             kept.append(cand)
@@ -400,10 +455,19 @@ def prepare_simulation(scenario, *, place=None, rpy_given: bool = False,
                                 region_given=region_given, safe_given=safe_given):
         log(line)
     plan = make_plan(scenario)
-    for line in mesh_placement(scenario, plan):
+    region = list(scenario.survey.region)
+    for line in mesh_placement(scenario, plan, region_given=region_given):
         log(line)
+    if list(scenario.survey.region) != region:
+        plan = make_plan(scenario)
     check_clearance(scenario, where=where_scenario)
     check_reach(scenario, plan, where=where_region)
+    if not region_given:
+        note = keep_region_on_surface(scenario, plan)
+        if note:
+            log(note)
+            plan = make_plan(scenario)
+            check_reach(scenario, plan, where=where_region)
     check_region_on_surface(scenario, plan, where=where_region)
     q0, note = start_pose(scenario, plan)
     if note:
@@ -477,7 +541,7 @@ def surface_top(surface, region, *, n: int = 41) -> float:
     return float(np.nanmax(Z)) if np.isfinite(Z).any() else float("nan")
 
 
-def mesh_placement(scenario, plan) -> list[str]:
+def mesh_placement(scenario, plan, *, region_given: bool = True) -> list[str]:
     """Where a user mesh lies, as lines to print (frame W, metres): its bounding box, a hint
     when it is larger than a metre (millimetres?), a warning when it dips under the table top,
     and one naming every probe of ``plan`` that falls off the object onto the table. Refuses
@@ -518,6 +582,16 @@ def mesh_placement(scenario, plan) -> list[str]:
         raise input_error(f"none of the {len(plan)} probes lands on the object (bounding box "
                           f"x {x0:.3f}..{x1:.3f}, y {y0:.3f}..{y1:.3f}, z {z0:.3f}..{z1:.3f} m)",
                           where="--region (survey.region)", fix=fix)
+    if off and not region_given:
+        kept = _region_on_top(scenario, surface)
+        if kept is not None:
+            before = ", ".join(f"{v:.3f}" for v in scenario.survey.region)
+            scenario.survey.region = [float(v) for v in kept]
+            out.append(f"region: {len(off)} of {len(plan)} probes of the region {before} would "
+                       f"fall off the object onto the table; the region is kept on the "
+                       f"object's top: {', '.join(f'{v:.3f}' for v in kept)} (give --region "
+                       f"to survey the table beside it too)")
+            return out
     if off:
         names = ", ".join(f"(line {tg.line}, index {tg.index}) at ({tg.x:.3f}, {tg.y:.3f})"
                           for tg in off)
@@ -525,6 +599,25 @@ def mesh_placement(scenario, plan) -> list[str]:
                    f"table: {names}; move --region onto the object (x {x0:.3f}..{x1:.3f}, "
                    f"y {y0:.3f}..{y1:.3f}) or the mesh with --mesh-xyz")
     return out
+
+
+def _region_on_top(scenario, surface):
+    """The scenario's region kept on the object's top (frame W, metres): its overlap with the
+    largest reachable rectangle of the top the pad lands on whole
+    (palpate.app.placement.suggest_region) when that overlap is at least a pad across each way,
+    else that rectangle itself; None when the top has none."""
+    from palpate.app.placement import suggest_region
+    from palpate.models.tactile_module import PAD_SIZE
+
+    got = suggest_region(surface, scenario.table.top_z)
+    if got is None:
+        return None
+    (a, b, c, d), _ = got
+    x0, y0, x1, y1 = (float(v) for v in scenario.survey.region)
+    lo_x, lo_y, hi_x, hi_y = max(a, x0), max(b, y0), min(c, x1), min(d, y1)
+    if hi_x - lo_x >= PAD_SIZE[0] and hi_y - lo_y >= PAD_SIZE[1]:
+        return (lo_x, lo_y, hi_x, hi_y)
+    return (a, b, c, d)
 
 
 def start_pose(scenario, plan, *, clearance: float = CLEARANCE_M):

@@ -149,7 +149,8 @@ def check_plans(groups: list[Group], methods, *, where: str = "sweep spec",
     (else rebuilt from each group's YAML)."""
     from palpate.diagrams.survey import make_plan
     from palpate.app.estimate import MAX_GP_CONTACTS
-    from palpate.app.preflight import check_clearance, check_reach, check_survey_size
+    from palpate.app.preflight import (check_clearance, check_reach, check_survey_plan,
+                                       check_survey_size)
     from palpate.systems.surface_estimator import DEFAULT_METHOD, parse_method
 
     checked: set[str] = set()
@@ -178,6 +179,7 @@ def check_plans(groups: list[Group], methods, *, where: str = "sweep spec",
                 plan = make_plan(scenario)
                 check_clearance(scenario, where="overrides")
                 check_reach(scenario, plan, where="overrides / the scenario's survey.region")
+                check_survey_plan(scenario, plan)
             except InputError as exc:
                 raise InputError(f"{where}: {name} would be refused by palpate simulate: {exc}"
                                  ) from None

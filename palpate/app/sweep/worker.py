@@ -49,7 +49,7 @@ def _run_group(group: Group) -> list[dict]:
 
 def _run_group_in(group: Group, tmp: Path) -> list[dict]:
     from palpate.diagrams.survey import make_plan, run_survey
-    from palpate.app.preflight import check_clearance, check_reach
+    from palpate.app.preflight import check_clearance, check_reach, check_survey_plan
     from palpate.app.survey_metrics import survey_metrics
     from palpate.systems.surface_estimator import DEFAULT_METHOD
 
@@ -62,9 +62,11 @@ def _run_group_in(group: Group, tmp: Path) -> list[dict]:
         plan = make_plan(scenario)
         check_clearance(scenario, where=where)
         check_reach(scenario, plan, where=where)
+        # The one plan check of palpate simulate (issue 34): its plan is the one that runs.
+        verdict = check_survey_plan(scenario, plan)
         # The survey never reads its estimate (controller -> estimator only), so one run
         # serves every method; the default method's estimate is the survey's own.
-        result = run_survey(scenario, method=DEFAULT_METHOD)
+        result = run_survey(scenario, method=DEFAULT_METHOD, plan=verdict.plan)
     except Exception as exc:
         wall = time.perf_counter() - t0
         return [error_record(c, exc, wall, worker) for c in group.cases]
@@ -84,6 +86,9 @@ def _run_group_in(group: Group, tmp: Path) -> list[dict]:
             continue
         records.append({"id": c.id, "sim_id": c.sim_id, "row": c.row, "status": "ok",
                         "metrics": metrics,
+                        "plan_check": {"planned": len(plan), "run": len(verdict.plan),
+                                       "dropped": [why for _, why in verdict.dropped],
+                                       "notes": list(verdict.notes)},
                         "simulation_wall_time_s": sim_wall,
                         "case_wall_time_s": sim_wall + time.perf_counter() - t1,
                         "case_cpu_time_s": sim_cpu + time.process_time() - c1,
