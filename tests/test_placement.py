@@ -215,8 +215,11 @@ def test_a_mesh_over_the_arm_base_is_refused_and_the_advice_works(tmp_path, caps
     rc, err = _dry(tmp_path, capsys, "--surface-mesh", path, "--mesh-xyz", "0.05,0,0.01",
                    "--region", "0.13,-0.02,0.16,0.02")
     assert rc == 2 and "the mesh overlaps the arm: link1" in err
-    assert "drop --mesh-xyz" in err
-    rc, err = _dry(tmp_path, capsys, "--surface-mesh", path, *_options_in(err, "--mesh-rpy"))
+    # The advice names only what was given (issue 34): no --mesh-rpy, no --safe-height.
+    advice = err.split("; ", 1)[1]
+    assert "drop --mesh-xyz and --region: palpate lays the object" in advice, advice
+    assert "--mesh-rpy" not in advice and "--safe-height" not in advice
+    rc, err = _dry(tmp_path, capsys, "--surface-mesh", path)
     assert rc == 0, err
 
 

@@ -6,6 +6,7 @@ Shared by ``palpate simulate``, ``palpate deploy`` and the benchmarks: each rais
 
 from __future__ import annotations
 
+import contextvars
 import dataclasses
 
 import numpy as np
@@ -58,14 +59,27 @@ def placement_advice(scenario) -> str:
     if not s.mesh:
         return ("lower the surface (surface.params base) or survey a lower one: the pad reaches "
                 f"down from travel heights up to {max_reach_height(table) - table:.3f} m")
-    explicit = bool(s.mesh_xyz) or bool(s.centre)
-    drop = ("drop --mesh-xyz (and surface.mesh_xyz, surface.centre), --region and "
-            "--safe-height, and " if explicit else "drop --region and --safe-height, and ")
+    given = GIVEN_OPTIONS.get()
+    if given is None:       # not from a command: name every key that places the object
+        explicit = bool(s.mesh_xyz) or bool(s.centre)
+        drop = ("drop --mesh-xyz (and surface.mesh_xyz, surface.centre), --region and "
+                "--safe-height, and " if explicit else "drop --region and --safe-height, and ")
+    else:                   # only what the user gave
+        names = [f for f in ("--mesh-xyz", "surface.mesh_xyz", "--mesh-xyz (surface.mesh_xyz)",
+                             "surface.centre", "--place", "--region", "--safe-height")
+                 if f in given]
+        drop = f"drop {_and(names)}, and " if names else ""
     rpy = tuple(float(v) for v in s.mesh_rpy_deg)
     kw = dict(scale=s.mesh_scale, table_z=table, lines=scenario.survey.lines,
               points=scenario.survey.points)
     try:
         p = place_object(s.mesh, rpy_deg=rpy, **kw)
+        if given is not None and "--mesh-rpy" not in given:
+            if not drop:
+                raise InputError("palpate's own placement already")   # the next advice
+            return (f"{drop.removesuffix(', and ')}: palpate lays the object on the table "
+                    f"where the arm reaches most of its top (its footprint centred at "
+                    f"{_fmt_list(p.centre, 3)})")
         return (f"{drop}give --mesh-rpy {_fmt_list(rpy)} alone: palpate lays the object on the "
                 f"table where the arm reaches most of its top (its footprint centred at "
                 f"{_fmt_list(p.centre, 3)}; --place X,Y chooses the spot)")
@@ -94,6 +108,18 @@ def placement_advice(scenario) -> str:
             f"reaches down to the table from travel heights up to {zmax - table:.3f} m, and "
             f"travels {1e3 * clear:.0f} mm over the top); lay it down: {drop}give --mesh-rpy "
             f"{_fmt_list(p.rpy_deg)} (or no placement options: palpate lays it so)")
+
+
+GIVEN_OPTIONS: contextvars.ContextVar = contextvars.ContextVar("palpate_given_options",
+                                                               default=None)
+"""The placement options and scenario keys the user gave (a frozenset of names such as
+``--place``, ``--region``, ``surface.mesh_xyz``) while :func:`prepare_simulation` runs, so that
+a refusal's advice (:func:`placement_advice`) names only those; None outside it."""
+
+
+def _and(names) -> str:
+    names = list(names)
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
 
 
 def _fmt_list(values, digits: int | None = None) -> str:
@@ -439,18 +465,56 @@ ARM_CLEARANCE = 0.003
 def prepare_simulation(scenario, *, place=None, rpy_given: bool = False,
                        region_given: bool = False, safe_given: bool = False,
                        where_region: str = "scenario survey.region",
-                       where_scenario: str = "scenario", log=None):
+                       where_scenario: str = "scenario", log=None,
+                       mesh_xyz_given: bool | None = None):
     """Everything ``palpate simulate`` does before its first simulation step, in order: lay a
     mesh without a placement on the table (palpate.app.placement.apply_placement), plan, and check
     the mesh's placement, the safe height, the reach, a named surface's extent, the start pose
     (replaced by the travel pose when it is inside the object) and the arm against the object.
     ``log(line)`` gets each line to print as soon as it is known (before a refusal). Returns
-    the plan; raises InputError with the fix. ``scenario`` is updated."""
+    the plan; raises InputError with the fix. ``scenario`` is updated. A refusal's advice
+    names only the options given (``mesh_xyz_given``: --mesh-xyz on the command line rather
+    than surface.mesh_xyz in the scenario; None: either) and the one change that makes it
+    run."""
+    log = log or (lambda line: None)
+    token = GIVEN_OPTIONS.set(_given(scenario, place=place, rpy_given=rpy_given,
+                                     region_given=region_given, safe_given=safe_given,
+                                     mesh_xyz_given=mesh_xyz_given))
+    try:
+        return _prepare(scenario, place=place, rpy_given=rpy_given, region_given=region_given,
+                        safe_given=safe_given, where_region=where_region,
+                        where_scenario=where_scenario, log=log)
+    finally:
+        GIVEN_OPTIONS.reset(token)
 
+
+def _given(scenario, *, place, rpy_given, region_given, safe_given, mesh_xyz_given
+           ) -> frozenset:
+    """The names of the placement options and scenario keys the user gave (before palpate's
+    placement fills any in)."""
+    s = scenario.surface
+    out = set()
+    if s.mesh_xyz:
+        out.add({True: "--mesh-xyz", False: "surface.mesh_xyz"}.get(
+            mesh_xyz_given, "--mesh-xyz (surface.mesh_xyz)"))
+    if s.centre:
+        out.add("surface.centre")
+    if place is not None:
+        out.add("--place")
+    if rpy_given:
+        out.add("--mesh-rpy")
+    if region_given:
+        out.add("--region")
+    if safe_given:
+        out.add("--safe-height")
+    return frozenset(out)
+
+
+def _prepare(scenario, *, place, rpy_given, region_given, safe_given, where_region,
+             where_scenario, log):
     from palpate.diagrams.survey import make_plan
     from palpate.app.placement import apply_placement
 
-    log = log or (lambda line: None)
     for line in apply_placement(scenario, place=place, rpy_given=rpy_given,
                                 region_given=region_given, safe_given=safe_given):
         log(line)

@@ -44,7 +44,8 @@ def run_simulate(args: argparse.Namespace) -> int:
         region_given=args.region is not None,
         safe_given=getattr(args, "safe_height", None) is not None,
         where_region="--region" if args.region else "scenario survey.region",
-        where_scenario=args.scenario or "scenario", log=lambda line: print(line, file=sys.stderr))
+        where_scenario=args.scenario or "scenario", log=lambda line: print(line, file=sys.stderr),
+        mesh_xyz_given=getattr(args, "mesh_xyz", None) is not None)
     method = args.method or DEFAULT_METHOD
     size = check_survey_size(scenario, method, where="--grid" if args.grid else
                              "scenario survey.lines/points")
