@@ -95,13 +95,15 @@ def case_specs(todo, folder: Path):
             if key == "box_long":       # the long side at -y
                 region = [round(cx - 0.03, 4), round(y0 - 0.006, 4), round(cx + 0.01, 4),
                           round(y0 + 0.03, 4)]
-            elif key == "box_short":    # the short side nearest the arm (x = x0)
-                region = [round(x0 - 0.006, 4), round(cy - 0.02, 4), round(x0 + 0.03, 4),
+            elif key == "box_short":    # the short side nearest the arm (x = x0; the reach
+                # ends 1 mm beyond it: the probes nearest it straddle it)
+                region = [round(x0 + 0.002, 4), round(cy - 0.02, 4), round(x0 + 0.03, 4),
                           round(cy + 0.02, 4)]
-            else:   # the turned box's long side at -y, 40 mm from its midpoint toward the arm
+            else:   # the turned box's long side at -y, 50 mm from its midpoint toward the arm
                 half_depth = 0.082      # half the box's 164 mm
                 c, s = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
-                region = _square(cx + s * half_depth - 0.04 * c, cy - c * half_depth - 0.04 * s)
+                region = _square(cx + s * half_depth - 0.05 * c, cy - c * half_depth - 0.05 * s,
+                                 0.018)
             spec = dict(mesh=str(BOX))
         elif key == "can_rim":
             over = _placed(CAN, (0.14, 0.0, 0.0), rpy=(0.0, 0.0, 0.0))
@@ -158,7 +160,7 @@ def dry_run(spec_surface, over: dict, grid: str):
     check ``palpate simulate --dry-run`` runs (palpate.app.preflight.check_survey_plan)."""
     import copy
 
-    from palpate.app.preflight import check_survey_plan
+    from palpate.app.preflight import check_clearance, check_reach, check_survey_plan
     from palpate.app.sweep.cases import apply_overrides
     from palpate.diagrams.scenario import Scenario
     from palpate.diagrams.survey import make_plan
@@ -173,6 +175,8 @@ def dry_run(spec_surface, over: dict, grid: str):
     scenario = apply_overrides(scenario, dict(over),
                                where="bench edges")
     plan = make_plan(scenario)
+    check_clearance(scenario, where="bench edges")
+    check_reach(scenario, plan, where="bench edges")
     return len(plan), check_survey_plan(scenario, plan)
 
 
