@@ -28,21 +28,52 @@ class Block:
 HALF_DIAGONAL = 0.5 * math.hypot(PAD_SIZE[0], PAD_SIZE[1])
 
 
+class Groove:
+    """A top at ``top`` with a groove ``depth`` deep and 8 mm wide along x at y = 0."""
+
+    def __init__(self, top, depth):
+        self.top, self.depth = top, depth
+
+    def height(self, x, y):
+        x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+        return np.where(np.abs(y) < 0.004, self.top - self.depth, self.top)
+
+
 def test_the_lowest_face_height_on_a_top_beside_a_wall_and_over_an_edge():
     block = Block(0.10, -0.05, 0.20, -0.01, 0.05)
     # The whole pad on the top: it stops on it.
     assert ac.lowest_face_height(block, 0.15, -0.03) == pytest.approx(0.05)
     # Beside the wall, the whole footprint off the block: down to the table.
     assert ac.lowest_face_height(block, 0.15, 0.01) == pytest.approx(0.0)
-    # The centre 8 mm beyond the edge, 4 mm of the pad over the top: it tips over the edge by
-    # the half diagonal times the sine of the tilt limit.
-    z = ac.lowest_face_height(block, 0.15, -0.002)
-    assert z == pytest.approx(0.05 - HALF_DIAGONAL * math.sin(TILT_LIMIT), abs=1e-9)
-    # On a low step the tipping ends on the lower surface.
-    low = Block(0.10, -0.05, 0.20, -0.01, 0.004)
-    assert ac.lowest_face_height(low, 0.15, -0.002) == pytest.approx(0.0)
+    # The centre 8 mm beyond the edge, 4 mm of the pad over the top: it may slip off the edge,
+    # down to the table.
+    assert ac.lowest_face_height(block, 0.15, -0.002) == pytest.approx(0.0)
     lo, hi = ac.touch_heights(block, 0.15, -0.002)
     assert (lo, hi) == (0.0, 0.05)
+    # The centre 2 mm inside the edge: it rests on the top.
+    assert ac.lowest_face_height(block, 0.15, -0.012) == pytest.approx(0.05)
+    # Over a groove under its centre the pad tilts about the groove's rim by at most its tilt
+    # limit: the face centre stops the half diagonal times its sine under the rim, above the
+    # groove's floor when the groove is deeper than that.
+    deep = Groove(0.07, 0.02)
+    assert ac.lowest_face_height(deep, 0.15, 0.0) == pytest.approx(
+        0.07 - HALF_DIAGONAL * math.sin(TILT_LIMIT), abs=1e-9)
+    shallow = Groove(0.07, 0.002)
+    assert ac.lowest_face_height(shallow, 0.15, 0.0) == pytest.approx(0.068)
+
+
+def test_the_footprint_turns_with_the_arms_yaw():
+    """Off the x axis the pad's square is turned by joint1's yaw: a block corner the square
+    would cover unturned is missed turned, and the other way round."""
+    x, y = 0.10, 0.088
+    yaw = ac.pad_yaw(x, y)
+    assert yaw == pytest.approx(math.atan2(y, x - 0.012))
+    half = 0.5 * PAD_SIZE[0]
+    # A block whose corner lies just inside the unturned square's corner.
+    corner = Block(x + half - 0.001, y + half - 0.001, x + 0.1, y + 0.1, 0.03)
+    # The turned square's corners lie on its diagonals, turned by about 45 deg: none reaches
+    # the unturned corner.
+    assert ac.touch_heights(corner, x, y)[1] == pytest.approx(0.0)
 
 
 def test_arm_boxes_meet_the_table_but_the_base_does_not():

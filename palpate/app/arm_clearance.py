@@ -105,8 +105,17 @@ def arm_hits(surface, q, *, clearance: float = ARM_CLEARANCE_M,
         T = frames[frame]
         m = idx == k
         W[m] = P[m] @ T[:3, :3].T + T[:3, 3]
-    z = np.asarray(surface.height(W[:, 0], W[:, 1]), float)
+    # The object's height under each point and ``clearance`` beside it (a box beside a wall
+    # must keep its clearance from the wall too).
+    n = len(W)
+    d = clearance
+    ox = np.array([0.0, d, -d, 0.0, 0.0])
+    oy = np.array([0.0, 0.0, 0.0, d, -d])
+    z = np.asarray(surface.height((W[:, 0][None, :] + ox[:, None]).ravel(),
+                                  (W[:, 1][None, :] + oy[:, None]).ravel()), float)
+    z = z.reshape(5, n)
     with np.errstate(invalid="ignore"):
+        z = np.where(np.isfinite(z), z, -np.inf).max(axis=0)
         depth = np.where(np.isfinite(z), z + clearance - W[:, 2], -np.inf)
     if table_z is not None:
         grounded = np.isin(idx, [k for k, n in enumerate(names) if n in GROUNDED_BOXES])
@@ -173,15 +182,31 @@ def first_arm_hit(surface, plan, safe_z, q0, *, table_z=0.0):
     return None
 
 
+def pad_yaw(x: float, y: float) -> float:
+    """The yaw [rad] about z_W of the pad's square face over (x, y) with the end effector
+    pointing down: joint1's, atan2(y, x - 0.012) (docs/ARCHITECTURE.md)."""
+    from palpate.models.arm import P_BASE_JOINT1
+
+    return math.atan2(y - P_BASE_JOINT1[1], x - P_BASE_JOINT1[0])
+
+
+def _footprint(x: float, y: float, half: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` x ``n`` points of the square of half side ``half`` about (x, y), turned by the
+    pad's yaw there (:func:`pad_yaw`) [m, W]."""
+    u = np.linspace(-half, half, n)
+    U, V = np.meshgrid(u, u)
+    c, s = math.cos(pad_yaw(x, y)), math.sin(pad_yaw(x, y))
+    return x + c * U - s * V, y + s * U + c * V
+
+
 def touch_heights(surface, x: float, y: float, *, table_z: float = 0.0, n: int = 7
                   ) -> tuple[float, float]:
     """(lowest, highest) height [m, W] of the object or the table under the footprint of the
-    pad face centred at (x, y), facing down (``n`` x ``n`` samples of its square face; NaN off
-    the object is the table)."""
+    pad face centred at (x, y), facing down (``n`` x ``n`` samples of its square face, turned
+    with the arm's yaw; NaN off the object is the table)."""
     from palpate.models.tactile_module import PAD_SIZE
 
-    half = 0.5 * PAD_SIZE[0]
-    X, Y = np.meshgrid(np.linspace(x - half, x + half, n), np.linspace(y - half, y + half, n))
+    X, Y = _footprint(x, y, 0.5 * PAD_SIZE[0], n)
     z = np.asarray(surface.height(X, Y), float)
     z = np.where(np.isfinite(z), np.maximum(z, table_z), table_z)
     return float(np.min(z)), float(np.max(z))
@@ -197,21 +222,20 @@ def lowest_face_height(surface, x: float, y: float, *, table_z: float = 0.0) -> 
     """The lowest the face centre F of a pad centred at (x, y), facing down, can go before it
     is stopped [m, W]. The pad first meets the highest point under its footprint and tilts
     about it as the arm goes on down, up to the module's tilt limit (``TILT_LIMIT``: F then
-    lies the half diagonal times its sine below that point): over the object it comes to rest
-    on the surface under its centre (:data:`CENTRE_SUPPORT_M`), no lower; with its centre
-    beyond an edge it tips over the edge, never below the lowest surface under the footprint
-    (a pad beside a wall goes down to the table)."""
+    lies the half diagonal times its sine below that point): with the object under its centre
+    (:data:`CENTRE_SUPPORT_M`) it comes to rest on it, no lower; with its centre beyond an
+    edge it may slip off the edge, down to the lowest surface under the footprint (a pad
+    beside a wall goes down to the table)."""
     from palpate.models.tactile_module import PAD_SIZE, TILT_LIMIT
 
     lo, hi = touch_heights(surface, x, y, table_z=table_z)
     half_diagonal = 0.5 * math.hypot(PAD_SIZE[0], PAD_SIZE[1])
     tipped = hi - half_diagonal * math.sin(TILT_LIMIT)
-    g = CENTRE_SUPPORT_M
-    X, Y = np.meshgrid(np.linspace(x - g, x + g, 3), np.linspace(y - g, y + g, 3))
+    X, Y = _footprint(x, y, CENTRE_SUPPORT_M, 3)
     zc = np.asarray(surface.height(X, Y), float)
-    if np.isfinite(zc).any():
+    if np.isfinite(zc).any() and float(np.nanmax(zc)) > table_z:
         return max(float(np.nanmax(zc)), table_z, tipped)
-    return max(lo, tipped)
+    return lo
 
 
 def probe_poses(surface, tg, p_from, q_from, safe_z: float, *, table_z: float = 0.0,

@@ -384,15 +384,17 @@ def check_survey_plan(scenario, plan, *, q0=None, surface=None) -> PlanVerdict:
                           fix=placement_advice(scenario))
 
     def attempt(tg):
+        if not unknown and touch_heights(surface, tg.x, tg.y, table_z=table)[1] <= floor:
+            return ("table", "its pad would land on the table", 0.0), None, None
         try:
             return probe_hit(surface, tg, p, q, safe, table_z=table, press_m=press)
         except UnreachableError as e:
             return ("reach", str(e), 0.0), None, None
 
     floor = cfg.table_z_m + cfg.table_clearance_m
+    unknown = getattr(surface, "unknown_object", False)
     for tg in plan:
-        if not getattr(surface, "unknown_object", False) and \
-                touch_heights(surface, tg.x, tg.y, table_z=table)[1] <= floor:
+        if not unknown and touch_heights(surface, tg.x, tg.y, table_z=table)[1] <= floor:
             dropped.append((tg, f"plan check: {_probe_name(tg)} dropped before motion: its pad "
                                 f"lands on the table, beside the object, and the descent stops "
                                 f"{1e3 * cfg.table_clearance_m:.0f} mm above the table (it "
@@ -660,8 +662,10 @@ def mesh_placement(scenario, plan, *, region_given: bool = True) -> list[str]:
         names = ", ".join(f"(line {tg.line}, index {tg.index}) at ({tg.x:.3f}, {tg.y:.3f})"
                           for tg in off)
         out.append(f"warning: {len(off)} of {len(plan)} probes fall off the object onto the "
-                   f"table: {names}; move --region onto the object (x {x0:.3f}..{x1:.3f}, "
-                   f"y {y0:.3f}..{y1:.3f}) or the mesh with --mesh-xyz")
+                   f"table: {names} (the plan check below moves or drops each the arm cannot probe "
+                   f"cleanly); "
+                   f"to survey the object's top only, move --region onto it (x "
+                   f"{x0:.3f}..{x1:.3f}, y {y0:.3f}..{y1:.3f})")
     return out
 
 
