@@ -31,7 +31,7 @@ surfaces:
   - name: tilted_plane
   - name: flat
     label: fails
-    overrides: {survey.region: [0.20, -0.01, 0.22, 0.01]}
+    overrides: {survey.region: [0.16, -0.01, 0.18, 0.01]}  # on the flat surface (issue 34)
 grids: [2x2]
 seeds: [0]
 methods: [gp, thesis-m2]
@@ -81,7 +81,7 @@ def test_cases_have_stable_ids_and_methods_share_a_survey():
     swapped = expand(spec_from_yaml(SPEC.replace("[gp, thesis-m2]", "[thesis-m2, gp]")), ".")
     assert set(ids) == {c.id for g in swapped for c in g.cases}
     g = groups[2]
-    assert g.cases[0].row["overrides"]["survey.region"] == [0.20, -0.01, 0.22, 0.01]
+    assert g.cases[0].row["overrides"]["survey.region"] == [0.16, -0.01, 0.18, 0.01]
     assert g.cases[0].row["overrides"]["survey.dwell_s"] == 0.3
 
 
@@ -109,7 +109,10 @@ def test_a_user_mesh_travels_with_its_case(tmp_path):
 
     mesh = tmp_path / "can.obj"
     mesh.write_bytes((ycb_dir() / "005_tomato_soup_can.obj").read_bytes())
-    spec = spec_from_yaml("surfaces: [{mesh: can.obj, overrides: {survey.safe_height_m: 0.09}}]")
+    # Laid on its side under the region (the plan check refuses a can no probe lands on).
+    spec = spec_from_yaml("surfaces: [{mesh: can.obj, overrides: {survey.safe_height_m: 0.09, "
+                          "surface.mesh_rpy_deg: [90, 0, -90], surface.centre: [0.127, 0], "
+                          "survey.region: [0.1, -0.008, 0.15, 0.008]}}]")
     (g,) = expand(spec, tmp_path)
     assert g.mesh_name == "can.obj" and g.mesh_bytes == mesh.read_bytes()
     assert g.cases[0].row["surface"] == "can" and len(g.cases[0].row["mesh_sha256"]) == 16
@@ -130,11 +133,11 @@ def test_the_mesh_copy_outlives_the_scoring(tmp_path, monkeypatch):
 
     (tmp_path / "can.obj").write_bytes((ycb_dir() / "005_tomato_soup_can.obj").read_bytes())
     spec = spec_from_yaml("surfaces: [{mesh: can.obj, overrides: {survey.safe_height_m: 0.09, "
-                          "surface.mesh_rpy_deg: [90, 0, 0], "
+                          "surface.mesh_rpy_deg: [90, 0, 0], surface.centre: [0.13, 0], "
                           "survey.region: [0.124, -0.03, 0.136, 0.03]}}]\ngrids: [2x2]")
     (g,) = expand(spec, tmp_path)
     seen = []
-    monkeypatch.setattr(survey, "run_survey", lambda scenario, method: object())
+    monkeypatch.setattr(survey, "run_survey", lambda scenario, method, plan=None: object())
     monkeypatch.setattr(outputs, "survey_metrics", lambda result, scenario, method: (
         seen.append(Path(scenario.surface.mesh).read_bytes() == g.mesh_bytes)
         or {"surface": {"rmse_mm": 0.0}}, {}))
