@@ -10,11 +10,13 @@ end of the reach (x 0.19..0.23 m, where the IK branch check refuses probes); 3x3
 Every region is given explicitly (the table beside the object is asked for too), so the plan
 check (palpate.app.preflight.check_survey_plan) moves or drops probes rather than the region.
 
-Per case: ``collisions`` of metrics.json (geometry pairs other than the pad's: target empty);
+Per case (the issue's targets; a case's row passes on the first four): ``collisions`` of
+metrics.json (geometry pairs other than the pad's: target empty);
 dry run = run (the dry run's verdict, computed here by the same function ``palpate simulate
 --dry-run`` calls, names the same probes as the sweep worker's and the run records every probe
 it kept, with no safety stop and no miss); the largest pad force (target <= 3 N); every planned
-probe recorded or dropped before motion with a sentence.
+probe recorded or dropped before motion with a sentence; and, reported, the contacts more than
+5 deg off the truth's normal that are labelled ``ok`` (the labels are issue 32's).
 
 ``quick``: the box's long edge and the dome, 3x3 (about 2 minutes of CPU). Run:
 ``python -m bench --only edges`` (full: 11 surveys, about 15 minutes of CPU).
@@ -33,6 +35,9 @@ DATA = Path(__file__).resolve().parent.parent / "data" / "ycb"
 BOX = DATA / "003_cracker_box.obj"
 CAN = DATA / "010_potted_meat_can.obj"
 FORCE_LIMIT_N = 3.0
+BAD_NORMAL_DEG = 5.0
+"""A contact whose normal is this far from the truth's [deg] is bad (issue 34's target: none
+of them labelled ``ok``; the labels are issue 32's, measured here)."""
 
 # (key, grid) of every survey; quick runs the first two.
 QUICK = [("box_long", "3x3"), ("dome_front", "3x3")]
@@ -186,7 +191,8 @@ def classify(rec: dict, planned: int, verdict) -> dict:
         return {"error": str(rec.get("error", ""))[:300], "collisions": ["(not run)"],
                 "dry_equals_run": False, "force_N": math.nan, "accounted": False,
                 "planned": planned, "recorded": 0, "dropped": len(verdict.dropped),
-                "moved": sum(1 for n in verdict.notes if " moved " in n), "stop_reason": ""}
+                "moved": sum(1 for n in verdict.notes if " moved " in n), "stop_reason": "",
+                "bad_ok": 0, "contacts": 0}
     m = rec["metrics"]
     check = rec.get("plan_check", {})
     collisions = [f"{c['geometry_a']} / {c['geometry_b']} at {c['t']:.2f} s"
@@ -197,7 +203,13 @@ def classify(rec: dict, planned: int, verdict) -> dict:
                     and check.get("run") == len(verdict.plan))
     dry_equals_run = bool(same_verdict and not stop and misses == 0
                           and recorded == len(verdict.plan))
-    return {"collisions": collisions, "dry_equals_run": dry_equals_run,
+    q = m["contacts"].get("quality") or {}
+    labels = q.get("per_contact") or []
+    errors = m["contacts"]["normal_error_deg"].get("per_contact") or []
+    bad_ok = sum(1 for lab, e in zip(labels, errors)
+                 if lab == "ok" and e is not None and math.isfinite(e) and e > BAD_NORMAL_DEG)
+    return {"collisions": collisions, "dry_equals_run": dry_equals_run, "bad_ok": bad_ok,
+            "contacts": len(labels),
             "force_N": float(m["max_contact_force_N"]),
             "accounted": recorded + len(verdict.dropped) == planned and misses == 0,
             "planned": planned, "recorded": recorded, "dropped": len(verdict.dropped),
@@ -236,7 +248,8 @@ def run(quick: bool) -> list[dict]:
             "target": "1", "passed": ok,
             "note": (f"recorded {r['recorded']} + dropped {r['dropped']} of {r['planned']} "
                      f"(moved {r['moved']}); collisions {r['collisions'] or 'none'}; dry run = "
-                     f"run {r['dry_equals_run']}; force {r['force_N']:.2f} N"
+                     f"run {r['dry_equals_run']}; force {r['force_N']:.2f} N; > "
+                     f"{BAD_NORMAL_DEG:g} deg labelled ok {r['bad_ok']}"
                      + (f"; stop: {r['stop_reason']}" if r["stop_reason"] else "")
                      + (f"; misses: {r['misses']}" if r.get("misses") else "")
                      + (f"; error: {r['error']}" if r.get("error") else ""))})
@@ -255,5 +268,11 @@ def run(quick: bool) -> list[dict]:
          "target": f"{sum(r['planned'] for r in results)}",
          "value": sum(r["recorded"] + r["dropped"] for r in results),
          "passed": all(r["accounted"] for r in results)},
+        {"name": f"edges all: contacts > {BAD_NORMAL_DEG:g} deg off labelled ok", "unit": "",
+         "target": "0", "value": sum(r["bad_ok"] for r in results),
+         "passed": not any(r["bad_ok"] for r in results),
+         "note": (f"of {sum(r['contacts'] for r in results)} contacts (the labels are issue "
+                  f"32's; metrics.json holds no per-contact distance, so the 1 mm criterion is "
+                  f"not measured here)")},
     ]
     return rows

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextvars
 import dataclasses
+import math
 
 import numpy as np
 
@@ -305,6 +306,10 @@ region's centre [m], nearest first (at most the 10 mm of a 5x5 grid's half spaci
 40 mm region)."""
 
 
+DUPLICATE_M = 0.003
+"""A probe is not moved to within this of another one [m] (it would probe the same spot)."""
+
+
 def _probe_name(tg) -> str:
     return f"probe (line {tg.line}, index {tg.index}) at ({tg.x:.4f}, {tg.y:.4f}) m"
 
@@ -407,8 +412,11 @@ def check_survey_plan(scenario, plan, *, q0=None, surface=None) -> PlanVerdict:
             p, q = above, qa
             continue
         moved = None
+        others = [(o.x, o.y) for o in plan if o is not tg] + [(o.x, o.y) for o in kept]
         for step in INWARD_STEPS_M:
             for cand in _inward(tg, cx, cy, step):
+                if any(math.hypot(cand.x - ox, cand.y - oy) < DUPLICATE_M for ox, oy in others):
+                    continue        # another probe is already there
                 got, above2, qa2 = attempt(cand)
                 if got is None:
                     moved = (cand, step, above2, qa2)
@@ -433,7 +441,7 @@ def check_survey_plan(scenario, plan, *, q0=None, surface=None) -> PlanVerdict:
         else:
             dropped.append((tg, f"plan check: {_probe_name(tg)} dropped before motion: {why}, "
                                 f"and moved up to {1e3 * INWARD_STEPS_M[-1]:.0f} mm toward the "
-                                f"region's centre as well"))
+                                f"region's centre (not onto another probe) as well"))
             notes.append(dropped[-1][1])
     while kept:
         refusals, unreachable = ProbePlanner(kept, ArmProbeKinematics(), cfg, geo
