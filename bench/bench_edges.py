@@ -18,8 +18,9 @@ it kept, with no safety stop and no miss); the largest pad force (target <= 3 N)
 probe recorded or dropped before motion with a sentence; and, reported, the contacts more than
 5 deg off the truth's normal that are labelled ``ok`` (the labels are issue 32's).
 
-``quick``: the box's long edge and the dome, 3x3 (about 2 minutes of CPU). Run:
-``python -m bench --only edges`` (full: 11 surveys, about 15 minutes of CPU).
+``quick``: the box's long edge and the dome, 3x3 (15 s of the surveys' CPU). Run:
+``python -m bench --only edges`` (full: 11 surveys, 97 s of the surveys' CPU, 10 minutes of
+wall clock at load average 11-15 on 2 shared cores, 2026-12-25).
 """
 
 from __future__ import annotations
