@@ -307,7 +307,10 @@ class OnObject:
         self._s = surface
 
     def height(self, x, y):
-        z = np.asarray(self._s.height(x, y), float)
+        # Off its region an analytic surface's formula may divide by zero (a sphere cap's
+        # edge): those heights are replaced by NaN, so their warnings mean nothing.
+        with np.errstate(all="ignore"):
+            z = np.asarray(self._s.height(x, y), float)
         if hasattr(self._s, "bounds") or not hasattr(self._s, "contains"):
             return z
         return np.where(self._s.contains(x, y), z, np.nan)
