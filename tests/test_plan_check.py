@@ -248,3 +248,42 @@ def test_a_refusal_names_only_the_options_given(tmp_path, capsys):
     assert advice.startswith("drop --place: palpate lays the object"), advice
     for other in ("--mesh-xyz", "--mesh-rpy", "--safe-height", "--region"):
         assert other not in advice
+
+
+def test_by_default_the_region_is_kept_on_the_objects_top(tmp_path):
+    """Item 4: without --region a region whose probes would leave the object is cut to its top
+    (said in a sentence); with --region the user's region stays (the table beside it too)."""
+    from palpate.app.preflight import prepare_simulation
+    from palpate.diagrams.scenario import Scenario
+    from palpate.errors import InputError
+
+    s = Scenario()
+    s.surface.name, s.surface.centre, s.surface.size = "sphere_cap", [0.19, 0.0], [0.05, 0.05]
+    s.survey.region = [0.165, -0.025, 0.215, 0.025]
+    s.survey.lines = s.survey.points = 3
+    s.survey.safe_height_m = 0.05
+    lines = []
+    plan = prepare_simulation(s, log=lines.append)
+    half = 0.5 * PAD_SIZE[0]
+    x0, y0, x1, y1 = s.survey.region
+    assert x0 >= 0.165 + half - 1e-3 and x1 <= 0.215 - half + 1e-3
+    assert all(x0 - 1e-9 <= tg.x <= x1 + 1e-9 and y0 - 1e-9 <= tg.y <= y1 + 1e-9 for tg in plan)
+    assert any(ln.startswith("region: probes of the region 0.165, -0.025, 0.215, 0.025")
+               for ln in lines)
+    # A mesh: the region cut to the largest reachable part of its top the pad lands on whole.
+    m = _scenario_on_block(tmp_path, (0.13, -0.03, 0.17, 0.01))
+    lines = []
+    plan = prepare_simulation(m, log=lines.append)
+    assert any("the region is kept on the object's top" in ln for ln in lines)
+    # Every pad face (unturned, as the placement's search takes it) lies on the block's top.
+    assert all(0.12 + half - 1e-3 <= tg.x <= 0.18 - half + 1e-3 and
+               -0.09 + half - 1e-3 <= tg.y <= -0.01 - half + 1e-3 for tg in plan)
+    # Given explicitly, the analytic surface's own extent still refuses with its fix.
+    s2 = Scenario()
+    s2.surface.name, s2.surface.centre, s2.surface.size = "sphere_cap", [0.19, 0.0], [0.05, 0.05]
+    s2.survey.region = [0.165, -0.025, 0.215, 0.025]
+    s2.survey.lines = s2.survey.points = 3
+    s2.survey.safe_height_m = 0.05
+    with pytest.raises(InputError, match="leave the surface"):
+        prepare_simulation(s2, region_given=True, where_region="--region")
+
