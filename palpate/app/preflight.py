@@ -260,26 +260,6 @@ def check_region_on_surface(scenario, plan, *, where: str) -> None:
             f"(scenario surface.size: [{max(gx, sx):.3f}, {max(gy, sy):.3f}])")
 
 
-def check_arm_clear(scenario, plan, q0, *, where: str) -> None:
-    """No arm link, finger or module mount box meets a user mesh at the start pose ``q0``, on
-    the moves at the travel height or at a probe's touch
-    (palpate.app.arm_clearance.first_arm_hit)."""
-    from palpate.diagrams.station import station_surface
-    from palpate.app.arm_clearance import first_arm_hit
-
-    if not scenario.surface.mesh:
-        return
-    surface = station_surface(scenario)
-    hit = first_arm_hit(surface, plan, scenario.table.top_z + scenario.survey.safe_height_m,
-                        q0, table_z=scenario.table.top_z)
-    if hit is None:
-        return
-    label, box, depth = hit
-    raise input_error(f"the mesh overlaps the arm: {box} would meet the object "
-                      f"({1e3 * depth:.0f} mm deep with its {1e3 * ARM_CLEARANCE:.0f} mm "
-                      f"clearance) in {label}", where=where, fix=placement_advice(scenario))
-
-
 @dataclasses.dataclass(frozen=True)
 class PlanVerdict:
     """What :func:`check_survey_plan` decided (frame W, metres).
@@ -359,7 +339,8 @@ def check_survey_plan(scenario, plan, *, q0=None, surface=None) -> PlanVerdict:
     Returns a :class:`PlanVerdict`; raises InputError when no probe is left (naming the first
     reason)."""
     from palpate.diagrams.survey import ArmProbeKinematics, controller_config, module_geometry
-    from palpate.app.arm_clearance import (TOUCH_CLEARANCE_M, OnObject, arm_hits, probe_hit,
+    from palpate.app.arm_clearance import (ARM_CLEARANCE_M as ARM_CLEARANCE,
+                                           TOUCH_CLEARANCE_M, OnObject, arm_hits, probe_hit,
                                            touch_heights)
     from palpate.models.tactile_module import P_EF
     from palpate.systems.arm_ik import fk_p_WT
@@ -469,7 +450,6 @@ def check_survey_plan(scenario, plan, *, q0=None, surface=None) -> PlanVerdict:
     return PlanVerdict(tuple(kept), tuple(dropped), tuple(notes))
 
 
-ARM_CLEARANCE = 0.003
 
 
 def prepare_simulation(scenario, *, place=None, rpy_given: bool = False,
@@ -479,10 +459,12 @@ def prepare_simulation(scenario, *, place=None, rpy_given: bool = False,
                        mesh_xyz_given: bool | None = None):
     """Everything ``palpate simulate`` does before its first simulation step, in order: lay a
     mesh without a placement on the table (palpate.app.placement.apply_placement), plan, and check
-    the mesh's placement, the safe height, the reach, a named surface's extent, the start pose
-    (replaced by the travel pose when it is inside the object) and the arm against the object.
-    ``log(line)`` gets each line to print as soon as it is known (before a refusal). Returns
-    the plan; raises InputError with the fix. ``scenario`` is updated. A refusal's advice
+    the mesh's placement (the region kept on its top unless given), the safe height, the reach,
+    a named surface's extent (likewise), the start pose (replaced by the travel pose when it is
+    inside the object) and last the one plan check (:func:`check_survey_plan`: the arm against
+    the object and the table on every move, the controller's own check). ``log(line)`` gets
+    each line to print as soon as it is known (before a refusal). Returns the verdict's plan,
+    the one to simulate; raises InputError with the fix. ``scenario`` is updated. A refusal's advice
     names only the options given (``mesh_xyz_given``: --mesh-xyz on the command line rather
     than surface.mesh_xyz in the scenario; None: either) and the one change that makes it
     run."""
