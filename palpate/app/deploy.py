@@ -170,7 +170,8 @@ def _run_locked(args, scenario, plan, out: Path, resuming: bool, calibration=Non
     return 0
 
 
-def _scout(scenario, scout, plan, out: Path, rate: float, calibration=None) -> dict:
+def _scout(scenario, scout, plan, out: Path, rate: float, calibration=None
+           ) -> tuple[dict, list]:
     """Touch the scouting points (``scout`` = (scenario, targets) of palpate.app.scout), record
     them in ``out/scout/`` like a survey, then set the survey's safe height from the top found
     and check the object covers the region and the grid is reachable (raises otherwise).
