@@ -6,6 +6,10 @@ Shared by ``palpate simulate``, ``palpate deploy`` and the benchmarks: each rais
 
 from __future__ import annotations
 
+import contextvars
+import dataclasses
+import math
+
 import numpy as np
 
 from palpate.errors import InputError, UnreachableError, input_error
@@ -56,14 +60,27 @@ def placement_advice(scenario) -> str:
     if not s.mesh:
         return ("lower the surface (surface.params base) or survey a lower one: the pad reaches "
                 f"down from travel heights up to {max_reach_height(table) - table:.3f} m")
-    explicit = bool(s.mesh_xyz) or bool(s.centre)
-    drop = ("drop --mesh-xyz (and surface.mesh_xyz, surface.centre), --region and "
-            "--safe-height, and " if explicit else "drop --region and --safe-height, and ")
+    given = GIVEN_OPTIONS.get()
+    if given is None:       # not from a command: name every key that places the object
+        explicit = bool(s.mesh_xyz) or bool(s.centre)
+        drop = ("drop --mesh-xyz (and surface.mesh_xyz, surface.centre), --region and "
+                "--safe-height, and " if explicit else "drop --region and --safe-height, and ")
+    else:                   # only what the user gave
+        names = [f for f in ("--mesh-xyz", "surface.mesh_xyz", "--mesh-xyz (surface.mesh_xyz)",
+                             "surface.centre", "--place", "--region", "--safe-height")
+                 if f in given]
+        drop = f"drop {_and(names)}, and " if names else ""
     rpy = tuple(float(v) for v in s.mesh_rpy_deg)
     kw = dict(scale=s.mesh_scale, table_z=table, lines=scenario.survey.lines,
               points=scenario.survey.points)
     try:
         p = place_object(s.mesh, rpy_deg=rpy, **kw)
+        if given is not None and "--mesh-rpy" not in given:
+            if not drop:
+                raise InputError("palpate's own placement already")   # the next advice
+            return (f"{drop.removesuffix(', and ')}: palpate lays the object on the table "
+                    f"where the arm reaches most of its top (its footprint centred at "
+                    f"{_fmt_list(p.centre, 3)})")
         return (f"{drop}give --mesh-rpy {_fmt_list(rpy)} alone: palpate lays the object on the "
                 f"table where the arm reaches most of its top (its footprint centred at "
                 f"{_fmt_list(p.centre, 3)}; --place X,Y chooses the spot)")
@@ -92,6 +109,18 @@ def placement_advice(scenario) -> str:
             f"reaches down to the table from travel heights up to {zmax - table:.3f} m, and "
             f"travels {1e3 * clear:.0f} mm over the top); lay it down: {drop}give --mesh-rpy "
             f"{_fmt_list(p.rpy_deg)} (or no placement options: palpate lays it so)")
+
+
+GIVEN_OPTIONS: contextvars.ContextVar = contextvars.ContextVar("palpate_given_options",
+                                                               default=None)
+"""The placement options and scenario keys the user gave (a frozenset of names such as
+``--place``, ``--region``, ``surface.mesh_xyz``) while :func:`prepare_simulation` runs, so that
+a refusal's advice (:func:`placement_advice`) names only those; None outside it."""
+
+
+def _and(names) -> str:
+    names = list(names)
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
 
 
 def _fmt_list(values, digits: int | None = None) -> str:
@@ -169,6 +198,35 @@ def _clipped_region(region, z: float) -> str:
     return f", e.g. --region {lo:.3f},{y0:.3f},{hi:.3f},{y1:.3f}"
 
 
+def keep_region_on_surface(scenario, plan) -> str | None:
+    """A named analytic surface smaller than the region (its own surface.size): the region cut
+    to the part of it every pad footprint lies on (frame W, metres), said as a sentence; None
+    when every probe is on it already, the surface is a mesh, or nothing of the region is
+    left (then :func:`check_region_on_surface` refuses with its fix)."""
+    from palpate.diagrams.station import station_surface
+    from palpate.models.tactile_module import PAD_SIZE
+
+    if scenario.surface.mesh:
+        return None
+    surface = station_surface(scenario)
+    half = 0.5 * PAD_SIZE[0]
+    x0, y0, x1, y1 = surface.region
+    a, b, c, d = x0 + half, y0 + half, x1 - half, y1 - half
+    if all(a - 1e-9 <= tg.x <= c + 1e-9 and b - 1e-9 <= tg.y <= d + 1e-9 for tg in plan):
+        return None
+    from palpate.app.reach import mm_down, mm_up
+
+    rx0, ry0, rx1, ry1 = (float(v) for v in scenario.survey.region)
+    new = (mm_up(max(a, rx0)), mm_up(max(b, ry0)), mm_down(min(c, rx1)), mm_down(min(d, ry1)))
+    if new[2] - new[0] < 0.002 or new[3] - new[1] < 0.002:
+        return None
+    before = ", ".join(f"{v:.3f}" for v in scenario.survey.region)
+    scenario.survey.region = [float(v) for v in new]
+    return (f"region: probes of the region {before} would leave the surface "
+            f"{surface.name!r} (x {x0:.3f}..{x1:.3f}, y {y0:.3f}..{y1:.3f} m); the region is "
+            f"kept on it: {', '.join(f'{v:.3f}' for v in new)} (give --region to keep yours)")
+
+
 def check_region_on_surface(scenario, plan, *, where: str) -> None:
     """A named analytic surface exists over its own region only: every probe's pad footprint
     (the pad's half width around it) must lie on it. Refuses naming the surface's extent."""
@@ -202,62 +260,279 @@ def check_region_on_surface(scenario, plan, *, where: str) -> None:
             f"(scenario surface.size: [{max(gx, sx):.3f}, {max(gy, sy):.3f}])")
 
 
-def check_arm_clear(scenario, plan, q0, *, where: str) -> None:
-    """No arm link, finger or module mount box meets a user mesh at the start pose ``q0``, on
-    the moves at the travel height or at a probe's touch
-    (palpate.app.arm_clearance.first_arm_hit)."""
-    from palpate.diagrams.station import station_surface
-    from palpate.app.arm_clearance import first_arm_hit
+@dataclasses.dataclass(frozen=True)
+class PlanVerdict:
+    """What :func:`check_survey_plan` decided (frame W, metres).
 
-    if not scenario.surface.mesh:
-        return
-    surface = station_surface(scenario)
-    hit = first_arm_hit(surface, plan, scenario.table.top_z + scenario.survey.safe_height_m,
-                        q0, table_z=scenario.table.top_z)
-    if hit is None:
-        return
-    label, box, depth = hit
-    raise input_error(f"the mesh overlaps the arm: {box} would meet the object "
-                      f"({1e3 * depth:.0f} mm deep with its {1e3 * ARM_CLEARANCE:.0f} mm "
-                      f"clearance) in {label}", where=where, fix=placement_advice(scenario))
+    ``plan``: the probes that will run, in visiting order (some moved inward); ``dropped``:
+    ((ProbeTarget, sentence), ...) the probes dropped before motion; ``notes``: every sentence
+    to print, in order (a probe moved, a probe dropped)."""
+
+    plan: tuple
+    dropped: tuple = ()
+    notes: tuple = ()
+
+    def summary(self, planned: int) -> str:
+        """One sentence: how many of the ``planned`` probes run."""
+        if not self.dropped:
+            return f"all {planned} probes pass the plan check"
+        return (f"{len(self.plan)} of {planned} probes pass the plan check, "
+                f"{len(self.dropped)} dropped before motion")
 
 
-ARM_CLEARANCE = 0.003
+INWARD_STEPS_M = (0.002, 0.004, 0.006, 0.008, 0.010)
+"""How far a probe whose moves would bring the arm onto the object is tried moved toward the
+region's centre [m], nearest first (at most the 10 mm of a 5x5 grid's half spacing over a
+40 mm region)."""
+
+
+DUPLICATE_M = 0.003
+"""A probe is not moved to within this of another one [m] (it would probe the same spot)."""
+
+
+def _probe_name(tg) -> str:
+    return f"probe (line {tg.line}, index {tg.index}) at ({tg.x:.4f}, {tg.y:.4f}) m"
+
+
+def _inward(tg, cx: float, cy: float, step: float) -> list:
+    """``tg`` moved ``step`` [m] toward the region's centre (cx, cy): straight at it, then
+    along y alone and along x alone (off an edge parallel to an axis), each only while the
+    centre is at least ``step`` away that way."""
+    from palpate.systems.survey_plan import ProbeTarget
+
+    out = []
+    for dx, dy in ((cx - tg.x, cy - tg.y), (0.0, cy - tg.y), (cx - tg.x, 0.0)):
+        dist = float(np.hypot(dx, dy))
+        if dist >= step:
+            out.append(ProbeTarget(tg.line, tg.index, round(tg.x + dx / dist * step, 6),
+                                   round(tg.y + dy / dist * step, 6)))
+    return out
+
+
+def check_survey_plan(scenario, plan, *, q0=None, surface=None) -> PlanVerdict:
+    """The one plan check (issue 34) of ``palpate simulate`` (its dry run and its run: the
+    verdict's plan is the one simulated), ``palpate deploy`` and the sweep worker; the adaptive
+    planner's follow-up targets can be checked one by one as a plan of one.
+
+    Args:
+        scenario: the scenario after placement (its ``servo.q0``, travel height, table, limits).
+        plan: the probe targets (``palpate.systems.survey_plan.ProbeTarget``) in visiting order.
+        q0: the start joints [rad] (default ``scenario.servo.q0``).
+        surface: the object as a height field in W [m] with ``height(x, y)``, NaN off the
+            object (default: the simulated truth surface, NaN off its own region; deploy gives
+            the scout's stand-in, :class:`palpate.app.arm_clearance.BoxTop`).
+
+    Two checks, in order, over the whole sequence (each probe starts where the one before
+    ended):
+
+    1. every arm link, both gripper fingers and the module mount against the object and the
+       table (``palpate.app.arm_clearance.probe_hit``) along the lift, the hop at the travel
+       height, the descent down to the lowest surface the pad can reach under its footprint
+       (the table beside a wall) and the press; a probe whose moves would touch is moved
+       toward the region's centre by the first of :data:`INWARD_STEPS_M` that clears, or
+       dropped (a raised travel height would not help: the touch is at the bottom);
+    2. the probe controller's own check (``ProbePlanner.check_plan``, the one
+       ``diagrams.survey.build_survey`` runs before the run and refuses on) on what is left,
+       with the run's configuration and start pose: a probe it refuses (an IK branch switch)
+       or finds unreachable is dropped with its sentence, until it passes.
+
+    Returns a :class:`PlanVerdict`; raises InputError when no probe is left (naming the first
+    reason)."""
+    from palpate.diagrams.survey import ArmProbeKinematics, controller_config, module_geometry
+    from palpate.app.arm_clearance import (ARM_CLEARANCE_M as ARM_CLEARANCE,
+                                           TOUCH_CLEARANCE_M, OnObject, arm_hits, probe_hit,
+                                           touch_heights)
+    from palpate.models.tactile_module import P_EF
+    from palpate.systems.arm_ik import fk_p_WT
+    from palpate.systems.probe_planning import ProbePlanner
+
+    cfg = controller_config(scenario)
+    geo = module_geometry(scenario)
+    q0 = np.asarray(scenario.servo.q0 if q0 is None else q0, float)
+    if surface is None:
+        from palpate.diagrams.station import station_surface
+
+        surface = OnObject(station_surface(scenario))
+    press = max(0.002, geo.compression_m_per_kPa * cfg.max_excess_kPa)
+    table, safe = cfg.table_z_m, cfg.safe_z_m
+    x0, y0, x1, y1 = (float(v) for v in scenario.survey.region)
+    cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    kept, dropped, notes = [], [], []
+    q, p = q0, fk_p_WT(q0, P_EF)
+    hits = arm_hits(surface, q0)
+    if hits and scenario.surface.mesh:      # the object over the arm itself: lay it elsewhere
+        from pathlib import Path
+
+        raise input_error(f"the mesh overlaps the arm: {hits[0][0]} would meet the object "
+                          f"({1e3 * hits[0][1]:.0f} mm deep with its "
+                          f"{1e3 * ARM_CLEARANCE:.0f} mm clearance) in the start pose servo.q0",
+                          where=f"--surface-mesh {Path(scenario.surface.mesh).name}",
+                          fix=placement_advice(scenario))
+
+    def attempt(tg):
+        if not unknown and touch_heights(surface, tg.x, tg.y, table_z=table)[1] <= floor:
+            return ("table", "its pad would land on the table", 0.0), None, None
+        try:
+            return probe_hit(surface, tg, p, q, safe, table_z=table, press_m=press)
+        except UnreachableError as e:
+            return ("reach", str(e), 0.0), None, None
+
+    floor = cfg.table_z_m + cfg.table_clearance_m
+    unknown = getattr(surface, "unknown_object", False)
+    for tg in plan:
+        if not unknown and touch_heights(surface, tg.x, tg.y, table_z=table)[1] <= floor:
+            dropped.append((tg, f"plan check: {_probe_name(tg)} dropped before motion: its pad "
+                                f"lands on the table, beside the object, and the descent stops "
+                                f"{1e3 * cfg.table_clearance_m:.0f} mm above the table (it "
+                                f"would be a miss)"))
+            notes.append(dropped[-1][1])
+            continue
+        hit, above, qa = attempt(tg)
+        if hit is None:
+            kept.append(tg)
+            p, q = above, qa
+            continue
+        moved = None
+        others = [(o.x, o.y) for o in plan if o is not tg] + [(o.x, o.y) for o in kept]
+        for step in INWARD_STEPS_M:
+            for cand in _inward(tg, cx, cy, step):
+                if any(math.hypot(cand.x - ox, cand.y - oy) < DUPLICATE_M for ox, oy in others):
+                    continue        # another probe is already there
+                got, above2, qa2 = attempt(cand)
+                if got is None:
+                    moved = (cand, step, above2, qa2)
+                    break
+            if moved is not None:
+                break
+        label, box, depth = hit
+        c = TOUCH_CLEARANCE_M if label.startswith(("the descent", "the press")) else \
+            ARM_CLEARANCE
+        why = (f"it is out of reach on its moves ({_why(box)})" if label == "reach" else
+               f"the {box.replace('_', ' ')} would come {1e3 * (depth - c):.1f} mm into the "
+               f"object or the table, or within {1e3 * c:.0f} mm of it, on {label}"
+               if depth > c else
+               f"the {box.replace('_', ' ')} would pass {1e3 * (c - depth):.1f} mm from the "
+               f"object or the table, closer than {1e3 * c:.0f} mm, on {label}")
+        if moved is not None:
+            cand, step, p, q = moved
+            kept.append(cand)
+            notes.append(f"plan check: {_probe_name(tg)} moved {1e3 * step:.0f} mm toward the "
+                         f"region's centre to ({cand.x:.4f}, {cand.y:.4f}) m: at its place "
+                         f"{why}")
+        else:
+            dropped.append((tg, f"plan check: {_probe_name(tg)} dropped before motion: {why}, "
+                                f"and moved up to {1e3 * INWARD_STEPS_M[-1]:.0f} mm toward the "
+                                f"region's centre (not onto another probe) as well"))
+            notes.append(dropped[-1][1])
+    while kept:
+        refusals, unreachable = ProbePlanner(kept, ArmProbeKinematics(), cfg, geo
+                                             ).check_plan(q0)
+        out = []
+        for sentence in refusals + unreachable:
+            for tg in kept:
+                if sentence.startswith(f"probe (line {tg.line}, index {tg.index})"):
+                    out.append((tg, f"plan check: dropped before motion: {sentence}"))
+                    break
+            else:       # the alignment pose: nothing to drop, the whole plan is refused
+                raise input_error(sentence, where="survey plan (checked before the run)",
+                                  fix="the probes' moves must stay on one IK branch")
+        if not out:
+            break
+        gone = {id(tg) for tg, _ in out}
+        kept = [tg for tg in kept if id(tg) not in gone]
+        dropped += out
+        notes += [s for _, s in out]
+    if not kept:
+        raise input_error(f"every one of the {len(plan)} probes is dropped by the plan check; "
+                          f"the first: {dropped[0][1].removeprefix('plan check: ')}",
+                          where="--region (survey.region)",
+                          fix="move the region onto the middle of the object's top")
+    return PlanVerdict(tuple(kept), tuple(dropped), tuple(notes))
+
+
 
 
 def prepare_simulation(scenario, *, place=None, rpy_given: bool = False,
                        region_given: bool = False, safe_given: bool = False,
                        where_region: str = "scenario survey.region",
-                       where_scenario: str = "scenario", log=None):
+                       where_scenario: str = "scenario", log=None,
+                       mesh_xyz_given: bool | None = None):
     """Everything ``palpate simulate`` does before its first simulation step, in order: lay a
     mesh without a placement on the table (palpate.app.placement.apply_placement), plan, and check
-    the mesh's placement, the safe height, the reach, a named surface's extent, the start pose
-    (replaced by the travel pose when it is inside the object) and the arm against the object.
-    ``log(line)`` gets each line to print as soon as it is known (before a refusal). Returns
-    the plan; raises InputError with the fix. ``scenario`` is updated."""
-    from pathlib import Path
+    the mesh's placement (the region kept on its top unless given), the safe height, the reach,
+    a named surface's extent (likewise), the start pose (replaced by the travel pose when it is
+    inside the object) and last the one plan check (:func:`check_survey_plan`: the arm against
+    the object and the table on every move, the controller's own check). ``log(line)`` gets
+    each line to print as soon as it is known (before a refusal). Returns the verdict's plan,
+    the one to simulate; raises InputError with the fix. ``scenario`` is updated. A refusal's advice
+    names only the options given (``mesh_xyz_given``: --mesh-xyz on the command line rather
+    than surface.mesh_xyz in the scenario; None: either) and the one change that makes it
+    run."""
+    log = log or (lambda line: None)
+    token = GIVEN_OPTIONS.set(_given(scenario, place=place, rpy_given=rpy_given,
+                                     region_given=region_given, safe_given=safe_given,
+                                     mesh_xyz_given=mesh_xyz_given))
+    try:
+        return _prepare(scenario, place=place, rpy_given=rpy_given, region_given=region_given,
+                        safe_given=safe_given, where_region=where_region,
+                        where_scenario=where_scenario, log=log)
+    finally:
+        GIVEN_OPTIONS.reset(token)
 
+
+def _given(scenario, *, place, rpy_given, region_given, safe_given, mesh_xyz_given
+           ) -> frozenset:
+    """The names of the placement options and scenario keys the user gave (before palpate's
+    placement fills any in)."""
+    s = scenario.surface
+    out = set()
+    if s.mesh_xyz:
+        out.add({True: "--mesh-xyz", False: "surface.mesh_xyz"}.get(
+            mesh_xyz_given, "--mesh-xyz (surface.mesh_xyz)"))
+    if s.centre:
+        out.add("surface.centre")
+    if place is not None:
+        out.add("--place")
+    if rpy_given:
+        out.add("--mesh-rpy")
+    if region_given:
+        out.add("--region")
+    if safe_given:
+        out.add("--safe-height")
+    return frozenset(out)
+
+
+def _prepare(scenario, *, place, rpy_given, region_given, safe_given, where_region,
+             where_scenario, log):
     from palpate.diagrams.survey import make_plan
     from palpate.app.placement import apply_placement
 
-    log = log or (lambda line: None)
     for line in apply_placement(scenario, place=place, rpy_given=rpy_given,
                                 region_given=region_given, safe_given=safe_given):
         log(line)
     plan = make_plan(scenario)
-    for line in mesh_placement(scenario, plan):
+    region = list(scenario.survey.region)
+    for line in mesh_placement(scenario, plan, region_given=region_given):
         log(line)
+    if list(scenario.survey.region) != region:
+        plan = make_plan(scenario)
     check_clearance(scenario, where=where_scenario)
     check_reach(scenario, plan, where=where_region)
+    if not region_given:
+        note = keep_region_on_surface(scenario, plan)
+        if note:
+            log(note)
+            plan = make_plan(scenario)
+            check_reach(scenario, plan, where=where_region)
     check_region_on_surface(scenario, plan, where=where_region)
     q0, note = start_pose(scenario, plan)
     if note:
         log(note)
         scenario.servo.q0 = [float(v) for v in q0]
-    if scenario.surface.mesh:
-        check_arm_clear(scenario, plan, scenario.servo.q0,
-                        where=f"--surface-mesh {Path(scenario.surface.mesh).name}")
-    return plan
+    verdict = check_survey_plan(scenario, plan)
+    for line in verdict.notes:
+        log(line)
+    return verdict.plan
 
 
 #: The measured real-time factor of a simulated survey (README: 5.9-7.7x on 2 cores) used to say
@@ -322,7 +597,7 @@ def surface_top(surface, region, *, n: int = 41) -> float:
     return float(np.nanmax(Z)) if np.isfinite(Z).any() else float("nan")
 
 
-def mesh_placement(scenario, plan) -> list[str]:
+def mesh_placement(scenario, plan, *, region_given: bool = True) -> list[str]:
     """Where a user mesh lies, as lines to print (frame W, metres): its bounding box, a hint
     when it is larger than a metre (millimetres?), a warning when it dips under the table top,
     and one naming every probe of ``plan`` that falls off the object onto the table. Refuses
@@ -363,13 +638,44 @@ def mesh_placement(scenario, plan) -> list[str]:
         raise input_error(f"none of the {len(plan)} probes lands on the object (bounding box "
                           f"x {x0:.3f}..{x1:.3f}, y {y0:.3f}..{y1:.3f}, z {z0:.3f}..{z1:.3f} m)",
                           where="--region (survey.region)", fix=fix)
+    if off and not region_given:
+        kept = _region_on_top(scenario, surface)
+        if kept is not None:
+            before = ", ".join(f"{v:.3f}" for v in scenario.survey.region)
+            scenario.survey.region = [float(v) for v in kept]
+            out.append(f"region: {len(off)} of {len(plan)} probes of the region {before} would "
+                       f"fall off the object onto the table; the region is kept on the "
+                       f"object's top: {', '.join(f'{v:.3f}' for v in kept)} (give --region "
+                       f"to survey the table beside it too)")
+            return out
     if off:
         names = ", ".join(f"(line {tg.line}, index {tg.index}) at ({tg.x:.3f}, {tg.y:.3f})"
                           for tg in off)
         out.append(f"warning: {len(off)} of {len(plan)} probes fall off the object onto the "
-                   f"table: {names}; move --region onto the object (x {x0:.3f}..{x1:.3f}, "
-                   f"y {y0:.3f}..{y1:.3f}) or the mesh with --mesh-xyz")
+                   f"table: {names} (the plan check below moves or drops each the arm cannot probe "
+                   f"cleanly); "
+                   f"to survey the object's top only, move --region onto it (x "
+                   f"{x0:.3f}..{x1:.3f}, y {y0:.3f}..{y1:.3f})")
     return out
+
+
+def _region_on_top(scenario, surface):
+    """The scenario's region kept on the object's top (frame W, metres): its overlap with the
+    largest reachable rectangle of the top the pad lands on whole
+    (palpate.app.placement.suggest_region) when that overlap is at least a pad across each way,
+    else that rectangle itself; None when the top has none."""
+    from palpate.app.placement import suggest_region
+    from palpate.models.tactile_module import PAD_SIZE
+
+    got = suggest_region(surface, scenario.table.top_z)
+    if got is None:
+        return None
+    (a, b, c, d), _ = got
+    x0, y0, x1, y1 = (float(v) for v in scenario.survey.region)
+    lo_x, lo_y, hi_x, hi_y = max(a, x0), max(b, y0), min(c, x1), min(d, y1)
+    if hi_x - lo_x >= PAD_SIZE[0] and hi_y - lo_y >= PAD_SIZE[1]:
+        return (lo_x, lo_y, hi_x, hi_y)
+    return (a, b, c, d)
 
 
 def start_pose(scenario, plan, *, clearance: float = CLEARANCE_M):
