@@ -12,11 +12,24 @@ Rates are MARG (9-axis) updates per second, best of a few runs, measured in one 
 - ``imufusion.Ahrs.update`` called per sample (C; x-io's Fusion, a different algorithm; no batch
   API, so a Python call per sample is part of its cost as it is for any Python user).
 Targets (issue 2): ours >= 20x ahrs and >= 1/4 of imufusion.
+
+End to end (issue 37): ``palpate fuse`` on the whole bundled trial written as an IMU CSV (44,015
+samples, 9 significant digits, 5 MB) against ``bench/ahrs_fuse_loop.py`` (the 20-line loop a
+user writes with ahrs: numpy's loadtxt, updateMARG per sample, savetxt), each a fresh process;
+CPU time (user + sys of the child, so the machine's load distorts it less than wall time),
+best of a few runs. One warm-up ``palpate fuse`` first (it builds the compiled kernels into the
+user's cache on a new machine: 10-30 s once, not counted). Target >= 20x.
 """
 
 from __future__ import annotations
 
+import os
+import resource
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -98,8 +111,35 @@ def _errors(trial: broad.BroadTrial) -> dict:
     }
 
 
+def _child_cpu_s(argv: list[str]) -> float:
+    """CPU time [s] (user + sys) of one child process running ``argv``."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def end_to_end(trial: broad.BroadTrial, quick: bool) -> dict:
+    """CPU seconds of ``palpate fuse`` and of the ahrs loop on the trial as a CSV file."""
+    with tempfile.TemporaryDirectory() as tmp:
+        csv = Path(tmp) / "broad02.csv"
+        t = np.arange(len(trial.w_S)) / trial.rate_hz
+        np.savetxt(csv, np.column_stack([t, trial.a_S, trial.w_S, trial.m_S]), fmt="%.9g",
+                   delimiter=",", header="t,ax,ay,az,gx,gy,gz,mx,my,mz", comments="")
+        rate = f"{trial.rate_hz:.6f}"
+        fuse = [sys.executable, "-m", "palpate", "fuse", str(csv), "--rate", rate, "--out",
+                str(Path(tmp) / "q.csv")]
+        loop = [sys.executable, str(Path(__file__).with_name("ahrs_fuse_loop.py")), str(csv),
+                rate, str(Path(tmp) / "q_ahrs.csv")]
+        _child_cpu_s(fuse)  # warm-up: builds the compiled kernels on a new machine
+        ours = min(_child_cpu_s(fuse) for _ in range(2 if quick else 5))
+        ahrs = min(_child_cpu_s(loop) for _ in range(1 if quick else 2))
+    return {"ours": ours, "ahrs": ahrs, "n": len(trial.w_S), "load": os.getloadavg()[0]}
+
+
 def run(quick: bool) -> list[dict]:
     trial = broad.load_trial_02()
+    e2e = end_to_end(trial, quick)
     r = _rates(trial, quick)
     load = "provisional: machine shared and loaded while measured"
     rows = [
@@ -122,6 +162,18 @@ def run(quick: bool) -> list[dict]:
         {"name": "fusion_ratio_vs_imufusion", "value": vs_imufusion, "unit": "x",
          "target": ">= 0.25", "passed": bool(vs_imufusion >= 0.25),
          "note": "ours / imufusion, same data, same run"},
+    ]
+    ratio = e2e["ahrs"] / e2e["ours"]
+    where = (f"{e2e['n']} samples of BROAD trial 02 as a 5 MB CSV; CPU (user+sys) of a fresh "
+             f"process, best of runs; load average {e2e['load']:.1f}")
+    rows += [
+        {"name": "fuse_end_to_end_cpu", "value": e2e["ours"], "unit": "s",
+         "note": f"palpate fuse IMU.csv --rate R --out Q.csv; {where}"},
+        {"name": "fuse_ahrs_loop_end_to_end_cpu", "value": e2e["ahrs"], "unit": "s",
+         "note": f"bench/ahrs_fuse_loop.py (loadtxt, updateMARG per sample, savetxt); {where}"},
+        {"name": "fuse_end_to_end_speedup_vs_ahrs", "value": ratio, "unit": "x",
+         "target": ">= 20", "passed": bool(ratio >= 20.0),
+         "note": "ahrs loop / palpate fuse, CPU, same file, same run (issue 37)"},
     ]
     errors = _errors(trial)
     for key, label in (("9axis", "9-axis"), ("6axis", "6-axis, constant heading offset removed"),

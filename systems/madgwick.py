@@ -34,7 +34,8 @@ Bad samples (never a NaN out):
   previous estimate is kept.
 
 Speed: a sequential filter cannot be vectorised over time, so the step is one scalar function
-(:func:`_run`, plain Python with ``math`` only) compiled once by numba (LLVM JIT, cached on disk).
+(:func:`_run`, plain Python with ``math`` only) compiled once by numba (ahead of time into the
+user's cache, else LLVM JIT; :func:`kernel`).
 CPython alone manages about 150k MARG updates/s at best, below the issue's targets (>= 20x
 ``ahrs`` and >= 1/4 of x-io's C ``imufusion``); compiled, the same source runs millions per second,
 and :func:`_run` stays readable (and testable uncompiled) as the single reference of the math.
@@ -197,16 +198,29 @@ def _run(state, samples, out, dt, beta, zeta):
     state[6] = bwz
 
 
+#: numba signature of :func:`_run` for the ahead-of-time module (palpate.compiled).
+_RUN_SIGNATURE = "void(f8[:], f8[:, :], f8[:, :], f8, f8, f8)"
+
+
 @functools.cache
 def kernel():
-    """:func:`_run` compiled by numba (imported here so that importing this module stays light).
+    """:func:`_run` compiled: the ahead-of-time module when it can be had, else numba's JIT.
 
-    ``cache=True`` keeps the machine code beside the source (or in numba's user cache when that
-    folder is read-only), so only the first run on a machine pays the ~2 s compilation.
-    Without a writable cache folder (a read-only install and no writable HOME) numba refuses
-    ``cache=True`` with a RuntimeError; then the kernel is compiled in memory for this process
-    (the same machine code, ~2 s per process) instead of failing.
+    First choice: numba's ahead-of-time build of :func:`_run` (:mod:`palpate.compiled`), made
+    once per machine in the user's cache (a read-only install works) and loaded in milliseconds
+    without importing numba (which alone costs about 0.4 s of CPU, and its JIT 1-2 s per
+    process): what a short ``palpate fuse`` needs. Without it (no C compiler, no cache folder,
+    ``PALPATE_NO_AOT=1``) numba's JIT: ``cache=True`` keeps the machine code beside the source
+    or in numba's user cache; without a writable cache folder numba refuses ``cache=True`` with
+    a RuntimeError and the kernel is compiled in memory for this process. Both compile the same
+    source with the same LLVM, so their results agree (tests/test_imu_fusion.py).
     """
+    from palpate import compiled
+
+    module = compiled.load(__name__, {"run": (_run, _RUN_SIGNATURE)},
+                           announce="palpate: compiling the Madgwick kernel")
+    if module is not None:
+        return module.run
     import numba
 
     try:

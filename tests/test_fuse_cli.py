@@ -135,3 +135,116 @@ def test_windows_line_endings_and_byte_order_mark(tmp_path, capsys):
     path.write_bytes(b"\xef\xbb\xbf" + GOOD.replace("\n", "\r\n").encode())
     assert main(["fuse", str(path), "--rate", "100"]) == 0
     assert capsys.readouterr().out.splitlines()[0] == "t,qw,qx,qy,qz"
+
+
+# --- the compiled CSV reader and writer (issue 37) and non-finite rows (issue 35) -------------
+
+def _general(path):
+    from palpate.io import imu_csv
+
+    text = path.read_bytes().decode("utf-8-sig").replace("\r\n", "\n")
+    return imu_csv._read_general(text, path.name)
+
+
+@pytest.mark.parametrize("newline, bom", [("\n", b""), ("\r\n", b"\xef\xbb\xbf")])
+def test_fast_reader_reads_exactly_what_the_general_reader_reads(tmp_path, newline, bom):
+    from palpate.io import imu_csv
+
+    rng = np.random.default_rng(7)
+    values = rng.standard_normal((300, 9)) * 10.0 ** rng.uniform(-25, 25, (300, 9))
+    formats = ["%.9g", "%.17g", "%r", "%.3e", "%f", "%.15g", "%.1E"]
+    lines = ["t,ax,ay,az,gx,gy,gz,mx,my,mz"]
+    for k, row in enumerate(values):
+        fmt = formats[k % len(formats)]
+        lines.append(",".join([repr(k * 0.01)] + [fmt % float(v) for v in row]))
+    lines.append("3.5,nan,inf,-inf,1e308,1E5,+3.5,.5,5.,-0")  # Python float()'s other spellings
+    path = tmp_path / "imu.csv"
+    path.write_bytes(bom + newline.join(lines).encode() + newline.encode())
+    assert imu_csv._read_fast(path.read_bytes().removeprefix(b"\xef\xbb\xbf")) is not None
+    t, cols, at = imu_csv.read_imu_csv(path, with_lines=True)
+    t2, cols2, at2 = _general(path)
+    np.testing.assert_array_equal(t, t2)
+    np.testing.assert_array_equal(at, at2)
+    for c in cols2:  # bit for bit, signs of zero and NaN included
+        assert cols[c].tobytes() == cols2[c].tobytes(), c
+
+
+@pytest.mark.parametrize("text", [
+    "t,ax,ay,az,gx,gy,gz\n0,0,0,9.8,0,0,0\n\n0.01,0,0,9.8,0,0,0\n",  # a blank line
+    "t,ax,ay,az,gx,gy,gz\n0,0,0,9.8,0,0,0\n0.01,0,0,9.8,0,0,\n",  # an empty field
+    't,ax,ay,az,gx,gy,gz\n0,0,0,9.8,0,0,"0"\n',  # quotes
+    "t,ax,ay,az,gx,gy,gz\n0,0,0,9.8, 0 ,0,0\n0.01,0,0,9.8,0,0,0\n",  # spaces
+])
+def test_files_outside_the_plain_form_go_through_the_general_reader(tmp_path, text):
+    from palpate.errors import InputError
+    from palpate.io import imu_csv
+
+    path = tmp_path / "imu.csv"
+    path.write_text(text)
+    try:
+        expected = _general(path)
+    except InputError as error:
+        with pytest.raises(InputError, match=str(error).split(":")[0]):
+            imu_csv.read_imu_csv(path)
+        return
+    got = imu_csv.read_imu_csv(path, with_lines=True)
+    np.testing.assert_array_equal(got[0], expected[0])
+    np.testing.assert_array_equal(got[2], expected[2])
+
+
+def test_quaternion_writer_is_exactly_printf_12g():
+    from palpate.io import imu_csv
+
+    rng = np.random.default_rng(3)
+    v = np.concatenate([
+        rng.uniform(-1.0, 1.0, 20000),
+        10.0 ** rng.uniform(-14, 14, 20000) * rng.choice([-1.0, 1.0], 20000),
+        np.arange(5000) / 285.714,
+        # exact decimal ties in the 13th digit (printf rounds the binary value: half to even)
+        (np.floor(rng.uniform(1e11, 1e12, 5000)) + 0.5) / 10.0 ** rng.integers(0, 22, 5000),
+        [0.5, 0.125, 2.5, 1e-5, 1e-4, 9.999999999995e-5, 999999999999.5, 99999999999.95, 1e11,
+         1e-11, 1.0000000000005, -0.0, 0.0, np.nan, np.inf, -np.inf, 1e-300, 5e-324, 1e308],
+    ])
+    v = v[: len(v) // 5 * 5].reshape(-1, 5)
+    text = imu_csv.format_quaternions(v[:, 0], v[:, 1:])
+    assert text == "t,qw,qx,qy,qz\n" + "".join(
+        "%.12g,%.12g,%.12g,%.12g,%.12g\n" % tuple(r) for r in v.tolist())
+
+
+def test_non_finite_rows_are_named_and_skipped_as_documented(tmp_path, capsys):
+    rows = ["t,ax,ay,az,gx,gy,gz,mx,my,mz"]
+    for k in range(20):
+        rows.append(f"{k * 0.01:g},0.1,0,9.8,0.2,0,0.1,20,0,-40")
+    rows[4] = "0.03,0.1,0,9.8,1e308,0,0.1,20,0,-40"  # gyroscope beyond any float's rotation
+    rows[7] = "0.06,nan,0,9.8,0.2,0,0.1,20,0,-40"
+    rows[9] = "0.08,0.1,0,9.8,0.2,inf,0.1,20,0,1e200"
+    path = tmp_path / "imu.csv"
+    path.write_text("\n".join(rows) + "\n")
+    assert main(["fuse", str(path), "--rate", "100"]) == 0
+    captured = capsys.readouterr()
+    q = np.array([[float(v) for v in line.split(",")] for line in captured.out.splitlines()[1:]])
+    assert np.all(np.isfinite(q))
+    err = captured.err
+    assert "2 of 20 rows have a gyroscope (gx, gy, gz) reading that is NaN, inf or beyond" in err
+    assert "(lines 5, 10)" in err
+    assert "1 of 20 rows have an accelerometer" in err and "(line 8)" in err
+    assert "1 of 20 rows have a magnetometer" in err and "(line 10)" in err
+    # 1e308 is skipped exactly like a missing (nan) reading, not frozen: same output
+    path.write_text("\n".join(rows).replace("1e308", "nan") + "\n")
+    assert main(["fuse", str(path), "--rate", "100"]) == 0
+    q_nan = np.array([[float(v) for v in line.split(",")]
+                      for line in capsys.readouterr().out.splitlines()[1:]])
+    np.testing.assert_array_equal(q, q_nan)
+    assert not np.array_equal(q[3, 1:], q[2, 1:])  # line 5: the correction still ran
+
+
+def test_compiled_modules_are_keyed_by_their_code_and_can_be_disabled(monkeypatch):
+    from palpate import compiled
+    from palpate.io import imu_csv
+
+    kernels = {"format_rows": (imu_csv._format_rows, "i8(f8[:, :], u1[:], i8[:], u1[:])")}
+    other = {"format_rows": (imu_csv._parse_rows, "i8(f8[:, :], u1[:], i8[:], u1[:])")}
+    assert compiled._key("x", kernels) != compiled._key("x", other)
+    assert compiled._key("x", kernels) == compiled._key("x", dict(kernels))
+    monkeypatch.setenv(compiled.DISABLE_ENV, "1")
+    assert compiled.load("palpate.io.imu_csv", kernels) is None

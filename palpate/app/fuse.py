@@ -7,15 +7,21 @@ named on stderr as a warning). The command palpate.commands.fuse only parses and
 from __future__ import annotations
 
 import math
+import os
 import sys
 from pathlib import Path
 
-import numpy as np
+# fuse runs no linear algebra: one BLAS thread spares OpenBLAS's pool start-up (about 0.1 s of
+# CPU on import). Only when numpy is not loaded yet and the user has not chosen.
+if "numpy" not in sys.modules:
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from palpate.errors import input_error
-from palpate.fileio import atomic_write_text
-from palpate.io.imu_csv import format_quaternions, read_imu_csv
-from palpate.outputs import check_output_dir, check_output_file
+import numpy as np  # noqa: E402
+
+from palpate.errors import input_error  # noqa: E402
+from palpate.fileio import atomic_write_text  # noqa: E402
+from palpate.io.imu_csv import format_quaternions, read_imu_csv  # noqa: E402
+from palpate.outputs import check_output_dir, check_output_file  # noqa: E402
 
 # Relative mismatch between --rate and the file's time stamps that is refused.
 RATE_TOLERANCE = 0.05
@@ -26,8 +32,21 @@ WARN_STEP_DEG = 5.0
 #: From this step [deg] on (beta dt >= 0.71) the estimate can turn by a quarter turn or more on
 #: every sample, up to flipping (180 deg at beta dt >= 1): refused.
 MAX_STEP_DEG = 90.0
-#: Share of samples with no usable accelerometer (zero, NaN or inf) above which fuse warns.
+#: Share of samples with a zero accelerometer above which fuse warns.
 WARN_INVALID_ACCEL = 0.1
+#: A reading beyond this magnitude is unusable: the filter squares readings (sums of squares
+#: overflow to inf from about 1.3e154) and a gyroscope this large turns the estimate by more
+#: than any float can hold. Such rows are reported like NaN and inf (_check_non_finite).
+LARGEST_READING = 1e150
+#: Rows named in a warning (then "..." and the count).
+SHOWN_ROWS = 5
+#: What the filter does with an unusable reading of each sensor (systems/madgwick.py).
+_SKIPPED = {
+    "gyroscope": "no rotation is integrated there (the estimate is only corrected toward "
+                 "gravity and the field)",
+    "accelerometer": "no correction there (gravity nor field): the gyroscope is integrated alone",
+    "magnetometer": "the gravity-only (6-axis) correction there",
+}
 
 
 def _check_option(name: str, value: float, *, positive: bool) -> None:
@@ -99,31 +118,60 @@ def _check_beta(beta: float, rate: float) -> None:
               f"{WARN_STEP_DEG:g} deg", file=sys.stderr)
 
 
+def _unusable(v: np.ndarray) -> np.ndarray:
+    """Rows of (N, 3) readings with a NaN, an inf or a component beyond LARGEST_READING."""
+    with np.errstate(invalid="ignore"):
+        return ~np.all(np.abs(v) <= LARGEST_READING, axis=1)
+
+
+def _check_non_finite(cols: dict, lines: np.ndarray, name: str) -> None:
+    """Name on stderr, per sensor, the rows whose reading is NaN, inf or beyond
+    LARGEST_READING (count and file lines), and make those readings NaN in ``cols``: the filter
+    then skips that sensor's reading there (madgwick's bad-sample rules, _SKIPPED); the estimate
+    never becomes NaN. A file whose accelerometer is unusable in every row is refused by
+    _check_accelerometer."""
+    sensors = [("gyroscope", "gx", "gy", "gz"), ("accelerometer", "ax", "ay", "az")]
+    if "mx" in cols:
+        sensors.append(("magnetometer", "mx", "my", "mz"))
+    for sensor, *axes in sensors:
+        bad = np.flatnonzero(_unusable(np.column_stack([cols[a] for a in axes])))
+        if not len(bad):
+            continue
+        for a in axes:
+            cols[a][bad] = np.nan
+        shown = ", ".join(str(int(k)) for k in lines[bad[:SHOWN_ROWS]])
+        more = f" ... ({len(bad) - SHOWN_ROWS} more)" if len(bad) > SHOWN_ROWS else ""
+        article = "an" if sensor[0] in "aeiou" else "a"
+        print(f"palpate fuse: warning: {name}: {len(bad)} of {len(lines)} rows have {article} "
+              f"{sensor} "
+              f"({', '.join(axes)}) reading that is NaN, inf or beyond {LARGEST_READING:g} "
+              f"(line{'s' if len(bad) > 1 else ''} {shown}{more}); the filter skips it: "
+              f"{_SKIPPED[sensor]}", file=sys.stderr)
+
+
 def _check_accelerometer(cols: dict, name: str) -> None:
-    """Refuse a file whose accelerometer is zero or not finite in every row (the filter has no
-    gravity to correct against: it would print the identity throughout); warn when more than
-    WARN_INVALID_ACCEL of the rows are."""
+    """Refuse a file whose accelerometer is zero or unusable (_unusable) in every row (the
+    filter has no gravity to correct against: it would print the identity throughout); warn
+    when more than WARN_INVALID_ACCEL of the rows are zero (unusable rows are named by
+    _check_non_finite)."""
     a = np.column_stack([cols["ax"], cols["ay"], cols["az"]])
-    with np.errstate(over="ignore", invalid="ignore"):
-        n2 = np.einsum("ij,ij->i", a, a)
-    bad = ~(np.isfinite(n2) & (n2 > 0.0))
+    zero = np.all(a == 0.0, axis=1)
+    bad = zero | _unusable(a)
     if bad.all():
-        what = "zero" if np.all(a == 0.0) else "zero or not a finite number"
+        what = "zero" if np.all(a == 0.0) else f"zero, NaN, inf or beyond {LARGEST_READING:g}"
         raise input_error(f"the accelerometer (ax, ay, az) is {what} in every one of the "
                           f"{len(a)} rows", where=f"{name} columns ax,ay,az",
                           fix="check the file's accelerometer columns (m/s^2): without gravity "
                               "the filter has no reference and would report the identity")
-    if bad.mean() > WARN_INVALID_ACCEL:
-        first = int(np.flatnonzero(bad)[0]) + 1
-        print(f"palpate fuse: warning: {name}: the accelerometer is zero or not finite in "
-              f"{int(bad.sum())} of {len(a)} rows (first: sample {first}); the filter skips "
+    if zero.mean() > WARN_INVALID_ACCEL:
+        first = int(np.flatnonzero(zero)[0]) + 1
+        print(f"palpate fuse: warning: {name}: the accelerometer is zero in "
+              f"{int(zero.sum())} of {len(a)} rows (first: sample {first}); the filter skips "
               "their gravity correction and integrates the gyroscope alone there",
               file=sys.stderr)
     if "mx" in cols:
         m = np.column_stack([cols["mx"], cols["my"], cols["mz"]])
-        with np.errstate(over="ignore", invalid="ignore"):
-            m2 = np.einsum("ij,ij->i", m, m)
-        if not (np.isfinite(m2) & (m2 > 0.0)).any():
+        if (np.all(m == 0.0, axis=1) | _unusable(m)).all():
             print(f"palpate fuse: warning: {name}: the magnetometer (mx, my, mz) is zero or not "
                   "finite in every row: the fusion is 6-axis (no heading reference)",
                   file=sys.stderr)
@@ -157,10 +205,11 @@ def fuse_file(imu_csv, *, rate: float, beta: float = 0.1, zeta: float = 0.0, sti
             raise input_error(f"{path} is a directory", where="--out",
                               fix="give a file name for t,qw,qx,qy,qz")
         check_output_file(path, where="--out", suffix=".csv")  # a tty, another command's file
-    t, cols = read_imu_csv(imu_csv)
+    t, cols, lines = read_imu_csv(imu_csv, with_lines=True)
     _check_rate(t, rate, name)
     _check_beta(beta, rate)
     _check_accelerometer(cols, name)
+    _check_non_finite(cols, lines, name)
     w_S = np.column_stack([cols["gx"], cols["gy"], cols["gz"]])
     a_S = np.column_stack([cols["ax"], cols["ay"], cols["az"]])
     m_S = np.column_stack([cols["mx"], cols["my"], cols["mz"]]) if "mx" in cols else None
