@@ -530,6 +530,59 @@ def conservative_calibration(fit: bool = False) -> list[str]:
 _LAST = {}
 
 
+#: Surfaces of the local-experts rows (issue 37): a smooth one and two with fine relief.
+LOCAL_GP_SURFACES = ("convex_peak", "many_bumps", "waves")
+
+
+def local_gp(quick: bool) -> list[dict]:
+    """The local-experts GP (systems/gp_local.py) against the exact GP: RMSE of both at 20x20
+    noisy contacts (forced local: 8 tiles), the local GP at 50x50 (2,500 contacts, where it is
+    chosen automatically) against the exact at 20x20, and fit CPU times at 5x5 (exact), 20x20
+    (exact) and 50x50 (local). Fit = hyperparameter search + factors; CPU by process_time."""
+    from palpate.systems import gp_local
+    from palpate.systems.gp_surface import fit_gp_surface
+
+    rows = []
+    names = LOCAL_GP_SURFACES[:2] if quick else LOCAL_GP_SURFACES
+    seeds = (1,) if quick else (1, 2, 3)
+    ratio_worst, dense_worst = 0.0, 0.0
+    t_fit = {25: [], 400: [], 2500: []}
+    for name in names:
+        surf = truth_surfaces.get_surface(name)
+        qx, qy, zt = _scoring_grid(surf)
+        for seed in seeds:
+            rmse = {}
+            for side in (5, 20, 50):
+                p0, n0, _, _ = _exact_contacts(surf, side, side)
+                p, n = _contacts(p0, n0, seed)
+                t0 = time.process_time()
+                g = fit_gp_surface(p, n)
+                t_fit[side * side].append(time.process_time() - t0)
+                rmse[side] = float(np.sqrt(np.mean((g.height(qx, qy) - zt) ** 2)))
+                if side == 20:
+                    local = gp_local.fit_local_gp_surface(p, n)
+                    rmse["local20"] = float(np.sqrt(np.mean((local.height(qx, qy) - zt) ** 2)))
+            ratio_worst = max(ratio_worst, rmse["local20"] / rmse[20])
+            dense_worst = max(dense_worst, rmse[50] / rmse[20])
+    where = f"{', '.join(names)}, noise seeds {seeds}, 0.5 mm / 3 deg"
+    rows.append(dict(name="surface.gp_local.rmse_vs_exact_400_worst", value=ratio_worst,
+                     unit="x", target="<= 1.10", passed=bool(ratio_worst <= 1.10),
+                     note=f"local / exact GP RMSE at 20x20, worst case; {where}"))
+    rows.append(dict(name="surface.gp_local.rmse_2500_vs_exact_400_worst", value=dense_worst,
+                     unit="x", target="<= 1", passed=bool(dense_worst <= 1.0),
+                     note=f"50x50 (local, automatic) / 20x20 (exact) RMSE, worst case; {where}"))
+    med = {k: float(np.median(v)) for k, v in t_fit.items()}
+    for k, v in med.items():
+        rows.append(dict(name=f"surface.gp_fit_cpu_{k}", value=v, unit="s",
+                         note=f"fit_gp_surface CPU, median over {where}"
+                              + (" (local experts)" if k > gp_local.EXACT_LIMIT else "")))
+    rows.append(dict(name="surface.gp_fit_cpu_2500_over_25", value=med[2500] / med[25],
+                     unit="x", target="<= 25", passed=bool(med[2500] / med[25] <= 25),
+                     note="the fit alone (not palpate estimate end to end: its quality pass and "
+                          "mesh std are issue 32's)"))
+    return rows
+
+
 def run(quick: bool) -> list[dict]:
     table, names, grids, calib = accuracy(quick)
     agg = aggregate(table, names, grids)
@@ -537,6 +590,7 @@ def run(quick: bool) -> list[dict]:
     print(format_table(agg, grids), file=sys.stderr)
     rows = targets(table, agg, names, grids, calib)
     rows += speed(quick)
+    rows += local_gp(quick)
     return rows
 
 

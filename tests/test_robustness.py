@@ -385,13 +385,14 @@ def test_horizontal_or_inward_normals_are_warned_naming_the_rows(tmp_path):
 
 def test_size_limits_are_named_up_front(tmp_path):
     from palpate.io.contacts import MAX_CONTACTS
-    from palpate.app.estimate import MAX_GP_CONTACTS
+    from palpate.app.estimate import MAX_ESTIMATE_GP_CONTACTS
 
-    rows = [f"{a},{i},{0.1 + 1e-4 * i:.5f},{0.001 * a:.4f},0.02,0,0,1"
-            for a in range(30) for i in range(30)]
+    rows = [f"{a},{i},{0.1 + 1e-5 * i:.5f},{0.001 * a:.4f},0.02,0,0,1"
+            for a in range(101) for i in range(100)]
     path = _contacts_file(tmp_path, rows)
     rc, _, err = call(["estimate", path, "--out", str(tmp_path / "o")])
-    assert rc == 2 and f"900 contacts, above the GP's limit of {MAX_GP_CONTACTS}" in err, err
+    assert rc == 2 and ("10100 contacts, above the GP's limit of "
+                        f"{MAX_ESTIMATE_GP_CONTACTS}") in err, err
     rc, _, err = call(["estimate", path, "--method", "thesis-highest", "--mesh-samples",
                        "100000", "--out", str(tmp_path / "o")])
     assert rc == 2 and "--mesh-samples: --mesh-samples 100000 makes a mesh" in err, err

@@ -34,9 +34,12 @@ def estimate_file(*, contacts, out, method: str, mesh_samples: int = 9,
                               pad_calibration=pad_calibration)
 
 
-#: Most contacts the GP estimator is given (measured, 2 shared cores: 100 contacts 3.9 s CPU,
-#: 400 15 s; 1000 did not finish in 5 min).
+#: Most probes of a survey whose estimator is the GP (preflight, sweep): the survey's GP is the
+#: exact, incremental one (measured, 2 shared cores: 100 contacts 3.9 s CPU, 400 15 s).
 MAX_GP_CONTACTS = 500
+#: Most contacts ``palpate estimate`` gives the GP: above the exact GP's 500 the fit is the local
+#: experts' (systems/gp_local.py, linear in the contacts), up to their limit.
+MAX_ESTIMATE_GP_CONTACTS = 10_000
 #: Most vertices of the written mesh (about 100 MB of OBJ text; beyond it a mistake).
 MAX_MESH_VERTICES = 2_000_000
 
@@ -60,6 +63,7 @@ def _read_for(contacts, method: str):
 
 def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration=None) -> dict:
     (p, n, lines, idx, _, recorded), plane = _read_for(contacts, method)
+    _check_gp_size(p, contacts, method)  # before any work
     quality = file_quality(p, n, recorded)
     cal = None
     if pad_calibration is not None:
@@ -68,12 +72,6 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
         cal = read_pad_calibration(pad_calibration)
         p = apply_pad_calibration(p, n, cal)
     family, guard, rule = parse_method(method)
-    if family == "gp" and len(p) > MAX_GP_CONTACTS:
-        raise input_error(f"{len(p)} contacts, above the GP's limit of {MAX_GP_CONTACTS} (its "
-                          "hyperparameter fit grows with the cube of the count: 400 contacts "
-                          "take about 15 s, 1000 over 5 min)", where=f"{Path(contacts).name}",
-                          fix="use --method thesis-highest (linear in the contacts), or "
-                              "estimate a part of the survey")
     if mesh_samples < 2:
         raise input_error(f"--mesh-samples is {mesh_samples}", where="--mesh-samples",
                           fix="give 2 or more samples per patch side")
@@ -134,6 +132,16 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
         (tmp / "patches.json").write_text(json.dumps(patches.to_json(), indent=1) + "\n")
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def _check_gp_size(p, contacts, method: str) -> None:
+    if parse_method(method)[0] == "gp" and len(p) > MAX_ESTIMATE_GP_CONTACTS:
+        raise input_error(f"{len(p)} contacts, above the GP's limit of "
+                          f"{MAX_ESTIMATE_GP_CONTACTS} (its "
+                          "local experts hold about 75 kB per contact)",
+                          where=f"{Path(contacts).name}",
+                          fix="use --method thesis-highest (linear in the contacts), or "
+                              "estimate a part of the survey")
 
 
 def file_quality(p_W, n_W, recorded) -> np.ndarray:
