@@ -179,7 +179,31 @@ def probe_timing(result) -> dict:
                 j -= 1
             lat.append(float(r.t_contact - t[j]))
     out["detector_latency_s"] = _stats(lat)
+    if "phase" in result.logs and len(records) > 1:
+        t, code = result.logs["phase"]
+        out["phase_s"] = phase_times(t, code, records)
     return out
+
+
+def phase_times(t, code, records) -> dict:
+    """Where a probe cycle's time goes (issue 37): per controller phase (probe_state.PHASES),
+    the median and max seconds it held over the cycles between consecutive recorded contacts
+    ``records`` [s]; each sample of the phase log (times ``t`` [s], phase codes ``code``)
+    holds until the next."""
+    from palpate.systems.probe_state import PHASES
+
+    t = np.asarray(t, float).reshape(-1)
+    code = np.rint(np.asarray(code, float).reshape(len(t), -1)[:, 0]).astype(int)
+    if len(t) < 2:
+        return {}
+    dt = np.diff(t)
+    cycle = np.searchsorted(np.asarray(records, float), t[:-1], side="right") - 1
+    inside = (cycle >= 0) & (cycle < len(records) - 1)
+    per = np.zeros((len(records) - 1, len(PHASES)))
+    ok = inside & (code[:-1] >= 0) & (code[:-1] < len(PHASES))
+    np.add.at(per, (cycle[ok], code[:-1][ok]), dt[ok])
+    return {name: {"median": float(np.median(per[:, k])), "max": float(np.max(per[:, k]))}
+            for k, name in enumerate(PHASES) if np.any(per[:, k] > 0.0)}
 
 
 def _adaptive_metrics(result, scenario) -> dict | None:
