@@ -30,8 +30,8 @@ import math
 
 import numpy as np
 
-from palpate.systems.gp_kernel import HYPER_SEARCH_MAX, GPHyper, plane_mean, \
-    search_hyperparameters
+from palpate.systems.gp_kernel import (HYPER_SEARCH_MAX, GPHyper, _query_all_cov, plane_mean,
+                                       search_hyperparameters)
 from palpate.systems.gp_surface import SEARCH_MAX_EXTRA_M, GPState, GPSurface, QUERY_CHUNK
 
 #: Above this many contacts fit_gp_surface hands the fit over to the local experts (the exact
@@ -169,12 +169,19 @@ class LocalGPSurface(GPSurface):
                 for c in range(0, len(use), QUERY_CHUNK):
                     u = use[c:c + QUERY_CHUNK]
                     at, qc, wu = ids[u], q[ids[u]], w[u]
-                    zi, si = e._height_std(qc, want_std)
+                    if want_slopes:  # heights and slopes from one covariance
+                        k = len(qc)
+                        pred = _query_all_cov(qc, e.X, e.hyper) @ e._alpha
+                        zi = e._plane_at(qc) + pred[:k]
+                        gxi, gyi = e.plane[1] + pred[k:2 * k], e.plane[2] + pred[2 * k:]
+                        if want_std:
+                            si = e._height_std(qc, True)[1]
+                    else:
+                        zi, si = e._height_std(qc, want_std)
                     z[at] += wu * zi
                     if want_std:
                         second[at] += wu * (si * si + zi * zi)
                     if want_slopes:
-                        gxi, gyi = e.slopes(qc[:, 0], qc[:, 1])
                         gx[at] += wu * gxi + dwx[u] * wy[u] * zi
                         gy[at] += wu * gyi + wx[u] * dwy[u] * zi
         std = None
