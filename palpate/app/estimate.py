@@ -137,8 +137,9 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
 def _check_gp_size(p, contacts, method: str) -> None:
     if parse_method(method)[0] == "gp" and len(p) > MAX_ESTIMATE_GP_CONTACTS:
         raise input_error(f"{len(p)} contacts, above the GP's limit of "
-                          f"{MAX_ESTIMATE_GP_CONTACTS} (its "
-                          "local experts hold about 75 kB per contact)",
+                          f"{MAX_ESTIMATE_GP_CONTACTS} (the "
+                          "estimate with its quality pass takes about 30 ms of CPU per contact: "
+                          "2,500 in 74 s)",
                           where=f"{Path(contacts).name}",
                           fix="use --method thesis-highest (linear in the contacts), or "
                               "estimate a part of the survey")
