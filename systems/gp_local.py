@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy import linalg
 
 from palpate.systems.gp_kernel import (HYPER_SEARCH_MAX, GPHyper, _query_all_cov, plane_mean,
                                        search_hyperparameters)
@@ -115,6 +116,29 @@ class _Axis:
         return lo, hi
 
 
+def _expert_height_std(e: GPSurface, q, want_std: bool):
+    """An expert's (mean, std or None) at points q (m, 2): GPSurface._height_std's numbers,
+    with the kernel's three columns per contact computed from the coordinate differences
+    directly (no (m, k, 2) difference array, no stacking for the mean alone)."""
+    length, signal = e.hyper.crossed()
+    inv_l2 = 1.0 / (length * length)
+    dx = q[:, 0, None] - e.X[None, :, 0]
+    dy = q[:, 1, None] - e.X[None, :, 1]
+    k = (signal * signal) * np.exp(-0.5 * (dx * dx + dy * dy) * inv_l2)
+    kx = k * dx * inv_l2
+    ky = k * dy * inv_l2
+    a = e._alpha.reshape(-1, 3)
+    z = e._plane_at(q) + k @ a[:, 0] + kx @ a[:, 1] + ky @ a[:, 2]
+    if not want_std:
+        return z, None
+    Kf = np.empty(k.shape + (3,))
+    Kf[..., 0], Kf[..., 1], Kf[..., 2] = k, kx, ky
+    v = linalg.solve_triangular(e._chol, Kf.reshape(len(q), -1).T, lower=True,
+                                check_finite=False)
+    var = e.hyper.signal_m ** 2 - np.einsum("ij,ij->j", v, v)
+    return z, np.sqrt(np.maximum(var, 0.0))
+
+
 class LocalGPSurface(GPSurface):
     """Posterior height field z = f(x, y) in W [m] blended from local exact GPs (experts).
 
@@ -177,7 +201,7 @@ class LocalGPSurface(GPSurface):
                         if want_std:
                             si = e._height_std(qc, True)[1]
                     else:
-                        zi, si = e._height_std(qc, want_std)
+                        zi, si = _expert_height_std(e, qc, want_std)
                     z[at] += wu * zi
                     if want_std:
                         second[at] += wu * (si * si + zi * zi)

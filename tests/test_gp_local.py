@@ -85,3 +85,13 @@ def test_above_the_exact_limit_the_fit_hands_over_and_leave_one_out_finds_an_out
     with pytest.raises(ValueError, match="above the limit"):
         gp_local.fit_local_gp_surface(np.zeros((gp_local.MAX_CONTACTS + 1, 3)),
                                       np.tile([0.0, 0.0, 1.0], (gp_local.MAX_CONTACTS + 1, 1)))
+
+
+def test_the_experts_fast_query_is_the_exact_gps_query():
+    _, p, n = _survey("waves", 8, 8, seed=2)
+    g = fit_gp_surface(p, n)  # an exact GPSurface: the experts are of this class
+    q = np.random.default_rng(4).uniform(p[:, :2].min(0), p[:, :2].max(0), (500, 2))
+    z, s = gp_local._expert_height_std(g, q, True)
+    z0, s0 = g._height_std(q, True)
+    np.testing.assert_allclose(z, z0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(s, s0, rtol=0, atol=1e-12)
