@@ -137,9 +137,46 @@ def _existing_ancestor(p: Path, where: str) -> Path:
     return probe
 
 
-def check_output_dir(path: str | os.PathLike, *, where: str = "--out") -> Path:
+def owned_ancestor(path: str | os.PathLike) -> tuple[Path, str] | None:
+    """The nearest directory strictly above ``path`` (resolved) that holds a palpate command's
+    outputs (its manifest, or an older directory's files), with that command; None when no
+    directory above it does."""
+    real = resolved(path)
+    for above in real.parents:
+        try:
+            owner = _recorded_by(above)
+        except OSError:  # an unreadable directory above: nothing can be said of it
+            owner = None
+        if owner:
+            return above, owner
+    return None
+
+
+def check_not_inside_outputs(path: str | os.PathLike, *, command: str | None = None,
+                             where: str = "--out") -> None:
+    """Refuse an output that lies inside another command's output directory at any depth (a
+    deploy's ``streams/`` or ``report/``, a simulate's ``streams/``): writing there would
+    replace or mix with what that command recorded. The sentence names the owner."""
+    from palpate.errors import input_error
+
+    hit = owned_ancestor(path)
+    if hit is None:
+        return
+    above, owner = hit
+    manifest = read_manifest(above) or {}
+    when = f", {manifest['time']}" if manifest.get("time") else ""
+    precious = " (data recorded on the arm)" if owner == "palpate deploy" else ""
+    who = f"`{command}`" if command else "this command"
+    raise input_error(f"{path} lies inside {above}, which holds the outputs of `{owner}`{when}"
+                      f"{precious}; {who} would write into them", where=where,
+                      fix=f"give a place outside {above}")
+
+
+def check_output_dir(path: str | os.PathLike, *, where: str = "--out",
+                     command: str | None = None) -> Path:
     """Refuse, before anything runs, an output directory that cannot be written: an existing
-    file, a dangling link, a path below a file, a read-only or immutable directory."""
+    file, a dangling link, a path below a file, a read-only or immutable directory, a place
+    inside another command's outputs (:func:`check_not_inside_outputs`)."""
     from palpate.errors import input_error
 
     p = Path(path).expanduser()
@@ -149,16 +186,18 @@ def check_output_dir(path: str | os.PathLike, *, where: str = "--out") -> Path:
     if p.exists() and not p.is_dir():
         raise input_error(f"{p} is an existing file, not a directory", where=where,
                           fix="give a directory (it is created if needed)")
+    check_not_inside_outputs(p, command=command, where=where)
     _existing_ancestor(p, where)
     return p
 
 
 def check_output_file(path: str | os.PathLike, *, where: str = "--out", inputs=(),
-                      suffix: str | None = None) -> Path:
+                      suffix: str | None = None, command: str | None = None) -> Path:
     """Refuse, before anything runs, an output file that cannot be written or must not be: a
     directory, a device or a terminal, a place that is not writable, one of the command's
     ``inputs`` (or a file inside an input directory), a file another palpate command recorded
-    (its directory's manifest lists it, e.g. a deploy's contacts.csv). Returns the path."""
+    (its directory's manifest lists it, e.g. a deploy's contacts.csv), a file anywhere inside
+    another command's output directory (a deploy's ``streams/arm.csv``). Returns the path."""
     from palpate.errors import input_error
 
     p = Path(path).expanduser()
@@ -184,6 +223,7 @@ def check_output_file(path: str | os.PathLike, *, where: str = "--out", inputs=(
         raise input_error(f"{p} is an output of `{owner.get('command') or recorded}` in "
                           f"{real.parent}; writing there would replace it", where=where,
                           fix="give a file outside that output directory")
+    check_not_inside_outputs(p, command=command, where=where)
     if real.exists():
         if not os.access(real, os.W_OK):
             raise input_error(f"{p} is not writable", where=where,
@@ -244,7 +284,9 @@ def _recorded_by(directory: Path) -> str | None:
 
 #: Commands whose outputs another command may write over (the same kind of output). A deploy's
 #: directory takes its own estimate (``palpate deploy`` writes surface.obj through estimate).
-COMPATIBLE = {"palpate deploy": {"palpate deploy"}}
+COMPATIBLE = {"palpate deploy": {"palpate deploy"},
+              "palpate texture record": {"palpate texture generate"},
+              "palpate texture generate": {"palpate texture record"}}
 
 
 def check_written_by(directory: str | os.PathLike, command: str, *,
@@ -274,7 +316,7 @@ def claim_output_dir(path: str | os.PathLike, *, command: str, inputs=(),
     (:func:`check_output_dir`), not an input nor inside or around one
     (:func:`check_not_an_input`), not written by another kind of command
     (:func:`check_written_by`). Returns the path."""
-    p = check_output_dir(path, where=where)
+    p = check_output_dir(path, where=where, command=command)
     check_not_an_input(p, inputs, where=where)
     check_written_by(p, command, where=where)
     return p

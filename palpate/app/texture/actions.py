@@ -169,7 +169,7 @@ def generate(opts) -> list[str]:
     """A generated labelled set (palpate.app.texture.generator) in ``opts.out``."""
     from palpate.app.texture.generator import (SensorSpec, TrialSpec, VibrationChannel,
                                                write_generated_set)
-    from palpate.outputs import check_output_dir
+    from palpate.outputs import claim_output_dir
 
     if not (math.isfinite(opts.rate) and 200.0 <= opts.rate <= 3000.0):
         raise input_error(f"{opts.rate}", where="--rate", fix="give 200 to 3000 Hz")
@@ -185,7 +185,7 @@ def generate(opts) -> list[str]:
     channels = (VibrationChannel(),) if opts.vibration_channels == 1 else (
         VibrationChannel("vibration_1_V"),
         VibrationChannel("vibration_2_V", f_n_hz=900.0, zeta=0.5, gain=0.01))
-    check_output_dir(opts.out)
+    claim_output_dir(opts.out, command="palpate texture generate")  # never into a survey's
     files = write_generated_set(opts.out, trials=opts.trials, seed=opts.seed,
                                 sensor=SensorSpec(rate_hz=opts.rate, vibration=channels),
                                 trial=TrialSpec(speed_m_s=(lo * 1e-3, hi * 1e-3)))
