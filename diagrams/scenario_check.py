@@ -36,6 +36,68 @@ MESH_SCALE_RANGE = (1e-6, 1e3)
 MAX_PLACEMENT_M = 10.0
 
 
+#: Most probes of one survey (a grid, an adaptive budget, a seed grid): the same limit as
+#: ``--grid`` (palpate.systems.survey_plan.parse_grid); checked before any plan is allocated.
+MAX_SURVEY_PROBES = 10_000
+#: Closest two neighbouring probes of a grid may be [m]: the pad is 24 mm across, so closer
+#: probes press the same patch (a region nanometres wide would probe one spot four times).
+MIN_PROBE_SPACING_M = 1e-3
+#: Longest survey.dwell_s and survey.move_s [s]: the thesis dwells 0.5 s and moves in about 1 s;
+#: beyond a minute per probe the survey's time budget is meaningless (1e308 s overflows it).
+MAX_PROBE_TIME_S = 60.0
+#: Most cells per side of a generated surface mesh (cells^2 triangles are allocated).
+MAX_MESH_CELLS = 2000
+#: Highest sensor rate [Hz]: the simulation steps every sensor period (LSM9DS0's fastest output
+#: is 1.6 kHz, the barometer's 1 kHz is generous).
+MAX_SENSOR_RATE_HZ = 10_000.0
+
+
+def _validate_sizes(s, where: str) -> None:
+    """Every size that allocates (probes, mesh cells, sensor samples) bounded, before anything
+    is allocated, with the limit and the fix in the sentence (issue 35)."""
+    r = _require
+    v = s.survey
+    n = MAX_SURVEY_PROBES
+    for name in ("lines", "points"):
+        value = getattr(v, name)
+        r(isinstance(value, int) and not isinstance(value, bool) and value <= n,
+          f"survey.{name}", value, f"use at most {n} (a survey takes at most {n} probes)",
+          where)
+    r(v.lines * v.points <= n, "survey.lines x survey.points", f"{v.lines}x{v.points}",
+      f"use at most {n} probes ({v.lines * v.points} asked); a larger survey is several "
+      "surveys", where)
+    a = v.adaptive
+    r(isinstance(a.budget, int) and a.budget <= n, "survey.adaptive.budget", a.budget,
+      f"use at most {n} probes", where)
+    if len(a.seed_grid) == 2:
+        r(all(abs(k) <= n for k in a.seed_grid) and a.seed_grid[0] * a.seed_grid[1] <= n,
+          "survey.adaptive.seed_grid", a.seed_grid, f"use at most {n} seed probes", where)
+    for name in ("dwell_s", "move_s"):
+        value = getattr(v, name)
+        r(value <= MAX_PROBE_TIME_S, f"survey.{name}", value,
+          f"use at most {MAX_PROBE_TIME_S:g} s per probe (the thesis: dwell 0.5 s, move 1 s)",
+          where)
+    r(s.surface.mesh_cells <= MAX_MESH_CELLS, "surface.mesh_cells", s.surface.mesh_cells,
+      f"use at most {MAX_MESH_CELLS} cells per side (cells^2 triangles are made)", where)
+    for group in ("accelerometer", "gyroscope", "magnetometer", "barometer"):
+        rate = getattr(s, group).rate_hz
+        r(rate <= MAX_SENSOR_RATE_HZ, f"{group}.rate_hz", rate,
+          f"use at most {MAX_SENSOR_RATE_HZ:g} Hz (the LSM9DS0's fastest is 1.6 kHz, the "
+          "MPL115A2 about 1 kHz)", where)
+    if len(v.region) == 4 and len(a.seed_grid) == 2:
+        x0, y0, x1, y1 = v.region
+        lines, points = (a.seed_grid if a.enabled else (v.lines, v.points))
+        for count, span, key in ((points, x1 - x0, "x"), (lines, y1 - y0, "y")):
+            if count > 1 and 0 <= span / (count - 1) < MIN_PROBE_SPACING_M:
+                raise input_error(
+                    f"'survey.region' {list(v.region)} is {span * 1e3:.6g} mm along {key} for "
+                    f"{count} probes: {span / (count - 1) * 1e3:.3g} mm apart, under "
+                    f"{MIN_PROBE_SPACING_M * 1e3:g} mm (the 24 mm pad presses the same patch)",
+                    where=where, fix=f"widen the region to at least "
+                                     f"{MIN_PROBE_SPACING_M * (count - 1) * 1e3:g} mm along "
+                                     f"{key} or probe fewer points")
+
+
 def _require(cond: bool, key: str, value, fix: str, where: str) -> None:
     if not cond:
         raise input_error(f"'{key}' is {value!r}", where=where, fix=fix)
@@ -204,6 +266,7 @@ def validate(scenario: Scenario, *, where: str = "scenario") -> Scenario:
         r(getattr(b, name) >= 0, f"barometer.{name}", getattr(b, name), "use a value >= 0",
           where)
     v = s.survey
+    _validate_sizes(s, where)
     r(v.lines >= 1, "survey.lines", v.lines, "use at least 1 line", where)
     r(v.points >= 1, "survey.points", v.points, "use at least 1 point per line", where)
     r(len(v.region) == 4 and v.region[2] >= v.region[0] and v.region[3] >= v.region[1],
@@ -244,5 +307,6 @@ def validate(scenario: Scenario, *, where: str = "scenario") -> Scenario:
     return s
 
 
-__all__ = ["FORCE_STEP_FRACTION", "MAX_PLACEMENT_M", "MESH_SCALE_RANGE", "config_fields",
-           "max_time_step", "validate"]
+__all__ = ["FORCE_STEP_FRACTION", "MAX_MESH_CELLS", "MAX_PLACEMENT_M", "MAX_PROBE_TIME_S",
+           "MAX_SENSOR_RATE_HZ", "MAX_SURVEY_PROBES", "MIN_PROBE_SPACING_M", "MESH_SCALE_RANGE",
+           "config_fields", "max_time_step", "validate"]

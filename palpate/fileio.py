@@ -311,13 +311,49 @@ def _commit(tmp: Path, target: Path, *, replace: bool, command: str | None) -> N
                 shutil.rmtree(aside, ignore_errors=True)
 
 
-def read_user_text(path: str | os.PathLike, *, fix: str, encoding: str = "utf-8") -> str:
-    """The text of a file a user named, or an InputError naming the file: unreadable
-    (``fix`` says what to pass) or not UTF-8 (the first bad byte named). ``encoding``
-    "utf-8-sig" also accepts a byte-order mark."""
+#: Largest text file a user may name [bytes] (a scenario, a spec, 100,000 contacts are a few
+#: MB): read whole into memory, so a larger one is refused before it is read.
+MAX_USER_TEXT_BYTES = 256 * 1024 * 1024
+
+
+def check_user_file(path: str | os.PathLike, *, fix: str,
+                    max_bytes: int = MAX_USER_TEXT_BYTES) -> int:
+    """The size of a file a user named for reading, or an InputError naming it: missing, a
+    directory, a named pipe, a device or a socket (reading one would wait forever or never end),
+    or larger than ``max_bytes``. ``os.stat`` does not open the file, so a pipe never blocks."""
+    import stat
+
     from palpate.errors import input_error
 
     p = Path(path)
+    try:
+        st = os.stat(p)
+    except OSError as error:
+        raise input_error(f"cannot read the file ({error.strerror or error})", where=str(p),
+                          fix=fix) from None
+    if stat.S_ISDIR(st.st_mode):
+        raise input_error("is a directory, not a file", where=str(p), fix=fix)
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a named pipe" if stat.S_ISFIFO(st.st_mode) else
+                "a socket" if stat.S_ISSOCK(st.st_mode) else "a device")
+        raise input_error(f"is {kind}, not a regular file (reading it could wait forever)",
+                          where=str(p), fix=fix + " (save the data to a file first)")
+    if st.st_size > max_bytes:
+        raise input_error(f"is {st.st_size} bytes, above the limit of {max_bytes} bytes",
+                          where=str(p), fix="give a smaller file (split the data)")
+    return st.st_size
+
+
+def read_user_text(path: str | os.PathLike, *, fix: str, encoding: str = "utf-8",
+                   max_bytes: int = MAX_USER_TEXT_BYTES) -> str:
+    """The text of a file a user named, or an InputError naming the file: unreadable, not a
+    regular file (a named pipe is refused, not waited on), larger than ``max_bytes`` (``fix``
+    says what to pass) or not UTF-8 (the first bad byte named). ``encoding`` "utf-8-sig" also
+    accepts a byte-order mark."""
+    from palpate.errors import input_error
+
+    p = Path(path)
+    check_user_file(p, fix=fix, max_bytes=max_bytes)
     try:
         return p.read_text(encoding=encoding)
     except OSError as error:

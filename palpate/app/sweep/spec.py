@@ -144,6 +144,7 @@ def spec_from_yaml(text: str, *, where: str = "sweep spec") -> SweepSpec:
     for k in ("grids", "seeds", "methods", "adaptive_budgets"):
         if k in raw and not isinstance(raw[k], list):
             raw[k] = [raw[k]]
+    _check_sizes(raw, where)
     for k in ("seeds", "adaptive_budgets"):
         for i, v in enumerate(raw.get(k, [])):
             if not isinstance(v, int) or isinstance(v, bool):
@@ -162,6 +163,41 @@ def spec_from_yaml(text: str, *, where: str = "sweep spec") -> SweepSpec:
         raise input_error(f"could not be read as a sweep spec ({msg})", where=where,
                           fix="check the named key's type against docs/sweep.md") from None
     return validate_spec(spec, where=where)
+
+
+#: Most cases of one sweep (surfaces x plans x seeds x methods x vary values) and most values
+#: of one axis: checked on the parsed YAML before the typed load and before any case is made (a
+#: spec of 100,000 seeds printed nothing for minutes). A larger study is several sweeps.
+MAX_SWEEP_CASES = 10_000
+
+
+def _check_sizes(raw: dict, where: str) -> None:
+    """Each axis and the number of cases at most MAX_SWEEP_CASES, or a sentence naming the
+    axis, its length, the limit and the fix."""
+    n = MAX_SWEEP_CASES
+    lengths = {}
+    for k in ("surfaces", "grids", "seeds", "methods", "adaptive_budgets"):
+        value = raw.get(k)
+        if isinstance(value, list):
+            lengths[k] = len(value)
+            if len(value) > n:
+                raise input_error(f"'{k}' lists {len(value)} values, above the limit of {n}",
+                                  where=where, fix=f"list at most {n} {k} (split a larger "
+                                                   "study into several sweeps)")
+    vary = raw.get("vary") or {}
+    for k, values in vary.items():
+        if len(values) > n:
+            raise input_error(f"'vary.{k}' lists {len(values)} values, above the limit of {n}",
+                              where=where, fix=f"list at most {n} values")
+    cases = (max(lengths.get("surfaces", 1), 1)
+             * max(lengths.get("grids", 1) + lengths.get("adaptive_budgets", 0), 1)
+             * max(lengths.get("seeds", 1), 1) * max(lengths.get("methods", 1), 1))
+    for values in vary.values():
+        cases *= max(len(values), 1)
+    if cases > n:
+        raise input_error(f"the spec makes {cases} cases, above the limit of {n}", where=where,
+                          fix=f"list fewer surfaces, grids, seeds, methods or vary values (at "
+                              f"most {n} cases; split a larger study into several sweeps)")
 
 
 def validate_spec(spec: SweepSpec, *, where: str = "sweep spec") -> SweepSpec:
