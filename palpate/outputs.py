@@ -27,23 +27,41 @@ from palpate.fileio import read_manifest, resolved
 LOCK_NAME = ".palpate.lock"
 
 
-def _pid_alive(pid: int) -> bool:
+_HELD_OUTPUTS: dict[str, int] = {}  # real lock path -> holds by this process (nested calls)
+
+
+def _holder(fd: int) -> tuple[int, str]:
+    """The pid and tool written in a lock file (-1, "" when unreadable or damaged)."""
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+        words = os.pread(fd, 256, 0).decode("utf-8", "replace").split()
+        return int(words[0]), " ".join(w for w in words[1:] if not w.startswith("start="))
+    except (OSError, ValueError, IndexError):
+        return -1, ""
+
+
+def _start_time(pid: int) -> str:
+    """The start time of process ``pid`` in clock ticks since boot (/proc/PID/stat field 22),
+    "" where unknown: with the pid it names one process, never a later one reusing the pid."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().rsplit(b")", 1)[1].split()[19].decode()
+    except (OSError, IndexError):
+        return ""
 
 
 @contextlib.contextmanager
 def output_lock(directory: str | os.PathLike, *, tool: str) -> Iterator[Path]:
-    """Hold ``DIRECTORY/.palpate.lock`` (the pid and the tool) while writing into it.
+    """Hold ``DIRECTORY/.palpate.lock`` while writing into it: the kernel's ``flock`` on that
+    file (the pid, its start time and the tool written in it for the message).
 
-    A second writer is refused with :class:`palpate.errors.InputError` naming the holder; a lock
-    left by a process that no longer exists (a kill -9, a power loss) is taken over.
+    A second writer is refused with :class:`palpate.errors.InputError` naming the holder. The
+    kernel drops the lock when its process ends however it ends (kill -9, a power loss), so a
+    lock file left behind, or naming a pid now used by an unrelated process, is no lock: it is
+    taken over. Re-entrant within a process (a library call inside a command that locked the
+    directory). The lock file and the folders made for it are removed when the block ends.
     """
+    import fcntl
+
     from palpate.errors import input_error
 
     directory = Path(directory)
@@ -52,50 +70,77 @@ def output_lock(directory: str | os.PathLike, *, tool: str) -> Iterator[Path]:
     while not probe.exists() and probe != probe.parent:
         created.append(probe)
         probe = probe.parent
-    directory.mkdir(parents=True, exist_ok=True)
     lock = directory / LOCK_NAME
-    for _ in range(3):
-        holder: list[str] = []
-        try:
-            fd = os.open(lock, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-        except FileExistsError:
-            try:
-                holder = lock.read_text(encoding="utf-8", errors="replace").split()
-                pid = int(holder[0])
-            except (OSError, ValueError, IndexError):
-                pid = None
-            if pid is None:
-                # Being written this instant by its creator, or damaged: look again once.
-                import time
-
-                time.sleep(0.05)
-                try:
-                    holder = lock.read_text(encoding="utf-8", errors="replace").split()
-                    pid = int(holder[0])
-                except (OSError, ValueError, IndexError):
-                    pid = -1
-            if pid == os.getpid():  # this process holds it already (a library call inside a
-                yield lock            # command that locked the directory): nested, not taken
-                return
-            if pid > 0 and _pid_alive(pid):
-                what = " ".join(holder[1:]) if pid > 0 else "another run"
-                raise input_error(f"{directory} is being written by process {pid} ({what})",
-                                  where="--out",
-                                  fix="wait for that run to end or choose another --out") from None
-            with contextlib.suppress(FileNotFoundError):  # stale: its process is gone
-                os.unlink(lock)
-            continue
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(f"{os.getpid()} {tool}\n")
-        break
-    else:
-        raise input_error(f"cannot take the lock {lock}", where="--out",
-                          fix="remove the file if no palpate run is using the directory")
+    fix = "wait for that run to end or choose another --out"
     try:
-        yield lock
+        key = os.path.join(os.path.realpath(directory), LOCK_NAME)
+    except OSError:
+        key = str(lock)
+    if _HELD_OUTPUTS.get(key):
+        _HELD_OUTPUTS[key] += 1
+        try:
+            yield lock
+        finally:
+            _HELD_OUTPUTS[key] -= 1
+        return
+    fd = None
+    try:
+        try:
+            directory.mkdir(parents=True, exist_ok=True)
+            for _ in range(5):
+                fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    pid, what = _holder(fd)
+                    os.close(fd)
+                    fd = None
+                    raise input_error(f"{directory} is being written by process {pid} "
+                                      f"({what or 'another palpate run'})", where="--out",
+                                      fix=fix) from None
+                # The holder before may have removed the file between our open and our flock:
+                # then the lock is on a file no one else sees; open the one at the path again.
+                try:
+                    same = os.fstat(fd).st_ino == os.stat(lock, follow_symlinks=False).st_ino
+                except FileNotFoundError:
+                    same = False
+                if same:
+                    break
+                os.close(fd)
+                fd = None
+            else:
+                raise input_error(f"cannot take the lock {lock}", where="--out", fix=fix)
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()} start={_start_time(os.getpid())} {tool}\n"
+                      .encode("utf-8"), 0)
+        except OSError as error:
+            import errno
+
+            from palpate.fileio import output_error
+
+            if error.errno == errno.EISDIR or (lock.is_dir() and not lock.is_symlink()):
+                raise input_error(f"{lock} is a directory, where palpate keeps its lock file",
+                                  where="--out", fix=f"remove the directory {lock} (palpate "
+                                                     "never makes one) or choose another "
+                                                     "--out") from None
+            if error.errno == errno.ELOOP:
+                raise input_error(f"{lock} is a symbolic link", where="--out",
+                                  fix=f"remove the link {lock} or choose another --out") from None
+            sentence = output_error(error, lock, kept=False)
+            if sentence is not None:
+                raise sentence from None
+            raise
+        _HELD_OUTPUTS[key] = 1
+        try:
+            yield lock
+        finally:
+            _HELD_OUTPUTS.pop(key, None)
     finally:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(lock)
+        if fd is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(lock)  # while still locked: a waiting process opens a new file
+            with contextlib.suppress(OSError):
+                os.close(fd)
         for folder in created:
             try:
                 folder.rmdir()  # only when empty: nothing was written

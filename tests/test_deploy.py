@@ -98,18 +98,16 @@ def test_an_existing_survey_is_not_overwritten(ports, tmp_path, capsys):
 
 def test_a_second_writer_or_a_bad_out_is_refused_before_the_devices_are_touched(
         ports, devices, tmp_path, capsys):
-    import subprocess
-    import sys
-
     from palpate.outputs import LOCK_NAME
 
     bus, _ = devices
     requests = bus.stats()["requests"]
     out = tmp_path / "run"
     out.mkdir()
-    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    from tests.test_fileio import hold_lock
+
+    other = hold_lock(out, "palpate deploy")
     try:
-        (out / LOCK_NAME).write_text(f"{other.pid} palpate deploy\n")
         assert main(["deploy", *ports, "--grid", "2x2", "--out", str(out)]) == 2
         assert f"is being written by process {other.pid} (palpate deploy)" in \
             capsys.readouterr().err

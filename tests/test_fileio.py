@@ -59,6 +59,20 @@ def test_replace_leaves_no_stale_output_of_an_earlier_larger_run(tmp_path):
     assert (out / "contacts.csv").read_text() == "second"
 
 
+def hold_lock(out, tool: str):
+    """A process holding ``out``'s output lock as ``tool`` until killed (the lock is the kernel's
+    flock: a lock file's text alone holds nothing)."""
+    import subprocess
+    import sys
+
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from palpate.outputs import output_lock\n"
+         f"with output_lock({str(out)!r}, tool={tool!r}):\n"
+         "    print('held', flush=True); time.sleep(60)"], stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "held"
+    return holder
+
+
 def test_one_writer_per_directory_and_stale_locks_are_taken_over(tmp_path):
     import subprocess
 
@@ -73,10 +87,19 @@ def test_one_writer_per_directory_and_stale_locks_are_taken_over(tmp_path):
         assert lock.exists()
     assert not out.exists()  # the folder it made for the lock, empty: removed again
     out.mkdir()
-    # Held by another live process: refused with a sentence naming it.
-    holder = subprocess.Popen(["sleep", "30"])
+    # A lock file naming a live process that holds no lock (an unrelated process reusing the
+    # pid of a run killed with -9): no lock, taken over (issue 35: it refused the folder forever).
+    unrelated = subprocess.Popen(["sleep", "30"])
     try:
-        (out / LOCK_NAME).write_text(f"{holder.pid} palpate deploy\n")
+        (out / LOCK_NAME).write_text(f"{unrelated.pid} palpate deploy\n")
+        with output_lock(out, tool="palpate estimate") as lock:
+            assert lock.read_text().split()[0] == str(os.getpid())
+    finally:
+        unrelated.kill()
+        unrelated.wait()
+    # Held by another live palpate process: refused with a sentence naming it.
+    holder = hold_lock(out, "palpate deploy")
+    try:
         with pytest.raises(InputError, match=rf"being written by process {holder.pid} "
                                              r"\(palpate deploy\); wait for that run"):
             with output_lock(out, tool="palpate estimate"):
@@ -90,8 +113,6 @@ def test_one_writer_per_directory_and_stale_locks_are_taken_over(tmp_path):
 
 
 def test_two_concurrent_estimates_into_one_directory_one_is_refused(tmp_path):
-    import subprocess
-    import sys
 
     from palpate.cli import main
     from palpate.outputs import LOCK_NAME
@@ -101,9 +122,8 @@ def test_two_concurrent_estimates_into_one_directory_one_is_refused(tmp_path):
                    "1,0,0.1,0.02,0.02,0,0,1\n1,1,0.2,0.02,0.02,0,0,1\n")
     out = tmp_path / "out"
     out.mkdir()
-    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    holder = hold_lock(out, "palpate estimate")
     try:
-        (out / LOCK_NAME).write_text(f"{holder.pid} palpate estimate\n")
         assert main(["estimate", str(csv), "--out", str(out)]) == 2
     finally:
         holder.kill()
