@@ -13,6 +13,9 @@ light and imports the heavy ones (pydrake, the estimators, matplotlib) in its ru
 
 from __future__ import annotations
 
+# Before any other import: stop signals held while modules load (palpate.stops).
+from palpate.stops import _STOP, _install_stop_handlers, _raise_pending, _restore_stop_handlers
+
 import argparse
 import contextlib
 import importlib
@@ -23,7 +26,7 @@ import sys
 import warnings
 
 from palpate import __version__
-from palpate.errors import PalpateError, StopSignal
+from palpate.errors import PalpateError
 
 
 def command_names() -> list[str]:
@@ -108,45 +111,56 @@ def join_negative_values(argv: list[str]) -> list[str]:
 
 @contextlib.contextmanager
 def stop_signals():
-    """SIGTERM and SIGHUP raise :class:`palpate.errors.StopSignal` (a KeyboardInterrupt) in the
-    main thread while a command runs: every ``finally``, the arm's stop and the cleanup of
-    temporary outputs run as for Ctrl-C. A second signal while the first unwinds is ignored
-    (the stop path is not cut short). Only in the main thread; elsewhere a no-op."""
-    import signal
+    """SIGINT, SIGTERM and SIGHUP stop a command as an exception in the main thread (SIGINT a
+    KeyboardInterrupt, SIGTERM/SIGHUP :class:`palpate.errors.StopSignal`): every ``finally``,
+    the arm's stop and the cleanup of temporary outputs run as for Ctrl-C. A signal while a
+    module is imported, or while palpate.fileio makes or removes a temporary, is raised as soon
+    as that is done; a second signal while the first unwinds is ignored (the stop path is not cut
+    short). Only in the main thread; elsewhere a no-op."""
     import threading
-
-    from palpate.fileio import defer_stop
 
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    raised = []
-
-    def handler(signum, frame):
-        if raised:
-            return
-        raised.append(signum)
-        if defer_stop(signum):  # a temporary being made or removed: raised once it is done
-            return
-        raise StopSignal(signum)
-
-    wanted = [s for s in (getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None))
-              if s is not None]
-    before = {s: signal.signal(s, handler) for s in wanted}
+    installed_here = not _STOP["installed"]
+    _install_stop_handlers()
+    was_active = _STOP["active"]
+    _STOP["active"] = True
     try:
+        _raise_pending()  # a signal during start-up (the imports before main)
         yield
+        _raise_pending()
     finally:
-        for s, old in before.items():
-            signal.signal(s, old)
+        _STOP["active"] = was_active
+        if installed_here or not was_active:
+            _restore_stop_handlers()
+        _STOP["raised"] = False
+        _STOP["pending"] = None
+
+
+def _stopped(command: str, stop: BaseException) -> int:
+    from palpate.errors import StopSignal as _Stop
+
+    if isinstance(stop, _Stop):
+        print(f"palpate {command}: stopped by {stop.name}"
+              + (f"; {stop.done}" if getattr(stop, "done", None) else "; nothing was left "
+                 "half-written"), file=sys.stderr)
+        return stop.exit_status
+    print(f"palpate {command}: interrupted", file=sys.stderr)
+    return 130
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = join_negative_values(sys.argv[1:] if argv is None else list(argv))
-    command = _command_of(argv)
-    parser = build_parser(only=command if command in command_names() else "")
-    args = parser.parse_args(argv)
-    with stop_signals():
-        return _run(args)
+    command = "command"
+    try:
+        with stop_signals():
+            argv = join_negative_values(sys.argv[1:] if argv is None else list(argv))
+            command = _command_of(argv) or command
+            parser = build_parser(only=command if command in command_names() else "")
+            args = parser.parse_args(argv)
+            return _run(args)
+    except KeyboardInterrupt as stop:  # a stop before the command ran, or while it reported
+        return _stopped(command, stop)
 
 
 def _run(args) -> int:
@@ -161,14 +175,8 @@ def _run(args) -> int:
         except PalpateError as error:
             print(f"palpate {args.command}: error: {error}", file=sys.stderr)
             return 2
-        except StopSignal as stop:
-            print(f"palpate {args.command}: stopped by {stop.name}"
-                  + (f"; {stop.done}" if getattr(stop, "done", None) else "; nothing was left "
-                     "half-written"), file=sys.stderr)
-            return stop.exit_status
-        except KeyboardInterrupt:
-            print(f"palpate {args.command}: interrupted", file=sys.stderr)
-            return 130
+        except KeyboardInterrupt as stop:  # StopSignal (SIGTERM, SIGHUP) or SIGINT
+            return _stopped(args.command, stop)
         except MemoryError:
             print(f"palpate {args.command}: error: out of memory; the input is larger than this "
                   "machine can take: give a smaller one", file=sys.stderr)
