@@ -40,6 +40,10 @@ IMU_PORTS = (IMU_ACCEL, IMU_GYRO, IMU_MAG)
 SENSOR_PORTS = IMU_PORTS + (PRESSURE,)
 #: Prefix of the simulated station's extra, truth-only outputs.
 SIM_PREFIX = "sim_"
+#: Outputs a station may have (name -> size): ``imu_frame`` (2,), the sequence number and the
+#: microcontroller's time stamp [s] of the newest valid sensor frame (the hardware station), by
+#: which the probe controller judges the IMU's freshness (its values may be constant).
+OPTIONAL_OUTPUTS = {"imu_frame": 2}
 
 
 def station_mismatches(inputs: dict[str, int], outputs: dict[str, int], *,
@@ -55,6 +59,11 @@ def station_mismatches(inputs: dict[str, int], outputs: dict[str, int], *,
             elif have[name] != size:
                 problems.append(f"{kind} {name!r} has size {have[name]}, the contract {size}")
         for name in have:
+            if kind == "output" and name in OPTIONAL_OUTPUTS:
+                if have[name] != OPTIONAL_OUTPUTS[name]:
+                    problems.append(f"output {name!r} has size {have[name]}, the contract "
+                                    f"{OPTIONAL_OUTPUTS[name]}")
+                continue
             if name not in want and not (allow_sim and kind == "output"
                                          and name.startswith(SIM_PREFIX)):
                 problems.append(f"{kind} {name!r} is not in the contract")
@@ -88,5 +97,6 @@ def _is_vector(port) -> bool:
 
 __all__ = ["ARM_POSITION_COMMAND", "ARM_POSITION_MEASURED", "CONTRACT_INPUTS",
            "CONTRACT_OUTPUTS", "IMU_ACCEL", "IMU_GYRO", "IMU_MAG", "IMU_PORTS", "INPUT_SIZES",
-           "OUTPUT_SIZES", "PRESSURE", "SENSOR_PORTS", "SIM_PREFIX", "check_station",
+           "OPTIONAL_OUTPUTS", "OUTPUT_SIZES", "PRESSURE", "SENSOR_PORTS", "SIM_PREFIX",
+           "check_station",
            "station_mismatches", "station_ports"]

@@ -76,6 +76,7 @@ def make_hardware_station(scenario, *, latency_timer_ms: int | None = None) -> D
                              ARM_POSITION_MEASURED)
         for name in SENSOR_PORTS:
             builder.ExportOutput(sensors.GetOutputPort(name), name)
+        builder.ExportOutput(sensors.GetOutputPort("imu_frame"), "imu_frame")
         station = builder.Build()
         station.set_name("hardware_station")
         check_station(station, allow_sim=False)

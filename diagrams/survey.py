@@ -240,6 +240,8 @@ def build_survey(scenario: Scenario, *, hardware: bool = False, meshcat=None,
     builder.Connect(fusion.GetOutputPort("q_NS"), controller.GetInputPort("q_NS"))
     builder.Connect(out("imu_gyro_S"), controller.GetInputPort("imu_gyro_S"))
     builder.Connect(out("imu_accel_S"), controller.GetInputPort("imu_accel_S"))
+    if station.HasOutputPort("imu_frame"):  # the real stream: freshness by frame, not value
+        builder.Connect(station.GetOutputPort("imu_frame"), controller.GetInputPort("imu_frame"))
     builder.Connect(detector.GetOutputPort("in_contact"), controller.GetInputPort("in_contact"))
     builder.Connect(detector.GetOutputPort("pressure_excess_kPa"),
                     controller.GetInputPort("pressure_excess_kPa"))

@@ -300,7 +300,10 @@ class TactileStreamSystem(LeafSystem):
     Outputs (sample-and-hold of the newest valid frame): ``imu_accel_S`` (3,) [m/s^2],
     ``imu_gyro_S`` (3,) [rad/s], ``imu_mag_S`` (3,) [uT], ``pressure_kPa`` (1,) [kPa];
     ``stream_health`` (6,): frames, dropped, corrupt, NaN frames, age of the newest valid frame
-    [s], tripped (0/1); ``sensor_fault`` (1,): 1 once the watchdog tripped (stale for longer
+    [s], tripped (0/1); ``imu_frame`` (2,): the sequence number and the microcontroller's time
+    stamp [s] of the newest valid frame (freshness is judged by these, never by the values: a
+    healthy sensor at rest may read the same counts frame after frame); ``sensor_fault`` (1,):
+    1 once the watchdog tripped (stale for longer
     than ``timeout_s`` or a NaN reading), latched; ``sensor_fault_reason`` (str, abstract): why
     it tripped, prefixed by the port ("" while it has not). Dropped, corrupt and NaN frames
     never reach the outputs: they hold the last valid reading.
@@ -320,6 +323,7 @@ class TactileStreamSystem(LeafSystem):
         initial = np.concatenate([first.accel_S, first.gyro_S, first.mag_S,
                                   [first.pressure_kPa], np.zeros(len(HEALTH_FIELDS))])
         self._state = self.DeclareDiscreteState(BasicVector(initial))
+        self._frame = self.DeclareDiscreteState(BasicVector([float(first.seq), first.t_mcu_s]))
         self._watchdog = self.DeclareAbstractState(AbstractValue.Make(
             WatchdogState(timeout_s=timeout_s, last_valid_wall_s=clock())))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
@@ -328,6 +332,10 @@ class TactileStreamSystem(LeafSystem):
                              ("stream_health", 10, 10 + len(HEALTH_FIELDS))):
             self.DeclareVectorOutputPort(name, hi - lo, self._slice(lo, hi),
                                          prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "imu_frame", 2, lambda ctx, out: out.SetFromVector(
+                ctx.get_discrete_state(self._frame).value()),
+            prerequisites_of_calc={self.xd_ticket()})
         self.DeclareVectorOutputPort("sensor_fault", 1, self._fault,
                                      prerequisites_of_calc={self.xd_ticket()})
         self.DeclareAbstractOutputPort(
@@ -363,6 +371,8 @@ class TactileStreamSystem(LeafSystem):
         if good:
             s = good[-1]
             x[0:10] = np.concatenate([s.accel_S, s.gyro_S, s.mag_S, [s.pressure_kPa]])
+            state.get_mutable_discrete_state(self._frame).SetFromVector([float(s.seq),
+                                                                         s.t_mcu_s])
         p = self.stream.parser
         x[10:] = [p.frames, p.dropped, p.corrupt, watchdog.nan_frames,
                   now - watchdog.last_valid_wall_s, float(watchdog.tripped)]

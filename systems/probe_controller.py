@@ -33,8 +33,11 @@ Sequence (thesis 3.3.4 and chapter 5):
 5. ``RETRACT`` straight up to ``safe_z_m``; next target; ``DONE`` after the last.
 
 Safety, checked on every tick: pressure over the baseline above ``max_excess_kPa`` (the force
-limit) aborts the probe (miss, retract) or, outside a probe, stops; an IMU stream unchanged for
-``stale_s`` or non-finite stops; a commanded joint step beyond ``max_joint_step_rad`` stops.
+limit) aborts the probe (miss, retract) or, outside a probe, stops; no new IMU frame for
+``stale_s`` (by its sequence number and stamp where the stream gives them, else by its values)
+or a non-finite reading stops; new frames with unchanged values for ``frozen_s`` are named as a
+diagnosis (``watchdog.frozen``), not a stop; a commanded joint step beyond
+``max_joint_step_rad`` stops.
 ``STOPPED`` holds the measured joint positions and never moves again.
 
 Structure: the phases are the :class:`Phase` enum and each has one handler
@@ -115,11 +118,26 @@ class ProbeController(ProbePlanner):
             return self._stop(s, t, np.where(np.isfinite(q_meas), q_meas, 0.0)
                               if s.q_cmd is None else s.q_cmd,
                               f"non-finite sensor reading at t={t:.3f} s")
-        if w.last_imu is None or imu != w.last_imu:
+        changed = w.last_imu is None or imu != w.last_imu
+        if changed:
             w.last_imu, w.last_imu_change_t = imu, t
-        elif t - w.last_imu_change_t > c.stale_s:
-            return self._stop(s, t, q_meas, f"stale IMU: no new sample for "
-                              f"{t - w.last_imu_change_t:.3f} s (> stale_s {c.stale_s} s)")
+        frame = u.imu_frame
+        if frame is None:  # no frame numbers (the simulated station): a new value is new
+            if not changed and t - w.last_imu_change_t > c.stale_s:
+                return self._stop(s, t, q_meas, f"stale IMU: no new sample for "
+                                  f"{t - w.last_imu_change_t:.3f} s (> stale_s {c.stale_s} s)")
+            return None
+        if w.last_frame is None or frame != w.last_frame:
+            w.last_frame, w.last_frame_t = frame, t
+        elif t - w.last_frame_t > c.stale_s:
+            return self._stop(s, t, q_meas, f"stale IMU: no new frame for "
+                              f"{t - w.last_frame_t:.3f} s (> stale_s {c.stale_s} s; the last, "
+                              f"sequence number {int(frame[0])}, stamped {frame[1]:.3f} s)")
+        if not changed and not w.frozen and t - w.last_imu_change_t > c.frozen_s:
+            w.frozen = (f"frozen IMU readings: new frames (now sequence number {int(frame[0])}) "
+                        f"but the same gyro and accelerometer values since t="
+                        f"{w.last_imu_change_t:.3f} s (> frozen_s {c.frozen_s:g} s): the sensor "
+                        "may be stuck behind a live microcontroller; check its wiring")
         return None
 
     def _force_limit(self, s: ProbeState, k: "_Tick") -> ProbeState | None:
@@ -445,7 +463,8 @@ class ProbeControllerSystem(LeafSystem):
     Input ports:
         arm_position_measured (4,) [rad]; X_WE (abstract RigidTransform, from ArmKinematics);
         q_NS (4,) fused orientation of S in N, quaternion w-x-y-z (the MadgwickFilter output);
-        imu_gyro_S (3,) [rad/s]; imu_accel_S (3,) [m/s^2];
+        imu_gyro_S (3,) [rad/s]; imu_accel_S (3,) [m/s^2]; imu_frame (2,), optional: the
+        newest IMU frame's sequence number and stamp [s] (freshness judged by it when connected);
         in_contact (1,) and pressure_excess_kPa (1,) from the ContactDetector.
     The tick after the survey is done or stopped, the update returns
     ``EventStatus.ReachedTermination``: the simulator stops (diagrams/runner.py).
@@ -465,6 +484,8 @@ class ProbeControllerSystem(LeafSystem):
         self._q_NS = self.DeclareVectorInputPort("q_NS", 4)
         self._gyro = self.DeclareVectorInputPort("imu_gyro_S", 3)
         self._accel = self.DeclareVectorInputPort("imu_accel_S", 3)
+        # Optional: (sequence number, stamp [s]) of the newest IMU frame (the real stream).
+        self._frame = self.DeclareVectorInputPort("imu_frame", 2)
         self._contact = self.DeclareVectorInputPort("in_contact", 1)
         self._excess = self.DeclareVectorInputPort("pressure_excess_kPa", 1)
         self._state = self.DeclareAbstractState(AbstractValue.Make(controller.initial_state()))
@@ -498,7 +519,9 @@ class ProbeControllerSystem(LeafSystem):
             R_NS=self._R_NS_value(context), gyro_S=self._gyro.Eval(context),
             accel_S=self._accel.Eval(context),
             in_contact=bool(self._contact.Eval(context)[0] > 0.5),
-            excess_kPa=float(self._excess.Eval(context)[0]))
+            excess_kPa=float(self._excess.Eval(context)[0]),
+            imu_frame=(tuple(float(v) for v in self._frame.Eval(context))
+                       if self._frame.HasValue(context) else None))
 
     def _update(self, context, state):
         s = self.probe_state(context)

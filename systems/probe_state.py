@@ -96,8 +96,12 @@ class ControllerConfig:
     normal_mode: str = "aligned"
     # Force limit, as barometer pressure over its baseline [kPa].
     max_excess_kPa: float = 8.0
-    # Stale-sensor watchdog: the IMU reading unchanged this long stops the survey [s].
+    # Stale-sensor watchdog: no new IMU frame this long stops the survey [s] (a new frame: its
+    # sequence number or time stamp changed, where the stream gives them; else its values).
     stale_s: float = 0.25
+    # Frozen readings: new frames whose values have not changed this long are named in the
+    # survey's diagnoses (a sensor stuck behind a live microcontroller), not a stop [s].
+    frozen_s: float = 5.0
     # Largest joint step between two commands [rad] (a jump means an IK branch switch).
     max_joint_step_rad: float = 0.1
     # Steepest slope the survey expects [deg] and the radius within which a recorded contact
@@ -149,7 +153,8 @@ class ControllerConfig:
         check_positive(self, (
             "move_speed_m_s", "descent_speed_m_s", "arrive_tol_m", "arrive_timeout_s",
             "dwell_max_s", "settle_gyro_rad_s", "settle_deg", "settle_window_s", "max_excess_kPa",
-            "stale_s", "max_joint_step_rad", "max_below_m", "joint_speed_rad_s", "press_kPa",
+            "stale_s", "frozen_s", "max_joint_step_rad", "max_below_m", "joint_speed_rad_s",
+            "press_kPa",
             "press_speed_m_s", "move_accel_m_s2", "joint_speed_limit_rad_s",
             "joint_accel_limit_rad_s2", "press_speed_max_m_s", "press_slow_kPa", "settle_kPa_s",
             "predict_max_std_m", "predict_margin_m"), where=where, allow_inf=True)
@@ -194,6 +199,7 @@ class ProbeInputs:
     accel_S: np.ndarray         # specific force (3,) [m/s^2] (watchdog only)
     in_contact: bool            # contact detector
     excess_kPa: float           # barometer over its baseline [kPa]
+    imu_frame: tuple | None = None  # (sequence number, stamp [s]) of the newest IMU frame
 
 
 @dataclasses.dataclass(frozen=True)
@@ -279,6 +285,9 @@ class Watchdog:
 
     last_imu: tuple | None = None        # (gyro_S..., accel_S...) of the last new IMU sample
     last_imu_change_t: float = 0.0
+    last_frame: tuple | None = None      # (seq, stamp) of the last new IMU frame
+    last_frame_t: float = 0.0
+    frozen: str = ""                     # the frozen-readings diagnosis ("" : none seen)
     monitor: object = None               # MotionMonitor state (systems/motion_monitor.py)
 
 

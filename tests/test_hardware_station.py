@@ -71,7 +71,8 @@ def test_station_exports_exactly_the_contract_ports(scenario):
     try:
         inputs, outputs = _ports(station)
         assert inputs == set(CONTRACT_INPUTS)
-        assert outputs == set(CONTRACT_OUTPUTS)
+        assert outputs == set(CONTRACT_OUTPUTS) | {"imu_frame"}  # + the frame (issue 35)
+        assert station.GetOutputPort("imu_frame").size() == 2
         sizes = {n: station.GetOutputPort(n).size() for n in CONTRACT_OUTPUTS}
         assert sizes == {"arm_position_measured": 4, "imu_accel_S": 3, "imu_gyro_S": 3,
                          "imu_mag_S": 3, "pressure_kPa": 1}
@@ -94,7 +95,8 @@ def test_both_stations_keep_the_one_contract(scenario):
         close_hardware_station(station)
     assert station_mismatches(hw_in, hw_out, allow_sim=False) == []
     assert hw_in == sim_in
-    assert hw_out == {n: s for n, s in sim_out.items() if not n.startswith("sim_")}
+    assert {n: s for n, s in hw_out.items() if n != "imu_frame"} == \
+        {n: s for n, s in sim_out.items() if not n.startswith("sim_")}
 
 
 def test_station_runs_in_real_time_against_the_emulators(scenario):

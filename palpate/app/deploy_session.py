@@ -70,6 +70,10 @@ def record_survey(scenario, remaining, out: Path, result: dict, rate: float,
             misses_log.write_line(miss_row(m))
             print(f"miss line {m.line} index {m.index}: {m.reason}")
         n_contacts, n_misses = len(s.contacts), len(s.misses)
+        frozen = getattr(s.watchdog, "frozen", "")
+        if frozen and frozen not in result.setdefault("diagnoses", []):
+            result["diagnoses"].append(frozen)  # in deploy.json; named, not a stop
+            print(f"deploy: diagnosis: {frozen}")
         return s
 
     next_check = [0.0]
