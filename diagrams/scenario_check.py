@@ -77,6 +77,12 @@ def _validate_sizes(s, where: str) -> None:
         r(value <= MAX_PROBE_TIME_S, f"survey.{name}", value,
           f"use at most {MAX_PROBE_TIME_S:g} s per probe (the thesis: dwell 0.5 s, move 1 s)",
           where)
+    r(isinstance(s.seed, int) and 0 <= s.seed <= 0xFFFFFFFF, "seed (--seed)", s.seed,
+      "give a seed from 0 to 4294967295 (the random streams take 32 bits: a larger seed would "
+      "repeat a smaller one's run)", where)
+    r(all(abs(a) <= 360.0 for a in s.surface.mesh_rpy_deg), "surface.mesh_rpy_deg (--mesh-rpy)",
+      list(s.surface.mesh_rpy_deg), "give roll, pitch, yaw from -360 to 360 deg (an angle "
+      "beyond a turn is a slip: 1e308 deg has no meaning)", where)
     r(s.surface.mesh_cells <= MAX_MESH_CELLS, "surface.mesh_cells", s.surface.mesh_cells,
       f"use at most {MAX_MESH_CELLS} cells per side (cells^2 triangles are made)", where)
     for group in ("accelerometer", "gyroscope", "magnetometer", "barometer"):

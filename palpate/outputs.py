@@ -182,6 +182,42 @@ def _existing_ancestor(p: Path, where: str) -> Path:
     return probe
 
 
+#: Longest name of one path component and of a whole path the kernel takes [bytes] (Linux
+#: NAME_MAX, PATH_MAX).
+NAME_MAX, PATH_MAX = 255, 4096
+
+
+def user_path(path: str | os.PathLike, *, where: str = "--out") -> Path:
+    """``path`` with ``~`` / ``~user`` expanded, or an InputError naming it: a ``~user`` that is
+    no user of this machine (it would become a folder named "~user"), no home directory, a
+    component longer than NAME_MAX bytes or a path longer than PATH_MAX."""
+    from palpate.errors import input_error
+
+    text = os.fspath(path)
+    if text.startswith("~"):
+        head = text[1:].split("/", 1)[0]
+        try:
+            expanded = Path(text).expanduser()
+        except RuntimeError:
+            expanded = None
+        if expanded is None or str(expanded).startswith("~"):
+            who = f"user {head!r}" if head else "the home directory"
+            raise input_error(f"{text!r}: {who} is not known on this machine", where=where,
+                              fix="write the directory out in full (e.g. /home/NAME/...)")
+        text = str(expanded)
+    raw = os.fsencode(text)
+    if len(raw) >= PATH_MAX:
+        raise input_error(f"the path is {len(raw)} bytes long, above the limit of {PATH_MAX - 1}",
+                          where=where, fix="give a shorter path")
+    for part in raw.split(b"/"):
+        if len(part) > NAME_MAX:
+            shown = os.fsdecode(part[:40]) + "..."
+            raise input_error(f"the name {shown!r} is {len(part)} bytes long, above the "
+                              f"filesystem's limit of {NAME_MAX}", where=where,
+                              fix=f"give names of at most {NAME_MAX} bytes")
+    return Path(text)
+
+
 def owned_ancestor(path: str | os.PathLike) -> tuple[Path, str] | None:
     """The nearest directory strictly above ``path`` (resolved) that holds a palpate command's
     outputs (its manifest, or an older directory's files), with that command; None when no
@@ -224,7 +260,7 @@ def check_output_dir(path: str | os.PathLike, *, where: str = "--out",
     inside another command's outputs (:func:`check_not_inside_outputs`)."""
     from palpate.errors import input_error
 
-    p = Path(path).expanduser()
+    p = user_path(path, where=where)
     if p.is_symlink() and not p.exists():
         raise input_error(f"{p} is a link to {os.readlink(p)}, which does not exist", where=where,
                           fix="create the link's target or give another directory")
@@ -245,7 +281,7 @@ def check_output_file(path: str | os.PathLike, *, where: str = "--out", inputs=(
     another command's output directory (a deploy's ``streams/arm.csv``). Returns the path."""
     from palpate.errors import input_error
 
-    p = Path(path).expanduser()
+    p = user_path(path, where=where) if str(path) != "" else Path("")
     if str(path) == "" or p.name in ("", ".", ".."):
         raise input_error(f"{str(path)!r} is not a file name", where=where,
                           fix="give a file name" + (f" ending in {suffix}" if suffix else ""))

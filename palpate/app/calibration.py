@@ -90,8 +90,12 @@ def load_calibration(path) -> Calibration:
     if not path.is_file():
         raise input_error(f"{path} does not exist", where="--calibration",
                           fix="give a file written by `palpate calibrate --out FILE`")
+    from palpate.fileio import read_user_text
+
+    text = read_user_text(path, fix="give a file written by `palpate calibrate --out FILE`",
+                          max_bytes=16 * 1024 * 1024)  # binary, a pipe, huge: a sentence
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        data = yaml.safe_load(text)
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None)
         at = f" line {mark.line + 1}" if mark is not None else ""

@@ -232,7 +232,7 @@ def place_object(mesh, *, scale: float = 1.0, rpy_deg=None, place=None, table_z:
         from palpate.models.surfaces.mesh_files import read_mesh_cached
 
         V, _ = read_mesh_cached(Path(path))
-        poses = stable_orientations(scale * V)
+        poses = stable_orientations(scale * V, where=f"--surface-mesh {Path(path).name}")
         orientations = []
         for k, p in enumerate(poses):
             R = rot_z(math.radians(yaw)) @ p["R"]

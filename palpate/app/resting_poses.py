@@ -55,7 +55,8 @@ def _snap(R: np.ndarray) -> np.ndarray:
     return P if angle <= SNAP_DEG else R
 
 
-def stable_orientations(vertices: np.ndarray, *, max_poses: int = MAX_POSES) -> list[dict]:
+def stable_orientations(vertices: np.ndarray, *, max_poses: int = MAX_POSES,
+                        where: str = "the mesh") -> list[dict]:
     """Resting orientations of a rigid object of uniform density filling its convex hull
     (vertices in its own frame, metres): one per hull face (coplanar triangles merged) whose
     centre of mass projects inside it with at least ``MIN_TIP_DEG`` of tipping margin.
@@ -66,7 +67,27 @@ def stable_orientations(vertices: np.ndarray, *, max_poses: int = MAX_POSES) -> 
     import trimesh
     from scipy.spatial import ConvexHull, QhullError
 
-    hull = trimesh.convex.convex_hull(np.asarray(vertices, float))
+    from palpate.errors import input_error
+
+    V = np.asarray(vertices, float)
+    fix = ("give --mesh-rpy R,P,Y to place it as it is, or a mesh that encloses a volume "
+           "(a closed object)")
+    if len(V) < 4 or not np.isfinite(V).all():
+        raise input_error(f"the mesh has {len(V)} usable vertices: no volume to rest on",
+                          where=where, fix=fix)
+    centred = V - V.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False)
+    if sv[0] <= 0 or sv[-1] <= 1e-9 * sv[0]:
+        what = ("all its vertices are one point" if sv[0] <= 0 else
+                "all its vertices lie on one line" if sv[1] <= 1e-9 * sv[0] else
+                "all its vertices lie in one plane (a flat sheet)")
+        raise input_error(f"{what}: it has no volume, so no face to rest it on", where=where,
+                          fix=fix)
+    try:
+        hull = trimesh.convex.convex_hull(V)
+    except QhullError as error:  # nearly degenerate beyond the rank test
+        raise input_error(f"its convex hull cannot be made ({str(error).splitlines()[0]})",
+                          where=where, fix=fix) from None
     com = np.asarray(hull.center_mass, float)
     HV, HF = np.asarray(hull.vertices, float), np.asarray(hull.faces)
     normals = np.asarray(hull.face_normals, float)

@@ -175,6 +175,10 @@ def generate(opts) -> list[str]:
         raise input_error(f"{opts.rate}", where="--rate", fix="give 200 to 3000 Hz")
     if not 1 <= opts.trials <= 1000:
         raise input_error(f"{opts.trials}", where="--trials", fix="give 1 to 1000")
+    if not 0 <= opts.seed < 2**63:
+        raise input_error(f"--seed is {opts.seed}", where="--seed",
+                          fix=f"give a whole number from 0 to {2**63 - 1} (numpy's seeds are not "
+                              "negative)")
     try:
         lo, hi = (float(v) for v in str(opts.speed).split(":"))
     except ValueError:
