@@ -421,6 +421,9 @@ def scenario_from_yaml(text: str, *, where: str = "scenario", defaults: Scenario
         msg = " ".join(str(exc).split())
         raise input_error(f"is not valid YAML ({msg})", where=where,
                           fix="fix the YAML syntax (indentation, 'key: value')") from None
+    from palpate.checks import check_unique_keys
+
+    check_unique_keys(text, where=where)  # the reader would keep the last value silently
     _check_tree(raw or {}, Scenario, "", where)
     base = defaults if defaults is not None else Scenario()
     try:
@@ -444,7 +447,8 @@ def load_scenario(path: str | os.PathLike | None = None, *, overrides: str = "")
         scenario = validate(Scenario(), where="default scenario")
     else:
         p = Path(path)
-        text = read_user_text(p, fix="give the path of a scenario YAML file")
+        text = read_user_text(p, fix="give the path of a scenario YAML file",
+                              max_bytes=16 * 1024 * 1024)
         scenario = scenario_from_yaml(text, where=str(p))
     if overrides.strip():
         scenario = scenario_from_yaml(overrides, where="scenario overrides", defaults=scenario)

@@ -62,6 +62,39 @@ def require_in_range(value, lo: float | None, hi: float | None, *, field: str, w
     return v
 
 
+def check_unique_keys(text: str, *, where: str) -> None:
+    """Refuse YAML ``text`` in which a mapping names a key twice (``survey: {lines: 2}`` twice,
+    or ``lines`` twice in one block): YAML readers keep the last silently, so the first value
+    the user wrote would be ignored. The sentence names the key, both lines and the fix. Text
+    that is not valid YAML is left to the caller's own reader (its message names the syntax)."""
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    def mapping(loader, node, deep=False):
+        seen: dict = {}
+        for key_node, _ in node.value:
+            try:
+                key = loader.construct_object(key_node, deep=True)
+                hash(key)
+            except (TypeError, yaml.YAMLError):
+                continue
+            line = key_node.start_mark.line + 1
+            if key in seen and key != "<<":
+                raise input_error(f"key {key!r} is given twice (lines {seen[key]} and {line}); "
+                                  "YAML would keep only the last", where=f"{where} line {line}",
+                                  fix=f"write {key!r} once in that block")
+            seen[key] = line
+        return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
+
+    Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, mapping)
+    try:
+        yaml.load(text, Loader=Loader)  # noqa: S506 (a SafeLoader subclass)
+    except yaml.YAMLError:
+        return
+
+
 def _names(config, names: Iterable[str] | None) -> Iterable[str]:
     return [f.name for f in dataclasses.fields(config)] if names is None else names
 
@@ -88,4 +121,5 @@ def check_nonnegative(config, names: Iterable[str] | None = None, *, where: str)
                               fix=f"set {name} >= 0")
 
 
-__all__ = ["check_nonnegative", "check_positive", "require_finite", "require_in_range"]
+__all__ = ["check_nonnegative", "check_positive", "check_unique_keys", "require_finite",
+           "require_in_range"]

@@ -352,6 +352,11 @@ _SIGNATURES = (("palpate deploy", ("deploy.json",)),
                ("palpate estimate", ("summary.json", "patches.json")))
 
 
+def recorded_by(directory: str | os.PathLike) -> str | None:
+    """The command that wrote ``directory`` (its manifest, else its files), None if none."""
+    return _recorded_by(Path(directory))
+
+
 def _recorded_by(directory: Path) -> str | None:
     """The command a directory's files say wrote it (manifest first, then the signatures)."""
     manifest = read_manifest(directory)

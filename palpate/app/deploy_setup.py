@@ -14,6 +14,7 @@ import numpy as np
 
 from palpate.cli_options import apply_adaptive_options
 from palpate.errors import UnreachableError, input_error
+from palpate.fileio import resolved
 
 def load_configuration(args: argparse.Namespace):
     """(scenario, output directory, resuming) from the options."""
@@ -22,6 +23,11 @@ def load_configuration(args: argparse.Namespace):
 
     if args.resume:
         out = Path(args.resume)
+        given = getattr(args, "out", None)
+        if given is not None and resolved(given) != resolved(out):
+            raise input_error(f"--out {given} differs from --resume {out}", where="--out",
+                              fix=f"drop --out: a resumed survey is written into {out}, the "
+                                  "directory it resumes")
         saved = out / "scenario.yaml"
         if not saved.is_file():
             raise input_error(f"{saved} does not exist", where="--resume",
@@ -40,7 +46,7 @@ def load_configuration(args: argparse.Namespace):
                               fix=f"start a new survey; {out}/contacts.csv keeps what was "
                                   "recorded (palpate estimate reads it)")
     else:
-        out = Path(args.out)
+        out = Path(args.out if getattr(args, "out", None) is not None else "out/deploy")
         scenario = load_scenario(args.scenario)
         if args.grid:
             scenario.survey.lines, scenario.survey.points = parse_grid(args.grid)

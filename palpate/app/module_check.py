@@ -84,8 +84,23 @@ def _looks_like_text(data: bytes) -> bool:
 def check_module(port: str, *, seconds: float = 3.0, baudrate: int = 115_200,
                  expected_rate_hz: float = EXPECTED_RATE_HZ, clock=time.monotonic,
                  sleep=time.sleep) -> ModuleCheck:
-    """Listen to ``port`` for ``seconds`` and diagnose the module's stream (module docstring)."""
+    """Listen to ``port`` for ``seconds`` and diagnose the module's stream (module docstring).
+    ``baudrate`` and ``seconds`` are checked first: a sentence naming the range."""
+    import math
+
     import serial
+
+    from palpate.errors import input_error
+
+    if isinstance(baudrate, bool) or not isinstance(baudrate, int) or \
+            not 1200 <= baudrate <= 10_500_000:
+        raise input_error(f"--baud is {baudrate!r}", where="--baud",
+                          fix="give the stream's speed in bit/s from 1200 to 10500000 (the "
+                              "module's firmware: 115200)")
+    if not (isinstance(seconds, (int, float)) and math.isfinite(seconds)
+            and 0.2 <= seconds <= 600):
+        raise input_error(f"--seconds is {seconds!r}", where="--seconds",
+                          fix="listen for 0.2 to 600 s (3 is plenty)")
 
     from palpate.ports import hold_port
 

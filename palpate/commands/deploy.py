@@ -60,8 +60,9 @@ def register(subparsers) -> None:
     p.add_argument("--grid", metavar="LxP", default=None, help="lines x points, e.g. 5x5")
     p.add_argument("--region", metavar="X0,Y0,X1,Y1", default=None,
                    help="probed region in the base frame W [m]")
-    p.add_argument("--out", metavar="DIR", default="out/deploy",
-                   help="output directory (default %(default)s)")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="output directory (default out/deploy; not with --resume, which "
+                        "writes into the directory it resumes)")
     p.add_argument("--resume", metavar="DIR", default=None,
                    help="continue the interrupted survey recorded in DIR")
     p.add_argument("--dry-run", action="store_true",

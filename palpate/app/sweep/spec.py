@@ -114,6 +114,9 @@ def spec_from_yaml(text: str, *, where: str = "sweep spec") -> SweepSpec:
         msg = " ".join(str(exc).split())
         raise input_error(f"is not valid YAML ({msg})", where=where,
                           fix="fix the YAML syntax (indentation, 'key: value')") from None
+    from palpate.checks import check_unique_keys
+
+    check_unique_keys(text, where=where)  # the reader would keep the last value silently
     raw = raw or {}
     if not isinstance(raw, dict):
         raise input_error("is not a mapping", where=where,
@@ -272,7 +275,8 @@ def _check_override_key(key: str, field: str, where: str) -> None:
 def load_spec(path: str | os.PathLike) -> tuple[SweepSpec, Path]:
     """Load a spec file; returns the spec and the folder its relative paths are taken from."""
     p = Path(path)
-    text = read_user_text(p, fix="give the path of a sweep spec YAML file (docs/sweep.md)")
+    text = read_user_text(p, fix="give the path of a sweep spec YAML file (docs/sweep.md)",
+                          max_bytes=16 * 1024 * 1024)
     return spec_from_yaml(text, where=str(p)), p.resolve().parent
 
 

@@ -139,6 +139,34 @@ def check_model_numbers(model, *, where: str, key: str = "") -> None:
                               "with finite values")
 
 
+#: Physical ranges of a model's recording rates and sliding speeds (the generator makes 200 to
+#: 3000 Hz and 5 to 100 mm/s; a real BioTac set is 2.2 kHz at ~20 mm/s): beyond them a model's
+#: numbers are damage, not a texture (1e308 classified).
+MODEL_RANGES = {"rates_hz": (1.0, 100_000.0, "Hz"), "speed_m_s": (1e-5, 1.0, "m/s")}
+
+
+def check_model_ranges(model: dict, *, where: str) -> None:
+    """Refuse a model whose ``rates_hz`` or ``speed_m_s`` {min, max} are outside
+    :data:`MODEL_RANGES` or reversed, naming the key, the value and the range."""
+    for key, (lo, hi, unit) in MODEL_RANGES.items():
+        span = model.get(key)
+        if span is None:
+            continue
+        if not isinstance(span, dict):
+            raise input_error(f"{key} is {span!r}, not {{min, max}}", where=where,
+                              fix="train the model again (palpate texture train)")
+        for end in ("min", "max"):
+            v = span.get(end)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
+                raise input_error(f"{key}.{end} is {v!r} {unit}, outside {lo:g} to {hi:g} {unit}",
+                                  where=where,
+                                  fix="train the model again (palpate texture train) on real "
+                                      "recordings")
+        if span["min"] > span["max"]:
+            raise input_error(f"{key} runs from {span['min']} to {span['max']} (min above max)",
+                              where=where, fix="train the model again (palpate texture train)")
+
+
 def save_model(model: dict, path) -> None:
     check_model_numbers(model, where=f"the model for {path}")
     path = Path(path)
@@ -156,6 +184,7 @@ def load_model(path):
         if not isinstance(model, dict):  # `[]`, a number: a JSON file, not a model
             raise ValueError(f"it holds {type(model).__name__} {str(model)[:40]}, not a model")
         check_model_numbers(model, where=str(path))
+        check_model_ranges(model, where=str(path))
         if model.get("format") != MODEL_FORMAT:
             raise ValueError(f"format is {model.get('format')!r}, not {MODEL_FORMAT!r}")
         data = model["classifier"]
@@ -171,5 +200,6 @@ def load_model(path):
 
 
 __all__ = ["BASELINE", "BaselineClassifier", "MODEL_FORMAT", "NOVELTY_SHRINKAGE", "UNKNOWN",
-           "check_model_numbers", "load_model", "novelty_batch", "novelty_model", "novelty_of",
+           "MODEL_RANGES", "check_model_numbers", "check_model_ranges", "load_model",
+           "novelty_batch", "novelty_model", "novelty_of",
            "save_model"]

@@ -183,8 +183,16 @@ def record_slides(opts: RecordOptions, *, log=print) -> list[Path]:
     """``palpate texture record`` (module docstring): ``opts.repeats`` slides over the survey's
     estimate, each written to ``out/<label>/[<session>/]slide_NNN.csv`` as it ends. Both
     devices are held for the whole run (one palpate process per port: palpate.fileio)."""
+    from palpate.outputs import recorded_by
     from palpate.ports import hold_port
 
+    owner = recorded_by(Path(opts.survey)) if Path(opts.survey).is_dir() else None
+    if owner is not None and owner != "palpate deploy":
+        raise input_error(f"{opts.survey} holds the outputs of `{owner}`, not a survey of the "
+                          "real surface: the arm would slide at heights estimated in "
+                          "simulation, not those of the object on its table", where="--survey",
+                          fix="survey the real surface first (palpate deploy --out DIR) and give "
+                              "that DIR")
     with hold_port(opts.arm_port, opts.sensor_port, what="the device"):
         return _record_slides(opts, log=log)
 
