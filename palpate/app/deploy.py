@@ -165,9 +165,20 @@ def _run_locked(args, scenario, plan, out: Path, resuming: bool, calibration=Non
         safe(atomic_write_text)(out / "deploy.json",
                                  json.dumps(status, indent=2, default=str) + "\n")
     rows, _ = read_recorded(out)
-    print(f"deploy: {len(rows)} contacts in {out}/contacts.csv; surface.obj, patches.json, "
-          f"summary.json, report/std_map.png, streams/, survey.mcap, deploy.json")
+    print(f"deploy: {len(rows)} contacts in {out}/contacts.csv" + _written(out))
     return 0
+
+
+#: The outputs a deploy may write besides contacts.csv, in the order they are listed.
+DEPLOY_OUTPUTS = ("misses.csv", "surface.obj", "patches.json", "summary.json",
+                  "report/std_map.png", "streams/", "survey.mcap", "deploy.json")
+
+
+def _written(out: Path) -> str:
+    """"; A, B, ..." naming only the outputs that exist in ``out`` (a deploy with no contacts
+    writes no surface: it is not listed)."""
+    names = [n for n in DEPLOY_OUTPUTS if (out / n.rstrip("/")).exists()]
+    return ("; " + ", ".join(names)) if names else ""
 
 
 def _scout(scenario, scout, plan, out: Path, rate: float, calibration=None) -> dict:

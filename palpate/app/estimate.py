@@ -37,6 +37,10 @@ def estimate_file(*, contacts, out, method: str, mesh_samples: int = 9,
 #: Most contacts the GP estimator is given (measured, 2 shared cores: 100 contacts 3.9 s CPU,
 #: 400 15 s; 1000 did not finish in 5 min).
 MAX_GP_CONTACTS = 500
+#: Most contacts of one file (any method): every file's contacts are classified
+#: (palpate.systems.contact_quality) against a GP fitted to all of them, whose memory grows with
+#: the square of the count (100,000 contacts ran out of memory; 2000 take a few seconds).
+MAX_CONTACTS = 2000
 #: Most vertices of the written mesh (about 100 MB of OBJ text; beyond it a mistake).
 MAX_MESH_VERTICES = 2_000_000
 
@@ -60,6 +64,12 @@ def _read_for(contacts, method: str):
 
 def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration=None) -> dict:
     (p, n, lines, idx, _, recorded), plane = _read_for(contacts, method)
+    if len(p) > MAX_CONTACTS:  # before the quality check allocates N^2
+        raise input_error(f"{len(p)} contacts, above the limit of {MAX_CONTACTS} (the contacts' "
+                          "quality check fits a GP to all of them: its memory grows with the "
+                          "square of the count)", where=f"{Path(contacts).name}",
+                          fix=f"estimate a part of the survey (at most {MAX_CONTACTS} contacts, "
+                              "e.g. a band of lines)")
     quality = file_quality(p, n, recorded)
     cal = None
     if pad_calibration is not None:

@@ -283,6 +283,13 @@ def check_survey_size(scenario, method: str, *, where: str, hardware: bool = Fal
                           f"estimator's limit of {MAX_GP_CONTACTS} contacts", where=where,
                           fix="survey fewer probes, or use --method thesis-highest (linear in "
                               "the contacts)")
+    from palpate.app.estimate import MAX_CONTACTS
+
+    if probes > MAX_CONTACTS:  # the estimate at the end would refuse them: say so first
+        raise input_error(f"a {v.lines}x{v.points} grid is {probes} probes, above the limit of "
+                          f"{MAX_CONTACTS} contacts one estimate takes", where=where,
+                          fix=f"survey at most {MAX_CONTACTS} probes (several surveys of parts "
+                              "of the region)")
     if probes <= LARGE_SURVEY_PROBES:
         return None
     budget = survey_time_budget(scenario, probes)

@@ -9,6 +9,7 @@ argparse namespace (attribute names = the options' long names).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from pathlib import Path
@@ -190,10 +191,38 @@ def generate(opts) -> list[str]:
         VibrationChannel("vibration_1_V"),
         VibrationChannel("vibration_2_V", f_n_hz=900.0, zeta=0.5, gain=0.01))
     claim_output_dir(opts.out, command="palpate texture generate")  # never into a survey's
-    files = write_generated_set(opts.out, trials=opts.trials, seed=opts.seed,
-                                sensor=SensorSpec(rate_hz=opts.rate, vibration=channels),
-                                trial=TrialSpec(speed_m_s=(lo * 1e-3, hi * 1e-3)))
+    with _removed_on_failure(Path(opts.out)):  # a full disk leaves no label folder behind
+        files = write_generated_set(opts.out, trials=opts.trials, seed=opts.seed,
+                                    sensor=SensorSpec(rate_hz=opts.rate, vibration=channels),
+                                    trial=TrialSpec(speed_m_s=(lo * 1e-3, hi * 1e-3)))
     return [f"-> {len(files)} recordings in {opts.out}/ (10 textures, {opts.rate:g} Hz)"]
+
+
+@contextlib.contextmanager
+def _removed_on_failure(out: Path):
+    """On any exception (a full disk, a signal) remove what this block added below ``out`` (the
+    files and folders that were not there before) and the folders made for it: a generated set
+    is reproduced whole from its seed, so a partial one is only litter."""
+    made = []
+    probe = out
+    while not probe.exists() and probe != probe.parent:
+        made.append(probe)
+        probe = probe.parent
+    before = set(out.rglob("*")) if out.is_dir() else set()
+    try:
+        yield
+    except BaseException:
+        added = sorted(set(out.rglob("*")) - before if out.is_dir() else (),
+                       key=lambda p: len(p.parts), reverse=True)
+        for p in added:
+            with contextlib.suppress(OSError):
+                p.rmdir() if p.is_dir() and not p.is_symlink() else p.unlink()
+        for folder in made:
+            try:
+                folder.rmdir()
+            except OSError:
+                break
+        raise
 
 
 def plates(opts) -> list[str]:
