@@ -103,3 +103,23 @@ def test_a_closed_mesh_still_rests_on_a_face():
     cube = np.array([[x, y, z] for x in (0, 0.05) for y in (0, 0.05) for z in (0, 0.05)])
     poses = stable_orientations(cube)
     assert poses and abs(poses[0]["com_height"] - 0.025) < 1e-9
+
+
+def test_a_named_pipe_as_any_input_is_a_sentence_not_a_hang(tmp_path):
+    """Found by tools/adversarial.py: fuse and texture classify waited on a pipe forever."""
+    from palpate.io.recordings import read_recording
+
+    os.mkfifo(tmp_path / "pipe")
+    rc, _, err = call(["fuse", str(tmp_path / "pipe"), "--rate", "100"])
+    assert rc == 2 and "named pipe" in err, err
+    with pytest.raises(InputError, match="named pipe"):
+        read_recording(tmp_path / "pipe")  # what texture classify reads
+
+
+def test_a_fuse_output_name_over_255_bytes_is_a_sentence(tmp_path):
+    """Found by tools/adversarial.py: exit 70 (is_dir() on a name too long)."""
+    (tmp_path / "imu.csv").write_text("t_s,ax,ay,az,gx,gy,gz\n0,0,0,9.8,0,0,0\n"
+                                      "0.01,0,0,9.8,0,0,0\n")
+    rc, _, err = call(["fuse", str(tmp_path / "imu.csv"), "--rate", "100", "--out",
+                       str(tmp_path / ("a" * 300 + ".csv"))])
+    assert rc == 2 and "above the filesystem's limit of 255" in err, err

@@ -98,7 +98,10 @@ def output_cases(base: Path) -> list[Case]:
                 Case("outputs", f"estimate -> {name}",
                      ["estimate", str(base / "c.csv"), "--out", str(place)]),
                 Case("outputs", f"simulate --dry-run -> {name}",
-                     ["simulate", "--grid", "2x2", "--dry-run", "--out", str(place)]),
+                     ["simulate", "--grid", "2x2", "--dry-run", "--out", str(place)],
+                     # a simulate over its own outputs replaces them as a whole (by design)
+                     expect="succeed" if owner == "palpate simulate" and not sub
+                     else "refuse"),
                 Case("outputs", f"texture generate -> {name}",
                      ["texture", "generate", "--trials", "1", "--out", str(place)]),
                 Case("outputs", f"texture train -> {name}/model.json",

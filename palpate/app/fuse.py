@@ -153,6 +153,9 @@ def fuse_file(imu_csv, *, rate: float, beta: float = 0.1, zeta: float = 0.0, sti
                               fix="write the quaternions to another file (the input would be "
                                   "replaced)")
         check_output_dir(path.parent if str(path.parent) else ".", where="--out")
+        from palpate.outputs import user_path
+
+        user_path(path, where="--out")  # a name over 255 bytes: a sentence, before is_dir()
         if path.is_dir():
             raise input_error(f"{path} is a directory", where="--out",
                               fix="give a file name for t,qw,qx,qy,qz")

@@ -34,6 +34,10 @@ def read_imu_csv(path: str | Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
 
     path = Path(path)
     name = path.name
+    if path.exists():  # a pipe or a device would be waited on forever: a sentence instead
+        from palpate.fileio import check_user_file
+
+        check_user_file(path, fix="give an IMU CSV file")
     try:
         text = path.read_text(encoding="utf-8-sig")  # tolerate a byte-order mark
     except FileNotFoundError:

@@ -84,6 +84,10 @@ MAX_ABS_VALUE = 1e12
 def read_recording(path: str | Path) -> Recording:
     """Read one recording CSV; every defect is an InputError naming file, line and column."""
     path = Path(path)
+    if path.exists():  # a pipe or a device would be waited on forever: a sentence instead
+        from palpate.fileio import check_user_file
+
+        check_user_file(path, fix="give a recording CSV file (palpate texture record/generate)")
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as e:
