@@ -412,8 +412,13 @@ def test_a_large_grid_says_how_long_it_will_take_or_is_refused(tmp_path):
     s.survey.lines, s.survey.points = 100, 100
     with pytest.raises(Exception, match="10000 probes, above the GP estimator's limit"):
         check_survey_size(s, "gp", where="--grid")
+    # Above what one estimate takes (its quality check fits a GP to every contact): refused
+    # before the survey, not after it (issue 35: 100,000 contacts ran out of memory).
+    with pytest.raises(Exception, match="10000 probes, above the limit of 2000 contacts"):
+        check_survey_size(s, "thesis-highest", where="--grid")
+    s.survey.lines, s.survey.points = 40, 40
     text = check_survey_size(s, "thesis-highest", where="--grid")
-    assert text.startswith("10000 probes: up to") and " h of survey time" in text
+    assert text.startswith("1600 probes: up to") and " h of survey time" in text
     s.survey.lines, s.survey.points = 5, 5
     assert check_survey_size(s, "gp", where="--grid") is None
 
