@@ -114,6 +114,8 @@ def test_a_named_pipe_as_any_input_is_a_sentence_not_a_hang(tmp_path):
     assert rc == 2 and "named pipe" in err, err
     with pytest.raises(InputError, match="named pipe"):
         read_recording(tmp_path / "pipe")  # what texture classify reads
+    rc, _, err = call(["texture", "classify", str(tmp_path / "pipe"), str(tmp_path / "x.csv")])
+    assert rc == 2 and "named pipe" in err, err  # the model itself a pipe
 
 
 def test_a_fuse_output_name_over_255_bytes_is_a_sentence(tmp_path):

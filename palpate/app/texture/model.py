@@ -179,6 +179,10 @@ def load_model(path):
     from palpate.systems.texture_learn import FeatureDef, LogisticRegression
 
     path = Path(path)
+    if path.exists():  # a pipe or a device would be waited on forever: a sentence instead
+        from palpate.fileio import check_user_file
+
+        check_user_file(path, fix="give a file written by palpate texture train")
     try:
         model = json.loads(path.read_text(encoding="utf-8"))
         if not isinstance(model, dict):  # `[]`, a number: a JSON file, not a model
