@@ -115,7 +115,7 @@ def test_a_lock_file_nobody_holds_is_taken_over_whatever_it_says(tmp_path, text)
     import tempfile
 
     out = tempfile.mkdtemp(dir=tmp_path)
-    (open(os.path.join(out, LOCK_NAME), "w")).write(text.format(pid=os.getppid()))
+    (open(os.path.join(out, LOCK_NAME), "w")).write(text.replace("{pid}", str(os.getppid())))
     with output_lock(out, tool="palpate estimate") as lock:
         assert lock.read_text().split()[0] == str(os.getpid())
     assert not os.path.exists(os.path.join(out, LOCK_NAME))

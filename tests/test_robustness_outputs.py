@@ -76,5 +76,6 @@ def test_no_command_writes_inside_another_commands_outputs(tmp_path, owner, sub,
     rc, _, err = call([a.format(out=out, imu=base / "imu.csv", contacts=base / "c.csv",
                                 set=base / "set") for a in argv])
     assert rc == 2 and rc != EXIT_BUG, err
-    assert f"holds the outputs of `{owner}`" in err and "Traceback" not in err, err
+    assert (f"holds the outputs of `{owner}`" in err or f"is an output of `{owner}`" in err) \
+        and "Traceback" not in err, err  # the owner named either way
     assert tree(survey) == before  # nothing written, replaced or added
