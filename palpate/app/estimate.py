@@ -40,6 +40,11 @@ MAX_GP_CONTACTS = 500
 #: Most contacts ``palpate estimate`` gives the GP: above the exact GP's 500 the fit is the local
 #: experts' (systems/gp_local.py, linear in the contacts), up to their limit.
 MAX_ESTIMATE_GP_CONTACTS = 10_000
+#: Most contacts of one file (any method): every file's contacts are classified
+#: (palpate.systems.contact_quality) against a GP fitted to all of them (local experts above 500:
+#: linear memory, 10,000 fitted in about 3 s of CPU), but the whole estimate of 100,000 had not
+#: finished after 7 minutes of CPU at 1.9 GB.
+MAX_CONTACTS = 20_000
 #: Most vertices of the written mesh (about 100 MB of OBJ text; beyond it a mistake).
 MAX_MESH_VERTICES = 2_000_000
 
@@ -64,6 +69,11 @@ def _read_for(contacts, method: str):
 def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration=None) -> dict:
     (p, n, lines, idx, _, recorded), plane = _read_for(contacts, method)
     _check_gp_size(p, contacts, method)  # before any work
+    if len(p) > MAX_CONTACTS:  # before the quality check
+        raise input_error(f"{len(p)} contacts, above the limit of {MAX_CONTACTS} (the contacts' "
+                          "quality check fits a GP to all of them)", where=f"{Path(contacts).name}",
+                          fix=f"estimate a part of the survey (at most {MAX_CONTACTS} contacts, "
+                              "e.g. a band of lines)")
     quality = file_quality(p, n, recorded)
     cal = None
     if pad_calibration is not None:

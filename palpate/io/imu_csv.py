@@ -36,6 +36,10 @@ def read_imu_csv(path: str | Path, *, with_lines: bool = False):
     Raises :class:`palpate.errors.InputError` naming the file, line and column of any problem.
     """
     path = Path(path)
+    if path.exists():  # a pipe or a device would be waited on forever: a sentence instead
+        from palpate.fileio import check_user_file
+
+        check_user_file(path, fix="give an IMU CSV file")
     try:
         data = path.read_bytes()
     except FileNotFoundError:

@@ -9,6 +9,7 @@ argparse namespace (attribute names = the options' long names).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from pathlib import Path
@@ -169,12 +170,16 @@ def generate(opts) -> list[str]:
     """A generated labelled set (palpate.app.texture.generator) in ``opts.out``."""
     from palpate.app.texture.generator import (SensorSpec, TrialSpec, VibrationChannel,
                                                write_generated_set)
-    from palpate.outputs import check_output_dir
+    from palpate.outputs import claim_output_dir
 
     if not (math.isfinite(opts.rate) and 200.0 <= opts.rate <= 3000.0):
         raise input_error(f"{opts.rate}", where="--rate", fix="give 200 to 3000 Hz")
     if not 1 <= opts.trials <= 1000:
         raise input_error(f"{opts.trials}", where="--trials", fix="give 1 to 1000")
+    if not 0 <= opts.seed < 2**63:
+        raise input_error(f"--seed is {opts.seed}", where="--seed",
+                          fix=f"give a whole number from 0 to {2**63 - 1} (numpy's seeds are not "
+                              "negative)")
     try:
         lo, hi = (float(v) for v in str(opts.speed).split(":"))
     except ValueError:
@@ -185,11 +190,39 @@ def generate(opts) -> list[str]:
     channels = (VibrationChannel(),) if opts.vibration_channels == 1 else (
         VibrationChannel("vibration_1_V"),
         VibrationChannel("vibration_2_V", f_n_hz=900.0, zeta=0.5, gain=0.01))
-    check_output_dir(opts.out)
-    files = write_generated_set(opts.out, trials=opts.trials, seed=opts.seed,
-                                sensor=SensorSpec(rate_hz=opts.rate, vibration=channels),
-                                trial=TrialSpec(speed_m_s=(lo * 1e-3, hi * 1e-3)))
+    claim_output_dir(opts.out, command="palpate texture generate")  # never into a survey's
+    with _removed_on_failure(Path(opts.out)):  # a full disk leaves no label folder behind
+        files = write_generated_set(opts.out, trials=opts.trials, seed=opts.seed,
+                                    sensor=SensorSpec(rate_hz=opts.rate, vibration=channels),
+                                    trial=TrialSpec(speed_m_s=(lo * 1e-3, hi * 1e-3)))
     return [f"-> {len(files)} recordings in {opts.out}/ (10 textures, {opts.rate:g} Hz)"]
+
+
+@contextlib.contextmanager
+def _removed_on_failure(out: Path):
+    """On any exception (a full disk, a signal) remove what this block added below ``out`` (the
+    files and folders that were not there before) and the folders made for it: a generated set
+    is reproduced whole from its seed, so a partial one is only litter."""
+    made = []
+    probe = out
+    while not probe.exists() and probe != probe.parent:
+        made.append(probe)
+        probe = probe.parent
+    before = set(out.rglob("*")) if out.is_dir() else set()
+    try:
+        yield
+    except BaseException:
+        added = sorted(set(out.rglob("*")) - before if out.is_dir() else (),
+                       key=lambda p: len(p.parts), reverse=True)
+        for p in added:
+            with contextlib.suppress(OSError):
+                p.rmdir() if p.is_dir() and not p.is_symlink() else p.unlink()
+        for folder in made:
+            try:
+                folder.rmdir()
+            except OSError:
+                break
+        raise
 
 
 def plates(opts) -> list[str]:
