@@ -199,12 +199,13 @@ def _evidence(p_W, n_W, touch_tolerance_m: float):
     model's predicted normal error [deg], lift [m] and footprint std [m]
     (:func:`palpate.systems.pad_model.footprint_normal_error`, its touch set within
     ``touch_tolerance_m`` [m] of the highest)."""
-    from palpate.systems.gp_surface import fit_gp_surface, loo_residuals
+    from palpate.systems.gp_local import fit_surface_gp
+    from palpate.systems.gp_surface import loo_residuals
     from palpate.systems.pad_model import PadModel, footprint_normal_error
 
     z = np.zeros(len(p_W))
     try:
-        gp = fit_gp_surface(p_W, n_W)
+        gp = fit_surface_gp(p_W, n_W)
         rz, rg = loo_residuals(gp)
         pred, lift, sd = footprint_normal_error(p_W, n_W, gp,
                                                 PadModel(gap_threshold_m=touch_tolerance_m))

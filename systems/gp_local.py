@@ -33,7 +33,8 @@ from scipy import linalg
 
 from palpate.systems.gp_kernel import (HYPER_SEARCH_MAX, GPHyper, _query_all_cov, plane_mean,
                                        search_hyperparameters)
-from palpate.systems.gp_surface import SEARCH_MAX_EXTRA_M, GPState, GPSurface, QUERY_CHUNK
+from palpate.systems.gp_surface import (QUERY_CHUNK, SEARCH_MAX_EXTRA_M, GPState, GPSurface,
+                                        fit_gp_surface)
 
 #: Above this many contacts fit_gp_surface hands the fit over to the local experts (the exact
 #: GP's limit: its factor is 1500 x 1500 at 500 contacts).
@@ -358,3 +359,13 @@ def fit_local_gp_surface(p_W, n_W, *, hyper: GPHyper | None = None,
 
     return LocalGPSurface(X, plane_coef, hyper, axes, experts, owners,
                           conservative_k=conservative_k, nll=nll, refactor=refactor)
+
+
+def fit_surface_gp(p_W, n_W, **options) -> GPSurface | LocalGPSurface:
+    """The GP of contacts p_W (N, 3) [m], n_W (N, 3) outward unit normals in W, with the
+    options of :func:`palpate.systems.gp_surface.fit_gp_surface`: that exact GP up to
+    ``EXACT_LIMIT`` contacts, above it the local experts of :func:`fit_local_gp_surface` (the
+    same interface: height, slopes, std, leave-one-out residuals)."""
+    if len(np.asarray(p_W, dtype=float).reshape(-1, 3)) > EXACT_LIMIT:
+        return fit_local_gp_surface(p_W, n_W, **options)
+    return fit_gp_surface(p_W, n_W, **options)

@@ -339,22 +339,14 @@ def fit_gp_surface(p_W, n_W, *, hyper: GPHyper | None = None,
             observations (contact quality); the hyperparameter search then leaves out the
             contacts with more than ``SEARCH_MAX_EXTRA_M`` of extra height noise (edge
             contacts) when at least 4 others remain.
-    Above ``gp_local.EXACT_LIMIT`` contacts the fit is the local experts' of
-    :func:`palpate.systems.gp_local.fit_local_gp_surface` (same arguments and interface).
+    This is the exact GP (cubic in the contacts); :func:`palpate.systems.gp_local.fit_surface_gp`
+    chooses between it and the local experts by the number of contacts.
     Raises ValueError with fewer than 2 contacts or an unknown ``plane``.
     """
     p_W = np.asarray(p_W, dtype=float).reshape(-1, 3)
     n_W = np.asarray(n_W, dtype=float).reshape(-1, 3)
     if len(p_W) < 2:
         raise ValueError(f"fit_gp_surface: {len(p_W)} contact(s); need at least 2")
-    from palpate.systems import gp_local  # above the exact GP's limit: local experts (issue 37)
-
-    if len(p_W) > gp_local.EXACT_LIMIT:
-        return gp_local.fit_local_gp_surface(
-            p_W, n_W, hyper=hyper, sigma_p_bounds_m=sigma_p_bounds_m,
-            sigma_n_bounds_rad=sigma_n_bounds_rad, conservative_k=conservative_k,
-            warm_start=warm_start, footprint_m=footprint_m,
-            max_search_contacts=max_search_contacts, plane=plane, extra_var=extra_var)
     nll = float("nan")
     if hyper is None:
         if footprint_m is None:

@@ -33,7 +33,8 @@ from palpate.systems.bezier import BezierSurface, fit_bezier_surface
 from palpate.systems.contact import Contact
 from palpate.systems.estimation_methods import DEFAULT_METHOD, METHODS, parse_method  # noqa: F401
 from palpate.systems.gp_kernel import GPHyper
-from palpate.systems.gp_surface import GPSurface, GPTracker, RefitPolicy, fit_gp_surface
+from palpate.systems.gp_local import fit_surface_gp
+from palpate.systems.gp_surface import GPSurface, GPTracker, RefitPolicy
 
 SurfaceEstimate = Union[BezierSurface, GPSurface]
 
@@ -70,7 +71,7 @@ def estimate_from_arrays(p_W, n_W, lines, indices, *, method: str = DEFAULT_METH
         if not np.any(extra > 0):
             extra = None
     if family == "gp":
-        return fit_gp_surface(p_W, n_W, warm_start=warm_start, plane=plane, extra_var=extra)
+        return fit_surface_gp(p_W, n_W, warm_start=warm_start, plane=plane, extra_var=extra)
     return fit_bezier_surface(p_W, n_W, lines, indices, middle=rule, guard=guard)
 
 

@@ -76,7 +76,7 @@ def test_slopes_are_the_blended_means_gradient_and_std_is_small_at_contacts():
 def test_above_the_exact_limit_the_fit_hands_over_and_leave_one_out_finds_an_outlier():
     _, p, n = _survey("many_bumps", 23, 23, seed=7)  # 529 contacts
     p[260, 2] += 5e-3  # one contact 5 mm high
-    g = fit_gp_surface(p, n)
+    g = gp_local.fit_surface_gp(p, n)
     assert isinstance(g, gp_local.LocalGPSurface) and len(g) == 529
     rz, rg = loo_residuals(g)
     assert rz.shape == (529,) and rg.shape == (529, 2)
