@@ -81,7 +81,8 @@ def _bridge_system(bus, module, conn, ids, q0, pacer: CatchUpPacer, tick_s: floa
     ``EventStatus.ReachedTermination``), write the station's readings into the sensor stream
     and its measured positions as Present Position, and take the goals of the servos with their
     torque on (one with its torque off keeps its last goal: the simulated arm holds rather than
-    falls, a simplification). Discrete state: [goal (4), ticks done]."""
+    falls, a simplification). Discrete state: [goal (4), ticks done, 1 once the host has
+    turned a joint's torque on]."""
     from pydrake.common.value import AbstractValue
     from pydrake.math import RigidTransform
     from pydrake.systems.framework import EventStatus, LeafSystem
@@ -98,7 +99,7 @@ def _bridge_system(bus, module, conn, ids, q0, pacer: CatchUpPacer, tick_s: floa
                 (PRESSURE, 1), ("sim_pad_force_N", 3), ("sim_q_true", 4))}
             self.X_WF = self.DeclareAbstractInputPort(
                 "sim_X_WF_true", AbstractValue.Make(RigidTransform()))
-            self.state = self.DeclareDiscreteState(np.concatenate([q0, [0.0]]))
+            self.state = self.DeclareDiscreteState(np.concatenate([q0, [0.0, 0.0]]))
             self.DeclarePeriodicUnrestrictedUpdateEvent(tick_s, 0.0, self.tick)
             self.DeclareVectorOutputPort(
                 ARM_POSITION_COMMAND, 4,
@@ -119,6 +120,13 @@ def _bridge_system(bus, module, conn, ids, q0, pacer: CatchUpPacer, tick_s: floa
                     target, kind, *rest = args
                     if target == "arm" and kind == "hardware_error":
                         bus.set_hardware_error(*rest)
+                    elif kind == "unplug":
+                        unplug = getattr(bus if target == "arm" else module, "unplug", None)
+                        if unplug is None:
+                            conn.send(ValueError("the firmware module cannot be unplugged; "
+                                                 "use the stream emulator"))
+                            continue
+                        unplug()
                     elif target == "arm":
                         bus.set_fault(rest[0], kind, *rest[1:])
                     else:
@@ -130,6 +138,7 @@ def _bridge_system(bus, module, conn, ids, q0, pacer: CatchUpPacer, tick_s: floa
                         "p_WF": self.X_WF.Eval(context).translation().tolist(),
                         "pad_force_N": self.read(context, "sim_pad_force_N").tolist(),
                         "q_true": self.read(context, "sim_q_true").tolist(),
+                        "torque_on": bool(context.get_discrete_state(self.state).value()[5]),
                         "steps": steps, "late": pacer.late})
                 else:
                     conn.send(ValueError(f"unknown command {command_name!r}"))
@@ -155,6 +164,7 @@ def _bridge_system(bus, module, conn, ids, q0, pacer: CatchUpPacer, tick_s: floa
                 goal_ticks, torque = goals[dxl_id]
                 if torque:
                     x[k] = float(ticks_to_rad(goal_ticks))
+                    x[5] = 1.0
             x[4] = steps + 1
             state.get_mutable_discrete_state(self.state).SetFromVector(x)
             return EventStatus.Succeeded()
@@ -163,7 +173,7 @@ def _bridge_system(bus, module, conn, ids, q0, pacer: CatchUpPacer, tick_s: floa
 
 
 def _bridge(conn, scenario_yaml: str, tick_s: float, seed: int, time_scale: float,
-            sensor: str = "emulator"):
+            sensor: str = "emulator", gripper_id: int | None = 15):
     from pydrake.systems.framework import DiagramBuilder
 
     from palpate.diagrams.contract import ARM_POSITION_COMMAND, ARM_POSITION_MEASURED
@@ -173,7 +183,7 @@ def _bridge(conn, scenario_yaml: str, tick_s: float, seed: int, time_scale: floa
     from palpate.hardware.dynamixel_emulator import EmulatedDynamixelBus
     from palpate.hardware.module_sim import FirmwareModule
     from palpate.hardware.tactile_emulator import EmulatedTactileModule
-    from palpate.hardware.xm430 import rad_to_ticks
+    from palpate.hardware.xm430 import BAUD_RATES, rad_to_ticks
 
     # The physics is the real-time part of the loop: raise its priority (and its emulators',
     # which inherit it) when allowed, so other load on the machine delays it less.
@@ -193,7 +203,13 @@ def _bridge(conn, scenario_yaml: str, tick_s: float, seed: int, time_scale: floa
     # The sensor side: the stream emulator, or the module's own firmware (firmware/code.py
     # under CPython, Adafruit's drivers, register-level chip fakes) fed the same physics.
     Module = FirmwareModule if sensor == "firmware" else EmulatedTactileModule
-    with EmulatedDynamixelBus(ids, ticks=ticks0, seed=seed) as bus, \
+    # The bus as on the arm: the joints and the gripper (it holds the module and is not driven:
+    # it keeps its position), every servo answering only at the scenario's bit rate.
+    register = {rate: code for code, rate in BAUD_RATES.items()}.get(
+        int(scenario.hardware.arm_baudrate), 3)
+    bus_ids = ids + ([gripper_id] if gripper_id is not None and gripper_id not in ids else [])
+    with EmulatedDynamixelBus(bus_ids, ticks=ticks0, seed=seed, check_baud=True,
+                              bauds={i: register for i in bus_ids}) as bus, \
             Module(seed=seed + 1, noise=HIL_SENSOR_NOISE,
                    rate_hz=scenario.accelerometer.rate_hz) as module:
         bus.set_external(True)
@@ -242,26 +258,30 @@ class HardwareInTheLoop(ChildServer):
     """
 
     def __init__(self, scenario, *, tick_s: float = TICK_S, seed: int = 0,
-                 time_scale: float = 1.0, sensor: str = "emulator"):
+                 time_scale: float = 1.0, sensor: str = "emulator", gripper_id: int | None = 15):
         """``time_scale``: simulated seconds per wall-clock second (1: real time). Below 1 the
         physics runs slower than the wall clock, for machines too slow (or too busy) to
         simulate in real time; the host must then pace its own Simulator at the same rate
-        (``palpate deploy --real-time-rate``)."""
+        (``palpate deploy --real-time-rate``). ``gripper_id``: the gripper's servo on the bus
+        (answers, never moves; None: joints only). Every servo answers only when the host's
+        port runs at ``scenario.hardware.arm_baudrate`` (1 Mbit/s), as on the arm."""
         from palpate.diagrams.scenario import scenario_to_yaml
 
         # Not a daemon: the bridge runs its own emulator children.
         super().__init__(_bridge, (scenario_to_yaml(scenario), tick_s, seed, float(time_scale),
-                                   sensor),
+                                   sensor, gripper_id),
                          name="hardware-in-the-loop bridge", daemon=False,
                          start_timeout_s=120.0, close_timeout_s=10.0)
         self.arm_port, self.sensor_port = self.hello
 
     def fault(self, target: str, kind: str, *args) -> None:
         """``fault("arm", "no_reply", 12)``, ``fault("arm", "hardware_error", 12, bits)``,
-        ``fault("sensor", "stale", 0.5)``: the emulators' fault injection."""
+        ``fault("sensor", "stale", 0.5)``, ``fault("arm" | "sensor", "unplug")`` (the port
+        hangs up for good): the emulators' fault injection."""
         self._call("fault", target, kind, *args)
 
     def truth(self) -> dict:
-        """Simulated time, the true pad-face position p_WF [m], pad force [N], true q [rad]."""
+        """Simulated time, the true pad-face position p_WF [m], pad force [N], true q [rad],
+        whether the host has turned a joint's torque on (``torque_on``)."""
         return self._call("truth")
 

@@ -356,13 +356,14 @@ def _serve(conn, ids, model_number, ticks, seed, step_s, check_baud=False, bauds
     try:
         while True:
             try:
-                ready, _, _ = select.select([master, conn], [], [], step_s)
+                ready, _, _ = select.select([master, conn] if master is not None else [conn],
+                                            [], [], step_s)
             except InterruptedError:
                 continue
             now = time.monotonic()
             bus.step(now - last)
             last = now
-            if master in ready:
+            if master is not None and master in ready:
                 try:
                     data = os.read(master, 4096)
                 except BlockingIOError:
@@ -385,10 +386,20 @@ def _serve(conn, ids, model_number, ticks, seed, step_s, check_baud=False, bauds
                     bus = fresh()
                     conn.send(None)
                     continue
+                if command == "unplug":
+                    # The U2D2 pulled out: the pty hangs up (the host reads EOF, writes EIO)
+                    # and its path disappears; the process stays to answer commands.
+                    if master is not None:
+                        os.close(master)
+                        os.close(slave)
+                        master = slave = None
+                    conn.send(None)
+                    continue
                 conn.send(_command(bus, parser, command, args))
     finally:
-        os.close(master)
-        os.close(slave)
+        if master is not None:
+            os.close(master)
+            os.close(slave)
 
 
 def _write_all(fd: int, data: bytes) -> None:
@@ -464,6 +475,11 @@ class EmulatedDynamixelBus(ChildServer):
 
     def clear_faults(self) -> None:
         self._call("clear_faults")
+
+    def unplug(self) -> None:
+        """Pull the adapter out: the pty hangs up for good (the host's reads see EOF, its
+        writes EIO, the port's path disappears), as an unplugged U2D2 or a power loss."""
+        self._call("unplug")
 
     def set_hardware_error(self, dxl_id: int, bits: int) -> None:
         self._call("hardware_error", dxl_id, bits)

@@ -77,6 +77,11 @@ def _serve(conn, rate_hz: float, seed: int, noise: float):
                 elif command == "stats":
                     conn.send({"sent": sent, "lost": lost, "seq": seq})
                     continue
+                elif command == "unplug":  # the USB cable pulled: the pty hangs up for good
+                    if master is not None:
+                        os.close(master)
+                        os.close(slave)
+                        master = slave = None
                 conn.send(None)
                 continue
             now = time.monotonic()
@@ -85,7 +90,7 @@ def _serve(conn, rate_hz: float, seed: int, noise: float):
             next_t += period
             if next_t < now - 10 * period:  # we were descheduled: do not burst to catch up
                 next_t = now + period
-            if now < stale_until:
+            if now < stale_until or master is None:
                 continue
             values = {}
             for key, value in reading.items():
@@ -116,8 +121,9 @@ def _serve(conn, rate_hz: float, seed: int, noise: float):
             except OSError:
                 lost += 1
     finally:
-        os.close(master)
-        os.close(slave)
+        if master is not None:
+            os.close(master)
+            os.close(slave)
 
 
 class EmulatedTactileModule(ChildServer):
@@ -146,6 +152,11 @@ class EmulatedTactileModule(ChildServer):
     def clear(self) -> None:
         """No faults, default readings."""
         self._call("clear")
+
+    def unplug(self) -> None:
+        """Pull the module's cable: the pty hangs up for good (the host reads EOF, its writes
+        fail with EIO, the port's path disappears)."""
+        self._call("unplug")
 
     def stats(self) -> dict:
         return self._call("stats")

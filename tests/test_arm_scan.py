@@ -95,3 +95,42 @@ def test_the_preflight_names_servo_port_rate_and_the_likely_cause(tmp_path, caps
     assert (f"servo ID 11 (joint1): missing: no reply (timeout) to PING on {bus.port} at "
             "1000000 bit/s") in err
     assert f"palpate arm scan --arm-port {bus.port}" in err
+
+
+def test_a_port_that_ignores_the_rate_is_judged_at_1_mbit_only():
+    # The same five servos at all seven rates: no real bus (a servo hears one rate); a pty or an
+    # emulator without the rate check. Judged at 1 Mbit/s: ready, with one note saying why.
+    rates = [1_000_000, 57_600, 115_200, 2_000_000, 3_000_000, 4_000_000, 9_600]
+    servos = [FoundServo(b, i, 1020, 46) for b in rates for i in (11, 12, 13, 14, 15)]
+    scan = ArmScan(port="/dev/pts/3", servos=servos, bauds_scanned=rates)
+    from palpate.app.arm_scan import format_scan, notes
+
+    scan.notes, scan.advice = notes(scan), advise(scan)
+    assert scan.advice == [] and scan.ready
+    assert len(scan.notes) == 1 and "ignores the bit rate" in scan.notes[0]
+    assert "judged at 1,000,000 bit/s only" in scan.notes[0]
+    assert "ready: IDs 11-15" in format_scan(scan)
+    # Rate-blind without the gripper: the one true fix, not 24 false ones.
+    scan = ArmScan(port="/dev/pts/3", bauds_scanned=rates,
+                   servos=[s for s in servos if s.dxl_id != 15])
+    assert [a for a in advise(scan) if a.startswith("ID ")] == []
+    assert "missing at 1,000,000 bit/s: ID 15 (gripper)." in advise(scan)
+    # A real bus with a servo at another rate is not rate-blind: it is advice as before.
+    scan = ArmScan(port="/dev/ttyUSB0", bauds_scanned=rates[:2],
+                   servos=[FoundServo(EXPECTED_BAUD, i, 1020, 46) for i in (11, 12, 13, 14)]
+                   + [FoundServo(57_600, 15, 1020, 46)])
+    assert notes(scan) == [] and "ID 15 at 57,600 bit/s" in advise(scan)[0]
+
+
+@pytest.mark.slow
+def test_hardware_in_the_loop_bus_is_ready_for_arm_scan(capsys):
+    # The bus of the simulated arm (palpate emulate): joints 11-14 and the gripper 15, each at
+    # 1 Mbit/s only, as on the arm: the scan says ready with nothing to do.
+    from palpate.diagrams.hil import HardwareInTheLoop
+    from palpate.diagrams.scenario import Scenario
+
+    with HardwareInTheLoop(Scenario(), seed=1) as hil:
+        assert main(["arm", "scan", "--arm-port", hil.arm_port, *FAST]) == 0
+    out = capsys.readouterr().out
+    assert "ID  15 at 1,000,000 bit/s" in out and "57,600 bit/s:" not in out
+    assert "to do" not in out and "note:" not in out

@@ -58,6 +58,7 @@ class ArmScan:
     corrupt_bauds: list = dataclasses.field(default_factory=list)
     latency_timer_ms: int | None = None
     advice: list = dataclasses.field(default_factory=list)
+    notes: list = dataclasses.field(default_factory=list)
 
     @property
     def ready(self) -> bool:
@@ -114,14 +115,44 @@ def _scan(dynamixel_sdk, port: str, bauds, sysfs: Path) -> ArmScan:
                 result.corrupt_bauds.append(baud)
     finally:
         handler.closePort()
+    result.notes = notes(result)
     result.advice = advise(result)
     return result
+
+
+def rate_blind(scan: ArmScan) -> bool:
+    """Whether the same servos (ID and model) answered at every rate scanned (more than one):
+    a real bus cannot (a servo hears one rate only), a port that ignores the bit rate can (a
+    pseudo-terminal or an emulator that does not check it)."""
+    found = [{(s.dxl_id, s.model) for s in scan.servos if s.baud == b} for b in scan.bauds_scanned]
+    return len(found) > 1 and bool(found[0]) and all(f == found[0] for f in found)
+
+
+def _judged_servos(scan: ArmScan) -> list:
+    """The servos the advice judges: all of them, or on a rate-blind port only those found at
+    the expected rate (else at the first rate scanned), each once."""
+    if not rate_blind(scan):
+        return scan.servos
+    rate = EXPECTED_BAUD if EXPECTED_BAUD in scan.bauds_scanned else scan.bauds_scanned[0]
+    return [s for s in scan.servos if s.baud == rate]
+
+
+def notes(scan: ArmScan) -> list[str]:
+    """What the scan found that needs no change, as sentences."""
+    if not rate_blind(scan):
+        return []
+    ids = sorted({s.dxl_id for s in scan.servos})
+    rate = EXPECTED_BAUD if EXPECTED_BAUD in scan.bauds_scanned else scan.bauds_scanned[0]
+    return [f"the same servos (IDs {', '.join(map(str, ids))}) answered at every rate scanned, "
+            "which servos on a real bus cannot (each hears one rate): this port ignores the bit "
+            "rate (a pseudo-terminal or an emulator, not a U2D2), so the scan is judged at "
+            f"{rate:,} bit/s only."]
 
 
 def advise(scan: ArmScan) -> list[str]:
     """What to change, as sentences (empty: the arm is set up as palpate deploy expects)."""
     out = []
-    servos = scan.servos
+    servos = _judged_servos(scan)
     if not servos:
         out.append(f"no servo answered on {scan.port} at any of "
                    f"{', '.join(f'{b:,}' for b in scan.bauds_scanned)} bit/s. Likely causes: no "
@@ -177,5 +208,6 @@ def format_scan(scan: ArmScan) -> str:
     if scan.ready:
         lines.append("ready: IDs 11-15 answer at 1,000,000 bit/s; next: palpate deploy "
                      f"--arm-port {scan.port} --sensor-port PORT --dry-run")
+    lines += [f"note: {n}" for n in scan.notes]
     lines += [f"to do: {a}" for a in scan.advice]
     return "\n".join(lines)
