@@ -20,12 +20,10 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/palpate simulate --out out/simulate
 
+# ruff, the parallel stage, then the wall-clock (`realtime`) tests one at a time: every stage
+# runs and reports even when one before it failed, then one summary (tools/run_tests.sh).
 test: $(STAMP)
-	$(VENV)/bin/ruff check .
-	@bash tools/ensure_chromium.sh
-	$(PY) -m pytest -n 2 -m 'not realtime' --durations=15
-	@# The wall-clock tests one at a time, a line per test as it finishes (several minutes).
-	$(PY) -m pytest -m realtime -v --durations=5
+	@bash tools/run_tests.sh $(PY) $(VENV)/bin/ruff
 
 bench: $(STAMP)
 	$(PY) -m bench --out bench/results.json

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 
@@ -12,6 +13,23 @@ from palpate.io.replay import (add_survey_overlays, control_points_of, frame_reg
                             write_replay)
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+# Software WebGL that always renders headless (docs: /work/shared notes of 2026-12-25: with
+# --disable-gpu the page never rendered in some runs, even on a quiet machine).
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--enable-unsafe-swiftshader",
+                  "--use-angle=swiftshader", "--no-first-run", "--disable-background-networking",
+                  "--disable-component-update", "--disable-sync", "--window-size=800,600"]
+#: A render's wall-clock limit on a quiet machine [s] (it takes about 10 s there).
+RENDER_TIMEOUT_S = 120.0
+
+
+def render_timeout_s(base_s: float = RENDER_TIMEOUT_S) -> float:
+    """The wall-clock limit of one headless render: ``base_s`` on a quiet machine, scaled by the
+    load per core (at load 16 on 2 cores a render took about 2 minutes), at most 20 minutes."""
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        load = 0.0
+    return min(1200.0, base_s * max(1.0, load / (os.cpu_count() or 1)))
 
 
 def synthetic_scene():
@@ -76,12 +94,7 @@ def test_replay_renders_in_headless_chromium(tmp_path):
     frame_region(meshcat, (0.125, -0.025, 0.175, 0.025), distance_m=0.12)
     html = write_replay(meshcat, tmp_path / "replay.html")
     shot = tmp_path / "shot.png"
-    subprocess.run(
-        [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         f"--user-data-dir={tmp_path / 'profile'}", "--window-size=800,600",
-         "--virtual-time-budget=8000", f"--screenshot={shot}", html.as_uri()],
-        check=True, timeout=120, capture_output=True)
+    chromium(["--virtual-time-budget=8000", f"--screenshot={shot}", html.as_uri()], tmp_path)
     img = np.asarray(Image.open(shot).convert("RGB")).astype(int)
     assert img.shape[:2] == (600, 800)
     # Not blank: many colours, and the orange surface patch is on screen (r > g > b, saturated).
@@ -130,12 +143,10 @@ SCENE_PROBE = """
 
 
 def chromium(args, tmp_path):
+    """Headless Chromium with software WebGL; its time limit scales with the machine's load."""
     return subprocess.run(
-        [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         f"--user-data-dir={tmp_path / 'profile'}", "--window-size=800,600",
-         *args],
-        check=True, timeout=180, capture_output=True, text=True)
+        [CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'profile'}", *args],
+        check=True, timeout=render_timeout_s(), capture_output=True, text=True)
 
 
 def scene_meshes(html_path, tmp_path, wait_for: str) -> dict[str, tuple[int, bool]]:
@@ -244,3 +255,13 @@ def test_default_camera_frames_the_region_and_the_arm(region):
     _, old_span, _ = view(c, 0.4, (0.6, -0.6, 0.53))
     # Small regions come 1.5x closer; large ones, already framed, are no smaller.
     assert span >= min(1.5 * old_span, 0.2) and span >= old_span, (span, old_span)
+
+
+def test_render_time_limit_scales_with_the_load_per_core(monkeypatch):
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(os, "getloadavg", lambda: (8.0, 8.0, 8.0))
+    assert render_timeout_s() == 4 * RENDER_TIMEOUT_S             # load 8 on 2 cores
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.5, 0.5, 0.5))
+    assert render_timeout_s() == RENDER_TIMEOUT_S                  # never below the quiet limit
+    monkeypatch.setattr(os, "getloadavg", lambda: (400.0, 0, 0))
+    assert render_timeout_s() == 1200.0
