@@ -106,6 +106,10 @@ def test_deploy_scout_finds_the_top_sets_the_safe_height_and_keeps_its_contacts(
     grid = read_checked_rows(out / "contacts.csv", header=CONTACT_HEADER).rows
     assert len(grid) >= 3
     assert "scout: the object's top is at z =" in text.out
+    # The touches printed as scout touches, the grid's contacts as contacts (issue 36).
+    scout_lines = [ln for ln in text.out.splitlines() if ln.startswith("scout touch ")]
+    assert len(scout_lines) >= 4 and all(" of 5: " in ln for ln in scout_lines)
+    assert sum(ln.startswith("contact line ") for ln in text.out.splitlines()) == len(grid)
 
 
 @pytest.mark.realtime
@@ -123,5 +127,6 @@ def test_deploy_scout_dry_run_names_the_scouting_points_and_moves_nothing(tmp_pa
     assert rc == 0, text
     assert "scout: 5 touches (the region's centre and corners) from a travel height of " \
            "0.094 m" in text
-    assert text.count("  scout ") == 5 and "  scout 0: (0.1500, 0.0000) m" in text
+    assert text.count("  scout touch ") == 5 and "  scout touch 1 of 5: (0.1500, 0.0000) m" in text
+    assert "  line 0 index 0:" in text                     # the grid's probes, apart from them
     assert torque == [0, 0, 0, 0] and not (tmp_path / "run").exists()

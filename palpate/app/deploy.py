@@ -78,7 +78,7 @@ def run_deploy(args: argparse.Namespace) -> int:
         for tg in remaining:
             print(f"  line {tg.line} index {tg.index}: ({tg.x:.4f}, {tg.y:.4f}) m")
         for tg in (scout[1] if scout else []):
-            print(f"  scout {tg.index}: ({tg.x:.4f}, {tg.y:.4f}) m")
+            print(f"  scout touch {tg.index + 1} of {len(scout[1])}: ({tg.x:.4f}, {tg.y:.4f}) m")
         return 0
     if not resuming and (out / "contacts.csv").exists():
         raise input_error(f"{out / 'contacts.csv'} already exists", where="--out",
@@ -179,7 +179,7 @@ def _scout(scenario, scout, plan, out: Path, rate: float, calibration=None) -> d
     sc, targets = scout
     result: dict = {"travel_height_m": sc.survey.safe_height_m}
     result["lift_off_steps"] = lift_clear(sc, rate=rate)
-    record_survey(sc, targets, out / "scout", result, rate, calibration)
+    record_survey(sc, targets, out / "scout", result, rate, calibration, scouting=True)
     contacts = read_rows(out / "scout" / "contacts.csv", CONTACT_HEADER)
     misses = read_rows(out / "scout" / "misses.csv", MISS_HEADER)
     found = conclude(scenario, contacts, misses)

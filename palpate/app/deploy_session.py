@@ -34,8 +34,10 @@ def describe(error: BaseException) -> str:
 
 
 def record_survey(scenario, remaining, out: Path, result: dict, rate: float,
-            calibration=None) -> None:
-    """Run the survey of ``remaining`` targets; record into ``out``; fill ``result``."""
+            calibration=None, scouting: bool = False) -> None:
+    """Run the survey of ``remaining`` targets; record into ``out``; fill ``result``.
+    ``scouting``: the targets are palpate.app.scout's touches, printed as such (``scout touch
+    K of N``) rather than as grid contacts."""
     from palpate.diagrams.hardware_station import close_hardware_station
     from palpate.diagrams.runner import make_simulator, run_until_done
     from palpate.diagrams.survey import build_survey, survey_time_budget
@@ -64,11 +66,14 @@ def record_survey(scenario, remaining, out: Path, result: dict, rate: float,
         s = sd.controller.probe_state(ctrl_ctx)
         for c in s.contacts[n_contacts:]:
             contacts_log.write_line(contact_row(c, legacy=header == LEGACY_CONTACT_HEADER))
-            print(f"contact line {c.line} index {c.index}: p_W = "
-                  f"{np.round(c.p_W, 4).tolist()} m, n_W = {np.round(c.n_W, 3).tolist()}")
+            where = (f"scout touch {c.index + 1} of {len(remaining)}" if scouting
+                     else f"contact line {c.line} index {c.index}")
+            print(f"{where}: p_W = {np.round(c.p_W, 4).tolist()} m, n_W = "
+                  f"{np.round(c.n_W, 3).tolist()}")
         for m in s.misses[n_misses:]:
             misses_log.write_line(miss_row(m))
-            print(f"miss line {m.line} index {m.index}: {m.reason}")
+            print(f"scout touch {m.index + 1} of {len(remaining)}: no contact recorded: "
+                  f"{m.reason}" if scouting else f"miss line {m.line} index {m.index}: {m.reason}")
         n_contacts, n_misses = len(s.contacts), len(s.misses)
         return s
 

@@ -196,6 +196,12 @@ def run_emulate(args, *, out=None, err=None) -> int:
         print(f"palpate emulate: {line}", file=err, flush=True)
 
     hil = None
+    # Ctrl-C is how it ends, even where SIGINT came ignored (a background job of a script).
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        before = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         hil = HardwareInTheLoop(scenario, time_scale=rate, seed=int(scenario.seed),
                                 sensor=args.sensor)
@@ -229,6 +235,8 @@ def run_emulate(args, *, out=None, err=None) -> int:
     finally:
         if hil is not None:
             hil.close()
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, before)
     return 0
 
 
