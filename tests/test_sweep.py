@@ -428,7 +428,7 @@ def test_no_port_warning_without_a_dashboard_and_a_sentence_without_bokeh(tmp_pa
         import bokeh  # noqa: F401
     except ImportError:
         with pytest.raises(InputError, match=r"--dashboard: the Dask dashboard needs bokeh.*"
-                                             r"pip install 'palpate\[dashboard\]'"):
+                                             r"-m pip install 'bokeh>=3.1'"):
             check_dashboard_available()
 
 
@@ -506,7 +506,9 @@ def test_dashboard_options_are_refused_with_the_fix_when_they_cannot_run(tmp_pat
     except ImportError:
         assert cli_main(["sweep", str(spec), "--out", str(out), "--dashboard-address",
                          "127.0.0.1:0"]) == 2
-        assert "pip install 'palpate[dashboard]'" in capsys.readouterr().err
+        err = capsys.readouterr().err
+        # The hint names this environment's own pip: it works from a checkout and a wheel.
+        assert f"{sys.executable} -m pip install 'bokeh>=3.1'" in err
     assert not out.exists()
 
 
@@ -530,3 +532,53 @@ def test_any_grid_is_a_survey_simulate_accepts_or_a_sentence_naming_the_case(lin
     (g,) = groups
     assert 2 <= lines and 2 <= points and lines * points <= MAX_GP_CONTACTS
     assert g.cases[0].row["grid"] == f"{lines}x{points}"
+
+
+# ---- a stop signal mid-sweep: what finished, what is kept, the command that resumes -----------
+def _ok_then_stop_runner(stop):
+    """A runner whose first survey finishes (fabricated ok records: the bookkeeping only) and
+    whose second is stopped by ``stop`` (a signal arriving mid-survey)."""
+    calls = []
+
+    def runner(group):
+        from palpate.app.sweep.worker import error_record
+
+        calls.append(group.sim_id)
+        if len(calls) > 1:
+            raise stop
+        out = []
+        for k, c in enumerate(group.cases):
+            r = error_record(c, RuntimeError("-"), 0.01, "test")
+            r.update(status="ok", error="", metrics={
+                "surface": {"rmse_mm": 0.3 + 0.1 * k},
+                "contacts": {"normal_error_deg": {"median": 1.0 + k}}})
+            out.append(r)
+        return out
+
+    return runner
+
+
+@pytest.mark.parametrize("signum", [None, 15])
+def test_a_stop_signal_keeps_what_finished_writes_the_summary_and_names_the_resume(
+        tmp_path, capsys, signum):
+    from palpate.errors import StopSignal
+
+    spec = spec_from_yaml(SPEC)
+    out = tmp_path / "o"
+    stop = KeyboardInterrupt() if signum is None else StopSignal(signum)
+    with pytest.raises(KeyboardInterrupt) as raised:
+        run_sweep(spec, out, workers=0, runner=_ok_then_stop_runner(stop), where="spec.yaml",
+                  resume="palpate sweep spec.yaml --out o --workers 0")
+    sentence = (capsys.readouterr().err if signum is None else raised.value.done)
+    assert ("2 of 6 cases to run finished; 2 of 6 cases are kept in " in sentence
+            and f"{out}/cases/ (results.csv, summary_errors.png written for them)" in sentence)
+    assert sentence.rstrip().endswith(
+        "the same command resumes (finished cases are skipped): palpate sweep spec.yaml "
+        "--out o --workers 0")
+    if signum is None:
+        assert sentence.startswith("palpate sweep: interrupted (SIGINT); ")
+    assert len(read_results(out / "results.csv")) == 2
+    assert (out / "summary_errors.png").stat().st_size > 1000
+    # The same command resumes: the two finished cases are skipped, the other four run.
+    s = run_sweep(spec, out, workers=0, runner=_error_runner)
+    assert (s.skipped, s.ran) == (2, 4)

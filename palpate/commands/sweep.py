@@ -39,7 +39,8 @@ def register(subparsers) -> None:
                         "dashboard's link is printed when it serves one)")
     p.add_argument("--dashboard", action="store_true",
                    help=f"serve the local cluster's Dask dashboard at {DEFAULT_DASHBOARD} and "
-                        "print its link (needs pip install 'palpate[dashboard]')")
+                        "print its link (needs bokeh >= 3.1: python -m pip install 'bokeh>=3.1' in "
+                        "palpate's environment)")
     p.add_argument("--dashboard-address", default=None, metavar="HOST:PORT",
                    help="the dashboard's address instead (implies --dashboard)")
     p.add_argument("--quiet", action="store_true",
@@ -72,11 +73,22 @@ def run(args: argparse.Namespace) -> int:
     spec, base_dir = load_spec(args.spec)
     printer = ProgressPrinter(sys.stderr, cases=not args.quiet)
     show_status = printer.tty or not args.quiet
+    import shlex
+
+    resume = " ".join(["palpate sweep", shlex.quote(args.spec), "--out", shlex.quote(args.out)]
+                      + (["--workers", str(args.workers)] if args.workers is not None else [])
+                      + (["--scheduler", args.scheduler] if args.scheduler else []))
     try:
         s = run_sweep(spec, args.out, base_dir=base_dir, workers=args.workers,
                       scheduler=args.scheduler, progress=printer.message,
                       status=printer.status if show_status else None,
-                      dashboard=dashboard, where=args.spec)
+                      dashboard=dashboard, where=args.spec, resume=resume)
+    except KeyboardInterrupt as stop:
+        from palpate.errors import StopSignal
+
+        if isinstance(stop, StopSignal):
+            raise                 # the CLI prints "stopped by SIGTERM; <what run_sweep said>"
+        return 130                # Ctrl-C: run_sweep said what finished and how to resume
     finally:
         printer.close()
     rate = (s.ran / (s.wall_time_s / 60.0)) if s.ran and s.wall_time_s > 0 else 0.0

@@ -233,6 +233,16 @@ def connect(workers: int | None, scheduler: str | None, dashboard: str | None = 
     return Client(cluster), cluster
 
 
+def dashboard_install_hint() -> str:
+    """The command that installs the dashboard's bokeh into the environment running palpate:
+    the same interpreter's pip, so it works from a checkout's .venv (where the extra
+    ``palpate[dashboard]`` names no package to pip) as from a wheel."""
+    import shlex
+    import sys
+
+    return f"{shlex.quote(sys.executable)} -m pip install 'bokeh>=3.1'"
+
+
 def check_dashboard_available() -> None:
     """Refuse a dashboard without bokeh >= 3.1 (Dask's dashboard needs it) with the fix."""
     try:
@@ -240,9 +250,9 @@ def check_dashboard_available() -> None:
     except ImportError:
         raise input_error("the Dask dashboard needs bokeh, which is not installed",
                           where="--dashboard",
-                          fix="pip install 'palpate[dashboard]' (bokeh >= 3.1), or drop "
-                              "--dashboard") from None
+                          fix=f"install it with {dashboard_install_hint()} (the extra "
+                              "palpate[dashboard]), or drop --dashboard") from None
     major, minor = (int(x) for x in bokeh.__version__.split(".")[:2])
     if (major, minor) < (3, 1):
         raise input_error(f"the Dask dashboard needs bokeh >= 3.1, found {bokeh.__version__}",
-                          where="--dashboard", fix="pip install 'palpate[dashboard]'")
+                          where="--dashboard", fix=f"upgrade it: {dashboard_install_hint()}")

@@ -100,7 +100,7 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, base_dir: str | os.Pat
               progress: Callable[[str], None] | None = None,
               status: Callable[[SweepProgress], None] | None = None,
               dashboard: str | None = None, poll_s: float = 1.0,
-              where: str = "sweep spec") -> SweepSummary:
+              where: str = "sweep spec", resume: str | None = None) -> SweepSummary:
     """Run every unfinished case of ``spec`` and write ``out``: ``cases/<id>.json`` per case as
     it finishes, ``results.csv`` (one row per case), ``summary_*.png``.
 
@@ -111,6 +111,12 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, base_dir: str | os.Pat
     :class:`SweepProgress` about every ``poll_s`` seconds. ``dashboard``: the address of the
     local cluster's Dask dashboard (e.g. ``127.0.0.1:8787``; needs bokeh, ``palpate[dashboard]``);
     None: no dashboard.
+
+    A stop signal (Ctrl-C, SIGTERM, SIGHUP) ends it after ``results.csv`` and the summary
+    figures are written for the cases that finished; the signal is raised again with one
+    sentence saying what finished, what is kept and the command that resumes (``resume``,
+    default ``palpate sweep WHERE --out OUT``): on a :class:`palpate.errors.StopSignal` as its
+    ``done`` (the CLI prints it), after Ctrl-C printed on stderr here.
 
     Before anything is written or submitted: every case's survey is checked as ``palpate
     simulate`` checks its own (:func:`check_plans`), ``out`` is checked and locked (one sweep
@@ -125,11 +131,12 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, base_dir: str | os.Pat
     with output_lock(out, tool="palpate sweep"):
         return _run_locked(spec, out, groups, workers=workers, scheduler=scheduler,
                            runner=runner, progress=progress, status=status,
-                           dashboard=dashboard, poll_s=poll_s)
+                           dashboard=dashboard, poll_s=poll_s,
+                           resume=resume or f"palpate sweep {where} --out {out}")
 
 
 def _run_locked(spec, out: Path, groups, *, workers, scheduler, runner, progress, status,
-                dashboard, poll_s) -> SweepSummary:
+                dashboard, poll_s, resume: str = "") -> SweepSummary:
     order = [c.id for g in groups for c in g.cases]
     kept = {}
     for p in sorted((out / CASES_DIR).glob("*.json")):
@@ -149,6 +156,8 @@ def _run_locked(spec, out: Path, groups, *, workers, scheduler, runner, progress
     say = progress or (lambda s: None)
     tell = status or (lambda p: None)
     board = ""
+    state = {"ran": 0, "failed": 0, "groups_done": 0}
+    table = None
     try:
         if client is not None:
             board = dashboard_link(client, cluster, asked=dashboard is not None)
@@ -163,7 +172,6 @@ def _run_locked(spec, out: Path, groups, *, workers, scheduler, runner, progress
             if cid not in rerun])
         say(f"{len(order)} cases ({len(groups)} surveys x {len(spec.methods)} methods): "
             f"{skipped} already finished, {len(rerun)} to run")
-        state = {"ran": 0, "failed": 0, "groups_done": 0}
 
         def finish(records: list[dict]) -> None:
             state["groups_done"] += 1
@@ -206,11 +214,13 @@ def _run_locked(spec, out: Path, groups, *, workers, scheduler, runner, progress
         elif todo:
             run_on_cluster(client, spec, todo, runner, finish, report, say, seen, lost,
                             refused, poll_s=poll_s, t0=t0)
+    except KeyboardInterrupt as stop:
+        _close(client, cluster)
+        client = cluster = None
+        _stopped(stop, out, order, skipped, rerun, state, table, resume)
+        raise
     finally:
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            close_quietly(cluster)
+        _close(client, cluster)
     wall = time.perf_counter() - t0
     table.finish(order)
     records = [r for r in (_load_record(out / CASES_DIR / f"{cid}.json") for cid in order)
@@ -220,6 +230,47 @@ def _run_locked(spec, out: Path, groups, *, workers, scheduler, runner, progress
                         failed=state["failed"], simulations=len(todo), wall_time_s=wall,
                         workers=len(seen), plots=plots, records=records, workers_lost=lost,
                         workers_refused=refused, dashboard=board)
+
+
+def _close(client, cluster) -> None:
+    if client is not None:
+        client.close()
+    if cluster is not None:
+        close_quietly(cluster)
+
+
+def _stopped(stop: KeyboardInterrupt, out: Path, order: list, skipped: int, rerun: set,
+             state: dict, table, resume: str) -> None:
+    """A stop signal mid-sweep: ``results.csv`` and the summary figures for what finished,
+    then the sentence (what finished, what is kept, the command that resumes) as the
+    StopSignal's ``done``, or on stderr after Ctrl-C."""
+    import sys
+
+    from palpate.errors import StopSignal
+
+    plots: list[str] = []
+    try:
+        if table is not None:
+            table.finish(order)
+        records = [r for r in (_load_record(out / CASES_DIR / f"{cid}.json") for cid in order)
+                   if r is not None]
+        plots = plot_summary(out, records)
+        kept = sum(r.get("status") == "ok" for r in records)
+    except Exception as error:        # the sentence still comes; say what was not written
+        kept = None
+        plots = [f"not the summary ({type(error).__name__}: {error})"]
+    finished = (f"{state['ran']} of {len(rerun)} cases to run finished"
+                + (f" ({state['failed']} failed)" if state["failed"] else "")
+                + (f", {skipped} were finished before" if skipped else ""))
+    what = (f"{kept} of {len(order)} cases are kept in {out}/{CASES_DIR}/" if kept is not None
+            else f"the finished cases are kept in {out}/{CASES_DIR}/")
+    files = ", ".join(["results.csv", *plots]) if kept else ""
+    sentence = (f"{finished}; {what}" + (f" ({files} written for them)" if files else "")
+                + f"; the same command resumes (finished cases are skipped): {resume}")
+    if isinstance(stop, StopSignal):
+        stop.done = sentence
+    else:
+        print(f"palpate sweep: interrupted (SIGINT); {sentence}", file=sys.stderr, flush=True)
 
 
 def _fmt(v) -> str:
