@@ -82,6 +82,10 @@ def _scenario(path: Path) -> Path:
     from palpate.diagrams.scenario import Scenario, scenario_to_yaml
 
     s = Scenario()
+    # A smooth ramp: the slide of texture record follows a 2x2 survey's estimate of it (over
+    # the default convex peak, four corner contacts miss the peak and the slide presses too
+    # hard: a true force-limit stop, but not this test's path).
+    s.surface.name = "curved_ramp"
     s.surface.mesh_cells = 16                    # a cheaper physics step (tests/test_deploy_hil)
     s.hardware.latency_timer_ms = 32             # replies late on a loaded host
     s.hardware.read_retries = 3

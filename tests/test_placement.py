@@ -301,3 +301,108 @@ def test_an_unseen_mesh_with_no_placement_is_surveyed_on_the_object(tmp_path, ca
     assert rc == 0, err
     rows = list(csv.DictReader(open(out / "contacts.csv")))
     assert sum(float(r["z_true"]) > 0.002 for r in rows) >= 8
+
+
+# ---- a user's own pose kept when it is a resting pose; true refusal reasons (issue 36) ---------
+def _bowl(upright: bool = True):
+    """A thin-walled bowl (3 mm wall, 60 mm sphere, a 50 mm flat foot), rim up when
+    ``upright``; a closed solid of revolution."""
+    import trimesh
+
+    R, t, foot = 0.06, 0.003, 0.025
+    ths = np.linspace(np.arcsin(foot / R), np.radians(70), 24)
+    zc = R * np.cos(ths[0])
+    outer = [(R * np.sin(a), zc - R * np.cos(a)) for a in ths]
+    inner = [((R - t) * np.sin(a), zc - (R - t) * np.cos(a)) for a in ths[::-1]]
+    m = trimesh.creation.revolve(np.array([(0.0, 0.0)] + outer + inner + [(0.0, inner[-1][1])]),
+                                 sections=48)
+    if not upright:
+        m.apply_transform(trimesh.transformations.rotation_matrix(np.pi, [1, 0, 0]))
+    return m
+
+
+def _write(tmp_path, name, m):
+    m = m.copy()
+    m.apply_translation(-m.bounds[0] + [0.3, -0.2, 0.1])    # stored off the table, far away
+    return str(write_mesh(tmp_path / name, np.asarray(m.vertices), np.asarray(m.faces)))
+
+
+def test_the_stored_pose_is_a_resting_pose_when_it_stands_on_a_face_holding_its_centre_of_mass():
+    import trimesh
+
+    from palpate.app.resting_poses import MIN_TIP_DEG, own_pose, resting_poses
+
+    bowl = _bowl()
+    pose, why = own_pose(bowl.vertices, bowl.faces)
+    assert why == "" and np.allclose(pose["R"], np.eye(3))
+    # It stands on its 25 mm foot (and the wall's first ring, if within SUPPORT_TOL_M of the
+    # table: 27 mm); its centre of mass (the wall's) sits h above the foot.
+    h = bowl.center_mass[2] - bowl.bounds[0, 2]
+    assert np.degrees(np.arctan2(0.025 * np.cos(np.pi / 48), h)) <= pose["tip_deg"] <= \
+        np.degrees(np.arctan2(0.0275, h))
+    poses, _ = resting_poses(bowl.vertices, bowl.faces)
+    assert poses[0].get("own") and poses[0]["how"].startswith("as stored")
+    assert all(p["R"][2, 2] < 0.99 for p in poses[1:])         # the stored pose once only
+    # An 80 mm can standing: 33 mm radius over a centre 40 mm up, atan(33/40) = 39.5 deg.
+    can = trimesh.creation.cylinder(radius=0.033, height=0.08, sections=48)
+    assert own_pose(can.vertices, can.faces)[0]["tip_deg"] == pytest.approx(39.5, abs=0.3)
+    # On its tip, or tilted so its centre of mass leaves its foot: not at rest.
+    cone = trimesh.creation.cone(radius=0.03, height=0.05, sections=32)
+    cone.apply_transform(trimesh.transformations.rotation_matrix(np.pi, [1, 0, 0]))  # on its tip
+    assert "point or an edge" in own_pose(cone.vertices, cone.faces)[1]
+    tilt = can.copy()
+    tilt.apply_transform(trimesh.transformations.rotation_matrix(np.radians(60), [1, 0, 0]))
+    pose, why = own_pose(tilt.vertices, tilt.faces)
+    assert pose is None and ("tip over" in why or "point or an edge" in why)
+    assert MIN_TIP_DEG > 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["bowl", "can80"])
+def test_an_upright_bowl_and_a_standing_can_keep_their_pose(tmp_path, capsys, kind):
+    import trimesh
+
+    m = _bowl() if kind == "bowl" else trimesh.creation.cylinder(radius=0.033, height=0.08,
+                                                                 sections=48)
+    path = _write(tmp_path, f"{kind}.ply", m)
+    rc, err = _dry(tmp_path, capsys, "--surface-mesh", path)
+    assert rc == 0, err
+    assert "as stored (its own pose is a stable resting pose" in err
+    assert re.search(r"mesh_rpy_deg: \[0\.00, 0\.00, 0\.00\]", err), err
+    top = float(re.search(r"z 0\.0000\.\.(0\.\d+) m", err).group(1))
+    assert top == pytest.approx(m.extents[2], abs=1e-3)       # standing: its own height
+
+
+@pytest.mark.slow
+def test_a_bowl_given_upside_down_says_it_rests_as_stored_and_a_tipped_can_says_why_not(
+        tmp_path, capsys):
+    import trimesh
+
+    can = trimesh.creation.cylinder(radius=0.033, height=0.08, sections=48)
+    can.apply_transform(trimesh.transformations.rotation_matrix(np.radians(60), [1, 0, 0]))
+    rc, err = _dry(tmp_path, capsys, "--surface-mesh", _write(tmp_path, "tipped.ply", can))
+    assert rc == 0, err
+    assert "resting on a stable face" in err and "; not as stored: as stored " in err
+
+
+@pytest.mark.slow
+def test_a_torus_band_narrower_than_the_pad_is_refused_as_narrower_and_the_scale_works(
+        tmp_path, capsys):
+    import trimesh
+
+    torus = trimesh.creation.torus(major_radius=0.04, minor_radius=0.008, major_sections=64,
+                                   minor_sections=24)
+    path = _write(tmp_path, "torus.ply", torus)
+    rc, err = _dry(tmp_path, capsys, "--surface-mesh", path)
+    assert rc == 2
+    # The true cause, on a line of its own; not "out of reach anywhere", not "scale it down".
+    lines = err.splitlines()
+    assert lines[0].endswith("the object cannot be surveyed as placed:")
+    assert lines[1].startswith("  --mesh-rpy 0,0,0: it is narrower than the pad")
+    assert "within the pad's reach" not in err and "scale it down" not in err and " | " not in err
+    # Its widest part from above (a 16 mm band, round in section): under the 24 mm pad.
+    width = float(re.search(r"about (\d+) mm across", err).group(1))
+    assert 8 <= width < 24
+    scale = re.search(r"--mesh-scale ([\d.]+)", err).group(1)
+    rc, err = _dry(tmp_path, capsys, "--surface-mesh", path, "--mesh-scale", scale)
+    assert rc == 0, err

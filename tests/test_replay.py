@@ -219,10 +219,11 @@ def test_replay_shows_robotis_arm_meshes_and_error_colours(tmp_path):
 @pytest.mark.parametrize("region", [(0.125, -0.025, 0.175, 0.025), (0.14, -0.03, 0.16, 0.03),
                                     (0.11, -0.08, 0.21, 0.08), (0.05, 0.10, 0.15, 0.20)])
 def test_default_camera_frames_the_region_and_the_arm(region):
-    """Projected through Meshcat's default camera (pinhole, CAMERA_FOV_DEG vertical, 4:3), the
-    region's corners and the forearm's point over it are in view, and a small region spans at
-    least 1.5x the frame it did from the old fixed camera (0.4 m from the region's centre;
-    issue 29: the patch filled about a tenth of the frame)."""
+    """Projected through Meshcat's default camera (pinhole, CAMERA_FOV_DEG vertical, 4:3): the
+    region's centre is the middle of the picture, its corners and the pad's approach above it
+    are in view, and the region spans at least a third of the frame's height or width (issue
+    36: it was about a tenth of the frame, in a corner), never less than from the camera
+    before."""
     from palpate.io.replay import CAMERA_DIRECTION, CAMERA_FOV_DEG, region_view
 
     z = 0.035
@@ -250,11 +251,13 @@ def test_default_camera_frames_the_region_and_the_arm(region):
     target, d = region_view(region, z)
     corners, span, project = view(target, d, CAMERA_DIRECTION)
     assert np.all(np.abs(corners[:, 0]) <= 4 / 3) and np.all(np.abs(corners[:, 1]) <= 1)
-    wrist = project([*(c[:2] * 0.65), z + 0.12])
-    assert abs(wrist[0]) <= 4 / 3 and abs(wrist[1]) <= 1
+    assert np.allclose(project(c), 0.0, atol=1e-9)               # the middle of the picture
+    above = project(c + [0, 0, 0.04])
+    assert abs(above[0]) <= 4 / 3 and abs(above[1]) <= 1
+    assert span >= 0.33, span      # 0.35-0.47 here; the camera of issue 29 gave about 0.1
+    # The old fixed camera (0.4 m from the region's centre): the region was smaller there.
     _, old_span, _ = view(c, 0.4, (0.6, -0.6, 0.53))
-    # Small regions come 1.5x closer; large ones, already framed, are no smaller.
-    assert span >= min(1.5 * old_span, 0.2) and span >= old_span, (span, old_span)
+    assert span >= 1.5 * old_span, (span, old_span)
 
 
 def test_render_time_limit_scales_with_the_load_per_core(monkeypatch):

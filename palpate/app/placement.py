@@ -29,8 +29,9 @@ import numpy as np
 
 from palpate.app.arm_clearance import first_arm_hit
 from palpate.app.reach import (FLOOR_CLEARANCE_M, joint1_xy, max_reach_height, mm_down, mm_up,
-                               reach_radii)
-from palpate.app.resting_poses import rpy_of, stable_orientations
+                               narrower_than_pad, one_per_line, reach_radii, size_fix,
+                               stored_pose_note)
+from palpate.app.resting_poses import resting_poses, rpy_of
 from palpate.errors import InputError, input_error
 from palpate.systems.rotations import rot_z
 
@@ -179,6 +180,9 @@ def _search(path, scale, rpy, table_z, place, max_slope=AUTO_MAX_SLOPE_DEG
     gy = np.arange(y0, y1 + 0.5 * GRID_M, GRID_M)
     GX, GY = np.meshgrid(gx, gy)
     good, hit, _ = base._good_samples(GX, GY)
+    narrow = narrower_than_pad(hit, GRID_M)
+    if narrow:
+        return None, narrow
     good = good & _pad_on(hit)
     cx0, cy0 = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
     scored = []
@@ -231,15 +235,13 @@ def place_object(mesh, *, scale: float = 1.0, rpy_deg=None, place=None, table_z:
     else:
         from palpate.models.surfaces.mesh_files import read_mesh_cached
 
-        V, _ = read_mesh_cached(Path(path))
-        poses = stable_orientations(scale * V)
+        V, T = read_mesh_cached(Path(path))
+        poses, not_own = resting_poses(scale * V, T)
         orientations = []
-        for k, p in enumerate(poses):
+        for p in poses:
             R = rot_z(math.radians(yaw)) @ p["R"]
             rpy = tuple(round(a, 2) for a in rpy_of(R))
-            orientations.append((rpy, f"resting on a stable face (pose {k + 1} of {len(poses)} "
-                                      f"by height of the centre of mass, tipping margin "
-                                      f"{p['tip_deg']:.0f} deg)"))
+            orientations.append((rpy, p["how"]))
     reasons = []
     zmax = max_reach_height(table_z)
     for rpy, how in orientations:
@@ -258,14 +260,16 @@ def place_object(mesh, *, scale: float = 1.0, rpy_deg=None, place=None, table_z:
             reasons.append((rpy, f"{hit[1]} would meet it in {hit[0]}"))
             continue
         b = cand.surface.bounds
+        if rpy_deg is None:      # why not as stored, when it is not (issue 36)
+            how += stored_pose_note(not_own, reasons, orientations)
         return Placement(mesh=path, scale=float(scale), rpy_deg=tuple(rpy), xyz=cand.xyz,
                          centre=(round(0.5 * (b[0] + b[3]), 4) + 0.0,
                                  round(0.5 * (b[1] + b[4]), 4) + 0.0),
                          top_z=cand.top_z, region=cand.region,
                          safe_height_m=round(cand.safe_z - table_z, 3),
                          q0=tuple(round(float(v), 4) for v in q0), how=how)
-    detail = " | ".join(f"--mesh-rpy {_describe_rpy(r)}: {w}" for r, w in reasons) or \
-        "no stable resting face found"
+    detail = one_per_line(f"--mesh-rpy {_describe_rpy(r)}: {w}" for r, w in reasons) or \
+        " no stable resting face found"
     fix = (f"the pad, facing down, reaches heights from {table_z + FLOOR_CLEARANCE_M:.3f} to "
            f"{zmax:.3f} m; ")
     kw = dict(scale=scale, table_z=table_z, lines=lines, points=points)
@@ -286,9 +290,8 @@ def place_object(mesh, *, scale: float = 1.0, rpy_deg=None, place=None, table_z:
         except InputError:
             other = None
     if other is None:
-        fix += "no resting face of this object fits: scale it down (--mesh-scale) or give a " \
-               "smaller object"
-    raise input_error(f"the object cannot be surveyed as placed: {detail}",
+        fix += size_fix([w for _, w in reasons], scale)
+    raise input_error(f"the object cannot be surveyed as placed:{detail}",
                       where=f"--surface-mesh {Path(path).name}", fix=fix)
 
 

@@ -92,3 +92,67 @@ def max_reach_height(table_z: float = 0.0) -> float:
         else:
             hi = mid
     return mm_down(lo)
+
+
+# ---- what a refusal says (issue 36: true reasons, right figures, one item per line) ----------
+def one_per_line(items) -> str:
+    """``items`` as lines of their own under the sentence they end ("" when there are none)."""
+    items = [str(i) for i in items]
+    return "".join(f"\n  {i}" for i in items)
+
+
+def pad_width_on(hit: np.ndarray, grid_m: float) -> float:
+    """The side of the largest pad-aligned square [m] whose samples all lie on the object's
+    footprint (``hit``: samples ``grid_m`` apart over the object; the span between its outer
+    samples), from the chessboard distance to the nearest sample off it."""
+    from scipy import ndimage
+
+    if not hit.any():
+        return 0.0
+    d = ndimage.distance_transform_cdt(np.pad(hit, 1).astype(np.uint8), metric="chessboard")
+    return float((2 * int(d.max()) - 2) * grid_m)
+
+
+def narrower_than_pad(hit: np.ndarray, grid_m: float) -> str:
+    """The reason when no part of the object is as wide as the pad face (the pad cannot land
+    flat anywhere on it, wherever it is put), else ""."""
+    from palpate.models.tactile_module import PAD_SIZE
+
+    pad = float(PAD_SIZE[0])
+    k = int(round(0.5 * pad / grid_m))
+    width = pad_width_on(hit, grid_m)
+    if width >= 2 * k * grid_m - 1e-12:      # as placement._pad_on: 2k + 1 samples across
+        return ""
+    return (f"it is narrower than the pad: its widest part seen from above is about "
+            f"{1e3 * width:.0f} mm across, and the pad face is {1e3 * pad:.0f} x {1e3 * pad:.0f} "
+            f"mm, so the pad cannot land flat on it anywhere")
+
+
+def size_fix(reasons: list[str], scale: float) -> str:
+    """The fix when no resting pose works: a larger scale when every pose is narrower than the
+    pad (the width it needs, from the widest part found), else a smaller object."""
+    import re
+
+    from palpate.models.tactile_module import PAD_SIZE
+
+    widths = [float(m.group(1)) for r in reasons
+              for m in [re.search(r"narrower than the pad: its widest part seen from above is "
+                                  r"about (\d+) mm", r)] if m]
+    if reasons and len(widths) == len(reasons) and max(widths) > 0:
+        need = math.ceil(100.0 * scale * (1e3 * float(PAD_SIZE[0]) + 4.0) / max(widths)) / 100
+        return (f"every way it rests is narrower than the pad: give a larger object, e.g. "
+                f"--mesh-scale {need:g} (its widest part then {max(widths) * need / scale:.0f} "
+                "mm), or probe it with a smaller pad")
+    return ("no resting face of this object fits: scale it down (--mesh-scale) or give a "
+            "smaller object")
+
+
+def stored_pose_note(not_own: str, reasons: list, orientations: list) -> str:
+    """What a placement adds to how it rests when it is not the object's stored pose: why the
+    stored pose was not kept (not stable as stored, or tried first and refused, the reason)."""
+    if not_own:
+        return f"; not as stored: {not_own}"
+    if reasons and orientations and orientations[0][1].startswith("as stored") and \
+            reasons[0][0] == orientations[0][0]:
+        return f"; not as stored, although it rests there: {reasons[0][1]}"
+    return ""

@@ -196,9 +196,10 @@ def _mark_contacts(ax, probes, labels=True):
     """Each probe of the line: a dotted line where the contact is detected, its dwell shaded up
     to the record (the sample contacts.csv keeps), and its letter (A, B, ...) at the contact."""
     for k, (tc, tr) in enumerate(_probe_pairs(probes)):
-        ax.axvline(tc, color="0.45", lw=0.8, ls=":", zorder=0)
         if tr > tc:
             ax.axvspan(tc, tr, color="0.85", lw=0, zorder=0)
+        # Over the shade (its left edge), under the signal: the dotted line is seen.
+        ax.axvline(tc, color="0.15", lw=1.1, ls=(0, (1.0, 1.5)), zorder=1.5)
         if labels:
             ax.annotate(_letter(k), (tc, 1.0), xycoords=("data", "axes fraction"),
                         xytext=(0, 2), textcoords="offset points", ha="center", va="bottom",
@@ -236,7 +237,8 @@ def _robust_plot(ax, t, y, unit: str, **style) -> int:
     return n
 
 
-PROBES_CAPTION = ("dotted: contact detected; shaded: the dwell until the contact is "
+PROBES_CAPTION = ("dotted: contact detected (the left edge of each shade); shaded: the dwell until "
+                  "the contact is "
                   "recorded (its sample in contacts.csv).")
 
 
@@ -335,7 +337,7 @@ def plot_path_and_pitch(out_dir: Path, streams: dict, contact_times: Sequence,
         lc = LineCollection(seg, cmap="viridis", lw=1.6)
         lc.set_array(tw[:-1])
         ax.add_collection(lc)
-        fig.colorbar(lc, ax=ax, label="time [s]", pad=0.02)
+        fig.colorbar(lc, ax=ax, label="time [s]", pad=0.02, shrink=0.85)
         span = max(np.ptp(x), np.ptp(z), 1.0)
         _arrows_along(ax, x, z, every=span / 6)
         ax.plot(x[0], z[0], "o", mfc="w", mec="k", ms=7, label="start of the line's window")
@@ -355,7 +357,9 @@ def plot_path_and_pitch(out_dir: Path, streams: dict, contact_times: Sequence,
     ax.set_xlabel("end effector x_W [mm]")
     ax.set_ylabel("end effector z_W [mm]")
     ax.set_aspect("equal", adjustable="box")
-    ax.set_title(f"End-effector path over a line{title} (cf. thesis fig. 5.6)")
+    # Two lines, within the axes' width: the colour bar beside them never runs under it.
+    ax.set_title("End-effector path over a line (cf. thesis fig. 5.6)"
+                 + (f"\n{title.strip()}" if title.strip() else ""), fontsize=11)
     _caption(ax, contact_times, line_label, "x: the end effector when each contact is "
              "recorded; arrows: direction of travel;\ncolour: time; equal scales.",
              below_pt=52.0)

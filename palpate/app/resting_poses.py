@@ -132,3 +132,76 @@ def stable_orientations(vertices: np.ndarray, *, max_poses: int = MAX_POSES) -> 
             clusters.append([p])
     unique = [min(c, key=lambda p: (not p["square"], p["turn"])) for c in clusters[:max_poses]]
     return unique
+
+
+SUPPORT_TOL_M = 0.0005
+"""Vertices within this of the lowest one are what the object stands on as stored [m] (a
+scan's flat bottom is flat to about this)."""
+
+
+def centre_of_mass(vertices: np.ndarray, faces=None) -> np.ndarray:
+    """The object's centre of mass in its own frame [m]: of the solid a closed mesh bounds
+    (uniform density), of the surface itself for an open mesh (a thin shell of uniform
+    thickness: a scanned bowl's wall), of the convex hull when there are no faces."""
+    import trimesh
+
+    V = np.asarray(vertices, float)
+    if faces is not None and len(faces):
+        mesh = trimesh.Trimesh(V, np.asarray(faces), process=False)
+        if mesh.is_watertight and abs(float(mesh.volume)) > 1e-12:
+            return np.asarray(mesh.center_mass, float)
+        area = np.asarray(mesh.area_faces, float)
+        if area.sum() > 0:
+            return (np.asarray(mesh.triangles_center, float) * area[:, None]).sum(0) / area.sum()
+    return np.asarray(trimesh.convex.convex_hull(V).center_mass, float)
+
+
+def own_pose(vertices: np.ndarray, faces=None) -> tuple[dict | None, str]:
+    """The object as stored (frame W up = its own +z), if that is a stable resting pose on the
+    table: (pose, "") with the pose as :func:`stable_orientations` gives them (``R`` identity,
+    ``own`` True), else (None, the reason in words). Stable: it stands on three or more points
+    (the vertices within SUPPORT_TOL_M of its lowest) whose convex hull holds the centre of
+    mass (:func:`centre_of_mass`) with at least MIN_TIP_DEG of tipping margin."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    V = np.asarray(vertices, float)
+    z0 = float(V[:, 2].min())
+    feet = V[V[:, 2] <= z0 + SUPPORT_TOL_M][:, :2]
+    com = centre_of_mass(V, faces)
+    h = float(com[2] - z0)
+    try:
+        hull = ConvexHull(feet)
+    except (QhullError, ValueError):
+        return None, ("as stored it stands on a point or an edge (nothing flat under it), so "
+                      "it would roll or tip over")
+    margin = float((-(hull.equations[:, :2] @ com[:2] + hull.equations[:, 2])).min())
+    if margin <= 0 or h <= 0:
+        return None, ("as stored its centre of mass is outside what it stands on, so it would "
+                      "tip over")
+    tip = math.degrees(math.atan2(margin, h))
+    if tip < MIN_TIP_DEG:
+        return None, f"as stored it would tip over at {tip:.1f} deg"
+    return {"R": np.eye(3), "com_height": h, "tip_deg": tip, "extent": np.ptp(V, axis=0),
+            "turn": 0.0, "square": True, "own": True}, ""
+
+
+def resting_poses(vertices: np.ndarray, faces=None, *, max_poses: int = MAX_POSES
+                  ) -> tuple[list[dict], str]:
+    """The poses to try, in order, and why the stored one is not among them ("" when it is):
+    the object as stored first when it is stable there (:func:`own_pose`: a bowl given upright
+    stays upright, a can given standing stands), then :func:`stable_orientations` (the stored
+    pose not repeated). Each pose has ``how``, a phrase saying how it rests."""
+    own, why = own_pose(vertices, faces)
+    others = stable_orientations(vertices, max_poses=max_poses)
+    out = []
+    if own is not None:
+        own["how"] = (f"as stored (its own pose is a stable resting pose, tipping margin "
+                      f"{own['tip_deg']:.0f} deg)")
+        out.append(own)
+        # The same face down (turned about the vertical only) is the stored pose again.
+        others = [p for p in others if float(p["R"][2, 2]) < math.cos(math.radians(1.0))]
+    for k, p in enumerate(others):
+        p["how"] = (f"resting on a stable face (pose {k + 1} of {len(others)} by height of the "
+                    f"centre of mass, tipping margin {p['tip_deg']:.0f} deg)")
+        out.append(p)
+    return out, why

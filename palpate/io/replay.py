@@ -174,26 +174,23 @@ def control_points_of(nets: np.ndarray) -> np.ndarray:
 
 CAMERA_FOV_DEG = 75.0
 """Vertical field of view of Meshcat's default perspective camera (three.js) [deg]."""
-CAMERA_DIRECTION = (0.45, -0.85, 0.4)
-"""From the target towards the camera (W): to the arm's right (-y), a little in front of it and
-above; the arm is seen side on, reaching out over the region, so it does not hide it."""
-VIEW_MARGIN = 1.7
-"""The framed sphere's radius over the view's half-width: room around the arm's links."""
-FOREARM_TOWARD_BASE = 0.35
-"""Where the view reaches towards the arm's base: this fraction of the way from the region's
-centre to the base, 12 cm above the region (the forearm and wrist over a probe)."""
+CAMERA_DIRECTION = (0.6, -0.5, 0.62)
+"""From the target towards the camera (W): in front of the region (away from the arm's base),
+to its right (-y) and above (about 40 deg): the arm reaches towards the camera from behind the
+region, so the module over a probe stands above the region in the picture, not in front of it."""
+VIEW_MARGIN = 1.25
+"""The framed sphere's radius over the view's half-width: a little room around the region."""
+PAD_TRAVEL_IN_VIEW_M = 0.04
+"""Height above the region kept in view [m]: the pad's approach to the surface."""
 
 
 def frame_region(meshcat: Meshcat, region, z: float = 0.03, distance_m: float | None = None,
                  aspect: float = 4.0 / 3.0) -> None:
-    """Point the default camera at the probed region (x0, y0, x1, y1) in W at height ``z`` [m]
-    and the arm that probes it, from the front right and above (``CAMERA_DIRECTION``).
-
-    By default the distance frames both: the sphere around the region's corners, the pad's
-    travel above the region (8 cm) and the forearm over it (``FOREARM_TOWARD_BASE``) fills the
-    camera's view with a margin (``VIEW_MARGIN``; ``CAMERA_FOV_DEG`` vertical, ``aspect``
-    width/height), so the region is a large part of the frame and the arm above it in view.
-    ``distance_m`` overrides it."""
+    """Point the default camera at the probed region (x0, y0, x1, y1) in W at height ``z`` [m],
+    from the front right and above (``CAMERA_DIRECTION``): the region's centre in the middle of
+    the picture, the sphere around its corners and the pad's approach above it
+    (``PAD_TRAVEL_IN_VIEW_M``) filling the view with a margin (``VIEW_MARGIN``;
+    ``CAMERA_FOV_DEG`` vertical, ``aspect`` width/height). ``distance_m`` overrides it."""
     target, distance = region_view(region, z, aspect=aspect)
     if distance_m is not None:
         distance = float(distance_m)
@@ -203,20 +200,17 @@ def frame_region(meshcat: Meshcat, region, z: float = 0.03, distance_m: float | 
 
 def region_view(region, z: float, aspect: float = 4.0 / 3.0) -> tuple[np.ndarray, float]:
     """(target (3,) in W [m], distance [m]) of :func:`frame_region`'s default camera: the
-    centre and radius of the sphere around the region's corners at ``z``, the region's centre
-    8 cm above ``z`` and the forearm's point; the distance at which that sphere fits the
-    narrower field of view."""
+    region's centre at ``z``, and the distance at which the sphere about it through the
+    region's corners and the point ``PAD_TRAVEL_IN_VIEW_M`` above it fits the narrower field
+    of view with ``VIEW_MARGIN``."""
     x0, y0, x1, y1 = (float(v) for v in region)
     c = np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1), z])
-    forearm = np.array([*(c[:2] * (1.0 - FOREARM_TOWARD_BASE)), z + 0.12])
-    pts = np.array([[x0, y0, z], [x1, y0, z], [x0, y1, z], [x1, y1, z], c + [0, 0, 0.08],
-                    forearm], float)
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    centre = 0.5 * (lo + hi)
-    radius = float(np.max(np.linalg.norm(pts - centre, axis=1)))
+    pts = np.array([[x0, y0, z], [x1, y0, z], [x0, y1, z], [x1, y1, z],
+                    c + [0, 0, PAD_TRAVEL_IN_VIEW_M]], float)
+    radius = float(np.max(np.linalg.norm(pts - c, axis=1)))
     half_v = np.radians(CAMERA_FOV_DEG) / 2
     half = min(half_v, np.arctan(np.tan(half_v) * aspect))
-    return centre, max(VIEW_MARGIN * radius / np.sin(half), 0.05)
+    return c, max(VIEW_MARGIN * radius / np.sin(half), 0.05)
 
 
 def write_replay(meshcat: Meshcat, path) -> Path:
