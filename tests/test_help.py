@@ -36,7 +36,8 @@ def _help(argv) -> str:
 
 def test_every_subcommand_is_listed():
     names = {c[0] for c in COMMANDS}
-    assert {"simulate", "estimate", "deploy", "calibrate", "texture", "fuse", "sweep"} <= names
+    assert {"simulate", "estimate", "deploy", "calibrate", "texture", "fuse", "sweep",
+            "emulate"} <= names
     assert ("texture", "train") in COMMANDS
 
 
