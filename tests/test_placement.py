@@ -142,11 +142,13 @@ def test_place_and_safe_height_options_and_the_snippet_reproduce_the_placement(t
                    "--safe-height", "0.05")
     assert rc == 0, err
     assert "footprint centred at (0.140, 0.020)" in err and "safe height 0.050 m" in err
-    # Turned 90 deg: the 83 mm side now along y.
+    # Kept as stored (it rests on its largest face, issue 36), then turned 90 deg: the 83 mm
+    # side, along y in the file, now along x.
+    assert "as stored (its own pose is a stable resting pose" in err
     b = [float(v) for v in re.search(r"bounding box in W x ([-\d.]+)\.\.([-\d.]+), "
                                      r"y ([-\d.]+)\.\.([-\d.]+)", err).groups()]
-    assert b[1] - b[0] == pytest.approx(0.047, abs=2e-4)
-    assert b[3] - b[2] == pytest.approx(0.083, abs=2e-4)
+    assert b[1] - b[0] == pytest.approx(0.083, abs=2e-4)
+    assert b[3] - b[2] == pytest.approx(0.047, abs=2e-4)
     # The printed snippet, kept as a scenario, places the mesh exactly and asks nothing more.
     snippet = err[err.index("surface:\n"):err.index("mesh box.stl: bounding box")]
     (tmp_path / "kept.yaml").write_text(snippet)
