@@ -352,8 +352,13 @@ def plot_path_and_pitch(out_dir: Path, streams: dict, contact_times: Sequence,
         mx, mz = 0.08 * max(np.ptp(x), 5.0), 0.12 * max(np.ptp(z), 5.0)
         ax.set_xlim(x.min() - mx, x.max() + mx)
         ax.set_ylim(z.min() - mz - 3.0, z.max() + mz)
-        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.13), ncol=3,
-                  frameon=False)                  # under the axes: never over the path
+        from matplotlib.transforms import ScaledTranslation
+
+        # Under the axes and their x label, a fixed 33 points down whatever the axes' height
+        # (equal scales make it vary): never over the path, never over the label.
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, 0.0), ncol=3,
+                  frameon=False, bbox_transform=ax.transAxes + ScaledTranslation(
+                      0.0, -33.0 / 72.0, fig.dpi_scale_trans))
     ax.set_xlabel("end effector x_W [mm]")
     ax.set_ylabel("end effector z_W [mm]")
     ax.set_aspect("equal", adjustable="box")
