@@ -205,6 +205,9 @@ def run_emulate(args, *, out=None, err=None) -> int:
     try:
         hil = HardwareInTheLoop(scenario, time_scale=rate, seed=int(scenario.seed),
                                 sensor=args.sensor)
+        # The ports are printed once the physics keeps pace: while it catches up after its
+        # start it runs flat out, and a host that starts at once would meet late replies.
+        settle(hil, rate)
         ids = list(scenario.hardware.joint_ids)
         print(f"arm port: {hil.arm_port}", file=out, flush=True)
         print(f"sensor port: {hil.sensor_port}", file=out, flush=True)
@@ -238,6 +241,26 @@ def run_emulate(args, *, out=None, err=None) -> int:
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGINT, before)
     return 0
+
+
+#: The start-up wait of :func:`settle`: the simulated time that must have passed [s], the wall
+#: window over which the pace is judged [s], the share of the pace asked, the longest wait [s].
+SETTLE_SIM_S, SETTLE_WINDOW_S, SETTLE_PACE, SETTLE_MAX_S = 0.5, 0.5, 0.8, 60.0
+
+
+def settle(hil, rate: float) -> bool:
+    """Wait until the simulation keeps pace with the wall clock (at least SETTLE_SIM_S
+    simulated, and over the last SETTLE_WINDOW_S of wall time at least SETTLE_PACE of ``rate``
+    x that time simulated), at most SETTLE_MAX_S; whether it did."""
+    deadline = time.monotonic() + SETTLE_MAX_S
+    last_t, last_wall = hil.truth()["t"], time.monotonic()
+    while time.monotonic() < deadline:
+        time.sleep(SETTLE_WINDOW_S)
+        t, wall = hil.truth()["t"], time.monotonic()
+        if t >= SETTLE_SIM_S and t - last_t >= SETTLE_PACE * rate * (wall - last_wall):
+            return True
+        last_t, last_wall = t, wall
+    return False
 
 
 def watch(hil, faults: list[Fault], say, *, poll_s: float = POLL_S) -> None:
