@@ -185,3 +185,47 @@ def test_an_injected_servo_error_stops_deploy_with_the_servo_named_and_sigterm_e
     assert "--resume" in deploy.stderr
     assert rc == 0 and "fault servo-error:12:overload@touch:1 injected at touch 1" in err
     assert "stopped by SIGTERM" in err
+
+
+def test_the_ports_wait_for_the_physics_to_keep_pace(monkeypatch):
+    """settle: a simulation still catching up (simulated time far behind the wall clock) is
+    waited for; one keeping 80 % of the rate ends the wait."""
+    import palpate.app.emulate as em
+
+    clock = {"wall": 0.0}
+    monkeypatch.setattr(em.time, "monotonic", lambda: clock["wall"])
+    monkeypatch.setattr(em.time, "sleep", lambda s: clock.__setitem__("wall", clock["wall"] + s))
+
+    class Hil:
+        def __init__(self, pace_after_s):
+            self.pace_after_s = pace_after_s
+
+        def truth(self):      # behind (10 % of real time) until pace_after_s of wall time
+            w = clock["wall"]
+            return {"t": 0.1 * min(w, self.pace_after_s) + max(0.0, w - self.pace_after_s)}
+
+    assert em.settle(Hil(pace_after_s=5.0), rate=1.0)
+    assert 5.0 <= clock["wall"] <= 7.0
+    clock["wall"] = 0.0
+    assert not em.settle(Hil(pace_after_s=1e9), rate=1.0)          # never: gives up
+    assert clock["wall"] == pytest.approx(em.SETTLE_MAX_S, abs=em.SETTLE_WINDOW_S)
+
+
+@pytest.mark.realtime
+def test_an_unplugged_emulator_hangs_up_its_port():
+    import serial
+
+    from palpate.hardware.dynamixel_emulator import EmulatedDynamixelBus
+    from palpate.hardware.tactile_emulator import EmulatedTactileModule
+
+    with EmulatedDynamixelBus([11]) as bus, EmulatedTactileModule(seed=1) as module:
+        host = serial.Serial(module.port, 115200, timeout=0.5)
+        assert len(host.read(62)) == 62                          # two frames
+        bus.unplug()
+        module.unplug()
+        assert not os.path.exists(bus.port) and not os.path.exists(module.port)
+        with pytest.raises((serial.SerialException, OSError)):  # EOF or EIO: a hung-up tty
+            for _ in range(10):
+                host.read(4096)
+        host.close()
+        assert bus.read(11, (7, 1)) == 11                        # the process still answers
