@@ -22,7 +22,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "emulate", help="emulate the arm's bus and the tactile module on pseudo-terminals, "
                         "driven by the simulated physics (try the hardware commands)",
-        description=__doc__.split("\n\n")[2])
+        description=__doc__.split("\n\n")[3])
     p.add_argument("--scenario", default=None, help="scenario YAML (default: built-in defaults)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--surface", default=None,
