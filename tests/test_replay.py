@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 
@@ -12,6 +13,23 @@ from palpate.io.replay import (add_survey_overlays, control_points_of, frame_reg
                             write_replay)
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+# Software WebGL that always renders headless (docs: /work/shared notes of 2026-12-25: with
+# --disable-gpu the page never rendered in some runs, even on a quiet machine).
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--enable-unsafe-swiftshader",
+                  "--use-angle=swiftshader", "--no-first-run", "--disable-background-networking",
+                  "--disable-component-update", "--disable-sync", "--window-size=800,600"]
+#: A render's wall-clock limit on a quiet machine [s] (it takes about 10 s there).
+RENDER_TIMEOUT_S = 120.0
+
+
+def render_timeout_s(base_s: float = RENDER_TIMEOUT_S) -> float:
+    """The wall-clock limit of one headless render: ``base_s`` on a quiet machine, scaled by the
+    load per core (at load 16 on 2 cores a render took about 2 minutes), at most 20 minutes."""
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        load = 0.0
+    return min(1200.0, base_s * max(1.0, load / (os.cpu_count() or 1)))
 
 
 def synthetic_scene():
@@ -76,12 +94,7 @@ def test_replay_renders_in_headless_chromium(tmp_path):
     frame_region(meshcat, (0.125, -0.025, 0.175, 0.025), distance_m=0.12)
     html = write_replay(meshcat, tmp_path / "replay.html")
     shot = tmp_path / "shot.png"
-    subprocess.run(
-        [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         f"--user-data-dir={tmp_path / 'profile'}", "--window-size=800,600",
-         "--virtual-time-budget=8000", f"--screenshot={shot}", html.as_uri()],
-        check=True, timeout=120, capture_output=True)
+    chromium(["--virtual-time-budget=8000", f"--screenshot={shot}", html.as_uri()], tmp_path)
     img = np.asarray(Image.open(shot).convert("RGB")).astype(int)
     assert img.shape[:2] == (600, 800)
     # Not blank: many colours, and the orange surface patch is on screen (r > g > b, saturated).
@@ -130,12 +143,10 @@ SCENE_PROBE = """
 
 
 def chromium(args, tmp_path):
+    """Headless Chromium with software WebGL; its time limit scales with the machine's load."""
     return subprocess.run(
-        [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         f"--user-data-dir={tmp_path / 'profile'}", "--window-size=800,600",
-         *args],
-        check=True, timeout=180, capture_output=True, text=True)
+        [CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'profile'}", *args],
+        check=True, timeout=render_timeout_s(), capture_output=True, text=True)
 
 
 def scene_meshes(html_path, tmp_path, wait_for: str) -> dict[str, tuple[int, bool]]:
@@ -208,10 +219,11 @@ def test_replay_shows_robotis_arm_meshes_and_error_colours(tmp_path):
 @pytest.mark.parametrize("region", [(0.125, -0.025, 0.175, 0.025), (0.14, -0.03, 0.16, 0.03),
                                     (0.11, -0.08, 0.21, 0.08), (0.05, 0.10, 0.15, 0.20)])
 def test_default_camera_frames_the_region_and_the_arm(region):
-    """Projected through Meshcat's default camera (pinhole, CAMERA_FOV_DEG vertical, 4:3), the
-    region's corners and the forearm's point over it are in view, and a small region spans at
-    least 1.5x the frame it did from the old fixed camera (0.4 m from the region's centre;
-    issue 29: the patch filled about a tenth of the frame)."""
+    """Projected through Meshcat's default camera (pinhole, CAMERA_FOV_DEG vertical, 4:3): the
+    region's centre is the middle of the picture, its corners and the pad's approach above it
+    are in view, and the region spans at least a third of the frame's height or width (issue
+    36: it was about a tenth of the frame, in a corner), never less than from the camera
+    before."""
     from palpate.io.replay import CAMERA_DIRECTION, CAMERA_FOV_DEG, region_view
 
     z = 0.035
@@ -239,8 +251,20 @@ def test_default_camera_frames_the_region_and_the_arm(region):
     target, d = region_view(region, z)
     corners, span, project = view(target, d, CAMERA_DIRECTION)
     assert np.all(np.abs(corners[:, 0]) <= 4 / 3) and np.all(np.abs(corners[:, 1]) <= 1)
-    wrist = project([*(c[:2] * 0.65), z + 0.12])
-    assert abs(wrist[0]) <= 4 / 3 and abs(wrist[1]) <= 1
+    assert np.allclose(project(c), 0.0, atol=1e-9)               # the middle of the picture
+    above = project(c + [0, 0, 0.04])
+    assert abs(above[0]) <= 4 / 3 and abs(above[1]) <= 1
+    assert span >= 0.33, span      # 0.35-0.47 here; the camera of issue 29 gave about 0.1
+    # The old fixed camera (0.4 m from the region's centre): the region was smaller there.
     _, old_span, _ = view(c, 0.4, (0.6, -0.6, 0.53))
-    # Small regions come 1.5x closer; large ones, already framed, are no smaller.
-    assert span >= min(1.5 * old_span, 0.2) and span >= old_span, (span, old_span)
+    assert span >= 1.5 * old_span, (span, old_span)
+
+
+def test_render_time_limit_scales_with_the_load_per_core(monkeypatch):
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(os, "getloadavg", lambda: (8.0, 8.0, 8.0))
+    assert render_timeout_s() == 4 * RENDER_TIMEOUT_S             # load 8 on 2 cores
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.5, 0.5, 0.5))
+    assert render_timeout_s() == RENDER_TIMEOUT_S                  # never below the quiet limit
+    monkeypatch.setattr(os, "getloadavg", lambda: (400.0, 0, 0))
+    assert render_timeout_s() == 1200.0
