@@ -24,6 +24,10 @@ per case (surface or object) over its seeds.
 
 from __future__ import annotations
 
+import os
+import tempfile
+from pathlib import Path
+
 import numpy as np
 
 SURFACES = ("convex_peak", "concave_dip", "waves", "many_bumps", "curved_ramp", "tilted_plane",
@@ -56,6 +60,123 @@ HELD_OUT = ([(s, seed) for seed in (2, 3) for s in SURFACES]
 GRIDS = (3, 5)
 
 
+# ---- the generated family of reliefs (issue 32) ---------------------------------------------
+
+#: The relief families, in the order of the bench's table; sizes are relative to the pad's side
+#: (PAD_SIZE[0], 24 mm).
+FAMILIES = ("groove", "ripple", "step", "bump", "dome", "rim", "box_edge")
+#: Instances per family (seeds 0..FAMILY_INSTANCES - 1 of each family's generator).
+FAMILY_INSTANCES = 3
+#: Cell of the generated relief meshes [m]: fine enough for a 0.5 mm-wide edge rounding to
+#: stay within a facet of the analytic relief, coarse enough that the pad's contact surface has
+#: a few hundred polygons (each costs the simulator about 5-7 us per step).
+FAMILY_CELL_M = 1.25e-3
+
+
+class Relief:
+    """One generated relief: z = base + f(u, v) over the survey region (W, metres), the feature
+    turned by ``yaw`` and centred at ``at`` (W). ``kind`` one of :data:`FAMILIES`; ``size`` the
+    feature's width (groove, ripple wavelength, bump sigma, dome/rim radius) [m], ``height`` its
+    height or depth [m]."""
+
+    def __init__(self, kind, *, size, height, yaw, at, region, base=0.02, edge=0.6e-3):
+        self.kind, self.size, self.h, self.yaw = kind, float(size), float(height), float(yaw)
+        self.at, self.region, self.base, self.edge = tuple(at), tuple(region), base, edge
+
+    def height(self, x, y):
+        x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        dx, dy = x - self.at[0], y - self.at[1]
+        u, v = c * dx + s * dy, -s * dx + c * dy
+        r = np.hypot(u, v)
+        w, h, k = self.size, self.h, self.kind
+        if k == "groove":      # a V-groove of width w and depth h
+            f = -h * np.clip(1.0 - np.abs(u) / (0.5 * w), 0.0, None)
+        elif k == "ripple":    # a sinusoid of wavelength w, amplitude h / 2
+            f = 0.5 * h * np.sin(2 * np.pi * u / w)
+        elif k == "step":      # a step of height h rounded over self.edge
+            f = h * 0.5 * (1.0 + np.tanh(u / self.edge))
+        elif k == "bump":      # two Gaussian bumps of std w, height h, 2.2 w apart along u
+            f = h * (np.exp(-0.5 * (((u - 1.1 * w) ** 2 + v ** 2) / w ** 2))
+                     + np.exp(-0.5 * (((u + 1.1 * w) ** 2 + v ** 2) / w ** 2)))
+        elif k == "dome":      # a spherical cap of radius w rising h above the plane
+            f = np.clip(np.sqrt(np.clip(w * w - r * r, 0.0, None)) - (w - h), 0.0, None)
+        elif k == "rim":       # a ring (a can's rim) of radius w, height h, 2 mm wide
+            f = h * np.exp(-0.5 * ((r - w) / 1.0e-3) ** 2)
+        elif k == "box_edge":  # a box top h high with an edge rounded over self.edge
+            f = h * 0.5 * (1.0 - np.tanh(u / self.edge))
+        else:
+            raise ValueError(f"unknown relief kind {k!r}")
+        return self.base + f
+
+    def obj(self, path, extend=0.03) -> "Path":
+        """Write the closed solid under the relief (top sampled every FAMILY_CELL_M over the
+        region grown by ``extend``, sides down to the table) as OBJ in W; returns the path."""
+        from palpate.models.surfaces.base import write_obj
+
+        x0, y0, x1, y1 = self.region
+        x0, y0, x1, y1 = x0 - extend, y0 - extend, x1 + extend, y1 + extend
+        nx = int(np.ceil((x1 - x0) / FAMILY_CELL_M))
+        ny = int(np.ceil((y1 - y0) / FAMILY_CELL_M))
+        X, Y = np.meshgrid(np.linspace(x0, x1, nx + 1), np.linspace(y0, y1, ny + 1),
+                           indexing="ij")
+        Z = self.height(X, Y)
+        top = np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
+        idx = np.arange((nx + 1) * (ny + 1)).reshape(nx + 1, ny + 1)
+        a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+        tris = [np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)]
+        ring = np.concatenate([idx[:, 0], idx[-1, 1:], idx[-2::-1, -1], idx[0, -2:0:-1]])
+        bottom = top[ring].copy()
+        bottom[:, 2] = 0.0
+        nb = len(top)
+        verts = np.vstack([top, bottom, [[0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.0]]])
+        m = len(ring)
+        for i in range(m):
+            j = (i + 1) % m
+            tris.append(np.array([[ring[j], ring[i], nb + i], [ring[j], nb + i, nb + j],
+                                  [nb + j, nb + i, nb + m]]))
+        return write_obj(path, verts, np.vstack(tris).astype(int),
+                         comment=f"palpate bench_quality relief {self.kind}; W, metres")
+
+
+def family_relief(kind: str, instance: int) -> tuple["Relief", tuple, float]:
+    """(relief, survey region (W, m), safe height [m]) of one generated instance: sizes relative
+    to the pad, a random orientation, the feature at a random place in the region, the region
+    at a random place across the reach (seeded by the family and instance)."""
+    from palpate.models.tactile_module import PAD_SIZE
+
+    pad = PAD_SIZE[0]
+    rng = np.random.default_rng([FAMILIES.index(kind), instance, 32])
+    cx, cy = rng.uniform(0.135, 0.16), rng.uniform(-0.04, 0.04)
+    region = (cx - 0.025, cy - 0.025, cx + 0.025, cy + 0.025)
+    yaw = rng.uniform(0, np.pi)
+    at = (cx + rng.uniform(-0.012, 0.012), cy + rng.uniform(-0.012, 0.012))
+    size, height = {
+        "groove": (pad * rng.uniform(0.5, 1.5), rng.uniform(2e-3, 5e-3)),
+        "ripple": (pad * rng.uniform(0.6, 2.0), rng.uniform(1.5e-3, 4e-3)),
+        "step": (pad, rng.uniform(2e-3, 6e-3)),
+        "bump": (pad * rng.uniform(0.2, 0.5), rng.uniform(3e-3, 8e-3)),
+        "dome": (pad * rng.uniform(1.0, 2.5), rng.uniform(4e-3, 12e-3)),
+        "rim": (pad * rng.uniform(0.8, 1.6), rng.uniform(2e-3, 4e-3)),
+        "box_edge": (pad, rng.uniform(12e-3, 25e-3)),
+    }[kind]
+    base = 0.008 if kind == "box_edge" else 0.02
+    relief = Relief(kind, size=size, height=height, yaw=yaw, at=at, region=region, base=base)
+    return relief, region, 0.075
+
+
+def family_cases() -> list[tuple[str, int]]:
+    """Every generated (family, instance) case, named ``family:instance``."""
+    return [(f"{k}:{i}", 0) for k in FAMILIES for i in range(FAMILY_INSTANCES)]
+
+
+def family_mesh_dir() -> "Path":
+    """Where the generated relief meshes are written (PALPATE_FAMILY_DIR, else a folder of the
+    system's temporary directory): they are derived data, regenerated from the seeds."""
+    return Path(os.environ.get("PALPATE_FAMILY_DIR",
+                               Path(tempfile.gettempdir()) / "palpate_relief_family"))
+
+
 def scenario(name: str, grid: int, seed: int):
     """The scenario of one case: a benchmark surface by name or an object of :data:`OBJECTS`."""
     from palpate.diagrams.scenario import load_scenario
@@ -66,7 +187,19 @@ def scenario(name: str, grid: int, seed: int):
     sc = load_scenario(None)
     sc.seed = seed
     sc.survey.lines = sc.survey.points = grid
-    if name in OBJECTS:
+    if ":" in name:            # a generated relief "family:instance"
+        kind, instance = name.split(":")
+        relief, region, safe = family_relief(kind, int(instance))
+        path = family_mesh_dir() / f"{kind}_{instance}.obj"
+        if not path.exists():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            relief.obj(path)
+        sc.surface.mesh = str(path)
+        sc.surface.mesh_xyz = [0.0, 0.0, 0.0]
+        sc.survey.region, sc.survey.safe_height_m = list(region), safe
+        q0, _ = start_pose(sc, make_plan(sc))
+        sc.servo.q0 = [float(v) for v in q0]
+    elif name in OBJECTS:
         c = OBJECTS[name]
         mesh = str(ycb_dir() / c["mesh"])
         rpy, xyz = c["rpy"], c.get("xyz")

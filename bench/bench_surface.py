@@ -32,6 +32,7 @@ from scipy import interpolate
 from palpate.models import surfaces as truth_surfaces
 from palpate.systems.bed_mesh import BedMesh
 from palpate.systems.bezier import fit_bezier_surface
+from palpate.io.contacts import COLUMNS, write_contacts
 from palpate.systems.gp_surface import GPState, GPTracker, fit_gp_surface, plane_mean
 
 SURFACE_NAMES = ("convex_peak", "concave_dip", "waves", "many_bumps", "curved_ramp", "cylinder",
@@ -305,9 +306,8 @@ def incremental_speed(p, n, quick: bool) -> list[dict]:
     times = {}
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "contacts.csv"
-        body = "".join(f"{a},{b},{q[0]:.6f},{q[1]:.6f},{q[2]:.6f},{m[0]:.6f},{m[1]:.6f},"
-                       f"{m[2]:.6f}\n" for a, b, q, m in zip(L.ravel(), I.ravel(), p20, n20))
-        path.write_text("line,index,x,y,z,nx,ny,nz\n" + body)
+        write_contacts(path, COLUMNS, ([int(a), int(b), *q, *m] for a, b, q, m in
+                                       zip(L.ravel(), I.ravel(), p20, n20)))
         for method in ("thesis-highest", "gp"):
             t, c = time.perf_counter(), time.process_time()
             estimate_file(contacts=path, out=Path(tmp) / method, method=method)

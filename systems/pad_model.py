@@ -147,3 +147,105 @@ def bridging_flags(p_W, q_W, gap_centre, model: PadModel = PadModel()) -> np.nda
     ``offset_threshold_m`` from the centre p_W (W, metres)."""
     off = np.linalg.norm(np.asarray(q_W)[:, :2] - np.asarray(p_W)[:, :2], axis=1)
     return (np.asarray(gap_centre) > model.gap_threshold_m) | (off > model.offset_threshold_m)
+
+
+# ---- the truth of a contact (simulation) ----------------------------------------------------
+
+#: Samples per side of the face lattice the truth is read on (1 mm apart over the 24 mm face).
+TRUTH_LATTICE = 25
+#: A face point lies "over the surface" when the surface is within this below the face [m]: more
+#: than the relief a face bridges between high points (ripples, bumps: 1-3 mm under the face
+#: between them), less than a step or an object's side drops away.
+OVER_SURFACE_M = 3e-3
+#: A share of the face over the surface below this is an ``edge`` contact (part of the face hangs
+#: over nothing): a tenth of the footprint, a 2.4 mm strip along one side.
+EDGE_OVER_FRACTION = 0.9
+#: The pad's true tilt within this of its gimbal's limit: it hangs in its stop [rad].
+STOP_MARGIN_RAD = 0.05
+#: The soft layer's indentation at the record [m] (PadModel.gap_threshold_m): a face centre
+#: floating more than this while the face rests on separate patches is not touching there.
+INDENT_M = 1e-4
+#: The face centre's gap to the surface below which the face rests at its centre [m] (the 0.3 mm
+#: of a good contact).
+CENTRE_GAP_M = 0.3e-3
+
+TRUTH_COLUMNS = ("patches", "touch_fraction", "over_fraction", "touch_u_m", "touch_v_m",
+                 "centre_gap_m", "tilt_true_rad", "z_surface", "truth")
+"""The truth columns of a simulated contacts.csv (:func:`face_truth`, :func:`truth_classes`)."""
+
+
+def face_truth(p_WF, R_WF, height, *, lattice: int = TRUTH_LATTICE,
+               half_side_m: float = 0.5 * PAD_SIZE[0], over_m: float = OVER_SURFACE_M) -> dict:
+    """What the pad's face really touched, from the signed distance over the face (W, metres).
+
+    ``p_WF`` (N, 3) and ``R_WF`` (N, 3, 3): the true pose of the face frame F (its z axis out
+    of the face, back toward the arm: the contact normal) at the moment each contact was
+    recorded; ``height(x, y)``: the true surface (object and table). A lattice of
+    ``lattice``^2 points over the square face is dropped vertically onto the surface; the
+    vertical gap face - surface, scaled by the face normal's z, is the signed distance (negative:
+    the rigid surface is inside the undeformed soft layer, the hydroelastic contact's overlap).
+
+    Returns per contact: ``patches`` (separate connected touching regions, 4-connected),
+    ``touch_fraction`` (share of the face touching), ``over_fraction`` (share with the surface
+    within ``over_m`` below), ``touch_u_m``/``touch_v_m`` (the touch set's centroid in F's x, y
+    from the centre, depth-weighted; NaN without touch), ``centre_gap_m`` (face centre over the
+    surface, signed) and ``depth_m`` (deepest overlap)."""
+    from scipy import ndimage
+
+    p_WF = np.asarray(p_WF, float).reshape(-1, 3)
+    R_WF = np.asarray(R_WF, float).reshape(-1, 3, 3)
+    n = len(p_WF)
+    s = np.linspace(-half_side_m, half_side_m, lattice)
+    U, V = np.meshgrid(s, s, indexing="ij")
+    uv0 = np.stack([U.ravel(), V.ravel(), np.zeros(U.size)], -1)         # (K, 3) in F
+    q = p_WF[:, None, :] + np.einsum("nij,kj->nki", R_WF, uv0)           # (N, K, 3) in W
+    z = np.asarray(height(q[..., 0], q[..., 1]), float).reshape(n, -1)
+    nz = np.abs(R_WF[:, 2, 2])[:, None]
+    gap = (q[..., 2] - z) * nz                                          # + face above surface
+    gap = np.where(np.isfinite(gap), gap, np.inf)
+    touch = gap <= 0.0
+    out = {k: np.full(n, np.nan) for k in ("patches", "touch_fraction", "over_fraction",
+                                           "touch_u_m", "touch_v_m", "centre_gap_m",
+                                           "depth_m")}
+    zc = np.asarray(height(p_WF[:, 0], p_WF[:, 1]), float).reshape(-1)
+    out["centre_gap_m"] = (p_WF[:, 2] - zc) * nz[:, 0]
+    for i in range(n):
+        t = touch[i].reshape(lattice, lattice)
+        _, count = ndimage.label(t)
+        out["patches"][i] = count
+        out["touch_fraction"][i] = t.mean()
+        out["over_fraction"][i] = float(np.mean(gap[i] <= over_m))
+        if count:
+            w = -np.minimum(gap[i], 0.0) + 1e-9 * touch[i]
+            w = w * touch[i]
+            out["touch_u_m"][i] = float(np.sum(w * uv0[:, 0]) / np.sum(w))
+            out["touch_v_m"][i] = float(np.sum(w * uv0[:, 1]) / np.sum(w))
+            out["depth_m"][i] = float(-gap[i].min())
+        else:
+            out["depth_m"][i] = 0.0
+    return out
+
+
+def truth_classes(truth: dict, tilt_true_rad, *, tilt_limit_rad: float,
+                  edge_over_fraction: float = EDGE_OVER_FRACTION,
+                  stop_margin_rad: float = STOP_MARGIN_RAD,
+                  centre_gap_m: float = CENTRE_GAP_M) -> np.ndarray:
+    """The class each contact truly is, from :func:`face_truth` (N,) strings:
+
+    - ``edge``: part of the face over nothing (``over_fraction`` under ``edge_over_fraction``)
+      or the pad hanging on its tilt stop (true tilt within ``stop_margin_rad`` of the limit);
+    - ``bridged``: the face rests on high points away from its centre: its centre floats more
+      than ``centre_gap_m`` above the surface, or it rests on 2 or more separate patches none of
+      which is under its centre (the centre more than ``INDENT_M`` above the surface);
+    - ``ok``: one patch under the face around its centre;
+    - ``none``: no touch at all (the pad lifted before the record).
+    """
+    over = np.asarray(truth["over_fraction"], float)
+    patches = np.asarray(truth["patches"], float)
+    gap = np.asarray(truth["centre_gap_m"], float)
+    tilt = np.asarray(tilt_true_rad, float).reshape(-1)
+    out = np.full(len(over), "ok", dtype=object)
+    out[(gap > centre_gap_m) | ((patches >= 2) & (gap > INDENT_M))] = "bridged"
+    out[(over < edge_over_fraction) | (tilt >= tilt_limit_rad - stop_margin_rad)] = "edge"
+    out[patches == 0] = "none"
+    return out.astype(str)

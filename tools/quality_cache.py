@@ -25,12 +25,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench import bench_quality as bq  # noqa: E402
 
-SETS = {"tuning": bq.TUNING, "held-out": bq.HELD_OUT,
+SETS = {"family": bq.family_cases(), "tuning": bq.TUNING, "held-out": bq.HELD_OUT,
         "bench_survey seed 0": [(s, 0) for s in bq.SURFACES]}
 
 
-def _cases(grids):
+def _cases(grids, sets=None):
     for set_name, cases in SETS.items():
+        if sets and set_name not in sets:
+            continue
         for g in grids:
             if set_name.startswith("bench_survey") and g != 5:
                 continue
@@ -39,14 +41,14 @@ def _cases(grids):
 
 
 def _file(out: Path, name: str, seed: int, g: int) -> Path:
-    return out / f"{name.replace(' ', '_')}_{seed}_{g}.pkl"
+    return out / f"{name.replace(' ', '_').replace(':', '-')}_{seed}_{g}.pkl"
 
 
-def simulate(out: Path, grids) -> None:
+def simulate(out: Path, grids, sets=None) -> None:
     from palpate.diagrams.survey import run_survey
 
     out.mkdir(parents=True, exist_ok=True)
-    for set_name, g, name, seed in _cases(grids):
+    for set_name, g, name, seed in _cases(grids, sets):
         f = _file(out, name, seed, g)
         if f.exists():
             continue
@@ -56,11 +58,11 @@ def simulate(out: Path, grids) -> None:
         print(f"{set_name} {g}x{g} {name} seed {seed}: {time.time() - t0:.0f} s", flush=True)
 
 
-def evaluate(out: Path, grids) -> None:
+def evaluate(out: Path, grids, sets=None) -> None:
     from palpate.app.survey_metrics import survey_metrics
 
     tot: dict = {}
-    for set_name, g, name, seed in _cases(grids):
+    for set_name, g, name, seed in _cases(grids, sets):
         f = _file(out, name, seed, g)
         if not f.exists():
             print(f"{set_name} {g}x{g} {name} seed {seed}: not simulated", flush=True)
@@ -89,8 +91,9 @@ def main(argv=None) -> int:
     ap.add_argument("what", choices=("simulate", "evaluate"))
     ap.add_argument("dir", type=Path)
     ap.add_argument("--grids", type=int, nargs="+", default=list(bq.GRIDS))
+    ap.add_argument("--sets", nargs="+", choices=list(SETS), default=None)
     a = ap.parse_args(argv)
-    (simulate if a.what == "simulate" else evaluate)(a.dir, a.grids)
+    (simulate if a.what == "simulate" else evaluate)(a.dir, a.grids, a.sets)
     return 0
 
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from palpate.app.survey_metrics import (drop_points, mesh_std_support, patches_and_mesh,
                                        survey_metrics)
+from palpate.io.contacts import COLUMNS, contacts_text
 from palpate.io.streams import write_streams
 
 
@@ -39,6 +40,31 @@ def simulate_survey(*, scenario, out, method: str, meshcat=None, progress=None,
     return result, metrics
 
 
+SIMULATED_COLUMNS = COLUMNS + ("t", "x_true", "y_true", "z_true", "nx_true", "ny_true",
+                               "nz_true", "normal_error_deg", "settle_s", "quality")
+"""The columns of a simulated contacts.csv before the truth of the face
+(palpate.systems.pad_model.TRUTH_COLUMNS): the record, where the pad really touched and the
+surface's normal there, the normal error [deg], the settle time [s] and the quality class."""
+
+
+def simulated_rows(contacts, p_true, n_true, normal_error_deg, quality, truth=None):
+    """(columns, rows) of a simulated contacts.csv: :data:`SIMULATED_COLUMNS` and, with the
+    face truth of :func:`palpate.app.survey_metrics.contact_truth`, its columns."""
+    from palpate.systems.pad_model import TRUTH_COLUMNS
+
+    columns = SIMULATED_COLUMNS + (TRUTH_COLUMNS if truth is not None else ())
+    per = (normal_error_deg if normal_error_deg is not None and len(normal_error_deg)
+           == len(contacts) else [float("nan")] * len(contacts))
+    rows = []
+    for i, c in enumerate(contacts):
+        row = [c.line, c.index, *c.p_W, *c.n_W, c.t, *p_true[i], *n_true[i], per[i],
+               c.settle_s, str(quality[i])]
+        if truth is not None:
+            row += [truth[k][i] if k != "patches" else int(truth[k][i]) for k in TRUTH_COLUMNS]
+        rows.append(row)
+    return columns, rows
+
+
 def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
     """Write every output of a survey into ``out`` atomically; returns the metrics."""
     from palpate.app import report
@@ -60,15 +86,10 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
     # replace: the directory's outputs as a whole (a smaller survey over an earlier one leaves
     # none of the earlier files, e.g. its surface.obj, beside the new contacts).
     with atomic_output_dir(out, replace=True, command=TOOL) as tmp:
-        # contacts.csv
-        rows = ["line,index,x,y,z,nx,ny,nz,t,x_true,y_true,z_true,nx_true,ny_true,nz_true,"
-                "normal_error_deg,settle_s,quality"]
-        per = cm["normal_error_deg"].get("per_contact", [float("nan")] * len(contacts))
-        for i, c in enumerate(contacts):
-            vals = [*c.p_W, *c.n_W, c.t, *p_true[i], *n_true[i], per[i], c.settle_s]
-            rows.append(f"{c.line},{c.index}," + ",".join(
-                "nan" if not np.isfinite(v) else f"{v:.9g}" for v in vals) + f",{quality[i]}")
-        (tmp / "contacts.csv").write_text("\n".join(rows) + "\n", encoding="utf-8")
+        # contacts.csv (the one codec, palpate.io.contacts), with the simulator's truth
+        (tmp / "contacts.csv").write_text(contacts_text(*simulated_rows(
+            contacts, p_true, n_true, cm["normal_error_deg"].get("per_contact"), quality,
+            a.get("truth"))), encoding="utf-8")
         write_streams(tmp / "streams", result.logs)
         rep = tmp / "report"
         rep.mkdir()

@@ -49,6 +49,67 @@ def truth_of_contacts(result, surface, window_s: float = 0.1
     return p_touch, n_touch, n_face
 
 
+def whole_truth(surface, scenario):
+    """The true height z(x, y) of everything under the region (W, metres): the surface (object
+    or relief) where it is, the table top beside it (a mesh's ray that misses, an analytic
+    surface outside the region its solid is built over), NaN only without a table."""
+    if surface is None:
+        return None
+    top = scenario.table.top_z if scenario.table.enabled else float("nan")
+    bounded = not hasattr(surface, "placed_mesh") and hasattr(surface, "region")
+
+    def height(x, y):
+        x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+        z = np.asarray(surface.height(x, y), float).reshape(x.shape)
+        if bounded:
+            x0, y0, x1, y1 = surface.region
+            z = np.where((x >= x0) & (x <= x1) & (y >= y0) & (y <= y1), z, np.nan)
+        return np.where(np.isfinite(z), np.maximum(z, top) if np.isfinite(top) else z, top)
+
+    return height
+
+
+def true_tilts(R_WE, R_WF) -> np.ndarray:
+    """The pad's true tilt about its gimbal [rad] (N,): the larger of the face normal's two
+    angles from the untilted face (z_F = -x_E, models/tactile_module.py), in E's y and z."""
+    from palpate.models.tactile_module import R_ES
+
+    R_WE = np.asarray(R_WE, float).reshape(-1, 3, 3)
+    R_WF = np.asarray(R_WF, float).reshape(-1, 3, 3)
+    zE = np.einsum("nji,nj->ni", R_WE, R_WF[:, :, 2])            # z_F in E
+    zS = np.einsum("ji,nj->ni", np.asarray(R_ES, float), zE)      # and in S
+    c = np.abs(zS[:, 2])          # the face's z axis is -z_S or z_S: the angle from it
+    return np.maximum(np.abs(np.arctan2(zS[:, 0], c)), np.abs(np.arctan2(zS[:, 1], c)))
+
+
+def contact_truth(result, surface, scenario) -> dict | None:
+    """The truth of every contact of a simulated survey (W, metres): what the face touched at
+    the moment it was recorded (:func:`palpate.systems.pad_model.face_truth` on the logged true
+    face pose ``sim_X_WF_true`` against :func:`whole_truth`), the pad's true tilt against its
+    stop, the true height at the recorded (x, y), and the truth class
+    (:func:`palpate.systems.pad_model.truth_classes`). None without the truth logs."""
+    from palpate.models.tactile_module import TILT_LIMIT
+    from palpate.systems.pad_model import face_truth, truth_classes
+
+    height = whole_truth(surface, scenario)
+    if height is None or "sim_X_WF_true" not in result.logs or not result.contacts:
+        return None
+    tF, F = result.logs["sim_X_WF_true"]
+    F = np.array([_sample_at(tF, F, c.t) for c in result.contacts]).reshape(-1, 12)
+    if "X_WE" in result.logs:
+        tE, E = result.logs["X_WE"]
+        E = np.array([_sample_at(tE, E, c.t) for c in result.contacts]).reshape(-1, 12)
+        tilt = true_tilts(E[:, 3:].reshape(-1, 3, 3), F[:, 3:].reshape(-1, 3, 3))
+    else:
+        tilt = np.zeros(len(F))
+    truth = face_truth(F[:, :3], F[:, 3:].reshape(-1, 3, 3), height)
+    truth["tilt_true_rad"] = tilt
+    p = np.array([c.p_W for c in result.contacts], float).reshape(-1, 3)
+    truth["z_surface"] = np.asarray(height(p[:, 0], p[:, 1]), float).reshape(-1)
+    truth["truth"] = truth_classes(truth, tilt, tilt_limit_rad=TILT_LIMIT)
+    return truth
+
+
 def contact_qualities(contacts, misses=(), plan=(), probe_log=()) -> tuple[np.ndarray, list]:
     """The quality class of every contact of a survey and why
     (:func:`palpate.systems.contact_quality.classify_contacts`), from what the real arm has
@@ -212,6 +273,7 @@ def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
     contacts = result.contacts
     p, n, lines, idx = contacts_to_arrays(contacts)
     p_true, n_true, n_face = truth_of_contacts(result, surface)
+    truth = contact_truth(result, surface, scenario)
     cm = report.contact_metrics(p, n, p_true, n_true)
     face = report.angle_between_deg(n, n_face) if len(n) else np.zeros(0)
     face = face[np.isfinite(face)]
@@ -224,6 +286,8 @@ def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
     estimate = quality_estimate(result, method=method, quality=quality,
                                 plane="median" if scenario.survey.adaptive.enabled else "mean")
     cm["quality"] = quality_summary(quality, why, cm["normal_error_deg"].get("per_contact"))
+    if truth is not None:
+        cm["truth"] = truth_summary(truth, quality, p, n, n_true)
     metrics = {
         "surface_name": (Path(scenario.surface.mesh).name if scenario.surface.mesh
                          else scenario.surface.name),
@@ -283,7 +347,7 @@ def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
         metrics["surface"]["rmse_mm"] / max(r_true, RMSE_FLOOR_MM)
         if r_true is not None and np.isfinite(r_true) else float("nan"))
     arrays = {"p": p, "n": n, "lines": lines, "idx": idx, "p_true": p_true, "n_true": n_true,
-              "quality": quality, "estimate": estimate}
+              "quality": quality, "estimate": estimate, "truth": truth}
     return metrics, arrays
 
 
@@ -302,6 +366,48 @@ def quality_estimate(result, *, method: str, quality, plane: str = "mean"):
                                     plane=plane)
     except ValueError:        # e.g. no patch left without the tainted contacts
         return result.estimate
+
+
+#: A contact is bad beyond either (normal error [deg], recorded point off the surface at its
+#: (x, y) [m]) and good within both of GOOD_CONTACT (issue 32's scoring).
+BAD_CONTACT = (5.0, 1e-3)
+GOOD_CONTACT = (2.0, 0.3e-3)
+
+
+def contact_errors(p_W, n_W, n_true, z_surface) -> tuple[np.ndarray, np.ndarray]:
+    """(normal error [deg] against the true normal where the pad touched, |recorded z - the
+    true surface at the recorded (x, y)| [m]) per contact (W)."""
+    from palpate.app import report
+
+    ne = report.angle_between_deg(np.asarray(n_W, float).reshape(-1, 3),
+                                  np.asarray(n_true, float).reshape(-1, 3))
+    dz = np.abs(np.asarray(p_W, float).reshape(-1, 3)[:, 2] - np.asarray(z_surface, float))
+    return np.asarray(ne, float).reshape(-1), dz
+
+
+def bad_good(p_W, n_W, n_true, z_surface) -> tuple[np.ndarray, np.ndarray]:
+    """(bad (N,), good (N,)) by :data:`BAD_CONTACT` and :data:`GOOD_CONTACT`; a contact whose
+    normal error is unknown is judged by its point alone."""
+    ne, dz = contact_errors(p_W, n_W, n_true, z_surface)
+    e = np.where(np.isfinite(ne), ne, 0.0)
+    bad = (e > BAD_CONTACT[0]) | (dz > BAD_CONTACT[1])
+    good = (e < GOOD_CONTACT[0]) & (dz < GOOD_CONTACT[1])
+    return bad, good
+
+
+def truth_summary(truth: dict, quality, p_W, n_W, n_true) -> dict:
+    """metrics.json's ``contacts.truth``: the truth class counts, the labels against them, and
+    the bad / good contacts (:func:`bad_good`) labelled not-ok / ok."""
+    quality = np.asarray(quality).reshape(-1)
+    cls = np.asarray(truth["truth"]).reshape(-1)
+    bad, good = bad_good(p_W, n_W, n_true, truth["z_surface"])
+    return {"counts": {k: int(np.sum(cls == k)) for k in ("ok", "bridged", "edge", "none")},
+            "per_contact": [str(v) for v in cls],
+            "label_matches_truth": float(np.mean(cls == quality)) if len(cls) else None,
+            "bad": int(bad.sum()), "bad_flagged": int(np.sum(bad & (quality != "ok"))),
+            "good": int(good.sum()), "good_ok": int(np.sum(good & (quality == "ok"))),
+            "bad_flagged_fraction": float(np.mean(quality[bad] != "ok")) if bad.any() else None,
+            "good_ok_fraction": float(np.mean(quality[good] == "ok")) if good.any() else None}
 
 
 def quality_summary(quality, why, normal_error_deg=None) -> dict:

@@ -1,6 +1,9 @@
 """The contacts CSV codec: ``line,index,x,y,z,nx,ny,nz`` (metres; the pad-face contact point and
 outward unit normal, both in frame W), the format ``palpate estimate`` reads and every survey
-writes.
+writes: the one reader (:func:`read_contacts`, :func:`read_columns`) and the one writer
+(:func:`format_row`, :func:`contacts_text`, :func:`write_contacts`) of ``palpate simulate``
+(with the simulator's truth columns), ``palpate deploy`` (its CRC'd append log,
+palpate.io.recorded_rows) and the benchmarks. One number format, :data:`NUMBER_FORMAT`.
 
 Other columns (``t``, truth columns) are allowed and ignored by :func:`read_contacts`; an
 optional ``quality`` column (``ok``, ``edge``, ``bridged``, ``tainted``; docs/surface.md) is read
@@ -19,8 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from palpate.errors import input_error
-from palpate.fileio import read_user_text
+from palpate.fileio import atomic_write_text, read_user_text
 from palpate.io.append_log import CRC_COLUMN, row_is_whole
+from palpate.systems.contact_quality import check_quality
 
 COLUMNS = ("line", "index", "x", "y", "z", "nx", "ny", "nz")
 #: Most rows read (about 20 MB of text; the thesis patches estimate 10,000 in 0.1 s; the GP's own,
@@ -32,6 +36,89 @@ MAX_COORDINATE_M = 10.0
 MIN_SPREAD_M = 1e-6
 #: A normal with a smaller z component is horizontal or inward (warned about, not refused).
 MIN_NORMAL_Z = 0.1
+
+
+#: Every number of every contacts file: 9 significant digits (a nanometre at the arm's reach,
+#: a float32's round trip), ``nan`` for an unknown value.
+NUMBER_FORMAT = ".9g"
+
+
+def format_value(value) -> str:
+    """One cell: an int as itself, a string as itself (no comma), a float in
+    :data:`NUMBER_FORMAT` (``nan`` when not finite)."""
+    if isinstance(value, (bool, np.bool_)):
+        return str(int(value))
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, str):
+        if "," in value or "\n" in value:
+            raise ValueError(f"contacts cell {value!r} has a comma or a line break")
+        return value
+    v = float(value)
+    return f"{v:{NUMBER_FORMAT}}" if math.isfinite(v) else "nan"
+
+
+def format_row(values) -> str:
+    """One contacts row (no line end) of the cells ``values`` (:func:`format_value`)."""
+    return ",".join(format_value(v) for v in values)
+
+
+def contact_values(c, columns) -> list:
+    """The cells of contact ``c`` (a :class:`palpate.systems.contact.Contact`) for ``columns``:
+    line, index, x..nz, t, settle_s, quality from the record; any other column from
+    ``c``'s attribute of that name (NaN when it has none)."""
+    p, n = np.asarray(c.p_W, float).reshape(3), np.asarray(c.n_W, float).reshape(3)
+    known = {"line": int(c.line), "index": int(c.index), "x": p[0], "y": p[1], "z": p[2],
+             "nx": n[0], "ny": n[1], "nz": n[2], "t": getattr(c, "t", float("nan")),
+             "settle_s": getattr(c, "settle_s", float("nan")),
+             "quality": str(getattr(c, "quality", "ok"))}
+    return [known[k] if k in known else getattr(c, k, float("nan")) for k in columns]
+
+
+def contacts_text(columns, rows) -> str:
+    """A whole contacts CSV: the header ``columns`` (starting with :data:`COLUMNS`) and one
+    line per row of cells (:func:`format_row`)."""
+    columns = tuple(columns)
+    if columns[:len(COLUMNS)] != COLUMNS:
+        raise ValueError(f"contacts columns {columns} do not start with {COLUMNS}")
+    lines = [",".join(columns)]
+    for row in rows:
+        row = list(row)
+        if len(row) != len(columns):
+            raise ValueError(f"a contacts row of {len(row)} cells for {len(columns)} columns")
+        lines.append(format_row(row))
+    return "\n".join(lines) + "\n"
+
+
+def write_contacts(path, columns, rows) -> Path:
+    """Write :func:`contacts_text` to ``path`` atomically (palpate.fileio); returns the path."""
+    path = Path(path)
+    atomic_write_text(path, contacts_text(columns, rows))
+    return path
+
+
+def read_columns(path, names) -> dict:
+    """The extra columns ``names`` of a contacts CSV as arrays, in file order (truth columns,
+    ``t``, ``settle_s``...): floats where every cell is a number or ``nan``, else strings; a
+    column the file does not have is left out (every one is optional). The file is checked by
+    :func:`read_contacts` first (rows are those it keeps)."""
+    path = Path(path)
+    read_contacts(path, grid=False)
+    text = read_user_text(path, fix="pass an existing CSV file of contacts",
+                          encoding="utf-8-sig")
+    rows = [r for r in csv.reader(text.splitlines()) if r and any(c.strip() for c in r)]
+    header = [h.strip().lower() for h in rows[0]]
+    out = {}
+    for name in names:
+        if name not in header:
+            continue
+        k = header.index(name)
+        cells = [r[k].strip() for r in rows[1:]]
+        try:
+            out[name] = np.array([float(v) for v in cells], float)
+        except ValueError:
+            out[name] = np.array(cells, dtype=str)
+    return out
 
 
 class ContactsWarning(UserWarning):
@@ -125,8 +212,6 @@ def read_contacts(path: str | Path, *, grid: bool = True, quality: bool = False)
                               where=at, fix="keep one row per probe (line, index)")
         seen[key] = number
         if qcol is not None:
-            from palpate.systems.contact_quality import check_quality
-
             qual.append(check_quality(row[qcol], f"{at}, column {QUALITY_COLUMN}"))
         else:
             qual.append("ok")

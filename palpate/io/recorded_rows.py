@@ -10,9 +10,9 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import numpy as np
 
 from palpate.errors import input_error
+from palpate.io.contacts import contact_values, format_row
 
 CONTACT_HEADER = "line,index,x,y,z,nx,ny,nz,t,settle_s,quality,crc"
 # Before issue 25 the rows had no quality (read as "ok"); a directory begun then is resumed in
@@ -100,12 +100,11 @@ def _check_near_target(cells, target, where: str) -> None:
 
 
 def contact_row(c, legacy: bool = False) -> str:
-    """One recorded row; its quality is the controller's (``tainted`` after a safety event of
-    the probe, else ``ok``; ``palpate estimate`` classifies the rest at the end)."""
-    p, n = np.asarray(c.p_W, float), np.asarray(c.n_W, float)
-    row = (f"{c.line},{c.index},{p[0]:.6f},{p[1]:.6f},{p[2]:.6f},"
-           f"{n[0]:.6f},{n[1]:.6f},{n[2]:.6f},{c.t:.3f},{c.settle_s:.3f}")
-    return row if legacy else f"{row},{getattr(c, 'quality', 'ok')}"
+    """One recorded row (the contacts codec, palpate.io.contacts, without the check column);
+    its quality is the controller's (``tainted`` after a safety event of the probe, else
+    ``ok``; ``palpate estimate`` classifies the rest at the end)."""
+    header = LEGACY_CONTACT_HEADER if legacy else CONTACT_HEADER
+    return format_row(contact_values(c, header.split(",")[:-1]))
 
 
 def miss_row(m) -> str:
