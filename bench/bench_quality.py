@@ -66,7 +66,7 @@ GRIDS = (3, 5)
 #: (PAD_SIZE[0], 24 mm).
 FAMILIES = ("groove", "ripple", "step", "bump", "dome", "rim", "box_edge")
 #: Instances per family (seeds 0..FAMILY_INSTANCES - 1 of each family's generator).
-FAMILY_INSTANCES = 3
+FAMILY_INSTANCES = 6
 #: Cell of the generated relief meshes [m]: fine enough for a 0.5 mm-wide edge rounding to
 #: stay within a facet of the analytic relief, coarse enough that the pad's contact surface has
 #: a few hundred polygons (each costs the simulator about 5-7 us per step).
@@ -219,13 +219,37 @@ def scenario(name: str, grid: int, seed: int):
     return sc
 
 
+def score(result, sc) -> dict:
+    """The quality and uncertainty figures of one simulated survey ``result`` of scenario
+    ``sc`` against the simulator's truth, with what the LOFO calibration needs per contact
+    (press depth [m], pad tilt over its limit, bad, good)."""
+    from palpate.app.survey_metrics import (bad_good, survey_metrics, survey_press_evidence)
+    from palpate.models.tactile_module import TILT_LIMIT
+    from palpate.systems.contact_quality import pad_tilts
+
+    metrics, a = survey_metrics(result, sc, method="gp")
+    out = _figures(metrics)
+    truth = a.get("truth")
+    if truth is not None and len(a["p"]):
+        press = survey_press_evidence(result.contacts, result.status.probe_log, result.logs)
+        bad, good = bad_good(a["p"], a["n"], a["n_true"], truth["z_surface"])
+        out.update(depth_m=None if press is None else press.depth_m.tolist(),
+                   tilt_fraction=(np.abs(pad_tilts(a["p"], a["n"])).max(axis=1)
+                                  / TILT_LIMIT).tolist(),
+                   bad=bad.tolist(), good=good.tolist(), truth=list(truth["truth"]),
+                   quality=list(a["quality"]))
+    return out
+
+
 def one(name: str, grid: int = 3, seed: int = 2) -> dict:
     """The quality and uncertainty figures of one simulated survey."""
     from palpate.diagrams.survey import run_survey
-    from palpate.app.survey_metrics import survey_metrics
 
     sc = scenario(name, grid, seed)
-    metrics, _ = survey_metrics(run_survey(sc), sc, method="gp")
+    return score(run_survey(sc), sc)
+
+
+def _figures(metrics) -> dict:
     q = metrics["contacts"]["quality"]
     err = np.asarray(metrics["contacts"]["normal_error_deg"].get("per_contact", []), float)
     cls = np.asarray(q["per_contact"])
@@ -233,7 +257,83 @@ def one(name: str, grid: int = 3, seed: int = 2) -> dict:
             "above5_flagged": int(np.sum((err > 5) & (cls != "ok"))),
             "below2": int(np.sum(err < 2)), "below2_ok": int(np.sum((err < 2) & (cls == "ok"))),
             "uncertainty": metrics["uncertainty"],
-            "rmse_mm": metrics["surface"]["rmse_mm"]}
+            "rmse_mm": metrics["surface"]["rmse_mm"],
+            "truth_summary": metrics["contacts"].get("truth")}
+
+
+#: The thresholds the leave-one-family-out calibration chooses among: the press depth [m] and
+#: the tilt over its limit beyond which a contact is not ok (palpate.systems.contact_quality
+#: QualityConfig.press_depth_m, steep_tilt_fraction).
+PRESS_DEPTHS_M = (0.75e-3, 0.8e-3, 0.85e-3, 0.9e-3, 1.0e-3, 1.2e-3)
+TILT_FRACTIONS = (0.5, 0.6, 0.7, 0.83, 1.0)
+
+
+def _flags(runs, depth_m, tilt_fraction):
+    d = np.concatenate([np.nan_to_num(np.asarray(r["depth_m"], float)) for r in runs])
+    t = np.concatenate([np.asarray(r["tilt_fraction"], float) for r in runs])
+    bad = np.concatenate([np.asarray(r["bad"], bool) for r in runs])
+    good = np.concatenate([np.asarray(r["good"], bool) for r in runs])
+    flag = (d > depth_m) | (t >= tilt_fraction)
+    return flag, bad, good
+
+
+def calibrate(runs) -> tuple[float, float]:
+    """The (press depth, tilt fraction) that flag at least 95 % of the bad contacts of ``runs``
+    (scored surveys) while keeping the most good ones ok (the bad share first when no pair
+    reaches 95 %)."""
+    best = None
+    for dm in PRESS_DEPTHS_M:
+        for tf in TILT_FRACTIONS:
+            flag, bad, good = _flags(runs, dm, tf)
+            rb = float(np.mean(flag[bad])) if bad.any() else 1.0
+            rg = float(np.mean(~flag[good])) if good.any() else 1.0
+            key = (rb >= 0.95, rg if rb >= 0.95 else rb)
+            if best is None or key > best[0]:
+                best = (key, dm, tf)
+    return best[1], best[2]
+
+
+def leave_family_out(scored: dict) -> list[dict]:
+    """Per family of ``scored`` ({family: [scored surveys]}): the thresholds calibrated on the
+    other families and, on this one, the bad contacts flagged and the good ones ok, with the
+    shipped classifier's labels (QualityConfig) beside them."""
+    rows = []
+    for fam, runs in scored.items():
+        others = [r for f, rs in scored.items() if f != fam for r in rs]
+        dm, tf = calibrate(others)
+        flag, bad, good = _flags(runs, dm, tf)
+        q = np.concatenate([np.asarray(r["quality"]) for r in runs])
+        rows.append({"family": fam, "surveys": len(runs), "depth_mm": 1e3 * dm,
+                     "tilt_fraction": tf, "bad": int(bad.sum()),
+                     "bad_flagged": int(np.sum(flag & bad)), "good": int(good.sum()),
+                     "good_ok": int(np.sum(~flag & good)),
+                     "shipped_bad_flagged": int(np.sum((q != "ok") & bad)),
+                     "shipped_good_ok": int(np.sum((q == "ok") & good))})
+    return rows
+
+
+def family_rows(scored: dict) -> list[dict]:
+    """Bench rows of the generated families: per family (left out of the calibration) and
+    pooled, bad contacts flagged (>= 95 %) and good ones ok (>= 90 %)."""
+    rows, tot = [], np.zeros(4, int)
+    for r in leave_family_out(scored):
+        tot += [r["bad_flagged"], r["bad"], r["good_ok"], r["good"]]
+        for what, hit, n, target in (("bad contacts flagged not ok", r["bad_flagged"], r["bad"],
+                                      0.95),
+                                     ("good contacts ok", r["good_ok"], r["good"], 0.90)):
+            v = hit / n if n else float("nan")
+            rows.append({"name": f"quality family {r['family']} (left out): {what}",
+                         "value": 100.0 * v, "unit": "%", "target": f">= {100 * target:.0f}",
+                         "passed": bool(n and v >= target),
+                         "note": f"{hit} of {n}; {r['surveys']} surveys; thresholds from the "
+                                 f"others: {r['depth_mm']:.2f} mm, {r['tilt_fraction']:.2f}"})
+    for what, hit, n, target in (("bad contacts flagged not ok", tot[0], tot[1], 0.95),
+                                 ("good contacts ok", tot[2], tot[3], 0.90)):
+        v = hit / n if n else float("nan")
+        rows.append({"name": f"quality families pooled (each left out): {what}",
+                     "value": 100.0 * v, "unit": "%", "target": f">= {100 * target:.0f}",
+                     "passed": bool(n and v >= target), "note": f"{hit} of {n}"})
+    return rows
 
 
 def _coverage_rows(label: str, runs: list[dict]) -> list[dict]:
@@ -256,6 +356,10 @@ def _coverage_rows(label: str, runs: list[dict]) -> list[dict]:
 
 
 def run(quick: bool) -> list[dict]:
+    scored: dict[str, list[dict]] = {}
+    for name, seed in (family_cases()[::FAMILY_INSTANCES] if quick else family_cases()):
+        scored.setdefault(name.split(":")[0], []).append(one(name, 3, seed))
+    rows_f = family_rows(scored)
     if quick:
         sets = {"quick": [("box edge", 1), ("many_bumps", 1)]}
         grids = (3,)
@@ -281,4 +385,4 @@ def run(quick: bool) -> list[dict]:
                              "value": 100.0 * v, "unit": "%", "target": ">= 90",
                              "passed": bool(n_all and v >= 0.9),
                              "note": f"{n_hit} of {n_all}"})
-    return rows
+    return rows_f + rows

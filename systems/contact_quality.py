@@ -91,6 +91,19 @@ class QualityConfig:
     # model's 0.1 mm (the layer's indentation alone) predicted 6-16 deg on the convex peak
     # where the simulator's truth gives 0.7-3.9 deg.
     touch_tolerance_m: float = 0.3e-3
+    # With the press's evidence (PressEvidence, the pad's own survey): a face that travelled
+    # more than press_depth_m from the first touch to its target pressure is not fully
+    # supported (a face lying on the surface reaches it within 0.55-0.75 mm, the soft layer's
+    # full area loaded; on ridges, high points or half over an edge less of it is, and it
+    # travels farther); a pad tilted beyond steep_tilt_fraction of its gimbal's limit is held
+    # off the surface by its tilt springs, resting on its lower edge. Chosen on the generated
+    # relief families leaving each family out in turn (bench/bench_quality.py,
+    # docs/surface.md "Contact quality"): 0.9 mm and 0.6 in every fold.
+    press_depth_m: float = 0.9e-3
+    steep_tilt_fraction: float = 0.6
+    # A flagged contact with a neighbour this far below its face plane is on an edge (the
+    # surface drops away beside it) rather than bridging high points [m].
+    drop_edge_m: float = 2e-3
 
     def __post_init__(self):
         check_positive(self, where="contact quality config")
@@ -137,14 +150,86 @@ def footprint_distance(p_W, drop_xy) -> np.ndarray:
     return np.maximum(along, across).min(axis=1)
 
 
-def classify_contacts(p_W, n_W, *, tainted=None, settled=None, drop_xy=None,
+@dataclasses.dataclass(frozen=True)
+class PressEvidence:
+    """What the press and the settle of each probe measured (N,) arrays, frames W and S:
+
+    - ``depth_m``: how far the end effector travelled down from the contact's detection to the
+      end of the press (the pressure reaching its target) [m]: a face fully supported by the
+      surface reaches it within about 0.55 mm of travel; a face on two ridges or half over an
+      edge has less of its soft layer loaded and travels farther;
+    - ``stiffness_kPa_per_m``: the pressure rise over that travel [kPa/m];
+    - ``rocking_rad_s``: RMS of the gyroscope's deviation from its mean over the last
+      ``ROCK_WINDOW_S`` of the dwell [rad/s] (a face balanced on a high point rocks).
+    NaN where a probe's streams do not cover it."""
+
+    depth_m: np.ndarray
+    stiffness_kPa_per_m: np.ndarray
+    rocking_rad_s: np.ndarray
+
+
+#: The window at the end of the dwell the rocking is measured over [s].
+ROCK_WINDOW_S = 0.3
+
+
+def press_evidence(probes, *, t_z, z_E, t_p, p_kPa, t_phase, phase, press_code: int,
+                   t_w=None, w_S=None) -> PressEvidence:
+    """:class:`PressEvidence` of each probe ``(t_contact, t_record)`` [s] from the streams:
+    the end effector's height z_E(t) in W [m] (``t_z``, ``z_E``), the barometer (``t_p``,
+    ``p_kPa``), the controller's phase code (``t_phase``, ``phase``; the press is
+    ``press_code``) and the gyroscope w_S (``t_w`` (M,), ``w_S`` (M, 3)) [rad/s]."""
+    t_z, z_E = np.asarray(t_z, float), np.asarray(z_E, float).reshape(-1)
+    t_p, p_kPa = np.asarray(t_p, float), np.asarray(p_kPa, float).reshape(-1)
+    t_phase, phase = np.asarray(t_phase, float), np.asarray(phase, float).reshape(-1)
+    n = len(probes)
+    depth, stiff, rock = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+    for i, (t0, t1) in enumerate(probes):
+        if not (np.isfinite(t0) and np.isfinite(t1)) or len(t_z) < 2 or len(t_phase) < 1:
+            continue
+        m = (t_phase >= t0) & (t_phase <= t1)
+        pressing = m & (np.round(phase) == press_code)
+        t_end = float(t_phase[pressing].max()) if pressing.any() else t0
+        depth[i] = float(np.interp(t0, t_z, z_E) - np.interp(t_end, t_z, z_E))
+        if len(t_p) >= 2:
+            rise = float(np.interp(t_end, t_p, p_kPa) - np.interp(t0, t_p, p_kPa))
+            stiff[i] = rise / depth[i] if depth[i] > 1e-5 else np.nan
+        if t_w is not None and len(t_w):
+            w = np.asarray(w_S, float).reshape(-1, 3)[(np.asarray(t_w) >= t1 - ROCK_WINDOW_S)
+                                                      & (np.asarray(t_w) <= t1)]
+            if len(w) >= 3:
+                rock[i] = float(np.sqrt(np.mean(np.sum((w - w.mean(axis=0)) ** 2, axis=1))))
+    return PressEvidence(depth, stiff, rock)
+
+
+def neighbour_drop(p_W, n_W, radius_m: float) -> np.ndarray:
+    """Per contact the largest height [m] by which a neighbour within ``radius_m`` lies below
+    the contact's own face plane extended to it (W): large where the surface drops away beside
+    the face (a box's edge, a step's top), ~0 on smooth relief the face follows."""
+    p_W = np.asarray(p_W, float).reshape(-1, 3)
+    g = -np.asarray(n_W, float).reshape(-1, 3)[:, :2] / np.asarray(n_W, float)[:, 2:3]
+    out = np.zeros(len(p_W))
+    for i in range(len(p_W)):
+        d = p_W[:, :2] - p_W[i, :2]
+        near = (np.hypot(d[:, 0], d[:, 1]) <= radius_m) & (np.arange(len(p_W)) != i)
+        if near.any():
+            below = p_W[i, 2] + d[near] @ g[i] - p_W[near, 2]
+            out[i] = float(max(0.0, below.max()))
+    return out
+
+
+def classify_contacts(p_W, n_W, *, tainted=None, settled=None, drop_xy=None, press=None,
                       config: QualityConfig = QualityConfig()) -> tuple[np.ndarray, list[str]]:
     """The quality class of every contact (p_W (N, 3) [m], n_W (N, 3) outward unit normals, W)
     and one sentence per contact saying why (empty for ``ok``).
 
     ``tainted`` (N,) bool: a safety event during the contact's probe; ``settled`` (N,) bool:
     the dwell settled before its timeout; ``drop_xy`` (M, 2): where probes found no surface
-    (misses of :data:`DROP_MISS_KINDS`), W [m]."""
+    (misses of :data:`DROP_MISS_KINDS`), W [m]; ``press``: the :class:`PressEvidence` of the
+    probes (the pad's own survey: its streams). With ``press`` the press decides (see
+    :func:`_press_classes`); without it (contacts from a file) the neighbours' estimate does."""
+    if press is not None:
+        return _press_classes(p_W, n_W, press, tainted=tainted, settled=settled,
+                              drop_xy=drop_xy, config=config)
     p_W = np.asarray(p_W, float).reshape(-1, 3)
     n_W = np.asarray(n_W, float).reshape(-1, 3)
     n = len(p_W)
@@ -190,6 +275,60 @@ def classify_contacts(p_W, n_W, *, tainted=None, settled=None, drop_xy=None,
                 why[i] = (f"the estimate rises {1e3 * lift[k]:.2f} mm above its face over the "
                           f"footprint: the face rests on high points, predicted normal error "
                           f"{pred[k]:.0f} deg")
+    return q.astype(str), why
+
+
+def _press_classes(p_W, n_W, press: PressEvidence, *, tainted, settled, drop_xy,
+                   config: QualityConfig) -> tuple[np.ndarray, list[str]]:
+    """The classes from what the hardware measured of each probe (W, metres):
+
+    - ``tainted``: a safety event of the probe;
+    - ``edge``: the pad at its tilt stop or beyond ``steep_tilt_fraction`` of it (its springs
+      hold the face off the surface), the dwell ended on its timeout, the footprint overlaps a
+      probe that found no surface, or a soft press (below) beside a neighbour lying more than
+      ``drop_edge_m`` under the face plane (the surface drops away);
+    - ``bridged``: a soft press: the face travelled more than ``press_depth_m`` to its target
+      pressure (part of its soft layer unloaded: it rests on high points);
+    - ``ok``: a stiff press of an untilted, settled face."""
+    c = config
+    p_W = np.asarray(p_W, float).reshape(-1, 3)
+    n_W = np.asarray(n_W, float).reshape(-1, 3)
+    n = len(p_W)
+    tainted = np.zeros(n, bool) if tainted is None else np.asarray(tainted, bool).reshape(n)
+    settled = np.ones(n, bool) if settled is None else np.asarray(settled, bool).reshape(n)
+    tilt = np.abs(pad_tilts(p_W, n_W)).max(axis=1) if n else np.zeros(0)
+    drops = np.zeros((0, 2)) if drop_xy is None else np.asarray(drop_xy, float).reshape(-1, 2)
+    overlap = footprint_distance(p_W, drops)
+    depth = np.asarray(press.depth_m, float).reshape(n)
+    below = neighbour_drop(p_W, n_W, c.drop_radius_factor * grid_spacing(p_W[:, :2]))
+    q = np.array(["ok"] * n, dtype=object)
+    why = [""] * n
+    for i in range(n):
+        soft = np.isfinite(depth[i]) and depth[i] > c.press_depth_m
+        if tainted[i]:
+            q[i], why[i] = "tainted", "recorded during or after a safety event of its probe"
+        elif tilt[i] >= TILT_LIMIT - c.tilt_margin_rad:
+            q[i], why[i] = "edge", (f"pad tilt {math.degrees(tilt[i]):.0f} deg at its limit "
+                                    f"({math.degrees(TILT_LIMIT):.0f} deg): on an edge or rim")
+        elif tilt[i] >= c.steep_tilt_fraction * TILT_LIMIT:
+            q[i], why[i] = "edge", (f"pad tilt {math.degrees(tilt[i]):.0f} deg, beyond "
+                                    f"{100 * c.steep_tilt_fraction:.0f} % of its limit: its "
+                                    "springs hold the face off the surface")
+        elif not settled[i]:
+            q[i], why[i] = "edge", "the pad was still moving when the dwell timed out"
+        elif overlap[i] < PAD_SIZE[0]:
+            q[i], why[i] = "edge", (f"its footprint overlaps that of a probe that found no "
+                                    f"surface ({1e3 * overlap[i]:.0f} mm apart): partly off "
+                                    "an edge")
+        elif soft and below[i] > c.drop_edge_m:
+            q[i], why[i] = "edge", (f"a soft press ({1e3 * depth[i]:.2f} mm to its pressure) "
+                                    f"beside a neighbour {1e3 * below[i]:.1f} mm below its "
+                                    "face: the surface drops away under part of the face")
+        elif soft:
+            q[i], why[i] = "bridged", (f"a soft press: {1e3 * depth[i]:.2f} mm of travel to its "
+                                       f"pressure (a supported face needs under "
+                                       f"{1e3 * c.press_depth_m:.1f} mm): the face rests on "
+                                       "high points")
     return q.astype(str), why
 
 
@@ -342,7 +481,8 @@ def honest_std(estimate, x, y, *, support=None, model: SystematicModel = SYSTEMA
     return std
 
 
-__all__ = ["CLASS_NOISE", "DROP_MISS_KINDS", "QUALITIES", "QualityConfig", "SYSTEMATIC",
+__all__ = ["CLASS_NOISE", "DROP_MISS_KINDS", "PressEvidence", "QUALITIES", "QualityConfig",
+           "SYSTEMATIC", "neighbour_drop", "press_evidence",
            "SystematicModel", "check_quality", "classify_contacts", "footprint_distance",
            "grid_spacing", "honest_std", "mean_curvature", "pad_tilts", "quality_noise",
            "support_mask"]

@@ -8,8 +8,11 @@ simulated once into a directory of pickled ``SurveyResult`` and evaluated agains
 simulator's truth in minutes. This is a development aid, not the benchmark: the rows of
 ``bench/results.json`` come from ``python -m bench --only quality``. Usage::
 
-    python tools/quality_cache.py simulate DIR [--grids 3 5]
+    python tools/quality_cache.py simulate DIR [--grids 3 5] [--sets family ...]
     python tools/quality_cache.py evaluate DIR [--grids 3 5]
+    python tools/quality_cache.py families DIR [--grids 3]   # the leave-one-family-out table
+
+The generated relief meshes go to ``PALPATE_FAMILY_DIR`` (bench_quality.family_mesh_dir).
 """
 
 from __future__ import annotations
@@ -86,14 +89,62 @@ def evaluate(out: Path, grids, sets=None) -> None:
         print(f"== {set_name} {g}x{g}: > 5 deg flagged not ok {f5}/{n5}, < 2 deg ok {o2}/{n2}")
 
 
+def families(out: Path, grids, sets=None) -> None:
+    """Score every cached survey of the generated families (and, as unseen checks, of the
+    other sets) with the shipped classifier; print the leave-one-family-out table
+    (bench_quality.leave_family_out) and the unseen sets' bad / good figures."""
+    import json
+
+    scored: dict = {}
+    unseen: dict = {}
+    for set_name, g, name, seed in _cases(grids, sets):
+        f = _file(out, name, seed, g)
+        if not f.exists():
+            continue
+        memo = f.with_suffix(".scored.json")
+        if memo.exists() and memo.stat().st_mtime > f.stat().st_mtime:
+            r = json.loads(memo.read_text())
+        else:
+            res = pickle.loads(f.read_bytes())
+            if not res.contacts:
+                continue
+            r = bq.score(res, bq.scenario(name, g, seed))
+            memo.write_text(json.dumps(r))
+        if "bad" not in r:
+            continue
+        if set_name == "family":
+            scored.setdefault(f"{name.split(':')[0]} {g}x{g}", []).append(r)
+        else:
+            unseen.setdefault(f"{set_name} {g}x{g}", []).append(r)
+    print("| family | surveys | bad flagged (LOFO) | good ok (LOFO) | thresholds | shipped: bad "
+          "flagged | shipped: good ok |")
+    print("|---|---|---|---|---|---|---|")
+    for r in bq.leave_family_out(scored):
+        print(f"| {r['family']} | {r['surveys']} | {r['bad_flagged']}/{r['bad']} | "
+              f"{r['good_ok']}/{r['good']} | {r['depth_mm']:.2f} mm, {r['tilt_fraction']:.2f} | "
+              f"{r['shipped_bad_flagged']}/{r['bad']} | {r['shipped_good_ok']}/{r['good']} |")
+    for k, runs in unseen.items():
+        q = np.concatenate([np.asarray(r["quality"]) for r in runs])
+        bad = np.concatenate([np.asarray(r["bad"], bool) for r in runs])
+        good = np.concatenate([np.asarray(r["good"], bool) for r in runs])
+        cov = [r["uncertainty"] or {} for r in runs]
+        w2 = [c.get("within_2std") for c in cov if c.get("within_2std") is not None]
+        w3 = [c.get("within_3std") for c in cov if c.get("within_3std") is not None]
+        print(f"unseen {k}: {len(runs)} surveys; bad flagged {np.sum((q != 'ok') & bad)}/"
+              f"{bad.sum()}, good ok {np.sum((q == 'ok') & good)}/{good.sum()}; within 2 std "
+              f"worst {min(w2) if w2 else None}, within 3 std mean "
+              f"{np.mean(w3) if w3 else None}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=("simulate", "evaluate"))
+    ap.add_argument("what", choices=("simulate", "evaluate", "families"))
     ap.add_argument("dir", type=Path)
     ap.add_argument("--grids", type=int, nargs="+", default=list(bq.GRIDS))
     ap.add_argument("--sets", nargs="+", choices=list(SETS), default=None)
     a = ap.parse_args(argv)
-    (simulate if a.what == "simulate" else evaluate)(a.dir, a.grids, a.sets)
+    {"simulate": simulate, "evaluate": evaluate, "families": families}[a.what](
+        a.dir, a.grids, a.sets)
     return 0
 
 

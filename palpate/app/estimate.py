@@ -4,19 +4,20 @@
 from __future__ import annotations
 
 import json
+import sys
 import time
 import warnings
 from pathlib import Path
 
 import numpy as np
 
-from palpate.io.contacts import read_contacts
+from palpate.io.contacts import QUALITY_COLUMN, has_column, read_contacts
 from palpate.errors import InputError, input_error
 from palpate.fileio import atomic_output_dir
 from palpate.outputs import check_output_dir, check_written_by, output_lock
 from palpate.systems.bezier import BezierSurface, fit_bezier_surface
 from palpate.mesh_io import obj_bytes, ply_bytes
-from palpate.systems.contact_quality import QUALITIES, classify_contacts
+from palpate.systems.contact_quality import QUALITIES
 from palpate.systems.surface_estimator import estimate_from_arrays, parse_method
 
 
@@ -60,14 +61,8 @@ def _read_for(contacts, method: str):
 
 def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration=None) -> dict:
     (p, n, lines, idx, _, recorded), plane = _read_for(contacts, method)
-    quality = file_quality(p, n, recorded)
-    cal = None
-    if pad_calibration is not None:
-        from palpate.app.pad_calibration import apply_pad_calibration, read_pad_calibration
-
-        cal = read_pad_calibration(pad_calibration)
-        p = apply_pad_calibration(p, n, cal)
     family, guard, rule = parse_method(method)
+    # Every limit is checked before any work (issue 37 item 3).
     if family == "gp" and len(p) > MAX_GP_CONTACTS:
         raise input_error(f"{len(p)} contacts, above the GP's limit of {MAX_GP_CONTACTS} (its "
                           "hyperparameter fit grows with the cube of the count: 400 contacts "
@@ -85,7 +80,18 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
                           f"{vertices_planned:.3g} vertices, above the limit of "
                           f"{MAX_MESH_VERTICES:,}", where="--mesh-samples",
                           fix=f"give at most {most} samples per patch side for this survey")
+    quality, assumed = file_quality(recorded, has_column(contacts, QUALITY_COLUMN))
+    if assumed:
+        print(f"{tool}: {Path(contacts).name}: {assumed}", file=sys.stderr)
+    cal = None
+    if pad_calibration is not None:
+        from palpate.app.pad_calibration import apply_pad_calibration, read_pad_calibration
+
+        cal = read_pad_calibration(pad_calibration)
+        p = apply_pad_calibration(p, n, cal)
     t0 = time.perf_counter()
+    # The one GP fit of the estimate: the quality comes from the file, and the std of
+    # surface.ply is the honest std of this same fit (mesh_std_support reuses it).
     estimate = estimate_from_arrays(p, n, lines, idx, method=method, plane=plane,
                                     quality=None if np.all(quality == "ok") else quality)
     fit_s = time.perf_counter() - t0
@@ -114,6 +120,7 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
         "control_point_rules": patches.rule_counts,
         "pad_calibration": None if cal is None else dict(vars(cal), file=str(pad_calibration)),
         "quality": {k: int(np.sum(quality == k)) for k in QUALITIES},
+        "quality_assumed": assumed or None,
     }
     if family == "gp":
         summary["gp"] = estimate.to_json()
@@ -136,15 +143,22 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
     return summary
 
 
-def file_quality(p_W, n_W, recorded) -> np.ndarray:
-    """The quality of a file's contacts (W, metres): the worse of the recorded class (column
-    ``quality``) and what the contacts themselves say (pad tilt, the face plane against the
-    others' estimate: :func:`palpate.systems.contact_quality.classify_contacts`; no misses or
-    settle flags in a contacts file)."""
-    recorded = np.asarray(recorded).reshape(-1)
-    found, _ = classify_contacts(p_W, n_W, tainted=recorded == "tainted")
-    rank = {q: i for i, q in enumerate(QUALITIES)}
-    return np.array([a if rank[a] >= rank[b] else b for a, b in zip(recorded, found)], str)
+#: What ``palpate estimate`` assumes of a file without a quality column.
+ASSUMED_WITHOUT_QUALITY = (
+    "no quality column: every contact taken as a point and its normal (ok); no limit of this "
+    "pad (its tilt stop, its press) applied to contacts from elsewhere")
+
+
+def file_quality(recorded, has_quality: bool) -> tuple[np.ndarray, str]:
+    """The quality of a file's contacts and what was assumed (issue 32 item 4): the file's own
+    ``quality`` column when it has one (the survey that recorded them classified them with what
+    its hardware measured: the press, the tilt, the misses), else every contact ``ok`` and the
+    sentence :data:`ASSUMED_WITHOUT_QUALITY` (the file shows points and normals only; a tilt
+    limit or a press threshold of this pad says nothing about contacts of another device)."""
+    recorded = np.asarray(recorded, dtype=str).reshape(-1)
+    if has_quality:
+        return recorded, ""
+    return np.full(len(recorded), "ok"), ASSUMED_WITHOUT_QUALITY
 
 
 def mesh_std_support(estimate, vertices, p_W, quality, drops, *, n_W=None):

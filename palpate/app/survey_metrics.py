@@ -110,11 +110,32 @@ def contact_truth(result, surface, scenario) -> dict | None:
     return truth
 
 
-def contact_qualities(contacts, misses=(), plan=(), probe_log=()) -> tuple[np.ndarray, list]:
+def survey_press_evidence(contacts, probe_log, logs):
+    """The :class:`~palpate.systems.contact_quality.PressEvidence` of every contact from a
+    survey's streams (``X_WE``, ``pressure_kPa``, ``phase``, ``imu_gyro_S``: what the arm
+    measures), None when they are not all there."""
+    from palpate.systems.contact_quality import press_evidence
+    from palpate.systems.probe_state import Phase
+
+    need = ("X_WE", "pressure_kPa", "phase")
+    if logs is None or any(k not in logs or not len(logs[k][0]) for k in need):
+        return None
+    log = {(r.line, r.index): (r.t_contact, r.t_record) for r in probe_log}
+    probes = [log.get((c.line, c.index), (float("nan"), float("nan"))) for c in contacts]
+    gyro = logs.get("imu_gyro_S", (None, None))
+    return press_evidence(probes, t_z=logs["X_WE"][0], z_E=logs["X_WE"][1][:, 2],
+                          t_p=logs["pressure_kPa"][0], p_kPa=logs["pressure_kPa"][1][:, 0],
+                          t_phase=logs["phase"][0], phase=logs["phase"][1][:, 0],
+                          press_code=Phase.PRESS.code, t_w=gyro[0], w_S=gyro[1])
+
+
+def contact_qualities(contacts, misses=(), plan=(), probe_log=(), logs=None
+                      ) -> tuple[np.ndarray, list]:
     """The quality class of every contact of a survey and why
     (:func:`palpate.systems.contact_quality.classify_contacts`), from what the real arm has
-    too: the contacts (their recorded ``tainted``), the dwell's settle flag (``probe_log``) and
-    where probes found no surface (``misses`` placed by the ``plan``)."""
+    too: the contacts (their recorded ``tainted``), the dwell's settle flag (``probe_log``),
+    where probes found no surface (``misses`` placed by the ``plan``) and, with the survey's
+    streams ``logs``, the press of each probe (:func:`survey_press_evidence`)."""
     from palpate.systems.contact_quality import DROP_MISS_KINDS, classify_contacts
     from palpate.systems.surface_estimator import contacts_to_arrays
 
@@ -126,7 +147,8 @@ def contact_qualities(contacts, misses=(), plan=(), probe_log=()) -> tuple[np.nd
     return classify_contacts(
         p, n, tainted=[getattr(c, "quality", "ok") == "tainted" for c in contacts],
         settled=[settled.get((c.line, c.index), True) for c in contacts],
-        drop_xy=np.asarray(drops, float).reshape(-1, 2))
+        drop_xy=np.asarray(drops, float).reshape(-1, 2),
+        press=survey_press_evidence(contacts, probe_log, logs))
 
 
 def drop_points(result) -> np.ndarray:
@@ -282,7 +304,7 @@ def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
         "max": float(np.max(face)) if len(face) else float("nan")}
     region = tuple(scenario.survey.region)
     quality, why = contact_qualities(contacts, result.misses, result.plan,
-                                     result.status.probe_log)
+                                     result.status.probe_log, result.logs)
     estimate = quality_estimate(result, method=method, quality=quality,
                                 plane="median" if scenario.survey.adaptive.enabled else "mean")
     cm["quality"] = quality_summary(quality, why, cm["normal_error_deg"].get("per_contact"))
@@ -324,20 +346,25 @@ def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
     metrics["surface"] = dict(nan_err)
     metrics["surface_from_true_contacts"] = dict(nan_err)
     if estimate is not None and surface is not None:
-        metrics["surface"] = report.surface_errors(estimate.height, surface.height, region)
+        # Against the whole truth in the region: the object and the table beside it (nothing
+        # dropped as NaN where the object ends).
+        whole = whole_truth(surface, scenario)
+        metrics["surface"] = report.surface_errors(estimate.height, whole, region)
         metrics["per_probe"] = probe_errors(estimate, surface, p, n)
         if len(p) >= 4:
             # The same estimator on the true contacts of the same grid: the surface's own point
             # and normal at each recorded (x, y).
             x, y = p[:, 0], p[:, 1]
-            p_ref = np.column_stack([x, y, np.asarray(surface.height(x, y), float).reshape(-1)])
+            p_ref = np.column_stack([x, y, np.asarray(whole(x, y), float).reshape(-1)])
             n_ref = np.asarray(surface.normal(x, y), float).reshape(-1, 3)
+            n_ref[~np.all(np.isfinite(n_ref), axis=1)] = (0.0, 0.0, 1.0)   # the table
             ref = estimate_from_arrays(p_ref, n_ref, lines, idx, method=method,
                                        plane="median" if scenario.survey.adaptive.enabled
                                        else "mean")
             metrics["surface_from_true_contacts"] = report.surface_errors(
-                ref.height, surface.height, region)
-    metrics["uncertainty"] = (uncertainty_metrics(estimate, surface, region, p, quality,
+                ref.height, whole, region)
+    metrics["uncertainty"] = (uncertainty_metrics(estimate, whole_truth(surface, scenario),
+                                                  region, p, quality,
                                                   drop_points(result))
                               if estimate is not None and surface is not None else None)
     r_true = metrics["surface_from_true_contacts"]["rmse_mm"]
@@ -432,6 +459,7 @@ def quality_summary(quality, why, normal_error_deg=None) -> dict:
 
 
 def uncertainty_metrics(estimate, surface, region, p_W, quality, drops, n: int = 41) -> dict:
+    # ``surface``: the truth, a Surface or a height function z(x, y) (W, metres)
     """How honest the stated std is (simulation truth, W): over the supported part of the
     region (:func:`palpate.systems.contact_quality.support_mask`) the fraction of an n x n
     lattice where the truth lies within mean +- 2 std and +- 3 std (the std of
@@ -442,7 +470,7 @@ def uncertainty_metrics(estimate, surface, region, p_W, quality, drops, n: int =
     x0, y0, x1, y1 = region
     X, Y = np.meshgrid(np.linspace(x0, x1, n), np.linspace(y0, y1, n), indexing="ij")
     sup = support_mask(X, Y, p_W, quality, drop_xy=drops)
-    zt = np.asarray(surface.height(X, Y), float)
+    zt = np.asarray((surface.height if hasattr(surface, "height") else surface)(X, Y), float)
     m = sup & np.isfinite(zt)
     out = {"supported_fraction": float(m.mean()), "within_2std": None, "within_3std": None,
            "gp_std_within_2std": None}

@@ -97,6 +97,14 @@ def write_contacts(path, columns, rows) -> Path:
     return path
 
 
+def has_column(path, name: str) -> bool:
+    """True when the header of the contacts CSV ``path`` names the column ``name``."""
+    text = read_user_text(Path(path), fix="pass an existing CSV file of contacts",
+                          encoding="utf-8-sig")
+    first = next(csv.reader(text.splitlines()[:1]), [])
+    return name.strip().lower() in [h.strip().lower() for h in first]
+
+
 def read_columns(path, names) -> dict:
     """The extra columns ``names`` of a contacts CSV as arrays, in file order (truth columns,
     ``t``, ``settle_s``...): floats where every cell is a number or ``nan``, else strings; a

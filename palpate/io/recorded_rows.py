@@ -102,7 +102,7 @@ def _check_near_target(cells, target, where: str) -> None:
 def contact_row(c, legacy: bool = False) -> str:
     """One recorded row (the contacts codec, palpate.io.contacts, without the check column);
     its quality is the controller's (``tainted`` after a safety event of the probe, else
-    ``ok``; ``palpate estimate`` classifies the rest at the end)."""
+    ``ok``), which ``palpate estimate`` takes as the file's quality column."""
     header = LEGACY_CONTACT_HEADER if legacy else CONTACT_HEADER
     return format_row(contact_values(c, header.split(",")[:-1]))
 
