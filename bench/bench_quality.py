@@ -261,35 +261,42 @@ def _figures(metrics) -> dict:
             "truth_summary": metrics["contacts"].get("truth")}
 
 
-#: The thresholds the leave-one-family-out calibration chooses among: the press depth [m] and
-#: the tilt over its limit beyond which a contact is not ok (palpate.systems.contact_quality
-#: QualityConfig.press_depth_m, steep_tilt_fraction).
-PRESS_DEPTHS_M = (0.75e-3, 0.8e-3, 0.85e-3, 0.9e-3, 1.0e-3, 1.2e-3)
-TILT_FRACTIONS = (0.5, 0.6, 0.7, 0.83, 1.0)
+#: What the leave-one-family-out calibration chooses among: the tilt gain of the expected
+#: press depth [m/deg^2] and the ratio over it beyond which a press is soft
+#: (palpate.systems.contact_quality.QualityConfig.press_tilt_gain_m_per_deg2,
+#: press_soft_ratio; the untilted depth press_depth_m is the good contacts' median).
+TILT_GAINS = (0.004e-3, 0.006e-3, 0.01e-3, 0.014e-3)
+SOFT_RATIOS = (1.3, 1.45, 1.6, 1.8)
 
 
-def _flags(runs, depth_m, tilt_fraction):
+def _flags(runs, gain, ratio):
+    from palpate.models.tactile_module import TILT_LIMIT
+    from palpate.systems.contact_quality import QualityConfig
+
+    c = QualityConfig()
     d = np.concatenate([np.nan_to_num(np.asarray(r["depth_m"], float)) for r in runs])
     t = np.concatenate([np.asarray(r["tilt_fraction"], float) for r in runs])
     bad = np.concatenate([np.asarray(r["bad"], bool) for r in runs])
     good = np.concatenate([np.asarray(r["good"], bool) for r in runs])
-    flag = (d > depth_m) | (t >= tilt_fraction)
+    deg = np.degrees(t * TILT_LIMIT)
+    flag = ((d > ratio * (c.press_depth_m + gain * deg ** 2))
+            | (t * TILT_LIMIT >= TILT_LIMIT - c.tilt_margin_rad))
     return flag, bad, good
 
 
 def calibrate(runs) -> tuple[float, float]:
-    """The (press depth, tilt fraction) that flag at least 95 % of the bad contacts of ``runs``
-    (scored surveys) while keeping the most good ones ok (the bad share first when no pair
-    reaches 95 %)."""
+    """The (tilt gain, soft ratio) of the press that flag the most bad contacts of ``runs``
+    (scored surveys) while keeping at least 90 % of the good ones ok (the good share first
+    when no pair keeps 90 %)."""
     best = None
-    for dm in PRESS_DEPTHS_M:
-        for tf in TILT_FRACTIONS:
-            flag, bad, good = _flags(runs, dm, tf)
+    for gain in TILT_GAINS:
+        for ratio in SOFT_RATIOS:
+            flag, bad, good = _flags(runs, gain, ratio)
             rb = float(np.mean(flag[bad])) if bad.any() else 1.0
             rg = float(np.mean(~flag[good])) if good.any() else 1.0
-            key = (rb >= 0.95, rg if rb >= 0.95 else rb)
+            key = (rg >= 0.90, rb if rg >= 0.90 else rg)
             if best is None or key > best[0]:
-                best = (key, dm, tf)
+                best = (key, gain, ratio)
     return best[1], best[2]
 
 
@@ -297,14 +304,18 @@ def leave_family_out(scored: dict) -> list[dict]:
     """Per family of ``scored`` ({family: [scored surveys]}): the thresholds calibrated on the
     other families and, on this one, the bad contacts flagged and the good ones ok, with the
     shipped classifier's labels (QualityConfig) beside them."""
+    from palpate.systems.contact_quality import QualityConfig
+
     rows = []
     for fam, runs in scored.items():
         others = [r for f, rs in scored.items() if f != fam for r in rs]
         dm, tf = calibrate(others)
         flag, bad, good = _flags(runs, dm, tf)
-        q = np.concatenate([np.asarray(r["quality"]) for r in runs])
-        rows.append({"family": fam, "surveys": len(runs), "depth_mm": 1e3 * dm,
-                     "tilt_fraction": tf, "bad": int(bad.sum()),
+        shipped, _, _ = _flags(runs, QualityConfig().press_tilt_gain_m_per_deg2,
+                               QualityConfig().press_soft_ratio)
+        q = np.where(shipped, "not ok", "ok")     # the shipped press rule on these contacts
+        rows.append({"family": fam, "surveys": len(runs), "gain_mm_per_deg2": 1e3 * dm,
+                     "ratio": tf, "bad": int(bad.sum()),
                      "bad_flagged": int(np.sum(flag & bad)), "good": int(good.sum()),
                      "good_ok": int(np.sum(~flag & good)),
                      "shipped_bad_flagged": int(np.sum((q != "ok") & bad)),
@@ -325,8 +336,9 @@ def family_rows(scored: dict) -> list[dict]:
             rows.append({"name": f"quality family {r['family']} (left out): {what}",
                          "value": 100.0 * v, "unit": "%", "target": f">= {100 * target:.0f}",
                          "passed": bool(n and v >= target),
-                         "note": f"{hit} of {n}; {r['surveys']} surveys; thresholds from the "
-                                 f"others: {r['depth_mm']:.2f} mm, {r['tilt_fraction']:.2f}"})
+                         "note": f"{hit} of {n}; {r['surveys']} surveys; calibrated on the "
+                                 f"others: gain {r['gain_mm_per_deg2']:.3f} mm/deg^2, ratio "
+                                 f"{r['ratio']:.2f}"})
     for what, hit, n, target in (("bad contacts flagged not ok", tot[0], tot[1], 0.95),
                                  ("good contacts ok", tot[2], tot[3], 0.90)):
         v = hit / n if n else float("nan")

@@ -91,16 +91,18 @@ class QualityConfig:
     # model's 0.1 mm (the layer's indentation alone) predicted 6-16 deg on the convex peak
     # where the simulator's truth gives 0.7-3.9 deg.
     touch_tolerance_m: float = 0.3e-3
-    # With the press's evidence (PressEvidence, the pad's own survey): a face that travelled
-    # more than press_depth_m from the first touch to its target pressure is not fully
-    # supported (a face lying on the surface reaches it within 0.55-0.75 mm, the soft layer's
-    # full area loaded; on ridges, high points or half over an edge less of it is, and it
-    # travels farther); a pad tilted beyond steep_tilt_fraction of its gimbal's limit is held
-    # off the surface by its tilt springs, resting on its lower edge. Chosen on the generated
-    # relief families leaving each family out in turn (bench/bench_quality.py,
-    # docs/surface.md "Contact quality"): 0.9 mm and 0.6 in every fold.
-    press_depth_m: float = 0.9e-3
-    steep_tilt_fraction: float = 0.6
+    # With the press's evidence (PressEvidence, the pad's own survey): a face lying on the
+    # surface reaches its target pressure after press_depth_m of travel untilted and more when
+    # tilted (pressing straight down on a slope also turns the pad on its tilt springs):
+    # expected depth d(theta) = press_depth_m + press_tilt_gain_m_per_deg2 theta^2 [deg]
+    # (fitted to the good contacts of the generated families: 0.56 mm median at 0-3 deg, 1.3
+    # mm at 6-10, 2.6-4.4 mm at 10-25). A press more than press_soft_ratio times d(theta) is
+    # soft: less of the soft layer is loaded (ridges, high points, half over an edge). The
+    # ratio and gain were chosen on the families (bench/bench_quality.py) with the default
+    # survey's tilted peak as a check a flat 0.9 mm threshold fails (it flags 24 of its 25).
+    press_depth_m: float = 0.55e-3
+    press_tilt_gain_m_per_deg2: float = 0.006e-3
+    press_soft_ratio: float = 1.45
     # A flagged contact with a neighbour this far below its face plane is on an edge (the
     # surface drops away beside it) rather than bridging high points [m].
     drop_edge_m: float = 2e-3
@@ -283,12 +285,12 @@ def _press_classes(p_W, n_W, press: PressEvidence, *, tainted, settled, drop_xy,
     """The classes from what the hardware measured of each probe (W, metres):
 
     - ``tainted``: a safety event of the probe;
-    - ``edge``: the pad at its tilt stop or beyond ``steep_tilt_fraction`` of it (its springs
-      hold the face off the surface), the dwell ended on its timeout, the footprint overlaps a
+    - ``edge``: the pad at its tilt stop, the dwell ended on its timeout, the footprint overlaps a
       probe that found no surface, or a soft press (below) beside a neighbour lying more than
       ``drop_edge_m`` under the face plane (the surface drops away);
-    - ``bridged``: a soft press: the face travelled more than ``press_depth_m`` to its target
-      pressure (part of its soft layer unloaded: it rests on high points);
+    - ``bridged``: a soft press: the face travelled more than ``press_soft_ratio`` times the
+      depth a supported face needs at its tilt to its target pressure (part of its soft layer
+      unloaded: it rests on high points);
     - ``ok``: a stiff press of an untilted, settled face."""
     c = config
     p_W = np.asarray(p_W, float).reshape(-1, 3)
@@ -300,20 +302,17 @@ def _press_classes(p_W, n_W, press: PressEvidence, *, tainted, settled, drop_xy,
     drops = np.zeros((0, 2)) if drop_xy is None else np.asarray(drop_xy, float).reshape(-1, 2)
     overlap = footprint_distance(p_W, drops)
     depth = np.asarray(press.depth_m, float).reshape(n)
+    expected = c.press_depth_m + c.press_tilt_gain_m_per_deg2 * np.degrees(tilt) ** 2
     below = neighbour_drop(p_W, n_W, c.drop_radius_factor * grid_spacing(p_W[:, :2]))
     q = np.array(["ok"] * n, dtype=object)
     why = [""] * n
     for i in range(n):
-        soft = np.isfinite(depth[i]) and depth[i] > c.press_depth_m
+        soft = np.isfinite(depth[i]) and depth[i] > c.press_soft_ratio * expected[i]
         if tainted[i]:
             q[i], why[i] = "tainted", "recorded during or after a safety event of its probe"
         elif tilt[i] >= TILT_LIMIT - c.tilt_margin_rad:
             q[i], why[i] = "edge", (f"pad tilt {math.degrees(tilt[i]):.0f} deg at its limit "
                                     f"({math.degrees(TILT_LIMIT):.0f} deg): on an edge or rim")
-        elif tilt[i] >= c.steep_tilt_fraction * TILT_LIMIT:
-            q[i], why[i] = "edge", (f"pad tilt {math.degrees(tilt[i]):.0f} deg, beyond "
-                                    f"{100 * c.steep_tilt_fraction:.0f} % of its limit: its "
-                                    "springs hold the face off the surface")
         elif not settled[i]:
             q[i], why[i] = "edge", "the pad was still moving when the dwell timed out"
         elif overlap[i] < PAD_SIZE[0]:
@@ -326,9 +325,9 @@ def _press_classes(p_W, n_W, press: PressEvidence, *, tainted, settled, drop_xy,
                                     "face: the surface drops away under part of the face")
         elif soft:
             q[i], why[i] = "bridged", (f"a soft press: {1e3 * depth[i]:.2f} mm of travel to its "
-                                       f"pressure (a supported face needs under "
-                                       f"{1e3 * c.press_depth_m:.1f} mm): the face rests on "
-                                       "high points")
+                                       f"pressure (a supported face at this tilt needs about "
+                                       f"{1e3 * expected[i]:.2f} mm): the face rests on high "
+                                       "points")
     return q.astype(str), why
 
 

@@ -6,9 +6,8 @@ import json
 import numpy as np
 
 from palpate.cli import main
-from palpate.models.tactile_module import TILT_LIMIT
 from palpate.systems.contact_quality import (PressEvidence, QualityConfig, classify_contacts,
-                                             neighbour_drop, press_evidence)
+                                             neighbour_drop, pad_tilts, press_evidence)
 
 from tests.test_contact_quality import plane_grid
 
@@ -28,19 +27,29 @@ def test_stiff_presses_are_ok_a_soft_one_bridged_and_one_beside_a_drop_edge():
     p2[5, 2] -= 0.01                                 # a neighbour 10 mm below the centre's face
     q, why = classify_contacts(p2, n, press=_press(depth))
     assert q[4] == "edge" and "drops away" in why[4]
-    # The threshold is QualityConfig.press_depth_m: just under it is ok, just over bridged.
-    depth[4] = 0.99e3 * QualityConfig().press_depth_m
+    # The threshold is press_soft_ratio x the expected depth at the contact's tilt: just under
+    # it ok, just over bridged.
+    c = QualityConfig()
+    tilt = np.degrees(np.abs(pad_tilts(p[4:5], n[4:5])).max())
+    limit = 1e3 * c.press_soft_ratio * (c.press_depth_m + c.press_tilt_gain_m_per_deg2
+                                        * tilt ** 2)
+    depth[4] = 0.99 * limit
     assert classify_contacts(p, n, press=_press(depth))[0][4] == "ok"
-    depth[4] = 1.01e3 * QualityConfig().press_depth_m
+    depth[4] = 1.01 * limit
     assert classify_contacts(p, n, press=_press(depth))[0][4] == "bridged"
 
 
-def test_a_steep_tilt_is_edge_with_the_press_and_not_without():
+def test_a_tilted_face_may_travel_farther_before_its_press_is_soft():
     p, n, _, _ = plane_grid(3)
-    a = 0.65 * TILT_LIMIT                            # 65 % of the stop, along the yaw
+    a = np.radians(17.0)                             # the default peak's flanks
     yaw = np.arctan2(p[4, 1], p[4, 0])
     n[4] = [np.sin(a) * np.cos(yaw), np.sin(a) * np.sin(yaw), np.cos(a)]
-    assert classify_contacts(p, n, press=_press(np.full(9, 0.55)))[0][4] == "edge"
+    depth = np.full(9, 0.55)
+    depth[4] = 2.8          # soft for a flat face, expected at 17 deg (good contacts 2.6-4.4)
+    q, _ = classify_contacts(p, n, press=_press(depth))
+    assert q[4] == "ok"
+    depth[4] = 6.0          # beyond 1.45 x 2.28 mm; its neighbours lie far under its face plane
+    assert classify_contacts(p, n, press=_press(depth))[0][4] == "edge"
 
 
 def test_press_evidence_reads_depth_stiffness_and_rocking_from_the_streams():

@@ -116,17 +116,19 @@ def families(out: Path, grids, sets=None) -> None:
             scored.setdefault(f"{name.split(':')[0]} {g}x{g}", []).append(r)
         else:
             unseen.setdefault(f"{set_name} {g}x{g}", []).append(r)
-    print("| family | surveys | bad flagged (LOFO) | good ok (LOFO) | thresholds | shipped: bad "
-          "flagged | shipped: good ok |")
+    print("| family | surveys | bad flagged (LOFO) | good ok (LOFO) | gain mm/deg^2, ratio "
+          "| shipped: bad flagged | shipped: good ok |")
     print("|---|---|---|---|---|---|---|")
     for r in bq.leave_family_out(scored):
         print(f"| {r['family']} | {r['surveys']} | {r['bad_flagged']}/{r['bad']} | "
-              f"{r['good_ok']}/{r['good']} | {r['depth_mm']:.2f} mm, {r['tilt_fraction']:.2f} | "
+              f"{r['good_ok']}/{r['good']} | {r['gain_mm_per_deg2']:.3f}, {r['ratio']:.2f} | "
               f"{r['shipped_bad_flagged']}/{r['bad']} | {r['shipped_good_ok']}/{r['good']} |")
     for k, runs in unseen.items():
-        q = np.concatenate([np.asarray(r["quality"]) for r in runs])
-        bad = np.concatenate([np.asarray(r["bad"], bool) for r in runs])
-        good = np.concatenate([np.asarray(r["good"], bool) for r in runs])
+        from palpate.systems.contact_quality import QualityConfig
+
+        flag, bad, good = bq._flags(runs, QualityConfig().press_tilt_gain_m_per_deg2,
+                                    QualityConfig().press_soft_ratio)
+        q = np.where(flag, "not ok", "ok")         # the shipped press rule
         cov = [r["uncertainty"] or {} for r in runs]
         w2 = [c.get("within_2std") for c in cov if c.get("within_2std") is not None]
         w3 = [c.get("within_3std") for c in cov if c.get("within_3std") is not None]

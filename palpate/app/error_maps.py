@@ -19,7 +19,7 @@ NORMAL_ERROR_CMAP = "viridis"
 STD_CMAP = "magma"
 
 
-def error_fields(estimate, region, *, surface=None, n: int = 61) -> dict:
+def error_fields(estimate, region, *, surface=None, n: int = 61, std=None) -> dict:
     """The maps of an estimate over ``region`` (x0, y0, x1, y1) in W [m] on an n x n grid.
 
     Returns ``xs``, ``ys`` (n,) [m] and, indexed [i_x, i_y] (NaN where the estimate is not
@@ -27,6 +27,8 @@ def error_fields(estimate, region, *, surface=None, n: int = 61) -> dict:
     (angle between the estimate's and the truth's outward normals) when ``surface`` (the truth:
     ``height(x, y)``, ``normal(x, y)``) is given, else None; ``std_m`` (the estimate's posterior
     standard deviation of z_W, for estimates with ``std``, i.e. the GP) else None; ``method``.
+    ``std``: the std to map, ``std(X, Y)`` [m] (the survey's one honest std, the same as
+    surface.ply's ``std_m`` and metrics.json's; default the estimate's posterior std).
     """
     x0, y0, x1, y1 = (float(v) for v in region)
     xs, ys = np.linspace(x0, x1, n), np.linspace(y0, y1, n)
@@ -42,8 +44,8 @@ def error_fields(estimate, region, *, surface=None, n: int = 61) -> dict:
         ang = angle_between_deg(ne, nt).reshape(X.shape)
         ang[~np.isfinite(z)] = np.nan
         out["normal_error_deg"] = ang
-    if hasattr(estimate, "std"):
-        s = np.asarray(estimate.std(X, Y), float).reshape(X.shape)
+    if std is not None or hasattr(estimate, "std"):
+        s = np.asarray((std or estimate.std)(X, Y), float).reshape(X.shape)
         s[~np.isfinite(z)] = np.nan
         out["std_m"] = s
     return out
@@ -72,7 +74,7 @@ def map_scales(fields: dict) -> dict:
                                       "normal error [deg]")
     if fields.get("std_m") is not None:
         scales["std_m"] = (STD_CMAP, 0.0, _finite_max(fields["std_m"] * 1e3, 0.001), 1e3,
-                           "estimate std (GP posterior) [mm]")
+                           "estimate std (as surface.ply's std_m) [mm]")
     return scales
 
 

@@ -174,9 +174,18 @@ def write_std_map(*, contacts, out, method: str) -> Path:
     real arm); for a method without std the figure says so. Returns the path."""
     from palpate.app import error_maps
 
-    p, n, lines, idx, _ = read_contacts(contacts)
-    estimate = estimate_from_arrays(p, n, lines, idx, method=method)
+    p, n, lines, idx, _, recorded = read_contacts(contacts, quality=True)
+    quality, _ = file_quality(recorded, has_column(contacts, QUALITY_COLUMN))
+    estimate = estimate_from_arrays(p, n, lines, idx, method=method,
+                                    quality=None if np.all(quality == "ok") else quality)
     region = (*p[:, :2].min(axis=0), *p[:, :2].max(axis=0))
     folder = Path(out) / "report"
     folder.mkdir(parents=True, exist_ok=True)
-    return error_maps.plot_error_maps(folder, estimate, region, p)
+
+    def std(X, Y):       # the one std: surface.ply's std_m (the honest std with its support)
+        X, Y = np.broadcast_arrays(np.asarray(X, float), np.asarray(Y, float))
+        v = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
+        return mesh_std_support(estimate, v, p, quality, None, n_W=n)[0].reshape(X.shape)
+
+    fields = error_maps.error_fields(estimate, region, std=std)
+    return error_maps.plot_error_maps(folder, estimate, region, p, fields=fields)

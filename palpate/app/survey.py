@@ -126,7 +126,8 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
                                           quality=quality, estimate=estimate))
         metrics["not_written"] = not_written
         mesh_rgb = _warn_on_error("report/error_maps.png", write_error_maps, rep, estimate,
-                                  scenario, p, mesh)
+                                  scenario, p, mesh, std=std_function(
+                                      estimate, p, quality, drop_points(result), n))
         _warn_on_error("survey.mcap", write_survey_mcap, tmp / "survey.mcap", result.logs,
                        contacts, mesh=mesh, mesh_rgb=mesh_rgb, R_WN=result.status.R_WN)
         report.write_metrics(rep / "metrics.json", metrics)
@@ -249,7 +250,22 @@ def _warn_on_error(what: str, fn, *args, **kwargs):
         return None
 
 
-def write_error_maps(rep: Path, estimate, scenario, p_W, mesh):
+def std_function(estimate, p_W, quality, drops, n_W):
+    """The survey's one std as a function ``std(X, Y)`` [m] (W): the honest std with its support
+    (:func:`palpate.app.survey_metrics.mesh_std_support`), as in surface.ply and metrics.json;
+    None without an estimate."""
+    if estimate is None or len(p_W) < 2:
+        return None
+
+    def std(X, Y):
+        X, Y = np.broadcast_arrays(np.asarray(X, float), np.asarray(Y, float))
+        v = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
+        return mesh_std_support(estimate, v, p_W, quality, drops, n_W=n_W)[0].reshape(X.shape)
+
+    return std
+
+
+def write_error_maps(rep: Path, estimate, scenario, p_W, mesh, *, std=None):
     """``report/error_maps.png`` (height error, normal error, std over the survey region, with
     the probe points; :func:`palpate.app.error_maps.plot_error_maps`) against the scenario's truth
     surface, or ``std_map.png`` when it has none. Returns the estimate mesh's vertex colours on
@@ -264,7 +280,7 @@ def write_error_maps(rep: Path, estimate, scenario, p_W, mesh):
     except Exception:      # a surface without analytic truth: the std map alone
         surface = None
     region = tuple(scenario.survey.region)
-    fields = error_maps.error_fields(estimate, region, surface=surface)
+    fields = error_maps.error_fields(estimate, region, surface=surface, std=std)
     error_maps.plot_error_maps(rep, estimate, region, p_W, fields=fields)
     if mesh is None or surface is None:
         return None
