@@ -19,7 +19,14 @@ of a 41 x 41 lattice where the truth lies within mean +- 2 std (target >= 90 %) 
 (>= 98 %) of the honest std (palpate.systems.contact_quality.honest_std). Coverage rows are
 per case (surface or object) over its seeds.
 
-``quick``: the box edge and many_bumps at 3x3 only.
+The generated relief families (issue 32; :data:`FAMILIES`, :func:`family_relief`): 6 instances
+each of grooves, ripples, steps, bumps, domes, rims and box edges (sizes relative to the 24 mm
+pad, random orientation and placement across the reach), 3x3; rows per family with the press
+thresholds calibrated on the other families (:func:`leave_family_out`) and pooled. Against
+the simulator's truth each contact is bad (> 5 deg or its point > 1 mm off the surface at its
+x, y) or good (< 2 deg and within 0.3 mm).
+
+``quick``: one instance per family, the box edge and many_bumps at 3x3 only.
 """
 
 from __future__ import annotations
