@@ -303,7 +303,10 @@ def _press_classes(p_W, n_W, press: PressEvidence, *, tainted, settled, drop_xy,
     overlap = footprint_distance(p_W, drops)
     depth = np.asarray(press.depth_m, float).reshape(n)
     expected = c.press_depth_m + c.press_tilt_gain_m_per_deg2 * np.degrees(tilt) ** 2
-    below = neighbour_drop(p_W, n_W, c.drop_radius_factor * grid_spacing(p_W[:, :2]))
+    # Neighbours within 1.5 grid spacings, and never beyond 1.5 pad sides: farther, a face
+    # plane extended says nothing about the surface beside the face.
+    below = neighbour_drop(p_W, n_W, min(c.drop_radius_factor * grid_spacing(p_W[:, :2]),
+                                         1.5 * PAD_SIZE[0]))
     q = np.array(["ok"] * n, dtype=object)
     why = [""] * n
     for i in range(n):

@@ -46,6 +46,8 @@ def error_fields(estimate, region, *, surface=None, n: int = 61, std=None) -> di
         out["normal_error_deg"] = ang
     if std is not None or hasattr(estimate, "std"):
         s = np.asarray((std or estimate.std)(X, Y), float).reshape(X.shape)
+        out["std_label"] = ("estimate std (GP posterior) [mm]" if std is None
+                            else "estimate std (as surface.ply's std_m) [mm]")
         s[~np.isfinite(z)] = np.nan
         out["std_m"] = s
     return out
@@ -74,7 +76,7 @@ def map_scales(fields: dict) -> dict:
                                       "normal error [deg]")
     if fields.get("std_m") is not None:
         scales["std_m"] = (STD_CMAP, 0.0, _finite_max(fields["std_m"] * 1e3, 0.001), 1e3,
-                           "estimate std (as surface.ply's std_m) [mm]")
+                           fields.get("std_label", "estimate std (GP posterior) [mm]"))
     return scales
 
 
