@@ -4,19 +4,20 @@
 from __future__ import annotations
 
 import json
+import sys
 import time
 import warnings
 from pathlib import Path
 
 import numpy as np
 
-from palpate.io.contacts import read_contacts
+from palpate.io.contacts import QUALITY_COLUMN, has_column, read_contacts
 from palpate.errors import InputError, input_error
 from palpate.fileio import atomic_output_dir
 from palpate.outputs import check_output_dir, check_written_by, output_lock
 from palpate.systems.bezier import BezierSurface, fit_bezier_surface
 from palpate.mesh_io import obj_bytes, ply_bytes
-from palpate.systems.contact_quality import QUALITIES, classify_contacts
+from palpate.systems.contact_quality import QUALITIES
 from palpate.systems.surface_estimator import estimate_from_arrays, parse_method
 
 
@@ -40,10 +41,8 @@ MAX_GP_CONTACTS = 500
 #: Most contacts ``palpate estimate`` gives the GP: above the exact GP's 500 the fit is the local
 #: experts' (systems/gp_local.py, linear in the contacts), up to their limit.
 MAX_ESTIMATE_GP_CONTACTS = 10_000
-#: Most contacts of one file (any method): every file's contacts are classified
-#: (palpate.systems.contact_quality) against a GP fitted to all of them (local experts above 500:
-#: linear memory, 10,000 fitted in about 3 s of CPU), but the whole estimate of 100,000 had not
-#: finished after 7 minutes of CPU at 1.9 GB.
+#: Most contacts of one file (any method): the estimate of 100,000 contacts (thesis patches and
+#: the per-vertex std of their mesh) had not finished after 7 minutes of CPU at 1.9 GB.
 MAX_CONTACTS = 20_000
 #: Most vertices of the written mesh (about 100 MB of OBJ text; beyond it a mistake).
 MAX_MESH_VERTICES = 2_000_000
@@ -68,20 +67,19 @@ def _read_for(contacts, method: str):
 
 def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration=None) -> dict:
     (p, n, lines, idx, _, recorded), plane = _read_for(contacts, method)
-    _check_gp_size(p, contacts, method)  # before any work
-    if len(p) > MAX_CONTACTS:  # before the quality check
-        raise input_error(f"{len(p)} contacts, above the limit of {MAX_CONTACTS} (the contacts' "
-                          "quality check fits a GP to all of them)", where=f"{Path(contacts).name}",
+    family, guard, rule = parse_method(method)
+    # Every limit is checked before any work (issue 37 item 3).
+    if family == "gp" and len(p) > MAX_ESTIMATE_GP_CONTACTS:
+        raise input_error(f"{len(p)} contacts, above the GP's limit of "
+                          f"{MAX_ESTIMATE_GP_CONTACTS} (local experts above 500 contacts; "
+                          "2,500 contacts take about a minute of CPU)",
+                          where=f"{Path(contacts).name}",
+                          fix="use --method thesis-highest, or estimate a part of the survey")
+    if len(p) > MAX_CONTACTS:
+        raise input_error(f"{len(p)} contacts, above the limit of {MAX_CONTACTS}",
+                          where=f"{Path(contacts).name}",
                           fix=f"estimate a part of the survey (at most {MAX_CONTACTS} contacts, "
                               "e.g. a band of lines)")
-    quality = file_quality(p, n, recorded)
-    cal = None
-    if pad_calibration is not None:
-        from palpate.app.pad_calibration import apply_pad_calibration, read_pad_calibration
-
-        cal = read_pad_calibration(pad_calibration)
-        p = apply_pad_calibration(p, n, cal)
-    family, guard, rule = parse_method(method)
     if mesh_samples < 2:
         raise input_error(f"--mesh-samples is {mesh_samples}", where="--mesh-samples",
                           fix="give 2 or more samples per patch side")
@@ -93,7 +91,18 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
                           f"{vertices_planned:.3g} vertices, above the limit of "
                           f"{MAX_MESH_VERTICES:,}", where="--mesh-samples",
                           fix=f"give at most {most} samples per patch side for this survey")
+    quality, assumed = file_quality(recorded, has_column(contacts, QUALITY_COLUMN))
+    if assumed:
+        print(f"{tool}: {Path(contacts).name}: {assumed}", file=sys.stderr)
+    cal = None
+    if pad_calibration is not None:
+        from palpate.app.pad_calibration import apply_pad_calibration, read_pad_calibration
+
+        cal = read_pad_calibration(pad_calibration)
+        p = apply_pad_calibration(p, n, cal)
     t0 = time.perf_counter()
+    # The one GP fit of the estimate: the quality comes from the file, and the std of
+    # surface.ply is the honest std of this same fit (mesh_std_support reuses it).
     estimate = estimate_from_arrays(p, n, lines, idx, method=method, plane=plane,
                                     quality=None if np.all(quality == "ok") else quality)
     fit_s = time.perf_counter() - t0
@@ -122,6 +131,7 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
         "control_point_rules": patches.rule_counts,
         "pad_calibration": None if cal is None else dict(vars(cal), file=str(pad_calibration)),
         "quality": {k: int(np.sum(quality == k)) for k in QUALITIES},
+        "quality_assumed": assumed or None,
     }
     if family == "gp":
         summary["gp"] = estimate.to_json()
@@ -144,26 +154,22 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
     return summary
 
 
-def _check_gp_size(p, contacts, method: str) -> None:
-    if parse_method(method)[0] == "gp" and len(p) > MAX_ESTIMATE_GP_CONTACTS:
-        raise input_error(f"{len(p)} contacts, above the GP's limit of "
-                          f"{MAX_ESTIMATE_GP_CONTACTS} (the "
-                          "estimate with its quality pass takes about 30 ms of CPU per contact: "
-                          "2,500 in 74 s)",
-                          where=f"{Path(contacts).name}",
-                          fix="use --method thesis-highest (linear in the contacts), or "
-                              "estimate a part of the survey")
+#: What ``palpate estimate`` assumes of a file without a quality column.
+ASSUMED_WITHOUT_QUALITY = (
+    "no quality column: every contact taken as a point and its normal (ok); no limit of this "
+    "pad (its tilt stop, its press) applied to contacts from elsewhere")
 
 
-def file_quality(p_W, n_W, recorded) -> np.ndarray:
-    """The quality of a file's contacts (W, metres): the worse of the recorded class (column
-    ``quality``) and what the contacts themselves say (pad tilt, the face plane against the
-    others' estimate: :func:`palpate.systems.contact_quality.classify_contacts`; no misses or
-    settle flags in a contacts file)."""
-    recorded = np.asarray(recorded).reshape(-1)
-    found, _ = classify_contacts(p_W, n_W, tainted=recorded == "tainted")
-    rank = {q: i for i, q in enumerate(QUALITIES)}
-    return np.array([a if rank[a] >= rank[b] else b for a, b in zip(recorded, found)], str)
+def file_quality(recorded, has_quality: bool) -> tuple[np.ndarray, str]:
+    """The quality of a file's contacts and what was assumed (issue 32 item 4): the file's own
+    ``quality`` column when it has one (the survey that recorded them classified them with what
+    its hardware measured: the press, the tilt, the misses), else every contact ``ok`` and the
+    sentence :data:`ASSUMED_WITHOUT_QUALITY` (the file shows points and normals only; a tilt
+    limit or a press threshold of this pad says nothing about contacts of another device)."""
+    recorded = np.asarray(recorded, dtype=str).reshape(-1)
+    if has_quality:
+        return recorded, ""
+    return np.full(len(recorded), "ok"), ASSUMED_WITHOUT_QUALITY
 
 
 def mesh_std_support(estimate, vertices, p_W, quality, drops, *, n_W=None):
@@ -179,9 +185,18 @@ def write_std_map(*, contacts, out, method: str) -> Path:
     real arm); for a method without std the figure says so. Returns the path."""
     from palpate.app import error_maps
 
-    p, n, lines, idx, _ = read_contacts(contacts)
-    estimate = estimate_from_arrays(p, n, lines, idx, method=method)
+    p, n, lines, idx, _, recorded = read_contacts(contacts, quality=True)
+    quality, _ = file_quality(recorded, has_column(contacts, QUALITY_COLUMN))
+    estimate = estimate_from_arrays(p, n, lines, idx, method=method,
+                                    quality=None if np.all(quality == "ok") else quality)
     region = (*p[:, :2].min(axis=0), *p[:, :2].max(axis=0))
     folder = Path(out) / "report"
     folder.mkdir(parents=True, exist_ok=True)
-    return error_maps.plot_error_maps(folder, estimate, region, p)
+
+    def std(X, Y):       # the one std: surface.ply's std_m (the honest std with its support)
+        X, Y = np.broadcast_arrays(np.asarray(X, float), np.asarray(Y, float))
+        v = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
+        return mesh_std_support(estimate, v, p, quality, None, n_W=n)[0].reshape(X.shape)
+
+    fields = error_maps.error_fields(estimate, region, std=std)
+    return error_maps.plot_error_maps(folder, estimate, region, p, fields=fields)

@@ -15,6 +15,7 @@ import numpy as np
 
 from palpate.app.survey_metrics import (drop_points, mesh_std_support, patches_and_mesh,
                                        survey_metrics)
+from palpate.io.contacts import COLUMNS, contacts_text
 from palpate.io.streams import write_streams
 
 
@@ -40,6 +41,31 @@ def simulate_survey(*, scenario, out, method: str, meshcat=None, progress=None,
     return result, metrics
 
 
+SIMULATED_COLUMNS = COLUMNS + ("t", "x_true", "y_true", "z_true", "nx_true", "ny_true",
+                               "nz_true", "normal_error_deg", "settle_s", "quality")
+"""The columns of a simulated contacts.csv before the truth of the face
+(palpate.systems.pad_model.TRUTH_COLUMNS): the record, where the pad really touched and the
+surface's normal there, the normal error [deg], the settle time [s] and the quality class."""
+
+
+def simulated_rows(contacts, p_true, n_true, normal_error_deg, quality, truth=None):
+    """(columns, rows) of a simulated contacts.csv: :data:`SIMULATED_COLUMNS` and, with the
+    face truth of :func:`palpate.app.survey_metrics.contact_truth`, its columns."""
+    from palpate.systems.pad_model import TRUTH_COLUMNS
+
+    columns = SIMULATED_COLUMNS + (TRUTH_COLUMNS if truth is not None else ())
+    per = (normal_error_deg if normal_error_deg is not None and len(normal_error_deg)
+           == len(contacts) else [float("nan")] * len(contacts))
+    rows = []
+    for i, c in enumerate(contacts):
+        row = [c.line, c.index, *c.p_W, *c.n_W, c.t, *p_true[i], *n_true[i], per[i],
+               c.settle_s, str(quality[i])]
+        if truth is not None:
+            row += [truth[k][i] if k != "patches" else int(truth[k][i]) for k in TRUTH_COLUMNS]
+        rows.append(row)
+    return columns, rows
+
+
 def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
     """Write every output of a survey into ``out`` atomically; returns the metrics."""
     from palpate.app import report
@@ -61,15 +87,10 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
     # replace: the directory's outputs as a whole (a smaller survey over an earlier one leaves
     # none of the earlier files, e.g. its surface.obj, beside the new contacts).
     with atomic_output_dir(out, replace=True, command=TOOL) as tmp:
-        # contacts.csv
-        rows = ["line,index,x,y,z,nx,ny,nz,t,x_true,y_true,z_true,nx_true,ny_true,nz_true,"
-                "normal_error_deg,settle_s,quality"]
-        per = cm["normal_error_deg"].get("per_contact", [float("nan")] * len(contacts))
-        for i, c in enumerate(contacts):
-            vals = [*c.p_W, *c.n_W, c.t, *p_true[i], *n_true[i], per[i], c.settle_s]
-            rows.append(f"{c.line},{c.index}," + ",".join(
-                "nan" if not np.isfinite(v) else f"{v:.9g}" for v in vals) + f",{quality[i]}")
-        (tmp / "contacts.csv").write_text("\n".join(rows) + "\n", encoding="utf-8")
+        # contacts.csv (the one codec, palpate.io.contacts), with the simulator's truth
+        (tmp / "contacts.csv").write_text(contacts_text(*simulated_rows(
+            contacts, p_true, n_true, cm["normal_error_deg"].get("per_contact"), quality,
+            a.get("truth"))), encoding="utf-8")
         write_streams(tmp / "streams", result.logs)
         rep = tmp / "report"
         rep.mkdir()
@@ -113,7 +134,8 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
                            plane="median" if scenario.survey.adaptive.enabled else "mean")
         metrics["not_written"] = not_written
         mesh_rgb = _warn_on_error("report/error_maps.png", write_error_maps, rep, estimate,
-                                  scenario, p, mesh)
+                                  scenario, p, mesh, std=std_function(
+                                      estimate, p, quality, drop_points(result), n))
         _warn_on_error("survey.mcap", write_survey_mcap, tmp / "survey.mcap", result.logs,
                        contacts, mesh=mesh, mesh_rgb=mesh_rgb, R_WN=result.status.R_WN)
         report.write_metrics(rep / "metrics.json", metrics)
@@ -237,7 +259,22 @@ def _warn_on_error(what: str, fn, *args, **kwargs):
         return None
 
 
-def write_error_maps(rep: Path, estimate, scenario, p_W, mesh):
+def std_function(estimate, p_W, quality, drops, n_W):
+    """The survey's one std as a function ``std(X, Y)`` [m] (W): the honest std with its support
+    (:func:`palpate.app.survey_metrics.mesh_std_support`), as in surface.ply and metrics.json;
+    None without an estimate."""
+    if estimate is None or len(p_W) < 2:
+        return None
+
+    def std(X, Y):
+        X, Y = np.broadcast_arrays(np.asarray(X, float), np.asarray(Y, float))
+        v = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
+        return mesh_std_support(estimate, v, p_W, quality, drops, n_W=n_W)[0].reshape(X.shape)
+
+    return std
+
+
+def write_error_maps(rep: Path, estimate, scenario, p_W, mesh, *, std=None):
     """``report/error_maps.png`` (height error, normal error, std over the survey region, with
     the probe points; :func:`palpate.app.error_maps.plot_error_maps`) against the scenario's truth
     surface, or ``std_map.png`` when it has none. Returns the estimate mesh's vertex colours on
@@ -252,7 +289,7 @@ def write_error_maps(rep: Path, estimate, scenario, p_W, mesh):
     except Exception:      # a surface without analytic truth: the std map alone
         surface = None
     region = tuple(scenario.survey.region)
-    fields = error_maps.error_fields(estimate, region, surface=surface)
+    fields = error_maps.error_fields(estimate, region, surface=surface, std=std)
     error_maps.plot_error_maps(rep, estimate, region, p_W, fields=fields)
     if mesh is None or surface is None:
         return None
