@@ -413,10 +413,9 @@ def test_a_large_grid_says_how_long_it_will_take_or_is_refused(tmp_path):
     s.survey.lines, s.survey.points = 100, 100
     with pytest.raises(Exception, match="10000 probes, above the GP estimator's limit"):
         check_survey_size(s, "gp", where="--grid")
-    # Above what one estimate takes (its quality check fits a GP to every contact): refused
-    # before the survey, not after it (issue 35: 100,000 contacts ran out of memory).
-    with pytest.raises(Exception, match="10000 probes, above the limit of 2000 contacts"):
-        check_survey_size(s, "thesis-highest", where="--grid")
+    # The thesis patches take the largest grid a survey may have (the estimate's own limit,
+    # palpate.app.estimate.MAX_CONTACTS, is above it), with the time it will take said first.
+    assert check_survey_size(s, "thesis-highest", where="--grid").startswith("10000 probes: up to")
     s.survey.lines, s.survey.points = 40, 40
     text = check_survey_size(s, "thesis-highest", where="--grid")
     assert text.startswith("1600 probes: up to") and " h of survey time" in text
@@ -490,6 +489,7 @@ def test_numba_without_a_writable_cache_compiles_in_memory(monkeypatch):
     from palpate.systems import madgwick
 
     monkeypatch.setattr(caching.CacheImpl, "_locator_classes", [])  # no folder is writable
+    monkeypatch.setenv("PALPATE_NO_AOT", "1")  # numba's JIT, not the ahead-of-time module
     madgwick.kernel.cache_clear()
     try:
         k = madgwick.kernel()
