@@ -1,5 +1,3 @@
-import sys
+from palpate.cli import command_main
 
-from palpate.cli import main
-
-sys.exit(main())
+command_main()

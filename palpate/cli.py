@@ -14,7 +14,8 @@ light and imports the heavy ones (pydrake, the estimators, matplotlib) in its ru
 from __future__ import annotations
 
 # Before any other import: stop signals held while modules load (palpate.stops).
-from palpate.stops import _STOP, _install_stop_handlers, _raise_pending, _restore_stop_handlers
+from palpate.stops import (_STOP, _install_stop_handlers, _raise_pending, _restore_stop_handlers,
+                           exit_on_stop_after_command)
 
 import argparse
 import contextlib
@@ -132,7 +133,10 @@ def stop_signals():
         _raise_pending()
     finally:
         _STOP["active"] = was_active
-        if installed_here or not was_active:
+        if not was_active and _STOP.get("command"):
+            exit_on_stop_after_command()  # no moment with the default action back in place
+            _STOP["installed"] = {}
+        elif installed_here or not was_active:
             _restore_stop_handlers()
         _STOP["raised"] = False
         _STOP["pending"] = None
@@ -161,6 +165,33 @@ def main(argv: list[str] | None = None) -> int:
             return _run(args)
     except KeyboardInterrupt as stop:  # a stop before the command ran, or while it reported
         return _stopped(command, stop)
+    finally:
+        exit_on_stop_after_command()  # the interpreter's teardown is not cut by a signal
+
+
+def command_main() -> None:
+    """The palpate command (the console script and ``python -m palpate``): :func:`main`, then
+    the end of the process without the interpreter's own teardown of its modules (pydrake's
+    takes a moment, and Python resets the signal handlers before it, so a stop signal there was
+    a kill by signal instead of an exit status). Other threads are waited for and the exit
+    functions run as at a normal exit; a stop signal meanwhile ends the process at once with
+    128 + its number (:func:`palpate.stops.exit_on_stop_after_command`)."""
+    import atexit
+    import os
+    import threading
+
+    status = main()
+    exit_on_stop_after_command()
+    for thread in threading.enumerate():
+        if thread is not threading.main_thread() and not thread.daemon:
+            thread.join()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # noqa: BLE001 - a closed pipe: nothing left to write to
+            pass
+    os._exit(int(status or 0))
 
 
 def _run(args) -> int:

@@ -101,6 +101,31 @@ def _restore_stop_handlers() -> None:
     _STOP["installed"] = {}
 
 
+def _exit_at_once(signum, frame) -> None:
+    """After the command: a stop signal while the interpreter winds down (pydrake's and
+    numpy's teardown) ends the process with 128 + the signal's number, its output flushed,
+    instead of a kill by the signal's default action (the work is done and written)."""
+    import os
+
+    for stream in (_sys.stdout, _sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # noqa: BLE001 - a stream closed or mid-write: nothing left to save
+            pass
+    os._exit(128 + signum)
+
+
+def exit_on_stop_after_command() -> None:
+    """Once the palpate command itself (not a library user) has returned from main(): every
+    stop signal not ignored ends the process at once (:func:`_exit_at_once`)."""
+    if not _STOP.get("command") or _threading.current_thread() is not _threading.main_thread():
+        return
+    for s in _STOP_SIGNALS:
+        if _signal.getsignal(s) is not _signal.SIG_IGN:
+            _signal.signal(s, _exit_at_once)
+
+
 if _sys.argv and (_sys.argv[0].rsplit("/", 1)[-1] == "palpate"
                   or _sys.argv[0].endswith(("palpate/__main__.py", "palpate/cli.py"))):
+    _STOP["command"] = True
     _install_stop_handlers()

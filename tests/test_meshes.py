@@ -428,7 +428,8 @@ def test_a_slot_the_fingers_do_not_fit_is_refused_before_running_naming_the_fing
                "--region", "0.13,-0.002,0.16,0.002", "--out", str(out), "--no-progress"])
     err = capsys.readouterr().err
     assert rc == 2, err
-    assert "the mesh overlaps the arm" in err and "finger" in err and "probe (line 0" in err
+    # The one plan check (issue 34) drops every probe: a finger would enter the slot's walls.
+    assert "dropped by the plan check" in err and "finger" in err and "probe (line 0" in err
     assert "Traceback" not in err and not out.exists()
 
 

@@ -70,16 +70,37 @@ def test_a_stop_during_an_import_is_raised_after_it_not_inside_it(tmp_path, monk
         or callable(signal.getsignal(signal.SIGTERM))
 
 
+def _wait_until_palpate_catches_stops(pid: int, timeout_s: float = 60.0) -> None:
+    """Wait until process ``pid`` catches SIGTERM (the kernel's SigCgt mask in
+    /proc/PID/status): palpate.stops, palpate's first module, has installed its handlers
+    (Python itself catches only SIGINT). Returns early if the process has ended."""
+    bit = 1 << (signal.SIGTERM - 1)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        try:
+            with open(f"/proc/{pid}/status") as f:
+                line = next(x for x in f if x.startswith("SigCgt:"))
+        except (FileNotFoundError, ProcessLookupError, StopIteration):
+            return
+        if int(line.split()[1], 16) & bit:
+            return
+        time.sleep(0.002)
+    raise AssertionError(f"pid {pid} did not install palpate's stop handlers in {timeout_s} s")
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
 def test_a_stop_at_any_moment_of_a_command_is_never_exit_70(tmp_path, signum):
     """From the moment palpate's first module runs (``palpate.stops``) to the end; the
     interpreter's own start-up (site, the editable install's finder) comes before it."""
     bad = []
-    for delay in (0.25, 0.4, 0.6, 0.9, 1.3, 2.0):
+    for delay in (0.0, 0.15, 0.35, 0.65, 1.05, 1.75):
         child = subprocess.Popen([sys.executable, "-m", "palpate", "simulate", "--grid", "2x2",
                                   "--dry-run", "--out", str(tmp_path / "o")],
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # The delay counts from palpate's first module (its handlers in place), not from the
+        # interpreter's start-up, which takes 0.1-0.5 s on a loaded machine.
+        _wait_until_palpate_catches_stops(child.pid)
         time.sleep(delay)
         child.send_signal(signum)
         _, err = child.communicate(timeout=300)

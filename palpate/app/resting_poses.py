@@ -212,8 +212,9 @@ def resting_poses(vertices: np.ndarray, faces=None, *, max_poses: int = MAX_POSE
     the object as stored first when it is stable there (:func:`own_pose`: a bowl given upright
     stays upright, a can given standing stands), then :func:`stable_orientations` (the stored
     pose not repeated). Each pose has ``how``, a phrase saying how it rests."""
-    own, why = own_pose(vertices, faces)
+    # The stable faces first: a mesh with no volume is refused there with a sentence.
     others = stable_orientations(vertices, max_poses=max_poses, where=where)
+    own, why = own_pose(vertices, faces)
     out = []
     if own is not None:
         own["how"] = (f"as stored (its own pose is a stable resting pose, tipping margin "
