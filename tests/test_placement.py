@@ -59,7 +59,7 @@ def _options_in(err: str, *names: str) -> list[str]:
 def test_reach_annulus_agrees_with_the_ik_at_its_edges():
     from palpate.models.arm import P_BASE_JOINT1
     from palpate.models.tactile_module import P_EF
-    from palpate.app.reach import max_reach_height, reach_radii
+    from palpate.app.reach import base_radius, ik_reach_radii, max_reach_height, reach_radii
     from palpate.systems.arm_ik import ik_candidates
 
     def ok(r, z, yaw=0.4):
@@ -67,16 +67,60 @@ def test_reach_annulus_agrees_with_the_ik_at_its_edges():
         return any(c.valid for c in ik_candidates(p, p_ET=P_EF))
 
     for z in (0.003, 0.05, 0.09):
-        r0, r1 = reach_radii(z, z)
+        r0, r1 = ik_reach_radii(z, z)
         assert ok(r1 - 1e-3, z) and not ok(r1 + 1e-3, z)
         if r0 > 2e-3:
             assert ok(r0 + 1e-3, z) and not ok(r0 - 1e-3, z)
+        # The reach a refusal states: never inside the arm's base (issue 36).
+        for yaw in (0.0, 0.4, math.pi):
+            rr = reach_radii(z, z, yaw)
+            assert rr[0] == pytest.approx(max(r0, base_radius(yaw)))
+            assert rr[0] >= base_radius(yaw) > 0.035
     zmax = max_reach_height(0.0)
     # The measured facts (shared README): x = 0.14 is out of reach at 0.115 m, x = 0.175 at 0.10.
     assert 0.09 < zmax < 0.115
     assert reach_radii(0.003, zmax) is not None
     assert reach_radii(0.003, zmax + 0.002) is None
     assert reach_radii(0.003, 0.10)[1] < 0.175 - P_BASE_JOINT1[0]
+
+
+@pytest.mark.parametrize("deg", [0.0, 30.0, 90.0, 135.0, 180.0, -60.0])
+def test_the_base_radius_is_where_the_pad_face_clears_the_base_by_forward_kinematics(deg):
+    """Independently of reach.py's rectangles: the arm posed by IK with the face at the floor
+    (3 mm) a little beyond base_radius, and a little inside it; the pad face's square (from
+    the end effector's frame by forward kinematics) against link1's and link2's boxes (from
+    their frames), seen from above. Beyond: clear by the clearance less 1 mm; inside: within
+    the clearance of a box."""
+    from palpate.app.arm_clearance import link_frames
+    from palpate.app.reach import BASE_CLEARANCE_M, base_radius
+    from palpate.models import arm
+    from palpate.models.tactile_module import P_EF, PAD_SIZE
+    from palpate.systems.arm_ik import solve_probe_ik
+
+    th = math.radians(deg)
+    u = np.linspace(-0.5 * PAD_SIZE[0], 0.5 * PAD_SIZE[0], 25)
+    U, V = (a.ravel() for a in np.meshgrid(u, u))
+
+    def gap(r):
+        p = (arm.P_BASE_JOINT1[0] + r * math.cos(th), r * math.sin(th), 0.003)
+        fr = link_frames(solve_probe_ik(p, p_ET=P_EF))
+        E = fr["E"]
+        face = (E[:3, 3] + P_EF[0] * E[:3, 0])[None, :] + np.outer(U, E[:3, 1]) + \
+            np.outer(V, E[:3, 2])
+        assert np.allclose(face[:, 2], 0.003, atol=1e-6)          # pointing down: flat
+        worst = math.inf
+        for name in ("link1", "link2"):
+            size, xyz, _ = arm.LINK_BOXES[name]
+            T = fr[name]
+            q = (face - T[:3, 3]) @ T[:3, :3] - np.asarray(xyz)    # in the box's frame
+            d = np.hypot(np.maximum(np.abs(q[:, 0]) - size[0] / 2, 0),
+                         np.maximum(np.abs(q[:, 1]) - size[1] / 2, 0))
+            worst = min(worst, float(d.min()))
+        return worst
+
+    r = base_radius(th)
+    assert gap(r + 1e-3) >= BASE_CLEARANCE_M - 1e-3
+    assert gap(r - 1.5e-3) < BASE_CLEARANCE_M
 
 
 def test_a_box_rests_on_its_largest_face_with_the_tipping_margin_of_its_sides():

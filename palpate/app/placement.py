@@ -28,9 +28,9 @@ from pathlib import Path
 import numpy as np
 
 from palpate.app.arm_clearance import first_arm_hit
-from palpate.app.reach import (FLOOR_CLEARANCE_M, joint1_xy, max_reach_height, mm_down, mm_up,
-                               narrower_than_pad, one_per_line, reach_radii, size_fix,
-                               stored_pose_note)
+from palpate.app.reach import (FLOOR_CLEARANCE_M, ik_reach_radii, inner_radius, joint1_xy,
+                               max_reach_height, mm_down, mm_up, narrower_than_pad,
+                               one_per_line, size_fix, stored_pose_note)
 from palpate.app.resting_poses import resting_poses, rpy_of
 from palpate.errors import InputError, UnreachableError, input_error
 from palpate.rotations import rot_z
@@ -122,7 +122,7 @@ def _region_on(surface, safe_z, table_z, *, margin=REACH_MARGIN_M):
     from ``safe_z`` down (None, 0 if none), frame W."""
     from palpate.models.surfaces.height_field import largest_rectangle
 
-    radii = reach_radii(table_z + FLOOR_CLEARANCE_M, safe_z)
+    radii = ik_reach_radii(table_z + FLOOR_CLEARANCE_M, safe_z)
     if radii is None:
         return None, 0.0
     jx, jy = joint1_xy()
@@ -132,7 +132,8 @@ def _region_on(surface, safe_z, table_z, *, margin=REACH_MARGIN_M):
     X, Y = np.meshgrid(xs, ys)
     good, hit, _ = surface._good_samples(X, Y)
     r = np.hypot(X - jx, Y - jy)
-    ok = good & _pad_on(hit) & (r >= radii[0] + margin) & (r <= radii[1] - margin)
+    r_in = inner_radius(radii[0], np.arctan2(Y - jy, X - jx))    # the pad clear of the base
+    ok = good & _pad_on(hit) & (r >= r_in + margin) & (r <= radii[1] - margin)
     if not ok.any():
         return None, 0.0
     r0, c0, r1, c1 = largest_rectangle(ok)
@@ -159,7 +160,7 @@ def _search(path, scale, rpy, table_z, place, max_slope=AUTO_MAX_SLOPE_DEG
         return None, (f"its top ({top:.3f} m) needs a travel height of {safe_z:.3f} m, above the "
                       f"highest height ({zmax:.3f} m) from which the pad, facing down, reaches "
                       f"down to the table anywhere")
-    radii = reach_radii(table_z + FLOOR_CLEARANCE_M, safe_z)
+    radii = ik_reach_radii(table_z + FLOOR_CLEARANCE_M, safe_z)
     jx, jy = joint1_xy()
     if place is not None:
         xs = [place[0]]
@@ -170,7 +171,7 @@ def _search(path, scale, rpy, table_z, place, max_slope=AUTO_MAX_SLOPE_DEG
         size, xyz, _ = arm.LINK_BOXES["link1"]
         front = xyz[0] + size[0] / 2 + 0.01          # keep the footprint ahead of the base
         half = 0.5 * (x1 - x0)
-        lo = max(jx + radii[0] - half, front + half)
+        lo = max(jx + inner_radius(radii[0], 0.0) - half, front + half)
         hi = jx + radii[1] + half
         xs = list(np.arange(lo, max(hi, lo) + 1e-9, 0.005))
         ys = [jy]
@@ -188,8 +189,10 @@ def _search(path, scale, rpy, table_z, place, max_slope=AUTO_MAX_SLOPE_DEG
     scored = []
     for cx in xs:
         for cy in ys:
-            r = np.hypot(GX - cx0 + cx - jx, GY - cy0 + cy - jy)
-            n = int(np.sum(good & (r >= radii[0] + REACH_MARGIN_M) &
+            dx, dy = GX - cx0 + cx - jx, GY - cy0 + cy - jy
+            r = np.hypot(dx, dy)
+            r_in = inner_radius(radii[0], np.arctan2(dy, dx))
+            n = int(np.sum(good & (r >= r_in + REACH_MARGIN_M) &
                            (r <= radii[1] - REACH_MARGIN_M)))
             scored.append((n, -abs(cx - (jx + 0.5 * (radii[0] + radii[1]))), cx, cy))
     scored.sort(reverse=True)
@@ -202,11 +205,57 @@ def _search(path, scale, rpy, table_z, place, max_slope=AUTO_MAX_SLOPE_DEG
         if region is not None and (best is None or area > best.area):
             best = _Candidate(tuple(rpy), xyz, region, area, float(s.bounds[5]), safe_z, s)
     if best is None:
-        where = (f"at ({place[0]:.3f}, {place[1]:.3f})" if place is not None else "anywhere")
-        return None, (f"no part of its top with slopes under {max_slope:g} deg is "
-                      f"within the pad's reach (radius {radii[0]:.3f}..{radii[1]:.3f} m about "
-                      f"joint1 at a travel height of {safe_z:.3f} m) {where}")
+        return None, _no_region_reason(base, place, radii, safe_z, max_slope)
     return best, ""
+
+
+def _no_region_reason(base, place, radii, safe_z: float, max_slope: float) -> str:
+    """Why no region was found (frame W, metres): at a ``place``, how far its footprint's
+    parts are from joint1's axis against the reach there (the kinematic annulus
+    ``radii`` from ``safe_z`` down, its inner edge kept clear of the arm's base in each
+    direction), and, when part of the object is within it, that the pad's whole face lands
+    on no gentle part of the top there; without a place, the annulus ahead of the arm."""
+    slopes = f"slopes under {max_slope:g} deg"
+    if place is None:
+        r_in = float(inner_radius(radii[0], 0.0))
+        return (f"no part of its top with {slopes} is within the pad's reach anywhere (in front "
+                f"of the arm it reaches {r_in:.3f}..{radii[1]:.3f} m from joint1's axis at a "
+                f"travel height of {safe_z:.3f} m, clear of its base)")
+    jx, jy = joint1_xy()
+    x0, y0, _, x1, y1, _ = base.bounds
+    cx, cy = float(place[0]), float(place[1])
+    gx = np.arange(x0, x1 + 0.5 * GRID_M, GRID_M) - 0.5 * (x0 + x1) + cx - jx
+    gy = np.arange(y0, y1 + 0.5 * GRID_M, GRID_M) - 0.5 * (y0 + y1) + cy - jy
+    DX, DY = np.meshgrid(gx, gy)
+    _, hit, _ = base._good_samples(*np.meshgrid(np.arange(x0, x1 + 0.5 * GRID_M, GRID_M),
+                                                np.arange(y0, y1 + 0.5 * GRID_M, GRID_M)))
+    r = np.hypot(DX, DY)[hit]
+    r_in = np.asarray(inner_radius(radii[0], np.arctan2(DY, DX)))[hit]
+    theta = math.atan2(cy - jy, cx - jx)
+    d = math.hypot(cx - jx, cy - jy)
+    r0 = float(inner_radius(radii[0], theta))
+    at = (f"at ({cx:.3f}, {cy:.3f}): its footprint's centre is {d:.3f} m from joint1's axis, "
+          f"where the pad, facing down from a travel height of {safe_z:.3f} m, reaches "
+          f"{r0:.3f}..{radii[1]:.3f} m from it")
+    inside = (r >= r_in + REACH_MARGIN_M) & (r <= radii[1] - REACH_MARGIN_M)
+    if not inside.any():
+        near, far = float(r.min()), float(r.max())
+        inner = ("the pad kept clear of the arm's base" if r0 > radii[0] + 1e-9 else
+                 "the arm's joint limits at that height")
+        side = (f"too near the arm (the inner limit: {inner})" if (r < r_in + REACH_MARGIN_M).all()
+                else "beyond the arm's reach" if (r > radii[1] - REACH_MARGIN_M).all()
+                else "out of reach")
+        return (f"it is {side} {at}: its parts lie {near:.3f}..{far:.3f} m from the axis")
+    ri = r[inside]
+    return (f"{at}; its parts in that reach ({float(ri.min()):.3f}..{float(ri.max()):.3f} m "
+            f"from the axis) give the pad's whole {1e3 * _pad_side():.0f} mm face no place to "
+            f"land on a part of its top with {slopes}")
+
+
+def _pad_side() -> float:
+    from palpate.models.tactile_module import PAD_SIZE
+
+    return float(PAD_SIZE[0])
 
 
 def _describe_rpy(rpy) -> str:

@@ -64,10 +64,11 @@ def _radii_at(z_mm10: int) -> tuple[float, float] | None:
     return lo, hi
 
 
-def reach_radii(z_low: float, z_high: float) -> tuple[float, float] | None:
+def ik_reach_radii(z_low: float, z_high: float) -> tuple[float, float] | None:
     """(r_min, r_max) [m]: distances from joint1's axis (in the xy plane of W) where the face
-    centre, pointing down, reaches every height from ``z_low`` to ``z_high`` [m in W] (checked
-    at both ends and every 5 mm between); None if no distance does."""
+    centre, pointing down, reaches every height from ``z_low`` to ``z_high`` [m in W] by the
+    arm's kinematics alone (checked at both ends and every 5 mm between); None if no distance
+    does. The arm's base is not in it: :func:`reach_radii` is what the pad can reach."""
     zs = [z_low] + [z for z in np.arange(math.ceil(z_low / 0.005) * 0.005, z_high, 0.005)] + \
         [z_high]
     lo, hi = 0.0, math.inf
@@ -79,6 +80,103 @@ def reach_radii(z_low: float, z_high: float) -> tuple[float, float] | None:
     return (lo, hi) if hi > lo else None
 
 
+# ---- the arm's own base: the pad cannot go inside it -------------------------------------------
+BASE_CLEARANCE_M = 0.003
+"""Kept between the pad's face square and the arm's base boxes [m] (as
+palpate.app.arm_clearance.ARM_CLEARANCE_M)."""
+
+
+def _rects_overlap(c1, h1, yaw1, c2, h2, yaw2) -> bool:
+    """Whether two rectangles of the xy plane overlap (centres ``c``, half sides ``h``, yaws
+    [rad]): the separating-axis test over both rectangles' edge normals."""
+    def axes(yaw):
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.array([[c, s], [-s, c]])
+
+    A1, A2 = axes(yaw1), axes(yaw2)
+    d = np.asarray(c2, float) - np.asarray(c1, float)
+    for n in np.vstack([A1, A2]):
+        r1 = h1[0] * abs(n @ A1[0]) + h1[1] * abs(n @ A1[1])
+        r2 = h2[0] * abs(n @ A2[0]) + h2[1] * abs(n @ A2[1])
+        if abs(n @ d) >= r1 + r2:
+            return False
+    return True
+
+
+def _pad_meets_base(r: float, theta: float) -> bool:
+    """Whether the pad's face square (grown by ``BASE_CLEARANCE_M``), centred ``r`` [m] from
+    joint1's axis in direction ``theta`` [rad about z_W] and turned by joint1 to ``theta``
+    (palpate.app.arm_clearance.pad_yaw), overlaps the footprint of link1 (the base, fixed) or
+    of link2 (the turntable, turned by joint1 to ``theta``): their boxes of models/arm.py seen
+    from above, xy of W relative to joint1."""
+    from palpate.models import arm
+    from palpate.models.tactile_module import PAD_SIZE
+
+    jx, jy = joint1_xy()
+    h = 0.5 * float(PAD_SIZE[0]) + BASE_CLEARANCE_M
+    c = (r * math.cos(theta), r * math.sin(theta))
+    size1, xyz1, _ = arm.LINK_BOXES["link1"]
+    size2, xyz2, _ = arm.LINK_BOXES["link2"]
+    ct, st = math.cos(theta), math.sin(theta)
+    c2 = (ct * xyz2[0] - st * xyz2[1], st * xyz2[0] + ct * xyz2[1])   # link2 origin: joint1
+    return (_rects_overlap(c, (h, h), theta, (xyz1[0] - jx, xyz1[1] - jy),
+                           (0.5 * size1[0], 0.5 * size1[1]), 0.0) or
+            _rects_overlap(c, (h, h), theta, c2, (0.5 * size2[0], 0.5 * size2[1]), theta))
+
+
+BASE_STEP_DEG = 0.5
+"""Spacing of the directions the base radius is computed at [deg]."""
+
+
+@functools.lru_cache(maxsize=1)
+def _base_table() -> tuple[np.ndarray, np.ndarray]:
+    """(directions [rad], least radius [m]) of :func:`base_radius`, every ``BASE_STEP_DEG``,
+    each the largest of itself and its two neighbours (so the interpolation never falls below
+    the radius between samples). Bisection to 0.01 mm; the base boxes are convex and hold
+    joint1's axis, so the pad, moved outward, meets them once."""
+    th = np.radians(np.arange(-180.0, 180.0 + 0.5 * BASE_STEP_DEG, BASE_STEP_DEG))
+    r = np.empty_like(th)
+    for i, t in enumerate(th):
+        lo, hi = 0.0, 0.2
+        while hi - lo > 1e-5:
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if _pad_meets_base(mid, float(t)) else (lo, mid)
+        r[i] = hi
+    r = np.maximum(r, np.maximum(np.roll(r, 1), np.roll(r, -1)))
+    return th, r
+
+
+def base_radius(theta=None):
+    """The least distance [m] from joint1's axis at which the pad's face, turned by joint1,
+    clears the arm's base and turntable (``BASE_CLEARANCE_M``), in direction ``theta`` [rad
+    about z_W from +x_W; a number or an array]; ``theta`` None: the largest over every
+    direction (what holds all round)."""
+    th, r = _base_table()
+    if theta is None:
+        return float(r.max())
+    t = np.mod(np.asarray(theta, float) + math.pi, 2 * math.pi) - math.pi
+    out = np.interp(t, th, r)
+    return float(out) if np.ndim(out) == 0 else out
+
+
+def reach_radii(z_low: float, z_high: float, theta=None) -> tuple[float, float] | None:
+    """(r_min, r_max) [m]: distances from joint1's axis (in the xy plane of W) where the face
+    centre, pointing down, reaches every height from ``z_low`` to ``z_high`` [m in W]
+    (:func:`ik_reach_radii`) with the pad clear of the arm's own base (:func:`base_radius`) in
+    direction ``theta`` [rad about z_W; None: all round]; None if no distance does."""
+    r = ik_reach_radii(z_low, z_high)
+    if r is None:
+        return None
+    lo = max(r[0], base_radius(theta))
+    return (lo, r[1]) if r[1] > lo else None
+
+
+def inner_radius(r_ik_min: float, theta):
+    """The least reachable distance [m] from joint1's axis in direction(s) ``theta`` [rad]:
+    the kinematic one ``r_ik_min`` or the base's (:func:`base_radius`), the larger."""
+    return np.maximum(r_ik_min, base_radius(theta))
+
+
 @functools.lru_cache(maxsize=16)
 def max_reach_height(table_z: float = 0.0) -> float:
     """The highest travel height [m in W] from which the face, pointing down, still reaches down
@@ -87,7 +185,7 @@ def max_reach_height(table_z: float = 0.0) -> float:
     lo, hi = floor, floor + 0.45
     while hi - lo > 1e-4:
         mid = 0.5 * (lo + hi)
-        if reach_radii(floor, mid) is not None:
+        if ik_reach_radii(floor, mid) is not None:
             lo = mid
         else:
             hi = mid

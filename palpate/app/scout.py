@@ -44,10 +44,12 @@ def scout_height(scenario, targets) -> float:
     table = scenario.table.top_z
     floor = table + FLOOR_CLEARANCE_M
     z = max_reach_height(table)
-    r = [math.hypot(t.x - P_BASE_JOINT1[0], t.y - P_BASE_JOINT1[1]) for t in targets]
+    dx = [t.x - P_BASE_JOINT1[0] for t in targets]
+    dy = [t.y - P_BASE_JOINT1[1] for t in targets]
+    r = [math.hypot(a, b) for a, b in zip(dx, dy)]
     while z > floor + 0.02:
-        radii = reach_radii(floor, z)
-        if radii is not None and radii[0] <= min(r) and max(r) <= radii[1]:
+        radii = [reach_radii(floor, z, math.atan2(b, a)) for a, b in zip(dx, dy)]
+        if all(ri is not None and ri[0] <= rt <= ri[1] for ri, rt in zip(radii, r)):
             return round(z - table, 3)
         z -= 0.005
     raise input_error("no travel height lets the pad reach down to every scouting point "
