@@ -234,9 +234,10 @@ def _no_region_reason(base, place, radii, safe_z: float, max_slope: float) -> st
     theta = math.atan2(cy - jy, cx - jx)
     d = math.hypot(cx - jx, cy - jy)
     r0 = float(inner_radius(radii[0], theta))
+    m = REACH_MARGIN_M
     at = (f"at ({cx:.3f}, {cy:.3f}): its footprint's centre is {d:.3f} m from joint1's axis, "
           f"where the pad, facing down from a travel height of {safe_z:.3f} m, reaches "
-          f"{r0:.3f}..{radii[1]:.3f} m from it")
+          f"{r0 + m:.3f}..{radii[1] - m:.3f} m from it ({1e3 * m:.0f} mm inside the limits)")
     inside = (r >= r_in + REACH_MARGIN_M) & (r <= radii[1] - REACH_MARGIN_M)
     if not inside.any():
         near, far = float(r.min()), float(r.max())
@@ -250,6 +251,23 @@ def _no_region_reason(base, place, radii, safe_z: float, max_slope: float) -> st
     return (f"{at}; its parts in that reach ({float(ri.min()):.3f}..{float(ri.max()):.3f} m "
             f"from the axis) give the pad's whole {1e3 * _pad_side():.0f} mm face no place to "
             f"land on a part of its top with {slopes}")
+
+
+def _arm_hit_reason(hit, surface) -> str:
+    """What a box of the arm meeting the object means (``hit``: palpate.app.arm_clearance.
+    first_arm_hit's (pose, box, depth [m])): the base and the turntable stand on the table in
+    every pose, so there the object itself lies over the arm's base (its footprint in W said);
+    another box would meet it in that pose."""
+    from palpate.app.arm_clearance import ARM_CLEARANCE_M, GROUNDED_BOXES
+
+    label, box, _ = hit
+    if box in GROUNDED_BOXES:
+        part = "base" if box == "link1" else "turntable"
+        x0, y0, _, x1, y1, _ = surface.bounds
+        return (f"it lies over the arm's own {part} or within {1e3 * ARM_CLEARANCE_M:.0f} mm of it "
+                f"({box}, on the table whatever the arm "
+                f"does): its footprint spans x {x0:.3f}..{x1:.3f}, y {y0:.3f}..{y1:.3f} m")
+    return f"{box} would meet it in {label}"
 
 
 def _pad_side() -> float:
@@ -306,7 +324,7 @@ def place_object(mesh, *, scale: float = 1.0, rpy_deg=None, place=None, table_z:
         q0 = solve_probe_ik((cx, cy, cand.safe_z), p_ET=P_EF)
         hit = first_arm_hit(cand.surface, plan, cand.safe_z, q0, table_z=table_z)
         if hit is not None:
-            reasons.append((rpy, f"{hit[1]} would meet it in {hit[0]}"))
+            reasons.append((rpy, _arm_hit_reason(hit, cand.surface)))
             continue
         b = cand.surface.bounds
         if rpy_deg is None:      # why not as stored, when it is not (issue 36)
