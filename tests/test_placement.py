@@ -455,3 +455,65 @@ def test_a_torus_band_narrower_than_the_pad_is_refused_as_narrower_and_the_scale
     scale = re.search(r"--mesh-scale ([\d.]+)", err).group(1)
     rc, err = _dry(tmp_path, capsys, "--surface-mesh", path, "--mesh-scale", scale)
     assert rc == 0, err
+
+
+# ---- refusals at a place: the reason stated is true (issue 36) ---------------------------------
+@pytest.mark.parametrize("shape, scale, place, says", [
+    ("can", 1.0, (0.30, 0.10), "beyond the arm's reach"),
+    ("bowl", 0.6, (0.03, 0.0), "give the pad's whole 24 mm face no place"),
+    ("bowl", 1.0, (0.03, 0.0), "it lies over the arm's own base"),
+])
+def test_a_refusal_at_a_place_states_what_forward_kinematics_and_the_base_confirm(
+        tmp_path, shape, scale, place, says):
+    """Each figure a refusal states is checked here independently (tests/reach_truth.py: the
+    arm's reach by forward kinematics of models/arm.py, the base's box): the footprint
+    centre's distance, the reach there (outside the base: 36 mm ahead of joint1 at least),
+    'beyond the reach' only with every part beyond it, a centre inside the stated reach never
+    called out of it, and an object said to lie over the base overlapping the base's box."""
+    from palpate.app.placement import place_object
+    from palpate.errors import InputError
+    from palpate.models.surfaces import shapes
+
+    from tests.reach_truth import check_base_claims, check_height_claims, check_reach_claims
+
+    path = str(write_mesh(tmp_path / f"{shape}.obj", *getattr(shapes, shape)()))
+    with pytest.raises(InputError) as e:
+        place_object(path, scale=scale, place=place)
+    err = str(e.value)
+    assert says in err, err
+    checked = check_reach_claims(err) + check_base_claims(err) + check_height_claims(err)
+    # Every line of the refusal has a reason the checks above read, or says it is narrower
+    # than the pad (the width checked in the torus test).
+    reasons = [ln for ln in err.splitlines() if ln.startswith("  --mesh-rpy")]
+    assert reasons and checked + sum("narrower than the pad" in ln for ln in reasons) == \
+        len(reasons), err
+
+
+def test_the_reach_checks_of_the_tests_can_fail():
+    """tests/reach_truth.py is not vacuous: a stated outer radius 10 mm too far, a part said
+    beyond the reach though inside it, a travel height the arm does reach down from, and a
+    footprint away from the base are each caught."""
+    from tests.reach_truth import check_base_claims, check_height_claims, check_reach_claims
+
+    good = ("it is beyond the arm's reach at (0.300, 0.100): its footprint's centre is 0.305 m "
+            "from joint1's axis, where the pad, facing down from a travel height of 0.071 m, "
+            "reaches 0.049..0.199 m from it (3 mm inside the limits): its parts lie "
+            "0.253..0.357 m from the axis")
+    assert check_reach_claims(good) == 1
+    for bad in (good.replace("0.049..0.199", "0.049..0.209"),
+                good.replace("0.049..0.199", "0.020..0.199"),
+                good.replace("0.253..0.357", "0.153..0.357"),
+                good.replace("0.305 m", "0.250 m")):
+        with pytest.raises(AssertionError):
+            check_reach_claims(bad)
+    h = ("its top (0.102 m) needs a travel height of 0.112 m, above the highest height "
+         "(0.104 m) from which the pad, facing down, reaches down to the table anywhere")
+    assert check_height_claims(h) == 1
+    with pytest.raises(AssertionError):
+        check_height_claims(h.replace("(0.102 m) needs a travel height of 0.112 m",
+                                      "(0.090 m) needs a travel height of 0.100 m"))
+    b = ("it lies over the arm's own base or within 3 mm of it (link1, on the table whatever "
+         "the arm does): its footprint spans x -0.140..-0.020, y -0.045..0.045 m")
+    assert check_base_claims(b) == 1
+    with pytest.raises(AssertionError):
+        check_base_claims(b.replace("x -0.140..-0.020", "x -0.140..-0.040"))
