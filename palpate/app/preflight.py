@@ -159,12 +159,12 @@ def reach_advice(scenario, tg, z: float) -> str:
     """What to do about a probe ``tg`` out of reach at height ``z`` [m, W]: the x the face
     reaches there (rounded inward) and a region cut to it; a lower travel height or a lower
     object when nothing reaches down from ``z``."""
-    from palpate.app.reach import mm_down, mm_up, max_reach_height
+    from palpate.app.reach import clear_of_base, mm_down, mm_up, max_reach_height
     from palpate.systems.arm_ik import reachable_x_intervals
 
     top = scenario.table.top_z
     zmax = max_reach_height(top)
-    spans = reachable_x_intervals(tg.y, z, step=2e-3, tol=1e-4)
+    spans = clear_of_base(reachable_x_intervals(tg.y, z, step=2e-3, tol=1e-4), tg.y)
     span = ", ".join(f"{mm_up(a):.3f}..{mm_down(b):.3f}" for a, b in spans
                      if mm_down(b) > mm_up(a))
     if z > zmax:
@@ -181,13 +181,13 @@ def reach_advice(scenario, tg, z: float) -> str:
 def _clipped_region(region, z: float) -> str:
     """", e.g. --region ..." : the region cut to the x the face reaches at height z over all
     its y (corners and the x axis; an annulus), rounded inward to the mm; "" if none."""
-    from palpate.app.reach import mm_down, mm_up
+    from palpate.app.reach import clear_of_base, mm_down, mm_up
     from palpate.systems.arm_ik import reachable_x_intervals
 
     x0, y0, x1, y1 = (float(v) for v in region)
     lo, hi = x0, x1
     for y in {y0, y1} | ({0.0} if y0 < 0.0 < y1 else set()):
-        spans = reachable_x_intervals(y, z, step=2e-3, tol=1e-4)
+        spans = clear_of_base(reachable_x_intervals(y, z, step=2e-3, tol=1e-4), y)
         best = max(spans, key=lambda ab: min(ab[1], x1) - max(ab[0], x0), default=None)
         if best is None:
             return ""
@@ -363,9 +363,16 @@ def check_survey_plan(scenario, plan, *, q0=None, surface=None) -> PlanVerdict:
     if hits and scenario.surface.mesh:      # the object over the arm itself: lay it elsewhere
         from pathlib import Path
 
-        raise input_error(f"the mesh overlaps the arm: {hits[0][0]} would meet the object "
-                          f"({1e3 * hits[0][1]:.0f} mm deep with its "
-                          f"{1e3 * ARM_CLEARANCE:.0f} mm clearance) in the start pose servo.q0",
+        from palpate.app.arm_clearance import GROUNDED_BOXES
+
+        box, depth = hits[0]
+        what = (" (the arm's base, on the table in every pose)" if box == "link1" else
+                " (the arm's turntable, on its base in every pose)" if box in GROUNDED_BOXES
+                else "")
+        raise input_error(f"the mesh overlaps the arm: {box}{what} would meet the object "
+                          f"({1e3 * depth:.0f} mm deep with its "
+                          f"{1e3 * ARM_CLEARANCE:.0f} mm clearance)"
+                          + ("" if what else " in the start pose servo.q0"),
                           where=f"--surface-mesh {Path(scenario.surface.mesh).name}",
                           fix=placement_advice(scenario))
 

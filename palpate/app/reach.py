@@ -171,6 +171,33 @@ def reach_radii(z_low: float, z_high: float, theta=None) -> tuple[float, float] 
     return (lo, r[1]) if r[1] > lo else None
 
 
+def base_x_span(y: float, step: float = 5e-4) -> tuple[float, float] | None:
+    """(x0, x1) [m, W]: the x along the line at ``y`` [m, W] where the pad's face centre would
+    put the pad on the arm's base (:func:`base_radius`; one interval, the base's region being
+    convex about joint1's axis), widened outward to ``step``; None if the line misses it."""
+    jx, jy = joint1_xy()
+    xs = np.arange(jx - 0.1, jx + 0.1 + 0.5 * step, step)
+    inside = np.hypot(xs - jx, y - jy) < base_radius(np.arctan2(y - jy, xs - jx))
+    if not inside.any():
+        return None
+    i = np.flatnonzero(inside)
+    return float(xs[i[0]] - step), float(xs[i[-1]] + step)
+
+
+def clear_of_base(spans, y: float) -> list[tuple[float, float]]:
+    """The x intervals ``spans`` [m, W] along the line at ``y`` less where the pad would lie on
+    the arm's base (:func:`base_x_span`)."""
+    cut = base_x_span(y)
+    if cut is None:
+        return [(float(a), float(b)) for a, b in spans]
+    out = []
+    for a, b in spans:
+        for lo, hi in ((a, min(b, cut[0])), (max(a, cut[1]), b)):
+            if hi > lo:
+                out.append((float(lo), float(hi)))
+    return out
+
+
 def inner_radius(r_ik_min: float, theta):
     """The least reachable distance [m] from joint1's axis in direction(s) ``theta`` [rad]:
     the kinematic one ``r_ik_min`` or the base's (:func:`base_radius`), the larger."""
