@@ -155,3 +155,64 @@ def check_base_claims(err: str) -> int:
             assert near < math.hypot(size[0] / 2, size[1] / 2) + mm, m.group(0)
         assert part == ("base" if box == "link1" else "turntable")
     return n
+
+
+IK_SENTENCE = re.compile(
+    r"target p_WT = \((-?[\d.]+), (-?[\d.]+), (-?[\d.]+)\) m for the point p_ET = \(([\d.]+), "
+    r"0\.0000, 0\.0000\) m of the end effector at pitch 1\.5708 rad is unreachable: out of "
+    r"reach: the wrist \(joint4\) would be ([\d.]+) m from joint2, outside \[([\d.]+), "
+    r"([\d.]+)\] m")
+
+
+def check_ik_claims(err: str) -> int:
+    """Check every 'the wrist would be D m from joint2, outside [a, b]' in ``err`` (pointing
+    down) from the chain of models/arm.py: the wrist is the target raised by p_ET and the
+    link5 -> E offset, joint2 is joint1 raised by link2; D is their distance and b the two
+    links' lengths joint2 -> joint3 -> joint4; D > b. The number of sentences checked."""
+    from palpate.models import arm
+
+    n = 0
+    for m in IK_SENTENCE.finditer(err):
+        n += 1
+        x, y, z, e, d, a, b = (float(v) for v in m.groups())
+        wrist = np.array([x, y, z + e + arm.P_LINK5_E[0]])
+        j2 = np.array(arm.P_BASE_JOINT1) + np.array(arm.P_LINK2_JOINT2)
+        r = math.hypot(wrist[0] - j2[0], wrist[1] - j2[1])      # joint1 turns the arm to it
+        assert abs(math.hypot(r, wrist[2] - j2[2]) - d) < 1e-4, m.group(0)
+        reach = math.hypot(arm.P_LINK3_JOINT3[0], arm.P_LINK3_JOINT3[2]) + arm.P_LINK4_JOINT4[0]
+        assert abs(b - reach) < 1e-4 and d > b, m.group(0)
+    return n
+
+
+SPANS_SENTENCE = re.compile(r"keep the region's x within ([-\d., ]+) m at y=(-?[\d.]+) m.*?at "
+                            r"z=([\d.]+) m|at z=([\d.]+) m .*?keep the region's x within "
+                            r"([-\d.,. ]+?) m at y=(-?[\d.]+) m")
+
+
+def check_x_spans(err: str) -> int:
+    """Check every 'keep the region's x within A..B, C..D m at y=Y m' (with its 'at z=Z m')
+    in ``err``: each x of the spans (1 mm apart) is within the forward-kinematics reach at Z
+    and puts the pad's face (12 mm half side) off the base's box (link1) seen from above. The
+    number of sentences checked."""
+    from palpate.models import arm
+    from palpate.models.tactile_module import PAD_SIZE
+
+    size, xyz, _ = arm.LINK_BOXES["link1"]
+    half = 0.5 * PAD_SIZE[0]
+    n = 0
+    for m in SPANS_SENTENCE.finditer(err):
+        g = m.groups()
+        spans, y, z = (g[0], g[1], g[2]) if g[0] else (g[4], g[5], g[3])
+        y, z = float(y), float(z)
+        lo, hi = fk_reach(z, z)
+        n += 1
+        for span in spans.split(","):
+            a, b = (float(v) for v in span.strip().split(".."))
+            assert b > a, m.group(0)
+            for x in np.arange(a, b + 1e-9, 1e-3):
+                r = math.hypot(x - arm.P_BASE_JOINT1[0], y - arm.P_BASE_JOINT1[1])
+                assert lo - 1e-3 <= r <= hi + 1e-3, (m.group(0), x, lo, hi)
+                on_base = (abs(x - xyz[0]) < size[0] / 2 + half and
+                           abs(y - xyz[1]) < size[1] / 2 + half)
+                assert not on_base, (m.group(0), x)
+    return n

@@ -209,6 +209,11 @@ def test_a_standing_can_is_refused_with_the_face_to_lay_it_on_which_then_works(t
     rc, err = _dry(tmp_path, capsys, "--surface-mesh", SOUP, "--mesh-rpy", "0,0,0")
     assert rc == 2
     assert "its top (0.102 m)" in err and "reaches heights from 0.003 to" in err
+    # True: the can stands 0.102 m, and from that travel height the face reaches down nowhere
+    # (forward kinematics, tests/reach_truth.py).
+    from tests.reach_truth import check_height_claims
+
+    assert check_height_claims(err) >= 1
     advice = _options_in(err, "--mesh-rpy")
     rc, err = _dry(tmp_path, capsys, "--surface-mesh", SOUP, *advice)
     assert rc == 0, err
@@ -229,6 +234,17 @@ def test_a_region_off_a_named_surface_is_refused_and_both_fixes_work(tmp_path, c
     rc, err = _dry(tmp_path, capsys, "--surface", "tilted_plane", "--region",
                    "0.14,-0.04,0.20,0.04")
     assert rc == 2 and "leave the surface 'tilted_plane' (x 0.110..0.190" in err
+    # True: the surface's own extent (its model), the 3x3 probes of the region and the pad's
+    # 12 mm half width: 7 of the 9 footprints leave it.
+    from palpate.models.surfaces.registry import get_surface
+    from palpate.models.tactile_module import PAD_SIZE
+
+    sx0, sy0, sx1, sy1 = get_surface("tilted_plane").region
+    assert (round(sx0, 3), round(sx1, 3)) == (0.110, 0.190)
+    h = 0.5 * PAD_SIZE[0]
+    leave = sum(not (sx0 <= x - h and x + h <= sx1 and sy0 <= y - h and y + h <= sy1)
+                for x in (0.14, 0.17, 0.20) for y in (-0.04, 0.0, 0.04))
+    assert f"{leave} of 9 probes leave" in err and leave == 7
     region = re.search(r"--region ([-\d.,]+)\)", err).group(1)
     size = re.search(r"surface.size: \[([-\d., ]+)\]", err).group(1)
     rc, err2 = _dry(tmp_path, capsys, "--surface", "tilted_plane", "--region", region)
@@ -242,6 +258,14 @@ def test_a_region_off_a_named_surface_is_refused_and_both_fixes_work(tmp_path, c
 def test_a_low_safe_height_is_refused_with_one_rounded_up_that_works(tmp_path, capsys):
     rc, err = _dry(tmp_path, capsys, "--surface", "convex_peak", "--safe-height", "0.03")
     assert rc == 2 and "--safe-height" in err.split("; ", 1)[1]
+    # True: the peak's model rises to 0.040 m over its region (sampled here), above 0.030.
+    from palpate.models.surfaces.registry import get_surface
+
+    peak = get_surface("convex_peak")
+    x0, y0, x1, y1 = peak.region
+    X, Y = np.meshgrid(np.linspace(x0, x1, 201), np.linspace(y0, y1, 201))
+    top = float(np.nanmax(peak.height(X, Y)))
+    assert f"the surface rises to z = {top:.3f} m" in err and top > 0.03
     advice = _options_in(err, "--safe-height")
     rc, err = _dry(tmp_path, capsys, "--surface", "convex_peak", *advice)
     assert rc == 0, err
@@ -252,6 +276,18 @@ def test_probes_off_a_placed_mesh_are_refused_with_a_region_that_works(tmp_path,
     base = ["--surface-mesh", path, "--mesh-xyz", "0.15,0,0.0145"]
     rc, err = _dry(tmp_path, capsys, *base, "--region", "-0.06,0.1,-0.03,0.12")
     assert rc == 2 and "none of the 9 probes lands on the object" in err
+    # True: the box 47 x 83 mm centred at (0.15, 0) and the region with the pad's half width
+    # around it are apart; the bounding box stated is the box's.
+    assert "bounding box x 0.127..0.173, y -0.041..0.041, z 0.000..0.029 m" in err
+    from palpate.models.surfaces.mesh import MeshSurface
+
+    box = MeshSurface(path, rpy_deg=(0, 0, 0), scale=1.0, xyz=(0.15, 0.0, 0.0145),
+                      window=(0, 0, 1e-3, 1e-3), check_window=False)
+    u = np.linspace(-0.012, 0.012, 7)
+    for x in (-0.06, -0.045, -0.03):
+        for y in (0.1, 0.11, 0.12):
+            X, Y = np.meshgrid(x + u, y + u)
+            assert np.isnan(box.height(X, Y)).all()          # every pad footprint off it
     rc, err = _dry(tmp_path, capsys, *base, *_options_in(err, "--region", "--safe-height"))
     assert rc == 0, err
 
@@ -260,7 +296,16 @@ def test_a_mesh_over_the_arm_base_is_refused_and_the_advice_works(tmp_path, caps
     path = _box(tmp_path, (0.25, 0.12, 0.02))
     rc, err = _dry(tmp_path, capsys, "--surface-mesh", path, "--mesh-xyz", "0.05,0,0.01",
                    "--region", "0.13,-0.02,0.16,0.02")
-    assert rc == 2 and "the mesh overlaps the arm: link1" in err
+    assert rc == 2 and "the mesh overlaps the arm: link1 (the arm's base, on the table" in err
+    # True: the box's footprint (x -0.075..0.175, y -0.06..0.06) covers the base's box
+    # (models/arm.py), and its 20 mm top is that far above the base box's bottom (+ 3 mm).
+    from palpate.models import arm
+
+    size, xyz, _ = arm.LINK_BOXES["link1"]
+    assert -0.075 < xyz[0] - size[0] / 2 and xyz[0] + size[0] / 2 < 0.175
+    assert 0.06 > size[1] / 2
+    depth = float(re.search(r"\((\d+) mm deep with its 3 mm clearance\)", err).group(1))
+    assert depth == pytest.approx(1e3 * (0.02 - (xyz[2] - size[2] / 2) + 0.003), abs=1.0)
     # The advice names only what was given (issue 34): no --mesh-rpy, no --safe-height.
     advice = err.split("; ", 1)[1]
     assert "drop --mesh-xyz and --region: palpate lays the object" in advice, advice
@@ -274,6 +319,9 @@ def test_a_region_out_of_reach_is_refused_with_a_region_that_works(tmp_path, cap
     base = ["--surface-mesh", path, "--mesh-xyz", "0.2,0,0.005"]
     rc, err = _dry(tmp_path, capsys, *base, "--region", "0.20,-0.02,0.26,0.02")
     assert rc == 2 and "out of the arm's reach" in err and "change the pitch" not in err
+    from tests.reach_truth import check_ik_claims, check_x_spans
+
+    assert check_ik_claims(err) == 1 and check_x_spans(err) == 1
     rc, err = _dry(tmp_path, capsys, *base, *_options_in(err, "--region"))
     assert rc == 0, err
 
@@ -452,6 +500,9 @@ def test_a_torus_band_narrower_than_the_pad_is_refused_as_narrower_and_the_scale
     # Its widest part from above (a 16 mm band, round in section): under the 24 mm pad.
     width = float(re.search(r"about (\d+) mm across", err).group(1))
     assert 8 <= width < 24
+    # True, independently: a square on a band 2 x 8 mm wide seen from above is at most 16 mm
+    # across (+ a grid step), under the 24 mm pad.
+    assert width <= 2e3 * 0.008 + 2
     scale = re.search(r"--mesh-scale ([\d.]+)", err).group(1)
     rc, err = _dry(tmp_path, capsys, "--surface-mesh", path, "--mesh-scale", scale)
     assert rc == 0, err
@@ -517,3 +568,23 @@ def test_the_reach_checks_of_the_tests_can_fail():
     assert check_base_claims(b) == 1
     with pytest.raises(AssertionError):
         check_base_claims(b.replace("x -0.140..-0.020", "x -0.140..-0.040"))
+
+
+def test_the_ik_and_span_checks_of_the_tests_can_fail():
+    """The wrist distance check catches a false distance, the span check a span on the base
+    (the advice before issue 36: 0.028..0.214 m at y = -0.02 m, the pad on link1 up to 0.055)
+    and a span beyond the reach."""
+    from tests.reach_truth import check_ik_claims, check_x_spans
+
+    ik = ("target p_WT = (0.2300, -0.0200, 0.0700) m for the point p_ET = (0.0240, 0.0000, "
+          "0.0000) m of the end effector at pitch 1.5708 rad is unreachable: out of reach: the "
+          "wrist (joint4) would be 0.2618 m from joint2, outside [0.0062, 0.2542] m.")
+    assert check_ik_claims(ik) == 1
+    with pytest.raises(AssertionError):
+        check_ik_claims(ik.replace("0.2618 m", "0.2500 m"))
+    spans = "at z=0.070 m (...); keep the region's x within -0.190..-0.042, 0.055..0.214 m at " \
+            "y=-0.020 m"
+    assert check_x_spans(spans) == 1
+    for bad in ("0.028..0.214", "0.055..0.230"):
+        with pytest.raises(AssertionError):
+            check_x_spans(spans.replace("0.055..0.214", bad))
