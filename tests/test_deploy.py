@@ -4,6 +4,8 @@ loop: tests/test_deploy_hil.py)."""
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from palpate.cli import main
@@ -75,6 +77,11 @@ def test_an_unreachable_region_is_refused_before_any_motion(ports, tmp_path, cap
                  "--out", str(tmp_path / "r")]) == 2
     err = capsys.readouterr().err
     assert "probe line 0, index 0 at (0.3000, -0.0200) m" in err and "--region" in err
+    # True: (0.30, -0.02) is beyond the face's reach pointing down at any height, by forward
+    # kinematics of the arm model (tests/reach_truth.py: its largest reach, at the floor).
+    from tests.reach_truth import fk_reach
+
+    assert math.hypot(0.30 - 0.012, -0.02) > fk_reach(0.003, 0.003)[1] + 0.02, err
     assert not (tmp_path / "r").exists()
 
 

@@ -148,6 +148,10 @@ def test_unreachable_out_of_reach_names_target_and_reach():
     # The reach limit quoted is the sum of the two link lengths joint2->joint3->joint4.
     l1 = math.hypot(P_LINK3_JOINT3[0], P_LINK3_JOINT3[2])
     assert f"{l1 + P_LINK4_JOINT4[0]:.4f}" in msg
+    # And the wrist distance stated is the chain's (tests/reach_truth.py), beyond that sum.
+    from tests.reach_truth import check_ik_claims
+
+    assert check_ik_claims(msg) == 1
 
 
 def test_unreachable_by_joint_limit_names_the_joint():
