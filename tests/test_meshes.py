@@ -10,6 +10,7 @@ has no feature smaller than the 24 mm pad.
 
 from __future__ import annotations
 
+import re
 
 import numpy as np
 import pytest
@@ -428,8 +429,20 @@ def test_a_slot_the_fingers_do_not_fit_is_refused_before_running_naming_the_fing
                "--region", "0.13,-0.002,0.16,0.002", "--out", str(out), "--no-progress"])
     err = capsys.readouterr().err
     assert rc == 2, err
-    assert "the mesh overlaps the arm" in err and "finger" in err and "probe (line 0" in err
+    assert "every one of the 9 probes is dropped by the plan check" in err, err
+    assert "finger would come" in err and "probe (line 0, index 0)" in err
     assert "Traceback" not in err and not out.exists()
+    # True, from the slot's and the gripper's dimensions: a finger's outer face (32 mm across
+    # the closed fingers) over the probe at y = -0.002 lies beyond the 15.5 mm half width of
+    # the slot, over the rim (55 mm), and the fingers end 24 mm above the pad face, so with the
+    # pad on the slot's floor (15 mm) they would be below the rim: at most rim - (floor + 24).
+    from palpate.models import arm
+    from palpate.models.tactile_module import P_EF
+
+    outer = arm.GRIPPER_HOLD_HALF_WIDTH + arm.FINGER_SIZE[1]
+    assert -0.002 - outer < -0.0155 and 0.015 + P_EF[0] < 0.055
+    depth = float(re.search(r"finger would come ([\d.]+) mm into", err).group(1))
+    assert 0 < depth <= 1e3 * (0.055 - (0.015 + P_EF[0])) + 1.0
 
 
 @pytest.mark.slow
