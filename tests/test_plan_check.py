@@ -106,6 +106,13 @@ def test_a_probe_beside_a_wall_is_refused_by_the_mount_on_its_descent():
     assert hit is not None and hit[1] == "module_mount"
     assert hit[0] in ("the descent of probe (line 0, index 0)",
                       "the press of probe (line 0, index 0)")
+    # True, from the sizes: the pad (12 mm half side) reaches 2 mm over the edge 10 mm away, so
+    # it lands on the edge and tips toward the gap; the mount, 10 mm half wide across (E's y is
+    # W's y at this yaw), then comes within the 3 mm clearance of the block.
+    from palpate.models.tactile_module import MOUNT_SIZE, PAD_SIZE
+
+    assert 0.5 * PAD_SIZE[0] > 0.01 and 0.5 * MOUNT_SIZE[1] + ac.ARM_CLEARANCE_M > 0.01
+    assert abs(ac.pad_yaw(0.15, 0.0)) < 1e-12
     # On the top, 20 mm inside the edge: clear.
     hit, above, qa = ac.probe_hit(block, ProbeTarget(0, 0, 0.15, -0.03), p0, q0, 0.09)
     assert hit is None and np.allclose(above, (0.15, -0.03, 0.09))
