@@ -188,6 +188,17 @@ def test_the_dry_run_drops_what_the_run_refuses_at_the_edge_of_the_reach():
     refusals, _ = ProbePlanner(plan, ArmProbeKinematics(), controller_config(s),
                                module_geometry(s)).check_plan(s.servo.q0)
     assert len(refusals) == 1 and "joint3 would jump" in refusals[0]
+    # True: the probe it names, (0.22, -0.10) at the travel height 0.03 m, is within 5 mm of
+    # the edge of the face's reach there by forward kinematics (tests/reach_truth.py), where
+    # the IK's branches meet; the far corner's other probes are farther inside.
+    from tests.reach_truth import fk_reach
+
+    assert "probe (line 0, index 2) at (0.2200, -0.1000) m" in refusals[0]
+    edge = fk_reach(0.03, 0.03)[1]
+    r = math.hypot(0.22 - 0.012, -0.10)
+    assert 0.0 < edge - r < 0.005, (edge, r)
+    assert all(edge - math.hypot(tg.x - 0.012, tg.y) > edge - r for tg in plan
+               if (tg.line, tg.index) != (0, 2))
     with pytest.raises(InputError, match="joint3 would jump"):   # the run on the whole plan
         build_survey(s, log=False, plan=plan)
     verdict = check_survey_plan(s, plan)
