@@ -225,6 +225,19 @@ def test_a_standing_can_is_refused_with_the_face_to_lay_it_on_which_then_works(t
 def test_the_issue_placement_at_the_origin_is_refused_and_the_advice_works(tmp_path, capsys):
     rc, err = _dry(tmp_path, capsys, "--surface-mesh", SOUP, "--mesh-xyz", "0,0,0")
     assert rc == 2 and "none of the 9 probes lands on the object" in err
+    # True: the can in its stored frame, and each pad footprint of the default 3x3 region off
+    # its surface (the mesh model, sampled here).
+    from palpate.diagrams.scenario import Scenario
+    from palpate.models.surfaces.mesh import MeshSurface
+
+    can = MeshSurface(SOUP, rpy_deg=(0, 0, 0), scale=1.0, xyz=(0, 0, 0),
+                      window=(0, 0, 1e-3, 1e-3), check_window=False)
+    x0, y0, x1, y1 = Scenario().survey.region
+    u = np.linspace(-0.012, 0.012, 7)
+    for x in np.linspace(x0, x1, 3):
+        for y in np.linspace(y0, y1, 3):
+            X, Y = np.meshgrid(x + u, y + u)
+            assert np.isnan(can.height(X, Y)).all(), (x, y)
     assert "lay it down" in err and "above the" in err
     rc, err = _dry(tmp_path, capsys, "--surface-mesh", SOUP, *_options_in(err, "--mesh-rpy"))
     assert rc == 0, err
