@@ -59,7 +59,7 @@ def _options_in(err: str, *names: str) -> list[str]:
 def test_reach_annulus_agrees_with_the_ik_at_its_edges():
     from palpate.models.arm import P_BASE_JOINT1
     from palpate.models.tactile_module import P_EF
-    from palpate.app.reach import max_reach_height, reach_radii
+    from palpate.app.reach import base_radius, ik_reach_radii, max_reach_height, reach_radii
     from palpate.systems.arm_ik import ik_candidates
 
     def ok(r, z, yaw=0.4):
@@ -67,16 +67,60 @@ def test_reach_annulus_agrees_with_the_ik_at_its_edges():
         return any(c.valid for c in ik_candidates(p, p_ET=P_EF))
 
     for z in (0.003, 0.05, 0.09):
-        r0, r1 = reach_radii(z, z)
+        r0, r1 = ik_reach_radii(z, z)
         assert ok(r1 - 1e-3, z) and not ok(r1 + 1e-3, z)
         if r0 > 2e-3:
             assert ok(r0 + 1e-3, z) and not ok(r0 - 1e-3, z)
+        # The reach a refusal states: never inside the arm's base (issue 36).
+        for yaw in (0.0, 0.4, math.pi):
+            rr = reach_radii(z, z, yaw)
+            assert rr[0] == pytest.approx(max(r0, base_radius(yaw)))
+            assert rr[0] >= base_radius(yaw) > 0.035
     zmax = max_reach_height(0.0)
     # The measured facts (shared README): x = 0.14 is out of reach at 0.115 m, x = 0.175 at 0.10.
     assert 0.09 < zmax < 0.115
     assert reach_radii(0.003, zmax) is not None
     assert reach_radii(0.003, zmax + 0.002) is None
     assert reach_radii(0.003, 0.10)[1] < 0.175 - P_BASE_JOINT1[0]
+
+
+@pytest.mark.parametrize("deg", [0.0, 30.0, 90.0, 135.0, 180.0, -60.0])
+def test_the_base_radius_is_where_the_pad_face_clears_the_base_by_forward_kinematics(deg):
+    """Independently of reach.py's rectangles: the arm posed by IK with the face at the floor
+    (3 mm) a little beyond base_radius, and a little inside it; the pad face's square (from
+    the end effector's frame by forward kinematics) against link1's and link2's boxes (from
+    their frames), seen from above. Beyond: clear by the clearance less 1 mm; inside: within
+    the clearance of a box."""
+    from palpate.app.arm_clearance import link_frames
+    from palpate.app.reach import BASE_CLEARANCE_M, base_radius
+    from palpate.models import arm
+    from palpate.models.tactile_module import P_EF, PAD_SIZE
+    from palpate.systems.arm_ik import solve_probe_ik
+
+    th = math.radians(deg)
+    u = np.linspace(-0.5 * PAD_SIZE[0], 0.5 * PAD_SIZE[0], 25)
+    U, V = (a.ravel() for a in np.meshgrid(u, u))
+
+    def gap(r):
+        p = (arm.P_BASE_JOINT1[0] + r * math.cos(th), r * math.sin(th), 0.003)
+        fr = link_frames(solve_probe_ik(p, p_ET=P_EF))
+        E = fr["E"]
+        face = (E[:3, 3] + P_EF[0] * E[:3, 0])[None, :] + np.outer(U, E[:3, 1]) + \
+            np.outer(V, E[:3, 2])
+        assert np.allclose(face[:, 2], 0.003, atol=1e-6)          # pointing down: flat
+        worst = math.inf
+        for name in ("link1", "link2"):
+            size, xyz, _ = arm.LINK_BOXES[name]
+            T = fr[name]
+            q = (face - T[:3, 3]) @ T[:3, :3] - np.asarray(xyz)    # in the box's frame
+            d = np.hypot(np.maximum(np.abs(q[:, 0]) - size[0] / 2, 0),
+                         np.maximum(np.abs(q[:, 1]) - size[1] / 2, 0))
+            worst = min(worst, float(d.min()))
+        return worst
+
+    r = base_radius(th)
+    assert gap(r + 1e-3) >= BASE_CLEARANCE_M - 1e-3
+    assert gap(r - 1.5e-3) < BASE_CLEARANCE_M
 
 
 def test_a_box_rests_on_its_largest_face_with_the_tipping_margin_of_its_sides():
@@ -165,6 +209,11 @@ def test_a_standing_can_is_refused_with_the_face_to_lay_it_on_which_then_works(t
     rc, err = _dry(tmp_path, capsys, "--surface-mesh", SOUP, "--mesh-rpy", "0,0,0")
     assert rc == 2
     assert "its top (0.102 m)" in err and "reaches heights from 0.003 to" in err
+    # True: the can stands 0.102 m, and from that travel height the face reaches down nowhere
+    # (forward kinematics, tests/reach_truth.py).
+    from tests.reach_truth import check_height_claims
+
+    assert check_height_claims(err) >= 1
     advice = _options_in(err, "--mesh-rpy")
     rc, err = _dry(tmp_path, capsys, "--surface-mesh", SOUP, *advice)
     assert rc == 0, err
@@ -176,6 +225,19 @@ def test_a_standing_can_is_refused_with_the_face_to_lay_it_on_which_then_works(t
 def test_the_issue_placement_at_the_origin_is_refused_and_the_advice_works(tmp_path, capsys):
     rc, err = _dry(tmp_path, capsys, "--surface-mesh", SOUP, "--mesh-xyz", "0,0,0")
     assert rc == 2 and "none of the 9 probes lands on the object" in err
+    # True: the can in its stored frame, and each pad footprint of the default 3x3 region off
+    # its surface (the mesh model, sampled here).
+    from palpate.diagrams.scenario import Scenario
+    from palpate.models.surfaces.mesh import MeshSurface
+
+    can = MeshSurface(SOUP, rpy_deg=(0, 0, 0), scale=1.0, xyz=(0, 0, 0),
+                      window=(0, 0, 1e-3, 1e-3), check_window=False)
+    x0, y0, x1, y1 = Scenario().survey.region
+    u = np.linspace(-0.012, 0.012, 7)
+    for x in np.linspace(x0, x1, 3):
+        for y in np.linspace(y0, y1, 3):
+            X, Y = np.meshgrid(x + u, y + u)
+            assert np.isnan(can.height(X, Y)).all(), (x, y)
     assert "lay it down" in err and "above the" in err
     rc, err = _dry(tmp_path, capsys, "--surface-mesh", SOUP, *_options_in(err, "--mesh-rpy"))
     assert rc == 0, err
@@ -185,6 +247,17 @@ def test_a_region_off_a_named_surface_is_refused_and_both_fixes_work(tmp_path, c
     rc, err = _dry(tmp_path, capsys, "--surface", "tilted_plane", "--region",
                    "0.14,-0.04,0.20,0.04")
     assert rc == 2 and "leave the surface 'tilted_plane' (x 0.110..0.190" in err
+    # True: the surface's own extent (its model), the 3x3 probes of the region and the pad's
+    # 12 mm half width: 7 of the 9 footprints leave it.
+    from palpate.models.surfaces.registry import get_surface
+    from palpate.models.tactile_module import PAD_SIZE
+
+    sx0, sy0, sx1, sy1 = get_surface("tilted_plane").region
+    assert (round(sx0, 3), round(sx1, 3)) == (0.110, 0.190)
+    h = 0.5 * PAD_SIZE[0]
+    leave = sum(not (sx0 <= x - h and x + h <= sx1 and sy0 <= y - h and y + h <= sy1)
+                for x in (0.14, 0.17, 0.20) for y in (-0.04, 0.0, 0.04))
+    assert f"{leave} of 9 probes leave" in err and leave == 7
     region = re.search(r"--region ([-\d.,]+)\)", err).group(1)
     size = re.search(r"surface.size: \[([-\d., ]+)\]", err).group(1)
     rc, err2 = _dry(tmp_path, capsys, "--surface", "tilted_plane", "--region", region)
@@ -198,6 +271,14 @@ def test_a_region_off_a_named_surface_is_refused_and_both_fixes_work(tmp_path, c
 def test_a_low_safe_height_is_refused_with_one_rounded_up_that_works(tmp_path, capsys):
     rc, err = _dry(tmp_path, capsys, "--surface", "convex_peak", "--safe-height", "0.03")
     assert rc == 2 and "--safe-height" in err.split("; ", 1)[1]
+    # True: the peak's model rises to 0.040 m over its region (sampled here), above 0.030.
+    from palpate.models.surfaces.registry import get_surface
+
+    peak = get_surface("convex_peak")
+    x0, y0, x1, y1 = peak.region
+    X, Y = np.meshgrid(np.linspace(x0, x1, 201), np.linspace(y0, y1, 201))
+    top = float(np.nanmax(peak.height(X, Y)))
+    assert f"the surface rises to z = {top:.3f} m" in err and top > 0.03
     advice = _options_in(err, "--safe-height")
     rc, err = _dry(tmp_path, capsys, "--surface", "convex_peak", *advice)
     assert rc == 0, err
@@ -208,6 +289,18 @@ def test_probes_off_a_placed_mesh_are_refused_with_a_region_that_works(tmp_path,
     base = ["--surface-mesh", path, "--mesh-xyz", "0.15,0,0.0145"]
     rc, err = _dry(tmp_path, capsys, *base, "--region", "-0.06,0.1,-0.03,0.12")
     assert rc == 2 and "none of the 9 probes lands on the object" in err
+    # True: the box 47 x 83 mm centred at (0.15, 0) and the region with the pad's half width
+    # around it are apart; the bounding box stated is the box's.
+    assert "bounding box x 0.127..0.173, y -0.041..0.041, z 0.000..0.029 m" in err
+    from palpate.models.surfaces.mesh import MeshSurface
+
+    box = MeshSurface(path, rpy_deg=(0, 0, 0), scale=1.0, xyz=(0.15, 0.0, 0.0145),
+                      window=(0, 0, 1e-3, 1e-3), check_window=False)
+    u = np.linspace(-0.012, 0.012, 7)
+    for x in (-0.06, -0.045, -0.03):
+        for y in (0.1, 0.11, 0.12):
+            X, Y = np.meshgrid(x + u, y + u)
+            assert np.isnan(box.height(X, Y)).all()          # every pad footprint off it
     rc, err = _dry(tmp_path, capsys, *base, *_options_in(err, "--region", "--safe-height"))
     assert rc == 0, err
 
@@ -216,7 +309,16 @@ def test_a_mesh_over_the_arm_base_is_refused_and_the_advice_works(tmp_path, caps
     path = _box(tmp_path, (0.25, 0.12, 0.02))
     rc, err = _dry(tmp_path, capsys, "--surface-mesh", path, "--mesh-xyz", "0.05,0,0.01",
                    "--region", "0.13,-0.02,0.16,0.02")
-    assert rc == 2 and "the mesh overlaps the arm: link1" in err
+    assert rc == 2 and "the mesh overlaps the arm: link1 (the arm's base, on the table" in err
+    # True: the box's footprint (x -0.075..0.175, y -0.06..0.06) covers the base's box
+    # (models/arm.py), and its 20 mm top is that far above the base box's bottom (+ 3 mm).
+    from palpate.models import arm
+
+    size, xyz, _ = arm.LINK_BOXES["link1"]
+    assert -0.075 < xyz[0] - size[0] / 2 and xyz[0] + size[0] / 2 < 0.175
+    assert 0.06 > size[1] / 2
+    depth = float(re.search(r"\((\d+) mm deep with its 3 mm clearance\)", err).group(1))
+    assert depth == pytest.approx(1e3 * (0.02 - (xyz[2] - size[2] / 2) + 0.003), abs=1.0)
     # The advice names only what was given (issue 34): no --mesh-rpy, no --safe-height.
     advice = err.split("; ", 1)[1]
     assert "drop --mesh-xyz and --region: palpate lays the object" in advice, advice
@@ -230,6 +332,9 @@ def test_a_region_out_of_reach_is_refused_with_a_region_that_works(tmp_path, cap
     base = ["--surface-mesh", path, "--mesh-xyz", "0.2,0,0.005"]
     rc, err = _dry(tmp_path, capsys, *base, "--region", "0.20,-0.02,0.26,0.02")
     assert rc == 2 and "out of the arm's reach" in err and "change the pitch" not in err
+    from tests.reach_truth import check_ik_claims, check_x_spans
+
+    assert check_ik_claims(err) == 1 and check_x_spans(err) == 1
     rc, err = _dry(tmp_path, capsys, *base, *_options_in(err, "--region"))
     assert rc == 0, err
 
@@ -408,6 +513,91 @@ def test_a_torus_band_narrower_than_the_pad_is_refused_as_narrower_and_the_scale
     # Its widest part from above (a 16 mm band, round in section): under the 24 mm pad.
     width = float(re.search(r"about (\d+) mm across", err).group(1))
     assert 8 <= width < 24
+    # True, independently: a square on a band 2 x 8 mm wide seen from above is at most 16 mm
+    # across (+ a grid step), under the 24 mm pad.
+    assert width <= 2e3 * 0.008 + 2
     scale = re.search(r"--mesh-scale ([\d.]+)", err).group(1)
     rc, err = _dry(tmp_path, capsys, "--surface-mesh", path, "--mesh-scale", scale)
     assert rc == 0, err
+
+
+# ---- refusals at a place: the reason stated is true (issue 36) ---------------------------------
+@pytest.mark.parametrize("shape, scale, place, says", [
+    ("can", 1.0, (0.30, 0.10), "beyond the arm's reach"),
+    ("bowl", 0.6, (0.03, 0.0), "give the pad's whole 24 mm face no place"),
+    ("bowl", 1.0, (0.03, 0.0), "it lies over the arm's own base"),
+])
+def test_a_refusal_at_a_place_states_what_forward_kinematics_and_the_base_confirm(
+        tmp_path, shape, scale, place, says):
+    """Each figure a refusal states is checked here independently (tests/reach_truth.py: the
+    arm's reach by forward kinematics of models/arm.py, the base's box): the footprint
+    centre's distance, the reach there (outside the base: 36 mm ahead of joint1 at least),
+    'beyond the reach' only with every part beyond it, a centre inside the stated reach never
+    called out of it, and an object said to lie over the base overlapping the base's box."""
+    from palpate.app.placement import place_object
+    from palpate.errors import InputError
+    from palpate.models.surfaces import shapes
+
+    from tests.reach_truth import check_base_claims, check_height_claims, check_reach_claims
+
+    path = str(write_mesh(tmp_path / f"{shape}.obj", *getattr(shapes, shape)()))
+    with pytest.raises(InputError) as e:
+        place_object(path, scale=scale, place=place)
+    err = str(e.value)
+    assert says in err, err
+    checked = check_reach_claims(err) + check_base_claims(err) + check_height_claims(err)
+    # Every line of the refusal has a reason the checks above read, or says it is narrower
+    # than the pad (the width checked in the torus test).
+    reasons = [ln for ln in err.splitlines() if ln.startswith("  --mesh-rpy")]
+    assert reasons and checked + sum("narrower than the pad" in ln for ln in reasons) == \
+        len(reasons), err
+
+
+def test_the_reach_checks_of_the_tests_can_fail():
+    """tests/reach_truth.py is not vacuous: a stated outer radius 10 mm too far, a part said
+    beyond the reach though inside it, a travel height the arm does reach down from, and a
+    footprint away from the base are each caught."""
+    from tests.reach_truth import check_base_claims, check_height_claims, check_reach_claims
+
+    good = ("it is beyond the arm's reach at (0.300, 0.100): its footprint's centre is 0.305 m "
+            "from joint1's axis, where the pad, facing down from a travel height of 0.071 m, "
+            "reaches 0.049..0.199 m from it (3 mm inside the limits): its parts lie "
+            "0.253..0.357 m from the axis")
+    assert check_reach_claims(good) == 1
+    for bad in (good.replace("0.049..0.199", "0.049..0.209"),
+                good.replace("0.049..0.199", "0.020..0.199"),
+                good.replace("0.253..0.357", "0.153..0.357"),
+                good.replace("0.305 m", "0.250 m")):
+        with pytest.raises(AssertionError):
+            check_reach_claims(bad)
+    h = ("its top (0.102 m) needs a travel height of 0.112 m, above the highest height "
+         "(0.104 m) from which the pad, facing down, reaches down to the table anywhere")
+    assert check_height_claims(h) == 1
+    with pytest.raises(AssertionError):
+        check_height_claims(h.replace("(0.102 m) needs a travel height of 0.112 m",
+                                      "(0.090 m) needs a travel height of 0.100 m"))
+    b = ("it lies over the arm's own base or within 3 mm of it (link1, on the table whatever "
+         "the arm does): its footprint spans x -0.140..-0.020, y -0.045..0.045 m")
+    assert check_base_claims(b) == 1
+    with pytest.raises(AssertionError):
+        check_base_claims(b.replace("x -0.140..-0.020", "x -0.140..-0.040"))
+
+
+def test_the_ik_and_span_checks_of_the_tests_can_fail():
+    """The wrist distance check catches a false distance, the span check a span on the base
+    (the advice before issue 36: 0.028..0.214 m at y = -0.02 m, the pad on link1 up to 0.055)
+    and a span beyond the reach."""
+    from tests.reach_truth import check_ik_claims, check_x_spans
+
+    ik = ("target p_WT = (0.2300, -0.0200, 0.0700) m for the point p_ET = (0.0240, 0.0000, "
+          "0.0000) m of the end effector at pitch 1.5708 rad is unreachable: out of reach: the "
+          "wrist (joint4) would be 0.2618 m from joint2, outside [0.0062, 0.2542] m.")
+    assert check_ik_claims(ik) == 1
+    with pytest.raises(AssertionError):
+        check_ik_claims(ik.replace("0.2618 m", "0.2500 m"))
+    spans = "at z=0.070 m (...); keep the region's x within -0.190..-0.042, 0.055..0.214 m at " \
+            "y=-0.020 m"
+    assert check_x_spans(spans) == 1
+    for bad in ("0.028..0.214", "0.055..0.230"):
+        with pytest.raises(AssertionError):
+            check_x_spans(spans.replace("0.055..0.214", bad))

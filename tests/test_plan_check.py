@@ -106,6 +106,13 @@ def test_a_probe_beside_a_wall_is_refused_by_the_mount_on_its_descent():
     assert hit is not None and hit[1] == "module_mount"
     assert hit[0] in ("the descent of probe (line 0, index 0)",
                       "the press of probe (line 0, index 0)")
+    # True, from the sizes: the pad (12 mm half side) reaches 2 mm over the edge 10 mm away, so
+    # it lands on the edge and tips toward the gap; the mount, 10 mm half wide across (E's y is
+    # W's y at this yaw), then comes within the 3 mm clearance of the block.
+    from palpate.models.tactile_module import MOUNT_SIZE, PAD_SIZE
+
+    assert 0.5 * PAD_SIZE[0] > 0.01 and 0.5 * MOUNT_SIZE[1] + ac.ARM_CLEARANCE_M > 0.01
+    assert abs(ac.pad_yaw(0.15, 0.0)) < 1e-12
     # On the top, 20 mm inside the edge: clear.
     hit, above, qa = ac.probe_hit(block, ProbeTarget(0, 0, 0.15, -0.03), p0, q0, 0.09)
     assert hit is None and np.allclose(above, (0.15, -0.03, 0.09))
@@ -181,6 +188,17 @@ def test_the_dry_run_drops_what_the_run_refuses_at_the_edge_of_the_reach():
     refusals, _ = ProbePlanner(plan, ArmProbeKinematics(), controller_config(s),
                                module_geometry(s)).check_plan(s.servo.q0)
     assert len(refusals) == 1 and "joint3 would jump" in refusals[0]
+    # True: the probe it names, (0.22, -0.10) at the travel height 0.03 m, is within 5 mm of
+    # the edge of the face's reach there by forward kinematics (tests/reach_truth.py), where
+    # the IK's branches meet; the far corner's other probes are farther inside.
+    from tests.reach_truth import fk_reach
+
+    assert "probe (line 0, index 2) at (0.2200, -0.1000) m" in refusals[0]
+    edge = fk_reach(0.03, 0.03)[1]
+    r = math.hypot(0.22 - 0.012, -0.10)
+    assert 0.0 < edge - r < 0.005, (edge, r)
+    assert all(edge - math.hypot(tg.x - 0.012, tg.y) > edge - r for tg in plan
+               if (tg.line, tg.index) != (0, 2))
     with pytest.raises(InputError, match="joint3 would jump"):   # the run on the whole plan
         build_survey(s, log=False, plan=plan)
     verdict = check_survey_plan(s, plan)
