@@ -31,6 +31,9 @@ import math
 from pathlib import Path
 
 import numpy as np
+from pydrake.math import RigidTransform
+
+from palpate.fileio import atomic_write_text
 
 MODELS_DIR = Path(__file__).resolve().parent
 """Folder holding ``package.xml`` (package ``palpate``) and the model files."""
@@ -262,8 +265,6 @@ def package_map(parser):
 def add_arm(plant, parser):
     """Add the arm (model instance ``arm``) to ``plant`` and weld ``base_link`` to the world at
     identity (so W = ``base_link``). ``plant`` must not be finalized. Returns the instance."""
-    from pydrake.math import RigidTransform
-
     package_map(parser)
     (arm,) = parser.AddModels(url=ARM_URL)
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(BASE_FRAME, arm),
@@ -287,8 +288,6 @@ def write_or_check_model_file(path: Path, text: str, argv=None) -> int:
     ap.add_argument("--write", action="store_true", help="rewrite the model file")
     args = ap.parse_args(argv)
     if args.write:
-        from palpate.fileio import atomic_write_text
-
         atomic_write_text(path, text)
         print(f"wrote {path}")
         return 0

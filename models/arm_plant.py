@@ -6,6 +6,9 @@ other's loader: the module's URDF builds on the arm's helpers, the plant on both
 
 from __future__ import annotations
 
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+
 from palpate.models.arm import add_arm
 from palpate.models.tactile_module import add_tactile_module
 
@@ -17,11 +20,6 @@ def make_arm_plant(*, with_module: bool = True):
     Returns ``(plant, arm_instance, module_instance_or_None)``. The module's compliant joints
     stay at their default (zero) positions, i.e. the untilted pad.
     """
-    # pydrake here, not at the top: importing palpate.models (its surfaces, its constants)
-    # stays free of Drake for the commands' start-up.
-    from pydrake.multibody.parsing import Parser
-    from pydrake.multibody.plant import MultibodyPlant
-
     plant = MultibodyPlant(time_step=0.0)
     parser = Parser(plant)
     arm = add_arm(plant, parser)

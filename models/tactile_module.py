@@ -31,8 +31,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
+from pydrake.math import RigidTransform
 
-from palpate.models.arm import (END_EFFECTOR_FRAME, ARM_MODEL_NAME, MODELS_DIR, PACKAGE_NAME,
+from palpate.models.arm import (ARM_MODEL_NAME, END_EFFECTOR_FRAME, MODELS_DIR, PACKAGE_NAME,
                                 _box_xml, _f, _inertial_xml, _v, box_inertia, package_map,
                                 write_or_check_model_file)
 from palpate.rotations import rot_y
@@ -190,9 +192,6 @@ def add_tactile_module(plant, parser, *, arm=None):
     Collisions between the mount and the gripper that clamps it are filtered here (they touch
     by design).
     """
-    from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
-    from pydrake.math import RigidTransform
-
     package_map(parser)
     if arm is None:
         arm = plant.GetModelInstanceByName(ARM_MODEL_NAME)

@@ -14,6 +14,8 @@ import dataclasses
 import math
 from typing import Iterable
 
+import yaml
+
 from palpate.errors import input_error
 
 
@@ -67,8 +69,6 @@ def check_unique_keys(text: str, *, where: str) -> None:
     or ``lines`` twice in one block): YAML readers keep the last silently, so the first value
     the user wrote would be ignored. The sentence names the key, both lines and the fix. Text
     that is not valid YAML is left to the caller's own reader (its message names the syntax)."""
-    import yaml
-
     class Loader(yaml.SafeLoader):
         pass
 

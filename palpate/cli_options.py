@@ -34,6 +34,7 @@ def apply_adaptive_options(args: argparse.Namespace, scenario) -> None:
     """Apply the options to ``scenario.survey.adaptive`` (raises InputError naming the option);
     ``--budget``/``--tolerance``/``--seed-grid`` need ``--adaptive`` (or the scenario's
     ``survey.adaptive.enabled``), and ``--grid`` excludes adaptive probing."""
+    # Command boundary: the parsers import this module for --help (survey_plan loads numpy).
     from palpate.systems.survey_plan import parse_grid
 
     a = scenario.survey.adaptive

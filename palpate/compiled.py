@@ -32,7 +32,10 @@ import platform
 import subprocess
 import sys
 import tempfile
+import warnings
 from pathlib import Path
+
+import numpy  # the compiled modules use numpy's C API: its version is part of the key
 
 #: Set to 1 to never load or build compiled modules (the JIT or plain Python runs instead).
 DISABLE_ENV = "PALPATE_NO_AOT"
@@ -51,8 +54,6 @@ def cache_dir() -> Path | None:
 
 
 def _key(owner: str, kernels: dict) -> str:
-    import numpy  # the compiled modules use numpy's C API: its version is part of the key
-
     h = hashlib.sha256()
     h.update(f"{owner}|{sys.version}|{platform.machine()}|{numpy.__version__}".encode())
     for name, (fn, signature) in sorted(kernels.items()):
@@ -130,10 +131,10 @@ def _build(owner: str, kernels: dict, name: str, folder: Path, path: Path) -> bo
 
 def _main(argv: list[str]) -> int:
     """Child process: compile ``owner``'s functions into the extension module ``name``."""
-    import warnings
-
     owner, name, out_dir, *specs = argv
     warnings.simplefilter("ignore")
+    # The build child only: a process that loads an already built kernel never imports
+    # numba's ahead-of-time compiler.
     from numba.pycc import CC
 
     module = importlib.import_module(owner)

@@ -6,6 +6,8 @@ The CLI prints :class:`PalpateError` messages without a traceback and exits with
 
 from __future__ import annotations
 
+import signal
+
 
 class PalpateError(Exception):
     """Base class of errors shown to the user as a sentence (no traceback)."""
@@ -42,8 +44,6 @@ class StopSignal(KeyboardInterrupt):
     process then exits with ``128 + signum`` (143, 129) and a sentence."""
 
     def __init__(self, signum: int):
-        import signal
-
         self.signum = int(signum)
         self.name = signal.Signals(self.signum).name
         super().__init__(self.name)

@@ -24,11 +24,17 @@ import contextlib
 import errno
 import json
 import os
+import re
 import shutil
+import stat
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Iterator
+
+from palpate import __version__
+from palpate.errors import StopSignal, input_error
 
 
 def _umask() -> int:
@@ -52,8 +58,6 @@ _USER_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACC
 def output_error(error: OSError, path, *, kept: bool = True):
     """The :class:`palpate.errors.InputError` for an OSError met writing ``path`` when its cause
     is the user's (disk full, unwritable, read-only), else None (a bug: re-raise it)."""
-    from palpate.errors import input_error
-
     if not isinstance(error, OSError) or error.errno not in _USER_ERRNOS:
         return None
     what = {errno.ENOSPC: "the disk is full", errno.EDQUOT: "the disk quota is exceeded",
@@ -63,7 +67,6 @@ def output_error(error: OSError, path, *, kept: bool = True):
     tail = "; the previous outputs there are unchanged" if kept else ""
     fix = ("free space on that disk or give an --out on another one" if error.errno in
            (errno.ENOSPC, errno.EDQUOT, errno.EFBIG) else "give a place you can write to")
-    import re
 
     public = re.sub(r"/\.palpate-tmp\.[^/]+", "", str(path))  # the output, not its temporary
     return input_error(f"{what}{tail}", where=public, fix=fix)
@@ -115,8 +118,6 @@ def _hold_stop_signals() -> bool:
     whole, and the release sits inside the ``try`` whose ``finally`` removes it. Python runs
     signal handlers in the main thread only, so only the main thread holds (returns False
     elsewhere). A mask of the OS signal would not do: another thread may take the signal."""
-    import threading
-
     if threading.current_thread() is not threading.main_thread():
         return False
     _DEFERRAL["depth"] += 1
@@ -128,8 +129,6 @@ def _release_stop_signals(held: bool) -> None:
         return
     _DEFERRAL["depth"] -= 1
     if _DEFERRAL["depth"] == 0 and _DEFERRAL["pending"] is not None:
-        from palpate.errors import StopSignal
-
         signum, _DEFERRAL["pending"] = _DEFERRAL["pending"], None
         raise StopSignal(signum)
 
@@ -153,10 +152,6 @@ def _stop_signals_held():
 
 
 def _version() -> str:
-    try:
-        from palpate import __version__
-    except ImportError:  # pragma: no cover - the package is always importable here
-        return "unknown"
     return str(__version__)
 
 
@@ -321,9 +316,6 @@ def check_user_file(path: str | os.PathLike, *, fix: str,
     """The size of a file a user named for reading, or an InputError naming it: missing, a
     directory, a named pipe, a device or a socket (reading one would wait forever or never end),
     or larger than ``max_bytes``. ``os.stat`` does not open the file, so a pipe never blocks."""
-    import stat
-
-    from palpate.errors import input_error
 
     p = Path(path)
     try:
@@ -350,8 +342,6 @@ def read_user_text(path: str | os.PathLike, *, fix: str, encoding: str = "utf-8"
     regular file (a named pipe is refused, not waited on), larger than ``max_bytes`` (``fix``
     says what to pass) or not UTF-8 (the first bad byte named). ``encoding`` "utf-8-sig" also
     accepts a byte-order mark."""
-    from palpate.errors import input_error
-
     p = Path(path)
     check_user_file(p, fix=fix, max_bytes=max_bytes)
     try:

@@ -13,14 +13,15 @@ palpate.errors/palpate.fileio only).
 from __future__ import annotations
 
 import contextlib
+import errno
+import fcntl
 import os
 import tempfile
 from pathlib import Path
 from typing import Iterator
 
-from palpate.fileio import read_manifest, resolved
-
-
+from palpate.errors import input_error
+from palpate.fileio import output_error, read_manifest, resolved
 
 # -- one writer per output directory --------------------------------------------------------
 
@@ -60,9 +61,6 @@ def output_lock(directory: str | os.PathLike, *, tool: str) -> Iterator[Path]:
     taken over. Re-entrant within a process (a library call inside a command that locked the
     directory). The lock file and the folders made for it are removed when the block ends.
     """
-    import fcntl
-
-    from palpate.errors import input_error
 
     directory = Path(directory)
     created = []  # the folders made for the lock: removed again if the run wrote nothing
@@ -114,10 +112,6 @@ def output_lock(directory: str | os.PathLike, *, tool: str) -> Iterator[Path]:
             os.pwrite(fd, f"{os.getpid()} start={_start_time(os.getpid())} {tool}\n"
                       .encode("utf-8"), 0)
         except OSError as error:
-            import errno
-
-            from palpate.fileio import output_error
-
             if error.errno == errno.EISDIR or (lock.is_dir() and not lock.is_symlink()):
                 raise input_error(f"{lock} is a directory, where palpate keeps its lock file",
                                   where="--out", fix=f"remove the directory {lock} (palpate "
@@ -164,8 +158,6 @@ def _writable(directory: Path) -> str | None:
 
 
 def _existing_ancestor(p: Path, where: str) -> Path:
-    from palpate.errors import input_error
-
     probe = p
     while not probe.exists():
         if probe.is_symlink():
@@ -191,8 +183,6 @@ def user_path(path: str | os.PathLike, *, where: str = "--out") -> Path:
     """``path`` with ``~`` / ``~user`` expanded, or an InputError naming it: a ``~user`` that is
     no user of this machine (it would become a folder named "~user"), no home directory, a
     component longer than NAME_MAX bytes or a path longer than PATH_MAX."""
-    from palpate.errors import input_error
-
     text = os.fspath(path)
     if text.startswith("~"):
         head = text[1:].split("/", 1)[0]
@@ -238,8 +228,6 @@ def check_not_inside_outputs(path: str | os.PathLike, *, command: str | None = N
     """Refuse an output that lies inside another command's output directory at any depth (a
     deploy's ``streams/`` or ``report/``, a simulate's ``streams/``): writing there would
     replace or mix with what that command recorded. The sentence names the owner."""
-    from palpate.errors import input_error
-
     hit = owned_ancestor(path)
     if hit is None:
         return
@@ -258,8 +246,6 @@ def check_output_dir(path: str | os.PathLike, *, where: str = "--out",
     """Refuse, before anything runs, an output directory that cannot be written: an existing
     file, a dangling link, a path below a file, a read-only or immutable directory, a place
     inside another command's outputs (:func:`check_not_inside_outputs`)."""
-    from palpate.errors import input_error
-
     p = user_path(path, where=where)
     if p.is_symlink() and not p.exists():
         raise input_error(f"{p} is a link to {os.readlink(p)}, which does not exist", where=where,
@@ -279,8 +265,6 @@ def check_output_file(path: str | os.PathLike, *, where: str = "--out", inputs=(
     ``inputs`` (or a file inside an input directory), a file another palpate command recorded
     (its directory's manifest lists it, e.g. a deploy's contacts.csv), a file anywhere inside
     another command's output directory (a deploy's ``streams/arm.csv``). Returns the path."""
-    from palpate.errors import input_error
-
     p = user_path(path, where=where) if str(path) != "" else Path("")
     if str(path) == "" or p.name in ("", ".", ".."):
         raise input_error(f"{str(path)!r} is not a file name", where=where,
@@ -321,8 +305,6 @@ def _inside(a: Path, b: Path) -> bool:
 def check_not_an_input(out: str | os.PathLike, inputs, *, where: str = "--out") -> None:
     """Refuse an output path that is one of ``inputs``, lies inside an input directory or
     contains an input: writing it would replace what is being read."""
-    from palpate.errors import input_error
-
     o = resolved(out)
     for given in inputs:
         if given is None or str(given) == "":
@@ -380,8 +362,6 @@ def check_written_by(directory: str | os.PathLike, command: str, *,
     """Refuse ``directory`` when another kind of command wrote it (its manifest, or for an
     older directory its files): a simulate over a deploy would replace the arm's recorded
     contacts."""
-    from palpate.errors import input_error
-
     d = resolved(directory)
     if not d.is_dir():
         return

@@ -11,11 +11,14 @@ without becoming the controlling terminal), which every palpate process meets to
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
+import stat
+import sys
 from pathlib import Path
 from typing import Iterator
 
-
+from palpate.errors import SafetyStop
 
 # -- one palpate process per serial device -------------------------------------------------
 
@@ -75,8 +78,6 @@ def _holder_of(fd: int, is_file: bool) -> list[str]:
 
 def port_holder(port: str) -> int | None:
     """The pid of the palpate process holding ``port`` (another process), or None."""
-    import fcntl
-
     key = os.path.realpath(port)
     if key in _HELD_PORTS:
         return os.getpid()
@@ -102,9 +103,6 @@ def acquire_port(port: str, *, what: str = "the port") -> str:
     """Take ``port`` for this process (re-entrant: count the holds). Another palpate process
     holding it: :class:`palpate.errors.SafetyStop` "PORT is in use by palpate (pid N)". The
     kernel drops the lock when the process ends, however it ends (kill -9 included)."""
-    import fcntl
-
-    from palpate.errors import SafetyStop
 
     key = os.path.realpath(port)
     if key in _HELD_PORTS:
@@ -145,8 +143,6 @@ def acquire_port(port: str, *, what: str = "the port") -> str:
 
 def _is_serial_device(path: str) -> bool:
     """A character device that can be a serial port (not /dev/null and its kin)."""
-    import stat
-
     if path in ("/dev/null", "/dev/zero", "/dev/full", "/dev/random", "/dev/urandom"):
         return False
     try:
@@ -157,8 +153,6 @@ def _is_serial_device(path: str) -> bool:
 
 def release_port(port: str) -> None:
     """Give back one hold of ``port`` (the lock goes with the last)."""
-    import fcntl
-
     key = os.path.realpath(port)
     held = _HELD_PORTS.get(key)
     if held is None:
@@ -192,7 +186,5 @@ def hold_port(*ports: str, what: str = "the port") -> Iterator[None]:
 
 
 def _tool_name() -> str:
-    import sys
-
     args = [a for a in sys.argv[1:3] if not a.startswith("-")]
     return " ".join(["palpate", *args])[:80]

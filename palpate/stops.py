@@ -15,6 +15,7 @@ from __future__ import annotations
 import signal as _signal
 import sys as _sys
 import threading as _threading
+import time
 
 _STOP = {"pending": None, "raised": False, "active": False, "installed": {}}
 _STOP_SIGNALS = tuple(s for s in (getattr(_signal, n, None) for n in ("SIGINT", "SIGTERM",
@@ -31,6 +32,7 @@ def _in_import(frame) -> bool:
 
 
 def _stop_exception(signum: int) -> BaseException:
+    # Command boundary: palpate.cli's first import, its handlers installed before any other.
     from palpate.errors import StopSignal
 
     return KeyboardInterrupt() if signum == _signal.SIGINT else StopSignal(signum)
@@ -47,8 +49,6 @@ def _raise_pending() -> None:
 def _watch(signum: int) -> None:
     """(A thread.) Deliver ``signum`` to the main thread again once it has left every import:
     the handler then raises it at a point where it unwinds like any stop."""
-    import time
-
     main = _threading.main_thread()
     while main.is_alive() and _STOP["active"] and _STOP["pending"] == signum:
         frame = _sys._current_frames().get(main.ident)
@@ -75,6 +75,7 @@ def _stop_handler(signum, frame):
                           name="palpate-stop-after-import").start()
         return
     _STOP["pending"] = None
+    # Command boundary: palpate.cli's first import, its handlers installed before any other.
     from palpate.fileio import defer_stop
 
     if defer_stop(signum):  # a temporary being made or removed: raised once it is done

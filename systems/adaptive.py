@@ -58,9 +58,12 @@ import numpy as np
 
 from palpate.checks import check_nonnegative
 from palpate.errors import UnreachableError, input_error
+from palpate.models.tactile_module import P_EF
+from palpate.systems.arm_ik import solve_probe_ik
 from palpate.systems.contact import Contact
+from palpate.systems.follow_up import FollowUpConfig, propose
 from palpate.systems.gp_surface import (PLANE_MEANS, GPHyper, GPSurface, fit_gp_surface,
-                                         loo_residuals, posterior_height_cov)
+                                        loo_residuals, posterior_height_cov)
 from palpate.systems.survey_plan import ProbeTarget, as_region
 
 ACQUISITIONS = ("std", "curvature", "detail", "ivr")
@@ -295,8 +298,6 @@ def doubt_factor(p_W: np.ndarray, n_W: np.ndarray, X: np.ndarray, Y: np.ndarray,
     neighbour pairs of :func:`palpate.systems.follow_up.pair_doubts` (contacts as recorded,
     all ``ok``) of min(score / threshold, 3) times exp(-r^2 / 2 doubt_radius_m^2) around the
     follow-up planner's place for the pair; ones where nothing disagrees."""
-    from palpate.systems.follow_up import FollowUpConfig, propose
-
     if config.doubt_weight <= 0.0 or len(p_W) < 3 or config.doubt_radius_m <= 0.0:
         return np.ones_like(X)
     cfg = FollowUpConfig()
@@ -453,9 +454,6 @@ def ik_reach_predicate(z_levels_m: Sequence[float], *, p_ET=None) -> Reachable:
     ``p_ET`` fixed in E) can be put at (x, y, z) with x_E straight down for every z in
     ``z_levels_m`` [m] (e.g. the transit height and the lowest the descent may go, as the probe
     controller checks before moving). Uses :func:`palpate.systems.arm_ik.solve_probe_ik`."""
-    from palpate.models.tactile_module import P_EF
-    from palpate.systems.arm_ik import solve_probe_ik
-
     zs = [float(z) for z in z_levels_m]
     if not zs:
         raise input_error("no heights to check reach at", where="ik_reach_predicate",

@@ -41,10 +41,14 @@ import dataclasses
 import math
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from palpate.checks import check_positive
 from palpate.errors import input_error
 from palpate.models.tactile_module import PAD_SIZE, TILT_LIMIT
+from palpate.systems.gp_local import fit_surface_gp
+from palpate.systems.gp_surface import loo_residuals
+from palpate.systems.pad_model import PadModel, footprint_normal_error
 
 QUALITIES = ("ok", "edge", "bridged", "tainted")
 """The quality classes, best first."""
@@ -129,7 +133,6 @@ def grid_spacing(xy) -> float:
     xy = np.asarray(xy, float).reshape(-1, 2)
     if len(xy) < 2:
         return 0.0
-    from scipy.spatial import cKDTree
 
     d, _ = cKDTree(xy).query(xy, k=2)
     return float(np.median(d[:, 1]))
@@ -340,10 +343,6 @@ def _evidence(p_W, n_W, touch_tolerance_m: float):
     model's predicted normal error [deg], lift [m] and footprint std [m]
     (:func:`palpate.systems.pad_model.footprint_normal_error`, its touch set within
     ``touch_tolerance_m`` [m] of the highest)."""
-    from palpate.systems.gp_local import fit_surface_gp
-    from palpate.systems.gp_surface import loo_residuals
-    from palpate.systems.pad_model import PadModel, footprint_normal_error
-
     z = np.zeros(len(p_W))
     try:
         gp = fit_surface_gp(p_W, n_W)
@@ -393,7 +392,6 @@ def support_mask(x, y, p_W, quality, *, drop_xy=None) -> np.ndarray:
     good = np.isin(q, ("ok", "bridged"))
     if not good.any():
         return np.zeros(x.shape, bool)
-    from scipy.spatial import cKDTree
 
     spacing = grid_spacing(p_W[:, :2])
     radius = max(SUPPORT_RADIUS_FACTOR * spacing, 0.5 * PAD_SIZE[0])
@@ -458,9 +456,6 @@ def honest_std(estimate, x, y, *, support=None, model: SystematicModel = SYSTEMA
     """The estimate's 1-sigma height error at (x, y) [m] (W): the GP's posterior std and
     :class:`SystematicModel`'s terms in quadrature; at least ``model.unsupported_m`` where
     ``support`` is False. ``estimate``: a :class:`~palpate.systems.gp_surface.GPSurface`."""
-    from scipy.spatial import cKDTree
-
-    from palpate.systems.gp_surface import loo_residuals
 
     x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
     s_gp = np.asarray(estimate.std(x, y), float)

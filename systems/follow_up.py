@@ -47,6 +47,7 @@ import numpy as np
 
 from palpate.checks import check_nonnegative, check_positive
 from palpate.models.tactile_module import PAD_SIZE
+from palpate.systems.contact_quality import CLASS_NOISE, classify_contacts, grid_spacing
 
 Reachable = Callable[[float, float, float], "str | None"]
 """``reachable(x, y, pitch) -> None`` when a probe of the face at (x, y) [m, W] with the pad
@@ -116,8 +117,6 @@ class FollowUpPlan:
 def contact_sigma(quality, config: FollowUpConfig = FollowUpConfig()) -> np.ndarray:
     """1-sigma height [m] of each contact: ``height_sigma_m`` with its class's extra height
     noise (:data:`~palpate.systems.contact_quality.CLASS_NOISE`) in quadrature."""
-    from palpate.systems.contact_quality import CLASS_NOISE
-
     extra = np.array([CLASS_NOISE.get(str(q), (0.0, 0.0))[0] for q in quality], float)
     return np.sqrt(config.height_sigma_m ** 2 + extra ** 2)
 
@@ -133,8 +132,6 @@ def pair_doubts(p_W, n_W, quality, config: FollowUpConfig = FollowUpConfig()):
     its sigma: a list of (i, j, residual [m], score [sigmas]). Tainted contacts take no part;
     neighbours are within ``neighbour_factor`` times the grid spacing (median nearest
     neighbour distance)."""
-    from palpate.systems.contact_quality import grid_spacing
-
     p = np.asarray(p_W, float).reshape(-1, 3)
     g = gradients(n_W)
     q = np.asarray(quality).reshape(-1)
@@ -348,8 +345,6 @@ class FollowUpPlanner:
 
     def classify(self, p_W, n_W, recorded, *, settled=None, drop_xy=None) -> np.ndarray:
         """The quality classes of the contacts (``recorded``: their own, "tainted" kept)."""
-        from palpate.systems.contact_quality import classify_contacts
-
         recorded = np.asarray(recorded).reshape(-1)
         if len(recorded) == 0:
             return recorded.astype(str)

@@ -34,7 +34,7 @@ from scipy import linalg
 from palpate.systems.gp_kernel import (HYPER_SEARCH_MAX, GPHyper, _query_all_cov, plane_mean,
                                        search_hyperparameters)
 from palpate.systems.gp_surface import (QUERY_CHUNK, SEARCH_MAX_EXTRA_M, GPState, GPSurface,
-                                        fit_gp_surface)
+                                        fit_gp_surface, loo_residuals)
 
 #: Above this many contacts fit_gp_surface hands the fit over to the local experts (the exact
 #: GP's limit: its factor is 1500 x 1500 at 500 contacts).
@@ -248,8 +248,6 @@ class LocalGPSurface(GPSurface):
     def loo_residuals(self) -> tuple[np.ndarray, np.ndarray]:
         """Leave-one-out residuals (heights (N,) [m], slopes (N, 2)) of every contact within
         the expert of the tile that holds it (closed form, R&W eq. 5.12, per expert)."""
-        from palpate.systems.gp_surface import loo_residuals
-
         rz = np.zeros(len(self.X))
         rg = np.zeros((len(self.X), 2))
         ax, ay = self.axes

@@ -39,7 +39,8 @@ import dataclasses
 
 import numpy as np
 from scipy import linalg
-from scipy.spatial import Delaunay
+from scipy.spatial import ConvexHull, Delaunay
+
 # chi2 imported with the module: a first import mid-survey would stall a real-time loop.
 from scipy.stats import chi2
 
@@ -227,7 +228,6 @@ def _on_boundary(gx, gy, X, tol=1e-9):
     """Lattice points on the hull's bounding box edges that coincide with the hull (rectangles)."""
     if len(X) < 3:
         return np.zeros(gx.shape, dtype=bool)
-    from scipy.spatial import ConvexHull
     try:
         hull = ConvexHull(X)
     except Exception:                                       # degenerate (collinear) contacts

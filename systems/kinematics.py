@@ -16,17 +16,19 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.framework import LeafSystem, ValueProducer
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.systems.framework import DiagramBuilder, LeafSystem, ValueProducer
 
 from palpate.errors import input_error
-from palpate.models.arm import ARM_MODEL_NAME, BASE_FRAME, END_EFFECTOR_FRAME, JOINT_NAMES
+from palpate.models.arm import ARM_MODEL_NAME, BASE_FRAME, END_EFFECTOR_FRAME, JOINT_NAMES, add_arm
 from palpate.models.arm_plant import make_arm_plant
-from palpate.models.tactile_module import FACE_FRAME, MODULE_MODEL_NAME, P_EF, SENSOR_FRAME
+from palpate.models.tactile_module import (FACE_FRAME, MODULE_MODEL_NAME, P_EF, SENSOR_FRAME,
+                                           add_tactile_module)
 from palpate.systems.arm_ik import (PITCH_DOWN, IkCandidate, align_world_from_filter,
-                                    aligned_normal_W, apply_alignment, as_joint_vector,
-                                    fk_p_WT, fk_X_WE, fk_X_WF, fk_X_WS, ik_candidates,
-                                    ik_solutions, pitch_of, reachable_x_intervals,
-                                    solve_probe_ik)
+                                    aligned_normal_W, apply_alignment, as_joint_vector, fk_p_WT,
+                                    fk_X_WE, fk_X_WF, fk_X_WS, ik_candidates, ik_solutions,
+                                    pitch_of, reachable_x_intervals, solve_probe_ik)
 
 ALIGNMENT_POSE_Q = np.zeros(4)
 """The thesis's alignment pose (3.3.4): x_E along x_W, i.e. q = 0 [rad]."""
@@ -135,12 +137,6 @@ class ArmSelfCollision:
     """
 
     def __init__(self):
-        from pydrake.multibody.parsing import Parser
-        from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
-        from pydrake.systems.framework import DiagramBuilder
-
-        from palpate.models.arm import add_arm
-        from palpate.models.tactile_module import add_tactile_module
 
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)

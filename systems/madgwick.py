@@ -49,6 +49,7 @@ import math
 
 import numpy as np
 
+from palpate import compiled
 from palpate.systems import quaternion
 
 
@@ -215,12 +216,11 @@ def kernel():
     a RuntimeError and the kernel is compiled in memory for this process. Both compile the same
     source with the same LLVM, so their results agree (tests/test_imu_fusion.py).
     """
-    from palpate import compiled
-
     module = compiled.load(__name__, {"run": (_run, _RUN_SIGNATURE)},
                            announce="palpate: compiling the Madgwick kernel")
     if module is not None:
         return module.run
+    # The JIT fallback, only when the ahead-of-time module cannot be built or loaded.
     import numba
 
     try:

@@ -34,6 +34,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from scipy import ndimage
 
 from palpate.models.tactile_module import PAD_SIZE
 
@@ -190,8 +191,6 @@ def face_truth(p_WF, R_WF, height, *, lattice: int = TRUTH_LATTICE,
     within ``over_m`` below), ``touch_u_m``/``touch_v_m`` (the touch set's centroid in F's x, y
     from the centre, depth-weighted; NaN without touch), ``centre_gap_m`` (face centre over the
     surface, signed) and ``depth_m`` (deepest overlap)."""
-    from scipy import ndimage
-
     p_WF = np.asarray(p_WF, float).reshape(-1, 3)
     R_WF = np.asarray(R_WF, float).reshape(-1, 3, 3)
     n = len(p_WF)

@@ -25,6 +25,7 @@ import math
 from typing import Sequence
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 
 from palpate.systems.gp_surface import GPHyper, fit_gp_surface
 
@@ -102,8 +103,6 @@ class PathMove:
         pts, cum = PathMove._arc(points)
         spline = None
         if q_table is not None:
-            from scipy.interpolate import CubicSpline
-
             spline = CubicSpline(np.asarray(q_table[0], float), np.asarray(q_table[1], float),
                                  axis=0)
         return PathMove(pts, cum, law, float(t0), spline)

@@ -15,9 +15,10 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from palpate.errors import InputError, UnreachableError, input_error
+from palpate.systems.contact_quality import DROP_MISS_KINDS
+from palpate.systems.joint_timing import (corner_stops, hop_curve, hop_height, sample_polyline,
+                                          time_optimal)
 from palpate.systems.motion_monitor import MotionMonitor
-from palpate.systems.joint_timing import (corner_stops, hop_curve, hop_height,
-                                          sample_polyline, time_optimal)
 from palpate.systems.probe_motion import PathMove, fit_predictor, footprint, predict_under_pad
 from palpate.systems.probe_state import (ControllerConfig, Miss, ModuleGeometry, Phase,
                                          ProbeProgress, ProbeState)
@@ -320,8 +321,6 @@ class ProbePlanner:
         """Plan the follow-ups once (issue 33; pure: from the contacts, misses and probe log in
         ``s``), each passing :meth:`_check_reachable` at its pitch from where the arm is;
         True if any was appended to ``s.record.added``."""
-        from palpate.systems.contact_quality import DROP_MISS_KINDS
-
         if self.follow_up is None or s.record.follow_up_planned:
             return False
         s.record.follow_up_planned = True

@@ -35,8 +35,10 @@ from palpate.systems.estimation_methods import DEFAULT_METHOD, METHODS, parse_me
 from palpate.systems.gp_kernel import GPHyper
 from palpate.systems.gp_local import fit_surface_gp
 from palpate.systems.gp_surface import GPSurface, GPTracker, RefitPolicy
+from palpate.systems.contact_quality import quality_noise
 
 SurfaceEstimate = Union[BezierSurface, GPSurface]
+
 
 def contacts_to_arrays(contacts: Sequence[Contact]):
     """(p_W (N, 3) [m], n_W (N, 3), lines (N,), indices (N,)) from a sequence of contacts."""
@@ -62,8 +64,6 @@ def estimate_from_arrays(p_W, n_W, lines, indices, *, method: str = DEFAULT_METH
     n_W = np.asarray(n_W, float).reshape(-1, 3)
     extra = None
     if quality is not None:
-        from palpate.systems.contact_quality import quality_noise
-
         keep, extra = quality_noise(quality)
         if keep.sum() >= minimum_contacts(method):
             p_W, n_W, extra = p_W[keep], n_W[keep], extra[keep]

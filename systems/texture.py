@@ -47,20 +47,26 @@ from __future__ import annotations
 
 import dataclasses
 import math
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
+from scipy.linalg import expm
+from scipy.signal import lfilter, ss2tf
 
+from palpate.models.tactile_module import P_EF
 from palpate.rotations import rotation_between
-from palpate.systems.sensors import quantise_int16
+from palpate.systems.sensors import (STREAM_ACCEL, STREAM_BARO, STREAM_GYRO, STREAM_MAG,
+                                     BarometerModel, ThreeAxisModel, earth_field_W, field_in_sensor,
+                                     quantise_int16)
 from palpate.systems.slide_streams import SlideStreams
+
 # Steps 1-4 (the textures and their profile on a surface) live in texture_geometry; the names
 # are re-exported here, where the model's users have always found them.
 from palpate.systems.texture_geometry import (STREAM_TEXTURE, TEXTURE_NAMES, TEXTURES,
-                                              ExcitationParams, Texture, TextureField,
-                                              bump_layout, get_texture, grating_harmonics,
-                                              texture_height)
+                                              ExcitationParams, Texture, TextureField, bump_layout,
+                                              get_texture, grating_harmonics, texture_height)
 
 # ----------------------------------------------------------------------------------------------
 # The pad's response
@@ -76,8 +82,6 @@ class PadOscillator:
     """
 
     def __init__(self, fn_hz: float, zeta: float, dt: float):
-        from scipy.linalg import expm
-
         wn = 2 * math.pi * float(fn_hz)
         self.wn, self.zeta, self.dt = wn, float(zeta), float(dt)
         A = np.array([[0.0, 1.0], [-wn * wn, -2 * zeta * wn]])
@@ -108,8 +112,6 @@ class PadOscillator:
     def run(self, u: np.ndarray) -> np.ndarray:
         """(N, 3) = (x, x', x'') for the input samples ``u`` (N,), from the current state:
         the same recursion as :meth:`step`, as one linear filter (scipy.signal.lfilter)."""
-        from scipy.signal import lfilter, ss2tf
-
         u = np.asarray(u, float)
         if u.size == 0:
             return np.zeros((0, 3))
@@ -390,10 +392,6 @@ def synthetic_slide(texture: Texture, surface, scenario, *, speed_m_s: float, se
     The pure-core substitute for the full diagram used to evaluate the classifier over many
     runs (docs/texture.md). Returns a :class:`palpate.systems.slide_streams.SlideStreams`.
     """
-    from palpate.systems.sensors import (STREAM_ACCEL, STREAM_BARO, STREAM_GYRO, STREAM_MAG,
-                                         BarometerModel, ThreeAxisModel, earth_field_W,
-                                         field_in_sensor)
-
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, STREAM_TEXTURE, 1])
     y_line = float(y0) + rng.uniform(-0.002, 0.002)
     direction = 1.0 if x_end >= x_start else -1.0
@@ -453,7 +451,6 @@ def synthetic_slide(texture: Texture, surface, scenario, *, speed_m_s: float, se
         pressure.append(baro.sample(force[i] + ex.pressure_kPa[i] / baro.kPa_per_N, base, k))
         base = baro.step(base, k)
     # The end effector points down (x_E = -z_W) at zero yaw: p_WE = p_WF - R_WE P_EF.
-    from palpate.models.tactile_module import P_EF
 
     R_WE = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
     p_WE = p_WF[ki] - R_WE @ np.asarray(P_EF, float)

@@ -29,6 +29,7 @@ import math
 from typing import Mapping, Sequence
 
 import numpy as np
+from scipy.signal import welch
 
 from palpate.systems.slide_streams import SlideStreams
 from palpate.systems.texture import TEXTURES, ExcitationParams, synthetic_slide
@@ -46,8 +47,6 @@ STREAMS = ("pressure", "accel", "gyro")
 def welch_psd(x, fs: float, nperseg: int) -> tuple[np.ndarray, np.ndarray]:
     """Welch PSD (f [Hz], P [units^2/Hz]) of ``x`` (n,) or (n, k): Hann segments of ``nperseg``
     (clipped to n), 50 % overlap, linear detrend; a multi-axis stream's PSDs are summed."""
-    from scipy.signal import welch
-
     x = np.asarray(x, float)
     if x.ndim == 1:
         x = x[:, None]

@@ -15,6 +15,7 @@ import dataclasses
 import math
 
 import numpy as np
+from scipy.special import ndtr
 
 from palpate.errors import input_error
 from palpate.models.tactile_module import PAD_SIZE
@@ -144,8 +145,6 @@ def texture_height(texture: Texture, s, y) -> np.ndarray:
 
 
 def _ndtr(x):
-    from scipy.special import ndtr
-
     return ndtr(x)
 
 

@@ -41,6 +41,8 @@ import re
 from typing import Mapping, Sequence
 
 import numpy as np
+from scipy.optimize import minimize
+from scipy.signal import welch
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,8 +177,6 @@ def _detrend_linear(x):
 
 
 def _spatial_psd(x_s, ds: float, segment_m: float):
-    from scipy.signal import welch
-
     n = x_s.shape[0]
     nper = int(max(16, min(round(segment_m / ds), n)))
     k, P = welch(x_s, fs=1.0 / ds, window="hann", nperseg=nper, noverlap=nper // 2,
@@ -244,8 +244,6 @@ def slide_spectra(t, X, s, channels: Sequence[str], *, segment_m: float = 0.025,
     """:class:`SlideSpectra` of one slide: X (n, C) channels (``channels`` order) at uniform
     times t (n,) [s]; s (n,) arc length [m]. Welch, Hann, 50 % overlap, linear detrend;
     spatial segments of ``segment_m`` of path, time segments of ``hz_segment_s``."""
-    from scipy.signal import welch
-
     t, X, s = np.asarray(t, float), np.asarray(X, float), np.asarray(s, float)
     rate = 1.0 / float(np.median(np.diff(t)))
     i0, i1 = slide_window(t, s, trim_s=trim_s)
@@ -346,8 +344,6 @@ def welch_hz_features(X, rate_hz: float, channels: Sequence[str], *, n_bands: in
     """The issue's baseline features: per channel group, log10 of the Welch PSD's energy in
     ``n_bands`` log-spaced bands from ``f_min_hz`` to 0.9 x Nyquist [Hz] (no speed, no
     normalisation). X (n, C) over the slide at ``rate_hz``."""
-    from scipy.signal import welch
-
     X = np.asarray(X, float)
     nper = int(max(16, min(round(segment_s * rate_hz), X.shape[0])))
     f, P = welch(X, fs=rate_hz, window="hann", nperseg=nper, noverlap=nper // 2,
@@ -374,8 +370,6 @@ class LogisticRegression:
         """Fit on X (n, d) and labels y; ``init``: a fitted model of the same classes and
         features to start from (leave-one-out folds converge in a few steps from the full fit;
         the optimum is the same)."""
-        from scipy.optimize import minimize
-
         X = np.asarray(X, float)
         y = list(y)
         if X.ndim != 2 or X.shape[0] != len(y) or X.shape[0] == 0:

@@ -14,6 +14,8 @@ from typing import Sequence
 import numpy as np
 
 from palpate.errors import input_error
+from palpate.fileio import atomic_write_bytes
+from palpate.mesh_io import obj_bytes
 
 Region = tuple[float, float, float, float]
 
@@ -268,9 +270,6 @@ def _resolution_pair(resolution, name: str) -> tuple[int, int]:
 def write_obj(path, vertices: np.ndarray, triangles: np.ndarray, comment: str = "") -> Path:
     """Write a triangle mesh as OBJ text (1-based faces, coordinates round-trip exactly),
     atomically, through the one mesh writer (:mod:`palpate.mesh_io`). Units as given."""
-    from palpate.fileio import atomic_write_bytes
-    from palpate.mesh_io import obj_bytes
-
     path = Path(path)
     atomic_write_bytes(path, obj_bytes(vertices, triangles, comment=comment, digits=17))
     return path

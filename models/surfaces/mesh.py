@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from scipy import ndimage
 
 from palpate.errors import input_error
 from palpate.models.surfaces.base import (DEFAULT_CENTRE, DEFAULT_SIZE, PAD_FIT_RADIUS, Region,
@@ -212,8 +213,6 @@ class MeshSurface(Surface):
         that square hits, the fitted slope is at most ``max_slope_deg`` and no neighbour jumps
         by more than such a slope rises plus ``step_tolerance``.
         """
-        from scipy import ndimage
-
         Z, tri = self._caster.cast(X, Y)
         hit = tri >= 0
         h = float(X[0, 1] - X[0, 0]) if X.shape[1] > 1 else self.spacing

@@ -9,7 +9,9 @@ import math
 from pathlib import Path
 
 import numpy as np
+import trimesh
 
+from palpate import mesh_io
 from palpate.errors import input_error
 
 
@@ -124,8 +126,6 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     if suffix == ".stl":
         _check_stl_layout(path)
     try:
-        import trimesh
-
         mesh = trimesh.load(str(path), file_type=suffix[1:], force="mesh", process=False)
         vertices = np.asarray(mesh.vertices, float)
         faces = np.asarray(mesh.faces, np.int64)
@@ -150,8 +150,6 @@ def write_mesh(path, vertices: np.ndarray, triangles: np.ndarray, comment: str =
     """Write a triangle mesh as OBJ (coordinates round-trip exactly), STL (binary) or PLY
     (ASCII) by the path's suffix, atomically, through the one mesh writer
     (:mod:`palpate.mesh_io`); units as given."""
-    from palpate import mesh_io
-
     path = Path(path)
     options = {"digits": 17} if path.suffix.lower() == ".obj" else {}
     return mesh_io.write_mesh(path, vertices, triangles, comment=comment, **options)

@@ -8,14 +8,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import palpate.data
 from palpate.models.surfaces.base import _pair
 from palpate.models.surfaces.mesh import MeshSurface
 
 
 def ycb_dir() -> Path:
     """Folder of the bundled YCB meshes (``data/ycb/`` of the repository)."""
-    import palpate.data
-
     return Path(palpate.data.__file__).resolve().parent / "ycb"
 
 

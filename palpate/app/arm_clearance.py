@@ -10,7 +10,12 @@ import math
 import numpy as np
 
 from palpate.app.reach import FLOOR_CLEARANCE_M
+from palpate.errors import UnreachableError
+from palpate.models import arm, tactile_module as tm
+from palpate.models.arm import P_BASE_JOINT1
+from palpate.models.tactile_module import P_EF, PAD_SIZE, TILT_LIMIT
 from palpate.rotations import rot_y, rot_z, rpy_matrix
+from palpate.systems.arm_ik import fk_p_WT, solve_probe_ik
 
 ARM_CLEARANCE_M = 0.003
 """Least gap between an arm or mount box and the object's top in a planned pose [m]."""
@@ -32,9 +37,6 @@ def _box_points(size, spacing: float = 0.008) -> np.ndarray:
 def _arm_boxes() -> tuple:
     """(name, frame, points in that frame) of the arm links', fingers' and module mount's
     collision boxes (models/arm.py, models/tactile_module.py)."""
-    from palpate.models import arm
-    from palpate.models import tactile_module as tm
-
     out = []
     for name, (size, xyz, rpy) in arm.LINK_BOXES.items():
         P = _box_points(size) @ rpy_matrix(rpy).T + np.asarray(xyz)
@@ -52,8 +54,6 @@ def _arm_boxes() -> tuple:
 def link_frames(q) -> dict[str, np.ndarray]:
     """4x4 poses in W of link1..link5 and E for joint positions ``q`` [rad] (the chain of
     models/arm.py; E agrees with palpate.systems.arm_ik.fk_X_WE)."""
-    from palpate.models import arm
-
     q1, q2, q3, q4 = (float(v) for v in q)
 
     def X(R, p):
@@ -132,11 +132,6 @@ def plan_poses(surface, plan, safe_z: float, q0, *, table_z: float = 0.0,
     """The poses a survey of ``plan`` passes through (labelled): the start pose, the move from
     it and between probes at the travel height ``safe_z``, each probe's transit point and its
     touch of the object's top (the highest point under the pad) [IK, face down]."""
-    from palpate.models.tactile_module import P_EF, PAD_SIZE
-    from palpate.systems.arm_ik import solve_probe_ik
-
-    from palpate.errors import UnreachableError
-    from palpate.systems.arm_ik import fk_p_WT
 
     half = 0.5 * PAD_SIZE[0]
     poses = [("the start pose servo.q0", np.asarray(q0, float))]
@@ -185,8 +180,6 @@ def first_arm_hit(surface, plan, safe_z, q0, *, table_z=0.0):
 def pad_yaw(x: float, y: float) -> float:
     """The yaw [rad] about z_W of the pad's square face over (x, y) with the end effector
     pointing down: joint1's, atan2(y, x - 0.012) (docs/ARCHITECTURE.md)."""
-    from palpate.models.arm import P_BASE_JOINT1
-
     return math.atan2(y - P_BASE_JOINT1[1], x - P_BASE_JOINT1[0])
 
 
@@ -204,8 +197,6 @@ def touch_heights(surface, x: float, y: float, *, table_z: float = 0.0, n: int =
     """(lowest, highest) height [m, W] of the object or the table under the footprint of the
     pad face centred at (x, y), facing down (``n`` x ``n`` samples of its square face, turned
     with the arm's yaw; NaN off the object is the table)."""
-    from palpate.models.tactile_module import PAD_SIZE
-
     X, Y = _footprint(x, y, 0.5 * PAD_SIZE[0], n)
     z = np.asarray(surface.height(X, Y), float)
     z = np.where(np.isfinite(z), np.maximum(z, table_z), table_z)
@@ -226,8 +217,6 @@ def lowest_face_height(surface, x: float, y: float, *, table_z: float = 0.0) -> 
     (:data:`CENTRE_SUPPORT_M`) it comes to rest on it, no lower; with its centre beyond an
     edge it may slip off the edge, down to the lowest surface under the footprint (a pad
     beside a wall goes down to the table)."""
-    from palpate.models.tactile_module import PAD_SIZE, TILT_LIMIT
-
     lo, hi = touch_heights(surface, x, y, table_z=table_z)
     half_diagonal = 0.5 * math.hypot(PAD_SIZE[0], PAD_SIZE[1])
     tipped = hi - half_diagonal * math.sin(TILT_LIMIT)
@@ -248,9 +237,6 @@ def probe_poses(surface, tg, p_from, q_from, safe_z: float, *, table_z: float = 
     and the controller's stop), sampled every ``spacing_m`` [m] (IK, face down, seeded from the
     pose before).  Returns (labelled poses, F above the probe at the travel height, its joints
     there); raises UnreachableError when a point is out of reach."""
-    from palpate.models.tactile_module import P_EF
-    from palpate.systems.arm_ik import solve_probe_ik
-
     name = f"probe (line {tg.line}, index {tg.index})"
     p_from = np.asarray(p_from, float)
     above = np.array([tg.x, tg.y, safe_z])

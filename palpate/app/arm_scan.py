@@ -21,8 +21,11 @@ import dataclasses
 import os
 from pathlib import Path
 
+import dynamixel_sdk
+
 from palpate.errors import SafetyStop
 from palpate.hardware.xm430 import MODEL as XM430_MODEL
+from palpate.ports import hold_port
 
 # Baud Rate register values (address 8) and their rates; scanned in this order.
 BAUD_REGISTER = {1_000_000: 3, 57_600: 1, 115_200: 2, 2_000_000: 4, 3_000_000: 5,
@@ -79,9 +82,6 @@ def latency_timer_ms(port: str, sysfs: Path = SYSFS_USB_SERIAL) -> int | None:
 
 def scan_arm(port: str, *, bauds=STANDARD_BAUDS, sysfs: Path = SYSFS_USB_SERIAL) -> ArmScan:
     """Broadcast-ping every rate in ``bauds`` on ``port``; the servos found and the advice."""
-    import dynamixel_sdk
-
-    from palpate.ports import hold_port
 
     with hold_port(port, what="the Dynamixel bus"):  # never beside a running deploy
         return _scan(dynamixel_sdk, port, bauds, sysfs)

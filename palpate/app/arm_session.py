@@ -19,7 +19,11 @@ import time
 
 import numpy as np
 
+from palpate.diagrams.survey import ArmProbeKinematics, controller_config
 from palpate.errors import SafetyStop
+from palpate.hardware.dynamixel_arm import JOINT_LOWER, JOINT_NAMES, JOINT_UPPER, DynamixelArm
+from palpate.hardware.tactile_stream import TactileStream
+from palpate.models import tactile_module as tm
 
 STREAM_CHECK_S = 0.5  # preflight window of the sensor stream [s]
 
@@ -27,9 +31,6 @@ STREAM_CHECK_S = 0.5  # preflight window of the sensor stream [s]
 def device_preflight(scenario) -> dict:
     """Check the devices without moving: servos (ping, model, hardware error, present position
     within the joint limits) and the sensor stream (alive, counted drops/corruption)."""
-    from palpate.hardware.dynamixel_arm import JOINT_LOWER, JOINT_NAMES, JOINT_UPPER, DynamixelArm
-    from palpate.hardware.tactile_stream import TactileStream
-
     cfg = scenario.hardware
     arm = DynamixelArm(cfg)
     report = {}
@@ -77,8 +78,6 @@ def lift_path(q, safe_z: float, *, kin, speed_mps: float = LIFT_SPEED_MPS,
     is not pointing down (within ``max_tilt_deg`` of x_E = -z_W): then the arm is not in a
     probing posture and the survey's own first move applies.
     """
-    from palpate.models import tactile_module as tm
-
     R_WE, p_WE = kin.forward(np.asarray(q, dtype=float))
     tilt = math.degrees(math.acos(np.clip(-R_WE[2, 0], -1.0, 1.0)))
     p_WF = p_WE + R_WE @ np.asarray(tm.P_EF, dtype=float)
@@ -97,9 +96,6 @@ def lift_clear(scenario, *, rate: float = 1.0) -> int:
     """Before the survey: if the pad face is below the travel height with the end effector
     pointing down (a survey stopped mid-probe), raise it straight up, slowly. Returns the number
     of goals sent (0: nothing to do)."""
-    from palpate.diagrams.survey import ArmProbeKinematics, controller_config
-    from palpate.hardware.dynamixel_arm import DynamixelArm
-
     arm = DynamixelArm(scenario.hardware)
     q = arm.open()
     try:
@@ -132,8 +128,6 @@ def stop_arm(scenario) -> str:
     stop (a fault, a signal) that arrives while no session has the bus open, e.g. between the
     lift-off and the survey, or while the estimate is written: the servos may hold with their
     torque on. Returns what was done."""
-    from palpate.hardware.dynamixel_arm import DynamixelArm
-
     arm = None
     try:
         arm = DynamixelArm(scenario.hardware)

@@ -32,9 +32,18 @@ import math
 from pathlib import Path
 
 import numpy as np
+import yaml
 
+from palpate.app.arm_session import Pacer
+from palpate.diagrams.calibration import run_calibration_poses
+from palpate.diagrams.hil import check_real_time_rate
+from palpate.diagrams.scenario import load_scenario
 from palpate.errors import input_error
-from palpate.fileio import atomic_write_text
+from palpate.fileio import atomic_write_text, read_user_text
+from palpate.models import tactile_module as tm
+from palpate.outputs import check_output_file
+from palpate.systems.arm_ik import fk_X_WE
+from palpate.systems.pose_sequence import PoseSequence
 from palpate.systems.sensor_calibration import (SECTIONS, Calibration, barometer_drift,
                                                 chip_alignment, fit_ellipsoid, gyro_bias)
 
@@ -44,8 +53,6 @@ __all__ = ["Calibration", "load_calibration", "save_calibration", "calibration_t
 
 
 def calibration_to_yaml(cal: Calibration) -> str:
-    import yaml
-
     return ("# palpate tactile-module calibration (docs/module.md); frames: C chip, S pad\n"
             + yaml.safe_dump(dataclasses.asdict(cal), sort_keys=False))
 
@@ -84,13 +91,10 @@ def _number(x) -> bool:
 def load_calibration(path) -> Calibration:
     """Read a calibration YAML; every error names the file, the key and the fix. Sections left
     out keep their identity defaults."""
-    import yaml
-
     path = Path(path)
     if not path.is_file():
         raise input_error(f"{path} does not exist", where="--calibration",
                           fix="give a file written by `palpate calibrate --out FILE`")
-    from palpate.fileio import read_user_text
 
     text = read_user_text(path, fix="give a file written by `palpate calibrate --out FILE`",
                           max_bytes=16 * 1024 * 1024)  # binary, a pipe, huge: a sentence
@@ -222,8 +226,6 @@ def calibrate_on_arm(scenario, *, rest_s: float = 5.0, dwell_s: float = 0.5,
     :func:`rotation_poses` are visited (each goal written at once: the servos' profile does the
     motion) and the arm holds its last pose at the end (on a fault: ``hardware.on_fault``).
     ``rate`` < 1 paces the run slower than the wall clock, for hardware in the loop."""
-    from palpate.app.arm_session import Pacer
-
     return _calibrate_through_station(scenario, rest_s=rest_s, dwell_s=dwell_s,
                                       hardware=True, max_speed=math.inf,
                                       timeout_s=move_timeout_s, pacer=Pacer(rate),
@@ -246,11 +248,6 @@ def _calibrate_through_station(scenario, *, rest_s, dwell_s, hardware, max_speed
                                pacer, q0) -> CalibrationRun:
     """The procedure as one diagram run (palpate.diagrams.calibration): the station driven
     through the segments of :func:`calibration_segments`, then the fits."""
-    from palpate.diagrams.calibration import run_calibration_poses
-    from palpate.models import tactile_module as tm
-    from palpate.systems.arm_ik import fk_X_WE
-    from palpate.systems.pose_sequence import PoseSequence
-
     segments = calibration_segments(rest_s=rest_s, dwell_s=dwell_s)
     sequence = PoseSequence(poses=tuple(q for q, _ in segments),
                             record_s=tuple(s for _, s in segments),
@@ -273,10 +270,6 @@ def calibrate_from_options(*, simulated: bool, scenario_path=None, arm_port=None
     poses (a calibration that cannot be saved is not recorded), the procedure on the simulated
     station of the scenario or on the arm at ``arm_port`` / ``sensor_port``, the YAML saved to
     ``out``; returns (the file written, the run)."""
-    from palpate.diagrams.hil import check_real_time_rate
-    from palpate.diagrams.scenario import load_scenario
-    from palpate.outputs import check_output_file
-
     for name, value in (("--rest", rest_s), ("--dwell", dwell_s)):
         if not (math.isfinite(value) and 0.1 <= value <= 120):
             raise input_error(f"{name} is {value}", where=name, fix="give 0.1 to 120 seconds")

@@ -13,13 +13,21 @@ from pathlib import Path
 import numpy as np
 
 from palpate.app.arm_session import device_preflight, lift_clear, stop_arm
+from palpate.app.calibration import load_calibration
 from palpate.app.deploy_session import describe, record_survey, safe
 from palpate.app.deploy_setup import check_plan, load_configuration
+from palpate.app.estimate import estimate_file, write_std_map
+from palpate.app.preflight import check_survey_size
+from palpate.app.scout import conclude, scout_scenario
+from palpate.diagrams.hil import check_real_time_rate
+from palpate.diagrams.scenario import scenario_to_yaml
+from palpate.diagrams.survey import make_plan
 from palpate.errors import PalpateError, SafetyStop, StopSignal, input_error
 from palpate.fileio import atomic_write_text, write_manifest
 from palpate.io.recorded_rows import CONTACT_HEADER, MISS_HEADER, read_recorded, read_rows
 from palpate.outputs import check_not_an_input, check_output_dir, check_written_by, output_lock
 from palpate.ports import hold_port
+from palpate.systems.surface_estimator import DEFAULT_METHOD, METHODS
 
 TOOL = "palpate deploy"
 
@@ -27,22 +35,15 @@ TOOL = "palpate deploy"
 def run_deploy(args: argparse.Namespace) -> int:
     """The whole of ``palpate deploy``: exit status 0, or raises (SafetyStop, StopSignal,
     KeyboardInterrupt) after the arm was stopped, the message saying how to resume."""
-    from palpate.diagrams.survey import make_plan
-
-    from palpate.diagrams.hil import check_real_time_rate
 
     check_real_time_rate(args.real_time_rate)
     if args.method is not None:
-        from palpate.systems.surface_estimator import METHODS
-
         if args.method not in METHODS:
             raise input_error(f"--method is {args.method!r}", where="--method",
                               fix=f"use one of {', '.join(METHODS)}")
     scenario, out, resuming = load_configuration(args)
     calibration = None
     if getattr(args, "calibration", None):
-        from palpate.app.calibration import load_calibration
-
         calibration = load_calibration(args.calibration)
     check_output_dir(out, where="--resume" if resuming else "--out")  # before any device
     check_not_an_input(out, [args.scenario, getattr(args, "calibration", None)],
@@ -50,8 +51,6 @@ def run_deploy(args: argparse.Namespace) -> int:
     check_written_by(out, TOOL, where="--resume" if resuming else "--out")
     plan = check_plan(scenario, make_plan(scenario),
                       top_z=_scouted_top(out) if resuming else None)
-    from palpate.app.preflight import check_survey_size
-    from palpate.systems.surface_estimator import DEFAULT_METHOD
 
     size = check_survey_size(scenario, args.method or DEFAULT_METHOD, hardware=True,
                              where="--grid" if args.grid else "scenario survey.lines/points")
@@ -59,8 +58,6 @@ def run_deploy(args: argparse.Namespace) -> int:
         print(f"deploy: {size}")
     scout = None
     if getattr(args, "scout", False):
-        from palpate.app.scout import scout_scenario
-
         if scenario.survey.adaptive.enabled:
             raise input_error("--scout with an adaptive survey", where="--scout",
                               fix="scout with a grid survey, or give --safe-height instead")
@@ -101,8 +98,6 @@ def _run_locked(args, scenario, plan, out: Path, resuming: bool, calibration=Non
                 scout=None) -> int:
     """The survey, holding the directory's lock: preflight, (scouting,) record, estimate,
     deploy.json."""
-    from palpate.diagrams.scenario import scenario_to_yaml
-
     _, done = read_recorded(out, plan, cut=True) if resuming else ([], set())
     remaining = [tg for tg in plan if (tg.line, tg.index) not in done]
     report = device_preflight(scenario)
@@ -187,8 +182,6 @@ def _scout(scenario, scout, plan, out: Path, rate: float, calibration=None
     them in ``out/scout/`` like a survey, then set the survey's safe height from the top found
     and check the object covers the region and the grid is reachable (raises otherwise).
     Returns (what was found, the probes to run: the plan check with the top found)."""
-    from palpate.app.scout import conclude
-
     sc, targets = scout
     result: dict = {"travel_height_m": sc.survey.safe_height_m}
     result["lift_off_steps"] = lift_clear(sc, rate=rate)
@@ -218,9 +211,6 @@ def _scouted_top(out: Path) -> float | None:
 
 def _write_estimate(out: Path, method: str | None) -> None:
     """surface.obj, patches.json, summary.json from all contacts, as `palpate estimate` does."""
-    from palpate.app.estimate import estimate_file, write_std_map
-    from palpate.systems.surface_estimator import DEFAULT_METHOD
-
     rows, _ = read_recorded(out)
     if len(rows) < 4:
         print(f"deploy: {len(rows)} contacts; a surface needs at least 2 lines of 2 contacts")

@@ -12,12 +12,21 @@ from pathlib import Path
 
 import numpy as np
 
+from palpate.app import error_maps
 from palpate.app.arm_session import Pacer
+from palpate.diagrams.hardware_station import close_hardware_station
+from palpate.diagrams.runner import make_simulator, run_until_done
+from palpate.diagrams.survey import build_survey, survey_logs, survey_time_budget
 from palpate.errors import PalpateError, SafetyStop, StopSignal
 from palpate.fileio import atomic_output_dir
+from palpate.hardware.tactile_stream import HEALTH_FIELDS
 from palpate.io.append_log import AppendLog
+from palpate.io.contacts import read_contacts
+from palpate.io.mcap import write_survey_mcap
 from palpate.io.recorded_rows import (LEGACY_CONTACT_HEADER, MISS_HEADER, contact_header,
                                       contact_row, miss_row)
+from palpate.io.streams import write_streams
+from palpate.systems.surface_estimator import DEFAULT_METHOD, estimate_from_arrays
 
 CHUNK_S = 0.1  # simulated time between checks for new contacts [s]
 
@@ -38,10 +47,6 @@ def record_survey(scenario, remaining, out: Path, result: dict, rate: float,
     """Run the survey of ``remaining`` targets; record into ``out``; fill ``result``.
     ``scouting``: the targets are palpate.app.scout's touches, printed as such (``scout touch
     K of N``) rather than as grid contacts."""
-    from palpate.diagrams.hardware_station import close_hardware_station
-    from palpate.diagrams.runner import make_simulator, run_until_done
-    from palpate.diagrams.survey import build_survey, survey_time_budget
-
     # The probe controller visits only the probes not yet recorded (a resumed survey).
     sd = build_survey(scenario, hardware=True, calibration=calibration, plan=remaining)
     station = sd.station
@@ -132,9 +137,6 @@ def _finish(out, sd, context, simulator, stream_system, result, wall0, n_contact
             pacer=None):
     """Fill ``result`` (pacing, counts, times, stream health, currents), write ``out/streams/``
     and return this run's (logs, contacts, R_WN) for the MCAP log, or None if they failed."""
-    from palpate.diagrams.survey import survey_logs
-    from palpate.hardware.tactile_stream import HEALTH_FIELDS
-
     if pacer is not None:
         result["pacing"] = {"rate": pacer.rate, "slips": pacer.slips,
                             "slipped_s": pacer.slipped_s}
@@ -149,8 +151,6 @@ def _finish(out, sd, context, simulator, stream_system, result, wall0, n_contact
         arm_status = arm.last_status(arm.GetMyContextFromRoot(context))
         if arm_status is not None:
             result["present_current_A"] = [float(v) for v in arm_status.current_A]
-        from palpate.io.streams import write_streams
-
         logs = survey_logs(sd, context)
         with atomic_output_dir(out / "streams") as tmp:
             write_streams(tmp, logs)
@@ -180,11 +180,6 @@ def write_deploy_mcap(out, logs: dict, contacts, *, R_WN=None, method: str | Non
     estimate (``method``, default that of ``palpate estimate``) fitted to every contact recorded
     in ``out/contacts.csv`` (a resumed survey's earlier runs included), coloured by the GP's
     std on the scale of ``report/std_map.png`` (no truth on the real arm). Returns the counts."""
-    from palpate.app import error_maps
-    from palpate.io.contacts import read_contacts
-    from palpate.io.mcap import write_survey_mcap
-    from palpate.systems.surface_estimator import DEFAULT_METHOD, estimate_from_arrays
-
     mesh = rgb = None
     csv = Path(out) / "contacts.csv"
     if csv.exists():

@@ -12,15 +12,18 @@ from pathlib import Path
 
 import numpy as np
 
+from palpate.app.arm_clearance import BoxTop, TableOnly
+from palpate.app.preflight import _why, check_survey_plan, reach_advice
 from palpate.cli_options import apply_adaptive_options, apply_follow_up_option
+from palpate.diagrams.scenario import load_scenario
+from palpate.diagrams.survey import ArmProbeKinematics, controller_config
 from palpate.errors import UnreachableError, input_error
 from palpate.fileio import resolved
+from palpate.systems.survey_plan import parse_grid, parse_region
+
 
 def load_configuration(args: argparse.Namespace):
     """(scenario, output directory, resuming) from the options."""
-    from palpate.diagrams.scenario import load_scenario
-    from palpate.systems.survey_plan import parse_grid, parse_region
-
     if args.resume:
         out = Path(args.resume)
         given = getattr(args, "out", None)
@@ -80,10 +83,6 @@ def check_plan(scenario, plan, *, top_z: float | None = None, log=print) -> tupl
     ``survey.region`` with its top at ``top_z`` [m, W] (the scout's highest touch; None before
     scouting: the table alone). ``log(line)`` gets each sentence of the check (a probe moved or
     dropped). Returns the probes to run."""
-    from palpate.diagrams.survey import ArmProbeKinematics, controller_config
-    from palpate.app.arm_clearance import BoxTop, TableOnly
-    from palpate.app.preflight import check_survey_plan
-
     kin = ArmProbeKinematics()
     cfg = controller_config(scenario)
     q = None
@@ -92,8 +91,6 @@ def check_plan(scenario, plan, *, top_z: float | None = None, log=print) -> tupl
             try:
                 q = kin.solve(np.array([tg.x, tg.y, z]), q)
             except UnreachableError as error:
-                from palpate.app.preflight import _why, reach_advice
-
                 raise UnreachableError(
                     f"probe line {tg.line}, index {tg.index} at ({tg.x:.4f}, {tg.y:.4f}) m, "
                     f"{what} z = {z:.4f} m: {_why(error)}; "

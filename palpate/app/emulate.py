@@ -28,9 +28,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import signal
 import sys
+import threading
 import time
 
+from palpate.app.preflight import prepare_simulation
+from palpate.app.simulate_options import scenario_from_args
+from palpate.diagrams.hil import HardwareInTheLoop, check_real_time_rate
 from palpate.errors import input_error
 
 #: Pad force [N] above which the simulated pad counts as touching (a probe stops at about 1-2 N,
@@ -159,9 +164,6 @@ def emulate_scenario(args):
     """The scenario of ``palpate emulate``'s options (``--scenario``, ``--surface``,
     ``--surface-mesh`` and its placement, as ``palpate simulate``), a mesh laid on the table
     where the arm reaches it; the placement's lines go to stderr. Raises InputError."""
-    from palpate.app.preflight import prepare_simulation
-    from palpate.app.simulate_options import scenario_from_args
-
     for name in ("grid", "region", "safe_height", "method", "adaptive", "budget", "tolerance",
                  "seed_grid", "mesh_xyz", "mesh_rpy", "mesh_scale", "place", "surface",
                  "surface_mesh"):
@@ -180,8 +182,6 @@ def run_emulate(args, *, out=None, err=None) -> int:
     """The whole of ``palpate emulate``: the ports printed on ``out`` (stdout), what else there
     is to say on ``err`` (stderr), then the watch until a stop signal; 0 after a stop signal,
     2 when the emulator itself failed. Raises InputError on bad input (before anything runs)."""
-    from palpate.diagrams.hil import HardwareInTheLoop, check_real_time_rate
-
     out = out or sys.stdout
     err = err or sys.stderr
     rate = check_real_time_rate(args.real_time_rate)
@@ -197,8 +197,6 @@ def run_emulate(args, *, out=None, err=None) -> int:
 
     hil = None
     # Ctrl-C is how it ends, even where SIGINT came ignored (a background job of a script).
-    import signal
-    import threading
 
     if threading.current_thread() is threading.main_thread():
         before = signal.signal(signal.SIGINT, signal.default_int_handler)

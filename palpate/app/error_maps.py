@@ -6,11 +6,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import matplotlib
 import numpy as np
+from matplotlib.ticker import MaxNLocator
+from mpl_toolkits.axes_grid1 import make_axes_locatable
+
 from palpate.app.report import _plt, _save, angle_between_deg
-
-
-
 
 # ---- error and uncertainty maps (frame W, seen from above) -------------------------------------
 HEIGHT_ERROR_CMAP = "RdBu_r"
@@ -83,8 +84,6 @@ def map_scales(fields: dict) -> dict:
 def colors_for(values, scale) -> np.ndarray:
     """sRGB colours (n, 3) in [0, 1] of ``values`` (SI units) on a scale of :func:`map_scales`;
     NaN values are grey."""
-    import matplotlib
-
     cmap, vmin, vmax, unit, _ = scale
     v = np.asarray(values, float).reshape(-1) * unit
     t = np.clip((v - vmin) / max(vmax - vmin, 1e-12), 0.0, 1.0)
@@ -116,8 +115,6 @@ def error_maps_figure(fields: dict, p_W, *, title: str = ""):
     none), each with its labelled colour bar and the probe points (contacts ``p_W`` (n, 3),
     W [m]) as black dots."""
     plt = _plt()
-    from matplotlib.ticker import MaxNLocator
-    from mpl_toolkits.axes_grid1 import make_axes_locatable
 
     scales = map_scales(fields)
     panels = [k for k in ("height_error_m", "normal_error_deg") if fields.get(k) is not None]

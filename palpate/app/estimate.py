@@ -11,12 +11,15 @@ from pathlib import Path
 
 import numpy as np
 
-from palpate.io.contacts import QUALITY_COLUMN, has_column, read_contacts
+from palpate.app import error_maps
+from palpate.app.pad_calibration import apply_pad_calibration, read_pad_calibration
+from palpate.app.survey_metrics import mesh_std_support as per_vertex
 from palpate.errors import InputError, input_error
 from palpate.fileio import atomic_output_dir
+from palpate.io.contacts import QUALITY_COLUMN, has_column, read_contacts
+from palpate.mesh_io import obj_bytes, ply_bytes
 from palpate.outputs import check_output_dir, check_written_by, output_lock
 from palpate.systems.bezier import BezierSurface, fit_bezier_surface
-from palpate.mesh_io import obj_bytes, ply_bytes
 from palpate.systems.contact_quality import QUALITIES
 from palpate.systems.surface_estimator import estimate_from_arrays, parse_method
 
@@ -96,8 +99,6 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
         print(f"{tool}: {Path(contacts).name}: {assumed}", file=sys.stderr)
     cal = None
     if pad_calibration is not None:
-        from palpate.app.pad_calibration import apply_pad_calibration, read_pad_calibration
-
         cal = read_pad_calibration(pad_calibration)
         p = apply_pad_calibration(p, n, cal)
     t0 = time.perf_counter()
@@ -174,8 +175,6 @@ def file_quality(recorded, has_quality: bool) -> tuple[np.ndarray, str]:
 
 def mesh_std_support(estimate, vertices, p_W, quality, drops, *, n_W=None):
     """Per-vertex (std_m, support) of the estimate's mesh (palpate.app.survey)."""
-    from palpate.app.survey_metrics import mesh_std_support as per_vertex
-
     return per_vertex(estimate, vertices, p_W, quality, drops, n_W=n_W)
 
 
@@ -183,8 +182,6 @@ def write_std_map(*, contacts, out, method: str) -> Path:
     """``out/report/std_map.png``: the estimate's std over the contacts' x-y bounding box in W
     with the probe points (:func:`palpate.app.error_maps.plot_error_maps` without a truth, as on the
     real arm); for a method without std the figure says so. Returns the path."""
-    from palpate.app import error_maps
-
     p, n, lines, idx, _, recorded = read_contacts(contacts, quality=True)
     quality, _ = file_quality(recorded, has_column(contacts, QUALITY_COLUMN))
     estimate = estimate_from_arrays(p, n, lines, idx, method=method,

@@ -12,7 +12,13 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
+
+from palpate.app import report
+from palpate.systems.contact_quality import classify_contacts
+from palpate.systems.surface_estimator import contacts_to_arrays, estimate_from_arrays
 
 FIGURE = "follow_ups.png"
 
@@ -26,9 +32,6 @@ def follow_up_targets(result) -> list:
 
 def estimate_before(result, *, method: str, plane: str = "mean"):
     """The estimate of the contacts recorded before the follow-ups, or None (too few)."""
-    from palpate.systems.contact_quality import classify_contacts
-    from palpate.systems.surface_estimator import contacts_to_arrays, estimate_from_arrays
-
     k = int(getattr(result.status.record, "follow_up_at", 0))
     contacts = tuple(result.contacts)[:k]
     if len(contacts) < 4:
@@ -81,8 +84,6 @@ def follow_up_metrics(result, *, method: str, surface, region, estimate_after, b
            "rmse_before_mm": float("nan"), "rmse_after_mm": float("nan"),
            "follow_ups": rows}
     if surface is not None and region is not None:
-        from palpate.app import report
-
         if before is not None:
             out["rmse_before_mm"] = report.surface_errors(before.height, surface.height,
                                                           region)["rmse_mm"]
@@ -98,10 +99,7 @@ def plot_follow_ups(rep: Path, result, metrics: dict, *, method: str, region,
     minus before [mm], W) with the grid's contacts, and each follow-up's target (a triangle
     pointing its pitch's low edge when pitched), arrows from the contacts that caused it and
     its number; dropped ones are listed in the title. None when there is nothing to draw."""
-    import matplotlib
-
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     if metrics is None or region is None:
         return None

@@ -21,7 +21,9 @@ import numpy as np  # noqa: E402
 from palpate.errors import input_error  # noqa: E402
 from palpate.fileio import atomic_write_text  # noqa: E402
 from palpate.io.imu_csv import format_quaternions, read_imu_csv  # noqa: E402
-from palpate.outputs import check_output_dir, check_output_file  # noqa: E402
+from palpate.outputs import check_output_dir, check_output_file, user_path  # noqa: E402
+from palpate.systems import madgwick  # noqa: E402
+from palpate.systems.madgwick import correction_step_rad  # noqa: E402
 
 # Relative mismatch between --rate and the file's time stamps that is refused.
 RATE_TOLERANCE = 0.05
@@ -99,8 +101,6 @@ def _check_gaps(t: np.ndarray, rate: float, name: str) -> None:
 def _check_beta(beta: float, rate: float) -> None:
     """Refuse a gain whose per-sample correction flips the estimate; warn when it makes the
     estimate jitter by more than WARN_STEP_DEG at rest (madgwick.correction_step_rad)."""
-    from palpate.systems.madgwick import correction_step_rad
-
     step = math.degrees(correction_step_rad(beta, rate))
     bdt = beta / rate
     limit = rate * math.sin(math.radians(MAX_STEP_DEG) / 2)
@@ -183,8 +183,6 @@ def fuse_file(imu_csv, *, rate: float, beta: float = 0.1, zeta: float = 0.0, sti
     ``rate`` [Hz] with gain ``beta`` [rad/s], bias drift gain ``zeta`` [rad/s^2], the gyroscope
     bias calibrated over the first ``still`` seconds (0: none); with ``out`` the text is also
     written there atomically (nothing on failure)."""
-    from palpate.systems import madgwick
-
     _check_option("--rate", rate, positive=True)
     _check_option("--beta", beta, positive=False)
     _check_option("--zeta", zeta, positive=False)
@@ -201,7 +199,6 @@ def fuse_file(imu_csv, *, rate: float, beta: float = 0.1, zeta: float = 0.0, sti
                               fix="write the quaternions to another file (the input would be "
                                   "replaced)")
         check_output_dir(path.parent if str(path.parent) else ".", where="--out")
-        from palpate.outputs import user_path
 
         user_path(path, where="--out")  # a name over 255 bytes: a sentence, before is_dir()
         if path.is_dir():

@@ -23,13 +23,20 @@ magnetometer, pressure against time).
 from __future__ import annotations
 
 import dataclasses
+import io
 import math
 import time
 from pathlib import Path
 
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
+import serial
 
+from palpate.errors import input_error
+from palpate.fileio import atomic_write_bytes
 from palpate.hardware import tactile_stream as ts
+from palpate.ports import hold_port
 
 EXPECTED_RATE_HZ = ts.DEFAULT_RATE_HZ
 # Plausibility at rest (frame S, SI units).
@@ -86,11 +93,7 @@ def check_module(port: str, *, seconds: float = 3.0, baudrate: int = 115_200,
                  sleep=time.sleep) -> ModuleCheck:
     """Listen to ``port`` for ``seconds`` and diagnose the module's stream (module docstring).
     ``baudrate`` and ``seconds`` are checked first: a sentence naming the range."""
-    import math
 
-    import serial
-
-    from palpate.errors import input_error
 
     if isinstance(baudrate, bool) or not isinstance(baudrate, int) or \
             not 1200 <= baudrate <= 10_500_000:
@@ -102,7 +105,6 @@ def check_module(port: str, *, seconds: float = 3.0, baudrate: int = 115_200,
         raise input_error(f"--seconds is {seconds!r}", where="--seconds",
                           fix="listen for 0.2 to 600 s (3 is plenty)")
 
-    from palpate.ports import hold_port
 
     with hold_port(port, what="the tactile module's stream"):  # never beside a running deploy
         return _check(serial, port, seconds, baudrate, expected_rate_hz, clock, sleep)
@@ -250,12 +252,8 @@ def format_check(r: ModuleCheck) -> str:
 def plot_check(r: ModuleCheck, path: Path) -> Path:
     """The recorded seconds as a PNG: the three MARG sensors in S and the pressure, over host
     time [s]."""
-    import matplotlib
-
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    from palpate.fileio import atomic_write_bytes
 
     t = np.asarray(r.host_t)
     fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
@@ -275,7 +273,6 @@ def plot_check(r: ModuleCheck, path: Path) -> Path:
     axes[0].set_title(f"tactile module on {r.port}: {r.frames} frames, {r.dropped} dropped, "
                       f"{r.corrupt} corrupt")
     fig.tight_layout()
-    import io
 
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=100)

@@ -24,12 +24,14 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
-from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
+from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
 
 from palpate.checks import require_in_range
 from palpate.errors import input_error
-from palpate.fileio import read_user_text
-from palpate.fileio import atomic_write_text
+from palpate.fileio import atomic_write_text, read_user_text
+from palpate.io.contacts import read_contacts
+from palpate.models import surfaces
+from palpate.outputs import check_output_file
 from palpate.systems.pad_model import tilt_offset_touch_points
 
 
@@ -159,7 +161,6 @@ def read_pad_calibration(path) -> PadCalibration:
     """Read a pad calibration YAML; InputError naming the file on a bad file."""
     path = Path(path)
     text = read_user_text(path, fix="pass a file written by palpate calibrate pad")
-    from pydrake.common.yaml import yaml_load
 
     fix = "pass a file written by palpate calibrate pad"
     try:
@@ -203,15 +204,11 @@ def calibrate_pad_file(contacts, out, *, sphere: str | None = None,
     """The library under ``palpate calibrate pad``: read the contacts CSV of a sphere survey,
     fit on the sphere ``sphere`` ("X,Y,Z,R", metres in W) or of the named truth ``surface``,
     write the YAML calibration to ``out`` atomically and return it."""
-    from palpate.io.contacts import read_contacts
-
     if (sphere is None) == (surface is None):
         raise input_error("give exactly one reference", where="--sphere / --surface",
                           fix="pass --sphere X,Y,Z,R (a ball on the arm) or --surface sphere_cap")
     p, n, _, _, _ = read_contacts(contacts)
     if surface is not None:
-        from palpate.models import surfaces
-
         centre, radius = sphere_of_surface(surfaces.get_surface(surface))
     else:
         centre, radius = parse_sphere(sphere)
@@ -226,8 +223,6 @@ def calibrate_pad_from_options(contacts, out=None, *, sphere: str | None = None,
     """The library under ``palpate calibrate pad``: the options checked (a contacts file, a
     reference, an output that is not the input), then :func:`calibrate_pad_file`; returns (the
     calibration, the file written: ``out`` or out/pad_calibration.yaml)."""
-    from palpate.outputs import check_output_file
-
     if contacts is None:
         raise input_error("no contacts file", where="palpate calibrate pad",
                           fix="give the contacts CSV of a sphere survey: palpate calibrate pad "

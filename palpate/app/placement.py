@@ -26,14 +26,23 @@ import math
 from pathlib import Path
 
 import numpy as np
+from scipy import ndimage
 
 from palpate.app.arm_clearance import first_arm_hit
 from palpate.app.reach import (FLOOR_CLEARANCE_M, joint1_xy, max_reach_height, mm_down, mm_up,
                                narrower_than_pad, one_per_line, reach_radii, size_fix,
                                stored_pose_note)
 from palpate.app.resting_poses import resting_poses, rpy_of
+from palpate.diagrams.scenario import ServoConfig, SurveyConfig
 from palpate.errors import InputError, UnreachableError, input_error
+from palpate.models import arm
+from palpate.models.surfaces.height_field import largest_rectangle
+from palpate.models.surfaces.mesh import MeshSurface, rotation_rpy
+from palpate.models.surfaces.mesh_files import read_mesh_cached
+from palpate.models.tactile_module import P_EF, PAD_SIZE
 from palpate.rotations import rot_z
+from palpate.systems.arm_ik import solve_probe_ik
+from palpate.systems.survey_plan import plan_lines
 
 CLEARANCE_M = 0.01
 """Least clearance of the pad face over the object's highest point in transit [m]
@@ -78,8 +87,6 @@ class Placement:
 
 
 def _surface(path, rpy, scale, xyz, max_slope=AUTO_MAX_SLOPE_DEG):
-    from palpate.models.surfaces.mesh import MeshSurface
-
     return MeshSurface(path, rpy_deg=rpy, scale=scale, xyz=xyz, window=(0, 0, 1e-3, 1e-3),
                        check_window=False, max_slope_deg=max_slope)
 
@@ -108,9 +115,6 @@ class _Candidate:
 
 def _pad_on(hit: np.ndarray) -> np.ndarray:
     """Samples (``GRID_M`` apart) where the whole pad face centred there is over the object."""
-    from scipy import ndimage
-
-    from palpate.models.tactile_module import PAD_SIZE
 
     k = int(round(0.5 * PAD_SIZE[0] / GRID_M))
     return ndimage.minimum_filter(hit.astype(np.uint8), size=2 * k + 1, mode="constant",
@@ -120,8 +124,6 @@ def _pad_on(hit: np.ndarray) -> np.ndarray:
 def _region_on(surface, safe_z, table_z, *, margin=REACH_MARGIN_M):
     """(region, area) of the largest rectangle of the object's gentle top that the face reaches
     from ``safe_z`` down (None, 0 if none), frame W."""
-    from palpate.models.surfaces.height_field import largest_rectangle
-
     radii = reach_radii(table_z + FLOOR_CLEARANCE_M, safe_z)
     if radii is None:
         return None, 0.0
@@ -165,7 +167,6 @@ def _search(path, scale, rpy, table_z, place, max_slope=AUTO_MAX_SLOPE_DEG
         xs = [place[0]]
         ys = [place[1]]
     else:
-        from palpate.models import arm
 
         size, xyz, _ = arm.LINK_BOXES["link1"]
         front = xyz[0] + size[0] / 2 + 0.01          # keep the footprint ahead of the base
@@ -221,11 +222,6 @@ def place_object(mesh, *, scale: float = 1.0, rpy_deg=None, place=None, table_z:
     centre in W instead of the best spot (yaw turns the object about the vertical).
     Raises InputError saying why nothing works, with the reachable heights and, for an
     orientation that is too tall, one that is not."""
-    from palpate.models.surfaces.mesh import rotation_rpy
-    from palpate.systems.arm_ik import solve_probe_ik
-    from palpate.models.tactile_module import P_EF
-    from palpate.systems.survey_plan import plan_lines
-
     path = str(Path(mesh))
     yaw = float(place[2]) if place is not None and len(place) > 2 else 0.0
     if rpy_deg is not None:
@@ -233,7 +229,6 @@ def place_object(mesh, *, scale: float = 1.0, rpy_deg=None, place=None, table_z:
         orientations = [(rpy_of(R), "in the orientation given (--mesh-rpy), lowered onto the "
                                     "table")]
     else:
-        from palpate.models.surfaces.mesh_files import read_mesh_cached
 
         V, T = read_mesh_cached(Path(path))
         poses, not_own = resting_poses(scale * V, T, where=f"--surface-mesh {Path(path).name}")
@@ -308,10 +303,6 @@ def apply_placement(scenario, *, place=None, rpy_given: bool = False,
     mesh_rpy_deg; survey.region, safe_height_m and servo.q0 unless given) and return the lines
     to print: how it was chosen and the scenario snippet that keeps it. Does nothing (returns
     []) when the mesh has a placement of its own and no ``place``."""
-    from palpate.diagrams.scenario import ServoConfig, SurveyConfig
-    from palpate.models.tactile_module import P_EF
-    from palpate.systems.arm_ik import solve_probe_ik
-
     s, v = scenario.surface, scenario.survey
     if place is None and not needs_placement(scenario):
         return []

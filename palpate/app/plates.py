@@ -22,6 +22,8 @@ from typing import Sequence
 import numpy as np
 
 from palpate.fileio import atomic_write_bytes, atomic_write_text
+from palpate.models.surfaces import get_surface
+from palpate.systems.texture import TEXTURES, get_texture, texture_height
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,8 +42,6 @@ class PlateSpec:
 
 def height_field(texture, spec: PlateSpec = PlateSpec()):
     """(x (nx,), y (ny,), z (nx, ny)) [m] of the plate's top surface."""
-    from palpate.systems.texture import texture_height
-
     res = spec.resolution_m if texture.kind == "grating" else spec.resolution_3d_m
     x = np.linspace(0.0, spec.length_m, int(round(spec.length_m / res)) + 1)
     if texture.kind == "grating":                       # the lines are straight along y
@@ -62,8 +62,6 @@ def surface_field(texture, surface, spec: PlateSpec = PlateSpec(), *, y_step_m: 
     height added vertically. Gratings use ``y_step_m`` across the lines (the surface's own
     variation), 3D textures ``spec.resolution_3d_m``; coordinates shifted so the region's corner
     is the origin."""
-    from palpate.systems.texture import texture_height
-
     x0, y0, x1, y1 = surface.region
     grating = texture.kind == "grating"
     res = spec.resolution_m if grating else spec.resolution_3d_m
@@ -135,9 +133,6 @@ def write_plates(out, *, names: Sequence[str] = ("A", "B", "C", "D"),
     texture and plate, for the print log). ``surface``: print the textures on that named truth
     surface instead of a flat plate (``<surface>_<T>.stl``; thesis: the curved ramp). Each
     file is written atomically."""
-    from palpate.systems.texture import TEXTURES, get_texture
-
-    from palpate.models.surfaces import get_surface
 
     surf = None if surface is None else get_surface(surface)
     textures = [get_texture(name) for name in names]        # every name checked first

@@ -9,14 +9,32 @@ from __future__ import annotations
 import contextvars
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 
+from palpate.app.arm_clearance import (ARM_CLEARANCE_M as ARM_CLEARANCE, TOUCH_CLEARANCE_M,
+                                       OnObject, arm_hits, probe_hit, touch_heights)
+from palpate.app.estimate import MAX_CONTACTS, MAX_GP_CONTACTS
+from palpate.app.placement import (CLEARANCE_M as clear, _surface, apply_placement, place_object,
+                                   suggest_region)
+from palpate.app.reach import max_reach_height, mm_down, mm_up
+from palpate.diagrams.station import station_surface
+from palpate.diagrams.survey import (ArmProbeKinematics, controller_config, make_plan,
+                                     module_geometry, survey_time_budget)
 from palpate.errors import InputError, UnreachableError, input_error
-# The mesh checks live with the mesh, which runs them on every placed mesh; re-exported here.
-from palpate.models.surfaces.mesh import (MAX_SURFACE_EXTENT_M, MIN_SURFACE_EXTENT_M,  # noqa: F401
-                                          check_surface_vertices)
 
+# The mesh checks live with the mesh, which runs them on every placed mesh; re-exported here.
+from palpate.models.surfaces.mesh import (  # noqa: F401
+    MAX_SURFACE_EXTENT_M,
+    MIN_SURFACE_EXTENT_M,
+    check_surface_vertices,
+)
+from palpate.models.tactile_module import P_EF, PAD_SIZE
+from palpate.systems.arm_ik import fk_p_WT, fk_X_WE, reachable_x_intervals, solve_probe_ik
+from palpate.systems.probe_planning import ProbePlanner
+from palpate.systems.surface_estimator import parse_method
+from palpate.systems.survey_plan import ProbeTarget
 
 CLEARANCE_M = 0.01
 """Least clearance of the pad face over the surface's highest point at the safe height [m]."""
@@ -27,9 +45,6 @@ def check_clearance(scenario, *, where: str) -> None:
     in transit a touch is an unexpected contact and stops the survey). The height advised is
     rounded up to the millimetre; when no height both clears the object and lets the pad reach
     down, the advice is how to lay the object instead."""
-    from palpate.diagrams.station import station_surface
-    from palpate.app.reach import mm_up, max_reach_height
-
     top = surface_top(station_surface(scenario), tuple(scenario.survey.region))
     table = scenario.table.top_z
     safe = table + scenario.survey.safe_height_m
@@ -52,9 +67,6 @@ def placement_advice(scenario) -> str:
     orientation and let palpate lay the object where the arm reaches it, or, when that
     orientation is too tall for the pad to reach down from above it, the resting face palpate
     would choose (palpate.app.placement.place_object)."""
-    from palpate.app.placement import CLEARANCE_M as clear, place_object
-    from palpate.app.reach import max_reach_height
-
     s = scenario.surface
     table = scenario.table.top_z
     if not s.mesh:
@@ -95,7 +107,6 @@ def placement_advice(scenario) -> str:
                 f"(objects up to {zmax - table - clear:.3f} m tall); scale it (--mesh-scale) "
                 f"or survey a smaller object")
     zmax = max_reach_height(table)
-    from palpate.app.placement import _surface
 
     top = float(_surface(s.mesh, rpy, s.mesh_scale, (0.0, 0.0, 0.0)).bounds[5]) - \
         float(_surface(s.mesh, rpy, s.mesh_scale, (0.0, 0.0, 0.0)).bounds[2])
@@ -134,9 +145,6 @@ def _fmt_list(values, digits: int | None = None) -> str:
 
 def check_reach(scenario, plan, *, where: str) -> None:
     """Every target reachable, pointing down, at the safe height and 1 cm above the table."""
-    from palpate.models.tactile_module import P_EF
-    from palpate.systems.arm_ik import solve_probe_ik
-
     top = scenario.table.top_z
     for z in (top + scenario.survey.safe_height_m, top + 0.01):
         for tg in plan:
@@ -159,9 +167,6 @@ def reach_advice(scenario, tg, z: float) -> str:
     """What to do about a probe ``tg`` out of reach at height ``z`` [m, W]: the x the face
     reaches there (rounded inward) and a region cut to it; a lower travel height or a lower
     object when nothing reaches down from ``z``."""
-    from palpate.app.reach import mm_down, mm_up, max_reach_height
-    from palpate.systems.arm_ik import reachable_x_intervals
-
     top = scenario.table.top_z
     zmax = max_reach_height(top)
     spans = reachable_x_intervals(tg.y, z, step=2e-3, tol=1e-4)
@@ -181,9 +186,6 @@ def reach_advice(scenario, tg, z: float) -> str:
 def _clipped_region(region, z: float) -> str:
     """", e.g. --region ..." : the region cut to the x the face reaches at height z over all
     its y (corners and the x axis; an annulus), rounded inward to the mm; "" if none."""
-    from palpate.app.reach import mm_down, mm_up
-    from palpate.systems.arm_ik import reachable_x_intervals
-
     x0, y0, x1, y1 = (float(v) for v in region)
     lo, hi = x0, x1
     for y in {y0, y1} | ({0.0} if y0 < 0.0 < y1 else set()):
@@ -203,9 +205,6 @@ def keep_region_on_surface(scenario, plan) -> str | None:
     to the part of it every pad footprint lies on (frame W, metres), said as a sentence; None
     when every probe is on it already, the surface is a mesh, or nothing of the region is
     left (then :func:`check_region_on_surface` refuses with its fix)."""
-    from palpate.diagrams.station import station_surface
-    from palpate.models.tactile_module import PAD_SIZE
-
     if scenario.surface.mesh:
         return None
     surface = station_surface(scenario)
@@ -214,7 +213,6 @@ def keep_region_on_surface(scenario, plan) -> str | None:
     a, b, c, d = x0 + half, y0 + half, x1 - half, y1 - half
     if all(a - 1e-9 <= tg.x <= c + 1e-9 and b - 1e-9 <= tg.y <= d + 1e-9 for tg in plan):
         return None
-    from palpate.app.reach import mm_down, mm_up
 
     rx0, ry0, rx1, ry1 = (float(v) for v in scenario.survey.region)
     new = (mm_up(max(a, rx0)), mm_up(max(b, ry0)), mm_down(min(c, rx1)), mm_down(min(d, ry1)))
@@ -230,9 +228,6 @@ def keep_region_on_surface(scenario, plan) -> str | None:
 def check_region_on_surface(scenario, plan, *, where: str) -> None:
     """A named analytic surface exists over its own region only: every probe's pad footprint
     (the pad's half width around it) must lie on it. Refuses naming the surface's extent."""
-    from palpate.diagrams.station import station_surface
-    from palpate.models.tactile_module import PAD_SIZE
-
     if scenario.surface.mesh:
         return
     surface = station_surface(scenario)
@@ -242,7 +237,6 @@ def check_region_on_surface(scenario, plan, *, where: str) -> None:
                                      y0 + half - 1e-9 <= tg.y <= y1 - half + 1e-9)]
     if not off:
         return
-    from palpate.app.reach import mm_down, mm_up
 
     tg = off[0]
     a, b, c, d = mm_up(x0 + half), mm_up(y0 + half), mm_down(x1 - half), mm_down(y1 - half)
@@ -298,8 +292,6 @@ def _inward(tg, cx: float, cy: float, step: float) -> list:
     """``tg`` moved ``step`` [m] toward the region's centre (cx, cy): straight at it, then
     along y alone and along x alone (off an edge parallel to an axis), each only while the
     centre is at least ``step`` away that way."""
-    from palpate.systems.survey_plan import ProbeTarget
-
     out = []
     for dx, dy in ((cx - tg.x, cy - tg.y), (0.0, cy - tg.y), (cx - tg.x, 0.0)):
         dist = float(np.hypot(dx, dy))
@@ -338,20 +330,10 @@ def check_survey_plan(scenario, plan, *, q0=None, surface=None) -> PlanVerdict:
 
     Returns a :class:`PlanVerdict`; raises InputError when no probe is left (naming the first
     reason)."""
-    from palpate.diagrams.survey import ArmProbeKinematics, controller_config, module_geometry
-    from palpate.app.arm_clearance import (ARM_CLEARANCE_M as ARM_CLEARANCE,
-                                           TOUCH_CLEARANCE_M, OnObject, arm_hits, probe_hit,
-                                           touch_heights)
-    from palpate.models.tactile_module import P_EF
-    from palpate.systems.arm_ik import fk_p_WT
-    from palpate.systems.probe_planning import ProbePlanner
-
     cfg = controller_config(scenario)
     geo = module_geometry(scenario)
     q0 = np.asarray(scenario.servo.q0 if q0 is None else q0, float)
     if surface is None:
-        from palpate.diagrams.station import station_surface
-
         surface = OnObject(station_surface(scenario))
     press = max(0.002, geo.compression_m_per_kPa * cfg.max_excess_kPa)
     table, safe = cfg.table_z_m, cfg.safe_z_m
@@ -361,8 +343,6 @@ def check_survey_plan(scenario, plan, *, q0=None, surface=None) -> PlanVerdict:
     q, p = q0, fk_p_WT(q0, P_EF)
     hits = arm_hits(surface, q0)
     if hits and scenario.surface.mesh:      # the object over the arm itself: lay it elsewhere
-        from pathlib import Path
-
         raise input_error(f"the mesh overlaps the arm: {hits[0][0]} would meet the object "
                           f"({1e3 * hits[0][1]:.0f} mm deep with its "
                           f"{1e3 * ARM_CLEARANCE:.0f} mm clearance) in the start pose servo.q0",
@@ -504,9 +484,6 @@ def _given(scenario, *, place, rpy_given, region_given, safe_given, mesh_xyz_giv
 
 def _prepare(scenario, *, place, rpy_given, region_given, safe_given, where_region,
              where_scenario, log):
-    from palpate.diagrams.survey import make_plan
-    from palpate.app.placement import apply_placement
-
     for line in apply_placement(scenario, place=place, rpy_given=rpy_given,
                                 region_given=region_given, safe_given=safe_given):
         log(line)
@@ -547,10 +524,6 @@ def check_survey_size(scenario, method: str, *, where: str, hardware: bool = Fal
     """Refuse a survey the estimator cannot take (the GP: more than
     ``palpate.app.estimate.MAX_GP_CONTACTS`` probes; it refits per contact during the survey) and
     return, for a large one, a sentence saying how long it will take (None when small)."""
-    from palpate.diagrams.survey import survey_time_budget
-    from palpate.app.estimate import MAX_GP_CONTACTS
-    from palpate.systems.surface_estimator import parse_method
-
     v = scenario.survey
     probes = v.lines * v.points
     if parse_method(method)[0] == "gp" and probes > MAX_GP_CONTACTS:
@@ -558,7 +531,6 @@ def check_survey_size(scenario, method: str, *, where: str, hardware: bool = Fal
                           f"estimator's limit of {MAX_GP_CONTACTS} contacts", where=where,
                           fix="survey fewer probes, or use --method thesis-highest (linear in "
                               "the contacts)")
-    from palpate.app.estimate import MAX_CONTACTS
 
     if probes > MAX_CONTACTS:  # the estimate at the end would refuse them: say so first
         raise input_error(f"a {v.lines}x{v.points} grid is {probes} probes, above the limit of "
@@ -610,8 +582,6 @@ def mesh_placement(scenario, plan, *, region_given: bool = True) -> list[str]:
     and one naming every probe of ``plan`` that falls off the object onto the table. Refuses
     (InputError) a plan none of whose probes lands on the object, naming a region that does.
     Empty for a named analytic surface."""
-    from palpate.diagrams.station import station_surface
-
     surface = station_surface(scenario)
     if not hasattr(surface, "bounds") or not scenario.surface.mesh:
         return []
@@ -632,8 +602,6 @@ def mesh_placement(scenario, plan, *, region_given: bool = True) -> list[str]:
         if not np.isfinite(z) or z <= table + 1e-3:
             off.append(tg)
     if off and len(off) == len(plan):
-        from palpate.app.placement import suggest_region
-
         got = suggest_region(surface, table)
         if got is not None:
             (a, b, c, d), safe = got
@@ -671,9 +639,6 @@ def _region_on_top(scenario, surface):
     largest reachable rectangle of the top the pad lands on whole
     (palpate.app.placement.suggest_region) when that overlap is at least a pad across each way,
     else that rectangle itself; None when the top has none."""
-    from palpate.app.placement import suggest_region
-    from palpate.models.tactile_module import PAD_SIZE
-
     got = suggest_region(surface, scenario.table.top_z)
     if got is None:
         return None
@@ -693,10 +658,6 @@ def start_pose(scenario, plan, *, clearance: float = CLEARANCE_M):
     otherwise ``q0`` is the travel-height pose above the first probe (the face centre at
     ``survey.safe_height_m`` over it, pointing down) and ``note`` says why and names the
     scenario fix."""
-    from palpate.diagrams.station import station_surface
-    from palpate.models.tactile_module import P_EF
-    from palpate.systems.arm_ik import fk_X_WE, solve_probe_ik
-
     q0 = np.asarray(scenario.servo.q0, float)
     X = fk_X_WE(q0)
     p_F = X[:3, 3] + X[:3, :3] @ np.asarray(P_EF, float)

@@ -7,8 +7,14 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 
 import numpy as np
+from scipy import ndimage
+
+from palpate.models.arm import P_BASE_JOINT1
+from palpate.models.tactile_module import P_EF, PAD_SIZE
+from palpate.systems.arm_ik import ik_candidates
 
 FLOOR_CLEARANCE_M = 0.003
 """The controller's descent floor above the table [m] (ProbePlanner: table_clearance_m)."""
@@ -25,8 +31,6 @@ def mm_down(v: float) -> float:
 
 
 def joint1_xy() -> tuple[float, float]:
-    from palpate.models.arm import P_BASE_JOINT1
-
     return float(P_BASE_JOINT1[0]), float(P_BASE_JOINT1[1])
 
 
@@ -35,9 +39,6 @@ def _radii_at(z_mm10: int) -> tuple[float, float] | None:
     """(r_min, r_max) [m] about joint1's axis where the face centre F reaches, pointing down, at
     z = z_mm10 / 1e4 m (IK within the joint limits along +x from joint1: a scan at 5 mm, the
     edges bisected to 0.05 mm), None if nowhere."""
-    from palpate.models.tactile_module import P_EF
-    from palpate.systems.arm_ik import ik_candidates
-
     jx, jy = joint1_xy()
     z = z_mm10 / 1e4
 
@@ -105,8 +106,6 @@ def pad_width_on(hit: np.ndarray, grid_m: float) -> float:
     """The side of the largest pad-aligned square [m] whose samples all lie on the object's
     footprint (``hit``: samples ``grid_m`` apart over the object; the span between its outer
     samples), from the chessboard distance to the nearest sample off it."""
-    from scipy import ndimage
-
     if not hit.any():
         return 0.0
     d = ndimage.distance_transform_cdt(np.pad(hit, 1).astype(np.uint8), metric="chessboard")
@@ -116,8 +115,6 @@ def pad_width_on(hit: np.ndarray, grid_m: float) -> float:
 def narrower_than_pad(hit: np.ndarray, grid_m: float) -> str:
     """The reason when no part of the object is as wide as the pad face (the pad cannot land
     flat anywhere on it, wherever it is put), else ""."""
-    from palpate.models.tactile_module import PAD_SIZE
-
     pad = float(PAD_SIZE[0])
     k = int(round(0.5 * pad / grid_m))
     width = pad_width_on(hit, grid_m)
@@ -131,9 +128,6 @@ def narrower_than_pad(hit: np.ndarray, grid_m: float) -> str:
 def size_fix(reasons: list[str], scale: float) -> str:
     """The fix when no resting pose works: a larger scale when every pose is narrower than the
     pad (the width it needs, from the widest part found), else a smaller object."""
-    import re
-
-    from palpate.models.tactile_module import PAD_SIZE
 
     widths = [float(m.group(1)) for r in reasons
               for m in [re.search(r"narrower than the pad: its widest part seen from above is "

@@ -19,12 +19,17 @@ Figures (thesis chapter 5, one survey line, the middle one as in the thesis):
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from pathlib import Path
 from typing import Callable, Sequence
 
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.collections import LineCollection
+from matplotlib.transforms import ScaledTranslation
 
 from palpate.fileio import atomic_write_bytes, atomic_write_text
 
@@ -121,17 +126,12 @@ def write_metrics(path, metrics: dict) -> None:
 
 # ---- plots -------------------------------------------------------------------------------------
 def _plt():
-    import matplotlib
-
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     return plt
 
 
 def _save(fig, path: Path) -> Path:
-    import io
-
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
     _plt().close(fig)
@@ -319,8 +319,6 @@ def plot_path_and_pitch(out_dir: Path, streams: dict, contact_times: Sequence,
     of travel, each probe's end-effector position at its record lettered) and 5.7
     (end-effector and sensor pitch) over a line. ``pitch_*`` are sampled at
     ``streams['arm']['t']``; ``contact_times`` and ``window`` as in :func:`plot_line_signals`."""
-    from matplotlib.collections import LineCollection
-
     plt = _plt()
     out_dir = Path(out_dir)
     t0, t1 = window if window is not None else line_window(contact_times)
@@ -352,7 +350,6 @@ def plot_path_and_pitch(out_dir: Path, streams: dict, contact_times: Sequence,
         mx, mz = 0.08 * max(np.ptp(x), 5.0), 0.12 * max(np.ptp(z), 5.0)
         ax.set_xlim(x.min() - mx, x.max() + mx)
         ax.set_ylim(z.min() - mz - 3.0, z.max() + mz)
-        from matplotlib.transforms import ScaledTranslation
 
         # Under the axes and their x label, a fixed 33 points down whatever the axes' height
         # (equal scales make it vary): never over the path, never over the label.

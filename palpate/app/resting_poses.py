@@ -6,7 +6,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import trimesh
+from scipy.spatial import ConvexHull, QhullError
 
+from palpate.errors import input_error
 from palpate.rotations import rotation_between
 
 MIN_TIP_DEG = 0.5
@@ -64,10 +67,6 @@ def stable_orientations(vertices: np.ndarray, *, max_poses: int = MAX_POSES,
     x and y), ``com_height`` [m above the face], ``tip_deg``; lowest centre of mass first, poses
     of equal height and footprint counted once. (trimesh's own compute_stable_poses needs
     networkx; this quasi-static rule is the one it starts from.)"""
-    import trimesh
-    from scipy.spatial import ConvexHull, QhullError
-
-    from palpate.errors import input_error
 
     V = np.asarray(vertices, float)
     fix = ("give --mesh-rpy R,P,Y to place it as it is, or a mesh that encloses a volume "
@@ -164,8 +163,6 @@ def centre_of_mass(vertices: np.ndarray, faces=None) -> np.ndarray:
     """The object's centre of mass in its own frame [m]: of the solid a closed mesh bounds
     (uniform density), of the surface itself for an open mesh (a thin shell of uniform
     thickness: a scanned bowl's wall), of the convex hull when there are no faces."""
-    import trimesh
-
     V = np.asarray(vertices, float)
     if faces is not None and len(faces):
         mesh = trimesh.Trimesh(V, np.asarray(faces), process=False)
@@ -183,8 +180,6 @@ def own_pose(vertices: np.ndarray, faces=None) -> tuple[dict | None, str]:
     ``own`` True), else (None, the reason in words). Stable: it stands on three or more points
     (the vertices within SUPPORT_TOL_M of its lowest) whose convex hull holds the centre of
     mass (:func:`centre_of_mass`) with at least MIN_TIP_DEG of tipping margin."""
-    from scipy.spatial import ConvexHull, QhullError
-
     V = np.asarray(vertices, float)
     z0 = float(V[:, 2].min())
     feet = V[V[:, 2] <= z0 + SUPPORT_TOL_M][:, :2]

@@ -12,8 +12,13 @@ leaves the object) before the grid is run.
 from __future__ import annotations
 
 import copy
+import math
 
+from palpate.app.placement import CLEARANCE_M
+from palpate.app.reach import FLOOR_CLEARANCE_M, max_reach_height, mm_down, mm_up, reach_radii
 from palpate.errors import input_error
+from palpate.models.arm import P_BASE_JOINT1
+from palpate.systems.survey_plan import ProbeTarget
 
 SCOUT_MARGIN_M = 0.01
 """Added to the clearance over the highest scouting contact [m]: the object may rise between
@@ -25,8 +30,6 @@ TABLE_TOUCH_M = 0.002
 def scout_targets(region):
     """The centre of ``region`` (x0, y0, x1, y1) [m, W] then its corners, as probe targets
     (line 0, indices 0-4), in a short visiting order."""
-    from palpate.systems.survey_plan import ProbeTarget
-
     x0, y0, x1, y1 = (float(v) for v in region)
     pts = [(0.5 * (x0 + x1), 0.5 * (y0 + y1)), (x0, y0), (x1, y0), (x1, y1), (x0, y1)]
     return [ProbeTarget(0, i, x, y) for i, (x, y) in enumerate(pts)]
@@ -36,10 +39,6 @@ def scout_height(scenario, targets) -> float:
     """The highest travel height above the table [m] (5 mm steps down from the arm's highest,
     palpate.app.reach.max_reach_height) from which the face, pointing down, reaches every target
     down to the controller's floor. Raises InputError if none does."""
-    import math
-
-    from palpate.models.arm import P_BASE_JOINT1
-    from palpate.app.reach import FLOOR_CLEARANCE_M, max_reach_height, reach_radii
 
     table = scenario.table.top_z
     floor = table + FLOOR_CLEARANCE_M
@@ -73,9 +72,6 @@ def conclude(scenario, contacts, misses) -> dict:
     (line, index, reason). Raises InputError naming the scouting point where the object is
     not (no contact down to the floor, or a touch of the table) with a smaller region to give;
     another miss (force limit, blocked) touched the object at a height not recorded."""
-    from palpate.app.placement import CLEARANCE_M
-    from palpate.app.reach import mm_down, mm_up
-
     table = scenario.table.top_z
     region = [float(v) for v in scenario.survey.region]
     targets = {t.index: t for t in scout_targets(region)}

@@ -12,9 +12,15 @@ import sys
 
 import numpy as np
 
+from palpate.app.calibration import load_calibration
+from palpate.app.preflight import check_survey_size, prepare_simulation
 from palpate.app.progress import SurveyProgressBar
 from palpate.app.simulate_options import scenario_from_args
+from palpate.app.survey import simulate_survey
 from palpate.clock import process_wall_time_s
+from palpate.io.replay import make_meshcat
+from palpate.outputs import claim_output_dir
+from palpate.systems.surface_estimator import DEFAULT_METHOD
 
 EXIT_INCOMPLETE = 3
 """Exit status of a survey that ran but did not record every probe (outputs are written)."""
@@ -23,12 +29,6 @@ EXIT_INCOMPLETE = 3
 def run_simulate(args: argparse.Namespace) -> int:
     """The whole of ``palpate simulate``: the exit status (0, or EXIT_INCOMPLETE: the outputs
     written, not every probe recorded); raises InputError on bad input."""
-    from palpate.outputs import claim_output_dir
-    from palpate.app.preflight import check_survey_size, prepare_simulation
-    from palpate.io.replay import make_meshcat
-    from palpate.app.survey import simulate_survey
-    from palpate.systems.surface_estimator import DEFAULT_METHOD
-
     scenario = scenario_from_args(args)
     # Before the survey: a run that cannot be saved is not started, and a directory another
     # command wrote (a deploy's recorded contacts above all) or one of the inputs is refused.
@@ -36,8 +36,6 @@ def run_simulate(args: argparse.Namespace) -> int:
                      inputs=[args.scenario, args.surface_mesh, getattr(args, "calibration", None)])
     calibration = None
     if getattr(args, "calibration", None):
-        from palpate.app.calibration import load_calibration
-
         calibration = load_calibration(args.calibration)
     plan = prepare_simulation(
         scenario, place=getattr(args, "place_values", None), rpy_given=args.mesh_rpy is not None,

@@ -10,16 +10,16 @@ from pathlib import Path
 import numpy as np
 
 from palpate.cli_options import apply_adaptive_options, apply_follow_up_option
+from palpate.diagrams.scenario import load_scenario
+from palpate.diagrams.scenario_check import validate
 from palpate.errors import input_error
+from palpate.models.surfaces import MESH_SUFFIXES, SURFACES
+from palpate.systems.surface_estimator import METHODS
+from palpate.systems.survey_plan import parse_grid, parse_region
 
 
 def scenario_from_args(args: argparse.Namespace):
     """The scenario with the command-line options applied, checked (raises InputError)."""
-    from palpate.diagrams.scenario import load_scenario
-    from palpate.diagrams.scenario_check import validate
-    from palpate.models.surfaces import MESH_SUFFIXES, SURFACES
-    from palpate.systems.survey_plan import parse_grid, parse_region
-
     scenario = load_scenario(args.scenario)
     if args.surface is not None:
         if args.surface not in SURFACES:
@@ -80,8 +80,6 @@ def scenario_from_args(args: argparse.Namespace):
         scenario.seed = int(args.seed)
     validate(scenario, where=args.scenario or "scenario")
     if args.method is not None:
-        from palpate.systems.surface_estimator import METHODS
-
         if args.method not in METHODS:
             raise input_error(f"no method {args.method!r}", where="--method",
                               fix="choose one of: " + ", ".join(METHODS))

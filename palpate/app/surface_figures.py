@@ -6,9 +6,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+from matplotlib.ticker import MaxNLocator
+
 from palpate.app.report import _plt, _save
-
-
+from palpate.systems.bezier import evaluate_grid
 
 
 def _frame_3d(ax, pts, *, exaggerate_to: float | None = None, margin: float = 0.08) -> float:
@@ -79,7 +82,6 @@ def plot_markers(out_dir: Path, p_W: np.ndarray, n_W: np.ndarray, nets: np.ndarr
     pts = np.concatenate(pts)
     factor = _frame_3d(ax, pts) if len(pts) else 1.0   # an empty survey has nothing to frame
     ax.set_zlabel(_z_label(factor))
-    from matplotlib.ticker import MaxNLocator
 
     ax.zaxis.set_major_locator(MaxNLocator(4))
     ax.legend(fontsize=8, loc="upper left")
@@ -107,8 +109,6 @@ def plot_estimate(out_dir: Path, estimate, region, p_W: np.ndarray | None = None
     ax.plot_surface(X * 1e3, Y * 1e3, np.ma.masked_invalid(Z * 1e3), cmap="viridis", alpha=0.9,
                     linewidth=0, antialiased=True, rcount=n, ccount=n)
     handles = []
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch
 
     method = getattr(estimate, "method", type(estimate).__name__)
     handles.append(Patch(color=plt.get_cmap("viridis")(0.6), label=f"estimate ({method})"))
@@ -140,8 +140,6 @@ def plot_patches(out_dir: Path, nets: np.ndarray, p_W: np.ndarray | None = None,
     """The Bezier patches, each in its own colour, with its iso-curves (W, mm; z exaggerated by
     the factor its label states) into ``fig5_9_estimation.png``; :func:`plot_estimate` draws
     the estimate a survey reports."""
-    from palpate.systems.bezier import evaluate_grid
-
     plt = _plt()
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")

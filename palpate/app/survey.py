@@ -9,15 +9,28 @@ the streams of :mod:`palpate.io.streams`, the report's figures, the replay, the 
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
+from palpate.app import error_maps, report, surface_figures
+from palpate.app.follow_up_report import plot_follow_ups
 from palpate.app.survey_metrics import (drop_points, mesh_std_support, patches_and_mesh,
-                                       survey_metrics)
+                                        survey_metrics)
+from palpate.diagrams.station import station_surface
+from palpate.diagrams.survey import run_survey
+from palpate.fileio import atomic_output_dir
 from palpate.io.contacts import COLUMNS, contacts_text
+from palpate.io.mcap import write_survey_mcap
+from palpate.io.replay import (TRUTH_SURFACE_PATH, add_survey_overlays, control_points_of,
+                               frame_region, show_through, write_replay)
 from palpate.io.streams import write_streams
-
+from palpate.mesh_io import obj_bytes, ply_bytes
+from palpate.outputs import check_output_dir, check_written_by, output_lock
+from palpate.systems.pad_model import TRUTH_COLUMNS
+from palpate.systems.probe_controller import quat_to_R
+from palpate.systems.probe_state import Phase
 
 TOOL = "palpate simulate"
 """The command recorded in a simulated survey directory's manifest."""
@@ -29,9 +42,6 @@ def simulate_survey(*, scenario, out, method: str, meshcat=None, progress=None,
     output into ``out`` (atomically). Returns ``(result, metrics)``. ``calibration``: a sensor
     calibration (:mod:`palpate.app.calibration`) applied to the IMU ports. ``plan``: the probes
     to run (palpate.app.preflight.check_survey_plan's verdict; default the scenario's grid)."""
-    from palpate.diagrams.survey import run_survey
-    from palpate.outputs import check_output_dir, check_written_by, output_lock
-
     check_output_dir(out)  # before the survey runs, not after it (nothing would be saved)
     check_written_by(out, TOOL)  # never over a deploy's recorded data (or another command's)
     with output_lock(out, tool=TOOL):
@@ -51,8 +61,6 @@ surface's normal there, the normal error [deg], the settle time [s] and the qual
 def simulated_rows(contacts, p_true, n_true, normal_error_deg, quality, truth=None):
     """(columns, rows) of a simulated contacts.csv: :data:`SIMULATED_COLUMNS` and, with the
     face truth of :func:`palpate.app.survey_metrics.contact_truth`, its columns."""
-    from palpate.systems.pad_model import TRUTH_COLUMNS
-
     columns = SIMULATED_COLUMNS + (TRUTH_COLUMNS if truth is not None else ())
     per = (normal_error_deg if normal_error_deg is not None and len(normal_error_deg)
            == len(contacts) else [float("nan")] * len(contacts))
@@ -68,14 +76,6 @@ def simulated_rows(contacts, p_true, n_true, normal_error_deg, quality, truth=No
 
 def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
     """Write every output of a survey into ``out`` atomically; returns the metrics."""
-    from palpate.app import report
-    from palpate.diagrams.station import station_surface
-    from palpate.fileio import atomic_output_dir
-    from palpate.io.mcap import write_survey_mcap
-    from palpate.io.replay import (TRUTH_SURFACE_PATH, add_survey_overlays, control_points_of,
-                                frame_region, show_through, write_replay)
-    from palpate.mesh_io import obj_bytes, ply_bytes
-
     metrics, a = survey_metrics(result, scenario, method=method)
     p, n, lines, idx, p_true, n_true, quality = (a[k] for k in (
         "p", "n", "lines", "idx", "p_true", "n_true", "quality"))
@@ -126,8 +126,6 @@ def write_outputs(result, scenario, out, *, method: str, meshcat=None) -> dict:
                                           truth=truth, rmse_mm=metrics["surface"]["rmse_mm"],
                                           quality=quality, estimate=estimate))
         if metrics.get("follow_up"):       # issue 33: where the follow-ups went
-            from palpate.app.follow_up_report import plot_follow_ups
-
             _warn_on_error("report/follow_ups.png", plot_follow_ups, rep, result,
                            metrics["follow_up"], method=method, region=region,
                            estimate_after=estimate,
@@ -174,7 +172,6 @@ def _write_figures(rep: Path, result, contacts, nets, p, n, region=None, *, trut
             skipped.update({name: f"drawing failed ({type(error).__name__}: {error})"
                             for name in names})
 
-    from palpate.app import surface_figures
 
     none = "no contact was recorded" if not contacts else None
     attempt(["fig5_8_markers.png"],
@@ -208,10 +205,6 @@ def line_probes(result, line: int) -> np.ndarray:
 
 
 def _line_figures(rep: Path, result, contacts) -> None:
-    from palpate.app import report
-    from palpate.systems.probe_controller import quat_to_R
-    from palpate.systems.probe_state import Phase
-
     logs = result.logs
     lines = sorted({c.line for c in contacts})
     line = lines[len(lines) // 2]
@@ -249,8 +242,6 @@ def _line_figures(rep: Path, result, contacts) -> None:
 def _warn_on_error(what: str, fn, *args, **kwargs):
     """``fn(*args, **kwargs)``; on a failure say so on stderr and go on (None): the survey's
     contacts, estimate and streams matter more than one figure or log."""
-    import sys
-
     try:
         return fn(*args, **kwargs)
     except Exception as error:
@@ -279,9 +270,6 @@ def write_error_maps(rep: Path, estimate, scenario, p_W, mesh, *, std=None):
     the probe points; :func:`palpate.app.error_maps.plot_error_maps`) against the scenario's truth
     surface, or ``std_map.png`` when it has none. Returns the estimate mesh's vertex colours on
     the height-error scale of the figure (sRGB, (V, 3)) for the replay, or None."""
-    from palpate.app import error_maps
-    from palpate.diagrams.station import station_surface
-
     if estimate is None:
         return None
     try:

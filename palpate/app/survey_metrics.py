@@ -9,6 +9,17 @@ from pathlib import Path
 
 import numpy as np
 
+from palpate.app import report
+from palpate.app.follow_up_report import follow_up_metrics
+from palpate.diagrams.station import station_surface
+from palpate.diagrams.survey import follow_up_budget
+from palpate.models.tactile_module import R_ES, TILT_LIMIT
+from palpate.systems.bezier import BezierSurface, fit_bezier_surface
+from palpate.systems.contact_quality import (DROP_MISS_KINDS, QUALITIES, classify_contacts,
+                                             honest_std, press_evidence, support_mask)
+from palpate.systems.pad_model import face_truth, truth_classes
+from palpate.systems.probe_state import PHASES, Phase
+from palpate.systems.surface_estimator import contacts_to_arrays, estimate_from_arrays
 
 
 def _sample_at(t_log: np.ndarray, data: np.ndarray, t: float) -> np.ndarray:
@@ -72,8 +83,6 @@ def whole_truth(surface, scenario):
 def true_tilts(R_WE, R_WF) -> np.ndarray:
     """The pad's true tilt about its gimbal [rad] (N,): the larger of the face normal's two
     angles from the untilted face (z_F = -x_E, models/tactile_module.py), in E's y and z."""
-    from palpate.models.tactile_module import R_ES
-
     R_WE = np.asarray(R_WE, float).reshape(-1, 3, 3)
     R_WF = np.asarray(R_WF, float).reshape(-1, 3, 3)
     zE = np.einsum("nji,nj->ni", R_WE, R_WF[:, :, 2])            # z_F in E
@@ -88,9 +97,6 @@ def contact_truth(result, surface, scenario) -> dict | None:
     face pose ``sim_X_WF_true`` against :func:`whole_truth`), the pad's true tilt against its
     stop, the true height at the recorded (x, y), and the truth class
     (:func:`palpate.systems.pad_model.truth_classes`). None without the truth logs."""
-    from palpate.models.tactile_module import TILT_LIMIT
-    from palpate.systems.pad_model import face_truth, truth_classes
-
     height = whole_truth(surface, scenario)
     if height is None or "sim_X_WF_true" not in result.logs or not result.contacts:
         return None
@@ -114,9 +120,6 @@ def survey_press_evidence(contacts, probe_log, logs):
     """The :class:`~palpate.systems.contact_quality.PressEvidence` of every contact from a
     survey's streams (``X_WE``, ``pressure_kPa``, ``phase``, ``imu_gyro_S``: what the arm
     measures), None when they are not all there."""
-    from palpate.systems.contact_quality import press_evidence
-    from palpate.systems.probe_state import Phase
-
     need = ("X_WE", "pressure_kPa", "phase")
     if logs is None or any(k not in logs or not len(logs[k][0]) for k in need):
         return None
@@ -136,9 +139,6 @@ def contact_qualities(contacts, misses=(), plan=(), probe_log=(), logs=None
     too: the contacts (their recorded ``tainted``), the dwell's settle flag (``probe_log``),
     where probes found no surface (``misses`` placed by the ``plan``) and, with the survey's
     streams ``logs``, the press of each probe (:func:`survey_press_evidence`)."""
-    from palpate.systems.contact_quality import DROP_MISS_KINDS, classify_contacts
-    from palpate.systems.surface_estimator import contacts_to_arrays
-
     p, n, _, _ = contacts_to_arrays(contacts)
     where = {(t.line, t.index): (t.x, t.y) for t in plan}
     drops = [where[(m.line, m.index)] for m in misses
@@ -153,8 +153,6 @@ def contact_qualities(contacts, misses=(), plan=(), probe_log=(), logs=None
 
 def drop_points(result) -> np.ndarray:
     """(M, 2) x, y in W [m] of the probes of ``result`` that found no surface."""
-    from palpate.systems.contact_quality import DROP_MISS_KINDS
-
     where = {(t.line, t.index): (t.x, t.y) for t in result.plan}
     return np.asarray([where[(m.line, m.index)] for m in result.misses
                        if m.kind in DROP_MISS_KINDS and (m.line, m.index) in where],
@@ -162,8 +160,6 @@ def drop_points(result) -> np.ndarray:
 
 
 def patches_and_mesh(p, n, lines, idx, estimate, method):
-    from palpate.systems.bezier import BezierSurface, fit_bezier_surface
-
     patches = estimate if isinstance(estimate, BezierSurface) else fit_bezier_surface(
         p, n, lines, idx, middle="highest", guard=True)
     samples = 9
@@ -179,8 +175,6 @@ def probe_errors(estimate, surface, p_W, n_W) -> dict:
     """Per probe, at its recorded (x, y) (W): the raw pad-normal error against the surface's
     normal there, the estimated surface's normal error there, and the estimate's height error
     there (estimate - truth) [deg, deg, mm], with their medians / maxima / mean."""
-    from palpate.app import report
-
     x, y = p_W[:, 0], p_W[:, 1]
     n_true = np.asarray(surface.normal(x, y), float).reshape(-1, 3)
     raw = report.angle_between_deg(n_W, n_true)
@@ -273,8 +267,6 @@ def phase_times(t, code, records) -> dict:
     the median and max seconds it held over the cycles between consecutive recorded contacts
     ``records`` [s]; each sample of the phase log (times ``t`` [s], phase codes ``code``)
     holds until the next."""
-    from palpate.systems.probe_state import PHASES
-
     t = np.asarray(t, float).reshape(-1)
     code = np.rint(np.asarray(code, float).reshape(len(t), -1)[:, 0]).astype(int)
     if len(t) < 2:
@@ -308,10 +300,6 @@ def _adaptive_metrics(result, scenario) -> dict | None:
 def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
     """Metrics of a survey against the simulation truth (report/metrics.json), and the arrays
     they came from (p, n, lines, idx, p_true, n_true)."""
-    from palpate.app import report
-    from palpate.diagrams.station import station_surface
-    from palpate.systems.surface_estimator import contacts_to_arrays, estimate_from_arrays
-
     try:
         surface = station_surface(scenario)
     except Exception:      # a surface without analytic truth: metrics without truth columns
@@ -391,8 +379,6 @@ def survey_metrics(result, scenario, *, method: str) -> tuple[dict, dict]:
                                                   region, p, quality,
                                                   drop_points(result))
                               if estimate is not None and surface is not None else None)
-    from palpate.app.follow_up_report import follow_up_metrics
-    from palpate.diagrams.survey import follow_up_budget
 
     metrics["follow_up"] = follow_up_metrics(       # issue 33 (None: no follow-up planned)
         result, method=method, surface=surface, region=region, estimate_after=estimate,
@@ -413,8 +399,6 @@ def quality_estimate(result, *, method: str, quality, plane: str = "mean"):
     """The survey's estimate with its contacts' quality: the online estimate when every
     contact is ``ok``, else a fit that leaves ``tainted`` contacts out and takes ``edge`` and
     ``bridged`` ones as :func:`palpate.systems.contact_quality.quality_noise` says (W)."""
-    from palpate.systems.surface_estimator import contacts_to_arrays, estimate_from_arrays
-
     quality = np.asarray(quality).reshape(-1)
     if result.estimate is None or len(quality) < 4 or np.all(quality == "ok"):
         return result.estimate
@@ -435,8 +419,6 @@ GOOD_CONTACT = (2.0, 0.3e-3)
 def contact_errors(p_W, n_W, n_true, z_surface) -> tuple[np.ndarray, np.ndarray]:
     """(normal error [deg] against the true normal where the pad touched, |recorded z - the
     true surface at the recorded (x, y)| [m]) per contact (W)."""
-    from palpate.app import report
-
     ne = report.angle_between_deg(np.asarray(n_W, float).reshape(-1, 3),
                                   np.asarray(n_true, float).reshape(-1, 3))
     dz = np.abs(np.asarray(p_W, float).reshape(-1, 3)[:, 2] - np.asarray(z_surface, float))
@@ -471,8 +453,6 @@ def truth_summary(truth: dict, quality, p_W, n_W, n_true) -> dict:
 def quality_summary(quality, why, normal_error_deg=None) -> dict:
     """metrics.json's ``contacts.quality``: the count per class, each contact's class and
     reason and, with the truth's per-contact normal errors [deg], their median per class."""
-    from palpate.systems.contact_quality import QUALITIES
-
     quality = np.asarray(quality).reshape(-1)
     out = {"counts": {k: int(np.sum(quality == k)) for k in QUALITIES},
            "per_contact": [str(v) for v in quality], "reasons": list(why)}
@@ -496,8 +476,6 @@ def uncertainty_metrics(estimate, surface, region, p_W, quality, drops, n: int =
     lattice where the truth lies within mean +- 2 std and +- 3 std (the std of
     :func:`~palpate.systems.contact_quality.honest_std`, and the GP's own for comparison),
     and the supported fraction; None entries for an estimate without a std."""
-    from palpate.systems.contact_quality import honest_std, support_mask
-
     x0, y0, x1, y1 = region
     X, Y = np.meshgrid(np.linspace(x0, x1, n), np.linspace(y0, y1, n), indexing="ij")
     sup = support_mask(X, Y, p_W, quality, drop_xy=drops)
@@ -523,14 +501,10 @@ def mesh_std_support(estimate, vertices, p_W, quality, drops, *, method: str = "
     """Per-vertex (std_m, support) of a mesh of the estimate (W, metres): the honest std
     (:func:`~palpate.systems.contact_quality.honest_std`; a method without a std takes it from
     the GP on the same contacts and qualities) and 1 where supported, else 0."""
-    from palpate.systems.contact_quality import honest_std, support_mask
-
     v = np.asarray(vertices, float).reshape(-1, 3)
     sup = support_mask(v[:, 0], v[:, 1], p_W, quality, drop_xy=drops)
     source = estimate
     if not hasattr(source, "std"):
-        from palpate.systems.surface_estimator import estimate_from_arrays
-
         n0 = np.zeros(len(p_W), int)
         source = estimate_from_arrays(p_W, n_W, n0, n0, method="gp", quality=quality)
     std = honest_std(source, v[:, 0], v[:, 1], support=sup)

@@ -7,9 +7,10 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from pathlib import Path
 import zlib
+from pathlib import Path
 
+from palpate.errors import input_error
 
 
 class AppendLog:
@@ -89,8 +90,6 @@ def read_checked_rows(path: str | os.PathLike, *, header: str) -> CheckedRows:
     as ``torn``, not returned. A damaged row before the last one, a foreign header or a file that
     is not UTF-8 raises :class:`palpate.errors.InputError` naming the file and line.
     """
-    from palpate.errors import input_error
-
     path = Path(path)
     data = path.read_bytes()
     try:

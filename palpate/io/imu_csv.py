@@ -12,12 +12,12 @@ import csv
 import io
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+import numpy as np
+
+from palpate import compiled
 from palpate.errors import input_error
-
-if TYPE_CHECKING:  # numpy is imported where it is used
-    import numpy as np
+from palpate.fileio import check_user_file
 
 REQUIRED = ("t", "ax", "ay", "az", "gx", "gy", "gz")
 MAGNETOMETER = ("mx", "my", "mz")
@@ -37,8 +37,6 @@ def read_imu_csv(path: str | Path, *, with_lines: bool = False):
     """
     path = Path(path)
     if path.exists():  # a pipe or a device would be waited on forever: a sentence instead
-        from palpate.fileio import check_user_file
-
         check_user_file(path, fix="give an IMU CSV file")
     try:
         data = path.read_bytes()
@@ -70,8 +68,6 @@ def _header(fields: list[str]) -> list[str]:
 def _read_fast(data: bytes):
     """``(t, columns, lines)`` of a file (bytes, no byte-order mark) in the plain form with
     valid values, else None."""
-    import numpy as np
-
     start = 0
     header_line = 0
     while True:  # the header: the first line that is not blank
@@ -123,8 +119,6 @@ def _read_fast(data: bytes):
 
 
 def _read_general(text: str, name: str):
-    import numpy as np
-
     reader = csv.reader(io.StringIO(text))
     header = None
     header_line = 0
@@ -202,8 +196,6 @@ def format_quaternions(t: np.ndarray, q_NS: np.ndarray) -> str:
     write exactly as ``%.12g`` would (a value beyond 1e12 or below 1e-11, not finite) is
     written by Python instead, so the text is the same either way.
     """
-    import numpy as np
-
     values = np.column_stack([np.asarray(t, dtype=float).reshape(-1), np.asarray(q_NS,
                                                                                    dtype=float)])
     n = len(values)
@@ -237,8 +229,6 @@ _FIELD_BYTES = 20
 
 def _compiled_csv():
     """The compiled :func:`_parse_rows` / :func:`_format_rows` (palpate.compiled), or None."""
-    from palpate import compiled
-
     return compiled.load(__name__, {
         "parse_rows": (_parse_rows, "i8(u1[:], i8, f8[:, :], i8[:, :], i8[:])"),
         "format_rows": (_format_rows, "i8(f8[:, :], u1[:], i8[:], u1[:])")},

@@ -38,10 +38,17 @@ Topics (``TOPICS``):
 
 from __future__ import annotations
 
+import io
 import math
 from pathlib import Path
 
 import numpy as np
+from mcap_ros2.writer import Writer
+
+from palpate.fileio import atomic_write_bytes
+from palpate.models import arm, tactile_module as tm
+from palpate.systems.probe_state import Phase
+from palpate.systems.quaternion import from_rotation_matrix, to_rotation_matrix
 
 # ---- ROS 2 message definitions (Jazzy), as embedded in the file ---------------------------------
 _DEFS = {
@@ -147,8 +154,6 @@ def _header(t: float, frame: str) -> dict:
 
 def quat_xyzw(R: np.ndarray) -> dict:
     """A rotation matrix as a ROS quaternion dict (x, y, z, w), w >= 0."""
-    from palpate.systems.quaternion import from_rotation_matrix
-
     w, x, y, z = (float(v) for v in from_rotation_matrix(np.asarray(R, float)))
     s = -1.0 if w < 0 else 1.0
     return {"x": s * x, "y": s * y, "z": s * z, "w": s * w}
@@ -156,8 +161,6 @@ def quat_xyzw(R: np.ndarray) -> dict:
 
 def quats_xyzw(R: np.ndarray) -> list[dict]:
     """Rotation matrices (n, 3, 3) as ROS quaternion dicts (x, y, z, w), w >= 0."""
-    from palpate.systems.quaternion import from_rotation_matrix
-
     q = from_rotation_matrix(np.asarray(R, float).reshape(-1, 3, 3))   # w, x, y, z
     return [{"x": x, "y": y, "z": z, "w": w} for w, x, y, z in q.tolist()]
 
@@ -184,8 +187,6 @@ def _rot(axis, angle: float) -> np.ndarray:
 def joint_transforms(q) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
     """(parent, child, p, R) of link1 -> link2 .. link4 -> link5 at joint positions ``q`` [rad]
     (ROBOTIS's joint origins and axes, all rpy = 0: X = translate(origin) * rotate(axis, q))."""
-    from palpate.models import arm
-
     origins = (arm.P_BASE_JOINT1, arm.P_LINK2_JOINT2, arm.P_LINK3_JOINT3, arm.P_LINK4_JOINT4)
     return [(f"link{i + 1}", f"link{i + 2}", np.asarray(origins[i], float),
              _rot(arm.JOINT_AXES[i], float(q[i]))) for i in range(4)]
@@ -241,8 +242,6 @@ def alignment_time(logs: dict) -> float:
     CALIBRATE phase in the ``phase`` log (thesis 3.3.4: aligned after the calibration dwell);
     -inf (aligned throughout) when the log has no CALIBRATE phase, e.g. a resumed run given its
     alignment, or no phase log."""
-    from palpate.systems.probe_state import Phase
-
     if "phase" not in logs or not len(logs["phase"][0]):
         return -math.inf
     t, code = logs["phase"]
@@ -260,14 +259,7 @@ def write_survey_mcap(path, logs: dict, contacts, *, mesh=None, mesh_rgb=None,
     ``palpate.diagrams.survey.survey_logs``), its contacts (``Contact`` records, W), the
     estimate's mesh ``(vertices (V, 3) [m], triangles (T, 3))`` with optional per-vertex
     colours, and the alignment ``R_WN`` (3x3, or None). Returns ``{topic: message count}``."""
-    import io
 
-    from mcap_ros2.writer import Writer
-
-    from palpate.fileio import atomic_write_bytes
-    from palpate.models import arm
-    from palpate.models import tactile_module as tm
-    from palpate.systems.quaternion import to_rotation_matrix
 
     buf = io.BytesIO()
     counts = {topic: 0 for topic in TOPICS}

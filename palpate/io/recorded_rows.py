@@ -10,8 +10,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-
 from palpate.errors import input_error
+from palpate.io.append_log import cut_torn_tail, read_checked_rows
 from palpate.io.contacts import contact_values, format_row
 
 CONTACT_HEADER = "line,index,x,y,z,nx,ny,nz,t,settle_s,quality,crc"
@@ -42,8 +42,6 @@ def read_recorded(out: Path, plan=None, *, cut: bool = False
     ``plan``, a row of a probe not in the plan (a foreign row) or a probe recorded twice is
     refused with the row named.
     """
-    from palpate.io.append_log import cut_torn_tail, read_checked_rows
-
     rows, done = [], {}
     planned = None if plan is None else {(tg.line, tg.index): tg for tg in plan}
     for name, header in (("contacts.csv", contact_header(out)), ("misses.csv", MISS_HEADER)):
@@ -114,8 +112,6 @@ def miss_row(m) -> str:
 
 def read_rows(path: Path, header: str) -> list[list[str]]:
     """The verified rows of one recorded file (``[]`` if there is none)."""
-    from palpate.io.append_log import read_checked_rows
-
     if not Path(path).exists():
         return []
     return [cells for _, cells in read_checked_rows(path, header=header).rows]

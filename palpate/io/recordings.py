@@ -16,13 +16,14 @@ from __future__ import annotations
 import dataclasses
 import io
 import math
+import warnings
 from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
 
 from palpate.errors import input_error
-from palpate.fileio import atomic_write_text
+from palpate.fileio import atomic_write_text, check_user_file
 
 TIME_COLUMN = "t_s"
 POSITION_COLUMNS = ("x_E_m", "y_E_m", "z_E_m")
@@ -85,8 +86,6 @@ def read_recording(path: str | Path) -> Recording:
     """Read one recording CSV; every defect is an InputError naming file, line and column."""
     path = Path(path)
     if path.exists():  # a pipe or a device would be waited on forever: a sentence instead
-        from palpate.fileio import check_user_file
-
         check_user_file(path, fix="give a recording CSV file (palpate texture record/generate)")
     try:
         text = path.read_text(encoding="utf-8")
@@ -167,8 +166,6 @@ def _parse_fast(text: str, n_columns: int):
     """The rows of a well-formed recording (numpy's C parser), or None when anything is off
     (a cell, a count, a non-finite value, a time that does not increase, too few rows): the
     line-by-line reader then names the defect."""
-    import warnings
-
     body = text[text.find("\n") + 1:]
     try:
         with warnings.catch_warnings():

@@ -16,10 +16,15 @@ any browser opens offline.  Meshcat serves on localhost only (:func:`make_meshca
 
 from __future__ import annotations
 
+import base64
+import json
+import logging
+import socket
+import tempfile
 from pathlib import Path
 
 import numpy as np
-from pydrake.geometry import Meshcat, MeshcatParams, Rgba, Sphere
+from pydrake.geometry import Mesh, Meshcat, MeshcatParams, Rgba, Sphere
 from pydrake.math import RigidTransform
 
 from palpate.fileio import atomic_write_text
@@ -35,8 +40,6 @@ PATCH_RGBA = Rgba(0.95, 0.6, 0.2, 0.75)
 
 def free_localhost_port() -> int:
     """A TCP port free on localhost now (the kernel's pick)."""
-    import socket
-
     with socket.socket() as s:
         s.bind(("localhost", 0))
         return int(s.getsockname()[1])
@@ -51,7 +54,6 @@ def make_meshcat(serve: bool = True) -> Meshcat:
     is announced and nobody is told to connect)."""
     if serve:
         return Meshcat(MeshcatParams(host="localhost", show_stats_plot=False))
-    import logging
 
     drake_log = logging.getLogger("drake")
     level = drake_log.level
@@ -103,9 +105,6 @@ def gltf_text(vertices: np.ndarray, triangles: np.ndarray, rgb: np.ndarray) -> s
     in [0, 1]. glTF is y-up, so positions are stored as (x, z, -y): a z-up reader (Drake,
     Meshcat) gets W back. Colours are stored linear (glTF's COLOR_0), i.e. sRGB decoded, so a
     viewer shows the sRGB colours given; both sides are drawn (double-sided material)."""
-    import base64
-    import json
-
     v = np.asarray(vertices, float).reshape(-1, 3)
     pos = np.ascontiguousarray(np.stack([v[:, 0], v[:, 2], -v[:, 1]], axis=1), np.float32)
     c = np.clip(np.asarray(rgb, float).reshape(-1, 3), 0.0, 1.0)
@@ -143,9 +142,6 @@ def add_colored_mesh(meshcat: Meshcat, path: str, vertices, triangles, rgb) -> N
     """Draw a triangle mesh (W, metres) with per-vertex sRGB colours at ``path`` (Meshcat's own
     triangle meshes take one colour, so this goes through a glTF file; the scene, hence the
     replay, embeds its contents)."""
-    import tempfile
-
-    from pydrake.geometry import Mesh
 
     with tempfile.TemporaryDirectory(prefix="palpate-gltf-") as tmp:
         file = Path(tmp) / "surface.gltf"

@@ -3,11 +3,13 @@ that names every column with its unit and frame)."""
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
 
-
+from palpate.diagrams.survey import LOG_PERIOD_S
+from palpate.systems.probe_controller import PHASES
 
 STREAMS_README = """# Survey streams
 
@@ -35,7 +37,6 @@ survey is a few MB. Frames: W base, E end effector, S sensor (docs/ARCHITECTURE.
 
 def _write_csv(path: Path, header: list[str], columns: list[np.ndarray]) -> None:
     data = np.column_stack([np.asarray(c, float).reshape(len(columns[0]), -1) for c in columns])
-    import io
 
     buf = io.StringIO()
     buf.write(",".join(header) + "\n")
@@ -45,9 +46,6 @@ def _write_csv(path: Path, header: list[str], columns: list[np.ndarray]) -> None
 
 def write_streams(folder: Path, logs: dict) -> list[str]:
     """Write the logged signals as CSV files (see STREAMS_README); returns the file names."""
-    from palpate.diagrams.survey import LOG_PERIOD_S
-    from palpate.systems.probe_controller import PHASES
-
     folder.mkdir(parents=True, exist_ok=True)
     written = []
 

@@ -4,6 +4,7 @@ the row); cases that differ only in the method share one simulation (a :class:`G
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import itertools
@@ -12,10 +13,15 @@ import os
 import tempfile
 from pathlib import Path
 
-from palpate.errors import InputError, input_error
+from palpate.app.estimate import MAX_GP_CONTACTS
+from palpate.app.preflight import check_clearance, check_reach, check_survey_plan, check_survey_size
 from palpate.app.sweep.spec import SurfaceSpec, SweepSpec, surface_label
+from palpate.diagrams.scenario import load_scenario, scenario_from_yaml, scenario_to_yaml
+from palpate.diagrams.survey import make_plan
+from palpate.errors import InputError, input_error
 from palpate.fileio import atomic_write_bytes
-
+from palpate.systems.surface_estimator import DEFAULT_METHOD, parse_method
+from palpate.systems.survey_plan import parse_grid
 
 
 # ---- cases ---------------------------------------------------------------------------------------
@@ -71,8 +77,6 @@ def _nested(key: str, value) -> dict:
 def apply_overrides(scenario, overrides: dict, *, where: str):
     """Layer dotted-key overrides (values already parsed) onto a scenario, checked by the
     scenario loader (an unknown key or a wrong type names the dotted key)."""
-    from palpate.diagrams.scenario import scenario_from_yaml
-
     for key in sorted(overrides):
         scenario = scenario_from_yaml(json.dumps(_nested(key, overrides[key])),
                                       where=f"{where} '{key}'", defaults=scenario)
@@ -84,9 +88,6 @@ def expand(spec: SweepSpec, base_dir: str | os.PathLike = ".", *,
     """Every case of the spec, grouped by simulation, in spec order (surface, grid, seed, vary,
     method). Builds and checks each group's scenario here, before anything runs, and with
     ``preflight`` each survey as ``palpate simulate`` would (:func:`check_plans`)."""
-    from palpate.diagrams.scenario import load_scenario, scenario_to_yaml
-    from palpate.systems.survey_plan import parse_grid
-
     base_dir = Path(base_dir)
     scen_path, scen_sha = None, ""
     if spec.scenario:
@@ -147,12 +148,6 @@ def check_plans(groups: list[Group], methods, *, where: str = "sweep spec",
     before anything is submitted. Groups that differ only in the seed share one check (the plan
     and the surface do not depend on it). ``scenarios``: the groups' scenarios when at hand
     (else rebuilt from each group's YAML)."""
-    from palpate.diagrams.survey import make_plan
-    from palpate.app.estimate import MAX_GP_CONTACTS
-    from palpate.app.preflight import (check_clearance, check_reach, check_survey_plan,
-                                       check_survey_size)
-    from palpate.systems.surface_estimator import DEFAULT_METHOD, parse_method
-
     checked: set[str] = set()
     with tempfile.TemporaryDirectory(prefix="palpate-sweep-check-") as tmp:
         for k, g in enumerate(groups):
@@ -187,8 +182,6 @@ def check_plans(groups: list[Group], methods, *, where: str = "sweep spec",
 
 def _case_scenario(base, s: SurfaceSpec, mesh_path, lines, points, seed, overrides, *, where,
                    budget: int = 0):
-    import copy
-
     scenario = copy.deepcopy(base)
     if s.name:
         scenario.surface.name = s.name
@@ -204,8 +197,6 @@ def _case_scenario(base, s: SurfaceSpec, mesh_path, lines, points, seed, overrid
 
 
 def group_scenario(group: Group, tmp: Path):
-    from palpate.diagrams.scenario import scenario_from_yaml
-
     scenario = scenario_from_yaml(group.scenario_yaml, where=f"case {group.sim_id}")
     if group.mesh_bytes:          # the worker's own copy of the mesh (no shared file system)
         d = tmp / hashlib.sha256(group.mesh_bytes).hexdigest()[:16]

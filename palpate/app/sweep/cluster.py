@@ -5,22 +5,27 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import importlib.util
+import logging
 import os
+import shlex
+import sys
 import time
+import warnings
 from pathlib import Path
 
-from palpate.errors import input_error
+from distributed import Client, LocalCluster, as_completed
+
+import palpate
 from palpate.app.sweep.progress import clock_text
 from palpate.app.sweep.worker import error_record
-
+from palpate.errors import input_error
 
 
 def close_quietly(cluster) -> None:
     """Stop the local cluster. Its nannies warn "Worker process still alive after 4.0 seconds,
     killing" when a worker is slow to exit on a loaded machine: at the end of a sweep that is
     the intended stop, not news, so their warnings are held back while it closes."""
-    import logging
-
     log = logging.getLogger("distributed.nanny")
     level = log.level
     log.setLevel(logging.ERROR)
@@ -34,8 +39,6 @@ def run_on_cluster(client, spec, todo, runner, finish, report, say, seen, lost, 
                     poll_s: float, t0: float) -> None:
     """Submit the groups, collect them as they finish; every ``poll_s``: the workers (new ones
     checked, unfit ones retired; the ones gone are lost) and the progress."""
-    from distributed import as_completed
-
     def current() -> set[str]:
         return set(client.scheduler_info().get("workers", {}))
 
@@ -128,8 +131,6 @@ def _probe_function():
 def code_fingerprint() -> str:
     """SHA-256 (16 hex digits) of palpate's Python sources as installed here: two processes with
     the same fingerprint run the same code."""
-    import importlib.util
-
     h = hashlib.sha256()
     for pkg in ("palpate", "palpate.commands", "palpate.app", "palpate.app.sweep",
                 "palpate.app.texture", "palpate.io", "palpate.systems", "palpate.diagrams",
@@ -147,8 +148,6 @@ def _worker_problems(client, addresses=None, notes: list | None = None) -> dict[
     each that cannot, or runs another version of palpate than this process. A worker of the
     same version whose sources differ from this process's (an edited checkout) is fit, with a
     sentence in ``notes``."""
-    import palpate
-
     answers = client.run(_probe_function(), workers=addresses, on_error="return")
     mine = code_fingerprint()
     bad = {}
@@ -190,9 +189,7 @@ def dashboard_link(client, cluster, *, asked: bool = False) -> str:
         return client.dashboard_link if asked else ""
 
     def has_dashboard(dask_scheduler=None):
-        import sys as _sys
-
-        return "distributed.dashboard.scheduler" in _sys.modules
+        return "distributed.dashboard.scheduler" in sys.modules
 
     try:
         ok = client.run_on_scheduler(has_dashboard)   # a nested function: sent by value
@@ -205,8 +202,6 @@ def connect(workers: int | None, scheduler: str | None, dashboard: str | None = 
     """A Dask client of the scheduler at ``scheduler``, or of a new LocalCluster of ``workers``
     single-threaded processes (default: one per core) on 127.0.0.1, with the dashboard at
     ``dashboard`` (needs bokeh) or none (its HTTP server on a free port: no port warning)."""
-    from distributed import Client, LocalCluster
-
     if scheduler is not None:
         try:
             return Client(scheduler, timeout="30s"), None
@@ -221,7 +216,6 @@ def connect(workers: int | None, scheduler: str | None, dashboard: str | None = 
     # A survey is one Python thread: one thread per worker process. The scheduler's HTTP
     # server always starts (health routes); without a dashboard it takes a free port, so Dask
     # never warns that 8787 is taken by another cluster.
-    import warnings
 
     with warnings.catch_warnings():
         # Asked-for port taken: Dask takes another and says so; the link printed is the real one.
@@ -237,15 +231,12 @@ def dashboard_install_hint() -> str:
     """The command that installs the dashboard's bokeh into the environment running palpate:
     the same interpreter's pip, so it works from a checkout's .venv (where the extra
     ``palpate[dashboard]`` names no package to pip) as from a wheel."""
-    import shlex
-    import sys
-
     return f"{shlex.quote(sys.executable)} -m pip install 'bokeh>=3.1'"
 
 
 def check_dashboard_available() -> None:
     """Refuse a dashboard without bokeh >= 3.1 (Dask's dashboard needs it) with the fix."""
-    try:
+    try:  # bokeh is the optional extra palpate[dashboard]: imported only to check for it
         import bokeh
     except ImportError:
         raise input_error("the Dask dashboard needs bokeh, which is not installed",

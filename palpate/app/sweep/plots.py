@@ -6,9 +6,11 @@ import io
 import json
 from pathlib import Path
 
+import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+
 from palpate.fileio import atomic_write_bytes
-
-
 
 
 # ---- plots ---------------------------------------------------------------------------------------
@@ -16,15 +18,11 @@ def plot_summary(out: Path, records: list[dict]) -> list[str]:
     """``summary_errors.png``: per surface (columns), the surface RMSE against probe count per
     method (top) and the contact normal error against probe count (bottom); points are the
     mean over seeds, bars the range. Returns the file names written."""
-    import numpy as np
-
     ok = [r for r in records if r.get("status") == "ok"]
     if not ok:
         return []
-    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     surfaces = list(dict.fromkeys(r["row"]["surface"] for r in ok))
     fig, axes = plt.subplots(2, len(surfaces), figsize=(4.2 * len(surfaces) + 0.6, 7.2),

@@ -29,11 +29,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Callable
 
-from palpate.fileio import atomic_write_text
+import numpy as np
+
 from palpate.app.sweep.cases import Group, expand
 from palpate.app.sweep.cluster import (check_workers, close_quietly, connect, dashboard_link,
                                        run_on_cluster)
@@ -42,6 +44,9 @@ from palpate.app.sweep.progress import SweepProgress
 from palpate.app.sweep.spec import SweepSpec
 from palpate.app.sweep.table import ResultsTable
 from palpate.app.sweep.worker import run_group
+from palpate.errors import StopSignal
+from palpate.fileio import atomic_write_text
+from palpate.outputs import check_output_dir, output_lock
 
 RESULTS_CSV = "results.csv"
 CASES_DIR = "cases"
@@ -80,8 +85,6 @@ def _keep(out: Path, record: dict) -> None:
 
 
 def _json_default(v):
-    import numpy as np
-
     if isinstance(v, np.generic):
         return v.item()
     if isinstance(v, np.ndarray):
@@ -123,8 +126,6 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, base_dir: str | os.Pat
     per directory: a second is refused naming the first's process), and every worker is asked
     to import palpate and give its version (:func:`check_workers`).
     """
-    from palpate.outputs import check_output_dir, output_lock
-
     out = Path(out)
     groups = expand(spec, base_dir, where=where)
     check_output_dir(out)
@@ -244,9 +245,6 @@ def _stopped(stop: KeyboardInterrupt, out: Path, order: list, skipped: int, reru
     """A stop signal mid-sweep: ``results.csv`` and the summary figures for what finished,
     then the sentence (what finished, what is kept, the command that resumes) as the
     StopSignal's ``done``, or on stderr after Ctrl-C."""
-    import sys
-
-    from palpate.errors import StopSignal
 
     plots: list[str] = []
     try:

@@ -9,9 +9,14 @@ import os
 import typing
 from pathlib import Path
 
+from pydrake.common.yaml import yaml_load, yaml_load_typed
+
+from palpate.checks import check_unique_keys
 from palpate.errors import input_error
 from palpate.fileio import read_user_text
-
+from palpate.models.surfaces import SURFACES
+from palpate.systems.surface_estimator import METHODS
+from palpate.systems.survey_plan import parse_grid
 
 
 # ---- the spec ------------------------------------------------------------------------------------
@@ -106,15 +111,12 @@ def _json_values(mapping, key: str, where: str, *, lists: bool = False) -> dict[
 
 def spec_from_yaml(text: str, *, where: str = "sweep spec") -> SweepSpec:
     """Parse and check a sweep spec (YAML text); errors name the key and the fix."""
-    from pydrake.common.yaml import yaml_load, yaml_load_typed
-
     try:
         raw = yaml_load(data=text) if text.strip() else {}
     except Exception as exc:  # the parser's own error types vary
         msg = " ".join(str(exc).split())
         raise input_error(f"is not valid YAML ({msg})", where=where,
                           fix="fix the YAML syntax (indentation, 'key: value')") from None
-    from palpate.checks import check_unique_keys
 
     check_unique_keys(text, where=where)  # the reader would keep the last value silently
     raw = raw or {}
@@ -205,10 +207,6 @@ def _check_sizes(raw: dict, where: str) -> None:
 
 def validate_spec(spec: SweepSpec, *, where: str = "sweep spec") -> SweepSpec:
     """Check the axes (names, grids, seeds, methods); raise InputError naming the key."""
-    from palpate.models.surfaces import SURFACES
-    from palpate.systems.surface_estimator import METHODS
-    from palpate.systems.survey_plan import parse_grid
-
     if not spec.surfaces:
         raise input_error("'surfaces' is empty", where=where, fix="list at least one surface")
     for i, s in enumerate(spec.surfaces):

@@ -11,17 +11,20 @@ import time
 import traceback
 from pathlib import Path
 
-from palpate.app.sweep.cases import Case, Group, group_scenario
+from threadpoolctl import threadpool_limits
 
+from palpate.app.preflight import check_clearance, check_reach, check_survey_plan
+from palpate.app.survey_metrics import survey_metrics
+from palpate.app.sweep.cases import Case, Group, group_scenario
+from palpate.diagrams import survey  # survey.run_survey: looked up per call (a test replaces it)
+from palpate.systems.bezier import BezierSurface
+from palpate.systems.surface_estimator import DEFAULT_METHOD, estimate_surface, minimum_contacts
 
 
 # ---- one group, in a worker ----------------------------------------------------------------------
 def _estimate(result, method: str):
     """The estimate of ``method`` from a survey's contacts, as the survey's SurfaceEstimator
     would give it (None below the method's minimum or when no patch forms)."""
-    from palpate.systems.bezier import BezierSurface
-    from palpate.systems.surface_estimator import estimate_surface, minimum_contacts
-
     if len(result.contacts) < minimum_contacts(method):
         return None
     est = estimate_surface(result.contacts, method=method)
@@ -31,8 +34,6 @@ def _estimate(result, method: str):
 def run_group(group: Group) -> list[dict]:
     """Run one simulated survey and score it with every method of the group; one record per
     case. Any exception becomes an error record (message and traceback) for the cases it hit."""
-
-    from threadpoolctl import threadpool_limits
 
     # One BLAS thread, as in a Dask worker (which sets OMP/OPENBLAS/MKL_NUM_THREADS=1): a
     # multithreaded BLAS sums in another order and the GP fit differs in the last bits.
@@ -48,25 +49,20 @@ def _run_group(group: Group) -> list[dict]:
 
 
 def _run_group_in(group: Group, tmp: Path) -> list[dict]:
-    from palpate.diagrams.survey import make_plan, run_survey
-    from palpate.app.preflight import check_clearance, check_reach, check_survey_plan
-    from palpate.app.survey_metrics import survey_metrics
-    from palpate.systems.surface_estimator import DEFAULT_METHOD
-
     worker = f"{socket.gethostname()}:{os.getpid()}"
     t0 = time.perf_counter()
     c0 = time.process_time()
     try:
         scenario = group_scenario(group, tmp)
         where = f"case {group.sim_id}"
-        plan = make_plan(scenario)
+        plan = survey.make_plan(scenario)
         check_clearance(scenario, where=where)
         check_reach(scenario, plan, where=where)
         # The one plan check of palpate simulate (issue 34): its plan is the one that runs.
         verdict = check_survey_plan(scenario, plan)
         # The survey never reads its estimate (controller -> estimator only), so one run
         # serves every method; the default method's estimate is the survey's own.
-        result = run_survey(scenario, method=DEFAULT_METHOD, plan=verdict.plan)
+        result = survey.run_survey(scenario, method=DEFAULT_METHOD, plan=verdict.plan)
     except Exception as exc:
         wall = time.perf_counter() - t0
         return [error_record(c, exc, wall, worker) for c in group.cases]

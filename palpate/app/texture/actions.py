@@ -14,8 +14,17 @@ import json
 import math
 from pathlib import Path
 
+from palpate.app.plates import write_plates
 from palpate.app.progress import ProgressBar
+from palpate.app.texture.generator import (SensorSpec, TrialSpec, VibrationChannel,
+                                           write_generated_set)
+from palpate.app.texture.learning import classify_files, evaluate_set, train_model
+from palpate.app.texture.model import save_model
+from palpate.app.texture.record import RecordOptions, record_slides
 from palpate.errors import input_error
+from palpate.fileio import atomic_write_text
+from palpate.outputs import check_output_file, claim_output_dir
+from palpate.systems.texture import TEXTURE_NAMES
 
 
 def _band(opts):
@@ -72,9 +81,6 @@ def _chosen(ch: dict) -> str:
 
 def record(opts) -> list[str]:
     """Slide over a deploy survey on the real arm; one recording per slide."""
-    from palpate.app.texture.record import RecordOptions, record_slides
-    from palpate.outputs import claim_output_dir
-
     # Before the arm moves: writable, not the survey read, not another command's directory.
     claim_output_dir(opts.out, command="palpate texture record",
                      inputs=[opts.survey, opts.scenario])
@@ -88,10 +94,6 @@ def record(opts) -> list[str]:
 
 def train(opts) -> list[str]:
     """Train on ``opts.set_dir`` and write ``opts.out`` (MODEL.json)."""
-    from palpate.app.texture.learning import train_model
-    from palpate.app.texture.model import save_model
-    from palpate.outputs import check_output_file
-
     threshold = _threshold(opts.threshold)
     band, bands = _band(opts)
     # Before training: never over a recording of the set (or the set itself), never a folder.
@@ -121,8 +123,6 @@ def train(opts) -> list[str]:
 
 def classify(opts) -> list[str]:
     """A label, its confidence and its novelty per recording."""
-    from palpate.app.texture.learning import classify_files
-
     threshold = _threshold(opts.threshold)
     if opts.novelty is not None and not (math.isfinite(opts.novelty) and opts.novelty > 0):
         raise input_error(f"{opts.novelty}", where="--novelty",
@@ -143,10 +143,6 @@ def classify(opts) -> list[str]:
 def evaluate(opts) -> list[str]:
     """Held-out accuracy of the selected model and of the baseline on the same folds; writes
     ``opts.out``/evaluate.json and confusion.png."""
-    from palpate.app.texture.learning import evaluate_set
-    from palpate.fileio import atomic_write_text
-    from palpate.outputs import claim_output_dir
-
     out = claim_output_dir(opts.out, command="palpate texture evaluate", inputs=[opts.set_dir])
     band, bands = _band(opts)
     res = evaluate_set(opts.set_dir, channels=_channels(opts.channels), l2=_l2(opts.l2),
@@ -168,10 +164,6 @@ def evaluate(opts) -> list[str]:
 
 def generate(opts) -> list[str]:
     """A generated labelled set (palpate.app.texture.generator) in ``opts.out``."""
-    from palpate.app.texture.generator import (SensorSpec, TrialSpec, VibrationChannel,
-                                               write_generated_set)
-    from palpate.outputs import claim_output_dir
-
     if not (math.isfinite(opts.rate) and 200.0 <= opts.rate <= 3000.0):
         raise input_error(f"{opts.rate}", where="--rate", fix="give 200 to 3000 Hz")
     if not 1 <= opts.trials <= 1000:
@@ -227,10 +219,6 @@ def _removed_on_failure(out: Path):
 
 def plates(opts) -> list[str]:
     """Printable STL plates of textures A-D (palpate.app.plates)."""
-    from palpate.outputs import claim_output_dir
-    from palpate.app.plates import write_plates
-    from palpate.systems.texture import TEXTURE_NAMES
-
     name = str(opts.texture).strip().upper()
     names = list(TEXTURE_NAMES) if name == "ALL" else [n.strip() for n in name.split(",")]
     claim_output_dir(opts.out, command="palpate texture plates")

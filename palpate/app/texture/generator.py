@@ -47,6 +47,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from scipy.signal import bilinear, lfilter, resample_poly
 
 from palpate.diagrams.scenario import ATMOSPHERE_KPA
 from palpate.io.recordings import POSITION_COLUMNS, write_recording
@@ -242,7 +243,6 @@ def slide_motion(trial: TrialSpec, fs_hz: float, rng):
     tau, dt = 0.5, 1.0 / fs_hz
     a = math.exp(-dt / tau)
     e = rng.standard_normal(n) * trial.speed_wander * math.sqrt(1 - a * a)
-    from scipy.signal import lfilter
 
     wander = lfilter([1.0], [1.0, -a], e)
     env = np.clip(np.minimum(t - trial.rest_s, total - trial.rest_s - t) / ramp, 0.0, 1.0)
@@ -258,8 +258,6 @@ def _base_excited_acceleration(u, fs_hz: float, f_n: float, zeta: float):
     u [m] sampled at fs_hz: the base's acceleration (second difference) through the
     transmissibility (2 zeta w s + w^2) / (s^2 + 2 zeta w s + w^2), by the bilinear transform
     prewarped at f_n."""
-    from scipy.signal import bilinear, lfilter
-
     acc_base = np.gradient(np.gradient(u)) * fs_hz * fs_hz
     wp = 2 * fs_hz * math.tan(2 * np.pi * f_n / (2 * fs_hz))
     b, a = bilinear([2 * zeta * wp, wp * wp], [1.0, 2 * zeta * wp, wp * wp], fs_hz)
@@ -269,8 +267,6 @@ def _base_excited_acceleration(u, fs_hz: float, f_n: float, zeta: float):
 def _resonance(w, fs_hz: float, f_n: float, zeta: float):
     """White input ``w`` through the band-pass 2 zeta wn s / (s^2 + 2 zeta wn s + wn^2) at
     fs_hz (unit gain at f_n)."""
-    from scipy.signal import bilinear, lfilter
-
     wp = 2 * fs_hz * math.tan(2 * np.pi * f_n / (2 * fs_hz))
     b, a = bilinear([2 * zeta * wp, 0.0], [1.0, 2 * zeta * wp, wp * wp], fs_hz)
     return lfilter(b, a, w)
@@ -289,8 +285,6 @@ def _hold(t_rows, t_src, values):
 def generate_trial(tex: TextureSpec, sensor: SensorSpec, trial: TrialSpec, rng):
     """(t (n,) [s], columns) of one slide of ``sensor`` over ``tex``: the vibration channels at
     ``sensor.rate_hz``, pressure_kPa and x_E_m, y_E_m, z_E_m held from their own rates."""
-    from scipy.signal import resample_poly
-
     over = 4
     fs_int = over * sensor.rate_hz
     t_int, x_int, v0 = slide_motion(trial, fs_int, rng)

@@ -28,11 +28,22 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+# scipy before threadpool_limits (_one_blas_thread): the limits reach only libraries loaded.
+import scipy.linalg  # noqa: F401
+import scipy.optimize  # noqa: F401
+import scipy.signal  # noqa: F401
+from threadpoolctl import threadpool_limits
+
 from palpate.app.texture.model import (BASELINE, MODEL_FORMAT, UNKNOWN, BaselineClassifier,
                                        load_model, novelty_batch, novelty_model, novelty_of)
+from palpate.app.texture.plots import plot_confusions
 from palpate.errors import input_error
-from palpate.io.recordings import (POSITION_COLUMNS, TIME_COLUMN, Recording, list_set,
-                                   read_recording)
+from palpate.io.recordings import (POSITION_COLUMNS, TIME_COLUMN, Recording, common_channels,
+                                   list_set, read_recording)
+from palpate.systems.texture_features import NearestCentroid, confusion_matrix
+from palpate.systems.texture_learn import (FeatureDef, LogisticRegression, arc_length,
+                                           band_features, baseline_features, channel_groups,
+                                           slide_spectra)
 
 DEFAULT_THRESHOLD = 0.6
 DEFAULT_L2 = 1e-2
@@ -71,8 +82,6 @@ def recording_spectra(rec: Recording, channels: Sequence[str], *, assumed_speed_
                       segment_m: float = 0.025, trim_s: float = 0.2):
     """The SlideSpectra of ``rec`` (at its own rate). A recording without x_E_m, y_E_m, z_E_m
     (and no ``assumed_speed_m_s``), or whose pad does not slide, is an InputError."""
-    from palpate.systems.texture_learn import arc_length, slide_spectra
-
     t, X, p = rec.resampled(channels, rec.rate_hz)
     if p is not None:
         s = arc_length(t, p)
@@ -91,8 +100,6 @@ def recording_spectra(rec: Recording, channels: Sequence[str], *, assumed_speed_
 
 def recording_features(rec: Recording, fdef) -> Features:
     """Features of ``rec`` under the FeatureDef ``fdef`` and the baseline's."""
-    from palpate.systems.texture_learn import band_features, baseline_features
-
     sp = recording_spectra(rec, fdef.channels, assumed_speed_m_s=fdef.assumed_speed_m_s,
                            segment_m=fdef.segment_m, trim_s=fdef.trim_s)
     return Features(band_features(sp, fdef), baseline_features(sp, _baseline_f_max(fdef)),
@@ -151,8 +158,6 @@ def adaptive_feature_def(spectra: Sequence, channels: Sequence[str], *, band=Non
     K_MIN_PER_M (or ``band[0]``) to ``band_fraction`` of the lowest spatial Nyquist
     (0.45 x effective rate / 95th-percentile speed) over the recordings, and at most
     ``band[1]`` when given; the baseline's Hz bands end at 0.45 x the slowest row rate."""
-    from palpate.systems.texture_learn import FeatureDef, channel_groups
-
     rate = min(sp.rate_hz for sp in spectra)
     nyq = {g: min(sp.spatial_nyquist()[g] for sp in spectra) for g, _ in
            channel_groups(channels)}
@@ -172,8 +177,6 @@ def default_feature_def(recordings: Sequence[Recording], channels: Sequence[str]
                         assumed_speed_m_s: float = 0.0):
     """The adaptive FeatureDef (full band, no levels) for recordings already read: ``channels``
     (default: every channel all recordings have)."""
-    from palpate.io.recordings import common_channels
-
     have = common_channels(recordings)
     if channels:
         missing = [c for c in channels if c not in have]
@@ -210,8 +213,6 @@ def cv_folds(labels: Sequence[str], groups: Sequence[str], n_folds: int = CV_FOL
 
 
 def _make(cand: dict):
-    from palpate.systems.texture_learn import LogisticRegression
-
     return BaselineClassifier() if cand["kind"] == BASELINE else LogisticRegression(cand["l2"])
 
 
@@ -246,8 +247,6 @@ def candidate_grid(*, band=None, n_bands=None, l2=None) -> list[dict]:
 
 
 def _design(cand, spectra, channels, *, band, assumed_speed_m_s):
-    from palpate.systems.texture_learn import band_features, baseline_features
-
     if cand["kind"] == BASELINE:
         fdef = adaptive_feature_def(spectra, channels, band=band,
                                     assumed_speed_m_s=assumed_speed_m_s)
@@ -334,12 +333,7 @@ def calibrate_unknown(sel: dict, labels, *, budget: float = UNKNOWN_BUDGET) -> d
 def _one_blas_thread():
     """BLAS on one thread: these matrices are small, and OpenBLAS's pool on a loaded machine
     made each L-BFGS step 40x slower (measured here). The limits reach only libraries already
-    loaded, so scipy's (with its own OpenBLAS) is imported first."""
-    import scipy.linalg  # noqa: F401
-    import scipy.optimize  # noqa: F401
-    import scipy.signal  # noqa: F401
-    from threadpoolctl import threadpool_limits
-
+    loaded, so scipy's (with its own OpenBLAS) is imported at the top of this module."""
     return threadpool_limits(limits=1)
 
 
@@ -403,8 +397,6 @@ def classify_files(model_path, files: Sequence, *, threshold: float | None = Non
     (palpate.app.texture.model.novelty_batch), is beyond the limit calibrated at training;
     ``threshold`` / ``novelty`` replace them), confidence (that probability), novelty (that
     distance), best label and every class's probability."""
-    from palpate.systems.texture_learn import band_features, baseline_features
-
     model, fdef, clf = load_model(model_path)
     thr = model["threshold"] if threshold is None else float(threshold)
     nov = model.get("novelty")
@@ -441,9 +433,6 @@ def evaluate_features(X, Xb, labels, groups, *, l2: float = DEFAULT_L2) -> dict:
     """Hold out each group in turn (a recording, or a session), fit ours (logistic regression)
     and the baseline (nearest centroid on Welch Hz band powers) on the rest, predict the
     held-out: accuracy, per-class recall and confusion matrix of both on the same folds."""
-    from palpate.systems.texture_features import NearestCentroid, confusion_matrix
-    from palpate.systems.texture_learn import LogisticRegression
-
     X, Xb = np.asarray(X, float), np.asarray(Xb, float)
     labels, groups = list(labels), list(groups)
     classes = sorted(set(labels))
@@ -490,8 +479,6 @@ def evaluate_set(set_dir, *, channels: Sequence[str] | None = None, l2: float | 
 
 
 def _evaluate(items, chans, *, l2, png, speed_m_s, band, n_bands, progress) -> dict:
-    from palpate.systems.texture_features import NearestCentroid, confusion_matrix
-
     paths = [i.path for i in items]
     spectra = set_spectra(paths, chans, assumed_speed_m_s=speed_m_s, progress=progress)
     labels, groups = [i.label for i in items], [i.group for i in items]
@@ -534,8 +521,6 @@ def _evaluate(items, chans, *, l2, png, speed_m_s, band, n_bands, progress) -> d
            "files": [str(i.path) for i in items],
            "speed_m_s": [sp.speed_m_s for sp in spectra]}
     if png is not None:
-        from palpate.app.texture.plots import plot_confusions
-
         plot_confusions(png, res)
     return res
 

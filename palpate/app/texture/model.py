@@ -17,7 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from palpate.errors import InputError, input_error
-from palpate.fileio import atomic_write_text
+from palpate.fileio import atomic_write_text, check_user_file
+from palpate.systems.texture_features import NearestCentroid
+from palpate.systems.texture_learn import FeatureDef, LogisticRegression
 
 MODEL_FORMAT = "palpate-texture-model/2"
 NOVELTY_SHRINKAGE = 0.5
@@ -31,8 +33,6 @@ class BaselineClassifier:
     squared distance to their own centroid, for calibration like the logistic model."""
 
     def __init__(self):
-        from palpate.systems.texture_features import NearestCentroid
-
         self.nc = NearestCentroid()
 
     def fit(self, X, y, **_):
@@ -58,8 +58,6 @@ class BaselineClassifier:
 
     @classmethod
     def from_json(cls, data):
-        from palpate.systems.texture_features import NearestCentroid
-
         m = cls()
         m.nc = NearestCentroid.from_json(data)
         m.temperature_ = float(data["temperature"])
@@ -176,12 +174,8 @@ def save_model(model: dict, path) -> None:
 
 def load_model(path):
     """(model dict, FeatureDef, classifier) from MODEL.json; InputError if broken."""
-    from palpate.systems.texture_learn import FeatureDef, LogisticRegression
-
     path = Path(path)
     if path.exists():  # a pipe or a device would be waited on forever: a sentence instead
-        from palpate.fileio import check_user_file
-
         check_user_file(path, fix="give a file written by palpate texture train")
     try:
         model = json.loads(path.read_text(encoding="utf-8"))

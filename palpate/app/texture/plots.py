@@ -5,22 +5,23 @@ spatial frequency (:func:`plot_run`) and the per-sensor comparisons of thesis fi
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
+
+from palpate.fileio import atomic_write_bytes
+from palpate.systems.texture import TEXTURES
 
 
 def plot_confusions(path, res: dict) -> None:
     """Ours and the baseline's confusion matrices side by side (rows true, columns predicted),
     atomically written to ``path``."""
-    import io
-
-    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    from palpate.fileio import atomic_write_bytes
 
     labels = res["labels"]
     longest = max(map(len, labels))
@@ -73,12 +74,8 @@ def _series(streams, name):
 def plot_run(path: Path, name: str, streams, spectra) -> None:
     """Each stream over the slide (left) and its Welch spectrum against spatial frequency
     (right), with the gratings' spatial frequencies marked."""
-    import matplotlib
-
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    from palpate.systems.texture import TEXTURES
 
     fig, axes = plt.subplots(4, 2, figsize=(11, 10))
     for row, (key, title, unit) in enumerate(_SENSORS):
@@ -115,10 +112,7 @@ def plot_comparison(rep: Path, results: dict) -> None:
     """Per sensor, each texture's stream over the slide (one row each, axes with their means
     removed) and the spectra overlaid against spatial frequency (thesis figures 5.122-5.129
     compare A with B and C with D per sensor; here all four)."""
-    import matplotlib
-
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     names = sorted(results)
     for key, title, unit in _SENSORS:

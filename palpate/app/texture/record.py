@@ -26,7 +26,21 @@ from pathlib import Path
 
 import numpy as np
 
+from palpate.app.arm_session import Pacer, device_preflight, lift_clear
+from palpate.app.texture.simulated import recording_from_logs
+from palpate.diagrams.hardware_station import close_hardware_station
+from palpate.diagrams.hil import check_real_time_rate
+from palpate.diagrams.runner import make_simulator, run_until_done
+from palpate.diagrams.scenario import load_scenario
+from palpate.diagrams.scenario_check import validate
+from palpate.diagrams.texture import build_texture_slide, slide_result, slide_time_budget
 from palpate.errors import PalpateError, SafetyStop, input_error
+from palpate.io.contacts import read_contacts
+from palpate.io.recordings import write_recording
+from palpate.outputs import recorded_by
+from palpate.ports import hold_port
+from palpate.systems.slide_plan import SlideConfig, downhill, plan_slide
+from palpate.systems.surface_estimator import estimate_from_arrays
 
 PAD_MARGIN_M = 0.005
 RECORD_MARGIN_S = 0.4
@@ -36,9 +50,6 @@ _LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 def load_survey_estimate(survey, *, where: str = "--survey"):
     """(estimate, region (x0, y0, x1, y1) [m, W]) from ``survey/contacts.csv``."""
-    from palpate.io.contacts import read_contacts
-    from palpate.systems.surface_estimator import estimate_from_arrays
-
     survey = Path(survey)
     if not survey.is_dir():
         raise input_error(f"{str(survey)!r} is not a directory", where=where,
@@ -56,8 +67,6 @@ def plan_over_survey(estimate, region, *, speed_mm_s: float, depth_mm: float, y=
                      force_limit_N: float, q_start, survey_where: str = "--survey"):
     """The slide plan along x over ``region`` (shrunk by PAD_MARGIN_M), downhill, at y (default:
     the region's middle), ``depth_mm`` below the conservative estimate, from ``q_start``."""
-    from palpate.systems.slide_plan import SlideConfig, downhill, plan_slide
-
     x0, y0, x1, y1 = region
     if x1 - x0 < 2 * PAD_MARGIN_M + 0.01:
         raise input_error(f"the survey spans only x {x0:.3f}..{x1:.3f} m",
@@ -112,16 +121,12 @@ def _check(opts: RecordOptions) -> None:
                           fix="use letters, digits, '_', '-' or '.', e.g. --session day1")
     if not 1 <= opts.repeats <= 100:
         raise input_error(f"{opts.repeats}", where="--repeats", fix="record 1 to 100 slides")
-    from palpate.diagrams.hil import check_real_time_rate
 
     check_real_time_rate(opts.real_time_rate)
     check_slide_options(opts.speed_mm_s, opts.depth_mm)
 
 
 def _scenario(opts: RecordOptions):
-    from palpate.diagrams.scenario import load_scenario
-    from palpate.diagrams.scenario_check import validate
-
     own = opts.survey / "scenario.yaml"
     source = opts.scenario or (str(own) if own.is_file() else None)
     scenario = load_scenario(source)
@@ -153,11 +158,6 @@ def run_hardware_slide(scenario, plan, *, rate: float):
     """One slide of ``plan`` on the hardware station, paced by palpate.app.arm_session.Pacer;
     returns the TextureRun. Any exception (a fault, Ctrl-C) stops the arm first; the station is
     closed (arm holding) in every case."""
-    from palpate.app.arm_session import Pacer
-    from palpate.diagrams.hardware_station import close_hardware_station
-    from palpate.diagrams.runner import make_simulator, run_until_done
-    from palpate.diagrams.texture import build_texture_slide, slide_result, slide_time_budget
-
     sd = build_texture_slide(scenario, plan, texture=None, hardware=True,
                              force_limit_N=scenario.survey.force_limit_N)
     arm = sd.station.GetSubsystemByName("dynamixel_arm").arm
@@ -183,9 +183,6 @@ def record_slides(opts: RecordOptions, *, log=print) -> list[Path]:
     """``palpate texture record`` (module docstring): ``opts.repeats`` slides over the survey's
     estimate, each written to ``out/<label>/[<session>/]slide_NNN.csv`` as it ends. Both
     devices are held for the whole run (one palpate process per port: palpate.fileio)."""
-    from palpate.outputs import recorded_by
-    from palpate.ports import hold_port
-
     owner = recorded_by(Path(opts.survey)) if Path(opts.survey).is_dir() else None
     if owner is not None and owner != "palpate deploy":
         raise input_error(f"{opts.survey} holds the outputs of `{owner}`, not a survey of the "
@@ -198,10 +195,6 @@ def record_slides(opts: RecordOptions, *, log=print) -> list[Path]:
 
 
 def _record_slides(opts: RecordOptions, *, log=print) -> list[Path]:
-    from palpate.app.arm_session import device_preflight, lift_clear
-    from palpate.app.texture.simulated import recording_from_logs
-    from palpate.io.recordings import write_recording
-
     _check(opts)
     estimate, region = load_survey_estimate(opts.survey)
     scenario = _scenario(opts)

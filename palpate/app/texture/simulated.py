@@ -10,7 +10,11 @@ from typing import Sequence
 
 import numpy as np
 
+from palpate.diagrams.scenario import Scenario
 from palpate.io.recordings import POSITION_COLUMNS, write_recording
+from palpate.models.surfaces import get_surface
+from palpate.systems.arm_ik import fk_X_WE
+from palpate.systems.texture import TEXTURES, ExcitationParams, synthetic_slide
 
 IMU_COLUMNS = ("ax_S_mps2", "ay_S_mps2", "az_S_mps2", "gx_S_radps", "gy_S_radps", "gz_S_radps",
                "mx_S_uT", "my_S_uT", "mz_S_uT")
@@ -47,8 +51,6 @@ def recording_from_streams(streams, *, window: tuple[float, float] | None = None
 def recording_from_logs(logs: dict, window: tuple[float, float]):
     """(t, columns) of a slide's logs (palpate.diagrams.texture.run_texture_slide: simulated or
     hardware station) inside ``window`` [s]; p_WE by forward kinematics of the measured joints."""
-    from palpate.systems.arm_ik import fk_X_WE
-
     t, a = logs["imu_accel_S"]
     tq, q = logs["arm_position_measured"]
     qi = np.column_stack([np.interp(t, tq, q[:, j]) for j in range(q.shape[1])])
@@ -69,10 +71,6 @@ def write_synthetic_set(out, *, textures: Sequence[str] = ("A", "B", "C", "D"),
     station's sensor models) as recordings ``out/<texture>/[<session>/]v<mm/s>_f<N>_s<seed>.csv``
     for every texture, speed, force and seed (``params``: the excitation model's
     ExcitationParams, default its defaults). Returns the files."""
-    from palpate.diagrams.scenario import Scenario
-    from palpate.models.surfaces import get_surface
-    from palpate.systems.texture import TEXTURES, ExcitationParams, synthetic_slide
-
     scenario = Scenario() if scenario is None else scenario
     surface = get_surface(surface_name)
     files = []

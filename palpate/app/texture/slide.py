@@ -15,6 +15,7 @@ Positions are in W (base frame), IMU streams in S (sensor frame).
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import math
 import sys
@@ -22,16 +23,29 @@ from pathlib import Path
 
 import numpy as np
 
-from palpate.app.texture.record import SPEED_RANGE_MM_S
+from palpate.app.texture.plots import plot_comparison, plot_run
+from palpate.app.texture.record import SPEED_RANGE_MM_S, plan_over_survey, recording_window
+from palpate.app.texture.simulated import recording_from_logs
+from palpate.diagrams.scenario import load_scenario
+from palpate.diagrams.scenario_check import validate
+from palpate.diagrams.station import station_surface
+from palpate.diagrams.texture import run_texture_slide
 from palpate.errors import input_error
+from palpate.fileio import atomic_output_dir
+from palpate.io.contacts import read_contacts
+from palpate.io.recordings import recording_text
+from palpate.models.surfaces import SURFACES
+from palpate.outputs import claim_output_dir
+from palpate.systems.surface_estimator import estimate_from_arrays
+from palpate.systems.texture import TEXTURE_NAMES, TEXTURES
+from palpate.systems.texture_features import (band_energies, spatial_edges, stream_spectra,
+                                              texture_features, train_classifier)
 
 TOOL = "palpate texture"
 
 
 def check_args(args: argparse.Namespace) -> list[str]:
     """Check the options (raises InputError naming the option); returns the textures to run."""
-    from palpate.systems.texture import TEXTURE_NAMES
-
     name = str(args.texture).strip().upper()
     textures = list(TEXTURE_NAMES) if name == "ALL" else [name]
     if textures[0] not in TEXTURE_NAMES:
@@ -63,12 +77,6 @@ def check_args(args: argparse.Namespace) -> list[str]:
 
 def load_survey(args: argparse.Namespace):
     """(scenario, estimate, contacts arrays, region) from the survey directory and options."""
-    from palpate.io.contacts import read_contacts
-    from palpate.diagrams.scenario import load_scenario
-    from palpate.diagrams.scenario_check import validate
-    from palpate.models.surfaces import SURFACES
-    from palpate.systems.surface_estimator import estimate_from_arrays
-
     survey = Path(args.survey)
     p, n, lines, idx, _ = read_contacts(survey / "contacts.csv")
     scenario = load_scenario(args.scenario)
@@ -104,8 +112,6 @@ def load_survey(args: argparse.Namespace):
 
 def plan_from_survey(args, scenario, estimate, region):
     """The slide plan along x over the surveyed region (shrunk by the pad margin), downhill."""
-    from palpate.app.texture.record import plan_over_survey
-
     return plan_over_survey(estimate, region, speed_mm_s=args.speed, depth_mm=args.depth,
                             y=args.y, force_limit_N=scenario.survey.force_limit_N,
                             q_start=scenario.servo.q0, survey_where=str(args.survey))
@@ -114,12 +120,6 @@ def plan_from_survey(args, scenario, estimate, region):
 def run_simulated(args: argparse.Namespace) -> tuple[int, list[str]]:
     """Check, plan, slide over each texture, write the outputs; (exit status, the lines to
     print). Progress goes to stderr as the slides run."""
-    from palpate.diagrams.station import station_surface
-    from palpate.diagrams.texture import run_texture_slide
-    from palpate.systems.texture import TEXTURES
-    from palpate.systems.texture_features import stream_spectra, texture_features, train_classifier
-
-    from palpate.outputs import claim_output_dir
 
     textures = check_args(args)
     # Before the slides run, not after (nothing would be saved); never into the survey read
@@ -182,8 +182,6 @@ sensor's own rate (IMU 100 Hz, barometer 50 Hz). Frames: W base, S sensor (docs/
 
 
 def _csv(path: Path, header: list[str], cols: list) -> None:
-    import io
-
     n = min(len(c) for c in cols)
     data = np.column_stack([np.asarray(c, float)[:n].reshape(n, -1) for c in cols])
     buf = io.StringIO()
@@ -213,14 +211,6 @@ def _write_streams(folder: Path, logs: dict) -> None:
 
 def write_outputs(out, plan, results: dict, clf, scenario) -> dict:
     """Everything into ``out`` atomically; returns the summary written to texture.json."""
-    from palpate.app.texture.plots import plot_comparison, plot_run
-    from palpate.fileio import atomic_output_dir
-    from palpate.systems.texture import TEXTURES
-    from palpate.io.recordings import recording_text
-    from palpate.systems.texture_features import band_energies, spatial_edges
-    from palpate.app.texture.simulated import recording_from_logs
-    from palpate.app.texture.record import recording_window
-
     edges = spatial_edges()
     summary = {"plan": plan.to_json(), "seed": scenario.seed,
                "surface": scenario.surface.name, "classifier": clf.to_json(),
