@@ -4,16 +4,21 @@ Usage::
 
     palpate arm scan --arm-port /dev/ttyUSB0 [--baud B ...]
 
+What the scan does and prints: :data:`SCAN_DESCRIPTION` below (``palpate arm scan --help``).
+"""
+
+from __future__ import annotations
+
+from palpate.errors import input_error
+
+# What ``palpate arm scan --help`` prints.
+SCAN_DESCRIPTION = """\
 One broadcast PING per standard bit rate (1 Mbit/s first, then 57600, the factory setting, and
 the others), so every ID 0-252 is covered with one packet per rate. Prints each servo (ID, rate,
 model, firmware), the U2D2's latency timer, and what to change so that IDs 11-15 answer at
 1 Mbit/s as ``palpate deploy`` expects. Exit status 0: ready; 2: something to fix (each
 printed). The library is :mod:`palpate.app.arm_scan`.
 """
-
-from __future__ import annotations
-
-from palpate.errors import input_error
 
 
 def register(subparsers) -> None:
@@ -23,7 +28,7 @@ def register(subparsers) -> None:
     sub = parser.add_subparsers(dest="arm_command", metavar="SUBCOMMAND")
     sub.required = True
     scan = sub.add_parser("scan", help="find the servos at every standard rate and ID",
-                          description=__doc__.split("\n\n")[3])
+                          description=SCAN_DESCRIPTION)
     scan.add_argument("--arm-port", required=True, metavar="PORT",
                       help="serial device of the U2D2, e.g. /dev/ttyUSB0")
     scan.add_argument("--baud", type=int, action="append", default=None, metavar="B",

@@ -5,6 +5,13 @@ Usage::
     palpate emulate [--scenario FILE] [--surface NAME | --surface-mesh FILE [--place X,Y[,YAW]]]
                     [--real-time-rate R] [--sensor emulator|firmware] [--fault WHAT[@WHEN] ...]
 
+What it starts and how to use it: :data:`DESCRIPTION` below (``palpate emulate --help``).
+"""
+
+from __future__ import annotations
+
+# What ``palpate emulate --help`` prints.
+DESCRIPTION = """\
 Starts the OpenMANIPULATOR-X's Dynamixel bus (servos 11-14 and the gripper 15, answering at
 1 Mbit/s only) and the tactile module's stream on two pseudo-terminals, driven by the simulated
 physics of the scenario (the arm, the pad, the surface), and prints one line with each port.
@@ -15,14 +22,12 @@ torque is first on, e.g. ``servo-error:12:overload@touch:2``, ``arm-unplug@10`` 
 docs/hardware.md). The library is :mod:`palpate.app.emulate`.
 """
 
-from __future__ import annotations
-
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "emulate", help="emulate the arm's bus and the tactile module on pseudo-terminals, "
                         "driven by the simulated physics (try the hardware commands)",
-        description=__doc__.split("\n\n")[3])
+        description=DESCRIPTION)
     p.add_argument("--scenario", default=None, help="scenario YAML (default: built-in defaults)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--surface", default=None,

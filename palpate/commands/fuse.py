@@ -1,12 +1,6 @@
 """``palpate fuse``: Madgwick orientation fusion of a recorded IMU file.
 
-Input: a CSV file with a header naming the columns ``t,ax,ay,az,gx,gy,gz`` and optionally
-``mx,my,mz`` (any order): time [s], accelerometer [m/s^2], gyroscope [rad/s], magnetometer [uT],
-all in the sensor frame S. With the magnetometer columns the filter runs 9-axis (MARG), without
-them 6-axis. A field may read ``nan`` for a missing reading (that correction is skipped, see
-``palpate.systems.madgwick``); anything else that is not a number is an error naming its line
-and column. Output: ``t,qw,qx,qy,qz``, the estimate q_NS (S to the earth frame N, NWU: x magnetic
-north, z up) after each sample, to ``--out`` (written atomically: nothing on failure) or stdout.
+Input and output: :data:`DESCRIPTION` below (what ``palpate fuse --help`` prints).
 
 Example: ``palpate fuse data/broad/imu_sample.csv --rate 285.714 --out q.csv``
 """
@@ -16,11 +10,21 @@ from __future__ import annotations
 import argparse
 import sys
 
+# What ``palpate fuse --help`` prints (kept as written: RawDescriptionHelpFormatter).
+DESCRIPTION = """\
+Input: a CSV file with a header naming the columns ``t,ax,ay,az,gx,gy,gz`` and optionally
+``mx,my,mz`` (any order): time [s], accelerometer [m/s^2], gyroscope [rad/s], magnetometer [uT],
+all in the sensor frame S. With the magnetometer columns the filter runs 9-axis (MARG), without
+them 6-axis. A field may read ``nan`` for a missing reading (that correction is skipped, see
+``palpate.systems.madgwick``); anything else that is not a number is an error naming its line
+and column. Output: ``t,qw,qx,qy,qz``, the estimate q_NS (S to the earth frame N, NWU: x magnetic
+north, z up) after each sample, to ``--out`` (written atomically: nothing on failure) or stdout."""
+
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "fuse", help="fuse a recorded IMU CSV into orientation quaternions (Madgwick filter)",
-        description=__doc__.split("\n\n")[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+        description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("imu_csv", metavar="IMU.csv",
                         help="columns t,ax,ay,az,gx,gy,gz[,mx,my,mz] (s, m/s^2, rad/s, uT)")
     parser.add_argument("--rate", type=float, required=True, metavar="HZ",

@@ -5,11 +5,8 @@ Usage::
     palpate module check --sensor-port /dev/ttyACM1 [--seconds 3] [--baud 115200]
                          [--plot out/module_check.png]
 
-Listens for a few seconds with the module at rest and prints the frame rate, dropped and
-corrupt (CRC) frames, the ranges, the live readings in SI units (pad frame S), a PNG of the
-recording, and a sentence per problem (wrong port, no frames, text from the console port, wrong
-baud rate, a chip reporting failures, implausible readings). Exit status 0: all well; 2:
-problems found (each printed). The library is :mod:`palpate.app.module_check`.
+What the check does and prints: :data:`CHECK_DESCRIPTION` below (``palpate module check
+--help``).
 """
 
 from __future__ import annotations
@@ -17,6 +14,15 @@ from __future__ import annotations
 import math
 
 from palpate.errors import input_error
+
+# What ``palpate module check --help`` prints.
+CHECK_DESCRIPTION = """\
+Listens for a few seconds with the module at rest and prints the frame rate, dropped and
+corrupt (CRC) frames, the ranges, the live readings in SI units (pad frame S), a PNG of the
+recording, and a sentence per problem (wrong port, no frames, text from the console port, wrong
+baud rate, a chip reporting failures, implausible readings). Exit status 0: all well; 2:
+problems found (each printed). The library is :mod:`palpate.app.module_check`.
+"""
 
 
 def register(subparsers) -> None:
@@ -26,7 +32,7 @@ def register(subparsers) -> None:
     sub = parser.add_subparsers(dest="module_command", metavar="SUBCOMMAND")
     sub.required = True
     check = sub.add_parser("check", help="listen to the module's stream and diagnose it",
-                           description=__doc__.split("\n\n")[3])
+                           description=CHECK_DESCRIPTION)
     check.add_argument("--sensor-port", required=True, metavar="PORT",
                        help="the module's data port, e.g. /dev/ttyACM1")
     check.add_argument("--seconds", type=float, default=3.0, metavar="S",
