@@ -31,11 +31,11 @@ from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from palpate.systems.bezier import BezierSurface, fit_bezier_surface
 from palpate.systems.contact import Contact
+from palpate.systems.contact_quality import quality_noise
 from palpate.systems.estimation_methods import DEFAULT_METHOD, METHODS, parse_method  # noqa: F401
 from palpate.systems.gp_kernel import GPHyper
 from palpate.systems.gp_local import fit_surface_gp
 from palpate.systems.gp_surface import GPSurface, GPTracker, RefitPolicy
-from palpate.systems.contact_quality import quality_noise
 
 SurfaceEstimate = Union[BezierSurface, GPSurface]
 
@@ -111,14 +111,17 @@ class SurfaceEstimator(LeafSystem):
     can be formed yet.
 
     The estimator's memory lives in the Context: a cache entry (``estimate_memo``) that depends
-    on the input port only holds the last contact tuple's keys, its estimate and, for the GP,
-    the incremental tracker. When the tuple grows by contacts (a survey), the GP extends its
-    Cholesky factor per contact and searches its hyperparameters only when
-    :class:`~palpate.systems.gp_surface.RefitPolicy` asks; any other change refits from
-    scratch. The estimate is therefore the GP with the hyperparameters of the last search
-    (which depend on when searches happened), the thesis patches a pure function of the tuple.
-    ``fit_count(context)`` counts estimates computed (``searches(context)`` the GP's
-    hyperparameter searches).
+    on the input port only and whose value is a function of the contact tuple alone (not of when
+    or how often the output was evaluated). For the GP that function is the fold of
+    :class:`GPTracker` over the tuple one contact at a time: each contact extends the Cholesky
+    factor and the hyperparameters are searched again where
+    :class:`~palpate.systems.gp_surface.RefitPolicy` asks after that contact. The entry keeps
+    the last tuple's keys and tracker only as a memo: a tuple that extends them continues the
+    fold from there (a survey: one factor extension per new contact), any other is folded from
+    the start; both give the same estimate (tests/test_surface_estimator.py). The thesis
+    patches are fitted to the tuple directly. ``fit_count(context)`` counts the estimates
+    computed in the context (a diagnostic of the memo, no output depends on it);
+    ``searches(context)`` the GP's hyperparameter searches behind the current estimate.
     """
 
     def __init__(self, *, method: str = DEFAULT_METHOD, policy: RefitPolicy = RefitPolicy(),
@@ -139,8 +142,8 @@ class SurfaceEstimator(LeafSystem):
             prerequisites_of_calc={self._memo_entry.ticket()})
 
     def _calc_memo(self, context, value):
-        # The cache value is updated in place from its previous content: the previous contacts'
-        # factor is the start of the new one (the value is a function of the contact history).
+        # A function of the contact tuple: the previous content is reused only where it is the
+        # fold of a prefix of the tuple (then the fold continues from it, with the same result).
         memo = value.get_mutable_value()
         # A tainted contact (recorded after a safety event of its probe) never enters the
         # estimate, online either (the predictive approach and the adaptive planner use it).
@@ -156,11 +159,9 @@ class SurfaceEstimator(LeafSystem):
         elif family == "gp":
             if not grows or memo.tracker is None:
                 memo.tracker = GPTracker(self.policy, plane=self.plane)
-                new = contacts
-            else:
-                new = contacts[len(memo.tracker):]
-            p, n, _, _ = contacts_to_arrays(new)
-            memo.estimate = memo.tracker.extend(p, n)
+            p, n, _, _ = contacts_to_arrays(contacts[len(memo.tracker):])
+            for k in range(len(p)):  # one at a time: where RefitPolicy searches follows the tuple
+                memo.estimate = memo.tracker.extend(p[k:k + 1], n[k:k + 1])
             memo.fits += 1
         else:
             estimate = estimate_surface(contacts, method=self.method)

@@ -251,6 +251,36 @@ def test_leaf_system_keeps_its_memory_in_the_context():
     assert len(port_out.Eval(c3)) == 16 and system.fit_count(c3) == 1
 
 
+def test_leaf_system_estimate_does_not_depend_on_the_evaluation_order():
+    # The cache entry is a function of the contact tuple: a context evaluated after every new
+    # contact (a survey), one evaluated at three prefixes, one evaluated once at the end and one
+    # that saw an unrelated tuple first give the same GP, searches and hyperparameters included.
+    # (Extending the tracker by the whole difference at once searched where the evaluations
+    # happened to fall: at 3, 11 and 25 contacts vs after contacts 2-5, 9, 14 and 21.)
+    cs = contacts(5, 5)
+    system = SurfaceEstimator(method="gp")
+    port_in, port_out = system.GetInputPort("contacts"), system.GetOutputPort("surface_estimate")
+    orders = {"every contact": range(1, 26), "three prefixes": (3, 11, 25), "once": (25,),
+              "another tuple first": ("reversed", 25)}
+    results = {}
+    for name, order in orders.items():
+        context = system.CreateDefaultContext()
+        for k in order:
+            port_in.FixValue(context, cs[::-1][:12] if k == "reversed" else cs[:k])
+            port_out.Eval(context)
+        est = port_out.Eval(context)
+        results[name] = (est.height(QX, QY), est.std(QX, QY), system.searches(context),
+                         est.hyper)
+    z, std, searches, hyper = results["every contact"]
+    assert searches > 3  # the policy searched more than once past always_below
+    for name, (z_k, std_k, searches_k, hyper_k) in results.items():
+        # Same operations in the same order: equal to rounding (1e-12 m, far below the pad's
+        # 0.1 mm resolution).
+        assert np.max(np.abs(z_k - z)) < 1e-12, name
+        assert np.max(np.abs(std_k - std)) < 1e-12, name
+        assert searches_k == searches and hyper_k == hyper, name
+
+
 # -- the incremental GP --------------------------------------------------------------------------
 
 def test_extending_the_cholesky_factor_equals_the_batch_posterior():
