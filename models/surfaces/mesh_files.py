@@ -9,7 +9,6 @@ import math
 from pathlib import Path
 
 import numpy as np
-import trimesh
 
 from palpate import mesh_io
 from palpate.errors import input_error
@@ -126,6 +125,9 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     if suffix == ".stl":
         _check_stl_layout(path)
     try:
+        # Optional weight: trimesh (with networkx, ~0.4 s CPU to import) only when a file is read.
+        import trimesh
+
         mesh = trimesh.load(str(path), file_type=suffix[1:], force="mesh", process=False)
         vertices = np.asarray(mesh.vertices, float)
         faces = np.asarray(mesh.faces, np.int64)

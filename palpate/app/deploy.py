@@ -16,7 +16,8 @@ from palpate.app.arm_session import device_preflight, lift_clear, stop_arm
 from palpate.app.calibration import load_calibration
 from palpate.app.deploy_session import describe, record_survey, safe
 from palpate.app.deploy_setup import check_plan, load_configuration
-from palpate.app.estimate import estimate_file, write_std_map
+from palpate.app.error_maps import write_std_map
+from palpate.app.estimate import estimate_file
 from palpate.app.preflight import check_survey_size
 from palpate.app.scout import conclude, scout_scenario
 from palpate.diagrams.hil import check_real_time_rate

@@ -11,7 +11,10 @@ import numpy as np
 from matplotlib.ticker import MaxNLocator
 from mpl_toolkits.axes_grid1 import make_axes_locatable
 
+from palpate.app.estimate import file_quality, mesh_std_support
 from palpate.app.report import _plt, _save, angle_between_deg
+from palpate.io.contacts import QUALITY_COLUMN, has_column, read_contacts
+from palpate.systems.surface_estimator import estimate_from_arrays
 
 # ---- error and uncertainty maps (frame W, seen from above) -------------------------------------
 HEIGHT_ERROR_CMAP = "RdBu_r"
@@ -183,3 +186,24 @@ def plot_error_maps(out_dir, estimate, region, p_W, *, surface=None, title: str 
     fig = error_maps_figure(fields, p_W, title=title)
     name = "error_maps.png" if fields["height_error_m"] is not None else "std_map.png"
     return _save(fig, Path(out_dir) / name)
+
+
+def write_std_map(*, contacts, out, method: str) -> Path:
+    """``out/report/std_map.png``: the estimate's std over the contacts' x-y bounding box in W
+    with the probe points (:func:`plot_error_maps` without a truth, as on the real arm; written
+    by ``palpate deploy``); for a method without std the figure says so. Returns the path."""
+    p, n, lines, idx, _, recorded = read_contacts(contacts, quality=True)
+    quality, _ = file_quality(recorded, has_column(contacts, QUALITY_COLUMN))
+    estimate = estimate_from_arrays(p, n, lines, idx, method=method,
+                                    quality=None if np.all(quality == "ok") else quality)
+    region = (*p[:, :2].min(axis=0), *p[:, :2].max(axis=0))
+    folder = Path(out) / "report"
+    folder.mkdir(parents=True, exist_ok=True)
+
+    def std(X, Y):       # the one std: surface.ply's std_m (the honest std with its support)
+        X, Y = np.broadcast_arrays(np.asarray(X, float), np.asarray(Y, float))
+        v = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
+        return mesh_std_support(estimate, v, p, quality, None, n_W=n)[0].reshape(X.shape)
+
+    fields = error_fields(estimate, region, std=std)
+    return plot_error_maps(folder, estimate, region, p, fields=fields)

@@ -11,9 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from palpate.app import error_maps
 from palpate.app.pad_calibration import apply_pad_calibration, read_pad_calibration
-from palpate.app.survey_metrics import mesh_std_support as per_vertex
+from palpate.app.mesh_std import mesh_std_support as per_vertex
 from palpate.errors import InputError, input_error
 from palpate.fileio import atomic_output_dir
 from palpate.io.contacts import QUALITY_COLUMN, has_column, read_contacts
@@ -176,24 +175,3 @@ def file_quality(recorded, has_quality: bool) -> tuple[np.ndarray, str]:
 def mesh_std_support(estimate, vertices, p_W, quality, drops, *, n_W=None):
     """Per-vertex (std_m, support) of the estimate's mesh (palpate.app.survey)."""
     return per_vertex(estimate, vertices, p_W, quality, drops, n_W=n_W)
-
-
-def write_std_map(*, contacts, out, method: str) -> Path:
-    """``out/report/std_map.png``: the estimate's std over the contacts' x-y bounding box in W
-    with the probe points (:func:`palpate.app.error_maps.plot_error_maps` without a truth, as on the
-    real arm); for a method without std the figure says so. Returns the path."""
-    p, n, lines, idx, _, recorded = read_contacts(contacts, quality=True)
-    quality, _ = file_quality(recorded, has_column(contacts, QUALITY_COLUMN))
-    estimate = estimate_from_arrays(p, n, lines, idx, method=method,
-                                    quality=None if np.all(quality == "ok") else quality)
-    region = (*p[:, :2].min(axis=0), *p[:, :2].max(axis=0))
-    folder = Path(out) / "report"
-    folder.mkdir(parents=True, exist_ok=True)
-
-    def std(X, Y):       # the one std: surface.ply's std_m (the honest std with its support)
-        X, Y = np.broadcast_arrays(np.asarray(X, float), np.asarray(Y, float))
-        v = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
-        return mesh_std_support(estimate, v, p, quality, None, n_W=n)[0].reshape(X.shape)
-
-    fields = error_maps.error_fields(estimate, region, std=std)
-    return error_maps.plot_error_maps(folder, estimate, region, p, fields=fields)

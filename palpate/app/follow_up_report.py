@@ -100,7 +100,6 @@ def plot_follow_ups(rep: Path, result, metrics: dict, *, method: str, region,
     pointing its pitch's low edge when pitched), arrows from the contacts that caused it and
     its number; dropped ones are listed in the title. None when there is nothing to draw."""
     matplotlib.use("Agg")
-
     if metrics is None or region is None:
         return None
     targets = follow_up_targets(result)

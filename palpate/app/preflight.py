@@ -23,13 +23,9 @@ from palpate.diagrams.station import station_surface
 from palpate.diagrams.survey import (ArmProbeKinematics, controller_config, make_plan,
                                      module_geometry, survey_time_budget)
 from palpate.errors import InputError, UnreachableError, input_error
-
 # The mesh checks live with the mesh, which runs them on every placed mesh; re-exported here.
-from palpate.models.surfaces.mesh import (  # noqa: F401
-    MAX_SURFACE_EXTENT_M,
-    MIN_SURFACE_EXTENT_M,
-    check_surface_vertices,
-)
+from palpate.models.surfaces.mesh import (MAX_SURFACE_EXTENT_M, MIN_SURFACE_EXTENT_M,  # noqa: F401
+                                          check_surface_vertices)
 from palpate.models.tactile_module import P_EF, PAD_SIZE
 from palpate.systems.arm_ik import fk_p_WT, fk_X_WE, reachable_x_intervals, solve_probe_ik
 from palpate.systems.probe_planning import ProbePlanner

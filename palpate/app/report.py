@@ -127,7 +127,6 @@ def write_metrics(path, metrics: dict) -> None:
 # ---- plots -------------------------------------------------------------------------------------
 def _plt():
     matplotlib.use("Agg")
-
     return plt
 
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import trimesh
 from scipy.spatial import ConvexHull, QhullError
 
 from palpate.errors import input_error
@@ -67,6 +66,9 @@ def stable_orientations(vertices: np.ndarray, *, max_poses: int = MAX_POSES,
     x and y), ``com_height`` [m above the face], ``tip_deg``; lowest centre of mass first, poses
     of equal height and footprint counted once. (trimesh's own compute_stable_poses needs
     networkx; this quasi-static rule is the one it starts from.)"""
+
+    # Optional weight: trimesh (with networkx, ~0.4 s CPU to import) only for a mesh.
+    import trimesh
 
     V = np.asarray(vertices, float)
     fix = ("give --mesh-rpy R,P,Y to place it as it is, or a mesh that encloses a volume "
@@ -163,6 +165,9 @@ def centre_of_mass(vertices: np.ndarray, faces=None) -> np.ndarray:
     """The object's centre of mass in its own frame [m]: of the solid a closed mesh bounds
     (uniform density), of the surface itself for an open mesh (a thin shell of uniform
     thickness: a scanned bowl's wall), of the convex hull when there are no faces."""
+    # Optional weight: trimesh (with networkx, ~0.4 s CPU to import) only for a mesh.
+    import trimesh
+
     V = np.asarray(vertices, float)
     if faces is not None and len(faces):
         mesh = trimesh.Trimesh(V, np.asarray(faces), process=False)

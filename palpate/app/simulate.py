@@ -16,7 +16,7 @@ from palpate.app.calibration import load_calibration
 from palpate.app.preflight import check_survey_size, prepare_simulation
 from palpate.app.progress import SurveyProgressBar
 from palpate.app.simulate_options import scenario_from_args
-from palpate.app.survey import simulate_survey
+from palpate.app import survey  # survey.simulate_survey: looked up per call (a test replaces it)
 from palpate.clock import process_wall_time_s
 from palpate.io.replay import make_meshcat
 from palpate.outputs import claim_output_dir
@@ -60,7 +60,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         print(f"meshcat: {meshcat.web_url()}", file=sys.stderr)
     bar = SurveyProgressBar(enabled=not args.no_progress)
     try:
-        result, metrics = simulate_survey(scenario=scenario, out=args.out, method=method,
+        result, metrics = survey.simulate_survey(scenario=scenario, out=args.out, method=method,
                                           meshcat=meshcat, progress=bar,
                                           calibration=calibration, plan=plan)
     finally:

@@ -16,8 +16,8 @@ import numpy as np
 
 from palpate.app import error_maps, report, surface_figures
 from palpate.app.follow_up_report import plot_follow_ups
-from palpate.app.survey_metrics import (drop_points, mesh_std_support, patches_and_mesh,
-                                        survey_metrics)
+from palpate.app.mesh_std import mesh_std_support
+from palpate.app.survey_metrics import drop_points, patches_and_mesh, survey_metrics
 from palpate.diagrams.station import station_surface
 from palpate.diagrams.survey import run_survey
 from palpate.fileio import atomic_output_dir

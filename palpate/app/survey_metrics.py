@@ -494,18 +494,3 @@ def uncertainty_metrics(estimate, surface, region, p_W, quality, drops, n: int =
                supported_rmse_mm=float(1e3 * np.sqrt(np.mean(err ** 2))),
                mean_std_mm=float(1e3 * np.mean(std)))
     return out
-
-
-def mesh_std_support(estimate, vertices, p_W, quality, drops, *, method: str = "gp",
-                     n_W=None):
-    """Per-vertex (std_m, support) of a mesh of the estimate (W, metres): the honest std
-    (:func:`~palpate.systems.contact_quality.honest_std`; a method without a std takes it from
-    the GP on the same contacts and qualities) and 1 where supported, else 0."""
-    v = np.asarray(vertices, float).reshape(-1, 3)
-    sup = support_mask(v[:, 0], v[:, 1], p_W, quality, drop_xy=drops)
-    source = estimate
-    if not hasattr(source, "std"):
-        n0 = np.zeros(len(p_W), int)
-        source = estimate_from_arrays(p_W, n_W, n0, n0, method="gp", quality=quality)
-    std = honest_std(source, v[:, 0], v[:, 1], support=sup)
-    return np.asarray(std, float), sup.astype(float)

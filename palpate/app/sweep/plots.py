@@ -23,7 +23,6 @@ def plot_summary(out: Path, records: list[dict]) -> list[str]:
         return []
 
     matplotlib.use("Agg")
-
     surfaces = list(dict.fromkeys(r["row"]["surface"] for r in ok))
     fig, axes = plt.subplots(2, len(surfaces), figsize=(4.2 * len(surfaces) + 0.6, 7.2),
                              squeeze=False)

@@ -22,7 +22,6 @@ def plot_confusions(path, res: dict) -> None:
 
     matplotlib.use("Agg")
 
-
     labels = res["labels"]
     longest = max(map(len, labels))
     extra = 0.09 * longest if longest > 3 else 0.0      # room for the rotated names
@@ -113,7 +112,6 @@ def plot_comparison(rep: Path, results: dict) -> None:
     removed) and the spectra overlaid against spatial frequency (thesis figures 5.122-5.129
     compare A with B and C with D per sensor; here all four)."""
     matplotlib.use("Agg")
-
     names = sorted(results)
     for key, title, unit in _SENSORS:
         fig = plt.figure(figsize=(12, 1.6 + 1.7 * len(names)))
