@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from palpate import mesh_io
 from palpate.errors import input_error
 
 
@@ -124,6 +125,7 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     if suffix == ".stl":
         _check_stl_layout(path)
     try:
+        # Optional weight: trimesh (with networkx, ~0.4 s CPU to import) only when a file is read.
         import trimesh
 
         mesh = trimesh.load(str(path), file_type=suffix[1:], force="mesh", process=False)
@@ -150,8 +152,6 @@ def write_mesh(path, vertices: np.ndarray, triangles: np.ndarray, comment: str =
     """Write a triangle mesh as OBJ (coordinates round-trip exactly), STL (binary) or PLY
     (ASCII) by the path's suffix, atomically, through the one mesh writer
     (:mod:`palpate.mesh_io`); units as given."""
-    from palpate import mesh_io
-
     path = Path(path)
     options = {"digits": 17} if path.suffix.lower() == ".obj" else {}
     return mesh_io.write_mesh(path, vertices, triangles, comment=comment, **options)

@@ -11,12 +11,14 @@ from pathlib import Path
 
 import numpy as np
 
-from palpate.io.contacts import QUALITY_COLUMN, has_column, read_contacts
+from palpate.app.pad_calibration import apply_pad_calibration, read_pad_calibration
+from palpate.app.mesh_std import mesh_std_support as per_vertex
 from palpate.errors import InputError, input_error
 from palpate.fileio import atomic_output_dir
+from palpate.io.contacts import QUALITY_COLUMN, has_column, read_contacts
+from palpate.mesh_io import obj_bytes, ply_bytes
 from palpate.outputs import check_output_dir, check_written_by, output_lock
 from palpate.systems.bezier import BezierSurface, fit_bezier_surface
-from palpate.mesh_io import obj_bytes, ply_bytes
 from palpate.systems.contact_quality import QUALITIES
 from palpate.systems.surface_estimator import estimate_from_arrays, parse_method
 
@@ -96,8 +98,6 @@ def _estimate_file(*, contacts, out, method, mesh_samples, tool, pad_calibration
         print(f"{tool}: {Path(contacts).name}: {assumed}", file=sys.stderr)
     cal = None
     if pad_calibration is not None:
-        from palpate.app.pad_calibration import apply_pad_calibration, read_pad_calibration
-
         cal = read_pad_calibration(pad_calibration)
         p = apply_pad_calibration(p, n, cal)
     t0 = time.perf_counter()
@@ -174,29 +174,4 @@ def file_quality(recorded, has_quality: bool) -> tuple[np.ndarray, str]:
 
 def mesh_std_support(estimate, vertices, p_W, quality, drops, *, n_W=None):
     """Per-vertex (std_m, support) of the estimate's mesh (palpate.app.survey)."""
-    from palpate.app.survey_metrics import mesh_std_support as per_vertex
-
     return per_vertex(estimate, vertices, p_W, quality, drops, n_W=n_W)
-
-
-def write_std_map(*, contacts, out, method: str) -> Path:
-    """``out/report/std_map.png``: the estimate's std over the contacts' x-y bounding box in W
-    with the probe points (:func:`palpate.app.error_maps.plot_error_maps` without a truth, as on the
-    real arm); for a method without std the figure says so. Returns the path."""
-    from palpate.app import error_maps
-
-    p, n, lines, idx, _, recorded = read_contacts(contacts, quality=True)
-    quality, _ = file_quality(recorded, has_column(contacts, QUALITY_COLUMN))
-    estimate = estimate_from_arrays(p, n, lines, idx, method=method,
-                                    quality=None if np.all(quality == "ok") else quality)
-    region = (*p[:, :2].min(axis=0), *p[:, :2].max(axis=0))
-    folder = Path(out) / "report"
-    folder.mkdir(parents=True, exist_ok=True)
-
-    def std(X, Y):       # the one std: surface.ply's std_m (the honest std with its support)
-        X, Y = np.broadcast_arrays(np.asarray(X, float), np.asarray(Y, float))
-        v = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
-        return mesh_std_support(estimate, v, p, quality, None, n_W=n)[0].reshape(X.shape)
-
-    fields = error_maps.error_fields(estimate, region, std=std)
-    return error_maps.plot_error_maps(folder, estimate, region, p, fields=fields)
