@@ -161,7 +161,7 @@ def number_cases(base: Path) -> list[Case]:
         ["simulate", "--mesh-rpy", "1e308,0,0", "--dry-run"],
         ["simulate", "--safe-height", "1e308", "--dry-run"],
         ["simulate", "--safe-height", "-1", "--dry-run"],
-        ["simulate", "--grid", "50x50", "--method", "thesis-highest", "--dry-run"],
+        ["simulate", "--grid", "101x100", "--method", "thesis-highest", "--dry-run"],
         ["module", "check", "--sensor-port", "/dev/null", "--baud", "0"],
         ["module", "check", "--sensor-port", "/dev/null", "--baud", "-5"],
         ["module", "check", "--sensor-port", "/dev/null", "--baud", "99999999999"],
@@ -199,9 +199,11 @@ def file_cases(base: Path) -> list[Case]:
     (f / "nan.csv").write_text(CONTACTS + "3,0,nan,0,0.03,0,0,1\n")
     (f / "inf.csv").write_text(CONTACTS.replace("0.03", "1e308", 1))
     (f / "dup_header.csv").write_text("line,line,x,y,z,nx,ny,nz\n0,0,0,0,0,0,0,1\n")
+    # One line of contacts more than one estimate takes (palpate.app.estimate.MAX_CONTACTS,
+    # 20,000: 150 lines of 134).
     (f / "big.csv").write_text("line,index,x,y,z,nx,ny,nz\n" + "".join(
-        f"{a},{b},{0.1 + 0.001 * b},{-0.03 + 0.002 * a},0.03,0,0,1\n"
-        for a in range(30) for b in range(70)))
+        f"{a},{b},{0.1 + 0.001 * b},{-0.03 + 0.0004 * a},0.03,0,0,1\n"
+        for a in range(150) for b in range(134)))
     os.mkfifo(f / "pipe.csv")
     (f / "dir.csv").mkdir()
     (f / "degen.obj").write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n")
@@ -241,7 +243,8 @@ def file_cases(base: Path) -> list[Case]:
     for scen in ("dup.yaml", "dup_top.yaml", "scen.bin", "pipe.yaml", "dir.csv", "empty.csv"):
         expect = "succeed" if scen == "empty.csv" else "refuse"
         cases.append(Case("files", f"simulate --scenario {scen}",
-                          ["simulate", "--scenario", str(f / scen), "--dry-run", "--out", out],
+                          ["simulate", "--scenario", str(f / scen), "--dry-run", "--out",
+                           str(base / f"scenario_out_{scen}")],  # not another case's outputs
                           expect=expect))
     for model in ("model_big.json", "model_list.json", "binary.csv", "pipe.csv"):
         cases.append(Case("files", f"texture classify {model}",
