@@ -25,6 +25,15 @@ on a fine grid):
 
 :class:`TimeLaw` holds the result and evaluates ``s(t)`` exactly (constant acceleration per
 interval).  Pure numpy; frames do not enter (s in metres, q in radians, t in seconds).
+
+Why ours and not Drake's ``pydrake.multibody.optimization.Toppra`` (issue 38, measured on the
+30 moves of the default 3x3 survey, CPU at load ~16, ``python bench/bench_timing.py --moves``):
+Toppra on our samples as its grid gives moves 3.9 % longer in all (straight moves +0.7 %
+median, smooth hops +5.5 % median, +7.6 % max) at 7.8 ms per move against our 2.3 ms; on its
+own ``CalcGridPoints`` grid it solves 26 of the 30 moves, +3.1 % longer, at 29 ms per move. The
+tolerance set for adopting it was the same durations within 1 % at no more compute; it misses
+both, so this law stays (both bound the joints at their grid points only: on a spline of the
+samples the peak acceleration reads 1.22x the limit here, 1.15-2.16x with Toppra).
 """
 
 from __future__ import annotations
